@@ -1,0 +1,56 @@
+"""The ``sonoptic`` command line: a thin dispatcher over ``sonoptic.commands``.
+
+Each subcommand lives in its own module of :mod:`sonoptic.commands` exposing
+``register(subparsers)``; the module's parser sets ``func`` to a callable taking the
+parsed arguments and returning an exit code. Expected failures (bad files, bad
+parameters) print one line ``sonoptic: error: ...`` and exit with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from sonoptic import __version__
+from sonoptic.errors import SonopticError
+
+__all__ = ["COMMANDS", "build_parser", "main"]
+
+#: Subcommand modules, in the order ``sonoptic --help`` lists them.
+COMMANDS: tuple[str, ...] = ("info", "render", "enhance", "metrics", "simulate")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="sonoptic",
+        description="Underwater optical-sonar image fusion: read, enhance, score, simulate.",
+    )
+    parser.add_argument("--version", action="version", version=f"sonoptic {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(f"sonoptic.commands.{name}").register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``sonoptic`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (SonopticError, ValueError, OSError) as exc:
+        print(f"sonoptic: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("sonoptic: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

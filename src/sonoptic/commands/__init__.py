@@ -1,0 +1,1 @@
+"""Subcommands of the ``sonoptic`` CLI, one module each (see :mod:`sonoptic.cli`)."""

@@ -1,0 +1,61 @@
+"""Domain exception classes shared by all sonoptic subpackages."""
+
+from __future__ import annotations
+
+from os import PathLike
+
+__all__ = ["FrameValidationError", "OpticalFormatError", "SonarFormatError", "SonopticError"]
+
+
+class SonopticError(Exception):
+    """Base class of every error sonoptic raises on purpose."""
+
+
+class FrameValidationError(SonopticError, ValueError):
+    """A :class:`~sonoptic.sonar.frame.SonarFrame` was given inconsistent data."""
+
+
+class SonarFormatError(SonopticError, ValueError):
+    """A sonar file or message could not be decoded.
+
+    Parameters
+    ----------
+    path : str or path-like or None
+        File being read (``None`` for in-memory data).
+    message : str
+        What was wrong and what was expected.
+    offset : int, optional
+        Byte offset in the file where the problem was found.
+    field : str, optional
+        Name of the header field or message field at fault.
+
+    Examples
+    --------
+    >>> str(SonarFormatError("a.aris", "expected signature 0x05464444, got 0x0", offset=0,
+    ...                      field="Version"))
+    'a.aris: byte 0: field Version: expected signature 0x05464444, got 0x0'
+    """
+
+    def __init__(
+        self,
+        path: str | PathLike[str] | None,
+        message: str,
+        *,
+        offset: int | None = None,
+        field: str | None = None,
+    ) -> None:
+        self.path = None if path is None else str(path)
+        self.offset = offset
+        self.field = field
+        self.reason = message
+        parts = [self.path if self.path is not None else "<memory>"]
+        if offset is not None:
+            parts.append(f"byte {offset}")
+        if field is not None:
+            parts.append(f"field {field}")
+        parts.append(message)
+        super().__init__(": ".join(parts))
+
+
+class OpticalFormatError(SonopticError, ValueError):
+    """An optical image or video could not be read or written."""

@@ -1,0 +1,14 @@
+"""Sonar frames: the data model, fan (Cartesian) rendering and enhancement."""
+
+from sonoptic.sonar.fan import COLORMAPS, FanGeometry, colorize, draw_overlay, fan_geometry, render
+from sonoptic.sonar.frame import SonarFrame
+
+__all__ = [
+    "COLORMAPS",
+    "FanGeometry",
+    "SonarFrame",
+    "colorize",
+    "draw_overlay",
+    "fan_geometry",
+    "render",
+]

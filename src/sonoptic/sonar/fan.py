@@ -1,0 +1,565 @@
+"""Polar (range x beam) to Cartesian fan rendering, and the inverse pixel mapping.
+
+The fan image is a top-down view of the sonar's horizontal plane: the sonar sits at
+the apex at the bottom of the image, the far range is at the top, positive bearings
+(starboard) are to the right. Every output pixel samples the polar array at the
+fractional beam index and fractional range-bin index of its own (bearing, range),
+interpolated from the frame's *true* bearing and range tables, so uneven bearing
+spacing and a non-zero minimum range land where they belong.
+
+The sampling maps are the costly part (an ``atan2``, a ``hypot`` and two table
+interpolations per pixel). They depend only on the geometry, so
+:func:`fan_geometry` builds them once per (bearing table, range table, output size)
+and keeps them in a small LRU cache; rendering a frame is then one ``cv2.remap``
+with fixed-point maps. A frame with a different geometry gets its own maps.
+
+Pixel convention: pixel ``(u, v)`` is column ``u``, row ``v``; integer coordinates
+are pixel centres. ``x`` (metres, right) grows with ``u``; ``y`` (metres, forward)
+shrinks with ``v``.
+
+Extent: a beam covers half the spacing to each neighbour (the outermost beams are
+extended by half their spacing to the single neighbour), a range bin likewise
+covers half the spacing to each neighbouring bin. Pixels inside that extent are
+``inside``; the rest of the image is background.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sonoptic.sonar.frame import SonarFrame
+
+__all__ = [
+    "COLORMAPS",
+    "FanGeometry",
+    "clear_cache",
+    "colorize",
+    "draw_overlay",
+    "fan_geometry",
+    "fan_image",
+    "render",
+    "to_uint8",
+]
+
+Interpolation = Literal["bilinear", "nearest"]
+
+#: Colormap names accepted by :func:`colorize` and :func:`render`. ``gray`` (alias
+#: ``grey``) is the identity; the others are OpenCV's tables, among them the
+#: perceptually uniform ``inferno``, ``magma``, ``plasma``, ``viridis``, ``cividis``.
+COLORMAPS: dict[str, int | None] = {
+    "gray": None,
+    "grey": None,
+    "inferno": cv2.COLORMAP_INFERNO,
+    "magma": cv2.COLORMAP_MAGMA,
+    "plasma": cv2.COLORMAP_PLASMA,
+    "viridis": cv2.COLORMAP_VIRIDIS,
+    "cividis": cv2.COLORMAP_CIVIDIS,
+    "twilight": cv2.COLORMAP_TWILIGHT,
+    "turbo": cv2.COLORMAP_TURBO,
+    "jet": cv2.COLORMAP_JET,
+    "bone": cv2.COLORMAP_BONE,
+    "ocean": cv2.COLORMAP_OCEAN,
+    "hot": cv2.COLORMAP_HOT,
+    "deepgreen": cv2.COLORMAP_DEEPGREEN,
+}
+
+_REMAP_DTYPES = {np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.int16),
+                 np.dtype(np.float32), np.dtype(np.float64)}
+
+
+def _edges(centres: NDArray[np.float64], fallback_half: float) -> tuple[float, float]:
+    """Outer edges of a sorted table of centres (half a spacing beyond each end)."""
+    if centres.size == 1:
+        return float(centres[0] - fallback_half), float(centres[0] + fallback_half)
+    return (float(centres[0] - (centres[1] - centres[0]) / 2),
+            float(centres[-1] + (centres[-1] - centres[-2]) / 2))
+
+
+@dataclass(eq=False)
+class FanGeometry:
+    """Cached mapping between a polar sonar geometry and a Cartesian fan image.
+
+    Build it with :func:`fan_geometry` (which caches); the attributes are read-only
+    by convention.
+
+    Attributes
+    ----------
+    bearings_rad, ranges_m : ndarray
+        The frame's tables as given (bearings in the frame's own column order).
+    shape : tuple of int
+        Output image ``(height, width)`` in pixels.
+    metres_per_pixel : float
+        Pixel size (square pixels).
+    x0_m : float
+        ``x`` (metres, right) of column 0's centre.
+    ytop_m : float
+        ``y`` (metres, forward) of row 0's centre.
+    bearing_edges_rad, range_edges_m : tuple of float
+        The fan's extent (see module notes).
+    """
+
+    bearings_rad: NDArray[np.float64]
+    ranges_m: NDArray[np.float64]
+    shape: tuple[int, int]
+    metres_per_pixel: float
+    x0_m: float
+    ytop_m: float
+    bearing_edges_rad: tuple[float, float]
+    range_edges_m: tuple[float, float]
+    _maps: dict[str, tuple[NDArray[Any], NDArray[Any] | None]] = field(default_factory=dict,
+                                                                         repr=False)
+    _mask: NDArray[np.bool_] | None = field(default=None, repr=False)
+    _inside_u8: NDArray[np.uint8] | None = field(default=None, repr=False)
+    _outside_u8: NDArray[np.uint8] | None = field(default=None, repr=False)
+    _inside3: dict[int, NDArray[np.uint8]] = field(default_factory=dict, repr=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    # ---------------------------------------------------------------- coordinates
+    def pixel_to_xy(self, u: ArrayLike, v: ArrayLike) -> tuple[NDArray[np.float64],
+                                                                  NDArray[np.float64]]:
+        """Pixel (column ``u``, row ``v``) to metres ``(x right, y forward)``."""
+        mpp = self.metres_per_pixel
+        return (self.x0_m + np.asarray(u, dtype=np.float64) * mpp,
+                self.ytop_m - np.asarray(v, dtype=np.float64) * mpp)
+
+    def xy_to_pixel(self, x_m: ArrayLike, y_m: ArrayLike) -> tuple[NDArray[np.float64],
+                                                                     NDArray[np.float64]]:
+        """Metres ``(x right, y forward)`` to pixel ``(u, v)`` (floats)."""
+        mpp = self.metres_per_pixel
+        return ((np.asarray(x_m, dtype=np.float64) - self.x0_m) / mpp,
+                (self.ytop_m - np.asarray(y_m, dtype=np.float64)) / mpp)
+
+    def polar_to_pixel(self, bearing_rad: ArrayLike, range_m: ArrayLike
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(bearing, range) to fan pixel ``(u, v)`` (floats; may fall outside the image)."""
+        b = np.asarray(bearing_rad, dtype=np.float64)
+        r = np.asarray(range_m, dtype=np.float64)
+        return self.xy_to_pixel(r * np.sin(b), r * np.cos(b))
+
+    def contains_polar(self, bearing_rad: ArrayLike, range_m: ArrayLike) -> NDArray[np.bool_]:
+        """Whether (bearing, range) lies inside the fan's extent."""
+        b = np.asarray(bearing_rad, dtype=np.float64)
+        r = np.asarray(range_m, dtype=np.float64)
+        (b0, b1), (r0, r1) = self.bearing_edges_rad, self.range_edges_m
+        return (b >= b0) & (b <= b1) & (r >= r0) & (r <= r1)
+
+    def pixel_to_polar(self, u: ArrayLike, v: ArrayLike
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+        """Fan pixel ``(u, v)`` to ``(bearing_rad, range_m, inside)``.
+
+        ``inside`` is False for pixels outside the fan's bearing/range extent; their
+        bearing and range are still the geometric values.
+        """
+        x, y = self.pixel_to_xy(u, v)
+        b = np.arctan2(x, y)
+        r = np.hypot(x, y)
+        return b, r, self.contains_polar(b, r)
+
+    def polar_to_index(self, bearing_rad: ArrayLike, range_m: ArrayLike
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Fractional (beam column, range row) of the polar array at (bearing, range).
+
+        Interpolates the true tables; values beyond the outermost centres are clamped
+        to the first/last index (they are still inside the fan's half-cell margin).
+        """
+        b = np.asarray(bearing_rad, dtype=np.float64)
+        r = np.asarray(range_m, dtype=np.float64)
+        n = self.bearings_rad.size
+        idx = np.arange(n, dtype=np.float64)
+        if n > 1 and self.bearings_rad[1] < self.bearings_rad[0]:
+            beam = np.interp(b, self.bearings_rad[::-1], idx[::-1])
+        else:
+            beam = np.interp(b, self.bearings_rad, idx)
+        row = np.interp(r, self.ranges_m, np.arange(self.ranges_m.size, dtype=np.float64))
+        return beam, row
+
+    # ---------------------------------------------------------------- maps
+    @property
+    def mask(self) -> NDArray[np.bool_]:
+        """Boolean ``(H, W)`` image, True inside the fan."""
+        if self._mask is None:
+            self._build()
+        assert self._mask is not None
+        return self._mask
+
+    def _build(self) -> None:
+        with self._lock:
+            if self._mask is not None:
+                return
+            h, w = self.shape
+            x = (self.x0_m + np.arange(w, dtype=np.float64) * self.metres_per_pixel)[None, :]
+            y = (self.ytop_m - np.arange(h, dtype=np.float64) * self.metres_per_pixel)[:, None]
+            b = np.arctan2(x, y)
+            r = np.hypot(x, y)
+            inside = self.contains_polar(b, r)
+            beam, row = self.polar_to_index(b, r)
+            mx = np.where(inside, beam, -16.0).astype(np.float32)
+            my = np.where(inside, row, -16.0).astype(np.float32)
+            self._maps["bilinear"] = cv2.convertMaps(mx, my, cv2.CV_16SC2)
+            m1, _ = cv2.convertMaps(mx, my, cv2.CV_16SC2, nninterpolation=True)
+            self._maps["nearest"] = (m1, None)
+            self._inside_u8 = inside.astype(np.uint8) * np.uint8(255)
+            self._outside_u8 = (~inside).astype(np.uint8)
+            self._mask = inside
+
+    def warp(self, intensity: ArrayLike, *, interpolation: Interpolation = "bilinear"
+             ) -> NDArray[Any]:
+        """Resample a polar array ``(n_ranges, n_beams)`` into the fan image.
+
+        Parameters
+        ----------
+        intensity : array_like, shape (n_ranges, n_beams) or (n_ranges, n_beams, C)
+            Polar data in this geometry's column order. uint8, uint16, int16, float32
+            and float64 keep their dtype; other integer types are resampled as float32.
+        interpolation : {"bilinear", "nearest"}
+            Sampling between beams and range bins.
+
+        Returns
+        -------
+        ndarray, shape (H, W) or (H, W, C)
+            Fan image; pixels outside the fan are 0.
+        """
+        src = np.asarray(intensity)
+        if src.shape[:2] != (self.ranges_m.size, self.bearings_rad.size):
+            raise ValueError(
+                f"intensity shape {src.shape} does not match this geometry "
+                f"({self.ranges_m.size} ranges x {self.bearings_rad.size} beams)"
+            )
+        if interpolation not in ("bilinear", "nearest"):
+            raise ValueError(f"interpolation must be 'bilinear' or 'nearest', got {interpolation!r}")
+        if src.dtype not in _REMAP_DTYPES:
+            src = src.astype(np.float32)
+        if self._mask is None:
+            self._build()
+        m1, m2 = self._maps[interpolation]
+        mode = cv2.INTER_LINEAR if interpolation == "bilinear" else cv2.INTER_NEAREST
+        return cv2.remap(src, m1, m2, mode, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def set_outside(self, image: NDArray[Any], value: float | tuple[float, ...]) -> None:
+        """Set every pixel outside the fan of an ``(H, W[, C])`` image to ``value`` in place."""
+        if image.shape[:2] != self.shape:
+            raise ValueError(f"image shape {image.shape} does not match the fan {self.shape}")
+        if self._inside_u8 is None:
+            self._build()
+        assert self._inside_u8 is not None and self._outside_u8 is not None
+        keep = self._inside_u8
+        if image.ndim == 3:
+            keep = self._inside3.get(image.shape[2])
+            if keep is None:
+                keep = np.repeat(self._inside_u8[:, :, None], image.shape[2], axis=2)
+                self._inside3[image.shape[2]] = keep
+        if image.dtype == np.uint8:
+            cv2.bitwise_and(image, keep, dst=image)
+        else:
+            image[keep == 0] = 0
+        vals = (value,) * image.shape[2] if np.isscalar(value) and image.ndim == 3 else value
+        if np.any(np.asarray(vals) != 0):
+            cv2.add(image, vals, dst=image, mask=self._outside_u8)
+
+
+# -------------------------------------------------------------------- construction
+_CACHE: OrderedDict[tuple[Any, ...], FanGeometry] = OrderedDict()
+_CACHE_SIZE = 16
+_CACHE_LOCK = threading.Lock()
+
+
+def clear_cache() -> None:
+    """Forget every cached fan geometry (and its sampling maps)."""
+    with _CACHE_LOCK:
+        _CACHE.clear()
+
+
+def _bounding_box(b0: float, b1: float, r0: float, r1: float) -> tuple[float, float, float, float]:
+    """(x_min, x_max, y_min, y_max) of the annular sector [b0, b1] x [r0, r1]."""
+    angles = [b0, b1] + [a for a in (-math.pi / 2, 0.0, math.pi / 2) if b0 < a < b1]
+    xs, ys = [], []
+    for a in angles:
+        for r in (r0, r1):
+            xs.append(r * math.sin(a))
+            ys.append(r * math.cos(a))
+    if b0 < -math.pi / 2 or b1 > math.pi / 2:  # fan reaching behind the sonar
+        ys.extend([r1 * math.cos(b0), r1 * math.cos(b1), -r1 if (b0 < -math.pi + 1e-9 or
+                                                                b1 > math.pi - 1e-9) else 0.0])
+    return min(xs), max(xs), min(ys), max(ys)
+
+
+def fan_geometry(
+    bearings_rad: ArrayLike,
+    ranges_m: ArrayLike,
+    *,
+    height: int | None = None,
+    width: int | None = None,
+    metres_per_pixel: float | None = None,
+) -> FanGeometry:
+    """The (cached) fan geometry for a bearing table, a range table and an output size.
+
+    Give exactly one way of sizing: ``height`` and/or ``width`` in pixels (the fan's
+    bounding box is fitted inside, keeping square pixels), or ``metres_per_pixel``.
+    With none, the image is 1000 px tall.
+
+    Parameters
+    ----------
+    bearings_rad : array_like, shape (n_beams,)
+        Beam-centre bearings (radians, positive right), strictly monotonic.
+    ranges_m : array_like, shape (n_ranges,)
+        Range-bin centres (metres), strictly increasing.
+    height, width : int, optional
+        Output size in pixels.
+    metres_per_pixel : float, optional
+        Output pixel size.
+
+    Returns
+    -------
+    FanGeometry
+        Shared between calls with equal arguments: do not modify it.
+    """
+    b = np.ascontiguousarray(bearings_rad, dtype=np.float64)
+    r = np.ascontiguousarray(ranges_m, dtype=np.float64)
+    if b.ndim != 1 or b.size < 1 or r.ndim != 1 or r.size < 1:
+        raise ValueError(f"bearings and ranges must be non-empty 1-D tables, got shapes "
+                         f"{b.shape} and {r.shape}")
+    if metres_per_pixel is not None and (height is not None or width is not None):
+        raise ValueError("give either height/width or metres_per_pixel, not both")
+    if metres_per_pixel is not None and not (metres_per_pixel > 0 and
+                                             math.isfinite(metres_per_pixel)):
+        raise ValueError(f"metres_per_pixel must be > 0, got {metres_per_pixel!r}")
+    for name, v in (("height", height), ("width", width)):
+        if v is not None and (int(v) != v or v < 2 or v > 20000):
+            raise ValueError(f"{name} must be an integer in [2, 20000], got {v!r}")
+    if height is None and width is None and metres_per_pixel is None:
+        height = 1000
+    key = (b.tobytes(), r.tobytes(), height, width, metres_per_pixel)
+    with _CACHE_LOCK:
+        geom = _CACHE.get(key)
+        if geom is not None:
+            _CACHE.move_to_end(key)
+            return geom
+
+    bs = np.sort(b)
+    if b.size > 1 and not (np.all(np.diff(b) > 0) or np.all(np.diff(b) < 0)):
+        raise ValueError("bearings_rad must be strictly monotonic")
+    if r.size > 1 and not np.all(np.diff(r) > 0):
+        raise ValueError("ranges_m must be strictly increasing")
+    b0, b1 = _edges(bs, math.radians(0.5))
+    b0, b1 = max(b0, -math.pi), min(b1, math.pi)
+    r0, r1 = _edges(r, max(r[0] * 0.01, 0.005))
+    r0 = max(r0, 0.0)
+    xmin, xmax, ymin, ymax = _bounding_box(b0, b1, r0, r1)
+    dx, dy = max(xmax - xmin, 1e-9), max(ymax - ymin, 1e-9)
+    if metres_per_pixel is not None:
+        mpp = float(metres_per_pixel)
+        h, w = max(2, math.ceil(dy / mpp)), max(2, math.ceil(dx / mpp))
+        if h * w > 20000 * 20000:
+            raise ValueError(f"metres_per_pixel={mpp!r} gives a {w}x{h} image; too large")
+    else:
+        candidates = []
+        if height is not None:
+            candidates.append(dy / height)
+        if width is not None:
+            candidates.append(dx / width)
+        mpp = max(candidates)
+        h = int(height) if height is not None else max(2, math.ceil(dy / mpp))
+        w = int(width) if width is not None else max(2, math.ceil(dx / mpp))
+    # centre the bounding box in the image
+    x0 = (xmin + xmax) / 2 - (w - 1) / 2 * mpp
+    ytop = (ymin + ymax) / 2 + (h - 1) / 2 * mpp
+    geom = FanGeometry(
+        bearings_rad=b, ranges_m=r, shape=(h, w), metres_per_pixel=mpp, x0_m=x0, ytop_m=ytop,
+        bearing_edges_rad=(b0, b1), range_edges_m=(r0, r1),
+    )
+    with _CACHE_LOCK:
+        _CACHE[key] = geom
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return geom
+
+
+# -------------------------------------------------------------------- display
+def to_uint8(image: ArrayLike, *, vmin: float | None = None, vmax: float | None = None
+             ) -> NDArray[np.uint8]:
+    """Scale intensities linearly to uint8 for display.
+
+    Defaults: uint8 is returned as is; other integer types map ``[0, dtype max]`` to
+    ``[0, 255]`` (so uint16 divides by 257, never by 127); floats map ``[0, 1]``.
+    Values outside ``[vmin, vmax]`` are clipped.
+    """
+    a = np.asarray(image)
+    if a.dtype == np.uint8 and vmin is None and vmax is None:
+        return a
+    if vmin is None:
+        vmin = 0.0
+    if vmax is None:
+        vmax = float(np.iinfo(a.dtype).max) if a.dtype.kind in "ui" else 1.0
+    if not vmax > vmin:
+        raise ValueError(f"vmax must be greater than vmin, got vmin={vmin!r}, vmax={vmax!r}")
+    scale = 255.0 / (vmax - vmin)
+    out = cv2.convertScaleAbs(np.clip(a.astype(np.float32), vmin, vmax), alpha=scale,
+                              beta=-vmin * scale)
+    return out
+
+
+def _lut(name: str) -> NDArray[np.uint8] | None:
+    try:
+        code = COLORMAPS[name]
+    except KeyError:
+        raise ValueError(f"unknown colormap {name!r}; choose one of {sorted(COLORMAPS)}") from None
+    if code is None:
+        return None
+    return _LUTS.setdefault(name, _make_lut(code))
+
+
+def _make_lut(code: int) -> NDArray[np.uint8]:
+    ramp = np.arange(256, dtype=np.uint8).reshape(256, 1)
+    bgr = cv2.applyColorMap(ramp, code)  # (256, 1, 3) BGR
+    # Feeding the reversed (RGB-ordered) table to applyColorMap as a "user colormap"
+    # makes it write RGB directly.
+    return np.ascontiguousarray(bgr[:, :, ::-1])
+
+
+_LUTS: dict[str, NDArray[np.uint8]] = {}
+
+
+def colorize(image8: NDArray[np.uint8], colormap: str = "gray") -> NDArray[np.uint8]:
+    """Map a single-channel uint8 image to RGB uint8 with a named colormap."""
+    img = np.asarray(image8)
+    if img.dtype != np.uint8 or img.ndim != 2:
+        raise ValueError(f"colorize expects a 2-D uint8 image, got {img.dtype} {img.shape}")
+    lut = _lut(colormap)
+    if lut is None:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
+    return cv2.applyColorMap(img, lut)
+
+
+def _nice_step(span: float, target: int) -> float:
+    raw = span / max(target, 1)
+    mag = 10 ** math.floor(math.log10(raw)) if raw > 0 else 1.0
+    for m in (1, 2, 2.5, 5, 10):
+        if m * mag >= raw:
+            return m * mag
+    return 10 * mag
+
+
+def draw_overlay(
+    image: NDArray[np.uint8],
+    geometry: FanGeometry,
+    *,
+    rings: bool = True,
+    bearing_lines: bool = True,
+    ring_step_m: float | None = None,
+    bearing_step_deg: float | None = None,
+    color: tuple[int, int, int] = (255, 255, 255),
+    labels: bool = True,
+) -> NDArray[np.uint8]:
+    """Draw range rings and bearing lines (with labels) onto an RGB fan image in place.
+
+    Ring spacing defaults to a round step giving about five rings; bearing lines to a
+    round step giving about six sectors. Returns ``image``.
+    """
+    if image.ndim != 3 or image.shape[:2] != geometry.shape:
+        raise ValueError(f"image must be RGB of shape {geometry.shape + (3,)}, got {image.shape}")
+    (b0, b1), (r0, r1) = geometry.bearing_edges_rad, geometry.range_edges_m
+    h = geometry.shape[0]
+    thick = max(1, round(h / 700))
+    font = max(0.35, h / 1800)
+    if rings:
+        step = ring_step_m or _nice_step(r1 - r0 if r0 > 0 else r1, 5)
+        angles = np.linspace(b0, b1, 181)
+        k = math.ceil(r0 / step - 1e-9)
+        while k * step <= r1 + 1e-9:
+            rr = k * step
+            if rr > 0:
+                u, v = geometry.polar_to_pixel(angles, np.full_like(angles, rr))
+                pts = np.round(np.stack([u, v], axis=1) * 16).astype(np.int32)
+                cv2.polylines(image, [pts], False, color, thick, cv2.LINE_AA, shift=4)
+                if labels:
+                    lu, lv = geometry.polar_to_pixel(b1, rr)
+                    cv2.putText(image, f"{rr:g} m", (int(lu) + 4, int(lv)),
+                                cv2.FONT_HERSHEY_SIMPLEX, font, color, thick, cv2.LINE_AA)
+            k += 1
+    if bearing_lines:
+        step = math.radians(bearing_step_deg) if bearing_step_deg else math.radians(
+            _nice_step(math.degrees(b1 - b0), 6))
+        k = math.ceil(b0 / step - 1e-9)
+        while k * step <= b1 + 1e-9:
+            a = k * step
+            u, v = geometry.polar_to_pixel([a, a], [r0, r1])
+            p0 = (round(u[0] * 16), round(v[0] * 16))
+            p1 = (round(u[1] * 16), round(v[1] * 16))
+            cv2.line(image, p0, p1, color, thick, cv2.LINE_AA, shift=4)
+            if labels:
+                cv2.putText(image, f"{math.degrees(a):g}", (int(u[1]) - 10, max(12, int(v[1]) - 4)),
+                            cv2.FONT_HERSHEY_SIMPLEX, font, color, thick, cv2.LINE_AA)
+            k += 1
+    return image
+
+
+def fan_image(
+    frame: SonarFrame,
+    *,
+    height: int | None = None,
+    width: int | None = None,
+    metres_per_pixel: float | None = None,
+    interpolation: Interpolation = "bilinear",
+) -> NDArray[Any]:
+    """Single-channel fan image of a frame (see :meth:`FanGeometry.warp` for dtypes)."""
+    geom = fan_geometry(frame.bearings_rad, frame.ranges_m, height=height, width=width,
+                        metres_per_pixel=metres_per_pixel)
+    return geom.warp(frame.intensity, interpolation=interpolation)
+
+
+def render(
+    frame: SonarFrame,
+    *,
+    height: int | None = None,
+    width: int | None = None,
+    metres_per_pixel: float | None = None,
+    interpolation: Interpolation = "bilinear",
+    colormap: str = "gray",
+    rings: bool = False,
+    bearing_lines: bool = False,
+    vmin: float | None = None,
+    vmax: float | None = None,
+    background: tuple[int, int, int] = (0, 0, 0),
+) -> NDArray[np.uint8]:
+    """Render a frame as an RGB uint8 fan image.
+
+    Parameters
+    ----------
+    frame : SonarFrame
+        The ping to draw.
+    height, width, metres_per_pixel : optional
+        Output size (see :func:`fan_geometry`; default 1000 px tall).
+    interpolation : {"bilinear", "nearest"}
+        Sampling between beams and range bins.
+    colormap : str
+        One of :data:`COLORMAPS`.
+    rings, bearing_lines : bool
+        Draw range rings / bearing lines with labels.
+    vmin, vmax : float, optional
+        Display range (see :func:`to_uint8`).
+    background : tuple of int
+        RGB colour outside the fan.
+
+    Returns
+    -------
+    ndarray, shape (H, W, 3), uint8
+        RGB image, apex at the bottom centre, positive bearings to the right.
+    """
+    geom = fan_geometry(frame.bearings_rad, frame.ranges_m, height=height, width=width,
+                        metres_per_pixel=metres_per_pixel)
+    fan = geom.warp(to_uint8(frame.intensity, vmin=vmin, vmax=vmax), interpolation=interpolation)
+    rgb = colorize(fan, colormap)
+    lut = _lut(colormap)
+    if lut is not None or background != (0, 0, 0):
+        geom.set_outside(rgb, background)
+    if rings or bearing_lines:
+        draw_overlay(rgb, geom, rings=rings, bearing_lines=bearing_lines)
+    return rgb
