@@ -4,7 +4,14 @@ from __future__ import annotations
 
 from os import PathLike
 
-__all__ = ["FrameValidationError", "OpticalFormatError", "SonarFormatError", "SonopticError"]
+__all__ = [
+    "FrameValidationError",
+    "OpticalFormatError",
+    "SonarFormatError",
+    "SonopticError",
+    "SonopticWarning",
+    "TruncatedFileWarning",
+]
 
 
 class SonopticError(Exception):
@@ -59,3 +66,11 @@ class SonarFormatError(SonopticError, ValueError):
 
 class OpticalFormatError(SonopticError, ValueError):
     """An optical image or video could not be read or written."""
+
+
+class SonopticWarning(UserWarning):
+    """Base class of sonoptic's warnings."""
+
+
+class TruncatedFileWarning(SonopticWarning):
+    """A recording ends part-way through a frame or message; the complete ones are kept."""

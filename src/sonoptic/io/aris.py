@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sonoptic.errors import FrameValidationError, SonarFormatError
+from sonoptic.errors import FrameValidationError, SonarFormatError, TruncatedFileWarning
 from sonoptic.io.base import SonarSource
 from sonoptic.sonar.frame import SonarFrame
 
@@ -413,7 +413,7 @@ class ArisFile(SonarSource):
             warnings.warn(
                 f"{self.path}: file ends inside the first frame header ({body} of "
                 f"{FRAME_HEADER_BYTES} bytes); no complete frame",
-                UserWarning, stacklevel=3,
+                TruncatedFileWarning, stacklevel=3,
             )
             return
         first = self._frame_header(0, FILE_HEADER_BYTES)
@@ -432,7 +432,7 @@ class ArisFile(SonarSource):
                 f"{self.path}: file ends {self.truncated_bytes} bytes into frame "
                 f"{self._n_frames} (of {self.frame_bytes} bytes per frame); the incomplete "
                 f"tail frame is excluded, {self._n_frames} complete frames remain",
-                UserWarning, stacklevel=3,
+                TruncatedFileWarning, stacklevel=3,
             )
         self.lens_table = self._lens_table(first, FILE_HEADER_BYTES)
         if self.reverse:

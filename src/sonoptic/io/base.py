@@ -62,7 +62,7 @@ class SonarSource(ABC):
             out.update(self._read(0).summary())
         return out
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook, not abstract
         """Release the file (readers holding no handle do nothing)."""
 
     def __enter__(self) -> SonarSource:

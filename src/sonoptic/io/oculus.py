@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sonoptic.errors import FrameValidationError, SonarFormatError
+from sonoptic.errors import FrameValidationError, SonarFormatError, TruncatedFileWarning
 from sonoptic.io.base import SonarSource
 from sonoptic.sonar.frame import SonarFrame
 
@@ -420,7 +420,7 @@ class OculusFile(SonarSource):
             f"{self.path}: file ends {where} at byte {pos} ({self.truncated_bytes} bytes "
             f"left over); the incomplete tail message is excluded, {len(self.messages)} "
             "complete messages remain",
-            UserWarning, stacklevel=4,
+            TruncatedFileWarning, stacklevel=4,
         )
 
     def __len__(self) -> int:
