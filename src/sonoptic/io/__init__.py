@@ -21,11 +21,11 @@ from pathlib import Path
 
 from sonoptic.errors import SonarFormatError
 from sonoptic.io.base import SonarSource
+from sonoptic.io.optical import IMAGE_EXTENSIONS
 
 __all__ = ["IMAGE_EXTENSIONS", "VIDEO_EXTENSIONS", "SonarSource", "detect_format", "is_optical",
            "open_sonar"]
 
-IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"})
 VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mjpeg", ".mjpg"})
 
 _ARIS_MAGIC = (0x05464444).to_bytes(4, "little")
