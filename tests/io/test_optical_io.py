@@ -170,7 +170,7 @@ def test_iter_images(tmp_path: Path) -> None:
     assert [p.name for p in iter_images(explicit)] == ["notes.txt", "z.png"]
     with pytest.raises(FileNotFoundError, match="nothere"):
         list(iter_images([tmp_path / "nothere"]))
-    assert {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff"} == IMAGE_EXTENSIONS
+    assert {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"} == IMAGE_EXTENSIONS
 
 
 # ---------------------------------------------------------------------------- video
