@@ -14,7 +14,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _util import median_ms, print_table  # noqa: E402
-
 from sonoptic import SonarFrame  # noqa: E402
 from sonoptic.sonar.fan import clear_cache, fan_geometry, render  # noqa: E402
 
