@@ -1,5 +1,6 @@
 """Sonar frames: the data model, fan (Cartesian) rendering and enhancement."""
 
+from sonoptic.sonar.enhance import enhance_sonar
 from sonoptic.sonar.fan import COLORMAPS, FanGeometry, colorize, draw_overlay, fan_geometry, render
 from sonoptic.sonar.frame import SonarFrame
 
@@ -9,6 +10,7 @@ __all__ = [
     "SonarFrame",
     "colorize",
     "draw_overlay",
+    "enhance_sonar",
     "fan_geometry",
     "render",
 ]

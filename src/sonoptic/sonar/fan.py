@@ -234,7 +234,8 @@ class FanGeometry:
                 f"({self.ranges_m.size} ranges x {self.bearings_rad.size} beams)"
             )
         if interpolation not in ("bilinear", "nearest"):
-            raise ValueError(f"interpolation must be 'bilinear' or 'nearest', got {interpolation!r}")
+            raise ValueError(
+                f"interpolation must be 'bilinear' or 'nearest', got {interpolation!r}")
         if src.dtype not in _REMAP_DTYPES:
             src = src.astype(np.float32)
         if self._mask is None:

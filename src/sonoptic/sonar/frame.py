@@ -142,7 +142,8 @@ class SonarFrame:
                 )
         if np.any(np.abs(bearings) >= np.pi):
             raise FrameValidationError(
-                f"bearings_rad must lie in (-pi, pi), got range [{bearings.min()}, {bearings.max()}]"
+                "bearings_rad must lie in (-pi, pi), got range "
+                f"[{bearings.min()}, {bearings.max()}]"
             )
 
         ranges = np.asarray(self.ranges_m, dtype=np.float64)

@@ -1,0 +1,147 @@
+"""Benchmarks of optical and sonar enhancement (medians; no assertions).
+
+Targets from the issue: full optical ``enhance()`` (multi-scale fusion) on a 1920x1080
+uint8 image <= 50 ms; sonar enhancement of 768x1500 <= 3 ms; peak memory of one
+3840x2160 frame <= 1 GiB (measured in a fresh subprocess: max RSS growth, and the
+numpy/OpenCV output allocations seen by tracemalloc).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from _util import median_ms, print_table  # noqa: E402
+from sonoptic.optical import EnhanceParams, enhance  # noqa: E402
+from sonoptic.optical._image import as_float_rgb, from_float  # noqa: E402
+from sonoptic.optical.color import _compensate, _gray_world  # noqa: E402
+from sonoptic.optical.contrast import (  # noqa: E402
+    _clahe_luminance,
+    _normalized_unsharp,
+    _unsharp,
+)
+from sonoptic.optical.fusion import (  # noqa: E402
+    _aggregate_weight,
+    _fuse_naive,
+    _fuse_two_multiscale,
+    _normalize_weights,
+    _saliency_weight,
+)
+from sonoptic.sonar.enhance import enhance_sonar  # noqa: E402
+
+_PEAK_SCRIPT = r"""
+import json, resource, sys, tracemalloc
+import cv2
+import numpy as np
+from sonoptic.optical import enhance
+img = np.empty((2160, 3840, 3), np.uint8)
+cv2.randu(img, 0, 256)  # no temporaries, so the RSS baseline is just the image
+enhance(img[:64, :64].copy())  # import-time and first-call allocations
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+tracemalloc.start()
+out = enhance(img)
+_, peak = tracemalloc.get_traced_memory()
+tracemalloc.stop()
+rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"rss_growth_mib": (rss - base) / 1024, "rss_max_mib": rss / 1024,
+                  "tracemalloc_peak_mib": peak / 2**20}))
+"""
+
+
+def _test_image(w: int, h: int) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    small = rng.integers(0, 256, (h // 8 + 1, w // 8 + 1, 3), dtype=np.uint8)
+    img = cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC)
+    noise = rng.integers(-8, 9, img.shape)
+    img = np.clip(img.astype(int) * np.array([0.3, 0.9, 0.7]) + noise, 0, 255)
+    return img.astype(np.uint8)
+
+
+def optical_rows(w: int, h: int) -> list[tuple[str, float, str]]:
+    img = _test_image(w, h)
+    p = EnhanceParams()
+    x = as_float_rgb(img)
+    b1, b2 = np.empty_like(x), np.empty_like(x)
+    comp = _compensate(x.copy(), p.alpha, p.beta)
+    i1 = _clahe_luminance(comp, p.clahe_clip_limit, p.clahe_tile_grid)
+    i2 = _unsharp(comp, p.unsharp_gamma, p.unsharp_sigma)
+    a, b = _aggregate_weight(i1, False), _aggregate_weight(i2, False)
+    w1, w2 = _normalize_weights([a.copy(), b.copy()], p.weight_regularization)
+    tag = f"{w}x{h}"
+    rows = [
+        (f"enhance() multiscale {tag} uint8", median_ms(lambda: enhance(img, p)),
+         "target <= 50 ms at 1920x1080"),
+        (f"enhance() naive {tag}", median_ms(lambda: enhance(img, p, fusion="naive")), ""),
+        (f"enhance() +saliency {tag}", median_ms(lambda: enhance(img, p, saliency=True)), ""),
+        (f"  step: to float32 {tag}", median_ms(lambda: as_float_rgb(img)), ""),
+        (f"  step: compensate Eq.2-3 {tag}",
+         median_ms(lambda: _compensate(x.copy(), p.alpha, p.beta, scratch=(b1, b2))),
+         "includes a 1-frame copy"),
+        (f"  step: gray world {tag}", median_ms(lambda: _gray_world(comp.copy(), 4.0)),
+         "off by default; includes a copy"),
+        (f"  step: CLAHE luma {tag}",
+         median_ms(lambda: _clahe_luminance(comp, p.clahe_clip_limit, p.clahe_tile_grid,
+                                            out=b1)), ""),
+        (f"  step: unsharp Eq.4 {tag}",
+         median_ms(lambda: _unsharp(comp, p.unsharp_gamma, p.unsharp_sigma, out=b2)), ""),
+        (f"  step: normalized unsharp {tag}",
+         median_ms(lambda: _normalized_unsharp(comp, p.unsharp_sigma, out=b2)), "option"),
+        (f"  step: weights lap+sat x2 {tag}",
+         median_ms(lambda: (_aggregate_weight(i1, False, b1), _aggregate_weight(i2, False, b1))),
+         ""),
+        (f"  step: saliency weight x1 {tag}", median_ms(lambda: _saliency_weight(i1)), "option"),
+        (f"  step: normalize weights {tag}",
+         median_ms(lambda: _normalize_weights([a.copy(), b.copy()], 0.1)), "includes copies"),
+        (f"  step: pyramid fusion {tag}",
+         median_ms(lambda: _fuse_two_multiscale(i1.copy(), i2, w1.copy(), p.pyramid_levels,
+                                                b1)), f"{p.pyramid_levels} levels; +copies"),
+        (f"  step: naive fusion {tag}", median_ms(lambda: _fuse_naive([i1, i2], [w1, w2])), ""),
+        (f"  step: to uint8 {tag}", median_ms(lambda: from_float(i1.copy(), np.dtype(np.uint8))),
+         "includes a copy"),
+    ]
+    return rows
+
+
+def sonar_rows() -> list[tuple[str, float, str]]:
+    rng = np.random.default_rng(1)
+    polar = rng.integers(0, 256, (1500, 768), dtype=np.uint8)
+    polar16 = rng.integers(0, 65536, (1500, 768), dtype=np.uint16)
+    polarf = rng.random((1500, 768), dtype=np.float32)
+    fan = rng.integers(0, 256, (1000, 1800, 3), dtype=np.uint8)
+    return [
+        ("sonar 1500x768 uint8 (median5+LUT)", median_ms(lambda: enhance_sonar(polar)),
+         "target <= 3 ms"),
+        ("sonar 1500x768 uint16", median_ms(lambda: enhance_sonar(polar16)), ""),
+        ("sonar 1500x768 float32", median_ms(lambda: enhance_sonar(polarf)), ""),
+        ("sonar fan 1800x1000x3 uint8", median_ms(lambda: enhance_sonar(fan)), ""),
+    ]
+
+
+def peak_memory() -> dict[str, float]:
+    res = subprocess.run([sys.executable, "-c", _PEAK_SCRIPT], capture_output=True, text=True,
+                         check=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+if __name__ == "__main__":
+    print(f"OpenCV {cv2.__version__}, {cv2.getNumThreads()} threads")
+    print_table("optical enhancement (1920x1080)", optical_rows(1920, 1080))
+    big = _test_image(3840, 2160)
+    print_table("optical enhancement (other sizes)", [
+        ("enhance() 1280x1024", median_ms(lambda: enhance(_test_image(1280, 1024)), repeat=10),
+         "incl. making the test image; ~800 ms in a public Python version"),
+        ("enhance() 3840x2160", median_ms(lambda: enhance(big), repeat=5, warmup=1), ""),
+    ])
+    print_table("sonar enhancement", sonar_rows())
+    mem = peak_memory()
+    print(f"\npeak memory, enhance() of one 3840x2160 uint8 frame: "
+          f"max-RSS growth {mem['rss_growth_mib']:.0f} MiB (process max RSS "
+          f"{mem['rss_max_mib']:.0f} MiB), tracemalloc peak "
+          f"{mem['tracemalloc_peak_mib']:.0f} MiB (target <= 1024 MiB)")

@@ -1,0 +1,206 @@
+"""``sonoptic enhance INPUT... -o OUTDIR``: enhance photos, videos and sonar recordings.
+
+Each input is classified by its name: a folder stands for the images in it, files
+with an image or video extension are optical, anything else is opened as a sonar
+recording. Outputs go to ``OUTDIR`` under the input's stem: images keep their
+extension, videos too (FFV1 input is written as FFV1, other videos with the
+extension's default codec, 25 fps when the container gives none), sonar recordings
+become sonoptic NPZ (``<stem>.npz``).
+
+``--params FILE`` reads YAML or JSON: either a mapping with ``optical`` and/or
+``sonar`` sections, or a flat mapping of optical parameters::
+
+    optical: {alpha: 2.0, clahe_clip_limit: 2.5, fusion: multiscale}
+    sonar: {median_ksize: 5, gamma: 0.2}
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from sonoptic.optical import EnhanceParams, enhance
+from sonoptic.sonar.enhance import SonarEnhanceParams, enhance_sonar
+
+__all__ = ["PROGRESS_MIN_ITEMS", "load_params", "register", "run"]
+
+#: A progress bar is shown when there are more than this many frames/images to do.
+PROGRESS_MIN_ITEMS = 3
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "enhance",
+        help="enhance optical images/videos and sonar recordings",
+        description=(
+            "Enhance images, folders of images and videos with the article's optical "
+            "fusion pipeline, and sonar recordings with median filter + gamma (written "
+            "as sonoptic NPZ)."
+        ),
+    )
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="image files, folders of images, video files or sonar recordings")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR",
+                   help="output folder (created if missing)")
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="YAML or JSON file with 'optical' and/or 'sonar' parameter sections")
+    p.add_argument("--recursive", action="store_true", help="descend into sub-folders")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=run)
+
+
+def load_params(path: str | Path) -> tuple[EnhanceParams, SonarEnhanceParams]:
+    """Read optical and sonar parameters from a YAML/JSON file.
+
+    Raises
+    ------
+    ValueError
+        Unparsable file, a top level that is not a mapping, or bad parameter names or
+        values (the message names the file).
+    OSError
+        The file cannot be read.
+    """
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"{p}: not valid YAML/JSON: {exc}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{p}: expected a mapping of parameters, got {type(data).__name__}")
+    try:
+        if set(data) <= {"optical", "sonar"}:
+            optical = EnhanceParams.from_mapping(data.get("optical") or {})
+            sonar = SonarEnhanceParams.from_mapping(data.get("sonar") or {})
+        else:
+            optical = EnhanceParams.from_mapping(data)
+            sonar = SonarEnhanceParams()
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{p}: {exc}") from None
+    return optical, sonar
+
+
+@dataclass
+class _Job:
+    kind: str  # "image", "video" or "sonar"
+    src: Path
+    dst: Path
+    units: int  # frames or 1
+
+
+def _plan(inputs: list[str], outdir: Path, recursive: bool) -> list[_Job]:
+    from sonoptic.io import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, open_sonar
+    from sonoptic.io.optical import VideoReader, iter_images
+
+    jobs: list[_Job] = []
+    for item in inputs:
+        path = Path(item)
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no such file or directory")
+        ext = path.suffix.lower()
+        if path.is_dir():
+            found = list(iter_images(path, recursive=recursive))
+            if not found:
+                raise ValueError(f"{path}: folder holds no image files")
+            jobs += [_Job("image", f, outdir / f.name, 1) for f in found]
+        elif ext in IMAGE_EXTENSIONS:
+            jobs.append(_Job("image", path, outdir / path.name, 1))
+        elif ext in VIDEO_EXTENSIONS:
+            with VideoReader(path) as video:
+                n = len(video)
+            jobs.append(_Job("video", path, outdir / path.name, max(n, 1)))
+        else:
+            with open_sonar(path) as src:
+                n = len(src)
+            jobs.append(_Job("sonar", path, outdir / f"{path.stem}.npz", max(n, 1)))
+    seen: dict[Path, Path] = {}
+    for job in jobs:
+        if job.dst in seen:
+            raise ValueError(
+                f"{job.src} and {seen[job.dst]} would both be written to {job.dst}; "
+                "rename one or run them separately"
+            )
+        if job.dst.resolve() == job.src.resolve():
+            raise ValueError(f"{job.src}: output would overwrite the input; choose another -o")
+        seen[job.dst] = job.src
+    return jobs
+
+
+def _video_frames(job: _Job, params: EnhanceParams, tick: Any) -> int:
+    from sonoptic.io.optical import VideoReader, VideoWriter
+
+    count = 0
+    with VideoReader(job.src) as video:
+        fps = video.fps or 25.0
+        # a lossless FFV1 input stays lossless; otherwise the extension's default codec
+        fourcc = "FFV1" if str(video.info().get("fourcc")).upper() == "FFV1" else None
+        with VideoWriter(job.dst, fps=fps, size=video.size, fourcc=fourcc) as writer:
+            for rgb in video:
+                writer.write(enhance(rgb, params))
+                count += 1
+                tick(1)
+    return count
+
+
+def _sonar_frames(job: _Job, params: SonarEnhanceParams, tick: Any) -> int:
+    from sonoptic.io import open_sonar
+    from sonoptic.io.native import write_npz
+
+    count = 0
+
+    def frames() -> Iterator[Any]:
+        nonlocal count
+        with open_sonar(job.src) as src:
+            for frame in src:
+                yield enhance_sonar(frame, median_ksize=params.median_ksize,
+                                    gamma=params.gamma)
+                count += 1
+                tick(1)
+
+    write_npz(job.dst, frames())
+    return count
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from sonoptic.io.optical import read_image, write_image
+
+    if args.params:
+        optical, sonar = load_params(args.params)
+    else:
+        optical, sonar = EnhanceParams(), SonarEnhanceParams()
+    outdir = Path(args.output)
+    if outdir.exists() and not outdir.is_dir():
+        raise ValueError(f"-o {outdir}: exists and is not a folder")
+    jobs = _plan(list(args.inputs), outdir, args.recursive)
+    outdir.mkdir(parents=True, exist_ok=True)
+    total = sum(j.units for j in jobs)
+    bar = tqdm(total=total, unit="frame", disable=args.quiet or total <= PROGRESS_MIN_ITEMS,
+               desc="enhance")
+    counts = {"image": 0, "video": 0, "sonar": 0}
+    try:
+        for job in jobs:
+            if job.kind == "image":
+                write_image(job.dst, enhance(read_image(job.src), optical))
+                counts["image"] += 1
+                bar.update(1)
+            elif job.kind == "video":
+                counts["video"] += _video_frames(job, optical, bar.update)
+            else:
+                counts["sonar"] += _sonar_frames(job, sonar, bar.update)
+    finally:
+        bar.close()
+    if not args.quiet:
+        print(
+            f"enhanced {counts['image']} image(s), {counts['video']} video frame(s), "
+            f"{counts['sonar']} sonar frame(s) -> {outdir}"
+        )
+    return 0

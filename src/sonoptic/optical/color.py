@@ -1,0 +1,146 @@
+"""Colour correction of underwater images: channel compensation and gray-world balance."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from sonoptic.optical._image import as_float_rgb, check_float_param, clip01, run_tiled
+
+__all__ = [
+    "ALPHA_ARTICLE_RANGE",
+    "BETA_ARTICLE_RANGE",
+    "COMPENSATION_LIMITS",
+    "GRAY_WORLD_GAIN_LIMITS",
+    "compensate_color",
+    "gray_world",
+]
+
+#: Range of the red weight alpha the article found experimentally (Eq. 2).
+ALPHA_ARTICLE_RANGE: tuple[float, float] = (1.8, 2.3)
+#: Range of the blue weight beta the article found experimentally (Eq. 3).
+BETA_ARTICLE_RANGE: tuple[float, float] = (1.3, 1.8)
+#: Values accepted for alpha and beta (0 switches a channel's compensation off; Ancuti
+#: et al. 2018 use alpha = 1 and no blue compensation).
+COMPENSATION_LIMITS: tuple[float, float] = (0.0, 5.0)
+#: Values accepted for ``max_gain`` of :func:`gray_world`.
+GRAY_WORLD_GAIN_LIMITS: tuple[float, float] = (1.0, 100.0)
+
+
+def _compensate(
+    x: NDArray[np.float32],
+    alpha: float,
+    beta: float,
+    scratch: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None,
+) -> NDArray[np.float32]:
+    """Eq. 2-3 in place on a validated float32 image; returns ``x`` clipped to [0, 1].
+
+    ``scratch`` are two optional float32 buffers of ``x``'s shape to work in.
+    """
+    mean_r, mean_g, mean_b = cv2.mean(x)[:3]
+    k_r = alpha * (mean_g - mean_r)
+    k_b = beta * (mean_g - mean_b)
+    if k_r == 0.0 and k_b == 0.0:
+        return x
+    s1, s2 = scratch if scratch is not None else (np.empty_like(x), np.empty_like(x))
+    # a_c = k_c * G for each channel (0 for green), as one 3x3 colour transform
+    m = np.array([[0.0, k_r, 0.0], [0.0, 0.0, 0.0], [0.0, k_b, 0.0]], dtype=np.float32)
+    a = cv2.transform(x, m, dst=s1)
+    # I_c + a_c (1 - I_c) = I_c + a_c - a_c I_c
+    cv2.add(x, a, dst=s2)
+    cv2.multiply(a, x, dst=a)
+    cv2.subtract(s2, a, dst=x)
+    return clip01(x)
+
+
+def compensate_color(
+    image: NDArray[Any], *, alpha: float = 1.8, beta: float = 1.3
+) -> NDArray[np.float32]:
+    """Compensate the attenuated red and blue channels from the green one.
+
+    Implements the article's Eq. 2-3 (after Ancuti et al. 2018, Eq. 4)::
+
+        WB_r = I_r + alpha (mean(I_g) - mean(I_r)) (1 - I_r) I_g
+        WB_b = I_b + beta  (mean(I_g) - mean(I_b)) (1 - I_b) I_g
+
+    on values in [0, 1], then clips to [0, 1]. The green channel is unchanged. When a
+    channel is brighter on average than green, its term is negative and the channel
+    is reduced (a red or blue cast is compensated the same way).
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3)
+        RGB image, uint8 (0-255) or float32 (0-1).
+    alpha : float, optional
+        Red weight, in ``COMPENSATION_LIMITS`` = [0, 5]; the article uses values in
+        [1.8, 2.3] (``ALPHA_ARTICLE_RANGE``). 0 leaves red unchanged.
+    beta : float, optional
+        Blue weight, in [0, 5]; the article uses [1.3, 1.8] (``BETA_ARTICLE_RANGE``).
+
+    Returns
+    -------
+    ndarray, float32, shape (H, W, 3)
+        Compensated image in [0, 1] (always a new array).
+
+    Raises
+    ------
+    ValueError
+        Bad image (dtype, shape, NaN, range) or ``alpha``/``beta`` outside [0, 5].
+
+    References
+    ----------
+    .. [1] C. O. Ancuti, C. Ancuti, C. De Vleeschouwer, P. Bekaert, "Color Balance and
+           Fusion for Underwater Image Enhancement", IEEE Trans. Image Process. 27(1),
+           379-393, 2018.
+    """
+    a = check_float_param("alpha", alpha, *COMPENSATION_LIMITS)
+    b = check_float_param("beta", beta, *COMPENSATION_LIMITS)
+    x = as_float_rgb(image, copy=True)
+    return run_tiled(_compensate, x, a, b)
+
+
+def _gray_world(x: NDArray[np.float32], max_gain: float) -> NDArray[np.float32]:
+    """Gray-world balance in place on a validated float32 image."""
+    means = np.array(cv2.mean(x)[:3])
+    target = float(means.mean())
+    if target <= 0.0:
+        return x
+    gains = np.minimum(target / np.maximum(means, 1e-12), max_gain)
+    gains[means <= 0] = 1.0
+    cv2.multiply(x, (float(gains[0]), float(gains[1]), float(gains[2]), 0.0), dst=x)
+    return clip01(x)
+
+
+def gray_world(image: NDArray[Any], *, max_gain: float = 4.0) -> NDArray[np.float32]:
+    """Gray-world white balance: scale each channel so its mean equals the grey mean.
+
+    Each channel ``c`` is multiplied by ``min(max_gain, mean(I) / mean(I_c))`` where
+    ``mean(I)`` is the mean of the three channel means, then the image is clipped to
+    [0, 1]. Ancuti et al. (2018) apply it after the red compensation.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3)
+        RGB image, uint8 or float32 in [0, 1].
+    max_gain : float, optional
+        Largest gain any channel receives, in [1, 100]. It keeps an almost empty
+        channel (deep water red) from being amplified into noise.
+
+    Returns
+    -------
+    ndarray, float32, shape (H, W, 3)
+        Balanced image in [0, 1] (a new array). A black image is returned unchanged.
+
+    References
+    ----------
+    .. [1] G. Buchsbaum, "A spatial processor model for object colour perception",
+           J. Franklin Inst. 310(1), 1-26, 1980.
+    .. [2] C. O. Ancuti et al., "Color Balance and Fusion for Underwater Image
+           Enhancement", IEEE Trans. Image Process. 27(1), 2018.
+    """
+    g = check_float_param("max_gain", max_gain, *GRAY_WORLD_GAIN_LIMITS)
+    x = as_float_rgb(image, copy=True)
+    return run_tiled(_gray_world, x, g)

@@ -1,0 +1,229 @@
+"""Contrast and sharpness steps: CLAHE on luminance and unsharp masking."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from sonoptic.optical._image import (
+    as_float_rgb,
+    check_float_param,
+    check_int_param,
+    clip01,
+    luminance,
+    run_tiled,
+)
+
+__all__ = [
+    "CLIP_LIMIT_LIMITS",
+    "SIGMA_LIMITS",
+    "TILE_GRID_LIMITS",
+    "UNSHARP_GAMMA_LIMITS",
+    "clahe_luminance",
+    "gaussian_ksize",
+    "normalized_unsharp_mask",
+    "unsharp_mask",
+]
+
+#: Accepted CLAHE clip limits (OpenCV convention: multiple of the mean bin height).
+CLIP_LIMIT_LIMITS: tuple[float, float] = (0.0, 100.0)
+#: Accepted number of CLAHE tiles along each axis.
+TILE_GRID_LIMITS: tuple[int, int] = (1, 256)
+#: Accepted unsharp-mask gains gamma (Eq. 4).
+UNSHARP_GAMMA_LIMITS: tuple[float, float] = (0.0, 20.0)
+#: Accepted Gaussian standard deviations in pixels.
+SIGMA_LIMITS: tuple[float, float] = (0.0, 100.0)
+
+
+def check_tile_grid(value: Any) -> tuple[int, int]:
+    """Validate a CLAHE tile grid ``(columns, rows)`` or a single int."""
+    if isinstance(value, int | np.integer) and not isinstance(value, bool):
+        value = (int(value), int(value))
+    try:
+        cols, rows = value
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"clahe_tile_grid must be an int or a pair (columns, rows) of ints in "
+            f"[{TILE_GRID_LIMITS[0]}, {TILE_GRID_LIMITS[1]}], got {value!r}"
+        ) from None
+    return (
+        check_int_param("clahe_tile_grid[0]", cols, *TILE_GRID_LIMITS),
+        check_int_param("clahe_tile_grid[1]", rows, *TILE_GRID_LIMITS),
+    )
+
+
+@lru_cache(maxsize=16)
+def _clahe(clip_limit: float, tile_grid: tuple[int, int]) -> cv2.CLAHE:
+    return cv2.createCLAHE(clipLimit=clip_limit, tileGridSize=tile_grid)
+
+
+def _clahe_luminance(
+    x: NDArray[np.float32],
+    clip_limit: float,
+    tile_grid: tuple[int, int],
+    out: NDArray[np.float32] | None = None,
+) -> NDArray[np.float32]:
+    """CLAHE of the luma of a validated float32 image into ``out`` (new if None), clipped.
+
+    ``out`` is also used as scratch space, so it must not be ``x``.
+    """
+    y = luminance(x)
+    y8 = cv2.convertScaleAbs(y, alpha=255.0)
+    h, w = y8.shape
+    # OpenCV needs at least 2 pixels per tile; small images get fewer tiles.
+    grid = (max(1, min(tile_grid[0], w // 2)), max(1, min(tile_grid[1], h // 2)))
+    y8c = _clahe(clip_limit, grid).apply(y8)
+    cv2.addWeighted(y8c, 1.0 / 255.0, y8, -1.0 / 255.0, 0.0, dst=y, dtype=cv2.CV_32F)
+    if out is None:
+        out = np.empty_like(x)
+    cv2.merge([y, y, y], dst=out)
+    cv2.add(x, out, dst=out)
+    return clip01(out)
+
+
+def clahe_luminance(
+    image: NDArray[Any], *, clip_limit: float = 3.0, tile_grid: tuple[int, int] | int = (8, 8)
+) -> NDArray[np.float32]:
+    """Contrast-limited adaptive histogram equalization of the luminance only.
+
+    The luma ``Y`` (BT.601) is quantized to 8 bits and equalized with OpenCV's CLAHE;
+    the change ``Y' - Y`` is added to all three channels, which is the same as
+    replacing ``Y`` in YCbCr and converting back, so chroma (``R - Y``, ``B - Y``) is
+    kept. The result is clipped to [0, 1].
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3)
+        RGB image, uint8 or float32 in [0, 1].
+    clip_limit : float, optional
+        Histogram clip limit in OpenCV's convention (multiples of the mean bin count
+        of a tile), in [0, 100]; 0 means no limit (plain adaptive equalization).
+    tile_grid : (int, int) or int, optional
+        Number of tiles ``(columns, rows)``, each in [1, 256]. Images too small for
+        the grid (fewer than 2 pixels per tile) use fewer tiles.
+
+    Returns
+    -------
+    ndarray, float32, shape (H, W, 3)
+        Equalized image in [0, 1].
+
+    References
+    ----------
+    .. [1] K. Zuiderveld, "Contrast Limited Adaptive Histogram Equalization",
+           Graphics Gems IV, 474-485, 1994.
+    """
+    clip = check_float_param("clip_limit", clip_limit, *CLIP_LIMIT_LIMITS)
+    grid = check_tile_grid(tile_grid)
+    x = as_float_rgb(image)
+    return run_tiled(_clahe_luminance, x, clip, grid)
+
+
+def gaussian_ksize(sigma: float) -> int:
+    """Kernel side used for a Gaussian of ``sigma`` pixels: ``2 ceil(3 sigma) + 1``."""
+    return 2 * int(np.ceil(3.0 * sigma)) + 1
+
+
+def _blur(
+    x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None
+) -> NDArray[np.float32]:
+    if sigma == 0.0:
+        if out is None:
+            return x.copy()
+        np.copyto(out, x)
+        return out
+    k = gaussian_ksize(sigma)
+    if out is None:
+        return cv2.GaussianBlur(x, (k, k), sigma, borderType=cv2.BORDER_REFLECT_101)
+    return cv2.GaussianBlur(x, (k, k), sigma, dst=out, borderType=cv2.BORDER_REFLECT_101)
+
+
+def _unsharp(
+    x: NDArray[np.float32],
+    gamma: float,
+    sigma: float,
+    out: NDArray[np.float32] | None = None,
+) -> NDArray[np.float32]:
+    """Eq. 4 on a validated float32 image into ``out`` (new if None), clipped."""
+    blur = _blur(x, sigma, out)
+    cv2.addWeighted(x, 1.0 + gamma, blur, -gamma, 0.0, dst=blur)
+    return clip01(blur)
+
+
+def unsharp_mask(
+    image: NDArray[Any], *, gamma: float = 2.0, sigma: float = 2.0
+) -> NDArray[np.float32]:
+    """Unsharp masking, article Eq. 4: ``UMP = I + gamma (I - G_sigma * I)``.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3)
+        RGB image, uint8 or float32 in [0, 1].
+    gamma : float, optional
+        Gain of the high-pass detail, in [0, 20] (0 returns the image).
+    sigma : float, optional
+        Standard deviation of the Gaussian ``G`` in pixels, in [0, 100] (kernel side
+        ``2 ceil(3 sigma) + 1``, mirrored borders; 0 means no blur).
+
+    Returns
+    -------
+    ndarray, float32, shape (H, W, 3)
+        Sharpened image clipped to [0, 1].
+    """
+    g = check_float_param("gamma", gamma, *UNSHARP_GAMMA_LIMITS)
+    s = check_float_param("sigma", sigma, *SIGMA_LIMITS)
+    x = as_float_rgb(image)
+    return run_tiled(_unsharp, x, g, s)
+
+
+def _normalized_unsharp(
+    x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None
+) -> NDArray[np.float32]:
+    """Ancuti's normalized unsharp mask of a validated float32 image into ``out``."""
+    hp = _blur(x, sigma, out)
+    cv2.subtract(x, hp, dst=hp)
+    scale = [0.0, 0.0, 0.0, 0.0]
+    offset = [0.25, 0.25, 0.25, 0.0]  # a constant channel has N = 0.5
+    for c in range(3):
+        lo, hi, _, _ = cv2.minMaxLoc(cv2.extractChannel(hp, c))
+        if hi - lo > 1e-5:  # else flat: only float rounding noise, not detail
+            scale[c] = 0.5 / (hi - lo)
+            offset[c] = -lo * scale[c]
+    # S = (I + N{I - G*I}) / 2 with N the linear stretch of each channel to [0, 1]
+    cv2.multiply(hp, tuple(scale), dst=hp)
+    cv2.add(hp, tuple(offset), dst=hp)
+    cv2.scaleAdd(x, 0.5, hp, dst=hp)
+    return clip01(hp)
+
+
+def normalized_unsharp_mask(image: NDArray[Any], *, sigma: float = 2.0) -> NDArray[np.float32]:
+    """Ancuti et al.'s normalized unsharp mask: ``S = (I + N{I - G_sigma * I}) / 2``.
+
+    ``N{.}`` is the linear stretch of each channel of the high-pass image to [0, 1]
+    (min to 0, max to 1). Unlike Eq. 4 it needs no gain and cannot overshoot, at the
+    price of halving the global contrast (which the fusion restores from the other
+    input). A channel whose high-pass spans less than 1e-5 (flat) gives ``N = 0.5``.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3)
+        RGB image, uint8 or float32 in [0, 1].
+    sigma : float, optional
+        Standard deviation of the Gaussian in pixels, in [0, 100].
+
+    Returns
+    -------
+    ndarray, float32, shape (H, W, 3)
+        Sharpened image in [0, 1].
+
+    References
+    ----------
+    .. [1] C. O. Ancuti et al., "Color Balance and Fusion for Underwater Image
+           Enhancement", IEEE Trans. Image Process. 27(1), 2018, Eq. 6.
+    """
+    s = check_float_param("sigma", sigma, *SIGMA_LIMITS)
+    x = as_float_rgb(image)
+    return run_tiled(_normalized_unsharp, x, s)

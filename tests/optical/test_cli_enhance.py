@@ -1,0 +1,123 @@
+"""Tests of ``sonoptic enhance`` (images, folders, videos, sonar, --params)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sonoptic.cli import main
+from sonoptic.io.optical import VideoReader, VideoWriter, read_image, write_image
+from sonoptic.optical import enhance
+from sonoptic.sonar.enhance import enhance_sonar
+
+
+def _img(seed: int, h: int = 40, w: int = 56) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    img = rng.integers(0, 120, (h, w, 3), dtype=np.uint8)
+    img[..., 1] += 100
+    return img
+
+
+def test_images_and_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for i in range(5):
+        write_image(folder / f"p{i}.png", _img(i))
+    single = tmp_path / "single.png"
+    write_image(single, _img(9))
+    out = tmp_path / "out"
+    assert main(["enhance", str(folder), str(single), "-o", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "enhanced 6 image(s)" in captured.out
+    assert "enhance" in captured.err  # tqdm bar for more than 3 items
+    for i in range(5):
+        np.testing.assert_array_equal(read_image(out / f"p{i}.png"), enhance(_img(i)))
+    np.testing.assert_array_equal(read_image(out / "single.png"), enhance(_img(9)))
+
+
+def test_params_file_yaml_and_json(tmp_path: Path) -> None:
+    src = tmp_path / "a.png"
+    write_image(src, _img(1))
+    yml = tmp_path / "p.yaml"
+    yml.write_text("optical:\n  fusion: naive\n  alpha: 2.2\nsonar:\n  gamma: 0.5\n")
+    assert main(["enhance", str(src), "-o", str(tmp_path / "o1"), "-q", "--params",
+                 str(yml)]) == 0
+    np.testing.assert_array_equal(read_image(tmp_path / "o1" / "a.png"),
+                                  enhance(_img(1), fusion="naive", alpha=2.2))
+    js = tmp_path / "p.json"
+    js.write_text(json.dumps({"clahe_clip_limit": 1.5}))
+    assert main(["enhance", str(src), "-o", str(tmp_path / "o2"), "-q", "--params",
+                 str(js)]) == 0
+    np.testing.assert_array_equal(read_image(tmp_path / "o2" / "a.png"),
+                                  enhance(_img(1), clahe_clip_limit=1.5))
+
+
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        ("optical:\n  alpha: 9\n", r"p.yaml: alpha must be in \[0.0, 5.0\], got 9"),
+        ("optical:\n  alfa: 2\n", r"unknown optical enhancement parameter\(s\) \['alfa'\]"),
+        ("sonar:\n  gamma: -1\n", "gamma must be a number"),
+        ("[1, 2]\n", "expected a mapping of parameters, got list"),
+        ("a: [\n", "not valid YAML/JSON"),
+    ],
+)
+def test_bad_params_file(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str,
+                         match: str) -> None:
+    src = tmp_path / "a.png"
+    write_image(src, _img(1))
+    bad = tmp_path / "p.yaml"
+    bad.write_text(content)
+    assert main(["enhance", str(src), "-o", str(tmp_path / "o"), "--params", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("sonoptic: error: ") and "Traceback" not in err
+    import re
+
+    assert re.search(match, err), err
+
+
+def test_missing_input_and_collisions(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["enhance", str(tmp_path / "nope.png"), "-o", str(tmp_path / "o")]) == 1
+    assert "no such file or directory" in capsys.readouterr().err
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    write_image(tmp_path / "a" / "x.png", _img(1))
+    write_image(tmp_path / "b" / "x.png", _img(2))
+    assert main(["enhance", str(tmp_path / "a"), str(tmp_path / "b"), "-o",
+                 str(tmp_path / "o")]) == 1
+    assert "would both be written to" in capsys.readouterr().err
+    assert main(["enhance", str(tmp_path / "a"), "-o", str(tmp_path / "a")]) == 1
+    assert "overwrite the input" in capsys.readouterr().err
+
+
+def test_video(tmp_path: Path) -> None:
+    src = tmp_path / "clip.avi"
+    frames = [_img(i, 48, 64) for i in range(5)]
+    with VideoWriter(src, fps=10.0, fourcc="FFV1") as w:
+        for f in frames:
+            w.write(f)
+    with VideoReader(src) as video:
+        decoded = list(video)
+    assert main(["enhance", str(src), "-o", str(tmp_path / "out"), "-q"]) == 0
+    with VideoReader(tmp_path / "out" / "clip.avi") as video:
+        got = list(video)
+        assert video.fps == pytest.approx(10.0)
+    assert len(got) == len(decoded)
+    for g, d in zip(got, decoded, strict=True):  # FFV1 in, FFV1 out: lossless
+        np.testing.assert_array_equal(g, enhance(d))
+
+
+def test_sonar_recording(shared_data: Path, tmp_path: Path) -> None:
+    from sonoptic.io import open_sonar
+
+    src = shared_data / "sonar" / "aris" / "sample.aris"
+    assert main(["enhance", str(src), "-o", str(tmp_path), "-q"]) == 0
+    with open_sonar(src) as a, open_sonar(tmp_path / "sample.npz") as b:
+        assert len(a) == len(b)
+        for fa, fb in zip(a, b, strict=True):
+            assert fb.same_geometry(fa)
+            assert fb.timestamp_ns == fa.timestamp_ns
+            np.testing.assert_array_equal(fb.intensity, enhance_sonar(fa.intensity))

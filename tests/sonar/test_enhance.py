@@ -1,0 +1,205 @@
+"""Tests of the sonar enhancement (5x5 median, then gamma, Eq. 6)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import ndimage
+
+from sonoptic.sonar.enhance import SonarEnhanceParams, enhance_sonar
+from sonoptic.sonar.frame import SonarFrame
+
+
+def _frame(data: np.ndarray) -> SonarFrame:
+    n_r, n_b = data.shape
+    return SonarFrame(
+        intensity=data,
+        bearings_rad=np.linspace(0.3, -0.3, n_b),  # decreasing, like ARIS
+        ranges_m=np.linspace(1.0, 10.0, n_r),
+        timestamp_ns=1_700_000_000_123_456_789,
+        sound_speed_mps=1500.0,
+        frequency_hz=9e5,
+        beam_widths_rad=0.01,
+        vertical_aperture_rad=0.35,
+        metadata={"source": "test"},
+    )
+
+
+def _reference(data: np.ndarray, k: int, gamma: float, full: float) -> np.ndarray:
+    med = ndimage.median_filter(data, size=(k, k), mode="nearest").astype(np.float64)
+    return full * (med / full) ** gamma
+
+
+# ---------------------------------------------------------------- formula
+@settings(max_examples=60, deadline=None)
+@given(h=st.integers(1, 40), w=st.integers(1, 40), k=st.sampled_from([1, 3, 5, 7]),
+       gamma=st.floats(0.05, 3.0), seed=st.integers(0, 2**16))
+def test_uint8_matches_equation_6(h: int, w: int, k: int, gamma: float, seed: int) -> None:
+    data = np.random.default_rng(seed).integers(0, 256, (h, w), dtype=np.uint8)
+    out = enhance_sonar(data, median_ksize=k, gamma=gamma)
+    assert out.dtype == np.uint8 and out.shape == data.shape
+    expected = np.rint(_reference(data, k, gamma, 255.0))
+    np.testing.assert_array_equal(out, expected.astype(np.uint8))
+
+
+def test_defaults_are_the_article_values() -> None:
+    p = SonarEnhanceParams()
+    assert (p.median_ksize, p.gamma) == (5, 0.2)
+    data = np.random.default_rng(0).integers(0, 256, (30, 20), dtype=np.uint8)
+    np.testing.assert_array_equal(enhance_sonar(data),
+                                  enhance_sonar(data, median_ksize=5, gamma=0.2))
+    # gamma 0.2 brightens: J = 255 (I/255)^0.2
+    flat = np.full((9, 9), 64, np.uint8)
+    assert enhance_sonar(flat)[4, 4] == round(255 * (64 / 255) ** 0.2)
+
+
+def test_other_dtypes() -> None:
+    rng = np.random.default_rng(1)
+    d16 = rng.integers(0, 65536, (20, 30), dtype=np.uint16)
+    out16 = enhance_sonar(d16)
+    assert out16.dtype == np.uint16
+    np.testing.assert_array_equal(out16, np.rint(_reference(d16, 5, 0.2, 65535.0)))
+    f32 = rng.random((20, 30), dtype=np.float32)
+    outf = enhance_sonar(f32)
+    assert outf.dtype == np.float32
+    np.testing.assert_allclose(outf, _reference(f32, 5, 0.2, 1.0), rtol=1e-5)
+    db = (f32 * 80).astype(np.float64)
+    np.testing.assert_allclose(enhance_sonar(db, full_scale=80.0),
+                               _reference(db, 5, 0.2, 80.0), rtol=1e-9)
+    i32 = rng.integers(0, 1000, (12, 12)).astype(np.int32)
+    out32 = enhance_sonar(i32, median_ksize=3, full_scale=1000.0)
+    assert out32.dtype == np.int32
+    np.testing.assert_array_equal(out32, np.rint(_reference(i32, 3, 0.2, 1000.0)))
+
+
+def test_fan_images_2d_3d_and_mask() -> None:
+    rng = np.random.default_rng(2)
+    fan = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
+    out = enhance_sonar(fan)
+    for c in range(3):
+        np.testing.assert_array_equal(out[..., c], enhance_sonar(fan[..., c].copy()))
+    mask = np.zeros((40, 60), bool)
+    mask[10:30, 15:45] = True
+    masked = enhance_sonar(fan, mask=mask)
+    np.testing.assert_array_equal(masked[~mask], fan[~mask])
+    np.testing.assert_array_equal(masked[mask], out[mask])
+
+
+def test_frame_keeps_geometry_and_metadata() -> None:
+    data = np.random.default_rng(3).integers(0, 256, (50, 24), dtype=np.uint8)
+    frame = _frame(data)
+    out = enhance_sonar(frame)
+    assert isinstance(out, SonarFrame)
+    assert out.same_geometry(frame)
+    assert out.timestamp_ns == frame.timestamp_ns
+    assert out.sound_speed_mps == frame.sound_speed_mps
+    np.testing.assert_array_equal(out.beam_widths_rad, frame.beam_widths_rad)
+    assert out.vertical_aperture_rad == frame.vertical_aperture_rad
+    assert out.metadata == frame.metadata
+    np.testing.assert_array_equal(out.intensity, enhance_sonar(data))
+    assert out.equals(frame.with_intensity(enhance_sonar(data)))
+    np.testing.assert_array_equal(frame.intensity, data)  # input untouched
+
+
+# ---------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"median_ksize": 4}, r"median_ksize must be an odd integer in \[1, 31\], got 4"),
+        ({"median_ksize": 33}, r"median_ksize must be an odd integer in \[1, 31\]"),
+        ({"median_ksize": 5.0}, "median_ksize must be an odd integer"),
+        ({"gamma": 0.0}, r"gamma must be a number in \[0.01, 10.0\], got 0.0"),
+        ({"gamma": float("nan")}, "gamma must be a number"),
+        ({"full_scale": -1.0}, "full_scale must be a finite number > 0"),
+    ],
+)
+def test_bad_parameters(kwargs: dict[str, object], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        enhance_sonar(np.zeros((8, 8), np.uint8), **kwargs)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        (np.zeros((0, 5), np.uint8), r"must not be empty, got shape \(0, 5\)"),
+        (np.zeros((4,), np.uint8), r"must be 2-D \(H, W\) or 3-D \(H, W, C\), got shape \(4,\)"),
+        (np.array([[np.nan, 1.0]] * 3, np.float32), "finite"),
+        (np.array([[-1.0, 1.0]] * 3), "must be >= 0"),
+        (np.zeros((3, 3), bool), "dtype must be an unsigned/signed integer or float"),
+        ([[1, 2]], "must be a SonarFrame or a numpy array"),
+    ],
+)
+def test_bad_data(data: object, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        enhance_sonar(data)  # type: ignore[call-overload]
+
+
+def test_bad_mask_and_params_mapping() -> None:
+    with pytest.raises(ValueError, match=r"mask must be a bool array of shape \(8, 8\)"):
+        enhance_sonar(np.zeros((8, 8), np.uint8), mask=np.ones((8, 9), bool))
+    with pytest.raises(ValueError, match="mask applies to fan images only"):
+        enhance_sonar(_frame(np.zeros((8, 8), np.uint8)), mask=np.ones((8, 8), bool))
+    assert SonarEnhanceParams.from_mapping({"gamma": 0.5}).gamma == 0.5
+    with pytest.raises(ValueError, match=r"unknown sonar enhancement parameter\(s\) \['ksize'\]"):
+        SonarEnhanceParams.from_mapping({"ksize": 3})
+    with pytest.raises(ValueError, match="median_ksize must be an odd integer"):
+        SonarEnhanceParams(median_ksize=2)
+
+
+# ---------------------------------------------------------------- real data: CNR
+def choose_rois(data: np.ndarray) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]]:
+    """Target and background windows chosen from the data (the documented rule).
+
+    Window: ``max(5, n_ranges // 20)`` range bins by ``max(3, n_beams // 8)`` beams.
+    Target: the window position with the highest mean (box-smoothed intensity).
+    Background: the water beside the target, as the article's ROIs are drawn: among
+    window positions at the target's range (same rows, so the same spreading loss
+    and gain) and at least two window widths away in bearing, whose pixels are not
+    all equal, the one with the lowest mean. Both are chosen on the original frame and
+    used unchanged on the enhanced frame.
+    """
+    h, w = data.shape
+    wh, ww = max(5, h // 20), max(3, w // 8)
+    f = data.astype(np.float64)
+    mean = cv2.boxFilter(f, -1, (ww, wh), normalize=True, borderType=cv2.BORDER_REFLECT)
+    sq = cv2.boxFilter(f * f, -1, (ww, wh), normalize=True, borderType=cv2.BORDER_REFLECT)
+    std = np.sqrt(np.maximum(sq - mean * mean, 0))
+    r0, r1 = wh // 2, h - (wh - wh // 2)  # centres whose window fits in the image
+    c0, c1 = ww // 2, w - (ww - ww // 2)
+    valid = np.zeros_like(mean, bool)
+    valid[r0 : r1 + 1, c0 : c1 + 1] = True
+    t = np.unravel_index(np.argmax(np.where(valid, mean, -np.inf)), mean.shape)
+    rr, cc = np.mgrid[0:h, 0:w]
+    cand = valid & (rr == t[0]) & (np.abs(cc - t[1]) >= 2 * ww) & (std > 0.5)
+    b = np.unravel_index(np.argmin(np.where(cand, mean, np.inf)), mean.shape)
+
+    def rect(c: tuple[np.intp, ...]) -> tuple[int, int, int, int]:
+        top, left = int(c[0]) - wh // 2, int(c[1]) - ww // 2
+        return (top, left, top + wh, left + ww)
+
+    return rect(t), rect(b)
+
+
+@pytest.mark.parametrize("rel", ["sonar/aris/sample.aris", "sonar/oculus/three_pings_8bit.raw"])
+def test_real_frames_cnr_rises_and_geometry_kept(shared_data: Path, rel: str) -> None:
+    io = pytest.importorskip("sonoptic.io", reason="sonar readers not available")
+    metrics = pytest.importorskip("sonoptic.metrics", reason="sonoptic.metrics not available")
+    with io.open_sonar(shared_data / rel) as src:
+        frames = list(src)
+    assert frames
+    ratios = []
+    for frame in frames:
+        out = enhance_sonar(frame)
+        assert out.same_geometry(frame) and out.timestamp_ns == frame.timestamp_ns
+        assert out.intensity.dtype == frame.intensity.dtype
+        target, background = choose_rois(frame.intensity)
+        before = metrics.cnr(frame, target, background)
+        after = metrics.cnr(out, target, background)
+        assert after > before, f"{rel} frame: CNR {before:.3f} -> {after:.3f}"
+        ratios.append(after / before)
+    assert np.mean(ratios) > 1.05
