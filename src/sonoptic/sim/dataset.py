@@ -1,0 +1,428 @@
+"""Simulated frames with exact ground truth, whole datasets, manifests and contact sheets.
+
+:func:`simulate_pose` renders both cameras and the sonar for one phantom pose and
+returns a :class:`SimFrame` with the images, the :class:`~sonoptic.sonar.frame.SonarFrame`,
+the ground-truth masks and a JSON-friendly ``truth`` dictionary (phantom pose, every
+sensor pose, the 3-D corners and their pixel and (bearing, range) positions with
+visibility). :func:`write_dataset` writes a dataset folder; its ``manifest.json``
+(schema ``sonoptic.sim/1``) is documented in :data:`MANIFEST_SCHEMA`.
+
+Corners
+-------
+Ids ``n<r><c>`` are the nodes of the plate grid (``r`` 0..4 top to bottom, ``c`` 0..4
+left to right as seen from the front, in a 4 x 4 mosaic) and ``f0..f3`` the outer frame
+corners (top-left, top-right, bottom-right, bottom-left). A node is an *optical*
+corner when the colours around it (red, green, blue, clear acrylic, frame) do not form
+a straight edge, and a *sonar* corner when the materials (aluminium vs acrylic) do not.
+The default layout gives 25 grid nodes, of which 24 are optical and 10 are sonar corners
+(the article hand-picked 36 and 8 on its own phantom, whose exact layout is not published).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from sonoptic.sim.config import to_mapping
+from sonoptic.sim.geometry import (
+    PhantomPlacement,
+    camera_matrix,
+    camera_pose,
+    check_pose_in_tank,
+    place_phantom,
+    project_camera,
+    project_sonar,
+    sonar_pose,
+)
+from sonoptic.sim.optical import CameraRender, render_camera
+from sonoptic.sim.scene import Camera, PhantomPose, Scene
+from sonoptic.sim.sonar import SonarRender, render_sonar
+from sonoptic.sonar.frame import SonarFrame
+
+__all__ = [
+    "BASE_TIMESTAMP_NS",
+    "MANIFEST_SCHEMA",
+    "SimFrame",
+    "cnr_rois",
+    "contact_sheet",
+    "corner_table",
+    "ground_truth",
+    "simulate_dataset",
+    "simulate_pose",
+    "validate_poses",
+    "write_dataset",
+]
+
+#: Time of the first simulated frame: 2021-08-24 09:59:59 KST (the article's image stamp).
+BASE_TIMESTAMP_NS = 1_629_766_799_000_000_000
+
+#: Description of ``manifest.json`` written by :func:`write_dataset`.
+MANIFEST_SCHEMA: dict[str, str] = {
+    "schema": "'sonoptic.sim/1'",
+    "world_frame": "text: origin on the water surface at the rig's wall, x along the wall "
+                   "(right), y into the tank, z up; metres",
+    "scene": "tank, water, rig, phantom exactly as simulated (same keys as the YAML files)",
+    "seed": "int: master seed; frame i uses numpy SeedSequence([seed, i])",
+    "frames[].index / pose / timestamp_ns": "frame number, PhantomPose fields, stamp",
+    "frames[].files": "paths relative to the manifest: camera images (PNG RGB), camera masks "
+                      "(PNG 0/255), camera labels (PNG, plate label + 1, 0 = background), "
+                      "sonar fan image, sonar polar and fan masks (PNG 0/255)",
+    "frames[].truth.phantom": "centre_m, axes (rows u right, v up, n face normal), pose",
+    "frames[].truth.sensors": "per sensor: rotation (sensor->world, rows), translation_m, "
+                              "OpenCV rvec/tvec_m (X_s = R X_w + t); cameras add K, "
+                              "distortion, width, height; sonar adds tilt_deg",
+    "frames[].truth.corners[]": "id, kind (grid/outer), row, col, uv (phantom-plane m), "
+                                "world_m, optical, sonar (corner flags), cameras.<name>.uv "
+                                "(column,row px, centres at integers) and .visible, sonar: "
+                                "bearing_rad, range_m, elevation_rad, beam (fractional index), "
+                                "bin (fractional), visible",
+    "sonar_file": "native NPZ of all sonar frames (sonoptic.io.native) when written",
+    "bag": "ROS 2 bag directory (MCAP) when --bag was given",
+}
+
+
+def _corner_flag(cells: NDArray[np.str_], r: int, c: int, classes: dict[str, str]) -> bool:
+    tl, tr = classes[cells[r, c]], classes[cells[r, c + 1]]
+    bl, br = classes[cells[r + 1, c]], classes[cells[r + 1, c + 1]]
+    if tl == tr == bl == br:
+        return False
+    straight = (tl == tr and bl == br) or (tl == bl and tr == br)
+    return not straight
+
+
+def corner_table(placement: PhantomPlacement) -> list[dict[str, Any]]:
+    """The phantom's corners: grid nodes and outer frame corners, with flags."""
+    cells = placement.cell_codes()  # (rows + 2, cols + 2), top row first
+    optical_cls = {ch: ch for ch in np.unique(cells)}
+    sonar_cls = {ch: ("A" if ch != "F" and placement.phantom.material(ch).transmittance > 0.5
+                      else "M") for ch in np.unique(cells)}
+    nodes = placement.grid_nodes_uv
+    out: list[dict[str, Any]] = []
+    for r in range(nodes.shape[0]):
+        for c in range(nodes.shape[1]):
+            out.append({"id": f"n{r}{c}", "kind": "grid", "row": r, "col": c,
+                        "uv": nodes[r, c].tolist(),
+                        "optical": _corner_flag(cells, r, c, optical_cls),
+                        "sonar": _corner_flag(cells, r, c, sonar_cls)})
+    for k, uv in enumerate(placement.outer_corners_uv):
+        out.append({"id": f"f{k}", "kind": "outer", "row": None, "col": None,
+                    "uv": uv.tolist(), "optical": True, "sonar": True})
+    return out
+
+
+def _finite(x: float) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _camera_info(cam: Camera, pose: Any) -> dict[str, Any]:
+    d = pose.as_dict()
+    d.update(K=camera_matrix(cam).tolist(), distortion=list(cam.distortion), width=cam.width,
+             height=cam.height, tilt_deg=cam.mount.tilt_deg)
+    return d
+
+
+def ground_truth(scene: Scene, placement: PhantomPlacement,
+                 cameras: Sequence[Camera] | None = None) -> dict[str, Any]:
+    """JSON-friendly ground truth of one pose (see :data:`MANIFEST_SCHEMA`)."""
+    cams = list(cameras) if cameras is not None else list(scene.rig.cameras)
+    corners = corner_table(placement)
+    world = placement.to_world(np.array([c["uv"] for c in corners]))
+    cam_poses = {c.name: camera_pose(scene.rig, c) for c in cams}
+    proj = {c.name: project_camera(world, c, cam_poses[c.name]) for c in cams}
+    spose = sonar_pose(scene.rig)
+    sp = project_sonar(world, scene.rig.sonar, spose)
+    for i, c in enumerate(corners):
+        c["world_m"] = world[i].tolist()
+        c["cameras"] = {name: {"uv": uv[i].tolist(), "visible": bool(vis[i])}
+                        for name, (uv, vis) in proj.items()}
+        c["sonar"] = bool(c["sonar"])
+        c["sonar_polar"] = {k: (bool(v[i]) if k == "visible" else _finite(v[i]))
+                            for k, v in sp.items()}
+    sensors: dict[str, Any] = {c.name: _camera_info(c, cam_poses[c.name]) for c in cams}
+    s = spose.as_dict()
+    s["tilt_deg"] = scene.rig.sonar.mount.tilt_deg
+    sensors[scene.rig.sonar.name] = s
+    return {
+        "phantom": {"pose": to_mapping(placement.pose), "centre_m": placement.centre.tolist(),
+                    "axes": placement.axes.tolist()},
+        "sensors": sensors,
+        "corners": corners,
+    }
+
+
+@dataclass
+class SimFrame:
+    """One simulated pose: images, sonar frame, masks and ground truth."""
+
+    index: int
+    pose: PhantomPose
+    images: dict[str, NDArray[np.uint8]]
+    camera_masks: dict[str, NDArray[np.bool_]]
+    camera_labels: dict[str, NDArray[np.int8]]
+    sonar: SonarFrame
+    sonar_mask: NDArray[np.bool_]
+    truth: dict[str, Any]
+    renders: dict[str, CameraRender | SonarRender] = field(default_factory=dict, repr=False)
+
+
+def validate_poses(scene: Scene, poses: Sequence[PhantomPose]) -> None:
+    """Raise :class:`SceneConfigError` (naming ``poses[i].<key>``) for a pose that puts
+    the phantom outside the tank."""
+    for i, pose in enumerate(poses):
+        check_pose_in_tank(place_phantom(scene.phantom, pose, scene.rig), scene.tank,
+                           key=f"poses[{i}]")
+
+
+def simulate_pose(
+    scene: Scene,
+    pose: PhantomPose,
+    *,
+    index: int = 0,
+    seed: int = 0,
+    camera_size: tuple[int, int] | None = None,
+    noise: bool = True,
+    timestamp_ns: int | None = None,
+    n_elevation_samples: int | None = None,
+) -> SimFrame:
+    """Render both cameras and the sonar for one pose, with ground truth.
+
+    Parameters
+    ----------
+    scene : Scene
+    pose : PhantomPose
+    index : int
+        Frame number (selects the random stream and the default timestamp).
+    seed : int
+        Master seed; the frame uses ``SeedSequence([seed, index])``.
+    camera_size : (width, height), optional
+        Render the cameras at this size (intrinsics scaled) instead of their own.
+    noise : bool
+        Camera noise, sonar speckle and sonar noise.
+    timestamp_ns : int, optional
+        Stamp; default ``BASE_TIMESTAMP_NS + index`` seconds.
+    n_elevation_samples : int, optional
+        Sonar elevation rays per beam (default: the sonar's).
+    """
+    placement = place_phantom(scene.phantom, pose, scene.rig)
+    check_pose_in_tank(placement, scene.tank, key="pose")
+    ss = np.random.SeedSequence([int(seed), int(index)])
+    rngs = [np.random.default_rng(s) for s in ss.spawn(len(scene.rig.cameras) + 1)]
+    cams = [c if camera_size is None else c.scaled(*camera_size) for c in scene.rig.cameras]
+    stamp = BASE_TIMESTAMP_NS + index * 1_000_000_000 if timestamp_ns is None else timestamp_ns
+    images, masks, labels, renders = {}, {}, {}, {}
+    for cam, rng in zip(cams, rngs[:-1], strict=True):
+        r = render_camera(cam, scene.rig, scene.tank, scene.water, placement, rng=rng,
+                          noise=noise)
+        images[cam.name], masks[cam.name], labels[cam.name] = r.image, r.mask, r.labels
+        renders[cam.name] = r
+    s = render_sonar(scene.rig.sonar, scene.rig, scene.tank, scene.water, placement,
+                     rng=rngs[-1], speckle=noise, noise=noise, timestamp_ns=stamp,
+                     n_elevation_samples=n_elevation_samples)
+    renders[scene.rig.sonar.name] = s
+    truth = ground_truth(scene, placement, cams)
+    truth["timestamp_ns"] = stamp
+    return SimFrame(index, pose, images, masks, labels, s.frame, s.mask, truth, renders)
+
+
+def simulate_dataset(scene: Scene, poses: Sequence[PhantomPose], *, seed: int = 0,
+                     camera_size: tuple[int, int] | None = None, noise: bool = True
+                     ) -> Iterator[SimFrame]:
+    """Yield :func:`simulate_pose` for every pose (validated first)."""
+    validate_poses(scene, poses)
+    for i, pose in enumerate(poses):
+        yield simulate_pose(scene, pose, index=i, seed=seed, camera_size=camera_size,
+                            noise=noise)
+
+
+def cnr_rois(mask: NDArray[np.bool_], *, gap: int = 10
+             ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Target and background ROIs of a polar (or fan) image, the article's way.
+
+    The target ROI is the bounding box of the phantom's footprint ``mask`` (a box drawn
+    on the phantom region); the background ROI is a box of the same size at the same
+    rows, ``gap`` columns beside it on the side with more room (no phantom in it).
+
+    Returns
+    -------
+    target, background : ndarray of bool, same shape as ``mask``
+    """
+    rows, cols = np.nonzero(mask)
+    if rows.size == 0:
+        raise ValueError("mask is empty: the phantom is not in the sonar image")
+    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    target = np.zeros_like(mask, dtype=bool)
+    target[r0:r1, c0:c1] = True
+    w = c1 - c0
+    left_room, right_room = c0, mask.shape[1] - c1
+    if right_room >= left_room:
+        b0 = min(c1 + gap, mask.shape[1] - 1)
+        b1 = min(b0 + w, mask.shape[1])
+    else:
+        b1 = max(c0 - gap, 1)
+        b0 = max(b1 - w, 0)
+    background = np.zeros_like(mask, dtype=bool)
+    background[r0:r1, b0:b1] = True
+    background &= ~mask
+    return target, background
+
+
+def _fan(frame: SonarFrame, height: int) -> NDArray[np.uint8]:
+    from sonoptic.sonar.fan import render
+
+    return render(frame, height=height)
+
+
+def _fan_mask(frame: SonarFrame, mask: NDArray[np.bool_], height: int) -> NDArray[np.uint8]:
+    from sonoptic.sonar.fan import fan_geometry
+
+    geo = fan_geometry(frame.bearings_rad, frame.ranges_m, height=height)
+    return geo.warp(mask.astype(np.uint8) * np.uint8(255), interpolation="nearest")
+
+
+def _write_png(path: Path, img: NDArray[Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arr = img[..., ::-1] if img.ndim == 3 else img
+    if not cv2.imwrite(str(path), np.ascontiguousarray(arr), [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+        raise OSError(f"cannot write {path}")
+
+
+def contact_sheet(rows: Sequence[Sequence[NDArray[np.uint8]]], *, tile_height: int = 180,
+                  labels: Sequence[str] | None = None) -> NDArray[np.uint8]:
+    """Tile RGB images into one sheet: one row per pose (camera 1, camera 2, sonar fan)."""
+    out_rows = []
+    for i, row in enumerate(rows):
+        tiles = []
+        for img in row:
+            rgb = img if img.ndim == 3 else np.repeat(img[..., None], 3, axis=2)
+            w = max(1, round(rgb.shape[1] * tile_height / rgb.shape[0]))
+            tiles.append(cv2.resize(rgb, (w, tile_height), interpolation=cv2.INTER_AREA))
+        line = np.concatenate(tiles, axis=1)
+        if labels is not None:
+            cv2.putText(line, labels[i], (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                        (255, 255, 255), 1, cv2.LINE_AA)
+        out_rows.append(line)
+    width = max(r.shape[1] for r in out_rows)
+    out_rows = [np.pad(r, ((0, 2), (0, width - r.shape[1]), (0, 0))) for r in out_rows]
+    return np.concatenate(out_rows, axis=0)
+
+
+def write_dataset(
+    out: str | Path,
+    scene: Scene,
+    poses: Sequence[PhantomPose],
+    *,
+    seed: int = 0,
+    camera_size: tuple[int, int] | None = None,
+    npz: bool = True,
+    bag: bool = False,
+    sheet: bool = False,
+    fan_height: int = 800,
+    progress: bool = False,
+) -> Path:
+    """Simulate every pose and write images, sonar frames, masks and ``manifest.json``.
+
+    Layout of ``out``: ``<camera>/NNNN_<pose>.png``, ``masks/<camera>/NNNN.png``,
+    ``labels/<camera>/NNNN.png``, ``sonar/NNNN_fan.png``, ``masks/sonar_polar/NNNN.png``,
+    ``masks/sonar_fan/NNNN.png``, ``sonar.npz`` (native format), ``bag/`` (ROS 2, MCAP,
+    with ``bag=True``), ``sheet.png`` (with ``sheet=True``) and ``manifest.json``.
+
+    Returns
+    -------
+    Path
+        The manifest.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    validate_poses(scene, poses)
+    frames_meta: list[dict[str, Any]] = []
+    sonar_frames: list[SonarFrame] = []
+    sheet_rows: list[list[NDArray[np.uint8]]] = []
+    sheet_labels: list[str] = []
+    writer = None
+    if bag:
+        from sonoptic.io.rosbag import BagWriter
+
+        writer = BagWriter(out / "bag", storage="mcap")
+    iterator: Any = simulate_dataset(scene, poses, seed=seed, camera_size=camera_size)
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, total=len(poses), desc="simulate", unit="pose")
+    try:
+        for fr in iterator:
+            tag = f"{fr.index:04d}"
+            files: dict[str, str] = {}
+            for name, img in fr.images.items():
+                rel = f"{name}/{tag}_{fr.pose.name}.png"
+                _write_png(out / rel, img)
+                files[name] = rel
+                _write_png(out / f"masks/{name}/{tag}.png", fr.camera_masks[name].astype(
+                    np.uint8) * 255)
+                files[f"{name}_mask"] = f"masks/{name}/{tag}.png"
+                _write_png(out / f"labels/{name}/{tag}.png",
+                           (fr.camera_labels[name].astype(np.int16) + 1).astype(np.uint8))
+                files[f"{name}_labels"] = f"labels/{name}/{tag}.png"
+                if writer is not None:
+                    writer.add_image(f"/{name}/image_raw", img,
+                                     timestamp_ns=fr.sonar.timestamp_ns, frame_id=name)
+            fan = _fan(fr.sonar, fan_height)
+            _write_png(out / f"sonar/{tag}_fan.png", fan)
+            files["sonar_fan"] = f"sonar/{tag}_fan.png"
+            _write_png(out / f"masks/sonar_polar/{tag}.png", fr.sonar_mask.astype(np.uint8) * 255)
+            files["sonar_polar_mask"] = f"masks/sonar_polar/{tag}.png"
+            _write_png(out / f"masks/sonar_fan/{tag}.png", _fan_mask(fr.sonar, fr.sonar_mask,
+                                                                     fan_height))
+            files["sonar_fan_mask"] = f"masks/sonar_fan/{tag}.png"
+            if writer is not None:
+                writer.add_sonar(f"/{scene.rig.sonar.name}/image", fr.sonar,
+                                 frame_id=scene.rig.sonar.name)
+            sonar_frames.append(fr.sonar)
+            frames_meta.append({"index": fr.index, "pose": to_mapping(fr.pose),
+                                "timestamp_ns": fr.sonar.timestamp_ns, "files": files,
+                                "truth": fr.truth})
+            if sheet:
+                sheet_rows.append([*fr.images.values(), fan])
+                sheet_labels.append(f"{tag} {fr.pose.name}")
+    finally:
+        if writer is not None:
+            writer.close()
+    manifest: dict[str, Any] = {
+        "schema": "sonoptic.sim/1",
+        "world_frame": "origin on the water surface at the rig's wall; x along the wall to "
+                       "the right, y into the tank, z up; metres, radians",
+        "seed": int(seed),
+        "scene": {"tank": to_mapping(scene.tank), "water": to_mapping(scene.water),
+                  "rig": to_mapping(scene.rig), "phantom": to_mapping(scene.phantom)},
+        "frames": frames_meta,
+    }
+    if npz:
+        from sonoptic.io.native import write_npz
+
+        write_npz(out / "sonar.npz", sonar_frames)
+        manifest["sonar_file"] = "sonar.npz"
+    if bag:
+        manifest["bag"] = "bag"
+    if sheet:
+        sheet_img = contact_sheet(sheet_rows, labels=sheet_labels)
+        _write_png(out / "sheet.png", sheet_img)
+        manifest["sheet"] = "sheet.png"
+    path = out / "manifest.json"
+    path.write_text(json.dumps(manifest, indent=1, allow_nan=False, default=_json_default))
+    return path
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

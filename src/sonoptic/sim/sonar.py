@@ -1,0 +1,415 @@
+"""Sonar renderer: a multibeam forward-looking sonar ping of the tank scene.
+
+For every beam ``j`` and every elevation sample ``phi_k`` inside the vertical aperture
+a ray is cast (bearing ``theta_j``, elevation ``phi_k``, sonar frame x right, y forward,
+z up) and intersected analytically with the phantom plane and the tank box. Each hit
+carries an echo energy::
+
+    E = sigma(material) cos(incidence) ** n  V(phi) dphi  r ** -2  10 ** (-2 alpha r / 10)
+          * r ** tvg  10 ** (2 alpha r / 10)      # time-varied gain
+
+(area scattering with a footprint ``r**2 dtheta dphi`` and two-way spherical spreading
+``r**-4``, absorption ``alpha`` dB/m each way; ``V`` the vertical pattern, -3 dB at the
+aperture edges, zero outside). The phantom's material is box-filtered over each ray's
+footprint (anti-aliased edges). Consecutive elevation samples form segments whose
+energy is spread evenly over the range bins between their two ranges (no gaps
+however few samples are used). Volume reverberation adds a uniform energy.
+
+Speckle: each (bin, beam) cell gets a circular complex Gaussian amplitude of that
+energy; beamforming is the coherent sum over neighbouring beam directions with the
+amplitude beam pattern ``sqrt(P)``, ``P(d) = sinc^2(0.886 d / width)`` (main lobe,
+-3 dB at +-width/2) with side lobes scaled to ``sidelobe_db`` out to 4 lobe widths
+(the leakage to neighbour beams), and the pulse smooths along range. Complex receiver
+noise is added and the envelope quantised to uint8 (``64`` = an aluminium plate at
+normal incidence and 0 dB gain), so in homogeneous regions the amplitude is
+Rayleigh-distributed (speckle contrast ``std / mean = 0.52``).
+
+References
+----------
+.. [1] R. J. Urick, *Principles of Underwater Sound*, 3rd ed., 1983 (sonar equation,
+   spreading and absorption).
+.. [2] J. W. Goodman, *Speckle Phenomena in Optics*, 2007 (fully developed speckle).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from sonoptic.sim.geometry import (
+    PhantomPlacement,
+    beam_widths_rad,
+    bearing_table_rad,
+    range_table_m,
+    sonar_pose,
+)
+from sonoptic.sim.optical import box_coverage
+from sonoptic.sim.scene import Rig, Sonar, Tank, Water
+from sonoptic.sonar.frame import SonarFrame
+
+__all__ = ["SONAR_UNIT_LEVEL", "SonarRender", "beam_pattern", "render_sonar"]
+
+#: uint8 value of an echo of unit amplitude (aluminium, normal incidence, 0 dB gain).
+SONAR_UNIT_LEVEL = 64.0
+
+F32 = NDArray[np.float32]
+
+
+def beam_pattern(offset_rad: NDArray[np.floating], width_rad: float | NDArray[np.floating],
+                 *, sidelobe_db: float = -25.0) -> NDArray[np.float64]:
+    """Horizontal power beam pattern (1 on axis, 0.5 at ``+-width/2``).
+
+    ``sinc^2(0.886 offset / width)`` within the main lobe, side lobes of the same shape
+    scaled so the first one peaks at ``sidelobe_db``, zero beyond 4 lobe widths.
+    """
+    x = 0.886 * np.asarray(offset_rad, dtype=np.float64) / np.asarray(width_rad)
+    s = np.sinc(x) ** 2
+    side_scale = 10 ** ((sidelobe_db + 13.26) / 10)
+    out = np.where(np.abs(x) < 1.0, s, s * side_scale)
+    return np.where(np.abs(x) <= 4.0, out, 0.0)
+
+
+@lru_cache(maxsize=8)
+def _beam_matrix(sonar: Sonar) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """Amplitude (sqrt power) and power beamforming matrices (n_beams x n_beams)."""
+    b = bearing_table_rad(sonar)
+    widths = beam_widths_rad(sonar)
+    dtheta = np.gradient(b)
+    n = b.size
+    rows, cols, vals = [], [], []
+    for j in range(n):
+        reach = 4.0 * widths[j] / 0.886
+        lo, hi = np.searchsorted(b, [b[j] - reach, b[j] + reach])
+        k = np.arange(lo, hi)
+        p = beam_pattern(b[k] - b[j], widths[j], sidelobe_db=sonar.sidelobe_db) * dtheta[k]
+        p /= p.sum()
+        rows.append(np.full(k.size, j))
+        cols.append(k)
+        vals.append(p)
+    r, c, v = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+    power = sp.csr_matrix((v.astype(np.float32), (r, c)), shape=(n, n))
+    amp = sp.csr_matrix((np.sqrt(v).astype(np.float32), (r, c)), shape=(n, n))
+    return amp, power
+
+
+@lru_cache(maxsize=8)
+def _elevations(sonar: Sonar, n_samples: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    half = math.radians(sonar.vertical_aperture_deg) / 2
+    phi = np.linspace(-half, half, n_samples)
+    weight = np.exp2(-((phi / half) ** 2))  # -3 dB at the aperture edges
+    return phi, weight
+
+
+@dataclass(frozen=True)
+class SonarRender:
+    """Result of :func:`render_sonar`.
+
+    Attributes
+    ----------
+    frame : SonarFrame
+        The ping (uint8 intensity unless ``quantize=False``, then float32 amplitude in
+        uint8 units).
+    mask : ndarray (n_ranges, n_beams) bool
+        Ground truth: cells whose beam-centre rays meet the phantom (footprint at least
+        half on it) at that bin's range, within the vertical aperture.
+    energy : ndarray (n_ranges, n_beams) float32
+        Noise-free, speckle-free expected intensity after beamforming (uint8 units
+        squared / 64**2).
+    """
+
+    frame: SonarFrame
+    mask: NDArray[np.bool_]
+    energy: F32
+
+
+def _spread_segments(acc: NDArray[np.floating], r_a: F32, r_b: F32, w: F32, beam: NDArray[np.intp],
+                     r0: float, dr: float) -> None:
+    """Add energy ``w`` of each segment evenly over the bins between ranges r_a, r_b
+    (difference array along axis 0 of ``acc``, shape (n_bins + 1, n_beams))."""
+    nb = acc.shape[0] - 1
+    ia = np.floor((np.minimum(r_a, r_b) - r0) / dr + 0.5)
+    ib = np.floor((np.maximum(r_a, r_b) - r0) / dr + 0.5)
+    keep = (ib >= 0) & (ia <= nb - 1) & (w > 0) & np.isfinite(ia) & np.isfinite(ib)
+    ia, ib, w, beam = ia[keep], ib[keep], w[keep], beam[keep]
+    span_total = ib - ia + 1
+    ia_c = np.clip(ia, 0, nb - 1).astype(np.intp)
+    ib_c = np.clip(ib, 0, nb - 1).astype(np.intp)
+    dens = w if acc.dtype.kind == "i" else (w / span_total)
+    ncol = acc.shape[1]
+    flat = acc.reshape(-1)
+    np.add.at(flat, ia_c * ncol + beam, dens.astype(acc.dtype))
+    np.add.at(flat, (ib_c + 1) * ncol + beam, -dens.astype(acc.dtype))
+
+
+def _layer(acc: NDArray[np.floating], r: F32, e: F32, valid: NDArray[np.bool_], r0: float,
+           dr: float) -> None:
+    """Rasterise one surface layer: arrays (n_elev, n_beams) of range and energy."""
+    n_el, n_beams = r.shape
+    beam = np.broadcast_to(np.arange(n_beams), (n_el - 1, n_beams))
+    seg_ok = valid[:-1] & valid[1:]
+    w = 0.5 * (e[:-1] + e[1:])
+    _spread_segments(acc, r[:-1][seg_ok], r[1:][seg_ok], w[seg_ok], beam[seg_ok], r0, dr)
+
+
+def render_sonar(
+    sonar: Sonar,
+    rig: Rig,
+    tank: Tank,
+    water: Water,
+    placement: PhantomPlacement | None,
+    *,
+    rng: np.random.Generator | int | None = None,
+    speckle: bool = True,
+    noise: bool = True,
+    quantize: bool = True,
+    tvg: bool = True,
+    n_elevation_samples: int | None = None,
+    timestamp_ns: int = 0,
+    fast: bool = False,
+) -> SonarRender:
+    """Render one sonar ping of the tank scene.
+
+    Parameters
+    ----------
+    sonar : Sonar
+        The sonar (its ``mount`` is used; ``rig`` gives the rig pose).
+    rig, tank, water : scene objects
+    placement : PhantomPlacement or None
+        The phantom in the world (``None``: empty tank).
+    rng : numpy Generator or int or None
+        Randomness for speckle and noise (deterministic for a seed).
+    speckle, noise : bool
+        Multiplicative Rayleigh speckle; additive complex receiver noise.
+    quantize : bool
+        Return uint8 intensities (else float32 in the same units).
+    tvg : bool
+        Apply the time-varied gain (off: echoes fall with range as the physics says).
+    n_elevation_samples : int, optional
+        Override ``sonar.n_elevation_samples`` (fewer is faster; segments keep the
+        range coverage gap-free).
+    timestamp_ns : int
+        Stamp of the frame.
+    fast : bool
+        Live mode: speckle and noise come from fixed, pre-beamformed complex fields
+        (made once per sonar, twice the frame size) read at a random offset each ping,
+        multiplying the expected amplitude; same statistics and correlation, much less
+        work per ping (neighbouring pings share speckle patterns shifted in place).
+
+    Returns
+    -------
+    SonarRender
+    """
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    pose = sonar_pose(rig)
+    bearings = bearing_table_rad(sonar)
+    ranges = range_table_m(sonar)
+    r0, dr = float(ranges[0]), float(ranges[1] - ranges[0])
+    n_el = int(n_elevation_samples or sonar.n_elevation_samples)
+    phi, vweight = _elevations(sonar, n_el)
+    dphi = float(phi[1] - phi[0])
+    cphi, sphi = np.cos(phi)[:, None], np.sin(phi)[:, None]
+    dirs_s = np.stack(np.broadcast_arrays(cphi * np.sin(bearings)[None, :],
+                                          cphi * np.cos(bearings)[None, :], sphi), axis=-1)
+    dirs = (dirs_s @ pose.rotation.T).astype(np.float32)  # unit vectors (n_el, n_beams, 3)
+    o = pose.translation
+    alpha = water.absorption_db_per_m
+
+    def gain(r: NDArray[np.floating]) -> NDArray[np.float64]:
+        loss = r.astype(np.float64) ** -2.0 * 10 ** (-2 * alpha * r / 10)
+        if tvg:
+            loss = loss * r.astype(np.float64) ** sonar.tvg_exponent * 10 ** (2 * alpha * r / 10)
+        return loss
+
+    vw = (vweight * dphi)[:, None]
+    nb = ranges.size
+    acc = np.zeros((nb + 1, bearings.size), dtype=np.float32)
+    geo = np.zeros((nb + 1, bearings.size), dtype=np.int32)
+
+    # --- tank box
+    hw = tank.width_m / 2
+    lo = np.array([-hw, 0.0, -tank.depth_m])
+    hi = np.array([hw, tank.length_m, 0.0])
+    t_box = np.full(dirs.shape[:2], np.inf)
+    normal_box = np.zeros(dirs.shape, dtype=np.float32)
+    sig_box = np.zeros(dirs.shape[:2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis in range(3):
+            d = dirs[..., axis].astype(np.float64)
+            t = np.where(d > 0, (hi[axis] - o[axis]) / d, (lo[axis] - o[axis]) / d)
+            t = np.where(np.isfinite(t) & (t > 0), t, np.inf)
+            better = t < t_box
+            t_box = np.where(better, t, t_box)
+            nvec = np.zeros(3, dtype=np.float32)
+            nvec[axis] = 1.0
+            normal_box = np.where(better[..., None], nvec, normal_box)
+            surf = (tank.walls if axis < 2 else None)
+            if axis == 2:
+                sig = np.where(d > 0, tank.surface.backscatter, tank.floor.backscatter)
+            else:
+                sig = np.full(d.shape, surf.backscatter if surf else 0.0)
+            sig_box = np.where(better, sig, sig_box)
+    cos_box = np.abs(np.sum(dirs * normal_box, axis=-1)).astype(np.float64)
+
+    cov = np.zeros(dirs.shape[:2], dtype=np.float32)
+    if placement is not None:
+        n = placement.n
+        denom = dirs @ n.astype(np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_p = ((placement.centre - o) @ n) / denom
+        ok = np.isfinite(t_p) & (t_p > 0) & (t_p < t_box)
+        t_p = np.where(ok, t_p, 1e6).astype(np.float32)
+        p = o.astype(np.float32) + dirs * t_p[..., None]
+        rel = p - placement.centre.astype(np.float32)
+        pu = rel @ placement.u.astype(np.float32)
+        pv = rel @ placement.v.astype(np.float32)
+        gu_e, gu_b = np.gradient(pu)
+        gv_e, gv_b = np.gradient(pv)
+        hu = 0.5 * (np.abs(gu_b) + np.abs(gu_e))
+        hv = 0.5 * (np.abs(gv_b) + np.abs(gv_e))
+        cu = box_coverage(pu, hu, placement.breaks_u)
+        cv = box_coverage(pv, hv, placement.breaks_v)
+        cu[:, ~ok] = 0
+        cos_inc = np.abs(denom).astype(np.float64)
+        sig_t, exp_t = _acoustic_tables(placement)
+        sig_ph = np.zeros(dirs.shape[:2])
+        for i in range(sig_t.shape[0]):
+            for j in range(sig_t.shape[1]):
+                sig_ph += cv[i] * cu[j] * (sig_t[i, j] * cos_inc ** exp_t[i, j])
+        cov = cv.sum(0) * cu.sum(0)
+        e_ph = sig_ph * vw * gain(np.where(ok, t_p, 1.0)) / dr
+        _layer(acc, t_p, e_ph.astype(np.float32), ok, r0, dr)
+        on = ok & (cov >= 0.5)
+        _layer(geo, t_p, on.astype(np.int32), on, r0, dr)
+        # single rays (segments of one) so isolated hits still mark their bin
+        ib = np.floor((t_p[on] - r0) / dr + 0.5).astype(np.intp)
+        jj = np.broadcast_to(np.arange(bearings.size), on.shape)[on]
+        good = (ib >= 0) & (ib < nb)
+        np.add.at(geo, (ib[good], jj[good]), 1)
+        np.add.at(geo, (ib[good] + 1, jj[good]), -1)
+    box_ok = np.isfinite(t_box)
+    e_box = (1.0 - cov) * sig_box * cos_box ** 2 * vw * gain(np.where(box_ok, t_box, 1.0)) / dr
+    _layer(acc, np.where(box_ok, t_box, 1e6).astype(np.float32), e_box.astype(np.float32),
+           box_ok, r0, dr)
+
+    energy = np.cumsum(acc[:-1], axis=0, dtype=np.float64).astype(np.float32)
+    np.maximum(energy, 0.0, out=energy)
+    # volume reverberation: uniform after the TVG, falling as r**-2 without it
+    energy += (water.volume_backscatter * float(np.sum(vw)) * gain(ranges)).astype(
+        np.float32)[:, None]
+    mask = np.cumsum(geo[:-1], axis=0) > 0
+
+    amp_m, pow_m = _beam_matrix(sonar)
+    sig_bins = sonar.range_resolution_bins
+    expected = (pow_m @ energy.T).T
+    if sig_bins > 0:
+        expected = _smooth_range(expected, sig_bins, power=True)
+    if speckle and fast:
+        tile_s, tile_n = _speckle_tiles(sonar)
+        i0 = int(gen.integers(0, tile_s.shape[0] - nb + 1))
+        j0 = int(gen.integers(0, tile_s.shape[1] - bearings.size + 1))
+        amp_c = np.sqrt(np.maximum(expected, 0)).astype(np.float32) * tile_s[
+            i0:i0 + nb, j0:j0 + bearings.size]
+        if noise and sonar.noise_level > 0:
+            i1 = int(gen.integers(0, tile_n.shape[0] - nb + 1))
+            j1 = int(gen.integers(0, tile_n.shape[1] - bearings.size + 1))
+            amp_c = amp_c + np.complex64(sonar.noise_level) * tile_n[i1:i1 + nb,
+                                                                     j1:j1 + bearings.size]
+        re, im = amp_c.real, amp_c.imag
+        noise = False
+    elif speckle:
+        z = np.sqrt(energy / 2)
+        re = z * gen.standard_normal(z.shape, dtype=np.float32)
+        im = z * gen.standard_normal(z.shape, dtype=np.float32)
+        re = np.asarray((amp_m @ re.T).T, dtype=np.float32)
+        im = np.asarray((amp_m @ im.T).T, dtype=np.float32)
+        if sig_bins > 0:
+            re = _smooth_range(re, sig_bins, power=False)
+            im = _smooth_range(im, sig_bins, power=False)
+    else:
+        re = np.sqrt(np.maximum(expected, 0)).astype(np.float32)
+        im = np.zeros_like(re)
+    if noise and sonar.noise_level > 0:
+        s = np.float32(sonar.noise_level / math.sqrt(2))
+        re = re + s * gen.standard_normal(re.shape, dtype=np.float32)
+        im = im + s * gen.standard_normal(im.shape, dtype=np.float32)
+    g = np.float32(SONAR_UNIT_LEVEL * 10 ** (sonar.gain_db / 20))
+    amp = np.sqrt(re * re + im * im) * g
+    data: NDArray[np.uint8] | F32
+    if quantize:
+        data = np.clip(np.rint(amp), 0, 255).astype(np.uint8)
+    else:
+        data = amp.astype(np.float32)
+    frame = SonarFrame(
+        intensity=data,
+        bearings_rad=bearings,
+        ranges_m=ranges,
+        timestamp_ns=int(timestamp_ns),
+        sound_speed_mps=water.sound_speed_mps,
+        frequency_hz=sonar.frequency_hz,
+        beam_widths_rad=beam_widths_rad(sonar),
+        vertical_aperture_rad=math.radians(sonar.vertical_aperture_deg),
+        metadata={"source": "sonoptic.sim", "sensor": sonar.name,
+                  "model": "BlueView-M900-2250-like (simulated)",
+                  "tilt_deg": sonar.mount.tilt_deg, "gain_db": sonar.gain_db},
+    )
+    return SonarRender(frame, mask, np.asarray(expected, dtype=np.float32) * g * g)
+
+
+@lru_cache(maxsize=4)
+def _speckle_tiles(sonar: Sonar) -> tuple[NDArray[np.complex64], NDArray[np.complex64]]:
+    """Unit-power complex speckle (beamformed, pulse-smoothed) and receiver-noise fields
+    of twice the frame size, for :func:`render_sonar` ``fast=True``."""
+    gen = np.random.default_rng(0x50A)
+    nb, nbeam = 2 * sonar.n_ranges, sonar.n_beams
+    amp_m, _ = _beam_matrix(sonar)
+    parts = []
+    for _ in range(2):
+        z = gen.standard_normal((nb, nbeam), dtype=np.float32) / np.float32(math.sqrt(2))
+        z = np.asarray((amp_m @ z.T).T, dtype=np.float32)
+        if sonar.range_resolution_bins > 0:
+            z = _smooth_range(z, sonar.range_resolution_bins, power=False)
+        parts.append(z)
+    speck = (parts[0] + 1j * parts[1]).astype(np.complex64)
+    speck = np.concatenate([speck, speck[:, ::-1]], axis=1)
+    speck /= np.sqrt(np.mean(np.abs(speck) ** 2))
+    noise = ((gen.standard_normal(speck.shape, dtype=np.float32)
+              + 1j * gen.standard_normal(speck.shape, dtype=np.float32)) / math.sqrt(2)
+             ).astype(np.complex64)
+    return speck, noise
+
+
+def _smooth_range(a: F32, sigma_bins: float, *, power: bool) -> F32:
+    """Gaussian smoothing along axis 0 (range); ``power`` keeps a uniform field's value
+    for intensities, otherwise the kernel is normalised in energy (sum of squares 1)."""
+    half = max(1, int(math.ceil(3 * sigma_bins)))
+    x = np.arange(-half, half + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma_bins) ** 2)
+    if power:
+        k = k**2
+        k /= k.sum()
+    else:
+        k /= math.sqrt(np.sum(k**2))
+    return cv2.filter2D(np.ascontiguousarray(a, dtype=np.float32), -1,
+                        k.astype(np.float32).reshape(-1, 1), borderType=cv2.BORDER_REFLECT)
+
+
+def _acoustic_tables(placement: PhantomPlacement) -> tuple[NDArray[np.float64],
+                                                           NDArray[np.float64]]:
+    """Backscatter and incidence exponent per cell, rows bottom to top (as breaks_v)."""
+    ph = placement.phantom
+    codes = placement.cell_codes()[::-1]
+    sig = np.empty(codes.shape)
+    ex = np.empty(codes.shape)
+    for (i, j), ch in np.ndenumerate(codes):
+        if ch == "F":
+            sig[i, j], ex[i, j] = ph.frame_backscatter, 2.0
+        else:
+            m = ph.material(ch)
+            sig[i, j], ex[i, j] = m.backscatter, m.incidence_exponent
+    return sig, ex
