@@ -5,7 +5,7 @@ Layers: :mod:`~sonoptic.sim.scene` (dataclasses + strict YAML), :mod:`~sonoptic.
 (frames, poses, projections), :mod:`~sonoptic.sim.optical` and :mod:`~sonoptic.sim.sonar`
 (renderers), :mod:`~sonoptic.sim.dataset` (ground truth, datasets, manifests, contact
 sheets) and :mod:`~sonoptic.sim.live` (a live frame generator). Measured realism is in
-``REALISM.md`` beside this file.
+``docs/sim-realism.md`` in the repository.
 """
 
 from sonoptic.sim.config import SceneConfigError
