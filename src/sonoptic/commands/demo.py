@@ -1,0 +1,115 @@
+"""``sonoptic demo --out DIR``: the main job on built-in data, with a summary and a report.
+
+Renders the real sample recordings in ``../shared/data/sonar`` when they are present
+(else says so), and runs the tank reproduction on the built-in simulator when it is
+available. Ends with a readable summary on stdout and ``DIR/report.md`` +
+``DIR/report.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "run", "shared_data_dir"]
+
+
+def shared_data_dir() -> Path:
+    """``$SONOPTIC_SHARED_DATA`` or ``../shared/data`` relative to the working directory."""
+    env = os.environ.get("SONOPTIC_SHARED_DATA")
+    return Path(env) if env else Path.cwd().parent / "shared" / "data"
+
+
+def _real_sonar(out: Path) -> dict[str, Any]:
+    from sonoptic.io import open_sonar
+    from sonoptic.io.optical import write_image
+    from sonoptic.sonar.fan import render
+
+    data = shared_data_dir() / "sonar"
+    files = [data / "aris" / "sample.aris", data / "oculus" / "three_pings_8bit.raw"]
+    present = [f for f in files if f.exists()]
+    if not present:
+        return {"status": "absent", "reason": f"real sonar samples not found under {data} "
+                                              "(set SONOPTIC_SHARED_DATA to their folder)"}
+    rows = []
+    for f in present:
+        t0 = time.perf_counter()
+        with open_sonar(f) as src:
+            info = src.info()
+            frame = src[0]
+        img = render(frame, height=800, colormap="inferno", rings=True, bearing_lines=True)
+        png = out / f"{f.stem}_fan.png"
+        write_image(png, img)
+        info.update(image=str(png), seconds=round(time.perf_counter() - t0, 3))
+        rows.append(info)
+    return {"status": "ok", "recordings": rows}
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("demo", help="run the main job on built-in data and write a report",
+                       description=__doc__)
+    p.add_argument("--out", default="demo-output", metavar="DIR",
+                   help="output folder (default demo-output)")
+    p.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    p.add_argument("--size", default=None, metavar="WxH",
+                   help="camera resolution for the tank run (default the rig's 1920x1080)")
+    p.add_argument("--quick", action="store_true",
+                   help="7 poses (the 5 m row of Table 3) at 960x540, for a fast look")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict[str, Any] = {"sonoptic_demo": 1}
+    lines = ["# sonoptic demo report", ""]
+
+    from sonoptic.experiment import reproduce_article, summary_markdown
+    from sonoptic.sim import ARTICLE_POSES
+
+    size = None
+    if args.size:
+        try:
+            w, h = (int(v) for v in args.size.lower().split("x"))
+        except ValueError:
+            raise ValueError(f"--size must look like 1280x720, got {args.size!r}") from None
+        size = (w, h)
+    poses = None
+    if args.quick:
+        poses = [p for p in ARTICLE_POSES if p.distance_m == 5.0]
+        size = size or (960, 540)
+    print("sonoptic demo: the article's tank experiment on the built-in simulator ...")
+    tank = reproduce_article(out, seed=args.seed, camera_size=size, poses=poses,
+                             progress=lambda m: print("  " + m, flush=True))
+    report["tank"] = tank
+    lines.append("## Tank experiment (simulated)")
+    lines.extend(summary_markdown(tank))
+    lines.append(f"Contact sheet (camera 1 raw / enhanced, sonar raw / enhanced): "
+                 f"{Path(tank['sheet']).name}")
+    lines.append("")
+
+    real = _real_sonar(out)
+    report["real_sonar"] = real
+    lines.append("## Real sonar recordings")
+    if real["status"] != "ok":
+        lines.append(f"Skipped: {real['reason']}.")
+    else:
+        lines.append("| file | format | frames | beams | bins | range m | bearing deg | image |")
+        lines.append("|---|---|---:|---:|---:|---|---|---|")
+        for r in real["recordings"]:
+            lines.append(
+                f"| {Path(r['file']).name} | {r['format']} | {r['frames']} | {r['n_beams']} | "
+                f"{r['n_ranges']} | {r['range_min_m']:.3f}–{r['range_max_m']:.3f} | "
+                f"{r['bearing_min_deg']:.2f}–{r['bearing_max_deg']:.2f} | "
+                f"{Path(r['image']).name} |")
+    lines.append("")
+
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    print(f"report: {out / 'report.md'} and {out / 'report.json'}")
+    return 0

@@ -1,0 +1,136 @@
+"""``sonoptic metrics``: UIQM and UCIQE of image files and folders.
+
+Examples
+--------
+``sonoptic metrics shots/ --json``
+``sonoptic metrics a.jpg b.png --uiqm-convention funie --uciqe-convention matlab --csv``
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+from sonoptic.io.optical import iter_images, read_image
+from sonoptic.metrics import UCIQE_CONVENTIONS, UIQM_CONVENTIONS, uciqe, uiqm
+
+__all__ = ["FIELDS", "register", "run", "score_file"]
+
+#: Keys of every JSON object / CSV column, in output order.
+FIELDS: tuple[str, ...] = (
+    "file",
+    "width",
+    "height",
+    "uiqm",
+    "uicm",
+    "uism",
+    "uiconm",
+    "uciqe",
+    "sigma_c",
+    "con_l",
+    "mu_s",
+    "uiqm_convention",
+    "uciqe_convention",
+)
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add the ``metrics`` subcommand to the CLI's subparsers."""
+    p = sub.add_parser(
+        "metrics",
+        help="UIQM and UCIQE of images (files or folders)",
+        description=(
+            "Score optical images with UIQM (and UICM, UISM, UIConM) and UCIQE (and "
+            "sigma_c, con_l, mu_s). Every number names the convention that made it; "
+            "'sonoptic' is the documented default, the others reproduce public "
+            "implementations value for value."
+        ),
+    )
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="image files or folders")
+    p.add_argument(
+        "--uiqm-convention",
+        default="sonoptic",
+        choices=[*UIQM_CONVENTIONS, "default"],
+        help="UIQM convention (default: %(default)s)",
+    )
+    p.add_argument(
+        "--uciqe-convention",
+        default="sonoptic",
+        choices=[*UCIQE_CONVENTIONS, "default"],
+        help="UCIQE convention (default: %(default)s)",
+    )
+    p.add_argument("-r", "--recursive", action="store_true", help="descend into sub-folders")
+    fmt = p.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="print a JSON list of objects")
+    fmt.add_argument("--csv", action="store_true", help="print CSV with a header row")
+    p.set_defaults(func=run)
+
+
+def score_file(path: Path, *, uiqm_convention: str, uciqe_convention: str) -> dict[str, Any]:
+    """All metrics of one image file as a dict with the keys :data:`FIELDS`."""
+    rgb = read_image(path)
+    q = uiqm(rgb, convention=uiqm_convention)
+    c = uciqe(rgb, convention=uciqe_convention)
+    return {
+        "file": str(path),
+        "width": int(rgb.shape[1]),
+        "height": int(rgb.shape[0]),
+        "uiqm": q.uiqm,
+        "uicm": q.uicm,
+        "uism": q.uism,
+        "uiconm": q.uiconm,
+        "uciqe": c.uciqe,
+        "sigma_c": c.sigma_c,
+        "con_l": c.con_l,
+        "mu_s": c.mu_s,
+        "uiqm_convention": q.convention,
+        "uciqe_convention": c.convention,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    """Score every image and print a table, JSON or CSV to stdout."""
+    paths = list(iter_images(args.inputs, recursive=args.recursive))
+    if not paths:
+        raise ValueError(f"no image files found in {', '.join(map(str, args.inputs))}")
+    rows = []
+    for path in paths:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            rows.append(
+                score_file(
+                    path,
+                    uiqm_convention=args.uiqm_convention,
+                    uciqe_convention=args.uciqe_convention,
+                )
+            )
+        for w in caught:
+            print(f"sonoptic: warning: {path}: {w.message}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    elif args.csv:
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=list(FIELDS), lineterminator="\n")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+        sys.stdout.write(buf.getvalue())
+    else:
+        name_w = max(len("file"), *(len(r["file"]) for r in rows))
+        print(
+            f"{'file':<{name_w}}  {'UIQM':>8} {'UICM':>8} {'UISM':>8} {'UIConM':>8}  "
+            f"{'UCIQE':>8}   (UIQM: {rows[0]['uiqm_convention']}, "
+            f"UCIQE: {rows[0]['uciqe_convention']})"
+        )
+        for r in rows:
+            print(
+                f"{r['file']:<{name_w}}  {r['uiqm']:8.4f} {r['uicm']:8.4f} {r['uism']:8.4f} "
+                f"{r['uiconm']:8.4f}  {r['uciqe']:8.4f}"
+            )
+    return 0

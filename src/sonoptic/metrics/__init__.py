@@ -1,0 +1,24 @@
+"""Image quality measures: UIQM and UCIQE under named conventions, CNR and IoU.
+
+Every UIQM/UCIQE result carries the name of the convention that produced it; the
+popular public implementations are reproduced value for value as named conventions,
+and ``"sonoptic"`` is the documented default (see :func:`uiqm` and :func:`uciqe`).
+"""
+
+from sonoptic.metrics._common import MetricBlowUpWarning
+from sonoptic.metrics.roi import cnr, iou, roi_mask
+from sonoptic.metrics.uciqe import UCIQE_CONVENTIONS, UCIQEResult, uciqe
+from sonoptic.metrics.uiqm import UIQM_CONVENTIONS, UIQMResult, uiqm
+
+__all__ = [
+    "UCIQE_CONVENTIONS",
+    "UIQM_CONVENTIONS",
+    "MetricBlowUpWarning",
+    "UCIQEResult",
+    "UIQMResult",
+    "cnr",
+    "iou",
+    "roi_mask",
+    "uciqe",
+    "uiqm",
+]

@@ -1,0 +1,461 @@
+"""UCIQE, the Underwater Colour Image Quality Evaluation, under named conventions.
+
+UCIQE = 0.4680 sigma_c + 0.2745 con_l + 0.2576 mu_s in CIELab (Yang and Sowmya 2015).
+The popular implementations scale Lab differently and even compute different terms;
+each one reproduced here is a *convention*. See :func:`uciqe`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sonoptic.metrics._common import as_rgb_uint8, check_rgb, warn_blow_up
+
+__all__ = ["UCIQE_CONVENTIONS", "UCIQEResult", "uciqe"]
+
+#: Names accepted by ``uciqe(..., convention=...)`` (``"default"`` is an alias of ``"sonoptic"``).
+UCIQE_CONVENTIONS: tuple[str, ...] = ("sonoptic", "xueleichen", "tong", "jou", "matlab")
+
+C_SIGMA, C_CON, C_SAT = 0.4680, 0.2745, 0.2576
+
+#: Per-pixel chroma/lightness ratios above this only come from near-black pixels.
+_SAT_BLOW_UP = 10.0
+
+
+def _saturation_blow_up(sat: NDArray[Any], w: NDArray[Any] | None,
+                        convention: str, *, total: float | None = None) -> None:
+    """Warn when near-black pixels (ratio > 10) make up over 10 % of the saturation sum."""
+    high = sat > _SAT_BLOW_UP
+    if not np.any(high):
+        return
+    weights = np.ones_like(sat) if w is None else w
+    part = float(np.dot(weights[high], sat[high]))
+    whole = float(np.dot(weights, sat)) if total is None else total
+    share = part / whole
+    if share > 0.1:
+        warn_blow_up(
+            convention,
+            f"UCIQE: {int(weights[high].sum())} near-black pixel(s) with chroma/L > "
+            f"{_SAT_BLOW_UP:g} (up to {float(sat.max()):.3g}) carry {100 * share:.0f} % "
+            "of the saturation term",
+        )
+
+
+@dataclass(frozen=True)
+class UCIQEResult:
+    """UCIQE and its components, with the convention that produced them.
+
+    Attributes
+    ----------
+    uciqe : float
+        ``0.4680 sigma_c + 0.2745 con_l + 0.2576 mu_s``.
+    sigma_c : float
+        Chroma spread (a standard deviation, or the relative spread of the MATLAB
+        code for ``jou`` and ``matlab``).
+    con_l : float
+        Luminance contrast between the darkest and brightest 1 %.
+    mu_s : float
+        Mean saturation.
+    convention : str
+        Name of the convention, one of :data:`UCIQE_CONVENTIONS`.
+    """
+
+    uciqe: float
+    sigma_c: float
+    con_l: float
+    mu_s: float
+    convention: str
+
+
+def _combine(sigma_c: float, con_l: float, mu_s: float, convention: str) -> UCIQEResult:
+    total = C_SIGMA * sigma_c + C_CON * con_l + C_SAT * mu_s
+    return UCIQEResult(float(total), float(sigma_c), float(con_l), float(mu_s), convention)
+
+
+# --------------------------------------------------------------------------------------
+# colour conversions
+# --------------------------------------------------------------------------------------
+
+_XYZ_FROM_RGB = np.array(
+    [[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]]
+)
+_D65_SKIMAGE = np.array([0.95047, 1.0, 1.08883])
+
+
+def _srgb_linear_lut() -> NDArray[np.float64]:
+    v = np.arange(256, dtype=np.float64) * (1.0 / 255)
+    out = v / 12.92
+    m = v > 0.04045
+    out[m] = np.power((v[m] + 0.055) / 1.055, 2.4)
+    return out
+
+
+_LIN_LUT = _srgb_linear_lut()
+
+
+def _lab_skimage(rgb: NDArray[np.uint8]) -> tuple[NDArray[np.float64], ...]:
+    """``skimage.color.rgb2lab`` (D65, 2 degrees) of an 8-bit image: L 0-100, a, b."""
+    lin = _LIN_LUT[rgb.reshape(-1, 3)]
+    xyz = lin @ _XYZ_FROM_RGB.T
+    xyz /= _D65_SKIMAGE
+    m = xyz > 0.008856
+    f = np.where(m, np.cbrt(xyz), 7.787 * xyz + 16.0 / 116.0)
+    lum = 116.0 * f[:, 1] - 16.0
+    a = 500.0 * (f[:, 0] - f[:, 1])
+    b = 200.0 * (f[:, 1] - f[:, 2])
+    return lum, a, b
+
+
+# Octave image package rgb2lab: sRGB (IEC 61966-2-1) to XYZ, D65 white = row sums.
+_XYZ_FROM_RGB_IEC = np.array(
+    [[0.4124, 0.3576, 0.1805], [0.2126, 0.7152, 0.0722], [0.0193, 0.1192, 0.9505]]
+)
+
+
+def _lab_matlab8(rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """8-bit Lab the way MATLAB encodes it (L*255/100, a+128, b+128, rounded), (N, 3)."""
+    lin = _LIN_LUT[rgb.reshape(-1, 3)]
+    xyz = lin @ _XYZ_FROM_RGB_IEC.T
+    xyz /= _XYZ_FROM_RGB_IEC.sum(axis=1)
+    eps = (6.0 / 29.0) ** 3
+    f = np.where(xyz > eps, np.cbrt(xyz), xyz / (3 * (6.0 / 29.0) ** 2) + 4.0 / 29.0)
+    lab = np.empty_like(f)
+    lab[:, 0] = (116.0 * f[:, 1] - 16.0) * (255.0 / 100.0)
+    lab[:, 1] = 500.0 * (f[:, 0] - f[:, 1]) + 128.0
+    lab[:, 2] = 200.0 * (f[:, 1] - f[:, 2]) + 128.0
+    # MATLAB's uint8() rounds half away from zero and saturates
+    return np.clip(np.floor(lab + 0.5), 0, 255).astype(np.uint8)
+
+
+
+# --------------------------------------------------------------------------------------
+# weighted statistics: a colour (or level) table with pixel counts stands for the image
+# --------------------------------------------------------------------------------------
+
+
+def _colour_table(rgb: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
+    """The distinct colours of an 8-bit image, shape (M, 3), and their pixel counts.
+
+    Every per-pixel quantity of the UCIQE conventions depends on the colour only, so
+    the statistics are computed once per colour and weighted by the counts.
+    """
+    rgba = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2RGBA)
+    codes = rgba.view(np.uint32).ravel()
+    uniq, counts = np.unique(codes, return_counts=True)
+    colours = uniq.view(np.uint8).reshape(-1, 4)[:, :3]
+    return np.ascontiguousarray(colours), counts.astype(np.float64)
+
+
+def _wmean(x: NDArray[np.float64], w: NDArray[np.float64], n: float) -> float:
+    return float(np.dot(w, x)) / n
+
+
+def _wstd(x: NDArray[np.float64], w: NDArray[np.float64], n: float) -> float:
+    mean = _wmean(x, w, n)
+    return math.sqrt(float(np.dot(w, (x - mean) ** 2)) / n)
+
+
+def _order_stat(x: NDArray[np.float64], w: NDArray[Any], k: int) -> float:
+    """The value at 0-based position ``k`` of the sorted pixel values."""
+    order = np.argsort(x, kind="stable")
+    cum = np.cumsum(w[order])
+    return float(x[order][int(np.searchsorted(cum, k, side="right"))])
+
+
+def _extreme_mean(x: NDArray[np.float64], w: NDArray[np.float64], k: int, *,
+                  largest: bool) -> float:
+    """Mean of the ``k`` smallest (or largest) pixel values (``w`` >= 1 pixel per entry)."""
+    key = -x if largest else x
+    m = min(k, x.size)  # the k extreme pixels lie within the k extreme entries
+    cand = np.argpartition(key, m - 1)[:m] if m < x.size else np.arange(x.size)
+    cand = cand[np.argsort(key[cand])]
+    xs, ws = x[cand], w[cand]
+    cum = np.cumsum(ws)
+    j = int(np.searchsorted(cum, k, side="left"))  # entry holding the k-th pixel
+    full = float(np.dot(ws[:j], xs[:j]))
+    rest = k - (float(cum[j - 1]) if j else 0.0)
+    return (full + rest * float(xs[j])) / k
+
+
+# --------------------------------------------------------------------------------------
+# conventions
+# --------------------------------------------------------------------------------------
+
+
+def _uciqe_xuelei(rgb: NDArray[np.uint8]) -> UCIQEResult:
+    n_pix = rgb.shape[0] * rgb.shape[1]
+    top = int(np.round(0.01 * rgb.shape[0] * rgb.shape[1]))
+    if top == 0:
+        raise ValueError(
+            f"convention 'xueleichen': UCIQE needs more than 50 pixels, got {n_pix} (1 % of "
+            "the pixels rounds to none and the original returns NaN)"
+        )
+    colours, w = _colour_table(rgb)
+    lum, a, b = _lab_skimage(colours)
+    chroma = np.sqrt(a**2 + b**2)
+    sc = _wstd(chroma, w, n_pix)
+    conl = _extreme_mean(lum, w, top, largest=True) - _extreme_mean(lum, w, top, largest=False)
+    ok = (chroma != 0) & (lum != 0)
+    sat = np.divide(chroma, lum, out=np.zeros_like(chroma), where=ok)
+    _saturation_blow_up(sat, w, "xueleichen")
+    return _combine(sc, conl, _wmean(sat, w, n_pix), "xueleichen")
+
+
+_LEVELS = np.arange(256, dtype=np.float64) / 255.0
+_LEVELS_SQ = np.square(_LEVELS)
+
+
+def _opencv8_tables(
+    rgb: NDArray[np.uint8],
+) -> tuple[NDArray[Any], NDArray[Any], NDArray[np.float64], NDArray[np.float64]]:
+    """OpenCV 8-bit Lab: L plane, per-pixel squared chroma, (a, b) histogram, chroma table.
+
+    Chroma is ``sqrt((a/255)^2 + (b/255)^2)`` with the +128 offset kept; the table holds
+    it for every (a, b) code ``a * 256 + b``.
+    """
+    lab = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2LAB)
+    lum, a8, b8 = cv2.split(lab)
+    chroma2 = cv2.add(cv2.LUT(a8, _LEVELS_SQ), cv2.LUT(b8, _LEVELS_SQ))
+    if lum.size < 2**24:  # float32 counts are exact below 2**24 only
+        hist_ab = cv2.calcHist([lab], [1, 2], None, [256, 256], [0, 256, 0, 256]).ravel()
+    else:
+        code = np.left_shift(a8, 8, dtype=np.uint16) | b8
+        hist_ab = np.bincount(code.ravel(), minlength=65536)
+    chroma_tab = np.sqrt(_LEVELS_SQ[:, None] + _LEVELS_SQ[None, :]).ravel()
+    return np.asarray(lum), np.asarray(chroma2), hist_ab.astype(np.float64), chroma_tab
+
+
+def _level_hist(lum: NDArray[np.uint8]) -> NDArray[np.float64]:
+    if lum.size >= 2**24:
+        return np.bincount(lum.ravel(), minlength=256).astype(np.float64)
+    return cv2.calcHist([lum], [0], None, [256], [0, 256]).ravel().astype(np.float64)
+
+
+def _uciqe_tong(rgb: NDArray[np.uint8]) -> UCIQEResult:
+    lum, chroma2, hist_ab, chroma_tab = _opencv8_tables(rgb)
+    n = lum.size
+    sigma_c = _wstd(chroma_tab, hist_ab, n)
+    hist_l = _level_hist(lum)
+    con = _order_stat(_LEVELS, hist_l, int(n * 0.99)) - _order_stat(_LEVELS, hist_l,
+                                                                      int(n * 0.01))
+    inv_l = np.zeros(256)
+    inv_l[1:] = 255.0 / np.arange(1, 256)
+    sat = cv2.multiply(cv2.sqrt(chroma2), cv2.LUT(lum, inv_l))  # chroma / L, 0 where L = 0
+    sat_sum = float(np.sum(sat))
+    dark = lum < 26  # only there can chroma / L exceed 10
+    if np.any(dark):
+        _saturation_blow_up(sat[dark], None, "tong", total=sat_sum)
+    return _combine(sigma_c, con, sat_sum / n, "tong")
+
+
+def _relative_chroma_spread(chroma: NDArray[np.float64], w: NDArray[np.float64],
+                            n: float) -> float:
+    present = w > 0
+    chroma, w = chroma[present], w[present]
+    aver = _wmean(chroma, w, n)
+    # chroma of OpenCV/MATLAB 8-bit Lab with the offset kept is never 0 (>= 0.5)
+    return math.sqrt(float(np.dot(w, np.abs(1 - np.square(aver / chroma)))) / n)
+
+
+def _uciqe_jou(rgb: NDArray[np.uint8]) -> UCIQEResult:
+    lum, chroma2, hist_ab, chroma_tab = _opencv8_tables(rgb)
+    n = lum.size
+    var_chr = _relative_chroma_spread(chroma_tab, hist_ab, n)
+    # C / sqrt(C^2 + L^2) = sqrt(C^2 / (C^2 + L^2))
+    total2 = cv2.add(chroma2, cv2.LUT(lum, _LEVELS_SQ))
+    sat_sum = float(np.sum(cv2.sqrt(cv2.divide(chroma2, total2))))
+    # 65536-bin histogram over the image's own L range (float L never takes the 256-bin
+    # branch); L has at most 256 levels, so histogram the levels weighted by their counts
+    cnt = _level_hist(lum)
+    present = np.nonzero(cnt)[0]
+    nbins = 65536
+    hist, _ = np.histogram(present / 255.0, nbins, weights=cnt[present])
+    cdf = np.cumsum(hist) / np.sum(hist)
+    ilow = int(np.nonzero(cdf > 0.0100)[0][0])
+    ihigh = int(np.nonzero(cdf >= 0.9900)[0][0])
+    con = (ihigh - 1) / (nbins - 1) - (ilow - 1) / (nbins - 1)
+    return _combine(var_chr, con, sat_sum / n, "jou")
+
+
+def _stretchlim_octave(x: NDArray[np.float64], w: NDArray[Any], n: int
+                       ) -> tuple[float, float]:
+    lo_i = int(math.floor(0.01 * n))
+    hi_i = max(int(math.ceil(0.99 * n)) - 1, lo_i)
+    lo, hi = _order_stat(x, w, lo_i), _order_stat(x, w, hi_i)
+    if lo == hi:
+        return 0.0, 1.0
+    return lo, hi
+
+
+def _uciqe_matlab(rgb: NDArray[np.uint8]) -> UCIQEResult:
+    n = rgb.shape[0] * rgb.shape[1]
+    colours, w = _colour_table(rgb)
+    lab8 = _lab_matlab8(colours)
+    lab = lab8.astype(np.float64)
+    lum = lab[:, 0] / 255 + np.finfo(np.float64).eps
+    a = lab[:, 1] / 255
+    b = lab[:, 2] / 255
+    chroma = np.sqrt(a**2 + b**2)
+    sat = chroma / np.sqrt(chroma**2 + lum**2)
+    var_chr = _relative_chroma_spread(chroma, w, n)
+    # order statistics of L over its 256 levels
+    hist_l = np.bincount(lab8[:, 0], weights=w, minlength=256)
+    lo, hi = _stretchlim_octave(_LEVELS + np.finfo(np.float64).eps, hist_l, n)
+    if (lo, hi) == (0.0, 1.0):
+        warn_blow_up(
+            "matlab", "UCIQE: flat luminance; stretchlim returns [0, 1], so con_l = 1"
+        )
+    return _combine(var_chr, hi - lo, _wmean(sat, w, n), "matlab")
+
+
+# sRGB (IEC 61966-2-1) to XYZ; the D65 white is taken as the matrix's row sums so that
+# neutral greys get exactly zero chroma
+_XYZ_FROM_SRGB = np.array(
+    [[0.4124564, 0.3575761, 0.1804375], [0.2126729, 0.7151522, 0.0721750],
+     [0.0193339, 0.1191920, 0.9503041]]
+)
+
+
+def _lab_cie(rgb01: NDArray[np.float64]) -> NDArray[np.float64]:
+    """CIELab (L* 0-100, a*, b*) of (N, 3) sRGB values in [0, 1], D65 white."""
+    lin = np.where(rgb01 > 0.04045, ((rgb01 + 0.055) / 1.055) ** 2.4, rgb01 / 12.92)
+    xyz = lin @ (_XYZ_FROM_SRGB / _XYZ_FROM_SRGB.sum(axis=1)[:, None]).T
+    d = 6.0 / 29.0
+    f = np.where(xyz > d**3, np.cbrt(xyz), xyz / (3 * d * d) + 4.0 / 29.0)
+    return np.stack(
+        [116.0 * f[:, 1] - 16.0, 500.0 * (f[:, 0] - f[:, 1]), 200.0 * (f[:, 1] - f[:, 2])],
+        axis=1,
+    )
+
+
+def _uciqe_default(image: NDArray[Any]) -> UCIQEResult:
+    if image.dtype == np.uint8:
+        colours, w = _colour_table(image)
+        rgb01 = colours.astype(np.float64) / 255.0
+    else:
+        rgb01 = np.clip(image.astype(np.float64), 0.0, 1.0).reshape(-1, 3)
+        w = np.ones(rgb01.shape[0])
+    lab = _lab_cie(rgb01)
+    lum = np.maximum(lab[:, 0], 0.0)
+    chroma = np.hypot(lab[:, 1], lab[:, 2])
+    n = float(w.sum())
+    sigma_c = _wstd(chroma, w, n) / 100.0
+    top = max(1, int(round(0.01 * n)))
+    con_l = (_extreme_mean(lum, w, top, largest=True)
+             - _extreme_mean(lum, w, top, largest=False)) / 100.0
+    denom = np.hypot(chroma, lum)
+    sat = np.divide(chroma, denom, out=np.zeros_like(chroma), where=denom > 0)
+    return _combine(sigma_c, con_l, _wmean(sat, w, n), "sonoptic")
+
+
+def uciqe(image: ArrayLike, *, convention: str = "sonoptic") -> UCIQEResult:
+    """Underwater Colour Image Quality Evaluation with its components.
+
+    ``UCIQE = 0.4680 sigma_c + 0.2745 con_l + 0.2576 mu_s`` for every convention; what
+    differs is the Lab scaling and how each term is computed.
+
+    Parameters
+    ----------
+    image : (H, W, 3) array
+        RGB image, ``uint8`` or float in [0, 1]. The named conventions reproduce
+        implementations that read 8-bit files, so float input is first quantised to
+        ``round(255 x)``; the default convention uses the float values directly.
+    convention : str, keyword-only
+        ``"sonoptic"`` (default; alias ``"default"``), ``"xueleichen"``, ``"tong"``,
+        ``"jou"`` or ``"matlab"``. See Notes.
+
+    Returns
+    -------
+    UCIQEResult
+        ``uciqe, sigma_c, con_l, mu_s`` and ``convention``.
+
+    Raises
+    ------
+    ValueError
+        Unknown convention; image not (H, W, 3) (single-channel images are refused);
+        empty image; 50 pixels or fewer for ``xueleichen`` (its 1 % is then no pixel).
+
+    Warns
+    -----
+    MetricBlowUpWarning
+        ``xueleichen``/``tong``: near-black pixels whose chroma/L ratio exceeds 10
+        carry more than 10 % of the saturation term; ``matlab``: flat luminance, where
+        ``stretchlim`` falls back to [0, 1] and con_l jumps to 1.
+
+    Notes
+    -----
+    **"sonoptic"** (default), following Yang and Sowmya (2015) with every quantity in
+    proper CIELab units:
+
+    * CIELab from sRGB (IEC 61966-2-1 transfer curve and matrix) with the D65 white
+      taken as the matrix's row sums, so neutral greys have exactly zero chroma,
+      computed in float64 (once per distinct colour for 8-bit input). There is no 8-bit
+      Lab encoding and so no +128 offset error.
+    * ``sigma_c``: population standard deviation of chroma ``C* = sqrt(a*^2 + b*^2)``,
+      and ``con_l``: mean L* of the brightest 1 % of pixels minus that of the darkest
+      1 % (at least one pixel each), both divided by 100 so they share L*'s 0-1 range
+      (the paper's terms are in 0-1; L*, a*, b* share one perceptual unit, so the same
+      divisor is used for all).
+    * ``mu_s``: mean of ``C* / sqrt(C*^2 + L*^2)``, the bounded CIE saturation the
+      MATLAB reference code uses (0 for black), instead of ``C/L``, which is unbounded
+      for dark pixels.
+
+    Values are on a 0-1 scale and not comparable with the other conventions.
+
+    **"xueleichen"**: ``nevaluate.py``: skimage ``rgb2lab`` (D65; L 0-100, a, b
+    unscaled); sigma_c = std of chroma; con_l = mean of the top 1 % of L minus mean of
+    the bottom 1 % in L units 0-100 (so UCIQE is about 4-37); saturation = chroma / L
+    (0 where either is 0), averaged.
+
+    **"tong"**: TongJiayan ``UCIQE.py``: OpenCV 8-bit Lab divided by 255 with the 128
+    offset kept in a and b; sigma_c = std of that chroma; con_l = difference of the two
+    single pixels at sorted positions ``int(0.99 N)`` and ``int(0.01 N)``; saturation =
+    chroma / L (0 where L = 0).
+
+    **"jou"**: JOU-UIP ``UCIQE.py``: the same Lab; saturation ``C / sqrt(C^2 + L^2)``;
+    sigma_c = ``sqrt(mean |1 - (mean C / C)^2|)``; con_l from a 65536-bin histogram over
+    the image's own L range (a scale-free fraction).
+
+    **"matlab"**: bilityniu ``UCIQE.m`` with ``applycform`` emulated the way the
+    reference values were made: sRGB to Lab with D65, encoded as MATLAB's 8-bit Lab
+    (L x 255/100, a + 128, b + 128, rounded); then L/255 + eps and a/255, b/255 with
+    the offset kept; the relative chroma spread; and con_l from Octave's
+    ``stretchlim`` order statistics at 1 % and 99 % (``[0, 1]`` when they coincide).
+    The reference is itself an emulation of MATLAB; agreement is within 5e-3.
+
+    References
+    ----------
+    .. [1] M. Yang and A. Sowmya, "An Underwater Color Image Quality Evaluation Metric",
+       IEEE Transactions on Image Processing 24(12), 6062-6071, 2015.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> img = np.full((32, 32, 3), 128, dtype=np.uint8)
+    >>> r = uciqe(img)
+    >>> (r.convention, round(r.con_l, 6), round(r.sigma_c, 6))
+    ('sonoptic', 0.0, 0.0)
+    """
+    if convention == "default":
+        convention = "sonoptic"
+    if convention not in UCIQE_CONVENTIONS:
+        raise ValueError(
+            f"unknown convention {convention!r}; choose one of "
+            f"{', '.join(UCIQE_CONVENTIONS)} (or 'default')"
+        )
+    if convention == "sonoptic":
+        return _uciqe_default(check_rgb(image))
+    rgb = as_rgb_uint8(image)
+    if convention == "xueleichen":
+        return _uciqe_xuelei(rgb)
+    if convention == "tong":
+        return _uciqe_tong(rgb)
+    if convention == "jou":
+        return _uciqe_jou(rgb)
+    return _uciqe_matlab(rgb)

@@ -1,0 +1,690 @@
+"""UIQM, the Underwater Image Quality Measure, under named conventions.
+
+UIQM = 0.0282 UICM + 0.2953 UISM + 3.5753 UIConM (Panetta, Gao and Agaian 2016).
+Public implementations of it differ in nearly every detail; each one reproduced here
+is a *convention*, and every result carries the name of the convention that made it.
+See :func:`uiqm`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sonoptic.metrics._common import (
+    as_rgb_float255,
+    as_rgb_uint8,
+    block_minmax,
+    check_rgb,
+    warn_blow_up,
+)
+from sonoptic.metrics._imresize import imresize_bicubic
+
+__all__ = ["UIQM_CONVENTIONS", "UIQMResult", "uiqm"]
+
+#: Names accepted by ``uiqm(..., convention=...)`` (``"default"`` is an alias of ``"sonoptic"``).
+UIQM_CONVENTIONS: tuple[str, ...] = ("sonoptic", "funie", "xueleichen", "matlab")
+
+C_UICM, C_UISM, C_UICONM = 0.0282, 0.2953, 3.5753
+
+#: A block log-ratio above ln(255^2) cannot come from two positive 8-bit levels (not even
+#: from their products): it is the signature of a near-zero block minimum.
+_BLOW_UP_LOG = math.log(255.0 * 255.0)
+
+
+@dataclass(frozen=True)
+class UIQMResult:
+    """UIQM and its components, with the convention that produced them.
+
+    Attributes
+    ----------
+    uiqm : float
+        ``0.0282 uicm + 0.2953 uism + 3.5753 uiconm``.
+    uicm : float
+        Colourfulness (alpha-trimmed statistics of R-G and (R+G)/2-B).
+    uism : float
+        Sharpness (EME of the Sobel edge maps, weighted per channel).
+    uiconm : float
+        Contrast (logAMEE or its variant, per convention).
+    convention : str
+        Name of the convention, one of :data:`UIQM_CONVENTIONS`.
+    """
+
+    uiqm: float
+    uicm: float
+    uism: float
+    uiconm: float
+    convention: str
+
+
+def _combine(uicm: float, uism: float, uiconm: float, convention: str) -> UIQMResult:
+    total = (C_UICM * uicm) + (C_UISM * uism) + (C_UICONM * uiconm)
+    # "+ 0.0" turns a negative zero (e.g. -1/n * 0) into 0.0
+    return UIQMResult(float(total) + 0.0, float(uicm) + 0.0, float(uism) + 0.0,
+                      float(uiconm) + 0.0, convention)
+
+
+def _counts(codes: NDArray[Any], n: int) -> NDArray[np.int64]:
+    """Histogram of non-negative integer codes ``0 .. n-1`` (exact counts)."""
+    if codes.size < 2**24 and codes.dtype in (np.uint8, np.uint16):
+        # OpenCV's histogram is several times faster; float32 counts are exact below 2**24
+        hist = cv2.calcHist([np.ascontiguousarray(codes)], [0], None, [n], [0, n])
+        return hist.ravel().astype(np.int64)
+    return np.bincount(codes.ravel(), minlength=n).astype(np.int64)
+
+
+def _planes(rgb: NDArray[np.uint8]) -> tuple[NDArray[Any], ...]:
+    return tuple(np.asarray(p) for p in cv2.split(np.ascontiguousarray(rgb)))
+
+
+def _opponent_codes(rgb: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Histograms of R-G (offset 255, 511 bins) and 2((R+G)/2-B) (offset 510, 1021 bins)."""
+    r, g, b = _planes(rgb)
+    rg = np.subtract(r, g, dtype=np.int16)
+    rg += 255
+    yb = np.add(r, g, dtype=np.int16)
+    yb -= b
+    yb -= b
+    yb += 510
+    return _counts(rg.view(np.uint16), 511), _counts(yb.view(np.uint16), 1021)
+
+
+# --------------------------------------------------------------------------------------
+# convention "funie": xahidbuffon/FUnIE-GAN Evaluation/uqim_utils.py
+# --------------------------------------------------------------------------------------
+
+
+def _funie_trimmed_mean(values: NDArray[np.float32], counts: NDArray[np.int64]) -> np.float32:
+    k = int(counts.sum())
+    t_l = math.ceil(0.1 * k)
+    t_r = math.floor(0.1 * k)
+    weight = 1 / (k - t_l - t_r)
+    sorted_vals = np.repeat(values, counts)[int(t_l + 1) : int(k - t_r)]
+    # the original sums Python-list elements of type float32: sequential float32 sums
+    total = np.cumsum(sorted_vals, dtype=np.float32)[-1] if sorted_vals.size else np.float32(0)
+    return weight * np.float32(total)
+
+
+def _funie_uicm(rgb: NDArray[np.uint8]) -> float:
+    rg_c, yb_c = _opponent_codes(rgb)
+    rg_vals = (np.arange(511) - 255).astype(np.float32)
+    yb_vals = ((np.arange(1021) - 510) / 2).astype(np.float32)
+    k = int(rg_c.sum())
+    if k < 3:
+        raise ValueError(
+            f"convention 'funie': UICM needs at least 3 pixels, got {k} (its trimmed mean "
+            "divides by zero)"
+        )
+    out = []
+    for vals, cnt in ((rg_vals, rg_c), (yb_vals, yb_c)):
+        mu = _funie_trimmed_mean(vals, cnt)
+        d = (vals - mu).astype(np.float64)  # float32 difference, squared in double
+        var = float(np.dot(cnt.astype(np.float64), d * d)) / k
+        out.append((float(mu), var))
+    (mu_rg, s_rg), (mu_yb, s_yb) = out
+    lum = math.sqrt(mu_rg**2 + mu_yb**2)
+    spread = math.sqrt(s_rg + s_yb)
+    return (-0.0268 * lum) + (0.1586 * spread)
+
+
+def _funie_eme(x: NDArray[np.float32], *, convention: str) -> float:
+    k1, k2 = x.shape[1] // 10, x.shape[0] // 10
+    if k1 == 0 or k2 == 0:
+        raise ValueError(
+            f"convention {convention!r}: image of shape {x.shape[:2]} is smaller than one "
+            "10x10 block"
+        )
+    mn, mx = block_minmax(x, 10, partial=False)
+    ok = (mn != 0) & (mx != 0)
+    logs = np.log((mx[ok] / mn[ok]).astype(np.float64))
+    if logs.size and logs.max() > _BLOW_UP_LOG:
+        warn_blow_up(
+            convention,
+            f"UISM: near-zero block minimum (block log-ratio {logs.max():.3g} > ln(255^2))",
+        )
+    return 2.0 / (k1 * k2) * float(logs.sum())
+
+
+def _funie_sobel_map(ch: NDArray[np.uint8], *, convention: str) -> NDArray[np.float32]:
+    # scipy.ndimage.sobel on float32 (reflect borders): integer-valued, exact in float32
+    dx = cv2.Sobel(ch, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT)
+    dy = cv2.Sobel(ch, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT)
+    # np.hypot in float32: the squares and their sum (< 2**24) are exact, so sqrt of the
+    # sum rounds exactly like hypotf
+    np.multiply(dx, dx, out=dx)
+    np.multiply(dy, dy, out=dy)
+    np.add(dx, dy, out=dx)
+    mag = np.sqrt(dx, out=dx)
+    peak = mag.max()
+    if peak == 0:
+        # the original divides by zero here and returns NaN; a flat channel has no edges
+        warn_blow_up(convention, "UISM: a channel has no edges (the original gives NaN); using 0")
+        return np.zeros(ch.shape, dtype=np.float32)
+    mag *= 255.0 / peak
+    mag *= ch.astype(np.float32)
+    return mag
+
+
+def _funie_uism(rgb: NDArray[np.uint8], *, convention: str) -> float:
+    emes = [_funie_eme(_funie_sobel_map(p, convention=convention), convention=convention)
+            for p in _planes(rgb)]
+    return (0.299 * emes[0]) + (0.587 * emes[1]) + (0.144 * emes[2])
+
+
+def _funie_uiconm(rgb: NDArray[np.uint8]) -> float:
+    x = rgb.astype(np.float32)
+    k1, k2 = x.shape[1] // 10, x.shape[0] // 10
+    if k1 == 0 or k2 == 0:
+        raise ValueError(
+            f"convention 'funie': image of shape {x.shape[:2]} is smaller than one 10x10 block"
+        )
+    mn, mx = block_minmax(x, 10, partial=False)
+    top = mx - mn
+    bot = mx + mn
+    ok = (top != 0) & (bot != 0)
+    ratio = (top[ok] / bot[ok]).astype(np.float64)
+    val = float(np.sum(ratio * np.log(ratio)))
+    return -1.0 / (k1 * k2) * val
+
+
+def _uiqm_funie(rgb: NDArray[np.uint8]) -> UIQMResult:
+    return _combine(_funie_uicm(rgb), _funie_uism(rgb, convention="funie"), _funie_uiconm(rgb),
+                    "funie")
+
+
+# --------------------------------------------------------------------------------------
+# convention "xueleichen": xueleichen/PSNR-SSIM-UCIQE-UIQM-Python nevaluate.py
+# --------------------------------------------------------------------------------------
+
+
+def _xuelei_uicm(rgb: NDArray[np.uint8]) -> float:
+    r, g, b = _planes(rgb)
+    k = r.size
+    t1 = int(0.1 * k)
+    t2 = int(0.1 * k)
+    if t2 == 0:
+        raise ValueError(
+            f"convention 'xueleichen': UICM needs at least 10 pixels, got {k} (the trimmed "
+            "slice [T1:-T2] is empty and the original returns NaN)"
+        )
+    # uint8 arithmetic: R-G and R+G wrap modulo 256
+    rg_c = _counts(np.subtract(r, g), 256)
+    yb2 = np.add(r, g).astype(np.int16)  # (R+G) mod 256
+    yb2 -= b
+    yb2 -= b
+    yb2 += 510  # 2*yb + 510 in 0 .. 765
+    yb2_c = _counts(yb2.view(np.uint16), 766)
+    stats = []
+    for vals, cnt in (
+        (np.arange(256, dtype=np.float64), rg_c),
+        ((np.arange(766, dtype=np.float64) - 510) / 2, yb2_c),
+    ):
+        cum = np.cumsum(cnt)
+        # keep sorted positions t1 .. k - t2 - 1
+        lo = np.clip(cum - cnt, t1, k - t2)
+        hi = np.clip(cum, t1, k - t2)
+        kept = hi - lo
+        n = k - t1 - t2
+        mean = float(np.dot(kept.astype(np.float64), vals)) / n
+        var = float(np.dot(kept.astype(np.float64), (vals - mean) ** 2)) / n
+        stats.append((mean, var))
+    (urg, s2rg), (uyb, s2yb) = stats
+    return -0.0268 * np.sqrt(urg**2 + uyb**2) + 0.1586 * np.sqrt(s2rg + s2yb)
+
+
+_XUELEI_SCALE = np.float32(1.0 / (1020.0 * math.sqrt(2.0)))
+
+
+def _xuelei_sobel_product(ch: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """round(channel * skimage.filters.sobel(channel)) as uint8.
+
+    skimage's Sobel uses kernels [1, 0, -1] x [1, 2, 1] / 4 on the channel scaled by
+    1/255 and divides the magnitude by sqrt(2): that is the integer Sobel magnitude
+    / (1020 sqrt 2). The product is computed in float32 (error < 1e-4 grey levels), and
+    pixels within 1e-3 of a rounding tie are recomputed with skimage's exact
+    floating-point steps, where the last bit decides.
+    """
+    gx = cv2.Sobel(ch, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT)
+    gy = cv2.Sobel(ch, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT)
+    mag = cv2.sqrt(cv2.add(cv2.multiply(gx, gx), cv2.multiply(gy, gy)))
+    prod = cv2.multiply(mag, ch.astype(np.float32), scale=float(_XUELEI_SCALE))
+    out = np.rint(prod)
+    near = np.flatnonzero(cv2.absdiff(prod, out) > np.float32(0.499))
+    if near.size:
+        where = np.unravel_index(near, ch.shape)
+        out[where] = np.rint(_xuelei_exact(ch, where))
+    return out.astype(np.uint8)
+
+
+def _xuelei_exact(ch: NDArray[np.uint8], where: tuple[NDArray[np.intp], ...]) -> NDArray[Any]:
+    """Re-evaluate ``v * sobel`` at a few pixels with skimage's exact floating-point steps.
+
+    Needed where the product sits on a rounding tie (x.5), where the last bit decides.
+    """
+    h, w = ch.shape
+    i, j = where
+    # scipy's "reflect" border repeats the edge pixel: for offsets of one, clip the index
+    rows = {d: np.clip(i + d, 0, h - 1) for d in (-1, 0, 1)}
+    cols = {d: np.clip(j + d, 0, w - 1) for d in (-1, 0, 1)}
+
+    def corr(offsets: list[tuple[int, int, float]]) -> NDArray[np.float64]:
+        acc = np.zeros(i.shape, dtype=np.float64)
+        for di, dj, wgt in offsets:
+            acc = acc + wgt * (ch[rows[di], cols[dj]].astype(np.float64) * (1.0 / 255))
+        return acc
+
+    # ndimage.convolve flips the kernel and sums its non-zero taps in row-major order
+    g0 = corr([(-1, -1, -0.25), (-1, 0, -0.5), (-1, 1, -0.25), (1, -1, 0.25), (1, 0, 0.5),
+               (1, 1, 0.25)])
+    g1 = corr([(-1, -1, -0.25), (-1, 1, 0.25), (0, -1, -0.5), (0, 1, 0.5), (1, -1, -0.25),
+               (1, 1, 0.25)])
+    out = np.zeros(i.shape, dtype=np.float64)
+    out += g0 * g0
+    out += g1 * g1
+    mag = np.sqrt(out) / np.sqrt(2)
+    return ch[where].astype(np.float64) * mag
+
+
+def _xuelei_block_extremes(x: NDArray[Any], block: int) -> tuple[NDArray[Any], NDArray[Any]]:
+    return block_minmax(x, block, partial=True)
+
+
+def _xuelei_eme(x: NDArray[np.uint8]) -> float:
+    mn, mx = _xuelei_block_extremes(x, 8)
+    mn = mn.astype(np.float64)
+    mx = mx.astype(np.float64)
+    mn[mn == 0] = 1.0
+    mx[mx == 0] = 1.0
+    w = 2.0 / mn.size
+    return float(np.sum(w * np.log(mx / mn)))
+
+
+def _xuelei_uism(rgb: NDArray[np.uint8]) -> float:
+    emes = [_xuelei_eme(_xuelei_sobel_product(p)) for p in _planes(rgb)]
+    return 0.299 * emes[0] + 0.587 * emes[1] + 0.114 * emes[2]
+
+
+def _xuelei_gray_block_extremes(
+    rgb: NDArray[np.uint8],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """8x8 block extremes of skimage ``rgb2gray`` (0.2125 R + 0.7154 G + 0.0721 B in [0, 1]).
+
+    The grey value is ``(2125 R + 7154 G + 721 B) / 2550000``: block extremes are taken
+    on the exact integer numerator and only they are converted to float.
+    """
+    r, g, b = _planes(rgb)
+    num = np.multiply(r, 2125, dtype=np.int32)
+    num += np.multiply(g, 7154, dtype=np.int32)
+    num += np.multiply(b, 721, dtype=np.int32)
+    mn, mx = block_minmax(num, 8, partial=True)
+    return mn / 2550000.0, mx / 2550000.0
+
+
+def _xuelei_uiconm(rgb: NDArray[np.uint8]) -> float:
+    mn, mx = _xuelei_gray_block_extremes(rgb)
+    top = 1026.0 * (mx - mn) / (1026.0 - mn)
+    bottom = mx + mn - mx * mn / 1026.0
+    zero = bottom == 0
+    if np.any(zero):
+        warn_blow_up(
+            "xueleichen",
+            f"UIConM: {int(zero.sum())} all-black 8x8 block(s); the original raises "
+            "ZeroDivisionError there, counted here as zero contrast",
+        )
+    m = np.divide(top, bottom, out=np.zeros_like(top), where=~zero)
+    pos = m != 0
+    s = float(np.sum(m[pos] * np.log(m[pos])))
+    w = 1.0 / mn.size
+    return 1026.0 - 1026.0 * (1.0 - s / 1026.0) ** w
+
+
+def _uiqm_xuelei(rgb: NDArray[np.uint8]) -> UIQMResult:
+    return _combine(_xuelei_uicm(rgb), _xuelei_uism(rgb), _xuelei_uiconm(rgb), "xueleichen")
+
+
+# --------------------------------------------------------------------------------------
+# convention "matlab": bilityniu/underimage-fusion-enhancement UICM.m, UISM.m, UIConM.m
+# --------------------------------------------------------------------------------------
+
+
+def _round_half_away(x: float) -> int:
+    return int(math.floor(abs(x) + 0.5)) * (1 if x >= 0 else -1)
+
+
+def _matlab_uicm(rgb: NDArray[np.uint8]) -> float:
+    rg_c, yb_c = _opponent_codes(rgb)
+    k = int(rg_c.sum())
+    start = _round_half_away(0.1 * k + 1) - 1  # 0-based first kept position
+    stop = _round_half_away(k * (1 - 0.1))  # exclusive
+    n = k * (1 - 0.1 - 0.1)
+    if stop <= start:
+        raise ValueError(
+            f"convention 'matlab': UICM keeps no pixel of an image with {k} pixel(s)"
+        )
+    stats = []
+    for vals, cnt in (
+        (np.arange(511, dtype=np.float64) - 255, rg_c),
+        ((np.arange(1021, dtype=np.float64) - 510) / 2, yb_c),
+    ):
+        cum = np.cumsum(cnt)
+        lo = np.clip(cum - cnt, start, stop)
+        hi = np.clip(cum, start, stop)
+        kept = (hi - lo).astype(np.float64)
+        mean = float(np.dot(kept, vals)) / n
+        var = float(np.dot(kept, (vals - mean) ** 2)) / n
+        stats.append((mean, var))
+    (mrg, vrg), (myb, vyb) = stats
+    return -0.0268 * math.sqrt(mrg**2 + myb**2) + 0.1586 * math.sqrt(vrg + vyb)
+
+
+def _matlab_grown_shape(h: int, w: int) -> tuple[int, int] | None:
+    if h % 5 == 0 and w % 5 == 0:
+        return None
+    return (h + 5 - h % 5, w + 5 - w % 5)
+
+
+# [1 2 1; 0 0 0; -1 -2 -1] minus its transpose: (top - bottom) - (left - right)
+_SOBEL_SUM = np.array([[0.0, 2.0, 2.0], [-2.0, 0.0, 2.0], [-2.0, -2.0, 0.0]])
+
+
+def _matlab_block_stats(
+    maps: NDArray[np.float64], shape: tuple[int, int] | None, crop: tuple[int, int] | None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per-channel 5x5 block extremes of (H, W, 3) maps, after the optional resize.
+
+    ``crop`` = (rows, cols) of the region the block loop reads (in the resized map).
+    The resized maps are kept transposed (cols, rows, 3): 5x5 block statistics do not
+    care, and the transposition back would be a full copy.
+    """
+    if shape is None:
+        rows, cols = crop if crop is not None else maps.shape[:2]
+        return block_minmax(maps[:rows, :cols], 5, partial=False, pool=False)
+    grown_t = imresize_bicubic(maps, shape, transposed=True)
+    rows, cols = crop if crop is not None else shape
+    mn, mx = block_minmax(grown_t[:cols, :rows], 5, partial=False, pool=False)
+    return mn.transpose(1, 0, 2), mx.transpose(1, 0, 2)
+
+
+def _complex_abs_sum_log(ratio: NDArray[np.float64], ok: NDArray[np.bool_]) -> NDArray[Any]:
+    """``|sum(log(ratio))|`` per channel over ``ok``, with MATLAB's complex log of negatives."""
+    safe = np.where(ok, ratio, 1.0)
+    real = np.sum(np.log(np.abs(safe)), axis=(0, 1))
+    imag = math.pi * np.sum(ok & (ratio < 0), axis=(0, 1))
+    return np.hypot(real, imag)
+
+
+def _matlab_uism(rgb: NDArray[np.uint8]) -> float:
+    h, w = rgb.shape[:2]
+    grown = _matlab_grown_shape(h, w)
+    nb_r, nb_c = -(-h // 5), -(-w // 5)
+    k1k2 = (h / 5) * (w / 5)
+    edges = np.empty((h, w, 3), dtype=np.float64)
+    for c in range(3):
+        ch = rgb[..., c].astype(np.float64)
+        edges[..., c] = np.abs(
+            cv2.filter2D(ch, cv2.CV_64F, _SOBEL_SUM, borderType=cv2.BORDER_REPLICATE)
+        )
+    mn, mx = _matlab_block_stats(edges, grown, (nb_r * 5, nb_c * 5))
+    ok = (mn != 0) & (mx != 0)
+    ratio = np.divide(mx, mn, out=np.ones_like(mx), where=ok)
+    if np.any(ok & (ratio < 0)) or np.any(np.abs(ratio[ok]) > math.exp(_BLOW_UP_LOG)):
+        warn_blow_up(
+            "matlab",
+            "UISM: near-zero or negative block minima after the bicubic resize "
+            f"(largest block ratio {float(np.max(np.abs(ratio[ok]))):.3g})",
+        )
+    eme = 2.0 / k1k2 * _complex_abs_sum_log(ratio, ok)
+    return float(0.299 * eme[0] + 0.587 * eme[1] + 0.114 * eme[2])
+
+
+def _matlab_uiconm(rgb: NDArray[np.uint8]) -> float:
+    h, w = rgb.shape[:2]
+    grown = _matlab_grown_shape(h, w)
+    hh, ww = grown if grown is not None else (h, w)
+    mn, mx = _matlab_block_stats(rgb.astype(np.float64), grown, None)
+    top = mx - mn
+    bot = mx + mn
+    ok = (top != 0) & (bot != 0)
+    ratio = np.divide(top, bot, out=np.ones_like(top), where=ok)
+    safe = np.where(ok, ratio, 1.0)
+    real = np.sum(safe * np.log(np.abs(safe)), axis=(0, 1))
+    imag = math.pi * np.sum(np.where(ok & (ratio < 0), ratio, 0.0), axis=(0, 1))
+    per_channel = np.hypot(real, imag) / ((hh // 5) * (ww // 5))
+    return float(per_channel[0] + per_channel[1] + per_channel[2])
+
+
+def _uiqm_matlab(rgb: NDArray[np.uint8]) -> UIQMResult:
+    return _combine(_matlab_uicm(rgb), _matlab_uism(rgb), _matlab_uiconm(rgb), "matlab")
+
+
+# --------------------------------------------------------------------------------------
+# convention "sonoptic" (default)
+# --------------------------------------------------------------------------------------
+
+
+def _trimmed_stats_exact(vals: NDArray[np.float64], cnt: NDArray[np.int64]) -> tuple[float, float]:
+    k = int(cnt.sum())
+    t_l, t_r = math.ceil(0.1 * k), math.floor(0.1 * k)
+    if k - t_l - t_r < 1:
+        t_l = t_r = 0
+    cum = np.cumsum(cnt)
+    lo = np.clip(cum - cnt, t_l, k - t_r)
+    hi = np.clip(cum, t_l, k - t_r)
+    kept = (hi - lo).astype(np.float64)
+    mean = float(np.dot(kept, vals)) / (k - t_l - t_r)
+    var = float(np.dot(cnt.astype(np.float64), (vals - mean) ** 2)) / k
+    return mean, var
+
+
+def _trimmed_stats_float(x: NDArray[np.float64]) -> tuple[float, float]:
+    flat = x.ravel()
+    k = flat.size
+    t_l, t_r = math.ceil(0.1 * k), math.floor(0.1 * k)
+    if k - t_l - t_r < 1:
+        t_l = t_r = 0
+    srt = np.sort(flat)
+    mean = float(np.mean(srt[t_l : k - t_r]))
+    var = float(np.mean((flat - mean) ** 2))
+    return mean, var
+
+
+def _default_uicm(image: NDArray[Any]) -> float:
+    if image.dtype == np.uint8:
+        rg_c, yb_c = _opponent_codes(image)
+        mrg, vrg = _trimmed_stats_exact(np.arange(511, dtype=np.float64) - 255, rg_c)
+        myb, vyb = _trimmed_stats_exact((np.arange(1021, dtype=np.float64) - 510) / 2, yb_c)
+    else:
+        f = as_rgb_float255(image)
+        mrg, vrg = _trimmed_stats_float(f[..., 0] - f[..., 1])
+        myb, vyb = _trimmed_stats_float((f[..., 0] + f[..., 1]) / 2 - f[..., 2])
+    return -0.0268 * math.sqrt(mrg**2 + myb**2) + 0.1586 * math.sqrt(vrg + vyb)
+
+
+_DEFAULT_BLOCK = 8
+_SOBEL_PEAK = 4.0 * math.sqrt(2.0)  # largest Sobel magnitude of a [0, 1] image
+
+
+def _default_planes(image: NDArray[Any]) -> tuple[list[NDArray[Any]], list[NDArray[Any]]]:
+    """Channel planes to differentiate (uint8 when possible: faster, exact) and as float32
+    on the 0-255 scale."""
+    if image.dtype == np.uint8:
+        planes = [np.asarray(p) for p in cv2.split(np.ascontiguousarray(image))]
+        return planes, [p.astype(np.float32) for p in planes]
+    f = (np.clip(image.astype(np.float32), 0.0, 1.0) * np.float32(255.0))
+    fl = [np.asarray(p) for p in cv2.split(np.ascontiguousarray(f))]
+    return fl, fl
+
+
+def _default_uism(planes: list[NDArray[Any]], planes_f: list[NDArray[Any]]) -> float:
+    total = 0.0
+    scale = 1.0 / (255.0 * _SOBEL_PEAK)
+    for p, pf, lam in zip(planes, planes_f, (0.299, 0.587, 0.114), strict=True):
+        gx = cv2.Sobel(p, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT)
+        gy = cv2.Sobel(p, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT)
+        # grey-level edge map on the 0-255 scale: |grad| / max|grad| * intensity
+        edge = cv2.multiply(cv2.magnitude(gx, gy), pf, scale=scale)
+        mn, mx = block_minmax(edge, _DEFAULT_BLOCK, partial=True)
+        ratio = (mx.astype(np.float64) + 1.0) / (mn.astype(np.float64) + 1.0)
+        total += lam * (2.0 / mn.size * float(np.sum(np.log(ratio))))
+    return total
+
+
+def _default_uiconm(planes_f: list[NDArray[Any]]) -> float:
+    gray = cv2.addWeighted(planes_f[0], 0.299, planes_f[1], 0.587, 0.0)
+    gray = cv2.scaleAdd(planes_f[2], 0.114, gray)
+    mn, mx = block_minmax(gray, _DEFAULT_BLOCK, partial=True)
+    mn = np.clip(mn.astype(np.float64), 0.0, 255.0)
+    mx = np.clip(mx.astype(np.float64), 0.0, 255.0)
+    gamma = 1026.0
+    top = gamma * (mx - mn) / (gamma - mn)  # PLIP subtraction
+    bot = mx + mn - mx * mn / gamma  # PLIP addition
+    m = np.divide(top, bot, out=np.zeros_like(top), where=bot > 0)
+    m = np.clip(m, 0.0, 1.0)
+    pos = m > 0
+    s = float(np.sum(m[pos] * np.log(m[pos])))  # <= 0
+    w = 1.0 / mn.size
+    # PLIP scalar multiplication w (x) |s|, on the side where it is always defined
+    return gamma * ((1.0 + (-s) / gamma) ** w - 1.0)
+
+
+def _uiqm_default(image: NDArray[Any], name: str) -> UIQMResult:
+    planes, planes_f = _default_planes(image)
+    return _combine(_default_uicm(image), _default_uism(planes, planes_f),
+                    _default_uiconm(planes_f), name)
+
+
+# --------------------------------------------------------------------------------------
+
+
+def _resolve(convention: str, names: tuple[str, ...]) -> str:
+    if convention == "default":
+        return "sonoptic"
+    if convention not in names:
+        raise ValueError(
+            f"unknown convention {convention!r}; choose one of {', '.join(names)} (or 'default')"
+        )
+    return convention
+
+
+def uiqm(image: ArrayLike, *, convention: str = "sonoptic") -> UIQMResult:
+    """Underwater Image Quality Measure with its components, under a named convention.
+
+    ``UIQM = 0.0282 UICM + 0.2953 UISM + 3.5753 UIConM`` for every convention; what
+    differs is how each component is computed.
+
+    Parameters
+    ----------
+    image : (H, W, 3) array
+        RGB image, ``uint8`` (0-255) or float in [0, 1]. The named conventions
+        reproduce implementations that read 8-bit files, so float input is first
+        quantised to the 8-bit image saving it would give (``round(255 x)``); the
+        default convention works on the float values (times 255) directly.
+    convention : str, keyword-only
+        ``"sonoptic"`` (default; alias ``"default"``), ``"funie"``, ``"xueleichen"``
+        or ``"matlab"``. See Notes.
+
+    Returns
+    -------
+    UIQMResult
+        ``uiqm, uicm, uism, uiconm`` (floats) and ``convention``.
+
+    Raises
+    ------
+    ValueError
+        Unknown convention; image not (H, W, 3) (a single-channel image is refused,
+        not broadcast); empty image; image smaller than what a named convention can
+        score (``funie`` needs at least one 10x10 block, ``xueleichen`` 10 pixels).
+
+    Warns
+    -----
+    MetricBlowUpWarning
+        A named convention hit one of its implementation's blow-ups: a block
+        log-ratio above ln(255^2) (near-zero block minimum), an all-black block that
+        crashes the original, a flat channel that makes the original return NaN, or
+        complex logarithms of negative minima after the MATLAB bicubic resize. The value
+        returned is still the implementation's (finite) value, or, where the
+        implementation gives NaN or crashes, the documented substitute.
+
+    Notes
+    -----
+    **"sonoptic"** (default), as close to Panetta et al. (2016) as a well-defined
+    number allows:
+
+    * UICM: R-G and (R+G)/2-B on real numbers (no 8-bit wrap-around), on the 0-255
+      scale. The alpha-trimmed mean uses the paper's cuts ``T_L = ceil(0.1 K)``,
+      ``T_R = floor(0.1 K)`` and averages exactly the values kept (sorted positions
+      ``T_L+1 .. K-T_R``). The variance is the paper's Eq. 3: over all K pixels, around
+      the trimmed mean. If the cuts would keep nothing (K < 2), nothing is trimmed.
+      Weights -0.0268 and 0.1586.
+    * UISM: per channel, the Sobel gradient magnitude normalised by its largest
+      possible value (4 sqrt(2) for values in [0, 1]) times the channel intensity, as
+      the paper's "grayscale edge map", expressed in grey levels (0-255). EME over 8x8
+      blocks (the block size most Python users meet, via xueleichen); incomplete blocks
+      at the right and bottom are kept so every pixel counts, and the count of blocks
+      is the normaliser. Each block adds ``log((max + 1) / (min + 1))``: a one-grey-level
+      offset, so zero and near-zero minima cannot blow the sum up (each block adds at
+      most ln 256). Natural log, weight 2 / (number of blocks), channel weights 0.299,
+      0.587, 0.114 (the paper's; FUnIE's 0.144 for blue is a typo).
+    * UIConM: logAMEE of the Rec. 601 intensity on the 0-255 scale with the paper's PLIP
+      operations (gamma = k = 1026, the constants designed for that scale): per 8x8 block
+      ``m = (Imax (-) Imin) / (Imax (+) Imin)`` and the sum of ``m log m``; the PLIP scalar
+      product with ``1 / (number of blocks)`` is taken on the magnitude of that (negative)
+      sum so that UIConM is positive like the paper's contrast measure and always
+      defined. Blocks with ``Imax (+) Imin = 0`` (all black) add 0.
+
+    The defaults never produce the blow-ups of the named conventions, and are bounded:
+    UISM <= 2 ln 256.
+
+    **"funie"**: FUnIE-GAN ``Evaluation/uqim_utils.py`` with window 10, value for value,
+    including float32 arithmetic (sequential float32 sums in the trimmed mean),
+    FUnIE's off-by-one trim, the untrimmed variance, Sobel magnitudes rescaled to a
+    maximum of 255 and multiplied by the intensity, 10x10 blocks with leftover pixels
+    ignored, blue weight 0.144, and a UIConM from the pooled three-channel block range
+    with plain (not PLIP) arithmetic. The 256x256 resize FUnIE's ``measure_uiqm.py``
+    applies before scoring is not part of the metric; resize yourself if you need it.
+
+    **"xueleichen"**: ``nevaluate.py`` ``nmetrics``: 8-bit wrap-around in R-G and R+G,
+    symmetric floor trims with statistics over the kept values, skimage Sobel times the
+    channel rounded to uint8, 8x8 blocks including partial ones, zero extremes replaced
+    by 1, and PLIP logAMEE on the skimage grey image in [0, 1] (hence a negative UIConM).
+    An all-black 8x8 block (where the original raises ZeroDivisionError) counts as 0.
+
+    **"matlab"**: bilityniu ``UICM.m`` / ``UISM.m`` / ``UIConM.m``: MATLAB ``round``-ed
+    trim positions with sums divided by 0.8 K; edge map ``|Sobel_v + Sobel_h|``
+    (replicated borders); 5x5 blocks; when a side is not a multiple of 5 the maps are
+    bicubically enlarged to the next multiple of 5 on both sides (a divisible side grows
+    by 5), UISM then still loops over and normalises by the original size, UIConM by
+    the enlarged one; UIConM is the sum over R, G, B of ``|sum m log m| / (k1 k2)``.
+
+    References
+    ----------
+    .. [1] K. Panetta, C. Gao and S. Agaian, "Human-Visual-System-Inspired Underwater
+       Image Quality Measures", IEEE Journal of Oceanic Engineering 41(3), 541-551, 2016.
+    .. [2] M. J. Islam, Y. Xia and J. Sattar, "Fast Underwater Image Enhancement for
+       Improved Visual Perception", IEEE Robotics and Automation Letters 5(2), 2020.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> img = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    >>> r = uiqm(img)
+    >>> r.convention
+    'sonoptic'
+    >>> abs(r.uiqm - (0.0282 * r.uicm + 0.2953 * r.uism + 3.5753 * r.uiconm)) < 1e-12
+    True
+    """
+    name = _resolve(convention, UIQM_CONVENTIONS)
+    if name == "sonoptic":
+        return _uiqm_default(check_rgb(image), name)
+    rgb = as_rgb_uint8(image)
+    if name == "funie":
+        return _uiqm_funie(rgb)
+    if name == "xueleichen":
+        return _uiqm_xuelei(rgb)
+    return _uiqm_matlab(rgb)
