@@ -31,7 +31,6 @@ C header definitions):
 
 from __future__ import annotations
 
-import io
 import math
 import struct
 import warnings
@@ -43,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sonoptic.errors import FrameValidationError, SonarFormatError, TruncatedFileWarning
-from sonoptic.io.base import SonarSource
+from sonoptic.io.base import BinaryFileSource
 from sonoptic.sonar.frame import SonarFrame
 
 __all__ = [
@@ -285,7 +284,7 @@ def _unpack(fields: dict[str, tuple[int, str]], buf: bytes) -> dict[str, Any]:
             for name, (off, code) in fields.items()}
 
 
-class ArisFile(SonarSource):
+class ArisFile(BinaryFileSource):
     """A lazily decoded ARIS ``.aris`` recording.
 
     Opening reads the file header and the first frame header, checks the signatures,
@@ -355,16 +354,6 @@ class ArisFile(SonarSource):
     """
 
     format = "aris"
-
-    def __init__(self, path: str | Path) -> None:
-        super().__init__(path)
-        self._fh: io.BufferedReader | None = None
-        self._fh = open(self.path, "rb")  # closed in close()
-        try:
-            self._open()
-        except BaseException:
-            self.close()
-            raise
 
     # ------------------------------------------------------------------ opening
     def _error(self, message: str, *, offset: int | None = None,
@@ -590,12 +579,6 @@ class ArisFile(SonarSource):
         if self.lens_table is not None:
             out["lens_table"] = self.lens_table.name
         return out
-
-    def close(self) -> None:
-        """Close the file handle."""
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
 
     def __repr__(self) -> str:
         return (f"ArisFile({str(self.path)!r}, frames={self._n_frames}, "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from pathlib import Path
@@ -10,7 +11,7 @@ from typing import Any
 
 from sonoptic.sonar.frame import SonarFrame
 
-__all__ = ["SonarSource"]
+__all__ = ["BinaryFileSource", "SonarSource"]
 
 
 class SonarSource(ABC):
@@ -75,3 +76,31 @@ class SonarSource(ABC):
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+class BinaryFileSource(SonarSource):
+    """A :class:`SonarSource` reading one binary file through an open handle.
+
+    Opens ``path`` for reading, then calls :meth:`_open` (subclasses parse and
+    validate the container there); if that raises, the handle is closed before the
+    error propagates. :meth:`close` releases the handle.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        super().__init__(path)
+        self._fh: io.BufferedReader | None = open(self.path, "rb")  # noqa: SIM115
+        try:
+            self._open()
+        except BaseException:
+            self.close()
+            raise
+
+    @abstractmethod
+    def _open(self) -> None:
+        """Parse the container (headers, index) from ``self._fh``."""
+
+    def close(self) -> None:
+        """Close the file handle."""
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None

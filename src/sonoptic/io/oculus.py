@@ -49,7 +49,6 @@ References
 
 from __future__ import annotations
 
-import io
 import math
 import struct
 import warnings
@@ -62,7 +61,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sonoptic.errors import FrameValidationError, SonarFormatError, TruncatedFileWarning
-from sonoptic.io.base import SonarSource
+from sonoptic.io.base import BinaryFileSource
 from sonoptic.sonar.frame import SonarFrame
 
 __all__ = [
@@ -308,7 +307,7 @@ def decode_simple_ping(
     return image, fields
 
 
-class OculusFile(SonarSource):
+class OculusFile(BinaryFileSource):
     """A lazily decoded file of concatenated Oculus messages.
 
     Opening walks the message headers (16 bytes each) and indexes every message;
@@ -362,17 +361,7 @@ class OculusFile(SonarSource):
 
     format = "oculus"
 
-    def __init__(self, path: str | Path) -> None:
-        super().__init__(path)
-        self._fh: io.BufferedReader | None = None
-        self._fh = open(self.path, "rb")  # closed in close()
-        try:
-            self._index()
-        except BaseException:
-            self.close()
-            raise
-
-    def _index(self) -> None:
+    def _open(self) -> None:
         assert self._fh is not None
         fh = self._fh
         fh.seek(0, 2)
@@ -480,12 +469,6 @@ class OculusFile(SonarSource):
         out["skipped_messages"] = {f"0x{k:02X}": v for k, v in sorted(self.skipped.items())}
         out["truncated_bytes"] = self.truncated_bytes
         return out
-
-    def close(self) -> None:
-        """Close the file handle."""
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
 
     def __repr__(self) -> str:
         return f"OculusFile({str(self.path)!r}, pings={len(self.pings)})"
