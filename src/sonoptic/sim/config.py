@@ -94,16 +94,16 @@ def _convert(value: Any, tp: Any, path: str) -> Any:
                                          f"got {type(value).__name__} {value!r}")
         return from_mapping(tp, value, path=path)
     if origin is tuple:
-        args = get_args(tp)
+        item_types = get_args(tp)
         if not isinstance(value, list | tuple):
             raise SceneConfigError(path, f"expected a list, got {type(value).__name__} {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(v, args[0], _join(path, i)) for i, v in enumerate(value))
-        if len(value) != len(args):
-            raise SceneConfigError(path, f"expected a list of {len(args)} values, "
+        if len(item_types) == 2 and item_types[1] is Ellipsis:
+            return tuple(_convert(v, item_types[0], _join(path, i)) for i, v in enumerate(value))
+        if len(value) != len(item_types):
+            raise SceneConfigError(path, f"expected a list of {len(item_types)} values, "
                                          f"got {len(value)}: {list(value)!r}")
-        return tuple(_convert(v, a, _join(path, i)) for i, (v, a) in enumerate(zip(value, args,
-                                                                                  strict=True)))
+        return tuple(_convert(v, a, _join(path, i))
+                     for i, (v, a) in enumerate(zip(value, item_types, strict=True)))
     if tp is bool:
         if not isinstance(value, bool):
             raise SceneConfigError(path, f"expected true or false, got {value!r}")

@@ -148,7 +148,7 @@ def ground_truth(scene: Scene, placement: PhantomPlacement,
         c["sonar_polar"] = {k: (bool(v[i]) if k == "visible" else _finite(v[i]))
                             for k, v in sp.items()}
     sensors: dict[str, Any] = {c.name: _camera_info(c, cam_poses[c.name]) for c in cams}
-    s = spose.as_dict()
+    s: dict[str, Any] = spose.as_dict()
     s["tilt_deg"] = scene.rig.sonar.mount.tilt_deg
     sensors[scene.rig.sonar.name] = s
     return {
@@ -218,7 +218,10 @@ def simulate_pose(
     rngs = [np.random.default_rng(s) for s in ss.spawn(len(scene.rig.cameras) + 1)]
     cams = [c if camera_size is None else c.scaled(*camera_size) for c in scene.rig.cameras]
     stamp = BASE_TIMESTAMP_NS + index * 1_000_000_000 if timestamp_ns is None else timestamp_ns
-    images, masks, labels, renders = {}, {}, {}, {}
+    images: dict[str, NDArray[np.uint8]] = {}
+    masks: dict[str, NDArray[np.bool_]] = {}
+    labels: dict[str, NDArray[np.int8]] = {}
+    renders: dict[str, CameraRender | SonarRender] = {}
     for cam, rng in zip(cams, rngs[:-1], strict=True):
         r = render_camera(cam, scene.rig, scene.tank, scene.water, placement, rng=rng,
                           noise=noise)

@@ -91,7 +91,8 @@ class Pose:
         """``(rvec, tvec)`` with ``X_sensor = R(rvec) @ X_world + tvec`` (OpenCV)."""
         r = self.rotation.T
         rvec, _ = cv2.Rodrigues(r)
-        return rvec.reshape(3), -r @ self.translation
+        # cv2 stubs type the result as a generic MatLike; it is float64 for float64 input
+        return np.asarray(rvec, dtype=np.float64).reshape(3), -r @ self.translation
 
     def as_dict(self) -> dict[str, list[float] | list[list[float]]]:
         """JSON-friendly form (``rotation`` rows, ``translation``, OpenCV ``rvec``/``tvec``)."""

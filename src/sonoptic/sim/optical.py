@@ -199,7 +199,7 @@ def _box_hit(origin: NDArray[np.float64], dirs: F32, tank: Tank) -> tuple[F32, N
     return best, face
 
 
-def _cone(cos_psi: F32, half_deg: float) -> F32:
+def _cone(cos_psi: NDArray[np.floating], half_deg: float) -> F32:
     """Light cone falloff ``2 ** -((1 - cos psi) / (1 - cos half))`` (1/2 at the half
     angle, ~Gaussian in psi), zero behind the light."""
     k = np.float32(1.0 / (1.0 - math.cos(math.radians(half_deg))))
@@ -259,7 +259,7 @@ def _light_backscatter(dirs_w: F32, dist: F32, rig: Rig, water: Water, cam_pose:
 
 def _blur_levels(img: F32, sigma: F32, *, max_sigma: float) -> F32:
     """Blend Gaussian blurs of ``img`` so each pixel gets about its own ``sigma``."""
-    smax = float(min(np.max(sigma), max_sigma))
+    smax = float(min(float(np.max(sigma)), max_sigma))
     if smax < 0.3:
         return img
     levels = [0.0]
@@ -319,8 +319,9 @@ def _background(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
     back = _veil(veil, dirs, water) * (1 - np.exp(-bsc * dist[..., None])) + _light_backscatter(
         dirs, dist, rig, water, pose)
     size = (cam.width, cam.height)
-    up = [cv2.resize(a.astype(np.float32), size, interpolation=cv2.INTER_LINEAR)
-          for a in (direct, back, dist)]
+    # cv2 stubs type resize() as a generic MatLike; it keeps the float32 input dtype
+    up = [np.asarray(cv2.resize(a.astype(np.float32), size, interpolation=cv2.INTER_LINEAR),
+                     dtype=np.float32) for a in (direct, back, dist)]
     for a in up:
         a.setflags(write=False)
     return up[0], up[1], up[2]
@@ -407,7 +408,7 @@ def render_camera(
     mask = np.zeros((h, w), dtype=bool)
     labels = np.full((h, w), -1, dtype=np.int8)
     box = None if placement is None else _phantom_box(camera, pose, placement, water, blur)
-    if box is not None:
+    if placement is not None and box is not None:
         r0, r1, c0, c1 = box
         st = 2 if fast else 1  # live mode shades the phantom box at half resolution
         win = (slice(r0, r1, st), slice(c0, c1, st))
@@ -483,7 +484,9 @@ def render_camera(
                           * vignetting(camera)[win], camera.gamma)
             size = (c1 - c0, r1 - r0)
             if st > 1:
-                enc = cv2.resize(enc, size, interpolation=cv2.INTER_LINEAR)
+                # cv2 stubs: resize() is typed MatLike; it keeps the uint8 dtype
+                enc = np.asarray(cv2.resize(enc, size, interpolation=cv2.INTER_LINEAR),
+                                 dtype=np.uint8)
                 on = cv2.resize(on.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
             image[r0:r1, c0:c1] = enc
         else:
@@ -497,7 +500,9 @@ def render_camera(
                      lab_t.shape[1] - 1)
         lab = np.where(on if st == 1 else (cov >= 0.5), lab_t[iv, iu], -1).astype(np.int8)
         if st > 1:
-            lab = cv2.resize(lab, (c1 - c0, r1 - r0), interpolation=cv2.INTER_NEAREST)
+            # cv2 stubs: resize() is typed MatLike; nearest keeps the int8 dtype
+            lab = np.asarray(cv2.resize(lab, (c1 - c0, r1 - r0),
+                                        interpolation=cv2.INTER_NEAREST), dtype=np.int8)
         labels[r0:r1, c0:c1] = lab
     if fast:
         if noise:

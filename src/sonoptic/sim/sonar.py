@@ -128,7 +128,8 @@ class SonarRender:
     energy: F32
 
 
-def _spread_segments(acc: NDArray[np.floating], r_a: F32, r_b: F32, w: F32, beam: NDArray[np.intp],
+def _spread_segments(acc: NDArray[np.floating | np.integer], r_a: F32, r_b: F32,
+                     w: NDArray[np.float32 | np.int32], beam: NDArray[np.intp],
                      r0: float, dr: float) -> None:
     """Add energy ``w`` of each segment evenly over the bins between ranges r_a, r_b
     (difference array along axis 0 of ``acc``, shape (n_bins + 1, n_beams))."""
@@ -147,8 +148,8 @@ def _spread_segments(acc: NDArray[np.floating], r_a: F32, r_b: F32, w: F32, beam
     np.add.at(flat, (ib_c + 1) * ncol + beam, -dens.astype(acc.dtype))
 
 
-def _layer(acc: NDArray[np.floating], r: F32, e: F32, valid: NDArray[np.bool_], r0: float,
-           dr: float) -> None:
+def _layer(acc: NDArray[np.floating | np.integer], r: F32, e: NDArray[np.float32 | np.int32],
+           valid: NDArray[np.bool_], r0: float, dr: float) -> None:
     """Rasterise one surface layer: arrays (n_elev, n_beams) of range and energy."""
     n_el, n_beams = r.shape
     beam = np.broadcast_to(np.arange(n_beams), (n_el - 1, n_beams))
@@ -261,9 +262,9 @@ def render_sonar(
         n = placement.n
         denom = dirs @ n.astype(np.float32)
         with np.errstate(divide="ignore", invalid="ignore"):
-            t_p = ((placement.centre - o) @ n) / denom
-        ok = np.isfinite(t_p) & (t_p > 0) & (t_p < t_box)
-        t_p = np.where(ok, t_p, 1e6).astype(np.float32)
+            t_hit = ((placement.centre - o) @ n) / denom
+        ok = np.isfinite(t_hit) & (t_hit > 0) & (t_hit < t_box)
+        t_p = np.where(ok, t_hit, 1e6).astype(np.float32)
         p = o.astype(np.float32) + dirs * t_p[..., None]
         rel = p - placement.centre.astype(np.float32)
         pu = rel @ placement.u.astype(np.float32)
@@ -368,18 +369,19 @@ def _speckle_tiles(sonar: Sonar) -> tuple[NDArray[np.complex64], NDArray[np.comp
     gen = np.random.default_rng(0x50A)
     nb, nbeam = 2 * sonar.n_ranges, sonar.n_beams
     amp_m, _ = _beam_matrix(sonar)
-    parts = []
+    parts: list[F32] = []
     for _ in range(2):
-        z = gen.standard_normal((nb, nbeam), dtype=np.float32) / np.float32(math.sqrt(2))
-        z = np.asarray((amp_m @ z.T).T, dtype=np.float32)
+        z0 = gen.standard_normal((nb, nbeam), dtype=np.float32) / np.float32(math.sqrt(2))
+        z = np.asarray((amp_m @ z0.T).T, dtype=np.float32)
         if sonar.range_resolution_bins > 0:
             z = _smooth_range(z, sonar.range_resolution_bins, power=False)
         parts.append(z)
     speck = (parts[0] + 1j * parts[1]).astype(np.complex64)
     speck = np.concatenate([speck, speck[:, ::-1]], axis=1)
     speck /= np.sqrt(np.mean(np.abs(speck) ** 2))
-    noise = ((gen.standard_normal(speck.shape, dtype=np.float32)
-              + 1j * gen.standard_normal(speck.shape, dtype=np.float32)) / math.sqrt(2)
+    shape: tuple[int, ...] = speck.shape
+    noise = ((gen.standard_normal(shape, dtype=np.float32)
+              + 1j * gen.standard_normal(shape, dtype=np.float32)) / math.sqrt(2)
              ).astype(np.complex64)
     return speck, noise
 
@@ -395,8 +397,10 @@ def _smooth_range(a: F32, sigma_bins: float, *, power: bool) -> F32:
         k /= k.sum()
     else:
         k /= math.sqrt(np.sum(k**2))
-    return cv2.filter2D(np.ascontiguousarray(a, dtype=np.float32), -1,
-                        k.astype(np.float32).reshape(-1, 1), borderType=cv2.BORDER_REFLECT)
+    # cv2 stubs type filter2D() as a generic MatLike; ddepth=-1 keeps float32
+    return np.asarray(cv2.filter2D(np.ascontiguousarray(a, dtype=np.float32), -1,
+                                   k.astype(np.float32).reshape(-1, 1),
+                                   borderType=cv2.BORDER_REFLECT), dtype=np.float32)
 
 
 def _acoustic_tables(placement: PhantomPlacement) -> tuple[NDArray[np.float64],

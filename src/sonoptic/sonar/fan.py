@@ -253,10 +253,11 @@ class FanGeometry:
         assert self._inside_u8 is not None and self._outside_u8 is not None
         keep = self._inside_u8
         if image.ndim == 3:
-            keep = self._inside3.get(image.shape[2])
-            if keep is None:
-                keep = np.repeat(self._inside_u8[:, :, None], image.shape[2], axis=2)
-                self._inside3[image.shape[2]] = keep
+            keep3 = self._inside3.get(image.shape[2])
+            if keep3 is None:
+                keep3 = np.repeat(self._inside_u8[:, :, None], image.shape[2], axis=2)
+                self._inside3[image.shape[2]] = keep3
+            keep = keep3
         if image.dtype == np.uint8:
             cv2.bitwise_and(image, keep, dst=image)
         else:
@@ -404,7 +405,8 @@ def to_uint8(image: ArrayLike, *, vmin: float | None = None, vmax: float | None 
     scale = 255.0 / (vmax - vmin)
     out = cv2.convertScaleAbs(np.clip(a.astype(np.float32), vmin, vmax), alpha=scale,
                               beta=-vmin * scale)
-    return out
+    # cv2 stubs type convertScaleAbs() as a generic MatLike; it always returns uint8
+    return np.asarray(out, dtype=np.uint8)
 
 
 def _lut(name: str) -> NDArray[np.uint8] | None:
@@ -434,9 +436,10 @@ def colorize(image8: NDArray[np.uint8], colormap: str = "gray") -> NDArray[np.ui
     if img.dtype != np.uint8 or img.ndim != 2:
         raise ValueError(f"colorize expects a 2-D uint8 image, got {img.dtype} {img.shape}")
     lut = _lut(colormap)
+    # cv2 stubs type both results as a generic MatLike; for uint8 input they are uint8
     if lut is None:
-        return cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
-    return cv2.applyColorMap(img, lut)
+        return np.asarray(cv2.cvtColor(img, cv2.COLOR_GRAY2RGB), dtype=np.uint8)
+    return np.asarray(cv2.applyColorMap(img, lut), dtype=np.uint8)
 
 
 def _nice_step(span: float, target: int) -> float:
