@@ -71,6 +71,8 @@ COLORMAPS: dict[str, int | None] = {
     "deepgreen": cv2.COLORMAP_DEEPGREEN,
 }
 
+_N_STRIPS = 32
+
 _REMAP_DTYPES = {np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.int16),
                  np.dtype(np.float32), np.dtype(np.float64)}
 
@@ -120,6 +122,7 @@ class FanGeometry:
     _inside_u8: NDArray[np.uint8] | None = field(default=None, repr=False)
     _outside_u8: NDArray[np.uint8] | None = field(default=None, repr=False)
     _inside3: dict[int, NDArray[np.uint8]] = field(default_factory=dict, repr=False)
+    _strips: list[tuple[int, int, int, int]] = field(default_factory=list, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     # ---------------------------------------------------------------- coordinates
@@ -206,6 +209,14 @@ class FanGeometry:
             self._maps["bilinear"] = cv2.convertMaps(mx, my, cv2.CV_16SC2)
             m1, _ = cv2.convertMaps(mx, my, cv2.CV_16SC2, nninterpolation=True)
             self._maps["nearest"] = (m1, None)
+            # Horizontal strips, each cropped to the columns the fan touches: remap
+            # then skips most of the empty corners beside the apex (~1/3 of the box).
+            step = max(1, -(-h // _N_STRIPS))
+            for s0 in range(0, h, step):
+                s1 = min(h, s0 + step)
+                cols = np.flatnonzero(inside[s0:s1].any(axis=0))
+                if cols.size:
+                    self._strips.append((s0, s1, int(cols[0]), int(cols[-1]) + 1))
             self._inside_u8 = inside.astype(np.uint8) * np.uint8(255)
             self._outside_u8 = (~inside).astype(np.uint8)
             self._mask = inside
@@ -242,7 +253,11 @@ class FanGeometry:
             self._build()
         m1, m2 = self._maps[interpolation]
         mode = cv2.INTER_LINEAR if interpolation == "bilinear" else cv2.INTER_NEAREST
-        return cv2.remap(src, m1, m2, mode, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        out = np.zeros(self.shape + src.shape[2:], dtype=src.dtype)
+        for s0, s1, c0, c1 in self._strips:
+            cv2.remap(src, m1[s0:s1, c0:c1], None if m2 is None else m2[s0:s1, c0:c1], mode,
+                      dst=out[s0:s1, c0:c1], borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return out
 
     def set_outside(self, image: NDArray[Any], value: float | tuple[float, ...]) -> None:
         """Set every pixel outside the fan of an ``(H, W[, C])`` image to ``value`` in place."""
