@@ -191,4 +191,6 @@ def test_table_statistics_match_per_pixel_formulas(img: np.ndarray) -> None:
         t = uciqe(img, convention="tong")
     assert t.sigma_c == pytest.approx(chroma.std(), rel=1e-9, abs=1e-12)
     assert t.con_l == pytest.approx(srt[int(n * 0.99)] - srt[int(n * 0.01)], abs=1e-12)
-    assert t.mu_s == pytest.approx(sat.mean(), rel=1e-9)
+    # the per-pixel saturation is evaluated in float32 (tables rounded to float32, sum in
+    # double): about 1e-7 relative, well inside the 1e-5 parity tolerance
+    assert t.mu_s == pytest.approx(sat.mean(), rel=1e-6)

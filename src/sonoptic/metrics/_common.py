@@ -13,6 +13,7 @@ __all__ = [
     "as_rgb_float255",
     "as_rgb_uint8",
     "block_minmax",
+    "block_minmax_planes",
     "check_rgb",
     "warn_blow_up",
 ]
@@ -131,3 +132,25 @@ def _reduce_strided(x: NDArray[Any], rb: int, cb: int, op: Any) -> NDArray[Any]:
     for k in range(1, cb):
         op(out, rows[:, k::cb], out=out)
     return out
+
+
+def block_minmax_planes(x: NDArray[Any], block: int) -> tuple[NDArray[Any], NDArray[Any]]:
+    """Per-plane block minimum and maximum of a (P, R, C) array.
+
+    Full ``block x block`` blocks only (leftover rows and columns are ignored); the
+    result has shape (P, R // block, C // block). Rows are reduced first (whole
+    contiguous rows per step), then columns on the ``block`` times smaller array.
+    """
+    p, r, c = x.shape
+    nr, nc = r // block, c // block
+    x = x[:, : nr * block, : nc * block]
+    out = []
+    for op in (np.minimum, np.maximum):
+        rows = x[:, 0::block].copy()
+        for k in range(1, block):
+            op(rows, x[:, k::block], out=rows)
+        red = rows[:, :, 0::block].copy()
+        for k in range(1, block):
+            op(red, rows[:, :, k::block], out=red)
+        out.append(red)
+    return out[0], out[1]

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy import sparse
 
-__all__ = ["imresize_bicubic"]
+__all__ = ["imresize_bicubic", "imresize_bicubic_planes"]
 
 
 def _cubic(x: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -80,3 +81,26 @@ def imresize_bicubic(
     if not transposed:
         z = z.transpose(1, 0, 2)
     return z[..., 0] if squeeze else z
+
+
+@lru_cache(maxsize=16)
+def _block_diag(n_in: int, n_out: int, copies: int) -> sparse.csr_matrix:
+    return sparse.block_diag([_matrix(n_in, n_out)] * copies, format="csr")
+
+
+def imresize_bicubic_planes(
+    planes: NDArray[np.float64], shape: tuple[int, int]
+) -> NDArray[np.float64]:
+    """Bicubic resize of ``P`` planes stored as a (rows_in, P, cols_in) float64 array.
+
+    Returns the resized planes *transposed*, as a contiguous (P, cols, rows) array
+    (block statistics do not care about the transposition, and the layout lets both
+    passes be sparse left-multiplications with a single fast 2-D transpose between
+    them: no per-channel strided copies).
+    """
+    h, p, w = planes.shape
+    rows, cols = shape
+    y = _matrix(h, rows) @ planes.reshape(h, p * w)  # (rows, P * w)
+    yt = cv2.transpose(y)  # (P * w, rows): plane k occupies rows k*w .. (k+1)*w - 1
+    z = _block_diag(w, cols, p) @ yt  # (P * cols, rows)
+    return z.reshape(p, cols, rows)

@@ -35,8 +35,8 @@ def _saturation_blow_up(sat: NDArray[Any], w: NDArray[Any] | None,
     if not np.any(high):
         return
     weights = np.ones_like(sat) if w is None else w
-    part = float(np.dot(weights[high], sat[high]))
-    whole = float(np.dot(weights, sat)) if total is None else total
+    part = _wsum(weights[high], sat[high])
+    whole = _wsum(weights, sat) if total is None else total
     share = part / whole
     if share > 0.1:
         warn_blow_up(
@@ -99,16 +99,36 @@ def _srgb_linear_lut() -> NDArray[np.float64]:
 _LIN_LUT = _srgb_linear_lut()
 
 
+def _planar_lin(colours: NDArray[np.uint8], lut: NDArray[np.float64]) -> list[NDArray[Any]]:
+    """Linear R, G, B of (N, 3) 8-bit colours as three contiguous arrays (via ``lut``)."""
+    return [lut[colours[:, c]] for c in range(3)]
+
+
+def _lab_f(lin: list[NDArray[Any]], m: NDArray[np.float64], white: NDArray[np.float64],
+           eps: float, slope: float, offset: float) -> list[NDArray[np.float64]]:
+    """The CIELab ``f(X/Xn), f(Y/Yn), f(Z/Zn)`` planes of linear RGB planes.
+
+    ``XYZ = m @ lin`` is written out per plane (a BLAS call for a 3x3 product is slow:
+    its worker threads contend with everything else on a loaded machine); ``f`` is the
+    cube root above ``eps`` and ``slope * t + offset`` below.
+    """
+    out = []
+    for i in range(3):
+        t = lin[0] * m[i, 0]
+        t += lin[1] * m[i, 1]
+        t += lin[2] * m[i, 2]
+        t /= white[i]
+        out.append(np.where(t > eps, np.cbrt(t), slope * t + offset))
+    return out
+
+
 def _lab_skimage(rgb: NDArray[np.uint8]) -> tuple[NDArray[np.float64], ...]:
-    """``skimage.color.rgb2lab`` (D65, 2 degrees) of an 8-bit image: L 0-100, a, b."""
-    lin = _LIN_LUT[rgb.reshape(-1, 3)]
-    xyz = lin @ _XYZ_FROM_RGB.T
-    xyz /= _D65_SKIMAGE
-    m = xyz > 0.008856
-    f = np.where(m, np.cbrt(xyz), 7.787 * xyz + 16.0 / 116.0)
-    lum = 116.0 * f[:, 1] - 16.0
-    a = 500.0 * (f[:, 0] - f[:, 1])
-    b = 200.0 * (f[:, 1] - f[:, 2])
+    """``skimage.color.rgb2lab`` (D65, 2 degrees) of (N, 3) 8-bit colours: L 0-100, a, b."""
+    fx, fy, fz = _lab_f(_planar_lin(rgb, _LIN_LUT), _XYZ_FROM_RGB, _D65_SKIMAGE, 0.008856,
+                        7.787, 16.0 / 116.0)
+    lum = 116.0 * fy - 16.0
+    a = 500.0 * (fx - fy)
+    b = 200.0 * (fy - fz)
     return lum, a, b
 
 
@@ -120,15 +140,13 @@ _XYZ_FROM_RGB_IEC = np.array(
 
 def _lab_matlab8(rgb: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """8-bit Lab the way MATLAB encodes it (L*255/100, a+128, b+128, rounded), (N, 3)."""
-    lin = _LIN_LUT[rgb.reshape(-1, 3)]
-    xyz = lin @ _XYZ_FROM_RGB_IEC.T
-    xyz /= _XYZ_FROM_RGB_IEC.sum(axis=1)
-    eps = (6.0 / 29.0) ** 3
-    f = np.where(xyz > eps, np.cbrt(xyz), xyz / (3 * (6.0 / 29.0) ** 2) + 4.0 / 29.0)
-    lab = np.empty_like(f)
-    lab[:, 0] = (116.0 * f[:, 1] - 16.0) * (255.0 / 100.0)
-    lab[:, 1] = 500.0 * (f[:, 0] - f[:, 1]) + 128.0
-    lab[:, 2] = 200.0 * (f[:, 1] - f[:, 2]) + 128.0
+    d = 6.0 / 29.0
+    fx, fy, fz = _lab_f(_planar_lin(rgb, _LIN_LUT), _XYZ_FROM_RGB_IEC,
+                        _XYZ_FROM_RGB_IEC.sum(axis=1), d**3, 1 / (3 * d * d), 4.0 / 29.0)
+    lab = np.empty((fx.size, 3))
+    lab[:, 0] = (116.0 * fy - 16.0) * (255.0 / 100.0)
+    lab[:, 1] = 500.0 * (fx - fy) + 128.0
+    lab[:, 2] = 200.0 * (fy - fz) + 128.0
     # MATLAB's uint8() rounds half away from zero and saturates
     return np.clip(np.floor(lab + 0.5), 0, 255).astype(np.uint8)
 
@@ -146,19 +164,28 @@ def _colour_table(rgb: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], NDArray[np
     the statistics are computed once per colour and weighted by the counts.
     """
     rgba = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2RGBA)
-    codes = rgba.view(np.uint32).ravel()
-    uniq, counts = np.unique(codes, return_counts=True)
-    colours = uniq.view(np.uint8).reshape(-1, 4)[:, :3]
+    codes = np.sort(rgba.view(np.uint32).ravel())  # one code per pixel: R, G, B, 255
+    first = np.empty(codes.size, dtype=np.bool_)
+    first[0] = True
+    np.not_equal(codes[1:], codes[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    counts = np.diff(starts, append=codes.size)
+    colours = codes[starts].view(np.uint8).reshape(-1, 4)[:, :3]
     return np.ascontiguousarray(colours), counts.astype(np.float64)
 
 
+def _wsum(w: NDArray[Any], x: NDArray[Any]) -> float:
+    """``sum(w * x)`` by numpy's pairwise summation (no BLAS: see :func:`_apply_matrix`)."""
+    return float(np.sum(w * x))
+
+
 def _wmean(x: NDArray[np.float64], w: NDArray[np.float64], n: float) -> float:
-    return float(np.dot(w, x)) / n
+    return _wsum(w, x) / n
 
 
 def _wstd(x: NDArray[np.float64], w: NDArray[np.float64], n: float) -> float:
     mean = _wmean(x, w, n)
-    return math.sqrt(float(np.dot(w, (x - mean) ** 2)) / n)
+    return math.sqrt(_wsum(w, (x - mean) ** 2) / n)
 
 
 def _order_stat(x: NDArray[np.float64], w: NDArray[Any], k: int) -> float:
@@ -178,7 +205,7 @@ def _extreme_mean(x: NDArray[np.float64], w: NDArray[np.float64], k: int, *,
     xs, ws = x[cand], w[cand]
     cum = np.cumsum(ws)
     j = int(np.searchsorted(cum, k, side="left"))  # entry holding the k-th pixel
-    full = float(np.dot(ws[:j], xs[:j]))
+    full = _wsum(ws[:j], xs[:j])
     rest = k - (float(cum[j - 1]) if j else 0.0)
     return (full + rest * float(xs[j])) / k
 
@@ -211,46 +238,49 @@ _LEVELS = np.arange(256, dtype=np.float64) / 255.0
 _LEVELS_SQ = np.square(_LEVELS)
 
 
+_CHROMA_TAB = np.sqrt(_LEVELS_SQ[:, None] + _LEVELS_SQ[None, :]).ravel()
+_INV_L = np.zeros(256)
+_INV_L[1:] = 255.0 / np.arange(1, 256)
+#: per-channel float32 lookup tables for OpenCV 8-bit Lab codes (L, a, b):
+#: tong: (255 / L or 0, (a/255)^2, (b/255)^2); jou: ((L/255)^2, (a/255)^2, (b/255)^2)
+_TONG_LUT = np.stack([_INV_L, _LEVELS_SQ, _LEVELS_SQ], axis=-1).astype(np.float32)[None]
+_JOU_LUT = np.stack([_LEVELS_SQ] * 3, axis=-1).astype(np.float32)[None]
+_SUM_AB = np.array([[0.0, 1.0, 1.0]], dtype=np.float32)
+_SUM_LAB = np.array([[1.0, 1.0, 1.0]], dtype=np.float32)
+
+
 def _opencv8_tables(
     rgb: NDArray[np.uint8],
-) -> tuple[NDArray[Any], NDArray[Any], NDArray[np.float64], NDArray[np.float64]]:
-    """OpenCV 8-bit Lab: L plane, per-pixel squared chroma, (a, b) histogram, chroma table.
+) -> tuple[NDArray[np.uint8], NDArray[np.float64], NDArray[np.float64]]:
+    """OpenCV 8-bit Lab image, its (a, b) histogram and its L histogram.
 
-    Chroma is ``sqrt((a/255)^2 + (b/255)^2)`` with the +128 offset kept; the table holds
-    it for every (a, b) code ``a * 256 + b``.
+    The (a, b) histogram has one bin per code ``a * 256 + b``; :data:`_CHROMA_TAB` holds
+    the chroma ``sqrt((a/255)^2 + (b/255)^2)`` (the +128 offset kept) of every code.
     """
     lab = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2LAB)
-    lum, a8, b8 = cv2.split(lab)
-    chroma2 = cv2.add(cv2.LUT(a8, _LEVELS_SQ), cv2.LUT(b8, _LEVELS_SQ))
-    if lum.size < 2**24:  # float32 counts are exact below 2**24 only
+    if lab.shape[0] * lab.shape[1] < 2**24:  # float32 counts are exact below 2**24 only
         hist_ab = cv2.calcHist([lab], [1, 2], None, [256, 256], [0, 256, 0, 256]).ravel()
+        hist_l = cv2.calcHist([lab], [0], None, [256], [0, 256]).ravel()
     else:
-        code = np.left_shift(a8, 8, dtype=np.uint16) | b8
+        code = np.left_shift(lab[..., 1], 8, dtype=np.uint16) | lab[..., 2]
         hist_ab = np.bincount(code.ravel(), minlength=65536)
-    chroma_tab = np.sqrt(_LEVELS_SQ[:, None] + _LEVELS_SQ[None, :]).ravel()
-    return np.asarray(lum), np.asarray(chroma2), hist_ab.astype(np.float64), chroma_tab
-
-
-def _level_hist(lum: NDArray[np.uint8]) -> NDArray[np.float64]:
-    if lum.size >= 2**24:
-        return np.bincount(lum.ravel(), minlength=256).astype(np.float64)
-    return cv2.calcHist([lum], [0], None, [256], [0, 256]).ravel().astype(np.float64)
+        hist_l = np.bincount(lab[..., 0].ravel(), minlength=256)
+    return lab, hist_ab.astype(np.float64), hist_l.astype(np.float64)
 
 
 def _uciqe_tong(rgb: NDArray[np.uint8]) -> UCIQEResult:
-    lum, chroma2, hist_ab, chroma_tab = _opencv8_tables(rgb)
-    n = lum.size
-    sigma_c = _wstd(chroma_tab, hist_ab, n)
-    hist_l = _level_hist(lum)
+    lab, hist_ab, hist_l = _opencv8_tables(rgb)
+    n = lab.shape[0] * lab.shape[1]
+    sigma_c = _wstd(_CHROMA_TAB, hist_ab, n)
     con = _order_stat(_LEVELS, hist_l, int(n * 0.99)) - _order_stat(_LEVELS, hist_l,
                                                                       int(n * 0.01))
-    inv_l = np.zeros(256)
-    inv_l[1:] = 255.0 / np.arange(1, 256)
-    sat = cv2.multiply(cv2.sqrt(chroma2), cv2.LUT(lum, inv_l))  # chroma / L, 0 where L = 0
-    sat_sum = float(np.sum(sat))
-    dark = lum < 26  # only there can chroma / L exceed 10
-    if np.any(dark):
-        _saturation_blow_up(sat[dark], None, "tong", total=sat_sum)
+    # per pixel in float32 (relative error ~1e-7, summed in double by OpenCV)
+    tab = cv2.LUT(lab, _TONG_LUT)  # 255 / L, (a/255)^2, (b/255)^2
+    sat = cv2.multiply(cv2.sqrt(cv2.transform(tab, _SUM_AB)), cv2.extractChannel(tab, 0))
+    sat_sum = float(cv2.sumElems(sat)[0])  # chroma / L, 0 where L = 0
+    if hist_l[:26].any():  # only where L < 26 can chroma / L exceed 10
+        dark = lab[..., 0] < 26
+        _saturation_blow_up(sat[dark].astype(np.float64), None, "tong", total=sat_sum)
     return _combine(sigma_c, con, sat_sum / n, "tong")
 
 
@@ -260,19 +290,19 @@ def _relative_chroma_spread(chroma: NDArray[np.float64], w: NDArray[np.float64],
     chroma, w = chroma[present], w[present]
     aver = _wmean(chroma, w, n)
     # chroma of OpenCV/MATLAB 8-bit Lab with the offset kept is never 0 (>= 0.5)
-    return math.sqrt(float(np.dot(w, np.abs(1 - np.square(aver / chroma)))) / n)
+    return math.sqrt(_wsum(w, np.abs(1 - np.square(aver / chroma))) / n)
 
 
 def _uciqe_jou(rgb: NDArray[np.uint8]) -> UCIQEResult:
-    lum, chroma2, hist_ab, chroma_tab = _opencv8_tables(rgb)
-    n = lum.size
-    var_chr = _relative_chroma_spread(chroma_tab, hist_ab, n)
-    # C / sqrt(C^2 + L^2) = sqrt(C^2 / (C^2 + L^2))
-    total2 = cv2.add(chroma2, cv2.LUT(lum, _LEVELS_SQ))
-    sat_sum = float(np.sum(cv2.sqrt(cv2.divide(chroma2, total2))))
+    lab, hist_ab, cnt = _opencv8_tables(rgb)
+    n = lab.shape[0] * lab.shape[1]
+    var_chr = _relative_chroma_spread(_CHROMA_TAB, hist_ab, n)
+    # C / sqrt(C^2 + L^2) = sqrt(C^2 / (C^2 + L^2)), per pixel in float32
+    sq = cv2.LUT(lab, _JOU_LUT)
+    sat = cv2.sqrt(cv2.divide(cv2.transform(sq, _SUM_AB), cv2.transform(sq, _SUM_LAB)))
+    sat_sum = float(cv2.sumElems(sat)[0])
     # 65536-bin histogram over the image's own L range (float L never takes the 256-bin
     # branch); L has at most 256 levels, so histogram the levels weighted by their counts
-    cnt = _level_hist(lum)
     present = np.nonzero(cnt)[0]
     nbins = 65536
     hist, _ = np.histogram(present / 255.0, nbins, weights=cnt[present])
@@ -322,28 +352,34 @@ _XYZ_FROM_SRGB = np.array(
 )
 
 
-def _lab_cie(rgb01: NDArray[np.float64]) -> NDArray[np.float64]:
-    """CIELab (L* 0-100, a*, b*) of (N, 3) sRGB values in [0, 1], D65 white."""
-    lin = np.where(rgb01 > 0.04045, ((rgb01 + 0.055) / 1.055) ** 2.4, rgb01 / 12.92)
-    xyz = lin @ (_XYZ_FROM_SRGB / _XYZ_FROM_SRGB.sum(axis=1)[:, None]).T
+def _srgb_to_linear(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """IEC 61966-2-1 transfer curve, sRGB values in [0, 1] to linear."""
+    return np.where(v > 0.04045, ((v + 0.055) / 1.055) ** 2.4, v / 12.92)
+
+
+#: linear value of every 8-bit level, computed exactly as for ``level / 255.0`` input
+_LIN_LUT_CIE = _srgb_to_linear(np.arange(256, dtype=np.float64) / 255.0)
+
+
+def _lab_cie(lin: list[NDArray[Any]]) -> tuple[NDArray[np.float64], ...]:
+    """CIELab (L* 0-100, a*, b*) of linear sRGB planes, D65 white."""
     d = 6.0 / 29.0
-    f = np.where(xyz > d**3, np.cbrt(xyz), xyz / (3 * d * d) + 4.0 / 29.0)
-    return np.stack(
-        [116.0 * f[:, 1] - 16.0, 500.0 * (f[:, 0] - f[:, 1]), 200.0 * (f[:, 1] - f[:, 2])],
-        axis=1,
-    )
+    fx, fy, fz = _lab_f(lin, _XYZ_FROM_SRGB / _XYZ_FROM_SRGB.sum(axis=1)[:, None],
+                        np.ones(3), d**3, 1 / (3 * d * d), 4.0 / 29.0)
+    return 116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)
 
 
 def _uciqe_default(image: NDArray[Any]) -> UCIQEResult:
     if image.dtype == np.uint8:
         colours, w = _colour_table(image)
-        rgb01 = colours.astype(np.float64) / 255.0
+        lin = _planar_lin(colours, _LIN_LUT_CIE)
     else:
         rgb01 = np.clip(image.astype(np.float64), 0.0, 1.0).reshape(-1, 3)
+        lin = [_srgb_to_linear(rgb01[:, c]) for c in range(3)]
         w = np.ones(rgb01.shape[0])
-    lab = _lab_cie(rgb01)
-    lum = np.maximum(lab[:, 0], 0.0)
-    chroma = np.hypot(lab[:, 1], lab[:, 2])
+    lum, a, b = _lab_cie(lin)
+    lum = np.maximum(lum, 0.0)
+    chroma = np.hypot(a, b)
     n = float(w.sum())
     sigma_c = _wstd(chroma, w, n) / 100.0
     top = max(1, int(round(0.01 * n)))

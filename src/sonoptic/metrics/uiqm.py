@@ -20,10 +20,11 @@ from sonoptic.metrics._common import (
     as_rgb_float255,
     as_rgb_uint8,
     block_minmax,
+    block_minmax_planes,
     check_rgb,
     warn_blow_up,
 )
-from sonoptic.metrics._imresize import imresize_bicubic
+from sonoptic.metrics._imresize import imresize_bicubic_planes
 
 __all__ = ["UIQM_CONVENTIONS", "UIQMResult", "uiqm"]
 
@@ -78,11 +79,17 @@ def _counts(codes: NDArray[Any], n: int) -> NDArray[np.int64]:
     return np.bincount(codes.ravel(), minlength=n).astype(np.int64)
 
 
-def _planes(rgb: NDArray[np.uint8]) -> tuple[NDArray[Any], ...]:
+#: R, G, B planes of an 8-bit image (split once per call and shared by the components)
+Planes = tuple[NDArray[np.uint8], ...]
+
+
+def _planes(rgb: NDArray[np.uint8] | Planes) -> Planes:
+    if isinstance(rgb, tuple):
+        return rgb
     return tuple(np.asarray(p) for p in cv2.split(np.ascontiguousarray(rgb)))
 
 
-def _opponent_codes(rgb: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+def _opponent_codes(rgb: NDArray[np.uint8] | Planes) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Histograms of R-G (offset 255, 511 bins) and 2((R+G)/2-B) (offset 510, 1021 bins)."""
     r, g, b = _planes(rgb)
     rg = np.subtract(r, g, dtype=np.int16)
@@ -110,7 +117,7 @@ def _funie_trimmed_mean(values: NDArray[np.float32], counts: NDArray[np.int64]) 
     return weight * np.float32(total)
 
 
-def _funie_uicm(rgb: NDArray[np.uint8]) -> float:
+def _funie_uicm(rgb: NDArray[np.uint8] | Planes) -> float:
     rg_c, yb_c = _opponent_codes(rgb)
     rg_vals = (np.arange(511) - 255).astype(np.float32)
     yb_vals = ((np.arange(1021) - 510) / 2).astype(np.float32)
@@ -170,7 +177,7 @@ def _funie_sobel_map(ch: NDArray[np.uint8], *, convention: str) -> NDArray[np.fl
     return mag
 
 
-def _funie_uism(rgb: NDArray[np.uint8], *, convention: str) -> float:
+def _funie_uism(rgb: NDArray[np.uint8] | Planes, *, convention: str) -> float:
     emes = [_funie_eme(_funie_sobel_map(p, convention=convention), convention=convention)
             for p in _planes(rgb)]
     return (0.299 * emes[0]) + (0.587 * emes[1]) + (0.144 * emes[2])
@@ -193,7 +200,9 @@ def _funie_uiconm(rgb: NDArray[np.uint8]) -> float:
 
 
 def _uiqm_funie(rgb: NDArray[np.uint8]) -> UIQMResult:
-    return _combine(_funie_uicm(rgb), _funie_uism(rgb, convention="funie"), _funie_uiconm(rgb),
+    planes = _planes(rgb)
+    return _combine(_funie_uicm(planes), _funie_uism(planes, convention="funie"),
+                    _funie_uiconm(rgb),
                     "funie")
 
 
@@ -202,7 +211,7 @@ def _uiqm_funie(rgb: NDArray[np.uint8]) -> UIQMResult:
 # --------------------------------------------------------------------------------------
 
 
-def _xuelei_uicm(rgb: NDArray[np.uint8]) -> float:
+def _xuelei_uicm(rgb: NDArray[np.uint8] | Planes) -> float:
     r, g, b = _planes(rgb)
     k = r.size
     t1 = int(0.1 * k)
@@ -304,13 +313,13 @@ def _xuelei_eme(x: NDArray[np.uint8]) -> float:
     return float(np.sum(w * np.log(mx / mn)))
 
 
-def _xuelei_uism(rgb: NDArray[np.uint8]) -> float:
+def _xuelei_uism(rgb: NDArray[np.uint8] | Planes) -> float:
     emes = [_xuelei_eme(_xuelei_sobel_product(p)) for p in _planes(rgb)]
     return 0.299 * emes[0] + 0.587 * emes[1] + 0.114 * emes[2]
 
 
 def _xuelei_gray_block_extremes(
-    rgb: NDArray[np.uint8],
+    rgb: NDArray[np.uint8] | Planes,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """8x8 block extremes of skimage ``rgb2gray`` (0.2125 R + 0.7154 G + 0.0721 B in [0, 1]).
 
@@ -325,7 +334,7 @@ def _xuelei_gray_block_extremes(
     return mn / 2550000.0, mx / 2550000.0
 
 
-def _xuelei_uiconm(rgb: NDArray[np.uint8]) -> float:
+def _xuelei_uiconm(rgb: NDArray[np.uint8] | Planes) -> float:
     mn, mx = _xuelei_gray_block_extremes(rgb)
     top = 1026.0 * (mx - mn) / (1026.0 - mn)
     bottom = mx + mn - mx * mn / 1026.0
@@ -344,7 +353,9 @@ def _xuelei_uiconm(rgb: NDArray[np.uint8]) -> float:
 
 
 def _uiqm_xuelei(rgb: NDArray[np.uint8]) -> UIQMResult:
-    return _combine(_xuelei_uicm(rgb), _xuelei_uism(rgb), _xuelei_uiconm(rgb), "xueleichen")
+    planes = _planes(rgb)
+    return _combine(_xuelei_uicm(planes), _xuelei_uism(planes), _xuelei_uiconm(planes),
+                    "xueleichen")
 
 
 # --------------------------------------------------------------------------------------
@@ -392,44 +403,50 @@ def _matlab_grown_shape(h: int, w: int) -> tuple[int, int] | None:
 _SOBEL_SUM = np.array([[0.0, 2.0, 2.0], [-2.0, 0.0, 2.0], [-2.0, -2.0, 0.0]])
 
 
-def _matlab_block_stats(
-    maps: NDArray[np.float64], shape: tuple[int, int] | None, crop: tuple[int, int] | None
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Per-channel 5x5 block extremes of (H, W, 3) maps, after the optional resize.
+Stats = tuple[NDArray[np.float64], NDArray[np.float64]]
 
-    ``crop`` = (rows, cols) of the region the block loop reads (in the resized map).
-    The resized maps are kept transposed (cols, rows, 3): 5x5 block statistics do not
-    care, and the transposition back would be a full copy.
+
+def _matlab_block_extremes(rgb: NDArray[np.uint8]) -> tuple[Stats, Stats]:
+    """5x5 block extremes of the three edge maps (UISM) and of R, G, B (UIConM).
+
+    Each pair is (min, max) of shape (3, n_block_cols, n_block_rows): the planes are
+    kept transposed, which 5x5 block statistics do not care about. The edge maps are
+    exact integers (int16). Without the resize the extremes are taken on the integer
+    planes; with it, all six planes go through one float64 bicubic resize (the block
+    loop of UISM reads ``ceil(h/5)*5 x ceil(w/5)*5`` of it, UIConM all of it).
     """
-    if shape is None:
-        rows, cols = crop if crop is not None else maps.shape[:2]
-        return block_minmax(maps[:rows, :cols], 5, partial=False, pool=False)
-    grown_t = imresize_bicubic(maps, shape, transposed=True)
-    rows, cols = crop if crop is not None else shape
-    mn, mx = block_minmax(grown_t[:cols, :rows], 5, partial=False, pool=False)
-    return mn.transpose(1, 0, 2), mx.transpose(1, 0, 2)
+    h, w = rgb.shape[:2]
+    grown = _matlab_grown_shape(h, w)
+    edges = cv2.filter2D(np.ascontiguousarray(rgb), cv2.CV_16S, _SOBEL_SUM,
+                         borderType=cv2.BORDER_REPLICATE)
+    np.abs(edges, out=edges)
+    planes = [np.asarray(p) for p in (*cv2.split(edges), *cv2.split(rgb))]
+    if grown is None:
+        stack = np.stack([cv2.transpose(p.astype(np.int16)) for p in planes])  # (6, w, h)
+        mn, mx = block_minmax_planes(stack, 5)
+        mn, mx = mn.astype(np.float64), mx.astype(np.float64)
+        return (mn[:3], mx[:3]), (mn[3:], mx[3:])
+    stacked = np.empty((h, 6, w), dtype=np.float64)
+    for k, p in enumerate(planes):
+        stacked[:, k, :] = p
+    grown_t = imresize_bicubic_planes(stacked, grown)  # (6, cols, rows)
+    nb_r, nb_c = -(-h // 5), -(-w // 5)
+    edge = block_minmax_planes(grown_t[:3, : nb_c * 5, : nb_r * 5], 5)
+    colour = block_minmax_planes(grown_t[3:], 5)
+    return edge, colour
 
 
 def _complex_abs_sum_log(ratio: NDArray[np.float64], ok: NDArray[np.bool_]) -> NDArray[Any]:
     """``|sum(log(ratio))|`` per channel over ``ok``, with MATLAB's complex log of negatives."""
     safe = np.where(ok, ratio, 1.0)
-    real = np.sum(np.log(np.abs(safe)), axis=(0, 1))
-    imag = math.pi * np.sum(ok & (ratio < 0), axis=(0, 1))
+    real = np.sum(np.log(np.abs(safe)), axis=(1, 2))
+    imag = math.pi * np.sum(ok & (ratio < 0), axis=(1, 2))
     return np.hypot(real, imag)
 
 
-def _matlab_uism(rgb: NDArray[np.uint8]) -> float:
-    h, w = rgb.shape[:2]
-    grown = _matlab_grown_shape(h, w)
-    nb_r, nb_c = -(-h // 5), -(-w // 5)
+def _matlab_uism(h: int, w: int, stats: Stats) -> float:
+    mn, mx = stats
     k1k2 = (h / 5) * (w / 5)
-    edges = np.empty((h, w, 3), dtype=np.float64)
-    for c in range(3):
-        ch = rgb[..., c].astype(np.float64)
-        edges[..., c] = np.abs(
-            cv2.filter2D(ch, cv2.CV_64F, _SOBEL_SUM, borderType=cv2.BORDER_REPLICATE)
-        )
-    mn, mx = _matlab_block_stats(edges, grown, (nb_r * 5, nb_c * 5))
     ok = (mn != 0) & (mx != 0)
     ratio = np.divide(mx, mn, out=np.ones_like(mx), where=ok)
     if np.any(ok & (ratio < 0)) or np.any(np.abs(ratio[ok]) > math.exp(_BLOW_UP_LOG)):
@@ -442,24 +459,26 @@ def _matlab_uism(rgb: NDArray[np.uint8]) -> float:
     return float(0.299 * eme[0] + 0.587 * eme[1] + 0.114 * eme[2])
 
 
-def _matlab_uiconm(rgb: NDArray[np.uint8]) -> float:
-    h, w = rgb.shape[:2]
+def _matlab_uiconm(h: int, w: int, stats: Stats) -> float:
     grown = _matlab_grown_shape(h, w)
     hh, ww = grown if grown is not None else (h, w)
-    mn, mx = _matlab_block_stats(rgb.astype(np.float64), grown, None)
+    mn, mx = stats
     top = mx - mn
     bot = mx + mn
     ok = (top != 0) & (bot != 0)
     ratio = np.divide(top, bot, out=np.ones_like(top), where=ok)
     safe = np.where(ok, ratio, 1.0)
-    real = np.sum(safe * np.log(np.abs(safe)), axis=(0, 1))
-    imag = math.pi * np.sum(np.where(ok & (ratio < 0), ratio, 0.0), axis=(0, 1))
+    real = np.sum(safe * np.log(np.abs(safe)), axis=(1, 2))
+    imag = math.pi * np.sum(np.where(ok & (ratio < 0), ratio, 0.0), axis=(1, 2))
     per_channel = np.hypot(real, imag) / ((hh // 5) * (ww // 5))
     return float(per_channel[0] + per_channel[1] + per_channel[2])
 
 
 def _uiqm_matlab(rgb: NDArray[np.uint8]) -> UIQMResult:
-    return _combine(_matlab_uicm(rgb), _matlab_uism(rgb), _matlab_uiconm(rgb), "matlab")
+    h, w = rgb.shape[:2]
+    edge, colour = _matlab_block_extremes(rgb)
+    return _combine(_matlab_uicm(rgb), _matlab_uism(h, w, edge), _matlab_uiconm(h, w, colour),
+                    "matlab")
 
 
 # --------------------------------------------------------------------------------------
@@ -493,9 +512,9 @@ def _trimmed_stats_float(x: NDArray[np.float64]) -> tuple[float, float]:
     return mean, var
 
 
-def _default_uicm(image: NDArray[Any]) -> float:
+def _default_uicm(image: NDArray[Any], planes: Planes | None = None) -> float:
     if image.dtype == np.uint8:
-        rg_c, yb_c = _opponent_codes(image)
+        rg_c, yb_c = _opponent_codes(image if planes is None else planes)
         mrg, vrg = _trimmed_stats_exact(np.arange(511, dtype=np.float64) - 255, rg_c)
         myb, vyb = _trimmed_stats_exact((np.arange(1021, dtype=np.float64) - 510) / 2, yb_c)
     else:
@@ -554,7 +573,8 @@ def _default_uiconm(planes_f: list[NDArray[Any]]) -> float:
 
 def _uiqm_default(image: NDArray[Any], name: str) -> UIQMResult:
     planes, planes_f = _default_planes(image)
-    return _combine(_default_uicm(image), _default_uism(planes, planes_f),
+    split = tuple(planes) if image.dtype == np.uint8 else None
+    return _combine(_default_uicm(image, split), _default_uism(planes, planes_f),
                     _default_uiconm(planes_f), name)
 
 
