@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import cv2
 import numpy as np
@@ -156,6 +157,18 @@ def _layer(acc: NDArray[np.floating | np.integer], r: F32, e: NDArray[np.float32
     seg_ok = valid[:-1] & valid[1:]
     w = 0.5 * (e[:-1] + e[1:])
     _spread_segments(acc, r[:-1][seg_ok], r[1:][seg_ok], w[seg_ok], beam[seg_ok], r0, dr)
+
+
+def _cumsum_rows(a: NDArray[Any], dtype: type[np.generic]) -> NDArray[Any]:
+    """``np.cumsum(a, axis=0, dtype=dtype)`` of a C-ordered 2-D array, row by row.
+
+    NumPy accumulates along axis 0 with a stride of one row per element, which misses
+    the cache on every step; adding whole rows is ~4x faster for (1500, 768).
+    """
+    out = np.array(a, dtype=dtype, order="C")
+    for i in range(1, out.shape[0]):
+        np.add(out[i], out[i - 1], out=out[i])
+    return out
 
 
 def render_sonar(
@@ -298,12 +311,12 @@ def render_sonar(
     _layer(acc, np.where(box_ok, t_box, 1e6).astype(np.float32), e_box.astype(np.float32),
            box_ok, r0, dr)
 
-    energy = np.cumsum(acc[:-1], axis=0, dtype=np.float64).astype(np.float32)
+    energy = _cumsum_rows(acc[:-1], np.float64).astype(np.float32)
     np.maximum(energy, 0.0, out=energy)
     # volume reverberation: uniform after the TVG, falling as r**-2 without it
     energy += (water.volume_backscatter * float(np.sum(vw)) * gain(ranges)).astype(
         np.float32)[:, None]
-    mask = np.cumsum(geo[:-1], axis=0) > 0
+    mask = _cumsum_rows(geo[:-1], np.int64) > 0
 
     amp_m, pow_m = _beam_matrix(sonar)
     sig_bins = sonar.range_resolution_bins
