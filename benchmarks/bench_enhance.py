@@ -20,18 +20,14 @@ sys.path.insert(0, str(Path(__file__).parent))
 
 from _util import median_ms, print_table  # noqa: E402
 from sonoptic.optical import EnhanceParams, enhance  # noqa: E402
-from sonoptic.optical._image import as_float_rgb, from_float  # noqa: E402
-from sonoptic.optical.color import _compensate, _gray_world  # noqa: E402
-from sonoptic.optical.contrast import (  # noqa: E402
-    _clahe_luminance,
-    _normalized_unsharp,
-    _unsharp,
-)
+from sonoptic.optical._image import as_float_rgb  # noqa: E402
+from sonoptic.optical.color import _compensate_u8, _gray_world_u8  # noqa: E402
+from sonoptic.optical.contrast import _clahe_u8, _unsharp_u8  # noqa: E402
 from sonoptic.optical.fusion import (  # noqa: E402
-    _aggregate_weight,
-    _fuse_naive,
-    _fuse_two_multiscale,
-    _normalize_weights,
+    _aggregate_weight_u8,
+    _fuse_two_multiscale_u8,
+    _fuse_two_naive_u8,
+    _normalize_pair,
     _saliency_weight,
 )
 from sonoptic.sonar.enhance import enhance_sonar  # noqa: E402
@@ -65,46 +61,44 @@ def _test_image(w: int, h: int) -> np.ndarray:
 
 
 def optical_rows(w: int, h: int) -> list[tuple[str, float, str]]:
+    """enhance() and each step of its uint8 path (8-bit intermediates, reused buffers)."""
     img = _test_image(w, h)
     p = EnhanceParams()
+    wb = _compensate_u8(img, p.alpha, p.beta).copy()
+    i1 = _clahe_u8(wb, p.clahe_clip_limit, p.clahe_tile_grid).copy()
+    i2 = _unsharp_u8(wb, p.unsharp_gamma, p.unsharp_sigma).copy()
+    a = _aggregate_weight_u8(i1, False, "b.a").copy()
+    b = _aggregate_weight_u8(i2, False, "b.b").copy()
+    w1 = _normalize_pair(a.copy(), b.copy(), p.weight_regularization)
     x = as_float_rgb(img)
-    b1, b2 = np.empty_like(x), np.empty_like(x)
-    comp = _compensate(x.copy(), p.alpha, p.beta)
-    i1 = _clahe_luminance(comp, p.clahe_clip_limit, p.clahe_tile_grid)
-    i2 = _unsharp(comp, p.unsharp_gamma, p.unsharp_sigma)
-    a, b = _aggregate_weight(i1, False), _aggregate_weight(i2, False)
-    w1, w2 = _normalize_weights([a.copy(), b.copy()], p.weight_regularization)
     tag = f"{w}x{h}"
     rows = [
         (f"enhance() multiscale {tag} uint8", median_ms(lambda: enhance(img, p)),
          "target <= 50 ms at 1920x1080"),
-        (f"enhance() naive {tag}", median_ms(lambda: enhance(img, p, fusion="naive")), ""),
-        (f"enhance() +saliency {tag}", median_ms(lambda: enhance(img, p, saliency=True)), ""),
-        (f"  step: to float32 {tag}", median_ms(lambda: as_float_rgb(img)), ""),
+        (f"enhance() naive {tag} uint8", median_ms(lambda: enhance(img, p, fusion="naive")), ""),
+        (f"enhance() +saliency {tag} uint8",
+         median_ms(lambda: enhance(img, p, saliency=True)), ""),
+        (f"enhance() multiscale {tag} float32", median_ms(lambda: enhance(x, p)),
+         "float path (no 8-bit intermediates)"),
         (f"  step: compensate Eq.2-3 {tag}",
-         median_ms(lambda: _compensate(x.copy(), p.alpha, p.beta, scratch=(b1, b2))),
-         "includes a 1-frame copy"),
-        (f"  step: gray world {tag}", median_ms(lambda: _gray_world(comp.copy(), 4.0)),
-         "off by default; includes a copy"),
+         median_ms(lambda: _compensate_u8(img, p.alpha, p.beta)), "uint8"),
+        (f"  step: gray world {tag}", median_ms(lambda: _gray_world_u8(wb.copy(), 4.0)),
+         "off by default; LUT; includes a copy"),
         (f"  step: CLAHE luma {tag}",
-         median_ms(lambda: _clahe_luminance(comp, p.clahe_clip_limit, p.clahe_tile_grid,
-                                            out=b1)), ""),
+         median_ms(lambda: _clahe_u8(wb, p.clahe_clip_limit, p.clahe_tile_grid)), "uint8"),
         (f"  step: unsharp Eq.4 {tag}",
-         median_ms(lambda: _unsharp(comp, p.unsharp_gamma, p.unsharp_sigma, out=b2)), ""),
-        (f"  step: normalized unsharp {tag}",
-         median_ms(lambda: _normalized_unsharp(comp, p.unsharp_sigma, out=b2)), "option"),
+         median_ms(lambda: _unsharp_u8(wb, p.unsharp_gamma, p.unsharp_sigma)),
+         "float blur of uint8, uint8 out"),
         (f"  step: weights lap+sat x2 {tag}",
-         median_ms(lambda: (_aggregate_weight(i1, False, b1), _aggregate_weight(i2, False, b1))),
-         ""),
-        (f"  step: saliency weight x1 {tag}", median_ms(lambda: _saliency_weight(i1)), "option"),
+         median_ms(lambda: (_aggregate_weight_u8(i1, False, "b.a"),
+                            _aggregate_weight_u8(i2, False, "b.b"))), "sequential here"),
+        (f"  step: saliency weight x1 {tag}", median_ms(lambda: _saliency_weight(x)), "option"),
         (f"  step: normalize weights {tag}",
-         median_ms(lambda: _normalize_weights([a.copy(), b.copy()], 0.1)), "includes copies"),
+         median_ms(lambda: _normalize_pair(a.copy(), b.copy(), 0.1)), "includes 2 copies"),
         (f"  step: pyramid fusion {tag}",
-         median_ms(lambda: _fuse_two_multiscale(i1.copy(), i2, w1.copy(), p.pyramid_levels,
-                                                b1)), f"{p.pyramid_levels} levels; +copies"),
-        (f"  step: naive fusion {tag}", median_ms(lambda: _fuse_naive([i1, i2], [w1, w2])), ""),
-        (f"  step: to uint8 {tag}", median_ms(lambda: from_float(i1.copy(), np.dtype(np.uint8))),
-         "includes a copy"),
+         median_ms(lambda: _fuse_two_multiscale_u8(i1, i2, w1, p.pyramid_levels)),
+         f"{p.pyramid_levels} levels, uint8 out"),
+        (f"  step: naive fusion {tag}", median_ms(lambda: _fuse_two_naive_u8(i1, i2, w1)), ""),
     ]
     return rows
 
@@ -131,7 +125,9 @@ def peak_memory() -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    print(f"OpenCV {cv2.__version__}, {cv2.getNumThreads()} threads")
+    with open("/proc/loadavg") as fh:
+        load = fh.read().split()[:3]
+    print(f"OpenCV {cv2.__version__}, {cv2.getNumThreads()} threads, load average {load}")
     print_table("optical enhancement (1920x1080)", optical_rows(1920, 1080))
     big = _test_image(3840, 2160)
     print_table("optical enhancement (other sizes)", [

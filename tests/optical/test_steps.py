@@ -244,3 +244,70 @@ def test_bad_fusion_arguments() -> None:
         fuse_naive([a], [np.ones((8, 8))])
     with pytest.raises(ValueError, match="levels must be an integer in"):
         fuse_multiscale([a], [np.ones((8, 8), np.float32)], levels=0)
+
+
+# ---------------------------------------------------------------- 8-bit fast path
+def _scene8(h: int = 64, w: int = 80, seed: int = 0) -> np.ndarray:
+    return (_green_scene(h, w, seed) * 255).round().astype(np.uint8)
+
+
+def test_u8_compensation_is_the_rounded_float_one() -> None:
+    from sonoptic.optical.color import _compensate_u8
+
+    for img in (_scene8(), _scene8()[..., ::-1].copy()):  # green cast, then red/blue cast
+        for alpha, beta in ((1.8, 1.3), (2.3, 1.8), (0.0, 1.5)):
+            ref = np.rint(compensate_color(img, alpha=alpha, beta=beta) * 255)
+            out = _compensate_u8(img, alpha, beta)
+            assert np.abs(out.astype(int) - ref.astype(int)).max() <= 1
+            assert np.mean(out != ref) < 1e-3
+
+
+def test_u8_clahe_and_unsharp_match_the_float_steps() -> None:
+    from sonoptic.optical.contrast import _clahe_u8, _unsharp_u8
+
+    img = _scene8(90, 120)
+    f = img.astype(np.float32) / 255
+    ref1 = np.rint(clahe_luminance(f, clip_limit=3.0, tile_grid=(4, 4)) * 255).astype(int)
+    assert np.abs(_clahe_u8(img, 3.0, (4, 4)).astype(int) - ref1).max() <= 1
+    ref2 = np.rint(unsharp_mask(f, gamma=2.0, sigma=2.0) * 255).astype(int)
+    assert np.abs(_unsharp_u8(img, 2.0, 2.0).astype(int) - ref2).max() <= 1
+
+
+def test_u8_weights_and_fusion_match_the_float_ones() -> None:
+    from sonoptic.optical.fusion import (
+        _aggregate_weight_u8,
+        _fuse_two_multiscale_u8,
+        _fuse_two_naive_u8,
+        _normalize_pair,
+    )
+
+    a8, b8 = _scene8(seed=1), _scene8(seed=2)
+    a, b = a8.astype(np.float32) / 255, b8.astype(np.float32) / 255
+    w1, _ = fusion_weights([a, b])
+    v1 = _normalize_pair(_aggregate_weight_u8(a8, False, "t.a").copy(),
+                         _aggregate_weight_u8(b8, False, "t.b").copy(), 0.1)
+    # the 8-bit path's luma is rounded: weights agree to a few hundredths
+    assert np.abs(v1 - w1).max() < 0.05 and np.abs(v1 - w1).mean() < 0.005
+    ref = np.rint(fuse_multiscale([a, b], [w1, 1 - w1], levels=5) * 255).astype(int)
+    assert np.abs(_fuse_two_multiscale_u8(a8, b8, w1, 5).astype(int) - ref).max() <= 1
+    ref = np.rint(fuse_naive([a, b], [w1, 1 - w1]) * 255).astype(int)
+    assert np.abs(_fuse_two_naive_u8(a8, b8, w1).astype(int) - ref).max() <= 1
+
+
+def test_u8_path_is_repeatable_across_sizes_and_threads() -> None:
+    """Scratch buffers are reused between calls and threads must not share them."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from sonoptic.optical import enhance
+
+    imgs = [_scene8(300, 260, seed=s) for s in range(3)] + [_scene8(41, 37)]
+    first = [enhance(i) for i in imgs]
+    again = [enhance(i) for i in reversed(imgs)][::-1]
+    for x, y in zip(first, again, strict=True):
+        np.testing.assert_array_equal(x, y)
+    with ThreadPoolExecutor(3) as ex:
+        par = list(ex.map(enhance, imgs * 2))
+    for x, y in zip(first * 2, par, strict=True):
+        np.testing.assert_array_equal(x, y)
+    # the result is a new array, not a reused buffer
+    assert not np.shares_memory(enhance(imgs[0]), enhance(imgs[0]))

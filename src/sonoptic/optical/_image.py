@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import cv2
@@ -11,17 +13,37 @@ from numpy.typing import NDArray
 
 __all__ = [
     "as_float_rgb",
+    "check_rgb_shape",
     "check_float_param",
     "check_int_param",
     "clip01",
     "from_float",
     "luminance",
+    "release_scratch",
+    "run_beside",
     "run_tiled",
+    "scratch",
 ]
 
 FloatImage = NDArray[np.float32]
 
 _ZERO4 = (0.0,) * 4
+
+
+def check_rgb_shape(image: Any, *, name: str = "image") -> None:
+    """Raise ValueError unless ``image`` is a non-empty numpy array of shape (H, W, 3)."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(
+            f"{name} must be a numpy array of shape (H, W, 3), got {type(image).__name__}"
+        )
+    if image.ndim != 3 or image.shape[2] != 3:
+        channels = image.shape[2] if image.ndim == 3 else 1 if image.ndim == 2 else None
+        hint = f" ({channels} channels)" if channels is not None else ""
+        raise ValueError(
+            f"{name} must be an RGB array of shape (H, W, 3), got shape {image.shape}{hint}"
+        )
+    if image.shape[0] == 0 or image.shape[1] == 0:
+        raise ValueError(f"{name} must not be empty, got shape {image.shape}")
 
 
 def as_float_rgb(image: Any, *, name: str = "image", copy: bool = False) -> FloatImage:
@@ -36,18 +58,7 @@ def as_float_rgb(image: Any, *, name: str = "image", copy: bool = False) -> Floa
         Wrong type, dtype, shape or channel count, an empty array, NaN/inf values or
         float values outside [0, 1]; the message names ``name`` and what was expected.
     """
-    if not isinstance(image, np.ndarray):
-        raise ValueError(
-            f"{name} must be a numpy array of shape (H, W, 3), got {type(image).__name__}"
-        )
-    if image.ndim != 3 or image.shape[2] != 3:
-        channels = image.shape[2] if image.ndim == 3 else 1 if image.ndim == 2 else None
-        hint = f" ({channels} channels)" if channels is not None else ""
-        raise ValueError(
-            f"{name} must be an RGB array of shape (H, W, 3), got shape {image.shape}{hint}"
-        )
-    if image.shape[0] == 0 or image.shape[1] == 0:
-        raise ValueError(f"{name} must not be empty, got shape {image.shape}")
+    check_rgb_shape(image, name=name)
     if image.dtype == np.uint8:
         out = np.empty(image.shape, np.float32)
         # the ``scale=`` form is the fast path (a scalar second operand is ~8x slower)
@@ -150,3 +161,80 @@ def run_tiled(fn: Any, x: FloatImage, *args: Any, **kwargs: Any) -> Any:
     if isinstance(out, list):
         return [np.ascontiguousarray(o[:h, :w]) for o in out]
     return np.ascontiguousarray(out[:h, :w])
+
+
+# ---------------------------------------------------------------- scratch buffers
+#: Most bytes of scratch buffers kept between calls, per thread (see :func:`scratch`).
+SCRATCH_LIMIT_BYTES = 192 * 2**20
+
+_POOL = threading.local()
+
+
+def _pool() -> tuple[dict[str, NDArray[Any]], str]:
+    shared = getattr(_POOL, "shared", None)
+    if shared is not None:  # a helper thread working for another thread's call
+        return shared
+    bufs: dict[str, NDArray[Any]] | None = getattr(_POOL, "bufs", None)
+    if bufs is None:
+        bufs = _POOL.bufs = {}
+    return bufs, ""
+
+
+def scratch(key: str, shape: tuple[int, ...], dtype: Any) -> NDArray[Any]:
+    """A per-thread work buffer named ``key``, kept between calls (contents undefined).
+
+    A fresh multi-megabyte array costs the kernel's zeroing of its pages on first
+    write, about as much as one OpenCV pass over it, so the 8-bit pipeline writes its
+    intermediates into buffers that live across calls. Asking for a known key with
+    another shape (a new image size) drops every kept buffer (arrays still referenced
+    stay valid). Buffers beyond :data:`SCRATCH_LIMIT_BYTES` in total are plain new
+    arrays. Never return one of these to a caller.
+    """
+    bufs, prefix = _pool()
+    key = prefix + key
+    dt = np.dtype(dtype)
+    buf = bufs.get(key)
+    if buf is not None:
+        if buf.shape == shape and buf.dtype == dt:
+            return buf
+        bufs.clear()
+    nbytes = math.prod(shape) * dt.itemsize
+    if sum(b.nbytes for b in list(bufs.values())) + nbytes > SCRATCH_LIMIT_BYTES:
+        return np.empty(shape, dt)
+    buf = bufs[key] = np.empty(shape, dt)
+    return buf
+
+
+def release_scratch() -> None:
+    """Free the calling thread's scratch buffers."""
+    bufs = getattr(_POOL, "bufs", None)
+    if bufs is not None:
+        bufs.clear()
+
+
+_EXECUTOR: ThreadPoolExecutor | None = None
+_EXECUTOR_LOCK = threading.Lock()
+
+
+def run_beside(fn: Any, *args: Any) -> Future[Any]:
+    """Start ``fn(*args)`` on a helper thread, using the caller's scratch buffers.
+
+    OpenCV releases the GIL, so two independent chains of single-threaded OpenCV
+    calls run on two cores. The helper's scratch keys get the prefix ``"~"`` so they
+    never collide with the caller's. One helper thread serves all callers (tasks of
+    concurrent callers queue up; each task uses its own caller's buffers).
+    """
+    global _EXECUTOR
+    with _EXECUTOR_LOCK:
+        if _EXECUTOR is None:
+            _EXECUTOR = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sonoptic")
+    bufs, prefix = _pool()
+
+    def task() -> Any:
+        _POOL.shared = (bufs, prefix + "~")
+        try:
+            return fn(*args)
+        finally:
+            _POOL.shared = None
+
+    return _EXECUTOR.submit(task)

@@ -8,7 +8,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from sonoptic.optical._image import as_float_rgb, check_float_param, clip01, run_tiled
+from sonoptic.optical._image import (
+    as_float_rgb,
+    check_float_param,
+    clip01,
+    run_tiled,
+    scratch,
+)
 
 __all__ = [
     "ALPHA_ARTICLE_RANGE",
@@ -40,9 +46,7 @@ def _compensate(
 
     ``scratch`` are two optional float32 buffers of ``x``'s shape to work in.
     """
-    mean_r, mean_g, mean_b = cv2.mean(x)[:3]
-    k_r = alpha * (mean_g - mean_r)
-    k_b = beta * (mean_g - mean_b)
+    k_r, k_b = _compensation_gains(cv2.mean(x), alpha, beta)
     if k_r == 0.0 and k_b == 0.0:
         return x
     s1, s2 = scratch if scratch is not None else (np.empty_like(x), np.empty_like(x))
@@ -53,7 +57,46 @@ def _compensate(
     cv2.add(x, a, dst=s2)
     cv2.multiply(a, x, dst=a)
     cv2.subtract(s2, a, dst=x)
-    return clip01(x)
+    # with k >= 0 a channel only grows (stays >= 0), with k <= 0 it only shrinks (<= 1)
+    if k_r > 0.0 or k_b > 0.0:
+        cv2.threshold(x, 1.0, 1.0, cv2.THRESH_TRUNC, dst=x)
+    if k_r < 0.0 or k_b < 0.0:
+        cv2.max(x, (0.0,) * 4, dst=x)
+    return x
+
+
+def _compensation_gains(means: tuple[float, ...], alpha: float, beta: float
+                        ) -> tuple[float, float]:
+    """``k_r = alpha (mean_g - mean_r)``, ``k_b = beta (mean_g - mean_b)`` (means in [0, 1])."""
+    mean_r, mean_g, mean_b = means[:3]
+    return alpha * (mean_g - mean_r), beta * (mean_g - mean_b)
+
+
+def _compensate_u8(x8: NDArray[np.uint8], alpha: float, beta: float) -> NDArray[np.uint8]:
+    """Eq. 2-3 on a uint8 RGB image, rounded to uint8, in the scratch buffer ``"wb"``.
+
+    In 0-255 units ``c' = c + k_c G (255 - c) / 255``: the magnitude of the product is
+    rounded to 8 bits (saturating) and added to or subtracted from ``c`` with
+    saturation, so the result is the rounded, clipped value of the float computation
+    on the same input (to float rounding at exact ties).
+    """
+    k_r, k_b = _compensation_gains(tuple(m / 255.0 for m in cv2.mean(x8)), alpha, beta)
+    shape1 = x8.shape[:2]
+    out = scratch("wb", x8.shape, np.uint8)
+    if k_r == 0.0 and k_b == 0.0:
+        np.copyto(out, x8)
+        return out
+    g = cv2.extractChannel(x8, 1, dst=scratch("wb.1", shape1, np.uint8))
+    planes = [g, g, g]
+    t = scratch("wb.t", shape1, np.uint8)
+    for i, k in ((0, k_r), (2, k_b)):
+        c = cv2.extractChannel(x8, i, dst=scratch(f"wb.{i}", shape1, np.uint8))
+        if k != 0.0:
+            cv2.bitwise_not(c, dst=t)
+            cv2.multiply(g, t, dst=t, scale=abs(k) / 255.0)
+            (cv2.add if k > 0.0 else cv2.subtract)(c, t, dst=c)
+        planes[i] = c
+    return cv2.merge(planes, dst=out)
 
 
 def compensate_color(
@@ -102,14 +145,30 @@ def compensate_color(
     return run_tiled(_compensate, x, a, b)
 
 
-def _gray_world(x: NDArray[np.float32], max_gain: float) -> NDArray[np.float32]:
-    """Gray-world balance in place on a validated float32 image."""
-    means = np.array(cv2.mean(x)[:3])
+def _gray_world_gains(means_in: tuple[float, ...], max_gain: float) -> NDArray[np.float64] | None:
+    means = np.array(means_in[:3])
     target = float(means.mean())
     if target <= 0.0:
-        return x
+        return None
     gains = np.minimum(target / np.maximum(means, 1e-12), max_gain)
     gains[means <= 0] = 1.0
+    return gains
+
+
+def _gray_world_u8(x8: NDArray[np.uint8], max_gain: float) -> NDArray[np.uint8]:
+    """Gray-world balance of a uint8 image in place, by a per-channel lookup table."""
+    gains = _gray_world_gains(cv2.mean(x8), max_gain)
+    if gains is None:
+        return x8
+    lut = np.clip(np.rint(np.arange(256.0)[:, None] * gains[None, :]), 0, 255)
+    return cv2.LUT(x8, lut.astype(np.uint8).reshape(256, 1, 3), dst=x8)
+
+
+def _gray_world(x: NDArray[np.float32], max_gain: float) -> NDArray[np.float32]:
+    """Gray-world balance in place on a validated float32 image."""
+    gains = _gray_world_gains(cv2.mean(x), max_gain)
+    if gains is None:
+        return x
     cv2.multiply(x, (float(gains[0]), float(gains[1]), float(gains[2]), 0.0), dst=x)
     return clip01(x)
 

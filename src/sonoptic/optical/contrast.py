@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from functools import lru_cache
 from typing import Any
 
@@ -16,6 +17,7 @@ from sonoptic.optical._image import (
     clip01,
     luminance,
     run_tiled,
+    scratch,
 )
 
 __all__ = [
@@ -56,9 +58,21 @@ def check_tile_grid(value: Any) -> tuple[int, int]:
     )
 
 
-@lru_cache(maxsize=16)
+_CLAHES = threading.local()
+
+
 def _clahe(clip_limit: float, tile_grid: tuple[int, int]) -> cv2.CLAHE:
-    return cv2.createCLAHE(clipLimit=clip_limit, tileGridSize=tile_grid)
+    """A CLAHE object per thread and setting (one object is not safe to share)."""
+    cache: dict[tuple[float, tuple[int, int]], cv2.CLAHE] | None = getattr(_CLAHES, "d", None)
+    if cache is None:
+        cache = _CLAHES.d = {}
+    key = (clip_limit, tile_grid)
+    obj = cache.get(key)
+    if obj is None:
+        if len(cache) >= 16:
+            cache.clear()
+        obj = cache[key] = cv2.createCLAHE(clipLimit=clip_limit, tileGridSize=tile_grid)
+    return obj
 
 
 def _clahe_luminance(
@@ -73,16 +87,47 @@ def _clahe_luminance(
     """
     y = luminance(x)
     y8 = cv2.convertScaleAbs(y, alpha=255.0)
-    h, w = y8.shape
-    # OpenCV needs at least 2 pixels per tile; small images get fewer tiles.
-    grid = (max(1, min(tile_grid[0], w // 2)), max(1, min(tile_grid[1], h // 2)))
-    y8c = _clahe(clip_limit, grid).apply(y8)
+    y8c = _clahe(clip_limit, _clahe_grid(y8.shape, tile_grid)).apply(y8)
     cv2.addWeighted(y8c, 1.0 / 255.0, y8, -1.0 / 255.0, 0.0, dst=y, dtype=cv2.CV_32F)
     if out is None:
         out = np.empty_like(x)
     cv2.merge([y, y, y], dst=out)
     cv2.add(x, out, dst=out)
     return clip01(out)
+
+
+_LUMA = np.array([[0.299, 0.587, 0.114]], dtype=np.float32)
+
+
+def _clahe_grid(shape: tuple[int, ...], tile_grid: tuple[int, int]) -> tuple[int, int]:
+    # OpenCV needs at least 2 pixels per tile; small images get fewer tiles.
+    h, w = shape[:2]
+    return (max(1, min(tile_grid[0], w // 2)), max(1, min(tile_grid[1], h // 2)))
+
+
+def _clahe_u8(
+    x8: NDArray[np.uint8], clip_limit: float, tile_grid: tuple[int, int]
+) -> NDArray[np.uint8]:
+    """CLAHE of the luma of a uint8 image: ``sat(I + (Y' - Y))`` in integers.
+
+    The result is the scratch buffer ``"i1"``.
+
+    The luma is the rounded BT.601 luma (as in the float path), the change is an exact
+    integer, and the saturating add is the clip to [0, 255].
+    """
+    shape1 = x8.shape[:2]
+    # transform rounds the float dot product, as the float path does; OpenCV's
+    # fixed-point RGB2GRAY differs at ties and CLAHE's slope can turn that into 3 levels
+    y8 = cv2.transform(x8, _LUMA, dst=scratch("cl.y", shape1, np.uint8))
+    y8c = _clahe(clip_limit, _clahe_grid(y8.shape, tile_grid)).apply(
+        y8, dst=scratch("cl.yc", shape1, np.uint8))
+    # I + d clipped = (I (+) max(d, 0)) (-) max(-d, 0) with saturating 8-bit (+), (-)
+    up = cv2.subtract(y8c, y8, dst=scratch("cl.up", shape1, np.uint8))
+    down = cv2.subtract(y8, y8c, dst=y8)
+    t = scratch("cl.t", x8.shape, np.uint8)
+    out = cv2.add(x8, cv2.cvtColor(up, cv2.COLOR_GRAY2RGB, dst=t),
+                  dst=scratch("i1", x8.shape, np.uint8))
+    return cv2.subtract(out, cv2.cvtColor(down, cv2.COLOR_GRAY2RGB, dst=t), dst=out)
 
 
 def clahe_luminance(
@@ -151,6 +196,28 @@ def _unsharp(
     blur = _blur(x, sigma, out)
     cv2.addWeighted(x, 1.0 + gamma, blur, -gamma, 0.0, dst=blur)
     return clip01(blur)
+
+
+@lru_cache(maxsize=16)
+def _gaussian_kernel(sigma: float) -> NDArray[np.float32]:
+    return cv2.getGaussianKernel(gaussian_ksize(sigma), sigma, cv2.CV_32F)
+
+
+def _unsharp_u8(x8: NDArray[np.uint8], gamma: float, sigma: float) -> NDArray[np.uint8]:
+    """Eq. 4 on a uint8 image: float blur of the 8-bit values, result rounded to uint8.
+
+    The saturating conversion is the clip to [0, 255]; the only difference from the
+    float computation on the same values is the final rounding. The result is the
+    scratch buffer ``"i2"``.
+    """
+    out = scratch("i2", x8.shape, np.uint8)
+    if sigma == 0.0 or gamma == 0.0:
+        np.copyto(out, x8)
+        return out
+    k = _gaussian_kernel(sigma)
+    blur = cv2.sepFilter2D(x8, cv2.CV_32F, k, k, borderType=cv2.BORDER_REFLECT_101,
+                           dst=scratch("f3a", x8.shape, np.float32))
+    return cv2.addWeighted(x8, 1.0 + gamma, blur, -gamma, 0.0, dtype=cv2.CV_8U, dst=out)
 
 
 def unsharp_mask(

@@ -16,6 +16,7 @@ from sonoptic.optical._image import (
     check_int_param,
     luminance,
     run_tiled,
+    scratch,
 )
 
 __all__ = [
@@ -36,6 +37,7 @@ __all__ = [
 PYRAMID_LEVEL_LIMITS: tuple[int, int] = (1, 16)
 
 _SALIENCY_MAX_SIDE = 512
+_INV255 = 1.0 / 255.0
 
 
 # ---------------------------------------------------------------- weight maps
@@ -161,6 +163,48 @@ def _aggregate_weight(
     if saliency:
         cv2.add(w, _saliency_weight(x), dst=w)
     return w
+
+
+_ONES13 = np.ones((1, 3), dtype=np.float32)
+
+
+def _aggregate_weight_u8(x8: NDArray[np.uint8], saliency: bool, key: str) -> NDArray[np.float32]:
+    """:func:`_aggregate_weight` of a uint8 image (values in the [0, 1] scale).
+
+    The luma is OpenCV's fixed-point one rounded to 8 bits, and the saturation uses the
+    deviations ``|c - Y|`` from that rounded luma (each within half a level). The map
+    is the scratch buffer ``key``.
+    """
+    shape1 = x8.shape[:2]
+    y8 = cv2.cvtColor(x8, cv2.COLOR_RGB2GRAY, dst=scratch("w.y", shape1, np.uint8))
+    w = cv2.Laplacian(y8, cv2.CV_32F, ksize=1, scale=_INV255, borderType=cv2.BORDER_REFLECT_101,
+                      dst=scratch(key, shape1, np.float32))
+    cv2.absdiff(w, 0.0, dst=w)
+    dev = cv2.cvtColor(y8, cv2.COLOR_GRAY2RGB, dst=scratch("w.dev", x8.shape, np.uint8))
+    cv2.absdiff(x8, dev, dst=dev)
+    sq = cv2.multiply(dev, dev, scale=_INV255 * _INV255 / 3.0, dtype=cv2.CV_32F,
+                      dst=scratch("f3a", x8.shape, np.float32))
+    sat = cv2.transform(sq, _ONES13, dst=scratch("w.sat", shape1, np.float32))
+    cv2.sqrt(sat, dst=sat)
+    cv2.add(w, sat, dst=w)
+    if saliency:
+        xf = cv2.multiply(x8, 1.0, scale=_INV255, dtype=cv2.CV_32F, dst=sq)
+        cv2.add(w, _saliency_weight(xf), dst=w)
+    return w
+
+
+def _normalize_pair(
+    a: NDArray[np.float32], b: NDArray[np.float32], regularization: float
+) -> NDArray[np.float32]:
+    """The first of the two normalized weights ``(a + d) / (a + b + 2 d)``.
+
+    Written into ``a``; ``b`` is overwritten.
+    """
+    if regularization == 0.0:
+        return _normalize_weights([a, b], 0.0)[0]
+    total = cv2.addWeighted(a, 1.0, b, 1.0, 2.0 * regularization, dst=b)
+    cv2.add(a, regularization, dst=a)
+    return cv2.divide(a, total, dst=a)
 
 
 def _normalize_weights(
@@ -465,6 +509,45 @@ def _fuse_multiscale(
     return np.clip(collapse_pyramid(acc), 0.0, 1.0)
 
 
+def _blend_pyramid(d: NDArray[np.float32], w1: NDArray[np.float32], n: int,
+                   work: NDArray[np.float32] | None = None, *, pooled: bool = False
+                   ) -> NDArray[np.float32]:
+    """``collapse(G{W1} L{D})`` with ``n`` levels, written into ``d`` (overwritten).
+
+    ``work`` is an optional float32 buffer shaped like ``d``. With ``pooled`` the
+    coarser levels live in scratch buffers (see :func:`~sonoptic.optical._image.scratch`).
+    """
+    def new(key: str, shape: tuple[int, ...]) -> NDArray[np.float32]:
+        return scratch(key, shape, np.float32) if pooled else np.empty(shape, np.float32)
+
+    if work is None:
+        work = new("f3b", d.shape)
+    gd = [d]
+    gw = [w1]
+    for i in range(1, n):
+        h, w = (gd[-1].shape[0] + 1) // 2, (gd[-1].shape[1] + 1) // 2
+        gd.append(cv2.pyrDown(gd[-1], dst=new(f"p.d{i}", (h, w, 3)), dstsize=(w, h)))
+        gw.append(cv2.pyrDown(gw[-1], dst=new(f"p.w{i}", (h, w)), dstsize=(w, h)))
+    tmps = [work] + [new(f"p.t{i}", gd[i].shape) for i in range(1, n)]
+
+    def tmp(i: int) -> NDArray[np.float32]:
+        return tmps[i]
+
+    # band-pass levels in place, finest first (G_{i+1} is still intact when band i is made)
+    for i in range(n - 1):
+        h, w = gd[i].shape[:2]
+        cv2.subtract(gd[i], cv2.pyrUp(gd[i + 1], dst=tmp(i), dstsize=(w, h)), dst=gd[i])
+    acc = cv2.multiply(gd[-1], cv2.cvtColor(gw[-1], cv2.COLOR_GRAY2RGB, dst=tmp(n - 1)))
+    for i in range(n - 2, -1, -1):
+        band = gd[i]
+        h, w = band.shape[:2]
+        t = tmp(i)
+        cv2.multiply(band, cv2.cvtColor(gw[i], cv2.COLOR_GRAY2RGB, dst=t), dst=band)
+        cv2.add(band, cv2.pyrUp(acc, dst=t, dstsize=(w, h)), dst=band)
+        acc = band
+    return acc
+
+
 def _fuse_two_multiscale(
     x1: NDArray[np.float32],
     x2: NDArray[np.float32],
@@ -477,27 +560,30 @@ def _fuse_two_multiscale(
     ``x1`` and ``scratch`` (a float32 buffer shaped like ``x1``) are overwritten.
     """
     n = effective_levels(x1.shape, levels)
-    if scratch is None:
-        scratch = np.empty_like(x1)
-    gd = [cv2.subtract(x1, x2, dst=x1)]
-    gw = [w1]
-    for _ in range(n - 1):
-        gd.append(cv2.pyrDown(gd[-1]))
-        gw.append(cv2.pyrDown(gw[-1]))
-
-    def tmp(i: int) -> NDArray[np.float32]:
-        return scratch if i == 0 else np.empty_like(gd[i])
-
-    # band-pass levels in place, finest first (G_{i+1} is still intact when band i is made)
-    for i in range(n - 1):
-        h, w = gd[i].shape[:2]
-        cv2.subtract(gd[i], cv2.pyrUp(gd[i + 1], dst=tmp(i), dstsize=(w, h)), dst=gd[i])
-    acc = cv2.multiply(gd[-1], cv2.merge([gw[-1]] * 3, dst=tmp(n - 1)))
-    for i in range(n - 2, -1, -1):
-        band = gd[i]
-        h, w = band.shape[:2]
-        t = tmp(i)
-        cv2.multiply(band, cv2.merge([gw[i]] * 3, dst=t), dst=band)
-        cv2.add(band, cv2.pyrUp(acc, dst=t, dstsize=(w, h)), dst=band)
-        acc = band
+    acc = _blend_pyramid(cv2.subtract(x1, x2, dst=x1), w1, n, scratch)
     return cv2.add(acc, x2, dst=acc)
+
+
+def _fuse_two_multiscale_u8(
+    i1: NDArray[np.uint8], i2: NDArray[np.uint8], w1: NDArray[np.float32], levels: int
+) -> NDArray[np.uint8]:
+    """:func:`_fuse_two_multiscale` of two uint8 images, rounded and clipped to uint8.
+
+    The difference ``I1 - I2`` and the pyramid are float32 (exact in the 8-bit values);
+    the final sum with ``I2`` saturates, which is the clip to [0, 255].
+    """
+    n = effective_levels(i1.shape, levels)
+    d = cv2.addWeighted(i1, _INV255, i2, -_INV255, 0.0, dtype=cv2.CV_32F,
+                        dst=scratch("f3a", i1.shape, np.float32))
+    acc = _blend_pyramid(d, w1, n, pooled=True)
+    return cv2.addWeighted(acc, 255.0, i2, 1.0, 0.0, dtype=cv2.CV_8U)
+
+
+def _fuse_two_naive_u8(
+    i1: NDArray[np.uint8], i2: NDArray[np.uint8], w1: NDArray[np.float32]
+) -> NDArray[np.uint8]:
+    """Per-pixel Eq. 5 ``I2 + W1 (I1 - I2)`` of two uint8 images (weights sum to 1)."""
+    d = cv2.addWeighted(i1, _INV255, i2, -_INV255, 0.0, dtype=cv2.CV_32F,
+                        dst=scratch("f3a", i1.shape, np.float32))
+    cv2.multiply(d, cv2.merge([w1, w1, w1], dst=scratch("f3b", i1.shape, np.float32)), dst=d)
+    return cv2.addWeighted(d, 255.0, i2, 1.0, 0.0, dtype=cv2.CV_8U)

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -15,29 +16,39 @@ from sonoptic.optical._image import (
     as_float_rgb,
     check_float_param,
     check_int_param,
+    check_rgb_shape,
     from_float,
+    run_beside,
     run_tiled,
 )
 from sonoptic.optical.color import (
     COMPENSATION_LIMITS,
     GRAY_WORLD_GAIN_LIMITS,
     _compensate,
+    _compensate_u8,
     _gray_world,
+    _gray_world_u8,
 )
 from sonoptic.optical.contrast import (
     CLIP_LIMIT_LIMITS,
     SIGMA_LIMITS,
     UNSHARP_GAMMA_LIMITS,
     _clahe_luminance,
+    _clahe_u8,
     _normalized_unsharp,
     _unsharp,
+    _unsharp_u8,
     check_tile_grid,
 )
 from sonoptic.optical.fusion import (
     PYRAMID_LEVEL_LIMITS,
     _aggregate_weight,
+    _aggregate_weight_u8,
     _fuse_naive,
     _fuse_two_multiscale,
+    _fuse_two_multiscale_u8,
+    _fuse_two_naive_u8,
+    _normalize_pair,
     _normalize_weights,
 )
 
@@ -100,10 +111,16 @@ class EnhanceParams:
     Notes
     -----
     The defaults were chosen on the 30 real photographs of the test data: with them
-    UIQM (sonoptic convention) rises on every image. UCIQE, whose saturation and
-    chroma terms reward a colour cast, falls wherever the compensation removes a
-    strong cast; the stronger the compensation (higher alpha/beta, gray world) the
-    more it falls. With ``alpha = beta = 0`` (no colour step) it rises on 28 of 30.
+    UIQM (sonoptic convention) rises on every image (mean 1.50 -> 1.97). UCIQE
+    (sonoptic convention), whose saturation and chroma terms reward a colour cast,
+    rises on only 7 of 30 (mean 0.369 -> 0.337): on every photo the luminance
+    contrast term ``con_l`` rises, but the compensation removes the cast and with it
+    most of the mean saturation ``mu_s`` (-0.23 on average, the main loss on each of
+    the 23 others) and some chroma spread ``sigma_c``. The stronger the compensation
+    (higher alpha/beta, gray world) the more it falls; with ``alpha = beta = 0`` (no
+    colour step) it rises on 28 of 30. Other faithful variants tried (CLAHE scaling
+    RGB by ``Y'/Y``, CLAHE on CIELab L with a, b kept or scaled, larger clip limits or
+    gamma) move the count by at most 3 images and were not adopted.
     """
 
     alpha: float = 1.8
@@ -254,6 +271,41 @@ def _run(x: NDArray[np.float32], p: EnhanceParams, stages: dict[str, Any] | None
     return _fuse_two_multiscale(i1, i2, w1, p.pyramid_levels, scratch)
 
 
+def _second_input_u8(wb: NDArray[np.uint8], p: EnhanceParams
+                     ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+    """The sharpened input of the 8-bit pipeline and its (unnormalized) weight."""
+    if p.sharpen == "eq4":
+        i2 = _unsharp_u8(wb, p.unsharp_gamma, p.unsharp_sigma)
+    else:
+        wbf = cv2.multiply(wb, 1.0, scale=1.0 / 255.0, dtype=cv2.CV_32F)
+        i2 = from_float(_normalized_unsharp(wbf, p.unsharp_sigma), np.dtype(np.uint8))
+    return i2, _aggregate_weight_u8(i2, p.saliency, "w.b")
+
+
+#: Images with fewer pixels run the two inputs' chains one after the other.
+_PARALLEL_MIN_PIXELS = 256 * 256
+
+
+def _run_u8(x8: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
+    """The pipeline on a uint8 image with 8-bit intermediates (see :func:`enhance`).
+
+    The two inputs (CLAHE and its weight; unsharp mask and its weight) are
+    independent, so for larger images the second runs on a helper thread.
+    """
+    wb = _compensate_u8(x8, p.alpha, p.beta)
+    if p.gray_world:
+        wb = _gray_world_u8(wb, p.gray_world_max_gain)
+    second = (run_beside(_second_input_u8, wb, p)
+              if x8.shape[0] * x8.shape[1] >= _PARALLEL_MIN_PIXELS else None)
+    i1 = _clahe_u8(wb, p.clahe_clip_limit, p.clahe_tile_grid)
+    a = _aggregate_weight_u8(i1, p.saliency, "w.a")
+    i2, b = second.result() if second is not None else _second_input_u8(wb, p)
+    w1 = _normalize_pair(a, b, p.weight_regularization)
+    if p.fusion == "naive":
+        return _fuse_two_naive_u8(i1, i2, w1)
+    return _fuse_two_multiscale_u8(i1, i2, w1, p.pyramid_levels)
+
+
 def enhance(
     image: NDArray[Any],
     params: EnhanceParams | Mapping[str, Any] | None = None,
@@ -289,6 +341,19 @@ def enhance(
         The enhanced image with the input's dtype: uint8 (rounded) for uint8 input,
         float32 in [0, 1] for float32 input. The input is not modified.
 
+    Notes
+    -----
+    uint8 input is processed with 8-bit intermediates (the balanced image and the two
+    inputs are rounded to uint8, the weights and the pyramid stay float32), which is
+    several times cheaper in OpenCV. Each step matches its float version on the same
+    8-bit values to one level, but CLAHE sees the luma of the rounded rather than the
+    unrounded balanced image, and its tile histograms amplify that: against
+    ``enhance(image / 255)`` the result differs by about 0.5 level on average and by
+    several levels on a few per cent of the pixels. :func:`enhance_stages` always runs
+    the float path. For large images the two inputs' chains run on two threads, and
+    work buffers are kept per thread between calls (up to 192 MiB); call
+    ``sonoptic.optical._image.release_scratch()`` to free them.
+
     Raises
     ------
     ValueError
@@ -312,6 +377,9 @@ def enhance(
     ((4, 6, 3), dtype('uint8'))
     """
     p = _resolve(params, overrides)
+    if isinstance(image, np.ndarray) and image.dtype == np.uint8:
+        check_rgb_shape(image)
+        return run_tiled(_run_u8, np.ascontiguousarray(image), p)  # type: ignore[no-any-return]
     dtype = image.dtype if isinstance(image, np.ndarray) else None
     x = as_float_rgb(image, copy=True)
     out = run_tiled(_run, x, p, None)
