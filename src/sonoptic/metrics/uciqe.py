@@ -257,7 +257,7 @@ def _opencv8_tables(
     The (a, b) histogram has one bin per code ``a * 256 + b``; :data:`_CHROMA_TAB` holds
     the chroma ``sqrt((a/255)^2 + (b/255)^2)`` (the +128 offset kept) of every code.
     """
-    lab = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2LAB)
+    lab: NDArray[Any] = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2LAB)  # uint8
     if lab.shape[0] * lab.shape[1] < 2**24:  # float32 counts are exact below 2**24 only
         hist_ab = cv2.calcHist([lab], [1, 2], None, [256, 256], [0, 256, 0, 256]).ravel()
         hist_l = cv2.calcHist([lab], [0], None, [256], [0, 256]).ravel()

@@ -107,7 +107,8 @@ def clip01(image: FloatImage) -> FloatImage:
 
 def luminance(image: FloatImage) -> NDArray[np.float32]:
     """Luma ``Y = 0.299 R + 0.587 G + 0.114 B`` (ITU-R BT.601) of a float32 RGB image."""
-    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    y: NDArray[Any] = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)  # stubs: any numeric MatLike
+    return y
 
 
 def check_float_param(

@@ -72,7 +72,7 @@ def _compensation_gains(means: tuple[float, ...], alpha: float, beta: float
     return alpha * (mean_g - mean_r), beta * (mean_g - mean_b)
 
 
-def _compensate_u8(x8: NDArray[np.uint8], alpha: float, beta: float) -> NDArray[np.uint8]:
+def _compensate_u8(x8: NDArray[np.uint8], alpha: float, beta: float) -> NDArray[Any]:
     """Eq. 2-3 on a uint8 RGB image, rounded to uint8, in the scratch buffer ``"wb"``.
 
     In 0-255 units ``c' = c + k_c G (255 - c) / 255``: the magnitude of the product is
@@ -155,7 +155,7 @@ def _gray_world_gains(means_in: tuple[float, ...], max_gain: float) -> NDArray[n
     return gains
 
 
-def _gray_world_u8(x8: NDArray[np.uint8], max_gain: float) -> NDArray[np.uint8]:
+def _gray_world_u8(x8: NDArray[np.uint8], max_gain: float) -> NDArray[Any]:
     """Gray-world balance of a uint8 image in place, by a per-channel lookup table."""
     gains = _gray_world_gains(cv2.mean(x8), max_gain)
     if gains is None:

@@ -107,7 +107,7 @@ def _clahe_grid(shape: tuple[int, ...], tile_grid: tuple[int, int]) -> tuple[int
 
 def _clahe_u8(
     x8: NDArray[np.uint8], clip_limit: float, tile_grid: tuple[int, int]
-) -> NDArray[np.uint8]:
+) -> NDArray[Any]:
     """CLAHE of the luma of a uint8 image: ``sat(I + (Y' - Y))`` in integers.
 
     The result is the scratch buffer ``"i1"``.
@@ -174,7 +174,7 @@ def gaussian_ksize(sigma: float) -> int:
 
 def _blur(
     x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None
-) -> NDArray[np.float32]:
+) -> NDArray[Any]:
     if sigma == 0.0:
         if out is None:
             return x.copy()
@@ -199,11 +199,11 @@ def _unsharp(
 
 
 @lru_cache(maxsize=16)
-def _gaussian_kernel(sigma: float) -> NDArray[np.float32]:
+def _gaussian_kernel(sigma: float) -> NDArray[Any]:
     return cv2.getGaussianKernel(gaussian_ksize(sigma), sigma, cv2.CV_32F)
 
 
-def _unsharp_u8(x8: NDArray[np.uint8], gamma: float, sigma: float) -> NDArray[np.uint8]:
+def _unsharp_u8(x8: NDArray[np.uint8], gamma: float, sigma: float) -> NDArray[Any]:
     """Eq. 4 on a uint8 image: float blur of the 8-bit values, result rounded to uint8.
 
     The saturating conversion is the clip to [0, 255]; the only difference from the

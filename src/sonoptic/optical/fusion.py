@@ -44,7 +44,7 @@ _INV255 = 1.0 / 255.0
 def _laplacian_weight(x: NDArray[np.float32]) -> Any:
     y = luminance(x)
     lap = cv2.Laplacian(y, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REFLECT_101)
-    return cv2.absdiff(lap, 0.0, dst=lap)
+    return cv2.absdiff(lap, 0.0, dst=lap)  # type: ignore[call-overload]  # stub: no scalar
 
 
 def laplacian_contrast_weight(image: NDArray[Any]) -> NDArray[np.float32]:
@@ -110,7 +110,7 @@ def saturation_weight(image: NDArray[Any]) -> NDArray[np.float32]:
 def _saliency_weight(x: NDArray[np.float32]) -> Any:
     h, w = x.shape[:2]
     scale = min(1.0, _SALIENCY_MAX_SIDE / max(h, w))
-    small = x
+    small: NDArray[Any] = x
     if scale < 1.0:
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
         small = cv2.resize(x, size, interpolation=cv2.INTER_AREA)
@@ -119,7 +119,7 @@ def _saliency_weight(x: NDArray[np.float32]) -> Any:
     # Achanta's 5x5 binomial blur, in full-resolution pixels
     ks = max(1, round(5 * scale)) | 1
     blur = cv2.GaussianBlur(lab, (ks, ks), 0) if ks > 1 else lab
-    diff = cv2.subtract(blur, (*mean, 0.0))
+    diff = cv2.subtract(blur, (*mean, 0.0))  # type: ignore[call-overload]  # stub: no scalar
     sal = cv2.sqrt(cv2.transform(cv2.multiply(diff, diff), np.ones((1, 3), np.float32)))
     peak = float(sal.max())
     if peak > 0:
@@ -168,7 +168,7 @@ def _aggregate_weight(
 _ONES13 = np.ones((1, 3), dtype=np.float32)
 
 
-def _aggregate_weight_u8(x8: NDArray[np.uint8], saliency: bool, key: str) -> NDArray[np.float32]:
+def _aggregate_weight_u8(x8: NDArray[np.uint8], saliency: bool, key: str) -> NDArray[Any]:
     """:func:`_aggregate_weight` of a uint8 image (values in the [0, 1] scale).
 
     The luma is OpenCV's fixed-point one rounded to 8 bits, and the saturation uses the
@@ -179,7 +179,7 @@ def _aggregate_weight_u8(x8: NDArray[np.uint8], saliency: bool, key: str) -> NDA
     y8 = cv2.cvtColor(x8, cv2.COLOR_RGB2GRAY, dst=scratch("w.y", shape1, np.uint8))
     w = cv2.Laplacian(y8, cv2.CV_32F, ksize=1, scale=_INV255, borderType=cv2.BORDER_REFLECT_101,
                       dst=scratch(key, shape1, np.float32))
-    cv2.absdiff(w, 0.0, dst=w)
+    cv2.absdiff(w, 0.0, dst=w)  # type: ignore[call-overload]  # stub: no scalar
     dev = cv2.cvtColor(y8, cv2.COLOR_GRAY2RGB, dst=scratch("w.dev", x8.shape, np.uint8))
     cv2.absdiff(x8, dev, dst=dev)
     sq = cv2.multiply(dev, dev, scale=_INV255 * _INV255 / 3.0, dtype=cv2.CV_32F,
@@ -188,14 +188,14 @@ def _aggregate_weight_u8(x8: NDArray[np.uint8], saliency: bool, key: str) -> NDA
     cv2.sqrt(sat, dst=sat)
     cv2.add(w, sat, dst=w)
     if saliency:
-        xf = cv2.multiply(x8, 1.0, scale=_INV255, dtype=cv2.CV_32F, dst=sq)
+        xf: NDArray[Any] = cv2.multiply(x8, 1.0, scale=_INV255, dtype=cv2.CV_32F, dst=sq)
         cv2.add(w, _saliency_weight(xf), dst=w)
     return w
 
 
 def _normalize_pair(
     a: NDArray[np.float32], b: NDArray[np.float32], regularization: float
-) -> NDArray[np.float32]:
+) -> NDArray[Any]:
     """The first of the two normalized weights ``(a + d) / (a + b + 2 d)``.
 
     Written into ``a``; ``b`` is overwritten.
@@ -223,13 +223,13 @@ def _normalize_weights(
         total[zero] = k
     else:
         cv2.add(total, k * regularization, dst=total)
-    out = []
+    out: list[NDArray[Any]] = []  # cv2 results (float32)
     for w in weights:
         if regularization != 0.0:
             cv2.add(w, regularization, dst=w)
         out.append(cv2.divide(w, total, dst=w))
     if k == 2:  # make the pair sum to 1 exactly
-        cv2.subtract(1.0, out[0], dst=out[1])
+        cv2.subtract(1.0, out[0], dst=out[1])  # type: ignore[call-overload]  # stub: no scalar
     return out
 
 
@@ -318,7 +318,7 @@ def gaussian_pyramid(image: NDArray[Any], *, levels: int = 5) -> list[NDArray[An
     """
     n = effective_levels(image.shape, check_int_param("levels", levels, *PYRAMID_LEVEL_LIMITS))
     arr = _check_float32(image, "image")
-    pyr = [arr]
+    pyr: list[NDArray[Any]] = [arr]
     for _ in range(n - 1):
         pyr.append(cv2.pyrDown(pyr[-1]))
     return pyr
@@ -522,8 +522,8 @@ def _blend_pyramid(d: NDArray[np.float32], w1: NDArray[np.float32], n: int,
 
     if work is None:
         work = new("f3b", d.shape)
-    gd = [d]
-    gw = [w1]
+    gd: list[NDArray[Any]] = [d]
+    gw: list[NDArray[Any]] = [w1]
     for i in range(1, n):
         h, w = (gd[-1].shape[0] + 1) // 2, (gd[-1].shape[1] + 1) // 2
         gd.append(cv2.pyrDown(gd[-1], dst=new(f"p.d{i}", (h, w, 3)), dstsize=(w, h)))
@@ -537,7 +537,8 @@ def _blend_pyramid(d: NDArray[np.float32], w1: NDArray[np.float32], n: int,
     for i in range(n - 1):
         h, w = gd[i].shape[:2]
         cv2.subtract(gd[i], cv2.pyrUp(gd[i + 1], dst=tmp(i), dstsize=(w, h)), dst=gd[i])
-    acc = cv2.multiply(gd[-1], cv2.cvtColor(gw[-1], cv2.COLOR_GRAY2RGB, dst=tmp(n - 1)))
+    acc: NDArray[Any] = cv2.multiply(gd[-1], cv2.cvtColor(gw[-1], cv2.COLOR_GRAY2RGB,
+                                                          dst=tmp(n - 1)))
     for i in range(n - 2, -1, -1):
         band = gd[i]
         h, w = band.shape[:2]
@@ -554,34 +555,35 @@ def _fuse_two_multiscale(
     w1: NDArray[np.float32],
     levels: int,
     scratch: NDArray[np.float32] | None = None,
-) -> NDArray[np.float32]:
+) -> NDArray[Any]:
     """``I2 + collapse(G{W1} L{I1 - I2})`` written into ``x1`` (not clipped).
 
     ``x1`` and ``scratch`` (a float32 buffer shaped like ``x1``) are overwritten.
     """
     n = effective_levels(x1.shape, levels)
-    acc = _blend_pyramid(cv2.subtract(x1, x2, dst=x1), w1, n, scratch)
+    d: NDArray[Any] = cv2.subtract(x1, x2, dst=x1)
+    acc = _blend_pyramid(d, w1, n, scratch)
     return cv2.add(acc, x2, dst=acc)
 
 
 def _fuse_two_multiscale_u8(
     i1: NDArray[np.uint8], i2: NDArray[np.uint8], w1: NDArray[np.float32], levels: int
-) -> NDArray[np.uint8]:
+) -> NDArray[Any]:
     """:func:`_fuse_two_multiscale` of two uint8 images, rounded and clipped to uint8.
 
     The difference ``I1 - I2`` and the pyramid are float32 (exact in the 8-bit values);
     the final sum with ``I2`` saturates, which is the clip to [0, 255].
     """
     n = effective_levels(i1.shape, levels)
-    d = cv2.addWeighted(i1, _INV255, i2, -_INV255, 0.0, dtype=cv2.CV_32F,
-                        dst=scratch("f3a", i1.shape, np.float32))
+    d: NDArray[Any] = cv2.addWeighted(i1, _INV255, i2, -_INV255, 0.0, dtype=cv2.CV_32F,
+                                      dst=scratch("f3a", i1.shape, np.float32))
     acc = _blend_pyramid(d, w1, n, pooled=True)
     return cv2.addWeighted(acc, 255.0, i2, 1.0, 0.0, dtype=cv2.CV_8U)
 
 
 def _fuse_two_naive_u8(
     i1: NDArray[np.uint8], i2: NDArray[np.uint8], w1: NDArray[np.float32]
-) -> NDArray[np.uint8]:
+) -> NDArray[Any]:
     """Per-pixel Eq. 5 ``I2 + W1 (I1 - I2)`` of two uint8 images (weights sum to 1)."""
     d = cv2.addWeighted(i1, _INV255, i2, -_INV255, 0.0, dtype=cv2.CV_32F,
                         dst=scratch("f3a", i1.shape, np.float32))

@@ -277,7 +277,7 @@ def _second_input_u8(wb: NDArray[np.uint8], p: EnhanceParams
     if p.sharpen == "eq4":
         i2 = _unsharp_u8(wb, p.unsharp_gamma, p.unsharp_sigma)
     else:
-        wbf = cv2.multiply(wb, 1.0, scale=1.0 / 255.0, dtype=cv2.CV_32F)
+        wbf: NDArray[Any] = cv2.multiply(wb, 1.0, scale=1.0 / 255.0, dtype=cv2.CV_32F)
         i2 = from_float(_normalized_unsharp(wbf, p.unsharp_sigma), np.dtype(np.uint8))
     return i2, _aggregate_weight_u8(i2, p.saliency, "w.b")
 

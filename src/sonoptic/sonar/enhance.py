@@ -123,7 +123,8 @@ def _gamma(arr: NDArray[Any], gamma: float, full_scale: float | None) -> NDArray
         return lut[arr]
     if dt.kind == "f":
         s = 1.0 if full_scale is None else full_scale
-        work = arr.astype(np.float64 if dt == np.float64 else np.float32)
+        ftype: type[np.floating[Any]] = np.float64 if dt == np.float64 else np.float32
+        work = arr.astype(ftype)
         work /= s
         np.power(work, gamma, out=work)
         work *= s
