@@ -27,7 +27,7 @@ lint: env
 typecheck: env
 	$(VENV)/bin/mypy
 
-test: env lint
+test: env lint typecheck
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 test-fast: env
