@@ -89,3 +89,65 @@ def test_truncated_aris_header_via_cli(shared_data, tmp_path, capsys):
     assert main(["info", str(p)]) == 1
     err = capsys.readouterr().err
     assert "cut.aris" in err and "Traceback" not in err
+
+
+def test_cli_warnings_and_unexpected_errors_are_one_line(shared_data, tmp_path, capsys,
+                                                          monkeypatch):
+    data = (shared_data / "sonar/aris/sample.aris").read_bytes()
+    p = tmp_path / "cut.aris"
+    p.write_bytes(data[: len(data) - 5000])
+    assert main(["info", str(p)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("sonoptic: warning:") and "5 complete" in err[0]
+
+    import sonoptic.commands.info as info_cmd
+
+    def boom(args):
+        raise RuntimeError("kaput")
+
+    monkeypatch.setattr(info_cmd, "run", boom)
+    assert main(["info", str(p)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == ("sonoptic: error: unexpected RuntimeError: kaput "
+                   "(set SONOPTIC_DEBUG=1 for a traceback)")
+
+
+def test_render_range_options(shared_data, tmp_path, capsys):
+    src = str(shared_data / "sonar/oculus/three_pings_8bit.raw")
+    assert main(["render", src, "-o", str(tmp_path / "a.png"), "--mpp", "0"]) == 1
+    assert "--mpp must be > 0" in capsys.readouterr().err
+    import cv2
+
+    assert main(["render", src, "-o", str(tmp_path / "b.png"), "--vmin", "0", "--vmax", "64",
+                 "--height", "300"]) == 0
+    assert main(["render", src, "-o", str(tmp_path / "c.png"), "--height", "300"]) == 0
+    bright = cv2.imread(str(tmp_path / "b.png")).mean()
+    plain = cv2.imread(str(tmp_path / "c.png")).mean()
+    assert bright > plain * 1.5
+
+
+def test_info_and_render_bag_with_two_sonar_topics(tmp_path, capsys):
+    from sonoptic.io.rosbag import BagWriter
+
+    def frame(n_beams, t):
+        return SonarFrame(np.full((20, n_beams), 100, np.uint8),
+                          np.radians(np.linspace(-30, 30, n_beams)),
+                          np.linspace(1.0, 5.0, 20), timestamp_ns=t)
+
+    bag = tmp_path / "two"
+    with BagWriter(bag) as w:
+        for i in range(3):
+            w.add_sonar("/m900/sonar_900khz", frame(16, 10 + i))
+            w.add_sonar("/m900/sonar_2250khz", frame(32, 20 + i))
+    assert main(["info", str(bag), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert sorted(t["topic"] for t in info["topics"]) == ["/m900/sonar_2250khz",
+                                                         "/m900/sonar_900khz"]
+    assert {t["n_beams"] for t in info["topics"]} == {16, 32}
+    assert main(["info", str(bag), "--topic", "/m900/sonar_900khz", "--json"]) == 0
+    one = json.loads(capsys.readouterr().out)
+    assert one["n_beams"] == 16 and "topics" not in one
+    assert main(["render", str(bag), "--topic", "/m900/sonar_2250khz", "-o",
+                 str(tmp_path / "t.png"), "--height", "100"]) == 0
+    assert main(["render", str(bag), "-o", str(tmp_path / "u.png")]) == 1
+    assert "several" in capsys.readouterr().err

@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+import warnings
 from collections.abc import Sequence
+from typing import TextIO
 
 from sonoptic import __version__
 from sonoptic.errors import SonopticError
@@ -35,21 +38,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: TextIO | None = None, line: str | None = None) -> None:
+    """Warnings as one line each: ``sonoptic: warning: ...`` (no source line)."""
+    print(f"sonoptic: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``sonoptic`` console script."""
+    """Entry point of the ``sonoptic`` console script.
+
+    Expected failures print ``sonoptic: error: ...`` and return 1; an unexpected one
+    prints one line too (set ``SONOPTIC_DEBUG=1`` for the traceback).
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    previous = warnings.showwarning
+    warnings.showwarning = _show_warning
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # e.g. `sonoptic info X | head`
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the final flush
+        except OSError:
+            pass
+        return 0
     except (SonopticError, ValueError, OSError) as exc:
         print(f"sonoptic: error: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("sonoptic: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        if os.environ.get("SONOPTIC_DEBUG"):
+            raise
+        print(f"sonoptic: error: unexpected {type(exc).__name__}: {exc} "
+              "(set SONOPTIC_DEBUG=1 for a traceback)", file=sys.stderr)
+        return 1
+    finally:
+        warnings.showwarning = previous
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -134,3 +134,68 @@ def test_uint16_scaled_by_full_range_not_127():
     img = render(f, height=50)
     g = fan_geometry(f.bearings_rad, f.ranges_m, height=50)
     assert img[g.mask].min() == 255
+
+
+def test_fan_area_matches_the_annular_sector():
+    """Independent of the mask code: lit pixels of a uniform frame cover the sector's area."""
+    bearings = np.radians(np.linspace(-40, 40, 81))  # 1 deg spacing -> edges +-40.5 deg
+    ranges = np.linspace(2.0, 10.0, 161)  # 0.05 m spacing -> edges 1.975 .. 10.025 m
+    f = SonarFrame(np.full((161, 81), 255, np.uint8), bearings, ranges)
+    g = fan_geometry(bearings, ranges, height=900)
+    lit = np.count_nonzero(fan_image(f, height=900, interpolation="nearest"))
+    area = np.radians(81.0) / 2 * (10.025**2 - 1.975**2)
+    assert lit * g.metres_per_pixel**2 == pytest.approx(area, rel=0.01)
+
+
+def test_size_limits_and_bad_overlay_steps():
+    from sonoptic.sonar.fan import draw_overlay
+
+    b, r = np.radians(np.linspace(-65, 65, 64)), np.linspace(0.5, 50, 100)
+    with pytest.raises(ValueError, match="limit is 20000 px a side"):
+        fan_geometry(b, r, height=20000)  # 20000 tall is ~36000 wide
+    with pytest.raises(ValueError, match="Mpx"):
+        fan_geometry(b, r, metres_per_pixel=0.004)
+    with pytest.raises(ValueError, match="40000 range bins"):
+        fan_geometry(b, np.linspace(1, 40, 40000), height=100)
+    g = fan_geometry(b, r, height=200)
+    img = np.zeros(g.shape + (3,), np.uint8)
+    with pytest.raises(ValueError, match="ring_step_m must be a finite number > 0, got -1.0"):
+        draw_overlay(img, g, ring_step_m=-1.0)
+    with pytest.raises(ValueError, match="bearing_step_deg"):
+        draw_overlay(img, g, bearing_step_deg=float("nan"))
+    draw_overlay(img, g, ring_step_m=1e-9, bearing_step_deg=1e-9)  # bounded, returns
+    assert img.any()
+
+
+def test_cache_shares_maps_for_negligibly_different_tables():
+    b = np.radians(np.linspace(-7.3, 7.3, 48))
+    r = 3.3 + 0.01005 * np.arange(2000)
+    g = fan_geometry(b, r, height=300)
+    # a sound-speed drift of 0.1 mm/s scales ranges by ~7e-8: same maps
+    assert fan_geometry(b, r * (1 + 7e-8), height=300) is g
+    assert fan_geometry(b, r * 1.001, height=300) is not g
+
+
+@pytest.mark.parametrize("dtype", [np.int32, np.uint32, np.int64, np.float32, np.float64])
+def test_wide_and_float_dtypes_are_auto_ranged(dtype):
+    rng = np.random.default_rng(3)
+    data = rng.integers(0, 200, (60, 30)).astype(dtype)
+    f = SonarFrame(data, np.radians(np.linspace(-20, 20, 30)), np.linspace(1, 5, 60))
+    img = render(f, height=200)
+    g = fan_geometry(f.bearings_rad, f.ranges_m, height=200)
+    inside = img[g.mask][:, 0].astype(float)
+    assert 60 < inside.mean() < 200 and inside.std() > 30
+    # explicit full range shows small values near black
+    assert render(f, height=200, auto_range=False, vmin=0, vmax=1e6)[g.mask].max() < 5
+
+
+def test_aris_beam_zero_is_drawn_on_the_right(shared_data):
+    from sonoptic.io import open_sonar
+
+    with open_sonar(shared_data / "sonar/aris/sample.aris") as src:
+        frame = src[0]
+    data = np.zeros(frame.shape, np.uint8)
+    data[:, 0] = 255  # beam 0: the right-most beam of an ARIS
+    fan = fan_image(frame.with_intensity(data), height=400, interpolation="nearest")
+    vs, us = np.nonzero(fan)
+    assert us.size and us.min() > fan.shape[1] / 2

@@ -7,7 +7,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from sonoptic.io import VIDEO_EXTENSIONS, is_optical, open_sonar
+from sonoptic.errors import SonarFormatError
+from sonoptic.io import VIDEO_EXTENSIONS, detect_format, is_optical, open_sonar
 
 __all__ = ["describe", "register", "run"]
 
@@ -15,8 +16,12 @@ _ORDER = ("format", "frames", "n_beams", "n_ranges", "range_min_m", "range_max_m
           "bearing_min_deg", "bearing_max_deg", "sound_speed_mps", "frequency_hz")
 
 
-def describe(path: str | Path) -> dict[str, Any]:
-    """Info dictionary for a sonar recording or an optical image/video."""
+def describe(path: str | Path, *, topic: str | None = None) -> dict[str, Any]:
+    """Info dictionary for a sonar recording or an optical image/video.
+
+    For a ROS 2 bag with several sonar topics and no ``topic``, the first topic's
+    geometry is reported and ``topics`` lists every sonar topic with its own.
+    """
     p = Path(path)
     if is_optical(p):
         from sonoptic.io import optical
@@ -30,6 +35,23 @@ def describe(path: str | Path) -> dict[str, Any]:
         info.setdefault("kind", "optical")
         info["file"] = str(p)
         return info
+    if detect_format(p) == "ros2bag":
+        from sonoptic.io.rosbag import bag_topics
+
+        topics = [topic] if topic is not None else [
+            t for t, msgtype in bag_topics(p).items() if msgtype.endswith("/ProjectedSonarImage")]
+        if not topics:
+            raise SonarFormatError(p, "the bag has no ProjectedSonarImage topic")
+        infos = []
+        for t in topics:
+            with open_sonar(p, topic=t) as src:
+                infos.append({"topic": t, **src.info()})
+        out = dict(infos[0])
+        if len(infos) > 1:
+            out["topics"] = infos
+        return out
+    if topic is not None:
+        raise ValueError(f"--topic is only for ROS 2 bags; {p} is {detect_format(p)}")
     with open_sonar(p) as src:
         return src.info()
 
@@ -39,11 +61,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                        description="Print the format, frame count and geometry of FILE.")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--topic", default=None, help="sonar topic of a ROS 2 bag (default: all)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    info = describe(args.file)
+    info = describe(args.file, topic=args.topic)
     if args.json:
         print(json.dumps(info, indent=2, default=str))
         return 0
@@ -51,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
     print(info["file"])
     for k in keys:
         v = info[k]
+        if k == "topics":
+            v = ", ".join(t["topic"] for t in v)
         if isinstance(v, float):
             v = f"{v:.6g}"
         print(f"  {k:<16} {v}")

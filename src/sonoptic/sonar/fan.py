@@ -42,6 +42,7 @@ __all__ = [
     "FanGeometry",
     "clear_cache",
     "colorize",
+    "display_range",
     "draw_overlay",
     "fan_geometry",
     "fan_image",
@@ -72,6 +73,26 @@ COLORMAPS: dict[str, int | None] = {
 }
 
 _N_STRIPS = 32
+#: Output size limits (OpenCV's remap needs sides < 32767; maps cost 10 bytes a pixel).
+_MAX_SIDE = 20000
+_MAX_PIXELS = 60_000_000
+_CV_MAX = 32767
+
+
+def _close(table: NDArray[np.float64], other: NDArray[np.float64]) -> bool:
+    """Tables equal within 1/1000 of their smallest cell (maps then sampled alike).
+
+    Tables that differ by less (e.g. ARIS ranges under a sound speed drifting by a few
+    mm/s from ping to ping) share one set of maps: the sampling error that allows is
+    < 1e-3 of a cell, far below a pixel.
+    """
+    if table.shape != other.shape:
+        return False
+    if table.size < 2:
+        return bool(np.array_equal(table, other))
+    tol = 1e-3 * float(np.min(np.abs(np.diff(table))))
+    return bool(np.max(np.abs(table - other)) <= tol)
+
 
 _REMAP_DTYPES = {np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.int16),
                  np.dtype(np.float32), np.dtype(np.float64)}
@@ -198,14 +219,22 @@ class FanGeometry:
             if self._mask is not None:
                 return
             h, w = self.shape
+            mx = np.empty((h, w), np.float32)
+            my = np.empty((h, w), np.float32)
+            inside = np.empty((h, w), np.bool_)
             x = (self.x0_m + np.arange(w, dtype=np.float64) * self.metres_per_pixel)[None, :]
-            y = (self.ytop_m - np.arange(h, dtype=np.float64) * self.metres_per_pixel)[:, None]
-            b = np.arctan2(x, y)
-            r = np.hypot(x, y)
-            inside = self.contains_polar(b, r)
-            beam, row = self.polar_to_index(b, r)
-            mx = np.where(inside, beam, -16.0).astype(np.float32)
-            my = np.where(inside, row, -16.0).astype(np.float32)
+            chunk = max(1, (1 << 20) // w)  # ~1 Mpx of float64 temporaries at a time
+            for r0 in range(0, h, chunk):
+                r1 = min(h, r0 + chunk)
+                y = (self.ytop_m - np.arange(r0, r1, dtype=np.float64)
+                     * self.metres_per_pixel)[:, None]
+                b = np.arctan2(x, y)
+                r = np.hypot(x, y)
+                ins = self.contains_polar(b, r)
+                beam, row = self.polar_to_index(b, r)
+                mx[r0:r1] = np.where(ins, beam, -16.0)
+                my[r0:r1] = np.where(ins, row, -16.0)
+                inside[r0:r1] = ins
             self._maps["bilinear"] = cv2.convertMaps(mx, my, cv2.CV_16SC2)
             m1, _ = cv2.convertMaps(mx, my, cv2.CV_16SC2, nninterpolation=True)
             self._maps["nearest"] = (m1, None)
@@ -353,9 +382,18 @@ def fan_geometry(
             raise ValueError(f"{name} must be an integer in [2, 20000], got {v!r}")
     if height is None and width is None and metres_per_pixel is None:
         height = 1000
+    for name, t in (("beams", b), ("range bins", r)):
+        if t.size >= _CV_MAX:
+            raise ValueError(f"{t.size} {name} is more than the renderer handles "
+                             f"(< {_CV_MAX}); decimate the frame first")
     key = (b.tobytes(), r.tobytes(), height, width, metres_per_pixel)
     with _CACHE_LOCK:
         geom = _CACHE.get(key)
+        if geom is None:  # a geometry whose tables are within tolerance serves too
+            for k, g in _CACHE.items():
+                if k[2:] == key[2:] and _close(g.bearings_rad, b) and _close(g.ranges_m, r):
+                    key, geom = k, g
+                    break
         if geom is not None:
             _CACHE.move_to_end(key)
             return geom
@@ -374,8 +412,6 @@ def fan_geometry(
     if metres_per_pixel is not None:
         mpp = float(metres_per_pixel)
         h, w = max(2, math.ceil(dy / mpp)), max(2, math.ceil(dx / mpp))
-        if h * w > 20000 * 20000:
-            raise ValueError(f"metres_per_pixel={mpp!r} gives a {w}x{h} image; too large")
     else:
         candidates = []
         if height is not None:
@@ -385,6 +421,11 @@ def fan_geometry(
         mpp = max(candidates)
         h = int(height) if height is not None else max(2, math.ceil(dy / mpp))
         w = int(width) if width is not None else max(2, math.ceil(dx / mpp))
+    if max(h, w) > _MAX_SIDE or h * w > _MAX_PIXELS:
+        raise ValueError(
+            f"the fan image would be {w}x{h} px; the limit is {_MAX_SIDE} px a side and "
+            f"{_MAX_PIXELS // 1_000_000} Mpx (choose a smaller height/width or a larger "
+            "metres_per_pixel)")
     # centre the bounding box in the image
     x0 = (xmin + xmax) / 2 - (w - 1) / 2 * mpp
     ytop = (ymin + ymax) / 2 + (h - 1) / 2 * mpp
@@ -422,6 +463,21 @@ def to_uint8(image: ArrayLike, *, vmin: float | None = None, vmax: float | None 
                               beta=-vmin * scale)
     # cv2 stubs type convertScaleAbs() as a generic MatLike; it always returns uint8
     return np.asarray(out, dtype=np.uint8)
+
+
+def display_range(data: ArrayLike, *, percentiles: tuple[float, float] = (0.5, 99.5)
+                  ) -> tuple[float, float]:
+    """A display range ``(vmin, vmax)`` from the data's percentiles (never empty).
+
+    Computed on at most ~250 000 evenly strided samples, so it is cheap per frame.
+    """
+    a = np.asarray(data).ravel()
+    step = max(1, a.size // 250_000)
+    sample = a[::step].astype(np.float64)
+    lo, hi = (float(v) for v in np.percentile(sample, percentiles))
+    if not hi > lo:
+        hi = lo + 1.0
+    return lo, hi
 
 
 def _lut(name: str) -> NDArray[np.uint8] | None:
@@ -484,12 +540,17 @@ def draw_overlay(
     """
     if image.ndim != 3 or image.shape[:2] != geometry.shape:
         raise ValueError(f"image must be RGB of shape {geometry.shape + (3,)}, got {image.shape}")
+    for name, step_value in (("ring_step_m", ring_step_m),
+                             ("bearing_step_deg", bearing_step_deg)):
+        if step_value is not None and not (math.isfinite(step_value) and step_value > 0):
+            raise ValueError(f"{name} must be a finite number > 0, got {step_value!r}")
     (b0, b1), (r0, r1) = geometry.bearing_edges_rad, geometry.range_edges_m
     h = geometry.shape[0]
     thick = max(1, round(h / 700))
     font = max(0.35, h / 1800)
     if rings:
         step = ring_step_m or _nice_step(r1 - r0 if r0 > 0 else r1, 5)
+        step = max(step, (r1 - r0) / 200)  # at most ~200 rings
         angles = np.linspace(b0, b1, 181)
         k = math.ceil(r0 / step - 1e-9)
         while k * step <= r1 + 1e-9:
@@ -500,12 +561,16 @@ def draw_overlay(
                 cv2.polylines(image, [pts], False, color, thick, cv2.LINE_AA, shift=4)
                 if labels:
                     lu, lv = geometry.polar_to_pixel(b1, rr)
-                    cv2.putText(image, f"{rr:g} m", (int(lu) + 4, int(lv)),
+                    text = f"{rr:g} m"
+                    (tw, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font, thick)
+                    lx = min(int(lu) + 4, image.shape[1] - tw - 2)  # keep labels in the image
+                    cv2.putText(image, text, (max(0, lx), int(lv)),
                                 cv2.FONT_HERSHEY_SIMPLEX, font, color, thick, cv2.LINE_AA)
             k += 1
     if bearing_lines:
         step = math.radians(bearing_step_deg) if bearing_step_deg else math.radians(
             _nice_step(math.degrees(b1 - b0), 6))
+        step = max(step, (b1 - b0) / 360)  # at most ~360 lines
         k = math.ceil(b0 / step - 1e-9)
         while k * step <= b1 + 1e-9:
             a = k * step
@@ -546,6 +611,7 @@ def render(
     bearing_lines: bool = False,
     vmin: float | None = None,
     vmax: float | None = None,
+    auto_range: bool | None = None,
     background: tuple[int, int, int] = (0, 0, 0),
 ) -> NDArray[np.uint8]:
     """Render a frame as an RGB uint8 fan image.
@@ -564,6 +630,10 @@ def render(
         Draw range rings / bearing lines with labels.
     vmin, vmax : float, optional
         Display range (see :func:`to_uint8`).
+    auto_range : bool, optional
+        Take the display range from the data (0.5 and 99.5 percentiles) where ``vmin`` /
+        ``vmax`` are not given. Default: on for float and 32/64-bit integer data, whose
+        units are unknown; off for 8- and 16-bit data, shown over the dtype's full range.
     background : tuple of int
         RGB colour outside the fan.
 
@@ -574,6 +644,12 @@ def render(
     """
     geom = fan_geometry(frame.bearings_rad, frame.ranges_m, height=height, width=width,
                         metres_per_pixel=metres_per_pixel)
+    if auto_range is None:
+        auto_range = frame.intensity.dtype.kind == "f" or frame.intensity.dtype.itemsize >= 4
+    if auto_range and (vmin is None or vmax is None):
+        lo, hi = display_range(frame.intensity)
+        vmin = lo if vmin is None else vmin
+        vmax = hi if vmax is None else vmax
     fan = geom.warp(to_uint8(frame.intensity, vmin=vmin, vmax=vmax), interpolation=interpolation)
     rgb = colorize(fan, colormap)
     lut = _lut(colormap)
