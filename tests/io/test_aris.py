@@ -14,8 +14,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sonoptic.errors import SonarFormatError
+from sonoptic.errors import SonarFormatError, TruncatedFileWarning
+from sonoptic.io import aris as aris_module
 from sonoptic.io.aris import (
+    _LENS_TABLES,
     ARIS_SIGNATURE,
     FILE_HEADER_BYTES,
     FRAME_HEADER_BYTES,
@@ -330,17 +332,98 @@ def test_unknown_ping_mode_in_file(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("overrides", "beams", "needle"), [
-    ({"LargeLens": 0}, 48, "standard lens"),
-    ({"PingMode": 3}, 96, "96 beams"),
+    ({"PingMode": 3}, 96, "ARIS 1200 (TheSystemType=2), telephoto lens (LargeLens=1), 96 beams"),
     ({"TheSystemType": 1}, 48, "ARIS 3000"),
+    ({"TheSystemType": 1, "PingMode": 6}, 64, "telephoto lens"),
+    ({"TheSystemType": 7}, 48, "unknown system type 7"),
 ])
 def test_missing_lens_table(tmp_path: Path, overrides: dict[str, int], beams: int,
                             needle: str) -> None:
+    """No table: the file opens, info() reports the header, decoding a frame raises."""
     p = tmp_path / "s.aris"
-    make_aris(p, [overrides], beams=beams)
-    with pytest.raises(SonarFormatError, match="no ARIS beam-angle table") as ei:
-        ArisFile(p)
-    assert needle in str(ei.value)
+    make_aris(p, [overrides, overrides], beams=beams)
+    with ArisFile(p) as a:
+        assert len(a) == 2 and a.lens_table is None
+        info = a.info()
+        assert info["format"] == "aris" and info["frames"] == 2
+        assert info["n_beams"] == beams and info["n_ranges"] == 8
+        assert info["range_min_m"] == pytest.approx(2000e-6 * 1500 / 2)
+        assert info["lens_table"] is None
+        assert "no ARIS beam-angle table" in info["lens_table_missing"]
+        assert needle in info["lens_table_missing"]
+        json.dumps(info)
+        with pytest.raises(SonarFormatError, match="no ARIS beam-angle table") as ei:
+            a[0]
+        assert needle in str(ei.value)
+        assert ei.value.offset == FILE_HEADER_BYTES + 480
+
+
+def test_cli_info_without_lens_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sonoptic.cli import main
+
+    p = tmp_path / "s.aris"
+    make_aris(p, [{"TheSystemType": 1}], beams=48)
+    assert main(["info", str(p)]) == 0
+    out = capsys.readouterr().out
+    assert "frames" in out and "n_beams" in out and "n_ranges" in out
+    assert "lens_table_missing" in out and "ARIS 3000" in out
+
+
+_SHIPPED = sorted(_LENS_TABLES.items())
+_PING_MODE_FOR = {48: 1, 96: 3, 64: 6, 128: 9}
+
+
+def test_every_table_file_is_keyed() -> None:
+    files = {f.stem for f in (Path(aris_module.__file__).parent / "data").glob("aris_beams_*.csv")}
+    assert files == set(_LENS_TABLES.values())
+    assert len(files) == 6
+
+
+@pytest.mark.parametrize(("key", "name"), _SHIPPED, ids=[f"{k}" for k, _ in _SHIPPED])
+def test_shipped_table_loads_and_is_selected(tmp_path: Path, key: tuple[int, int, int],
+                                             name: str) -> None:
+    system, lens, beams = key
+    t = beam_table(system, lens, beams)
+    assert t.name == name and t.n_beams == beams
+    for arr in (t.center_deg, t.left_deg, t.right_deg):
+        assert np.all(np.diff(arr) > 0)
+    assert np.all(t.beam_widths_rad > 0)
+    assert np.all(np.abs(t.center_deg) < 16)
+    # beam 0 most negative; roughly symmetric fan
+    assert t.center_deg[0] < 0 < t.center_deg[-1]
+    assert abs(t.center_deg[0] + t.center_deg[-1]) < 0.2  # the SDK tables are not exactly symmetric
+    p = tmp_path / "s.aris"
+    make_aris(p, [{"TheSystemType": system, "LargeLens": lens,
+                   "PingMode": _PING_MODE_FOR[beams]}], beams=beams)
+    with ArisFile(p) as a:
+        assert a.lens_table is not None and a.lens_table.name == name
+        f = a[0]
+        assert f.metadata["lens_table"] == name
+        assert f.intensity.shape == (8, beams)
+        np.testing.assert_array_equal(f.bearings_rad, -np.radians(t.center_deg))
+        assert a.info()["lens_table"] == name
+
+
+@pytest.mark.parametrize(("name", "row"), [
+    ("aris_beams_1800_1200_standard_48", (0, -13.5735, -13.7893, -13.3577)),
+    ("aris_beams_1800_standard_96", (95, 13.8759, 13.7673, 13.9831)),
+    ("aris_beams_1800_telephoto_96", (0, -7.419, -7.493, -7.345)),
+    ("aris_beams_3000_standard_64", (63, 14.8872, 14.6569, 15.1175)),
+    ("aris_beams_3000_standard_128", (127, 15.0156, 14.9003, 15.1306)),
+])
+def test_table_spot_values(name: str, row: tuple[int, float, float, float]) -> None:
+    """Spot checks against the SDK's beam-width-metrics headers (commit 8c7bb21)."""
+    key = next(k for k, v in _LENS_TABLES.items() if v == name)
+    t = beam_table(*key)
+    b = row[0]
+    assert (t.center_deg[b], t.left_deg[b], t.right_deg[b]) == row[1:]
+
+
+def test_standard_48_is_used_for_1200_and_1800(tmp_path: Path) -> None:
+    assert beam_table(0, 0, 48) is beam_table(2, 0, 48)
+    assert beam_table(0, 0, 48).name == "aris_beams_1800_1200_standard_48"
+    with pytest.raises(KeyError, match="ARIS 1200"):
+        beam_table(2, 0, 96)
 
 
 def test_aris_1800_telephoto_48_uses_table(tmp_path: Path) -> None:
@@ -461,3 +544,64 @@ def test_intensity_is_writable_copy(tmp_path: Path) -> None:
         f.intensity[0, 0] ^= 0xFF
         assert a[0].intensity[0, 0] == arrays[0][0, 0]
     assert math.isclose(f.ranges_m[1] - f.ranges_m[0], 10e-6 * 1500 / 2)
+
+
+# ---------------------------------------------------------------------------- corrupt vs truncated
+
+
+def test_huge_samples_per_beam_is_an_error(tmp_path: Path, aris_dir: Path) -> None:
+    raw = bytearray((aris_dir / "sample.aris").read_bytes())
+    struct.pack_into("<I", raw, FILE_HEADER_BYTES + 468, 0xFFFFFFFF)
+    p = tmp_path / "huge.aris"
+    p.write_bytes(raw)
+    with pytest.raises(SonarFormatError, match="SamplesPerBeam 4294967295") as ei:
+        ArisFile(p)
+    assert ei.value.field == "SamplesPerBeam"
+    assert ei.value.offset == FILE_HEADER_BYTES + 468
+
+
+def test_synthetic_huge_samples_per_beam(tmp_path: Path) -> None:
+    p = tmp_path / "s.aris"
+    p.write_bytes(file_header() + frame_header(SamplesPerBeam=5000) + bytes(100))
+    with pytest.raises(SonarFormatError, match="plausible 4096") as ei:
+        ArisFile(p)
+    assert ei.value.field == "SamplesPerBeam"
+
+
+@pytest.mark.parametrize(("offset", "value", "field"), [
+    (468, 2001, "SamplesPerBeam"),   # disagrees with SamplesPerChannel = 2000
+    (436, 9, "PingMode"),            # 128 beams, file header says 48
+])
+def test_geometry_disagreeing_with_file_header_hints(tmp_path: Path, aris_dir: Path,
+                                                     offset: int, value: int,
+                                                     field: str) -> None:
+    raw = bytearray((aris_dir / "sample.aris").read_bytes()[: FILE_HEADER_BYTES + 50_000])
+    struct.pack_into("<I", raw, FILE_HEADER_BYTES + offset, value)
+    p = tmp_path / "bad.aris"
+    p.write_bytes(raw)
+    with pytest.raises(SonarFormatError, match="no complete frame") as ei:
+        ArisFile(p)
+    assert ei.value.field == field
+    assert ei.value.offset == FILE_HEADER_BYTES + offset
+
+
+def test_plausible_cut_first_frame_is_truncation(tmp_path: Path, aris_dir: Path) -> None:
+    raw = (aris_dir / "sample.aris").read_bytes()[: FILE_HEADER_BYTES + 50_000]
+    p = tmp_path / "cut.aris"
+    p.write_bytes(raw)
+    with pytest.warns(TruncatedFileWarning, match="0 complete frames remain"):
+        a = ArisFile(p)
+    with a:
+        assert len(a) == 0 and a.truncated_bytes == 50_000
+
+
+def test_short_tail_after_complete_frame_is_truncation(tmp_path: Path) -> None:
+    """With a complete frame, even an odd-looking tail is only a truncation."""
+    p = tmp_path / "s.aris"
+    make_aris(p, [{}])
+    p.write_bytes(p.read_bytes() + frame_header(SamplesPerBeam=0xFFFF)[:600])
+    with pytest.warns(TruncatedFileWarning):
+        a = ArisFile(p)
+    with a:
+        assert len(a) == 1
+        a[0]

@@ -2,11 +2,14 @@
 
 Every damaged copy must either raise :class:`SonarFormatError` or give a clean result:
 fewer frames (truncation), and frames that decode or raise SonarFormatError. Nothing
-else (IndexError, struct.error, numpy ValueError, ...) may escape.
+else (IndexError, struct.error, numpy ValueError, ...) may escape. A corrupted header
+must not pass for an empty (zero-frame) truncated file: where the damaged copy still
+holds whole records, ``n == 0`` is a failure.
 """
 
 from __future__ import annotations
 
+import struct
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -163,7 +166,9 @@ def test_aris_byte_flips(tmp_path: Path, aris_bytes: bytes,
     p = tmp_path / "flip.aris"
     p.write_bytes(_flip(aris_bytes, edits))
     n, _ = exercise(ArisFile, p)
-    assert n <= 6
+    # the file holds 582144 bytes of frames, more than any plausible frame claim
+    # (1024 + 128 * 4096), so a corrupt header may raise but never give 0 frames
+    assert n <= 6 and n != 0
 
 
 @settings(max_examples=150, deadline=None,
@@ -173,9 +178,16 @@ def test_aris_byte_flips(tmp_path: Path, aris_bytes: bytes,
 def test_oculus_byte_flips(tmp_path: Path, oculus_bytes: bytes,
                            edits: list[tuple[int, int]]) -> None:
     p = tmp_path / "flip.raw"
-    p.write_bytes(_flip(oculus_bytes, edits))
+    data = _flip(oculus_bytes, edits)
+    p.write_bytes(data)
     n, _ = exercise(OculusFile, p)
     assert n <= 3
+    if n == 0:
+        # Zero pings only from a plausible truncation claim: a non-ping first message
+        # (no cross-check possible) of at most 64 MiB reaching past the end.
+        _, _, _, msg_id, _, payload, _ = struct.unpack_from("<HHHHHIH", data, 0)
+        assert msg_id != 0x23 or payload < 106, (msg_id, payload)
+        assert len(data) < 16 + payload <= 16 + 64 * 1024 * 1024
 
 
 def test_seeded_random_flips_both(tmp_path: Path, aris_bytes: bytes,
@@ -231,6 +243,7 @@ def test_aris_every_used_header_byte(tmp_path: Path, aris_bytes: bytes) -> None:
         for mask in _MASKS:
             p.write_bytes(_flip(small, [(pos, mask)]))
             n, results = exercise(ArisFile, p)
+            assert n != 0, (pos, mask)  # a corrupt header is not an empty truncated file
             ok = n >= 0 and all(isinstance(r, SonarFrame) for r in results)
             outcomes["ok" if ok else "error"] += 1
     # corruption of the signatures, PingMode, lens fields... must be caught somewhere
@@ -244,7 +257,8 @@ def test_oculus_every_header_byte(tmp_path: Path, oculus_bytes: bytes) -> None:
         for o in range(16):
             for mask in _MASKS:
                 p.write_bytes(_flip(two, [(k * OCULUS_MSG + o, mask)]))
-                exercise(OculusFile, p)
+                n, _ = exercise(OculusFile, p)
+                assert n != 0, (k, o, mask)
     msg = oculus_bytes[:OCULUS_MSG]
     errors = 0
     for pos in list(range(122)) + list(range(122, 122 + 512, 7)):

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sonoptic.errors import SonarFormatError
+from sonoptic.errors import SonarFormatError, TruncatedFileWarning
 from sonoptic.io.base import SonarSource
 from sonoptic.io.oculus import OculusFile, decode_simple_ping, open_oculus
 
@@ -385,3 +385,61 @@ def test_closed_file(tmp_path: Path) -> None:
     o.close()
     with pytest.raises(ValueError, match="closed"):
         o[0]
+
+
+# ---------------------------------------------------------------------------- corrupt vs truncated
+
+
+def test_garbage_with_oculus_id_is_an_error(tmp_path: Path) -> None:
+    """'SO' then garbage: payloadSize 0x78787878 > file, no complete message -> error."""
+    p = tmp_path / "so.txt"
+    p.write_bytes(b"SO" + b"x" * 24)
+    with pytest.raises(SonarFormatError, match="payloadSize 2021161080") as ei:
+        OculusFile(p)
+    assert ei.value.field == "payloadSize" and ei.value.offset == 10
+
+
+@pytest.mark.parametrize("cut", [17, 121, 122, 300, 182015])
+def test_cut_first_ping_is_truncation(tmp_path: Path, oculus_dir: Path, cut: int) -> None:
+    raw = (oculus_dir / "three_pings_8bit.raw").read_bytes()
+    p = tmp_path / "cut.raw"
+    p.write_bytes(raw[:cut])
+    with pytest.warns(TruncatedFileWarning, match="0 complete messages remain"):
+        o = OculusFile(p)
+    with o:
+        assert len(o) == 0 and o.truncated_bytes == cut
+
+
+@pytest.mark.parametrize(("payload", "needle"), [
+    (182000 + 1_000_000, "disagree with 16 \\+ payloadSize"),
+    (182000 | 1 << 30, "plausible 67108864"),
+    (50, "less than the 106 bytes"),
+])
+def test_implausible_first_payload_is_an_error(tmp_path: Path, oculus_dir: Path,
+                                               payload: int, needle: str) -> None:
+    raw = bytearray((oculus_dir / "three_pings_8bit.raw").read_bytes()[:300])
+    struct.pack_into("<I", raw, 10, payload)
+    p = tmp_path / "bad.raw"
+    p.write_bytes(raw if payload > 300 else raw[:40])
+    with pytest.raises(SonarFormatError, match=needle) as ei:
+        OculusFile(p)
+    assert ei.value.field == "payloadSize" and ei.value.offset == 10
+
+
+def test_v2_cut_first_ping_is_truncation(tmp_path: Path) -> None:
+    msg = build_ping(np.ones((4, 3), np.uint8), version=2)
+    p = _write(tmp_path, msg[:-1])
+    with pytest.warns(TruncatedFileWarning):
+        o = OculusFile(p)
+    with o:
+        assert len(o) == 0
+
+
+def test_non_ping_garbage_tail_after_complete_message(tmp_path: Path) -> None:
+    """With one complete message a huge claim later is only a truncated tail."""
+    ping = build_ping(np.ones((2, 2), np.uint8))
+    p = _write(tmp_path, ping, struct.pack("<HHHHHIH", 0x4F53, 0, 0, 0x80, 0, 2**31, 0))
+    with pytest.warns(TruncatedFileWarning):
+        o = OculusFile(p)
+    with o:
+        assert len(o) == 1

@@ -12,17 +12,29 @@ C header definitions):
 
 * The frame count is worked out from the **file size**; ``FileHeader.FrameCount`` is
   not trusted (writers do not always keep it right). A partially written last frame is
-  excluded with a :class:`UserWarning`; every complete frame stays readable.
+  excluded with a :class:`~sonoptic.errors.TruncatedFileWarning`; every complete frame
+  stays readable.
+* **Truncation or corruption.** When the file holds no complete frame, the first frame
+  header's size claim (``1024 + beam_count * SamplesPerBeam``) is trusted as a truncated
+  frame (warning, zero frames) only if it is plausible: ``SamplesPerBeam`` is at most
+  4096, and the file header's ``NumRawBeams`` and ``SamplesPerChannel`` hints, where
+  non-zero, agree with the frame's beam count and ``SamplesPerBeam``. Otherwise the
+  header is taken as corrupt and :class:`~sonoptic.errors.SonarFormatError` names the
+  field and its offset. With at least one complete frame a short tail is always
+  treated as truncation.
 * The beam count comes from ``PingMode`` (1-2: 48, 3-5: 96, 6-8: 64, 9-12: 128).
 * Range: ``range_start = SampleStartDelay * 1e-6 * SoundSpeed / 2`` and
   ``sample_length = SamplePeriod * 1e-6 * SoundSpeed / 2``; sample ``k`` lies at
   ``range_start + k * sample_length`` (no half-sample offset, as in the SDK). The
   legacy ``WindowStart``/``WindowLength`` floats are kept in the metadata only.
 * Beam angles come from per-lens tables selected by ``(TheSystemType, LargeLens,
-  beam_count)``. ARIS numbers its beams right to left and its tables give beam 0 the
-  most negative angle, so in sonoptic's convention (positive = right)
-  ``bearings_rad = -radians(center_deg)``: the stored column order is kept, and the
-  bearings *decrease* with the column index.
+  beam_count)`` (see :func:`beam_table`; the SDK's six tables are shipped). A file
+  whose combination has no table still opens (its header, frame count and ranges are
+  reported by :meth:`ArisFile.info`); decoding a frame then raises
+  :class:`~sonoptic.errors.SonarFormatError` naming the missing table. ARIS
+  numbers its beams right to left and its tables give beam 0 the most negative angle,
+  so in sonoptic's convention (positive = right) ``bearings_rad = -radians(center_deg)``:
+  the stored column order is kept, and the bearings *decrease* with the column index.
 * ``timestamp_ns`` is ``FrameTime`` (microseconds since 1970, from the recording PC's
   clock) times 1000. The sonar's own clock (``sonarTimeStamp``) is in the metadata; do
   not mix the two.
@@ -115,12 +127,24 @@ _NOMINAL_FREQUENCY_HZ: dict[tuple[int, int], float] = {
     (1, 0): 1.8e6,
 }
 
-# Lens tables by (TheSystemType, LargeLens, beam_count) -> package data file stem.
-# The telephoto 48-beam table is Sound Metrics' "ARIS 1800/1200 Telephoto (48 channels)".
+# Lens tables by (TheSystemType, LargeLens, beam_count) -> package data file stem. The
+# numbers come from the Sound Metrics ARIS file SDK, beam-width-metrics/ (each CSV names
+# its source file and commit); the pairing of tables with systems, lenses and beam counts
+# follows the SDK's docs/understanding-aris-data.md table and the header files' titles.
 _LENS_TABLES: dict[tuple[int, int, int], str] = {
+    (0, 0, 48): "aris_beams_1800_1200_standard_48",  # BeamWidths_ARIS1800_1200_48.h
+    (2, 0, 48): "aris_beams_1800_1200_standard_48",
+    (0, 1, 48): "aris_beams_telephoto_48",  # BeamWidths_ARIS_Telephoto_48.h
     (2, 1, 48): "aris_beams_telephoto_48",
-    (0, 1, 48): "aris_beams_telephoto_48",
+    (0, 0, 96): "aris_beams_1800_standard_96",  # BeamWidths_ARIS1800_96.h
+    (0, 1, 96): "aris_beams_1800_telephoto_96",  # BeamWidths_ARIS_Telephoto_96.h
+    (1, 0, 64): "aris_beams_3000_standard_64",  # BeamWidths_ARIS3000_64.h
+    (1, 0, 128): "aris_beams_3000_standard_128",  # BeamWidths_ARIS3000_128.h
 }
+
+# A file with no complete frame whose first frame header claims more samples per beam
+# than this is taken as corrupt, not truncated (ARIS frames hold a few thousand samples).
+_MAX_PLAUSIBLE_SAMPLES_PER_BEAM = 4096
 
 _REQUIRED_SOUND_SPEED_MPS = (1000.0, 2500.0)
 
@@ -238,20 +262,30 @@ def beam_table(system_type: int, large_lens: int, beam_count: int) -> ArisBeamTa
     Raises
     ------
     KeyError
-        If sonoptic ships no table for this combination. Only the telephoto 48-beam
-        table (ARIS 1800/1200, ``LargeLens = 1``) is included so far.
+        If sonoptic ships no table for this combination.
+
+    Notes
+    -----
+    The shipped tables (``(TheSystemType, LargeLens, beams)`` -> table):
+
+    * ``(0, 0, 48)``, ``(2, 0, 48)``: ``aris_beams_1800_1200_standard_48``
+    * ``(0, 1, 48)``, ``(2, 1, 48)``: ``aris_beams_telephoto_48``
+    * ``(0, 0, 96)``: ``aris_beams_1800_standard_96``
+    * ``(0, 1, 96)``: ``aris_beams_1800_telephoto_96``
+    * ``(1, 0, 64)``: ``aris_beams_3000_standard_64``
+    * ``(1, 0, 128)``: ``aris_beams_3000_standard_128``
 
     References
     ----------
-    .. [1] Sound Metrics, ARIS file SDK, ``beam-width-metrics/BeamWidths_ARIS_Telephoto_48.h``
-       ("Updated Beam Angles for ARIS 1800/1200 Telephoto (48 channels)"),
+    .. [1] Sound Metrics, ARIS file SDK, ``beam-width-metrics/BeamWidths_*.h`` and
+       ``docs/understanding-aris-data.md`` ("Beam Spacing"),
        https://github.com/SoundMetrics/aris-file-sdk
     """
     key = (int(system_type), int(large_lens), int(beam_count))
     name = _LENS_TABLES.get(key)
     if name is None:
         system = _SYSTEM_NAMES.get(key[0], f"unknown system type {key[0]}")
-        lens = "telephoto" if key[1] else "standard"
+        lens = {0: "standard", 1: "telephoto"}.get(key[1], "unknown")
         raise KeyError(
             f"no ARIS beam-angle table for {system} (TheSystemType={key[0]}), {lens} lens "
             f"(LargeLens={key[1]}), {key[2]} beams; available: "
@@ -289,7 +323,8 @@ class ArisFile(BinaryFileSource):
 
     Opening reads the file header and the first frame header, checks the signatures,
     works out the frame geometry and the number of complete frames from the file size,
-    and selects the lens table. ``aris[i]`` decodes frame ``i`` (file order).
+    and selects the lens table (a missing one is reported by :meth:`info` and raised
+    when a frame is decoded). ``aris[i]`` decodes frame ``i`` (file order).
 
     Parameters
     ----------
@@ -307,21 +342,25 @@ class ArisFile(BinaryFileSource):
         Bytes per frame, header included.
     truncated_bytes : int
         Bytes after the last complete frame (a partially written frame), 0 normally.
-    lens_table : ArisBeamTable
-        The beam-angle table in use.
+    lens_table : ArisBeamTable or None
+        The beam-angle table in use; ``None`` when sonoptic has none for the file's
+        ``(TheSystemType, LargeLens, beam_count)``.
+    lens_table_error : SonarFormatError or None
+        Why there is no lens table (raised when a frame is decoded), else ``None``.
 
     Raises
     ------
     SonarFormatError
         If the file is shorter than its header, a signature is wrong, ``PingMode`` is
-        unknown, the geometry is impossible, or no lens table fits. Reading a frame
+        unknown, the geometry is impossible, or the file holds no complete frame and
+        frame 0's size claim is implausible (see the module notes). Reading a frame
         raises it too when that frame's header is bad (signature, a geometry differing
         from frame 0, ``ReorderedSamples`` not 1, ``SamplePeriod`` 0, or ``SoundSpeed``
-        outside 1000-2500 m/s or not finite).
+        outside 1000-2500 m/s or not finite) or no lens table fits.
 
     Warns
     -----
-    UserWarning
+    TruncatedFileWarning
         If the file ends inside a frame (the incomplete tail frame is excluded).
 
     Notes
@@ -394,6 +433,7 @@ class ArisFile(BinaryFileSource):
         self.frame_bytes = 0
         self._n_frames = 0
         self.lens_table: ArisBeamTable | None = None
+        self.lens_table_error: SonarFormatError | None = None
         body = self.file_size - FILE_HEADER_BYTES
         if body == 0:
             return
@@ -416,6 +456,8 @@ class ArisFile(BinaryFileSource):
             )
         self.frame_bytes = FRAME_HEADER_BYTES + self.beam_count * self.samples_per_beam
         self._n_frames, self.truncated_bytes = divmod(body, self.frame_bytes)
+        if self._n_frames == 0:
+            self._check_first_frame_claim(first, body)
         if self.truncated_bytes:
             warnings.warn(
                 f"{self.path}: file ends {self.truncated_bytes} bytes into frame "
@@ -423,7 +465,12 @@ class ArisFile(BinaryFileSource):
                 f"tail frame is excluded, {self._n_frames} complete frames remain",
                 TruncatedFileWarning, stacklevel=3,
             )
-        self.lens_table = self._lens_table(first, FILE_HEADER_BYTES)
+        try:
+            self.lens_table = self._lens_table(first, FILE_HEADER_BYTES)
+        except SonarFormatError as exc:
+            # Open anyway: the header, frame count and ranges stay inspectable; decoding a
+            # frame (which needs the bearings) raises this error.
+            self.lens_table_error = exc
         if self.reverse:
             warnings.warn(
                 f"{self.path}: file header Reverse={self.reverse}; assuming the beams are "
@@ -431,6 +478,30 @@ class ArisFile(BinaryFileSource):
                 "data",
                 UserWarning, stacklevel=3,
             )
+
+    def _check_first_frame_claim(self, head: dict[str, Any], body: int) -> None:
+        """Reject an implausible frame size when the file holds no complete frame."""
+        spb, beams = self.samples_per_beam, self.beam_count
+        hint_beams = int(self.file_header["NumRawBeams"])
+        hint_spb = int(self.file_header["SamplesPerChannel"])
+        field = "SamplesPerBeam"
+        if spb > _MAX_PLAUSIBLE_SAMPLES_PER_BEAM:
+            reason = f"more than the plausible {_MAX_PLAUSIBLE_SAMPLES_PER_BEAM} samples per beam"
+        elif hint_spb and hint_spb != spb:
+            reason = f"the file header's SamplesPerChannel is {hint_spb}"
+        elif hint_beams and hint_beams != beams:
+            reason = f"the file header's NumRawBeams is {hint_beams}"
+            field = "PingMode"
+        else:
+            return
+        raise self._error(
+            f"frame 0 header claims {self.frame_bytes} bytes per frame (SamplesPerBeam "
+            f"{spb} x {beams} beams from PingMode {head['PingMode']}, plus the "
+            f"{FRAME_HEADER_BYTES}-byte header) but the file holds only {body} bytes after "
+            f"the file header and no complete frame; {reason}, so the frame header is "
+            "corrupt rather than the file truncated",
+            offset=FILE_HEADER_BYTES + _FRAME_FIELDS[field][0], field=field,
+        )
 
     def _frame_header(self, index: int, offset: int) -> dict[str, Any]:
         head = _unpack(_FRAME_FIELDS, self._read_bytes(offset, FRAME_HEADER_BYTES))
@@ -469,7 +540,8 @@ class ArisFile(BinaryFileSource):
         """Byte offset of frame ``index``'s header in the file."""
         return FILE_HEADER_BYTES + index * self.frame_bytes
 
-    def _read(self, index: int) -> SonarFrame:
+    def _frame_geometry(self, index: int) -> tuple[int, dict[str, Any], dict[str, Any]]:
+        """Read and check frame ``index``'s header: ``(offset, header, geometry)``."""
         offset = self.frame_offset(index)
         head = self._frame_header(index, offset)
 
@@ -485,7 +557,6 @@ class ArisFile(BinaryFileSource):
                 f"{self.beam_count}; files whose frame size changes are not supported",
                 offset=at("SamplesPerBeam"), field="SamplesPerBeam/PingMode",
             )
-        table = self._lens_table(head, offset)
         if head["ReorderedSamples"] != 1:
             raise self._error(
                 f"frame {index}: ReorderedSamples={head['ReorderedSamples']}; only "
@@ -508,6 +579,23 @@ class ArisFile(BinaryFileSource):
         sample_length_m = period_us * 1e-6 * c / 2
         range_end_m = range_start_m + period_us * samples * 1e-6 * c / 2
         ranges_m = range_start_m + np.arange(samples, dtype=np.float64) * sample_length_m
+        geometry = {
+            "beams": beams, "samples": samples, "sound_speed": c, "period_us": period_us,
+            "delay_us": delay_us, "range_start_m": range_start_m,
+            "sample_length_m": sample_length_m, "range_end_m": range_end_m,
+            "ranges_m": ranges_m,
+            "frequency_hz": nominal_frequency_hz(int(head["TheSystemType"]),
+                                                 int(head["FrequencyHiLow"])),
+        }
+        return offset, head, geometry
+
+    def _read(self, index: int) -> SonarFrame:
+        offset, head, g = self._frame_geometry(index)
+        table = self._lens_table(head, offset)
+        beams, samples, c = g["beams"], g["samples"], g["sound_speed"]
+        period_us, delay_us = g["period_us"], g["delay_us"]
+        range_start_m, sample_length_m = g["range_start_m"], g["sample_length_m"]
+        range_end_m, ranges_m = g["range_end_m"], g["ranges_m"]
 
         payload = bytearray(beams * samples)
         assert self._fh is not None
@@ -524,7 +612,7 @@ class ArisFile(BinaryFileSource):
         bearings = table.bearings_rad if not self.reverse else -table.bearings_rad
         system_type = int(head["TheSystemType"])
         freq_hl = int(head["FrequencyHiLow"])
-        frequency = nominal_frequency_hz(system_type, freq_hl)
+        frequency = g["frequency_hz"]
         metadata: dict[str, Any] = {
             "file_frame": index,
             "frame_index": int(head["FrameIndex"]),
@@ -571,13 +659,32 @@ class ArisFile(BinaryFileSource):
 
     # ------------------------------------------------------------------ misc
     def info(self) -> dict[str, Any]:
-        """Base summary plus the file-header hints and any truncated tail."""
-        out = super().info()
+        """Base summary plus the file-header hints, the lens table and any truncated tail.
+
+        Without a lens table for the file's system, lens and beam count, the summary is
+        built from frame 0's header alone (no bearings); ``lens_table`` is then ``None``
+        and ``lens_table_missing`` says which table is missing.
+        """
+        if self.lens_table is None and self._n_frames:
+            out: dict[str, Any] = {"file": str(self.path), "format": self.format,
+                                   "kind": "sonar", "frames": self._n_frames}
+            _, head, g = self._frame_geometry(0)
+            out.update(
+                n_beams=g["beams"], n_ranges=g["samples"], dtype="uint8",
+                range_min_m=float(g["ranges_m"][0]), range_max_m=float(g["ranges_m"][-1]),
+                sound_speed_mps=g["sound_speed"], frequency_hz=g["frequency_hz"],
+                timestamp_ns=int(head["FrameTime"]) * 1000,
+            )
+        else:
+            out = super().info()
         out["file_header"] = dict(self.file_header)
         out["frame_count_from_file_size"] = self._n_frames
         out["truncated_bytes"] = self.truncated_bytes
         if self.lens_table is not None:
             out["lens_table"] = self.lens_table.name
+        elif self.lens_table_error is not None:
+            out["lens_table"] = None
+            out["lens_table_missing"] = self.lens_table_error.reason
         return out
 
     def __repr__(self) -> str:

@@ -39,7 +39,15 @@ Conventions of this reader
   counter, undocumented in V1, seconds since power-up in V2), so ``timestamp_ns`` is 0
   and the raw value is in ``metadata["ping_start_time"]``.
 * A file cut inside a message: the incomplete tail message is excluded with a
-  :class:`UserWarning`; the complete messages stay readable.
+  :class:`~sonoptic.errors.TruncatedFileWarning`; the complete messages stay readable.
+* **Truncation or corruption.** When the file holds no complete message and the first
+  header's ``payloadSize`` reaches past the end of the file, the claim is trusted as a
+  truncated message (warning, zero pings) only if it is plausible: ``payloadSize`` is
+  at most 64 MiB and, for a ``SimplePingResult`` of version 0 or 2, at least its fixed
+  part and, when that part is in the file, confirmed by the ping's own ``messageSize``
+  or ``imageOffset + imageSize`` (either must equal ``16 + payloadSize``). Otherwise
+  :class:`~sonoptic.errors.SonarFormatError` names ``payloadSize`` and its offset.
+  With at least one complete message a cut tail is always treated as truncation.
 
 References
 ----------
@@ -106,6 +114,11 @@ _FLAG_NAMES = {
     6: "beams_512",
 }
 _VALUE_BYTES = {0: 1, 1: 2, 2: 3, 3: 4}
+
+# Largest payloadSize trusted as a truncated first message when no message is complete.
+_MAX_PLAUSIBLE_PAYLOAD = 64 * 1024 * 1024
+# Offsets (from the message start) of messageSize and imageOffset/imageSize per version.
+_SIZE_FIELDS = {0: (118, 110), 2: (198, 190)}
 
 
 @dataclass(frozen=True)
@@ -333,11 +346,13 @@ class OculusFile(BinaryFileSource):
     ------
     SonarFormatError
         If a message does not start with ``oculusId`` 0x4F53 (the chain of messages is
-        broken) or a ping message has an unsupported version.
+        broken), a ping message has an unsupported version, or the file holds no
+        complete message and the first one's ``payloadSize`` is implausible (see the
+        module notes).
 
     Warns
     -----
-    UserWarning
+    TruncatedFileWarning
         If the file ends inside a message (it is excluded).
 
     Notes
@@ -386,6 +401,8 @@ class OculusFile(BinaryFileSource):
                     offset=pos, field="oculusId",
                 )
             end = pos + HEADER_BYTES + payload
+            if end > size and not self.messages:
+                self._check_first_claim(head, size)
             if end > size:
                 self._truncated(pos, size, f"inside message {len(self.messages)} "
                                 f"(payloadSize {payload})")
@@ -402,6 +419,37 @@ class OculusFile(BinaryFileSource):
         self.pings = [m for m in self.messages if m.msg_id == MSG_SIMPLE_PING_RESULT]
         self.skipped: Counter[int] = Counter(
             m.msg_id for m in self.messages if m.msg_id != MSG_SIMPLE_PING_RESULT)
+
+    def _check_first_claim(self, head: bytes, size: int) -> None:
+        """Reject an implausible payloadSize when the file holds no complete message."""
+        assert self._fh is not None
+        _, _, _, msg_id, version, payload, _ = _HEADER.unpack(head)
+        reason = ""
+        if payload > _MAX_PLAUSIBLE_PAYLOAD:
+            reason = f"more than the plausible {_MAX_PLAUSIBLE_PAYLOAD} bytes"
+        elif msg_id == MSG_SIMPLE_PING_RESULT and version in (0, 2):
+            fixed = _V1_FIXED if version == 0 else _V2_FIXED
+            if HEADER_BYTES + payload < fixed:
+                reason = (f"less than the {fixed - HEADER_BYTES} bytes of a SimplePingResult "
+                          f"V{1 if version == 0 else 2}")
+            elif size >= fixed:
+                o_msg, o_img = _SIZE_FIELDS[version]
+                self._fh.seek(0)
+                part = self._fh.read(fixed)
+                (msg_size,) = struct.unpack_from("<I", part, o_msg)
+                img_off, img_size = struct.unpack_from("<II", part, o_img)
+                if HEADER_BYTES + payload not in (msg_size, img_off + img_size):
+                    reason = (f"the ping's messageSize {msg_size} and imageOffset + imageSize "
+                              f"{img_off + img_size} both disagree with 16 + payloadSize")
+        if reason:
+            raise SonarFormatError(
+                self.path,
+                f"message 0 claims payloadSize {payload} ({HEADER_BYTES + payload} bytes "
+                f"with the header) but the file is {size} bytes and holds no complete "
+                f"message; {reason}, so the header is corrupt (or this is not an Oculus "
+                "file) rather than the file truncated",
+                offset=10, field="payloadSize",
+            )
 
     def _truncated(self, pos: int, size: int, where: str) -> None:
         self.truncated_bytes = size - pos
