@@ -27,6 +27,7 @@ from sonoptic.io.rosbag import (
     message_to_frame,
     open_rosbag,
     read_images,
+    sonar_topics,
     sonar_typestore,
     write_sonar_bag,
 )
@@ -159,7 +160,7 @@ def test_what_survives_and_what_is_rounded() -> None:
     assert got.frequency_hz is None
     assert np.array_equal(got.beam_widths_rad, np.float32([0.01, 0.02]))
     assert got.vertical_aperture_rad == float(np.float32(np.deg2rad(20)))
-    assert got.metadata == {"frame_id": "sonar"}
+    assert got.metadata == {"frame_id": "sonar", "beam_direction_convention": "z_forward"}
 
 
 @settings(max_examples=200, deadline=None)
@@ -194,6 +195,77 @@ def test_elevation_from_x_and_foreign_vectors() -> None:
     got = message_to_frame(cdr_round_trip(base))
     assert np.allclose(got.bearings_rad, [b, 0.2], atol=1e-15)
     assert np.allclose(got.metadata["beam_elevation_rad"], [el, 0.0], atol=1e-15)
+
+
+def _x_forward_message(azimuths_rad: np.ndarray, *, z: float = 0.0) -> object:
+    """A message as the DAVE / nps_uw_multibeam_sonar Gazebo plugins write it:
+    ``beam_directions = (cos az, sin az, 0)`` (X forward, Y left), azimuth positive left."""
+    vec3 = STORE.types["geometry_msgs/msg/Vector3"]
+    n = len(azimuths_rad)
+    msg = frame_to_message(SonarFrame(np.arange(3 * n, dtype=np.uint8).reshape(3, n),
+                                      np.linspace(0.5, -0.5, n), [1.0, 2.0, 3.0]))
+    msg.beam_directions = [vec3(x=float(np.cos(a)), y=float(np.sin(a)), z=z)
+                           for a in azimuths_rad]
+    return msg
+
+
+def test_x_forward_directions_of_gazebo_plugins(tmp_path: Path) -> None:
+    az = np.radians(np.linspace(-65, 65, 16))  # left to right in azimuth = right to left
+    msg = cdr_round_trip(_x_forward_message(az))
+    got = message_to_frame(msg)  # auto
+    assert got.metadata["beam_direction_convention"] == "x_forward"
+    assert np.allclose(got.bearings_rad, -az, rtol=0, atol=1e-15)  # +y is port (left)
+    assert got.bearings_rad[0] > 0  # first beam (az -65 deg, starboard) is on the right
+    assert "beam_elevation_rad" not in got.metadata
+    explicit = message_to_frame(msg, direction_convention="x_forward")
+    assert explicit.equals(got)
+    # the old decoding, atan2(-y, z), gives +-90 deg for every beam
+    with pytest.raises(SonarFormatError, match="direction_convention='z_forward'") as exc:
+        message_to_frame(msg, direction_convention="z_forward")
+    assert exc.value.field == "beam_directions" and "x_forward" in str(exc.value)
+    # the option reaches the bag reader
+    bag = hand_written_bag(tmp_path / "dave", [msg])
+    with open_rosbag(bag) as src:
+        assert np.array_equal(src[0].bearings_rad, got.bearings_rad)
+        assert src[0].metadata["beam_direction_convention"] == "x_forward"
+    with RosbagSonarFile(bag, direction_convention="z_forward") as src, \
+            pytest.raises(SonarFormatError, match="message 0 on topic /sonar.*'z_forward'"):
+        src[0]
+    # a tilt out of the X-Y plane is not detected (auto needs z = 0) but is decoded as an
+    # elevation when x_forward is asked for
+    tilted = _x_forward_message(az, z=0.1)
+    assert message_to_frame(tilted).metadata["beam_direction_convention"] == "z_forward"
+    t = message_to_frame(tilted, direction_convention="x_forward")
+    assert np.allclose(t.metadata["beam_elevation_rad"], np.arcsin(0.1 / np.hypot(1, 0.1)))
+
+
+def test_z_forward_is_detected_and_explicit_choice_is_checked() -> None:
+    frame = sample_frame(n_beams=6)
+    msg = frame_to_message(frame)
+    for conv in ("auto", "z_forward"):
+        got = message_to_frame(msg, direction_convention=conv)  # type: ignore[arg-type]
+        assert got.equals(frame)  # bit-exact, as before
+        assert got.metadata["beam_direction_convention"] == "z_forward"
+    with pytest.raises(SonarFormatError, match="direction_convention='x_forward'") as exc:
+        message_to_frame(msg, direction_convention="x_forward")  # x = 0: every beam at +-90
+    assert exc.value.field == "beam_directions" and "'z_forward'" in str(exc.value)
+    with pytest.raises(ValueError, match="direction_convention.*'y_up'"):
+        message_to_frame(msg, direction_convention="y_up")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="'y_up'"):
+        RosbagSonarFile("/nonexistent", direction_convention="y_up")  # type: ignore[arg-type]
+
+
+def test_directions_fitting_neither_convention() -> None:
+    vec3 = STORE.types["geometry_msgs/msg/Vector3"]
+    msg = frame_to_message(sample_frame(n_beams=3))
+    # all beams point left (+y): z_forward gives -90 deg thrice, x = 0 rules out x_forward
+    msg.beam_directions = [vec3(x=0.0, y=1.0, z=0.0) for _ in range(3)]
+    with pytest.raises(SonarFormatError, match="fit neither convention") as exc:
+        message_to_frame(msg, path="b", where="message 7")
+    text = str(exc.value)
+    assert "z_forward" in text and "x_forward" in text and "message 7" in text
+    assert "beam 0 is (x=0.0, y=1.0, z=0.0)" in text
+    assert exc.value.field == "beam_directions"
 
 
 def _beam_major_message(frame: SonarFrame) -> object:
@@ -309,6 +381,7 @@ def test_topic_selection(tmp_path: Path) -> None:
     path = tmp_path / "two"
     assert bag_topics(path) == {"/cam": IMAGE_MSGTYPE, "/fls/high": SONAR_MSGTYPE,
                                 "/fls/low": SONAR_MSGTYPE}
+    assert sonar_topics(path) == ["/fls/high", "/fls/low"]  # the camera topic left out
     with pytest.raises(SonarFormatError, match="several.*/fls/high, /fls/low"):
         RosbagSonarFile(path)
     with RosbagSonarFile(path, topic="/fls/low") as src:
@@ -411,6 +484,97 @@ def test_writer_finishes_bag_after_exception(tmp_path: Path) -> None:
         raise RuntimeError("boom")
     with open_rosbag(tmp_path / "crash") as src:
         assert src[0].equals(sample_frame())
+
+
+# ---------------------------------------------------------------------------- damaged bags
+def _twenty_frame_bag(tmp_path: Path, storage: str) -> tuple[Path, Path, bytes]:
+    frames = [SonarFrame(np.full((200, 64), i, np.uint8), np.radians(np.linspace(-30, 30, 64)),
+                         np.linspace(1, 10, 200), timestamp_ns=10**18 + i * 10**8)
+              for i in range(20)]
+    bag = write_sonar_bag(tmp_path / storage, frames, storage=storage)  # type: ignore[arg-type]
+    (file,) = (p for p in bag.iterdir() if p.suffix in (".mcap", ".db3"))
+    return bag, file, file.read_bytes()
+
+
+def _read_everything(bag: Path) -> int:
+    with open_rosbag(bag) as src:
+        n = len(src)
+        assert len(list(src)) == n
+        for i in range(n):
+            src[i]
+        src.info()
+    return n
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_cut_bags_raise_only_sonar_format_error(tmp_path: Path, storage: str) -> None:
+    bag, file, data = _twenty_frame_bag(tmp_path, storage)
+    assert _read_everything(bag) == 20
+    for frac in (0.1, 0.5, 0.9, 0.97, 0.99, 0.995, 0.999):
+        file.write_bytes(data[: int(len(data) * frac)])
+        with pytest.raises(SonarFormatError) as exc:
+            _read_everything(bag)
+        assert str(file) in str(exc.value), frac  # names the storage file
+        if storage == "mcap":
+            assert "mcap recover" in str(exc.value) and "ros2 bag reindex" in str(exc.value)
+
+
+def test_cut_sqlite3_fails_while_reading_messages(tmp_path: Path) -> None:
+    # Cut to 99 % the database still opens; the damage shows when the messages are read
+    # (apsw.CorruptError escaped before).
+    bag, file, data = _twenty_frame_bag(tmp_path, "sqlite3")
+    file.write_bytes(data[: int(len(data) * 0.99)])
+    with pytest.raises(SonarFormatError, match=r"cannot read message \d+ on topic /sonar/image"
+                       ) as exc:
+        _read_everything(bag)
+    assert str(file) in str(exc.value) and "malformed" in str(exc.value)
+    assert exc.value.path == str(bag)
+
+    # the camera image reader's loop is guarded too
+    with BagWriter(tmp_path / "cam", storage="sqlite3") as writer:
+        for i in range(20):
+            t = 10**18 + i * 10**8
+            writer.add_sonar("/s", SonarFrame(np.full((200, 64), i, np.uint8),
+                                              np.radians(np.linspace(-30, 30, 64)),
+                                              np.linspace(1, 10, 200), timestamp_ns=t))
+            writer.add_image("/cam", np.full((4, 4, 3), i, np.uint8), timestamp_ns=t + 1)
+    (db,) = (tmp_path / "cam").glob("*.db3")
+    db.write_bytes(db.read_bytes()[: int(db.stat().st_size * 0.99)])
+    with pytest.raises(SonarFormatError, match=r"cannot read message \d+ on topic /cam") as exc:
+        list(read_images(tmp_path / "cam", "/cam"))
+    assert str(db) in str(exc.value)
+
+
+def test_cli_info_on_cut_bag_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                         ) -> None:
+    cli = pytest.importorskip("sonoptic.cli")
+    bag, file, data = _twenty_frame_bag(tmp_path, "sqlite3")
+    file.write_bytes(data[: int(len(data) * 0.99)])
+    assert cli.main(["info", str(bag)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("sonoptic: error:") and "Traceback" not in err
+    assert str(file) in err
+
+
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_corrupted_bytes_raise_only_sonar_format_error(tmp_path: Path, storage: str) -> None:
+    frames = [SonarFrame(np.full((20, 8), i, np.uint8), np.linspace(-0.5, 0.5, 8),
+                         np.linspace(1, 10, 20), timestamp_ns=10**18 + i) for i in range(6)]
+    bag = write_sonar_bag(tmp_path / "b", frames, storage=storage)  # type: ignore[arg-type]
+    (file,) = (p for p in bag.iterdir() if p.suffix in (".mcap", ".db3"))
+    data = file.read_bytes()
+    rng = np.random.default_rng(1)
+    failures = 0
+    for _ in range(60):
+        damaged = bytearray(data)
+        pos, n = int(rng.integers(0, len(data) - 16)), int(rng.integers(1, 16))
+        damaged[pos:pos + n] = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        file.write_bytes(bytes(damaged))
+        try:
+            _read_everything(bag)
+        except SonarFormatError:
+            failures += 1
+    assert failures > 0
 
 
 # ---------------------------------------------------------------------------- images

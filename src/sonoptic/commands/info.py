@@ -36,10 +36,9 @@ def describe(path: str | Path, *, topic: str | None = None) -> dict[str, Any]:
         info["file"] = str(p)
         return info
     if detect_format(p) == "ros2bag":
-        from sonoptic.io.rosbag import bag_topics
+        from sonoptic.io.rosbag import sonar_topics
 
-        topics = [topic] if topic is not None else [
-            t for t, msgtype in bag_topics(p).items() if msgtype.endswith("/ProjectedSonarImage")]
+        topics = [topic] if topic is not None else sonar_topics(p)
         if not topics:
             raise SonarFormatError(p, "the bag has no ProjectedSonarImage topic")
         infos = []

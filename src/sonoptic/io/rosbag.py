@@ -28,6 +28,15 @@ Mapping of ``marine_acoustic_msgs/msg/ProjectedSonarImage`` to :class:`SonarFram
     in ``metadata["beam_elevation_rad"]``. The writer nudges ``y`` and ``z`` by a few
     ulps where needed so that ``atan2(-y, z)`` gives back ``b`` bit-exactly (same
     platform's ``atan2``); the vectors stay unit length to ~1e-16.
+
+    Some producers use another frame: the DAVE / ``nps_uw_multibeam_sonar`` Gazebo
+    plugins write ``(cos a, sin a, 0)``, i.e. **X forward, Y left, Z up**, so the reader
+    decodes ``bearing = atan2(-y, x)`` (elevation ``asin(z)``) for them. The option
+    ``direction_convention`` chooses: ``"z_forward"``, ``"x_forward"`` or ``"auto"``
+    (the default: ``x_forward`` when every beam has ``|z| <= 1e-6 |d|`` and ``x > 0``,
+    which no Z-forward beam of elevation 0 has, else ``z_forward``). The convention
+    used is stored in ``metadata["beam_direction_convention"]``; bearings that are not
+    strictly monotonic under it raise :class:`SonarFormatError` naming it.
 ``ranges`` (float32[])
     ``ranges_m``. Ranges pass through **float32**: frames whose ranges are exactly
     float32-representable round-trip exactly; others are rounded to the nearest
@@ -43,7 +52,15 @@ Mapping of ``marine_acoustic_msgs/msg/ProjectedSonarImage`` to :class:`SonarFram
     varies fastest: ``(n_beams, n_ranges)`` in C order), for producers that do that.
 
 Not carried by the message: ``SonarFrame.metadata`` (the reader fills in
-``frame_id``, ``topic`` and ``log_time_ns``).
+``frame_id``, ``beam_direction_convention``, ``topic`` and ``log_time_ns``).
+
+Damaged bags
+------------
+Every storage-level failure (a cut or corrupt ``.db3`` or ``.mcap`` file, on opening or
+part-way through the messages) raises :class:`SonarFormatError` naming the bag, its
+storage file and, when reading, the topic and message index, with a repair hint: an
+MCAP file without its footer ("File end magic is invalid") cannot be indexed and
+must first be rebuilt with ``mcap recover`` (then ``ros2 bag reindex``).
 
 References
 ----------
@@ -84,6 +101,7 @@ __all__ = [
     "message_to_frame",
     "open_rosbag",
     "read_images",
+    "sonar_topics",
     "sonar_typestore",
     "write_sonar_bag",
 ]
@@ -97,6 +115,14 @@ IMAGE_MSGTYPE = "sensor_msgs/msg/Image"
 COMPRESSED_IMAGE_MSGTYPE = "sensor_msgs/msg/CompressedImage"
 
 Layout = Literal["range_major", "beam_major"]
+DirectionConvention = Literal["auto", "z_forward", "x_forward"]
+_CONVENTIONS = ("auto", "z_forward", "x_forward")
+_CONVENTION_TEXT = {
+    "z_forward": "Z forward, X up, Y left: bearing = atan2(-y, z)",
+    "x_forward": "X forward, Y left, Z up: bearing = atan2(-y, x)",
+}
+#: |z| / |d| below which a beam counts as lying in the X-Y plane (X-forward detection).
+_Z_FORWARD_TOL = 1e-6
 Storage = Literal["mcap", "sqlite3"]
 _LAYOUTS = ("range_major", "beam_major")
 _STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
@@ -195,6 +221,70 @@ def _float32_vector(values: NDArray[np.float64] | None) -> NDArray[np.float32]:
 def _bearings_from_directions(d: NDArray[np.float64]) -> NDArray[np.float64]:
     """Bearings (positive right) of direction vectors (x up, y left, z forward)."""
     return np.arctan2(-d[:, 1], d[:, 2])
+
+
+def _check_convention(direction_convention: str) -> None:
+    if direction_convention not in _CONVENTIONS:
+        raise ValueError("direction_convention must be 'auto', 'z_forward' or 'x_forward', "
+                         f"got {direction_convention!r}")
+
+
+def _norms(d: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Row lengths (hypot: no overflow short of ~1e308; beyond that inf, silently)."""
+    with np.errstate(over="ignore"):
+        return np.hypot(np.hypot(d[:, 0], d[:, 1]), d[:, 2])
+
+
+def _looks_x_forward(d: NDArray[np.float64]) -> bool:
+    """Every beam has ``z ≈ 0`` and ``x > 0``: the X-forward (Gazebo plugin) convention."""
+    norm = _norms(d)
+    return bool(np.all(np.abs(d[:, 2]) <= _Z_FORWARD_TOL * norm) and np.all(d[:, 0] > 0))
+
+
+def _first_non_monotonic(b: NDArray[np.float64]) -> int | None:
+    """Index ``i`` such that bearings ``i, i + 1`` break strict monotonicity, or None."""
+    step = np.diff(b)
+    if step.size == 0 or np.all(step > 0) or np.all(step < 0):
+        return None
+    if step[0] == 0:
+        return 0
+    bad = step <= 0 if step[0] > 0 else step >= 0
+    return int(np.argmax(bad))
+
+
+def _decode_directions(d: NDArray[np.float64], convention: str
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64], str, str | None]:
+    """``(bearings, elevations, convention used, problem)`` of beam direction vectors.
+
+    ``problem`` is None when the bearings are strictly monotonic, else a sentence naming
+    the convention(s) tried.
+    """
+    used = convention
+    if convention == "auto":
+        used = "x_forward" if _looks_x_forward(d) else "z_forward"
+    unit = d / _norms(d)[:, None]
+    if used == "x_forward":
+        bearings = np.arctan2(-d[:, 1], d[:, 0])
+        elevation = np.arcsin(np.clip(unit[:, 2], -1.0, 1.0))
+    else:
+        bearings = _bearings_from_directions(d)
+        elevation = np.arcsin(np.clip(unit[:, 0], -1.0, 1.0))
+    i = _first_non_monotonic(bearings)
+    if i is None:
+        return bearings, elevation, used, None
+    detail = (f"decoded with direction_convention={used!r} ({_CONVENTION_TEXT[used]}) the "
+              f"bearings are not strictly monotonic: beam {i} {float(bearings[i])!r} rad, "
+              f"beam {i + 1} {float(bearings[i + 1])!r} rad")
+    if convention != "auto":
+        other = "x_forward" if used == "z_forward" else "z_forward"
+        return bearings, elevation, used, (
+            f"{detail}; try direction_convention='auto' or {other!r}")
+    norm = _norms(d)
+    j = int(np.argmax((np.abs(d[:, 2]) > _Z_FORWARD_TOL * norm) | (d[:, 0] <= 0)))
+    return bearings, elevation, used, (
+        f"beam directions fit neither convention: {detail}; and x_forward "
+        f"({_CONVENTION_TEXT['x_forward']}) needs z = 0 and x > 0 for every beam, but "
+        f"beam {j} is (x={float(d[j, 0])!r}, y={float(d[j, 1])!r}, z={float(d[j, 2])!r})")
 
 
 def _directions_from_bearings(b: NDArray[np.float64]) -> tuple[NDArray[np.float64],
@@ -316,6 +406,7 @@ def message_to_frame(
     msg: Any,
     *,
     layout: Layout = "range_major",
+    direction_convention: DirectionConvention = "auto",
     path: str | os.PathLike[str] | None = None,
     where: str = "message",
 ) -> SonarFrame:
@@ -327,6 +418,11 @@ def message_to_frame(
         Deserialized message with the fields of ``ProjectedSonarImage``.
     layout : {"range_major", "beam_major"}, optional
         Order of ``image.data`` (see the module notes).
+    direction_convention : {"auto", "z_forward", "x_forward"}, optional
+        Frame of ``beam_directions`` (see the module notes): ``"z_forward"`` (Z forward,
+        X up, Y left; what sonoptic writes), ``"x_forward"`` (X forward, Y left, Z up;
+        the DAVE / ``nps_uw_multibeam_sonar`` Gazebo plugins), or ``"auto"``:
+        ``x_forward`` when every beam has ``z ≈ 0`` and ``x > 0``, else ``z_forward``.
     path : str or path-like, optional
         Bag the message came from, for error messages.
     where : str, optional
@@ -335,17 +431,22 @@ def message_to_frame(
     Returns
     -------
     SonarFrame
-        Intensity in native byte order; ``metadata`` holds ``frame_id`` (and
-        ``beam_elevation_rad`` / ``tx_beamwidths_rad`` when informative).
+        Intensity in native byte order; ``metadata`` holds ``frame_id``,
+        ``beam_direction_convention`` (the convention used, ``"z_forward"`` or
+        ``"x_forward"``) and, when informative, ``beam_elevation_rad`` /
+        ``tx_beamwidths_rad``.
 
     Raises
     ------
     SonarFormatError
         If a field is missing, ``image.dtype`` is not 0-9, ``beam_count`` disagrees with
         ``beam_directions``, the data size does not match ``ranges`` x beams x item
-        size, or the values fail frame validation; ``field`` names the message field.
+        size, the beam directions give bearings that are not strictly monotonic in the
+        chosen (or every) convention, or the values fail frame validation; ``field``
+        names the message field.
     """
     _check_layout(layout)
+    _check_convention(direction_convention)
 
     def fail(message: str, field: str | None = None) -> SonarFormatError:
         return SonarFormatError(path, f"{where}: {message}", field=field)
@@ -392,10 +493,10 @@ def message_to_frame(
         arr = values.reshape(n_beams, n_ranges).T
     intensity = np.ascontiguousarray(arr, dtype=native)
 
-    d_norm = d / np.linalg.norm(d, axis=1, keepdims=True)
-    bearings = _bearings_from_directions(d)
-    metadata: dict[str, Any] = {"frame_id": frame_id}
-    elevation = np.arcsin(np.clip(d_norm[:, 0], -1.0, 1.0))
+    bearings, elevation, used, problem = _decode_directions(d, direction_convention)
+    if problem is not None:
+        raise fail(problem, "beam_directions")
+    metadata: dict[str, Any] = {"frame_id": frame_id, "beam_direction_convention": used}
     if np.any(elevation != 0):
         metadata["beam_elevation_rad"] = elevation.tolist()
 
@@ -633,6 +734,42 @@ def write_sonar_bag(
 
 
 # ---------------------------------------------------------------------------- reading
+def _storage_files(path: Path) -> list[Path]:
+    """The ``.mcap`` / ``.db3`` files of a bag (``path`` itself if it is a file)."""
+    if path.is_file():
+        return [path]
+    try:
+        return sorted(p for p in path.iterdir() if p.suffix in (".mcap", ".db3"))
+    except OSError:
+        return []
+
+
+def _storage_name(path: Path) -> str:
+    files = _storage_files(path)
+    return ", ".join(str(f) for f in files) if files else str(path)
+
+
+def _repair_hint(path: Path) -> str:
+    """What to try on a damaged bag, by storage format."""
+    suffixes = {f.suffix for f in _storage_files(path)}
+    hints = []
+    if ".mcap" in suffixes:
+        hints.append("an MCAP file cut short (recording interrupted or file truncated) may "
+                     "be rescued with `mcap recover` and then `ros2 bag reindex`")
+    if ".db3" in suffixes:
+        hints.append("a damaged sqlite3 file may be partly rescued with `sqlite3 <file> "
+                     "\".recover\"` and then `ros2 bag reindex`")
+    return "; ".join(hints)
+
+
+def _damaged(path: Path, what: str, exc: BaseException) -> SonarFormatError:
+    """A SonarFormatError for a storage-level failure, naming the storage file."""
+    text = str(exc) or type(exc).__name__
+    hint = _repair_hint(path)
+    return SonarFormatError(path, f"{what}: {_storage_name(path)}: {text}"
+                            + (f" ({hint})" if hint else ""))
+
+
 def _open_reader(path: Path) -> AnyReader:
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such bag directory or file")
@@ -641,9 +778,28 @@ def _open_reader(path: Path) -> AnyReader:
         reader.open()
     except FileNotFoundError as exc:
         raise SonarFormatError(path, f"not a ROS 2 bag: {exc}") from None
-    except Exception as exc:  # rosbags raises several unrelated error types
-        raise SonarFormatError(path, f"cannot open bag: {exc}") from None
+    except Exception as exc:  # rosbags (and apsw, mcap) raise several unrelated types
+        raise _damaged(path, "cannot open bag", exc) from None
     return reader
+
+
+def _messages(reader: AnyReader, conns: list[Any], path: Path, topic: str, *,
+              first: int = 0, start: int | None = None, stop: int | None = None
+              ) -> Iterator[tuple[Any, int, bytes]]:
+    """``reader.messages`` with storage errors turned into :class:`SonarFormatError`.
+
+    The error names the bag, its storage file, the topic and the index of the message
+    that could not be read (``first`` is the index of the first message yielded).
+    """
+    index = first
+    try:
+        for item in reader.messages(conns, start=start, stop=stop):
+            yield item
+            index += 1
+    except SonarFormatError:
+        raise
+    except Exception as exc:  # apsw.CorruptError, rosbags ReaderError, struct.error, ...
+        raise _damaged(path, f"cannot read message {index} on topic {topic}", exc) from None
 
 
 def bag_topics(path: str | os.PathLike[str]) -> dict[str, str]:
@@ -654,6 +810,11 @@ def bag_topics(path: str | os.PathLike[str]) -> dict[str, str]:
         return {c.topic: c.msgtype for c in sorted(reader.connections, key=lambda c: c.topic)}
     finally:
         reader.close()
+
+
+def sonar_topics(path: str | os.PathLike[str]) -> list[str]:
+    """The ``ProjectedSonarImage`` topics of a bag (either package name), sorted."""
+    return sorted(t for t, m in bag_topics(path).items() if m in _SONAR_MSGTYPES)
 
 
 def _describe(topics: dict[str, str]) -> str:
@@ -676,6 +837,9 @@ class RosbagSonarFile(SonarSource):
     layout : {"range_major", "beam_major"}, optional
         Order of ``image.data``; the default is the documented convention (beam index
         fastest). See the module notes.
+    direction_convention : {"auto", "z_forward", "x_forward"}, optional
+        Frame of ``beam_directions``, as in :func:`message_to_frame` (``"auto"`` tells
+        sonoptic's Z-forward vectors from the X-forward ones of Gazebo plugins).
 
     Raises
     ------
@@ -690,14 +854,18 @@ class RosbagSonarFile(SonarSource):
     format = "ros2bag"
 
     def __init__(self, path: str | os.PathLike[str], *, topic: str | None = None,
-                 layout: Layout = "range_major") -> None:
+                 layout: Layout = "range_major",
+                 direction_convention: DirectionConvention = "auto") -> None:
         super().__init__(Path(path))
         _check_layout(layout)
+        _check_convention(direction_convention)
         self.layout = layout
+        self.direction_convention = direction_convention
         self._reader: AnyReader | None = _open_reader(self.path)
         try:
             self._select(topic)
-            self._times = [t for _, t, _ in self._reader.messages(self._conns)]
+            self._times = [t for _, t, _ in _messages(self._reader, self._conns, self.path,
+                                                      self.topic)]
         except BaseException:
             self.close()
             raise
@@ -739,7 +907,9 @@ class RosbagSonarFile(SonarSource):
             msg = self._reader.deserialize(raw, conn.msgtype)
         except Exception as exc:  # rosbags' CDR decoder raises plain exceptions
             raise SonarFormatError(self.path, f"{where}: cannot deserialize: {exc}") from None
-        frame = message_to_frame(msg, layout=self.layout, path=self.path, where=where)
+        frame = message_to_frame(msg, layout=self.layout,
+                                 direction_convention=self.direction_convention,
+                                 path=self.path, where=where)
         meta = frame.metadata
         assert isinstance(meta, dict)  # SonarFrame keeps its own dict copy
         meta["topic"] = self.topic
@@ -750,8 +920,9 @@ class RosbagSonarFile(SonarSource):
         if self._reader is None:
             raise ValueError(f"{self.path}: reader is closed")
         t, k = self._times[index], self._rank[index]
-        for j, (conn, _, raw) in enumerate(self._reader.messages(self._conns, start=t,
-                                                                  stop=t + 1)):
+        for j, (conn, _, raw) in enumerate(_messages(self._reader, self._conns, self.path,
+                                                      self.topic, first=index - k,
+                                                      start=t, stop=t + 1)):
             if j == k:
                 return self._decode(index, conn, raw)
         raise SonarFormatError(self.path, f"message {index} on topic {self.topic} vanished")
@@ -759,7 +930,8 @@ class RosbagSonarFile(SonarSource):
     def __iter__(self) -> Iterator[SonarFrame]:
         if self._reader is None:
             raise ValueError(f"{self.path}: reader is closed")
-        for i, (conn, _, raw) in enumerate(self._reader.messages(self._conns)):
+        for i, (conn, _, raw) in enumerate(_messages(self._reader, self._conns, self.path,
+                                                      self.topic)):
             yield self._decode(i, conn, raw)
 
     def info(self) -> dict[str, Any]:
@@ -775,9 +947,11 @@ class RosbagSonarFile(SonarSource):
 
 
 def open_rosbag(path: str | os.PathLike[str], *, topic: str | None = None,
-                layout: Layout = "range_major") -> RosbagSonarFile:
+                layout: Layout = "range_major",
+                direction_convention: DirectionConvention = "auto") -> RosbagSonarFile:
     """Open the sonar topic of a ROS 2 bag; same as :class:`RosbagSonarFile`."""
-    return RosbagSonarFile(path, topic=topic, layout=layout)
+    return RosbagSonarFile(path, topic=topic, layout=layout,
+                           direction_convention=direction_convention)
 
 
 _RAW_ENCODINGS = {
@@ -865,7 +1039,7 @@ def _iter_images(reader: AnyReader, p: Path, topic: str
                  ) -> Iterator[tuple[int, NDArray[np.uint8]]]:
     try:
         conns = [c for c in reader.connections if c.topic == topic]
-        for i, (conn, _, raw) in enumerate(reader.messages(conns)):
+        for i, (conn, _, raw) in enumerate(_messages(reader, conns, p, topic)):
             source = f"{p}: message {i} on topic {topic}"
             try:
                 msg: Any = reader.deserialize(raw, conn.msgtype)
