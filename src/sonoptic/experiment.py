@@ -109,7 +109,11 @@ def reproduce_article(
                 for c in UCIQE_CONVENTIONS:
                     uciqe_vals[c][0].append(uciqe(img, convention=c).uciqe)
                     uciqe_vals[c][1].append(uciqe(enhanced[name], convention=c).uciqe)
-        target, background = cnr_rois(sim.sonar_mask)
+        try:
+            target, background = cnr_rois(sim.sonar_mask)
+        except ValueError as exc:
+            raise ValueError(f"poses[{k}] ({sim.pose.name!r}): no sonar CNR ROIs: "
+                             f"{exc}") from None
         cnr_before.append(cnr(sim.sonar.intensity, target, background))
         cnr_after.append(cnr(sonar_enh.intensity, target, background))
         t_met += time.perf_counter() - ts

@@ -247,3 +247,38 @@ def test_corner_flags_default_layout() -> None:
     assert sum(c["sonar"] for c in grid) == 10
     centre = next(c for c in grid if c["id"] == "n22")
     assert not centre["optical"] and not centre["sonar"]  # inside the clear 2x2 window
+
+
+def test_project_camera_point_outside_fov_not_visible() -> None:
+    # ~67 deg off axis the distortion polynomial folds back: the pixel lands inside the
+    # image although the point is far outside the field of view
+    scene = Scene()
+    cam = scene.rig.cameras[0]
+    pose = camera_pose(scene.rig, cam)
+    pc = np.array([[2.356 * 3.0, 0.0, 3.0], [0.2, 0.1, 3.0]])
+    uv, vis = project_camera(pose.to_world(pc), cam, pose)
+    assert 0 <= uv[0, 0] <= cam.width and 0 <= uv[0, 1] <= cam.height  # folded into the image
+    assert not vis[0] and vis[1]
+
+
+def test_ground_truth_pose_outside_camera_view_has_no_visible_corners() -> None:
+    scene = Scene()
+    pl = place_phantom(scene.phantom, PhantomPose(lateral_m=8.0, distance_m=3.5), scene.rig)
+    cam = scene.rig.cameras[0].scaled(160, 90)
+    gt = ground_truth(scene, pl, [cam])
+    r = render_camera(cam, scene.rig, scene.tank, scene.water, pl, noise=False)
+    assert not r.mask.any()
+    assert not any(c["cameras"][cam.name]["visible"] for c in gt["corners"])
+
+
+def test_render_sonar_uses_the_given_sonars_mount() -> None:
+    scene = Scene()
+    pl = place_phantom(scene.phantom, ARTICLE_POSES[7], scene.rig)
+    tilted = dataclasses.replace(scene.rig.sonar, mount=scene.rig.sonar.mount.with_tilt(-5.0))
+    rig_t = dataclasses.replace(scene.rig, sonar=tilted)
+    kw = dict(speckle=False, noise=False, quantize=False, n_elevation_samples=6)
+    a = render_sonar(tilted, scene.rig, scene.tank, scene.water, pl, **kw)  # type: ignore[arg-type]
+    b = render_sonar(tilted, rig_t, scene.tank, scene.water, pl, **kw)  # type: ignore[arg-type]
+    c = render_sonar(scene.rig.sonar, scene.rig, scene.tank, scene.water, pl, **kw)  # type: ignore[arg-type]
+    assert np.array_equal(a.mask, b.mask) and np.array_equal(a.energy, b.energy)
+    assert not np.array_equal(a.mask, c.mask)

@@ -84,6 +84,7 @@ def test_sonar_frame_model() -> None:
 def test_background_speckle_is_rayleigh() -> None:
     s = _sonar(Scene(), rng=1, quantize=False)
     amp = s.frame.intensity[100:400, 50:700].astype(np.float64)  # 1.1-2.9 m: water only
+    amp /= np.sqrt(np.mean(amp**2, axis=1, keepdims=True))  # the noise floor rises with range
     cv = amp.std() / amp.mean()
     assert cv == pytest.approx(np.sqrt(4 / np.pi - 1), abs=0.03)  # 0.523
     # Rayleigh: P(A > a) = exp(-a^2 / <A^2>) at the median
@@ -139,5 +140,52 @@ def test_simulate_pose_truth_consistent() -> None:
     c = fr.truth["corners"]
     assert len(c) == 29 and all(k["cameras"]["camera1"]["visible"] for k in c)
     assert all(k["sonar_polar"]["visible"] for k in c if k["kind"] == "grid")
-    t, b = cnr_rois(fr.sonar_mask)
-    assert t.any() and b.any() and not (b & fr.sonar_mask).any()
+    m = fr.sonar_mask
+    t, b = cnr_rois(m)
+    assert t.sum() >= 200 and b.sum() >= 200
+    assert not (t & ~m).any()  # the target ROI lies on the phantom
+    # the background keeps clear of the phantom by more than the beam blur
+    cols_m = np.nonzero(m.any(axis=0))[0]
+    cols_b = np.nonzero(b.any(axis=0))[0]
+    assert cols_b.min() > cols_m.max() + 4 or cols_b.max() < cols_m.min() - 4
+    rows_t, rows_b = np.nonzero(t.any(axis=1))[0], np.nonzero(b.any(axis=1))[0]
+    assert rows_b.min() >= rows_t.min() and rows_b.max() <= rows_t.max()  # same ranges
+
+
+@pytest.mark.parametrize("smax", [0.25, 0.31, 0.32, 0.333, 0.34, 0.6, 1.7, 5.0])
+def test_blur_levels_keeps_a_flat_image(smax: float) -> None:
+    from sonoptic.sim.optical import _blur_levels
+
+    img = np.ones((12, 12, 3), np.float32)
+    sigma = np.linspace(0, smax, 144, dtype=np.float32).reshape(12, 12)
+    out = _blur_levels(img, sigma, max_sigma=100.0)
+    np.testing.assert_allclose(out, 1.0, atol=1e-5)
+
+
+def test_small_renders_keep_the_direct_light() -> None:
+    # every small size blurs by a fraction of a pixel: brightness must not depend on it
+    scene = Scene()
+    pl = place_phantom(scene.phantom, ARTICLE_POSES[21], scene.rig)
+    means = []
+    for w in range(96, 161, 8):
+        cam = scene.rig.cameras[0].scaled(w, round(w * 9 / 16))
+        r = render_camera(cam, scene.rig, scene.tank, scene.water, pl, noise=False)
+        means.append(r.image[..., 1].astype(np.float64).mean())
+    assert max(means) - min(means) < 1.5, means
+
+
+def test_receiver_noise_rises_with_the_tvg() -> None:
+    water = dataclasses.replace(Scene().water, volume_backscatter=0.0)
+    scene = dataclasses.replace(Scene(), water=water)
+    rms = {}
+    for tvg in (True, False):
+        s = render_sonar(scene.rig.sonar, scene.rig, scene.tank, scene.water, None, rng=4,
+                         speckle=False, quantize=False, tvg=tvg, n_elevation_samples=4)
+        a = s.frame.intensity.astype(np.float64)
+        r = s.frame.ranges_m
+        near, far = (r > 1.5) & (r < 2.5), (r > 7.5) & (r < 8.5)
+        rms[tvg] = np.sqrt(np.mean(a[far] ** 2)) / np.sqrt(np.mean(a[near] ** 2))
+    alpha = water.absorption_db_per_m
+    expected = (8.0 / 2.0) * 10 ** (alpha * (8.0 - 2.0) / 10)  # sqrt(r^2 10^(2 alpha r / 10))
+    assert rms[True] == pytest.approx(expected, rel=0.1)
+    assert rms[False] == pytest.approx(1.0, rel=0.05)

@@ -61,5 +61,41 @@ def test_sonar_cnr_article_like_and_enhancement_raises_it() -> None:
         e = enhance.enhance_sonar(s.frame)  # type: ignore[attr-defined]
         enh.append(metrics.cnr(e, target, background))  # type: ignore[attr-defined]
     raw_m, enh_m = float(np.mean(raw)), float(np.mean(enh))
-    assert 0.15 <= raw_m <= 0.6, raw  # article: 0.33 +- 0.05
-    assert enh_m >= 2.5 * raw_m, (raw_m, enh_m)  # article: x6
+    assert 0.2 <= raw_m <= 0.45, raw  # article: 0.33 +- 0.05 (all 28 poses: 0.33)
+    assert enh_m >= 2.5 * raw_m, (raw_m, enh_m)  # article: x6 (all 28 poses: x3.0)
+
+
+def test_cnr_rois_target_on_the_phantom_background_beside_it() -> None:
+    mask = np.zeros((300, 400), bool)
+    mask[100:200, 150:200] = True
+    mask[100:200, 200:260] = np.tri(100, 60, 20, dtype=bool)  # a slanted edge
+    t, b = cnr_rois(mask, gap=10, shrink=(2, 4))
+    assert t.any() and not (t & ~mask).any()
+    assert not t[:102].any() and not t[:, :154].any()  # shrunk by the blur
+    assert b.sum() >= 200 and not b[:, 140:].any()  # left side has more room
+    assert set(np.nonzero(b.any(axis=1))[0]) <= set(np.nonzero(t.any(axis=1))[0])
+    assert b.sum() == pytest.approx(t.sum(), rel=0.1)  # same shape, moved sideways
+
+
+def test_cnr_rois_clear_errors() -> None:
+    with pytest.raises(ValueError, match="mask is empty"):
+        cnr_rois(np.zeros((50, 50), bool))
+    tiny = np.zeros((300, 400), bool)
+    tiny[100:104, 100:110] = True
+    with pytest.raises(ValueError, match="target ROI has 0 cells"):
+        cnr_rois(tiny)
+    wide = np.zeros((300, 400), bool)
+    wide[100:200, 5:395] = True
+    with pytest.raises(ValueError, match="background ROI has 0 cells"):
+        cnr_rois(wide)
+    with pytest.raises(ValueError, match="gap"):
+        cnr_rois(wide, gap=-1)
+
+
+def test_reproduce_article_names_a_pose_outside_the_sonar() -> None:
+    exp = _need("sonoptic.experiment", "reproduce_article")
+    from sonoptic.sim.scene import PhantomPose
+
+    with pytest.raises(ValueError, match=r"poses\[0\].*d12"):
+        exp.reproduce_article(poses=[PhantomPose(distance_m=12.0)],  # type: ignore[attr-defined]
+                              camera_size=(64, 36))

@@ -128,3 +128,62 @@ def test_pose_validation() -> None:
     with pytest.raises(SceneConfigError, match="depth_m"):
         PhantomPose(depth_m=-1.0)
     assert math.isclose(PhantomPose(rotation_deg=15).rotation_deg, 15)
+
+
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.mark.parametrize(("loader", "data", "key"), [
+    (load_rig, {"sonar": {"range_min_m": 0.0}}, "rig.sonar.range_min_m"),
+    (load_rig, {"sonar": {"tvg_exponent": -50.0}}, "rig.sonar.tvg_exponent"),
+    (load_rig, {"sonar": {"tvg_exponent": NAN}}, "rig.sonar.tvg_exponent"),
+    (load_rig, {"sonar": {"gain_db": INF}}, "rig.sonar.gain_db"),
+    (load_rig, {"sonar": {"mount": {"position_m": [0.0, NAN, 0.0]}}},
+     "rig.sonar.mount.position_m"),
+    (load_rig, {"cameras": [{"cx": NAN}]}, "rig.cameras[0].cx"),
+    (load_rig, {"cameras": [{"cy": INF}]}, "rig.cameras[0].cy"),
+    (load_rig, {"cameras": [{"distortion": [0.1, 0.0, 0.0, 0.0, NAN]}]},
+     "rig.cameras[0].distortion"),
+    (load_rig, {"position_m": [0.0, INF, -0.5]}, "rig.position_m"),
+    (load_rig, {"yaw_deg": NAN}, "rig.yaw_deg"),
+    (load_rig, {"lights": [{"name": "a"}, {"name": "a"}]}, "rig.lights"),
+    (load_phantom, {"layout": [""]}, "phantom.layout"),
+    (load_phantom, {"layout": ["R"], "materials": [{"code": "R"}, {"code": "R"}]},
+     "phantom.materials"),
+])
+def test_non_finite_and_invalid_values_name_the_key(loader: object, data: object,
+                                                    key: str) -> None:
+    assert _err(loader, data).key == key
+
+
+def test_nan_lateral_pose_rejected() -> None:
+    with pytest.raises(SceneConfigError, match="lateral_m"):
+        PhantomPose(lateral_m=NAN)
+    assert _err(lambda d: load_poses([d]), {"lateral_m": NAN}).key == "poses[0].lateral_m"
+
+
+@pytest.mark.parametrize("pos", [(0.0, -2.0, -0.5), (0.0, 0.3, 1.0), (11.0, 0.3, -0.5),
+                                 (0.0, 0.3, -10.0)])
+def test_rig_outside_the_tank_rejected(pos: tuple[float, float, float]) -> None:
+    with pytest.raises(SceneConfigError) as exc:
+        Scene(rig=load_rig({"position_m": list(pos)}))
+    assert exc.value.key == "rig.position_m"
+
+
+def test_out_of_tank_key_follows_the_rig_heading() -> None:
+    rig = load_rig({"position_m": [-9.5, 5.0, -0.5], "yaw_deg": -90.0})  # looking along +x
+    scene = Scene(rig=rig)
+    validate_poses(scene, [PhantomPose(distance_m=5.0)])
+    with pytest.raises(SceneConfigError) as exc:
+        validate_poses(scene, [PhantomPose(distance_m=19.8)])  # through the side wall
+    assert exc.value.key == "poses[0].distance_m"
+    with pytest.raises(SceneConfigError) as exc:
+        validate_poses(scene, [PhantomPose(distance_m=5.0, lateral_m=-30.0)])
+    assert exc.value.key == "poses[0].lateral_m"
+
+
+def test_negative_seed_is_a_clear_error() -> None:
+    from sonoptic.sim.dataset import simulate_pose
+
+    with pytest.raises(ValueError, match="seed"):
+        simulate_pose(Scene(), ARTICLE_POSES[0], seed=-1, camera_size=(32, 18))

@@ -66,7 +66,8 @@ def default_yaml() -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sonoptic.sim.dataset import write_dataset
+    from sonoptic.sim.config import SceneConfigError
+    from sonoptic.sim.dataset import validate_poses, write_dataset
     from sonoptic.sim.scene import (
         Phantom,
         Rig,
@@ -84,13 +85,22 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.out:
         raise ValueError("--out DIR is required (or use --print-defaults)")
-    scene = Scene(
-        tank=load_tank(args.tank) if args.tank else Tank(),
-        water=load_water(args.water),
-        rig=load_rig(args.rig) if args.rig else Rig(),
-        phantom=load_phantom(args.phantom) if args.phantom else Phantom(),
-    )
+    if args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    tank = load_tank(args.tank) if args.tank else Tank()
+    rig = load_rig(args.rig) if args.rig else Rig()
+    try:
+        scene = Scene(tank=tank, water=load_water(args.water), rig=rig,
+                      phantom=load_phantom(args.phantom) if args.phantom else Phantom())
+    except SceneConfigError as exc:  # rig vs tank: name the files involved
+        files = " / ".join(f for f in (args.rig, args.tank) if f)
+        raise SceneConfigError(exc.key, exc.reason, source=files or None) from None
     poses = load_poses(args.poses)
+    try:
+        validate_poses(scene, poses)
+    except SceneConfigError as exc:
+        src = None if args.poses == "article" else str(args.poses)
+        raise SceneConfigError(exc.key, exc.reason, source=src) from None
     manifest = write_dataset(args.out, scene, poses, seed=args.seed, camera_size=_size(args.size),
                              npz=not args.no_npz, bag=args.bag, sheet=args.sheet,
                              progress=sys.stderr.isatty())

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,10 +81,10 @@ MANIFEST_SCHEMA: dict[str, str] = {
                               "OpenCV rvec/tvec_m (X_s = R X_w + t); cameras add K, "
                               "distortion, width, height; sonar adds tilt_deg",
     "frames[].truth.corners[]": "id, kind (grid/outer), row, col, uv (phantom-plane m), "
-                                "world_m, optical, sonar (corner flags), cameras.<name>.uv "
-                                "(column,row px, centres at integers) and .visible, sonar: "
-                                "bearing_rad, range_m, elevation_rad, beam (fractional index), "
-                                "bin (fractional), visible",
+                                "world_m, optical, sonar (corner flags, bool), "
+                                "cameras.<name>.uv (column,row px, centres at integers) and "
+                                ".visible, sonar_polar: bearing_rad, range_m, elevation_rad, "
+                                "beam (fractional index), bin (fractional), visible",
     "sonar_file": "native NPZ of all sonar frames (sonoptic.io.native) when written",
     "bag": "ROS 2 bag directory (MCAP) when --bag was given",
 }
@@ -212,6 +213,8 @@ def simulate_pose(
     n_elevation_samples : int, optional
         Sonar elevation rays per beam (default: the sonar's).
     """
+    if int(seed) < 0 or int(index) < 0:
+        raise ValueError(f"seed and index must be >= 0, got seed={seed!r}, index={index!r}")
     placement = place_phantom(scene.phantom, pose, scene.rig)
     check_pose_in_tank(placement, scene.tank, key="pose")
     ss = np.random.SeedSequence([int(seed), int(index)])
@@ -246,36 +249,87 @@ def simulate_dataset(scene: Scene, poses: Sequence[PhantomPose], *, seed: int = 
                             noise=noise)
 
 
-def cnr_rois(mask: NDArray[np.bool_], *, gap: int = 10
-             ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+def cnr_rois(mask: NDArray[np.bool_], *, gap: int = 10, shrink: tuple[int, int] = (2, 4),
+             min_cells: int = 200) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """Target and background ROIs of a polar (or fan) image, the article's way.
 
-    The target ROI is the bounding box of the phantom's footprint ``mask`` (a box drawn
-    on the phantom region); the background ROI is a box of the same size at the same
-    rows, ``gap`` columns beside it on the side with more room (no phantom in it).
+    The article's CNR (Eq. 11) uses "ROI drawn on the background and on the RGB phantom
+    regions of the sonar image". Automatically: the target ROI is the phantom's
+    footprint ``mask`` shrunk by ``shrink`` cells (rows, columns: the pulse and beam
+    blur, so that the ROI lies on the phantom); the background ROI is the same shape
+    shifted sideways (same rows, i.e. the same ranges) by its width plus ``gap``
+    columns, to the side where more of it fits, minus the footprint widened by
+    ``gap`` columns and ``shrink`` rows (no phantom echo in it).
+
+    Parameters
+    ----------
+    mask : ndarray of bool, 2-D
+        The phantom's footprint (``SimFrame.sonar_mask``, ``SonarRender.mask``).
+    gap : int
+        Columns between the target's extent and the background.
+    shrink : (int, int)
+        Erosion of the footprint in rows and columns for the target ROI.
+    min_cells : int
+        Smallest accepted size of either ROI.
 
     Returns
     -------
     target, background : ndarray of bool, same shape as ``mask``
+
+    Raises
+    ------
+    ValueError
+        Empty mask, a parameter out of range, or an ROI smaller than ``min_cells`` (the
+        phantom too small or too close to the edge of the fan).
+
+    References
+    ----------
+    .. [1] "Underwater Optical-Sonar Image Fusion Systems", Sensors 22, 2022, Eq. 11.
     """
-    rows, cols = np.nonzero(mask)
-    if rows.size == 0:
+    m = np.asarray(mask)
+    if m.ndim != 2:
+        raise ValueError(f"mask must be 2-D, got shape {m.shape}")
+    m = m.astype(bool)
+    if gap < 0:
+        raise ValueError(f"gap must be >= 0, got {gap!r}")
+    sr, sc = (int(v) for v in shrink)
+    if sr < 0 or sc < 0:
+        raise ValueError(f"shrink must be >= 0 in both directions, got {shrink!r}")
+    if min_cells < 1:
+        raise ValueError(f"min_cells must be >= 1, got {min_cells!r}")
+    if not m.any():
         raise ValueError("mask is empty: the phantom is not in the sonar image")
-    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
-    target = np.zeros_like(mask, dtype=bool)
-    target[r0:r1, c0:c1] = True
-    w = c1 - c0
-    left_room, right_room = c0, mask.shape[1] - c1
-    if right_room >= left_room:
-        b0 = min(c1 + gap, mask.shape[1] - 1)
-        b1 = min(b0 + w, mask.shape[1])
-    else:
-        b1 = max(c0 - gap, 1)
-        b0 = max(b1 - w, 0)
-    background = np.zeros_like(mask, dtype=bool)
-    background[r0:r1, b0:b1] = True
-    background &= ~mask
-    return target, background
+    m8 = m.astype(np.uint8)
+    target = cv2.erode(m8, np.ones((2 * sr + 1, 2 * sc + 1), np.uint8),
+                       borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    n_t = int(target.sum())
+    if n_t < min_cells:
+        raise ValueError(f"target ROI has {n_t} cells after shrinking the phantom footprint "
+                         f"({int(m.sum())} cells) by {shrink!r} (rows, columns); need at "
+                         f"least min_cells={min_cells}")
+    widened = cv2.dilate(m8, np.ones((2 * sr + 1, 2 * gap + 1), np.uint8)).astype(bool)
+    cols = np.nonzero(target.any(axis=0))[0]
+    shift = int(cols[-1] - cols[0] + 1 + gap)
+    n_cols = m.shape[1]
+    best = np.zeros_like(m)
+    for sgn in (1, -1):
+        cand = np.zeros_like(m)
+        d = sgn * shift
+        if abs(d) < n_cols:
+            if d > 0:
+                cand[:, d:] = target[:, :n_cols - d]
+            else:
+                cand[:, :n_cols + d] = target[:, -d:]
+        cand &= ~widened
+        if cand.sum() > best.sum():
+            best = cand
+    n_b = int(best.sum())
+    if n_b < min_cells:
+        raise ValueError(f"background ROI has {n_b} cells beside the phantom (target "
+                         f"{n_t} cells, shifted {shift} columns either way); need at least "
+                         f"min_cells={min_cells}: the phantom is too close to the edge of "
+                         "the fan")
+    return target, best
 
 
 def _fan(frame: SonarFrame, height: int) -> NDArray[np.uint8]:
@@ -316,6 +370,18 @@ def contact_sheet(rows: Sequence[Sequence[NDArray[np.uint8]]], *, tile_height: i
     width = max(r.shape[1] for r in out_rows)
     out_rows = [np.pad(r, ((0, 2), (0, width - r.shape[1]), (0, 0))) for r in out_rows]
     return np.concatenate(out_rows, axis=0)
+
+
+def _warn_coverage(fr: SimFrame, scene: Scene) -> None:
+    """Warn (naming ``poses[i]``) when a sensor does not see the phantom at all."""
+    missing = [name for name, m in fr.camera_masks.items() if not m.any()]
+    corners = fr.truth["corners"]
+    if not fr.sonar_mask.any() or not any(c["sonar_polar"]["visible"] for c in corners):
+        missing.append(scene.rig.sonar.name)
+    if missing:
+        warnings.warn(f"poses[{fr.index}] ({fr.pose.name!r}): the phantom is outside the "
+                      f"view of {', '.join(missing)} (no mask pixels / visible corners)",
+                      UserWarning, stacklevel=3)
 
 
 def write_dataset(
@@ -362,6 +428,7 @@ def write_dataset(
         iterator = tqdm(iterator, total=len(poses), desc="simulate", unit="pose")
     try:
         for fr in iterator:
+            _warn_coverage(fr, scene)
             tag = f"{fr.index:04d}"
             files: dict[str, str] = {}
             for name, img in fr.images.items():

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import cv2
 import numpy as np
@@ -135,6 +135,43 @@ def camera_matrix(camera: Camera) -> F64:
     return np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0, 0, 1.0]])
 
 
+def _radial_fold_r2(k1: float, k2: float, k3: float) -> float:
+    """Smallest ``r**2`` where ``r (1 + k1 r^2 + k2 r^4 + k3 r^6)`` stops increasing
+    (``inf`` when it never does)."""
+    # d/dr [r + k1 r^3 + k2 r^5 + k3 r^7] = 1 + 3 k1 s + 5 k2 s^2 + 7 k3 s^3, s = r^2
+    coeffs = np.trim_zeros(np.array([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0]), "f")
+    roots = np.roots(coeffs)
+    real = roots[np.abs(roots.imag) < 1e-12].real
+    real = real[real > 0]
+    return float(real.min()) if real.size else math.inf
+
+
+@lru_cache(maxsize=32)
+def _max_undistorted_r2(camera: Camera) -> float:
+    """Largest ``x**2 + y**2`` (normalised, undistorted) a point of the image can have:
+    the radius of the farthest image corner (radial model inverted, plus 5 % for the
+    tangential terms), never past the fold of the distortion polynomial."""
+    k1, k2, _p1, _p2, k3 = camera.distortion
+    fold = _radial_fold_r2(k1, k2, k3)
+    corners = np.array([[-0.5, -0.5], [camera.width - 0.5, -0.5],
+                        [-0.5, camera.height - 0.5], [camera.width - 0.5, camera.height - 0.5]])
+    xd = (corners[:, 0] - camera.cx) / camera.fx
+    yd = (corners[:, 1] - camera.cy) / camera.fy
+    rd_max = float(np.sqrt(xd * xd + yd * yd).max())
+    r_top = math.sqrt(fold) if math.isfinite(fold) else max(1.0, 2.0 * rd_max)
+    while True:
+        r = np.linspace(0.0, r_top, 8193)
+        s = r * r
+        rd = r * (1 + k1 * s + k2 * s * s + k3 * s * s * s)
+        if math.isfinite(fold) or rd[-1] >= rd_max:
+            break
+        r_top *= 2.0
+    if rd_max >= rd[-1]:
+        return fold if math.isfinite(fold) else float(r_top * r_top)
+    r_corner = float(np.interp(rd_max, rd, r))
+    return min(fold, (1.05 * r_corner) ** 2)
+
+
 def project_camera(points_w: ArrayLike, camera: Camera, pose: Pose
                    ) -> tuple[F64, NDArray[np.bool_]]:
     """Project world points with the OpenCV pinhole + distortion model.
@@ -144,7 +181,9 @@ def project_camera(points_w: ArrayLike, camera: Camera, pose: Pose
     uv : ndarray, shape (N, 2)
         Pixel coordinates (column, row), pixel centres at integers.
     visible : ndarray of bool, shape (N,)
-        In front of the camera and inside the image.
+        In front of the camera, inside the image and within the field of view (points
+        beyond the farthest image corner's ray, where the distortion polynomial can fold
+        back into the image, are not visible).
     """
     p = np.atleast_2d(np.asarray(points_w, dtype=np.float64))
     pc = pose.to_sensor(p)
@@ -154,6 +193,8 @@ def project_camera(points_w: ArrayLike, camera: Camera, pose: Pose
     x, y = pc[:, 0] / zs, pc[:, 1] / zs
     k1, k2, p1, p2, k3 = camera.distortion
     r2 = x * x + y * y
+    # beyond this radius the polynomial folds back or the point is outside the image
+    front &= r2 <= _max_undistorted_r2(camera)
     radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
@@ -233,12 +274,15 @@ class PhantomPlacement:
     axes : ndarray (3, 3)
         Rows ``u`` (right), ``v`` (up) and ``n`` (face normal towards the rig at
         rotation 0) in world coordinates.
+    rig_yaw_deg : float
+        Heading of the rig the pose was measured from.
     """
 
     phantom: Phantom
     pose: PhantomPose
     centre: F64
     axes: F64
+    rig_yaw_deg: float = 0.0
 
     @property
     def u(self) -> F64:
@@ -310,7 +354,7 @@ def place_phantom(phantom: Phantom, pose: PhantomPose, rig: Rig) -> PhantomPlace
     # at zero rotation: u = +x, v = +z, n = -y (towards the rig)
     axes = np.stack([r @ np.array([1.0, 0, 0]), r @ np.array([0, 0, 1.0]),
                      r @ np.array([0, -1.0, 0])])
-    return PhantomPlacement(phantom, pose, centre, axes)
+    return PhantomPlacement(phantom, pose, centre, axes, float(rig.yaw_deg))
 
 
 def check_pose_in_tank(placement: PhantomPlacement, tank: Tank, *, key: str = "pose",
@@ -318,11 +362,16 @@ def check_pose_in_tank(placement: PhantomPlacement, tank: Tank, *, key: str = "p
     """Raise :class:`SceneConfigError` naming ``key`` when the phantom leaves the water."""
     corners = placement.to_world(placement.outer_corners_uv)
     hw = tank.width_m / 2
+    # name the pose field that moves the phantom most along each world axis (the rig
+    # may be yawed: then distance_m runs partly along x)
+    yaw = math.radians(placement.rig_yaw_deg)
+    x_key = "lateral_m" if abs(math.cos(yaw)) >= abs(math.sin(yaw)) else "distance_m"
+    y_key = "distance_m" if x_key == "lateral_m" else "lateral_m"
     checks = [
-        ("lateral_m", corners[:, 0].min() < -hw + margin_m or corners[:, 0].max() > hw - margin_m,
+        (x_key, corners[:, 0].min() < -hw + margin_m or corners[:, 0].max() > hw - margin_m,
          f"x from {corners[:, 0].min():.3f} to {corners[:, 0].max():.3f} m, tank is "
          f"+-{hw:g} m wide"),
-        ("distance_m", corners[:, 1].min() < margin_m
+        (y_key, corners[:, 1].min() < margin_m
          or corners[:, 1].max() > tank.length_m - margin_m,
          f"y from {corners[:, 1].min():.3f} to {corners[:, 1].max():.3f} m, tank is "
          f"{tank.length_m:g} m long"),

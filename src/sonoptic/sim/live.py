@@ -100,7 +100,9 @@ class LiveSimulator:
         self.fps = float(fps)
         self.motion = motion or default_motion
         self.n_elevation_samples = int(n_elevation_samples)
-        self._rng = np.random.default_rng(seed)
+        if int(seed) < 0:
+            raise ValueError(f"seed must be >= 0, got {seed!r}")
+        self.seed = int(seed)
         self._index = 0
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=workers) if workers > 1 else None
@@ -138,11 +140,18 @@ class LiveSimulator:
 
     # ----------------------------------------------------------------- frames
     def frame_at(self, t_s: float, *, index: int | None = None) -> LiveFrame:
-        """Render the frame of simulated time ``t_s`` (seconds since the start)."""
+        """Render the frame of simulated time ``t_s`` (seconds since the start).
+
+        ``index`` (default ``round(t_s * fps)``) labels the frame and, with the seed,
+        selects its noise, so the same call gives the same frame; the clock of
+        :meth:`next_frame` is not advanced.
+        """
         with self._lock:
             scene = self.scene
-            idx = self._index if index is None else index
-            seeds = self._rng.integers(0, 2**63, size=len(scene.rig.cameras) + 1)
+        # the random streams depend only on (seed, frame index), not on call history
+        idx = int(round(t_s * self.fps)) if index is None else int(index)
+        seeds = np.random.SeedSequence([self.seed, max(idx, 0)]).generate_state(
+            len(scene.rig.cameras) + 1, dtype=np.uint64) >> np.uint64(1)
         pose = self.motion(t_s)
         placement = place_phantom(scene.phantom, pose, scene.rig)
         check_pose_in_tank(placement, scene.tank, key="motion")

@@ -262,8 +262,8 @@ def _blur_levels(img: F32, sigma: F32, *, max_sigma: float) -> F32:
     smax = float(min(float(np.max(sigma)), max_sigma))
     if smax < 0.3:
         return img
-    levels = [0.0]
-    s = 0.5
+    levels = [0.0, 0.5]  # at least two levels to blend between
+    s = 1.0
     while s < smax * 1.5:
         levels.append(s)
         s *= 2.0
@@ -273,7 +273,7 @@ def _blur_levels(img: F32, sigma: F32, *, max_sigma: float) -> F32:
     sg = np.clip(sigma, 0, lv[-1])
     idx = np.clip(np.searchsorted(lv, sg, side="right") - 1, 0, len(lv) - 2)
     lo, hi = lv[idx], lv[idx + 1]
-    w = ((sg - lo) / (hi - lo))[..., None]
+    w = ((sg - lo) / np.maximum(hi - lo, np.float32(1e-6)))[..., None]
     out = np.zeros_like(img)
     for k in range(len(levels) - 1):
         sel = (idx == k)[..., None]

@@ -10,10 +10,11 @@ of every key name (``_m`` metres, ``_deg`` degrees, ``_hz``, ``_mps``, ``_db``,
 World frame
 -----------
 Right-handed, metres. The origin is on the water surface at the tank wall that carries
-the rig, directly above the rig's reference point. **x** runs along that wall to the
-right (as seen looking into the tank), **y** is horizontal, perpendicular to the wall,
-pointing into the tank, **z** points up (the water surface is ``z = 0``, the floor
-``z = -tank.depth_m``). The tank interior is ``|x| <= width_m / 2``,
+the rig, level with the rig's reference point along the wall (the rig itself sits at
+``rig.position_m``, by default 0.3 m into the tank and 0.5 m deep). **x** runs along
+that wall to the right (as seen looking into the tank), **y** is horizontal,
+perpendicular to the wall, pointing into the tank, **z** points up (the water surface
+is ``z = 0``, the floor ``z = -tank.depth_m``). The tank interior is ``|x| <= width_m / 2``,
 ``0 <= y <= length_m``, ``-depth_m <= z <= 0``.
 
 Sensor frames
@@ -99,6 +100,12 @@ def _check(name: str, ok: bool, message: str) -> None:
 
 def _positive(name: str, value: float) -> None:
     _check(name, math.isfinite(value) and value > 0, f"must be > 0, got {value!r}")
+
+
+def _finite(name: str, values: float | Sequence[float]) -> None:
+    vals = list(values) if isinstance(values, Sequence) else [values]
+    _check(name, all(isinstance(v, int | float) and math.isfinite(v) for v in vals),
+           f"must be finite, got {values!r}")
 
 
 def _nonneg(name: str, value: float) -> None:
@@ -251,6 +258,7 @@ class Mount:
     roll_deg: float = 0.0
 
     def __post_init__(self) -> None:
+        _finite("position_m", self.position_m)
         _check("tilt_deg", -45.0 <= self.tilt_deg <= 45.0,
                f"servo tilt must be within -45..45 deg, got {self.tilt_deg!r}")
         _check("yaw_deg", -180.0 <= self.yaw_deg <= 180.0, f"must be within -180..180 deg, "
@@ -313,6 +321,9 @@ class Camera:
         _check("height", self.height > 0, f"must be > 0, got {self.height!r}")
         for name in ("fx", "fy", "exposure", "gamma"):
             _positive(name, getattr(self, name))
+        _finite("cx", self.cx)
+        _finite("cy", self.cy)
+        _finite("distortion", self.distortion)
         _nonneg("read_noise", self.read_noise)
         _nonneg("shot_noise", self.shot_noise)
 
@@ -364,8 +375,11 @@ class Sonar:
     gain_db : float
         Receiver gain.
     noise_level : float
-        Standard deviation of the complex receiver noise (linear amplitude units, where
-        an aluminium plate at normal incidence gives about 1).
+        RMS amplitude of the complex receiver noise at the input of the time-varied gain
+        (linear amplitude units, where an aluminium plate at normal incidence gives
+        about 1 after the gain). The noise passes through the TVG, so in the frame it
+        grows with range as ``sqrt(r ** tvg_exponent * 10 ** (2 alpha r / 10))``: 0.036
+        gives about 0.34 at 5 m in the default water, an article-like raw CNR (~0.3).
     range_resolution_bins : float
         Pulse-length smoothing along range (standard deviation in bins).
     mount : Mount
@@ -386,7 +400,7 @@ class Sonar:
     n_elevation_samples: int = 24
     tvg_exponent: float = 2.0
     gain_db: float = 0.0
-    noise_level: float = 0.55
+    noise_level: float = 0.036
     range_resolution_bins: float = 1.0
     mount: Mount = field(default_factory=lambda: Mount((0.0, 0.0, 0.0)))
 
@@ -399,7 +413,7 @@ class Sonar:
         _check("sidelobe_db", self.sidelobe_db <= 0, f"must be <= 0 dB, got {self.sidelobe_db!r}")
         _check("vertical_aperture_deg", 0 < self.vertical_aperture_deg < 90,
                f"must be in (0, 90), got {self.vertical_aperture_deg!r}")
-        _nonneg("range_min_m", self.range_min_m)
+        _positive("range_min_m", self.range_min_m)
         _check("range_max_m", self.range_max_m > self.range_min_m,
                f"must be > range_min_m ({self.range_min_m!r}), got {self.range_max_m!r}")
         _check("n_ranges", self.n_ranges >= 2, f"must be >= 2, got {self.n_ranges!r}")
@@ -408,6 +422,10 @@ class Sonar:
                f"must be >= 2, got {self.n_elevation_samples!r}")
         _nonneg("noise_level", self.noise_level)
         _nonneg("range_resolution_bins", self.range_resolution_bins)
+        _check("tvg_exponent", math.isfinite(self.tvg_exponent) and 0 <= self.tvg_exponent <= 4,
+               f"must be within 0..4 (2 compensates the spreading), got {self.tvg_exponent!r}")
+        _check("gain_db", math.isfinite(self.gain_db) and abs(self.gain_db) <= 60,
+               f"must be within -60..60 dB, got {self.gain_db!r}")
 
 
 @dataclass(frozen=True)
@@ -489,6 +507,12 @@ class Rig:
         dup = {n for n in names if names.count(n) > 1}
         _check("cameras", not dup, f"sensor names must be unique, repeated: {sorted(dup)}")
         _check("cameras", len(self.cameras) >= 1, "at least one camera is needed")
+        lights = [li.name for li in self.lights]
+        dup_l = {n for n in lights if lights.count(n) > 1}
+        _check("lights", not dup_l, f"light names must be unique, repeated: {sorted(dup_l)}")
+        _finite("position_m", self.position_m)
+        _check("yaw_deg", math.isfinite(self.yaw_deg) and -180.0 <= self.yaw_deg <= 180.0,
+               f"must be within -180..180 deg, got {self.yaw_deg!r}")
 
     def with_tilt(self, sensor: str, tilt_deg: float) -> Rig:
         """Copy with sensor ``sensor`` (a camera or the sonar name, or ``"all"``) re-tilted."""
@@ -600,10 +624,14 @@ class Phantom:
         _check("layout", len(self.layout) >= 1 and len({len(r) for r in self.layout}) == 1,
                f"rows must all have the same length, got {list(self.layout)!r}")
         n_rows, n_cols = len(self.layout), len(self.layout[0])
+        _check("layout", n_cols >= 1, f"rows must not be empty, got {list(self.layout)!r}")
         _check("plate_size_m", max(n_rows, n_cols) * self.plate_size_m <= self.frame_size_m + 1e-9,
                f"{max(n_rows, n_cols)} plates of {self.plate_size_m} m do not fit in the "
                f"{self.frame_size_m} m frame")
         codes = [m.code for m in self.materials]
+        dup_c = {c for c in codes if codes.count(c) > 1}
+        _check("materials", not dup_c, f"material codes must be unique, repeated: "
+                                       f"{sorted(dup_c)}")
         for r, row in enumerate(self.layout):
             for ch in row:
                 _check(f"layout[{r}]", ch in codes,
@@ -654,6 +682,7 @@ class PhantomPose:
     def __post_init__(self) -> None:
         _positive("depth_m", self.depth_m)
         _positive("distance_m", self.distance_m)
+        _finite("lateral_m", self.lateral_m)
         _check("rotation_deg", -180.0 <= self.rotation_deg <= 180.0,
                f"must be within -180..180 deg, got {self.rotation_deg!r}")
         _check("tilt_deg", -90.0 < self.tilt_deg < 90.0,
@@ -686,6 +715,15 @@ class Scene:
     water: Water = field(default_factory=Water)
     rig: Rig = field(default_factory=Rig)
     phantom: Phantom = field(default_factory=Phantom)
+
+    def __post_init__(self) -> None:
+        x, y, z = self.rig.position_m
+        hw = self.tank.width_m / 2
+        _check("rig.position_m", abs(x) <= hw and 0.0 <= y <= self.tank.length_m
+               and -self.tank.depth_m <= z < 0.0,
+               f"the rig must be under water inside the tank (|x| <= {hw:g}, "
+               f"0 <= y <= {self.tank.length_m:g}, -{self.tank.depth_m:g} <= z < 0 m), "
+               f"got {list(self.rig.position_m)!r}")
 
 
 # --------------------------------------------------------------------------- loading

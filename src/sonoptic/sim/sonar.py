@@ -20,7 +20,8 @@ energy; beamforming is the coherent sum over neighbouring beam directions with t
 amplitude beam pattern ``sqrt(P)``, ``P(d) = sinc^2(0.886 d / width)`` (main lobe,
 -3 dB at +-width/2) with side lobes scaled to ``sidelobe_db`` out to 4 lobe widths
 (the leakage to neighbour beams), and the pulse smooths along range. Complex receiver
-noise is added and the envelope quantised to uint8 (``64`` = an aluminium plate at
+noise is added at the input of the time-varied gain (so the noise floor rises with range
+as the gain does) and the envelope quantised to uint8 (``64`` = an aluminium plate at
 normal incidence and 0 dB gain), so in homogeneous regions the amplitude is
 Rayleigh-distributed (speckle contrast ``std / mean = 0.52``).
 
@@ -47,8 +48,8 @@ from sonoptic.sim.geometry import (
     PhantomPlacement,
     beam_widths_rad,
     bearing_table_rad,
+    mount_pose,
     range_table_m,
-    sonar_pose,
 )
 from sonoptic.sim.optical import box_coverage
 from sonoptic.sim.scene import Rig, Sonar, Tank, Water
@@ -192,7 +193,8 @@ def render_sonar(
     Parameters
     ----------
     sonar : Sonar
-        The sonar (its ``mount`` is used; ``rig`` gives the rig pose).
+        The sonar; its own ``mount`` places it on the rig (even when it is not
+        ``rig.sonar``); ``rig`` gives the rig pose.
     rig, tank, water : scene objects
     placement : PhantomPlacement or None
         The phantom in the world (``None``: empty tank).
@@ -220,7 +222,7 @@ def render_sonar(
     SonarRender
     """
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    pose = sonar_pose(rig)
+    pose = mount_pose(rig, sonar.mount)
     bearings = bearing_table_rad(sonar)
     ranges = range_table_m(sonar)
     r0, dr = float(ranges[0]), float(ranges[1] - ranges[0])
@@ -318,6 +320,10 @@ def render_sonar(
         np.float32)[:, None]
     mask = _cumsum_rows(geo[:-1], np.int64) > 0
 
+    # receiver noise enters before the TVG: its level rises with the gain (amplitude
+    # factor sqrt(r ** tvg * 10 ** (2 alpha r / 10)), 1 without TVG)
+    noise_amp = (np.float32(sonar.noise_level) * _tvg_amplitude(sonar, alpha, tvg)
+                 )[:, None]
     amp_m, pow_m = _beam_matrix(sonar)
     sig_bins = sonar.range_resolution_bins
     expected = (pow_m @ energy.T).T
@@ -332,8 +338,7 @@ def render_sonar(
         if noise and sonar.noise_level > 0:
             i1 = int(gen.integers(0, tile_n.shape[0] - nb + 1))
             j1 = int(gen.integers(0, tile_n.shape[1] - bearings.size + 1))
-            amp_c = amp_c + np.complex64(sonar.noise_level) * tile_n[i1:i1 + nb,
-                                                                     j1:j1 + bearings.size]
+            amp_c = amp_c + noise_amp * tile_n[i1:i1 + nb, j1:j1 + bearings.size]
         re, im = amp_c.real, amp_c.imag
         noise = False
     elif speckle:
@@ -349,7 +354,7 @@ def render_sonar(
         re = np.sqrt(np.maximum(expected, 0)).astype(np.float32)
         im = np.zeros_like(re)
     if noise and sonar.noise_level > 0:
-        s = np.float32(sonar.noise_level / math.sqrt(2))
+        s = noise_amp / np.float32(math.sqrt(2))
         re = re + s * gen.standard_normal(re.shape, dtype=np.float32)
         im = im + s * gen.standard_normal(im.shape, dtype=np.float32)
     g = np.float32(SONAR_UNIT_LEVEL * 10 ** (sonar.gain_db / 20))
@@ -373,6 +378,15 @@ def render_sonar(
                   "tilt_deg": sonar.mount.tilt_deg, "gain_db": sonar.gain_db},
     )
     return SonarRender(frame, mask, np.asarray(expected, dtype=np.float32) * g * g)
+
+
+@lru_cache(maxsize=16)
+def _tvg_amplitude(sonar: Sonar, alpha_db_per_m: float, tvg: bool) -> F32:
+    """Amplitude gain of the time-varied gain per range bin (ones when ``tvg`` is off)."""
+    r = range_table_m(sonar)
+    if not tvg:
+        return np.ones(r.size, dtype=np.float32)
+    return np.sqrt(r**sonar.tvg_exponent * 10 ** (2 * alpha_db_per_m * r / 10)).astype(np.float32)
 
 
 @lru_cache(maxsize=4)
