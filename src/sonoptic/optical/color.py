@@ -86,11 +86,12 @@ def _compensate_u8(x8: NDArray[np.uint8], alpha: float, beta: float) -> NDArray[
     if k_r == 0.0 and k_b == 0.0:
         np.copyto(out, x8)
         return out
-    g = cv2.extractChannel(x8, 1, dst=scratch("wb.1", shape1, np.uint8))
-    planes = [g, g, g]
+    # one pass splits the three planes (three extractChannel calls read the image 3 times)
+    planes = list(cv2.split(x8, [scratch(f"wb.{i}", shape1, np.uint8) for i in range(3)]))
+    g = planes[1]
     t = scratch("wb.t", shape1, np.uint8)
     for i, k in ((0, k_r), (2, k_b)):
-        c = cv2.extractChannel(x8, i, dst=scratch(f"wb.{i}", shape1, np.uint8))
+        c = planes[i]
         if k != 0.0:
             cv2.bitwise_not(c, dst=t)
             cv2.multiply(g, t, dst=t, scale=abs(k) / 255.0)

@@ -15,7 +15,6 @@ from sonoptic.optical._image import (
     check_float_param,
     check_int_param,
     clip01,
-    luminance,
     run_tiled,
     scratch,
 )
@@ -85,18 +84,17 @@ def _clahe_luminance(
 
     ``out`` is also used as scratch space, so it must not be ``x``.
     """
-    y = luminance(x)
-    y8 = cv2.convertScaleAbs(y, alpha=255.0)
-    y8c = _clahe(clip_limit, _clahe_grid(y8.shape, tile_grid)).apply(y8)
-    cv2.addWeighted(y8c, 1.0 / 255.0, y8, -1.0 / 255.0, 0.0, dst=y, dtype=cv2.CV_32F)
     if out is None:
         out = np.empty_like(x)
+    # the 8-bit luma of the 8-bit image, exactly as the uint8 path computes it
+    x8 = cv2.convertScaleAbs(x, alpha=255.0)
+    y8 = cv2.cvtColor(x8, cv2.COLOR_RGB2GRAY)
+    y8c = _clahe(clip_limit, _clahe_grid(y8.shape, tile_grid)).apply(y8)
+    y: NDArray[Any] = cv2.addWeighted(y8c, 1.0 / 255.0, y8, -1.0 / 255.0, 0.0,
+                                      dtype=cv2.CV_32F)
     cv2.merge([y, y, y], dst=out)
     cv2.add(x, out, dst=out)
     return clip01(out)
-
-
-_LUMA = np.array([[0.299, 0.587, 0.114]], dtype=np.float32)
 
 
 def _clahe_grid(shape: tuple[int, ...], tile_grid: tuple[int, int]) -> tuple[int, int]:
@@ -112,22 +110,19 @@ def _clahe_u8(
 
     The result is the scratch buffer ``"i1"``.
 
-    The luma is the rounded BT.601 luma (as in the float path), the change is an exact
+    The luma is OpenCV's fixed-point BT.601 luma rounded to 8 bits (the float path
+    quantizes its image to 8 bits and uses the same), the change ``Y' - Y`` is an exact
     integer, and the saturating add is the clip to [0, 255].
     """
     shape1 = x8.shape[:2]
-    # transform rounds the float dot product, as the float path does; OpenCV's
-    # fixed-point RGB2GRAY differs at ties and CLAHE's slope can turn that into 3 levels
-    y8 = cv2.transform(x8, _LUMA, dst=scratch("cl.y", shape1, np.uint8))
+    y8 = cv2.cvtColor(x8, cv2.COLOR_RGB2GRAY, dst=scratch("cl.y", shape1, np.uint8))
     y8c = _clahe(clip_limit, _clahe_grid(y8.shape, tile_grid)).apply(
         y8, dst=scratch("cl.yc", shape1, np.uint8))
-    # I + d clipped = (I (+) max(d, 0)) (-) max(-d, 0) with saturating 8-bit (+), (-)
-    up = cv2.subtract(y8c, y8, dst=scratch("cl.up", shape1, np.uint8))
-    down = cv2.subtract(y8, y8c, dst=y8)
-    t = scratch("cl.t", x8.shape, np.uint8)
-    out = cv2.add(x8, cv2.cvtColor(up, cv2.COLOR_GRAY2RGB, dst=t),
-                  dst=scratch("i1", x8.shape, np.uint8))
-    return cv2.subtract(out, cv2.cvtColor(down, cv2.COLOR_GRAY2RGB, dst=t), dst=out)
+    # I + d clipped, with d = Y' - Y in int16 and one saturating mixed-type add
+    d = cv2.subtract(y8c, y8, dtype=cv2.CV_16S, dst=scratch("cl.d", shape1, np.int16))
+    d3 = cv2.cvtColor(d.view(np.uint16), cv2.COLOR_GRAY2RGB,  # a bit copy per channel
+                      dst=scratch("cl.d3", x8.shape, np.uint16)).view(np.int16)
+    return cv2.add(x8, d3, dtype=cv2.CV_8U, dst=scratch("i1", x8.shape, np.uint8))
 
 
 def clahe_luminance(
@@ -135,10 +130,12 @@ def clahe_luminance(
 ) -> NDArray[np.float32]:
     """Contrast-limited adaptive histogram equalization of the luminance only.
 
-    The luma ``Y`` (BT.601) is quantized to 8 bits and equalized with OpenCV's CLAHE;
-    the change ``Y' - Y`` is added to all three channels, which is the same as
-    replacing ``Y`` in YCbCr and converting back, so chroma (``R - Y``, ``B - Y``) is
-    kept. The result is clipped to [0, 1].
+    The luma ``Y`` (BT.601, OpenCV's 8-bit ``RGB2GRAY`` of the image rounded to 8
+    bits, so uint8 and float32 input of the same values agree exactly; within one
+    level of the rounded float luma) is equalized with OpenCV's CLAHE; the change
+    ``Y' - Y`` is added to all three channels, which is the same as replacing ``Y``
+    in YCbCr and converting back, so chroma (``R - Y``, ``B - Y``) is kept. The
+    result is clipped to [0, 1].
 
     Parameters
     ----------

@@ -177,16 +177,19 @@ def _aggregate_weight_u8(x8: NDArray[np.uint8], saliency: bool, key: str) -> NDA
     """
     shape1 = x8.shape[:2]
     y8 = cv2.cvtColor(x8, cv2.COLOR_RGB2GRAY, dst=scratch("w.y", shape1, np.uint8))
-    w = cv2.Laplacian(y8, cv2.CV_32F, ksize=1, scale=_INV255, borderType=cv2.BORDER_REFLECT_101,
-                      dst=scratch(key, shape1, np.float32))
-    cv2.absdiff(w, 0.0, dst=w)  # type: ignore[call-overload]  # stub: no scalar
+    # the 8-bit Laplacian is an exact integer in [-1020, 1020]: int16 is exact and half
+    # the memory traffic of float32
+    lap = cv2.Laplacian(y8, cv2.CV_16S, ksize=1, borderType=cv2.BORDER_REFLECT_101,
+                        dst=scratch("w.lap", shape1, np.int16))
+    cv2.absdiff(lap, 0, dst=lap)  # type: ignore[call-overload]  # stub: no scalar
     dev = cv2.cvtColor(y8, cv2.COLOR_GRAY2RGB, dst=scratch("w.dev", x8.shape, np.uint8))
     cv2.absdiff(x8, dev, dst=dev)
     sq = cv2.multiply(dev, dev, scale=_INV255 * _INV255 / 3.0, dtype=cv2.CV_32F,
                       dst=scratch("f3a", x8.shape, np.float32))
     sat = cv2.transform(sq, _ONES13, dst=scratch("w.sat", shape1, np.float32))
     cv2.sqrt(sat, dst=sat)
-    cv2.add(w, sat, dst=w)
+    w: NDArray[Any] = cv2.addWeighted(lap, _INV255, sat, 1.0, 0.0, dtype=cv2.CV_32F,
+                                      dst=scratch(key, shape1, np.float32))
     if saliency:
         xf: NDArray[Any] = cv2.multiply(x8, 1.0, scale=_INV255, dtype=cv2.CV_32F, dst=sq)
         cv2.add(w, _saliency_weight(xf), dst=w)
