@@ -11,40 +11,15 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from hypothesis.extra import numpy as hnp
 
 from sonoptic.errors import SonarFormatError
 from sonoptic.io.base import SonarSource
 from sonoptic.io.native import FORMAT_NAME, FORMAT_VERSION, NpzFile, open_npz, write_npz
 from sonoptic.sonar.frame import SUPPORTED_DTYPES, SonarFrame
-
+from tests.strategies import sonar_frames
 
 # ---------------------------------------------------------------------------- strategies
-@st.composite
-def frames(draw: st.DrawFn, *, shape: tuple[int, int] | None = None,
-           dtype: np.dtype | None = None) -> SonarFrame:
-    n_ranges, n_beams = shape or (draw(st.integers(1, 9)), draw(st.integers(1, 7)))
-    dt = dtype if dtype is not None else draw(st.sampled_from(SUPPORTED_DTYPES))
-    elements = (st.floats(allow_nan=False, allow_infinity=False, width=dt.itemsize * 8)
-                if dt.kind == "f" else None)
-    intensity = draw(hnp.arrays(dt, (n_ranges, n_beams), elements=elements))
-    bearings = sorted(draw(st.lists(st.floats(-3.1, 3.1), min_size=n_beams, max_size=n_beams,
-                                    unique=True)))
-    if draw(st.booleans()):
-        bearings = bearings[::-1]
-    ranges = sorted(draw(st.lists(st.floats(0, 1e4), min_size=n_ranges, max_size=n_ranges,
-                                  unique=True)))
-    opt = st.none() | st.floats(0, 1e7)
-    widths = draw(st.none() | st.floats(0, 0.5) |
-                  st.lists(st.floats(0, 0.5), min_size=n_beams, max_size=n_beams))
-    return SonarFrame(
-        intensity=intensity, bearings_rad=bearings, ranges_m=ranges,
-        timestamp_ns=draw(st.integers(-(2**63), 2**63 - 1)),
-        sound_speed_mps=draw(opt), frequency_hz=draw(opt), beam_widths_rad=widths,
-        vertical_aperture_rad=draw(st.none() | st.floats(0, 3)),
-        metadata=draw(st.dictionaries(st.text(max_size=5), st.integers() | st.text(max_size=5),
-                                      max_size=3)),
-    )
+frames = sonar_frames
 
 
 def simple_frame(n_ranges: int = 4, n_beams: int = 3, *, dtype: str = "uint8",

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from hypothesis.extra import numpy as hnp
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -32,35 +31,16 @@ from sonoptic.io.rosbag import (
     write_sonar_bag,
 )
 from sonoptic.sonar.frame import SUPPORTED_DTYPES, SonarFrame
+from tests.strategies import sonar_frames
 
 STORE = sonar_typestore()
 f32 = st.floats(allow_nan=False, allow_infinity=False, width=32)
 
 
 # ---------------------------------------------------------------------------- helpers
-@st.composite
-def bag_frames(draw: st.DrawFn, *, dtype: np.dtype | None = None) -> SonarFrame:
+def bag_frames(*, dtype: np.dtype | None = None) -> st.SearchStrategy[SonarFrame]:
     """Frames whose float fields are float32-representable (what the message carries)."""
-    n_ranges, n_beams = draw(st.integers(1, 9)), draw(st.integers(1, 7))
-    dt = dtype if dtype is not None else draw(st.sampled_from(SUPPORTED_DTYPES))
-    elements = (st.floats(allow_nan=False, allow_infinity=False, width=dt.itemsize * 8)
-                if dt.kind == "f" else None)
-    intensity = draw(hnp.arrays(dt, (n_ranges, n_beams), elements=elements))
-    bearings = sorted(draw(st.lists(st.floats(-3.1, 3.1), min_size=n_beams, max_size=n_beams,
-                                    unique=True)))
-    if draw(st.booleans()):
-        bearings = bearings[::-1]
-    ranges = sorted(draw(st.lists(st.floats(0, 1e4, width=32), min_size=n_ranges,
-                                  max_size=n_ranges, unique=True)))
-    pos32 = st.none() | st.floats(0.5, 1e7, width=32)
-    widths = draw(st.none() | st.floats(0, 0.5, width=32)
-                  | st.lists(st.floats(0, 0.5, width=32), min_size=n_beams, max_size=n_beams))
-    return SonarFrame(
-        intensity=intensity, bearings_rad=bearings, ranges_m=ranges,
-        timestamp_ns=draw(st.integers(0, 2**31 * 10**9 - 1)),
-        sound_speed_mps=draw(pos32), frequency_hz=draw(pos32), beam_widths_rad=widths,
-        vertical_aperture_rad=draw(st.none() | st.floats(0, 3, width=32)),
-    )
+    return sonar_frames(dtype=dtype, float32_fields=True)
 
 
 def sample_frame(n_ranges: int = 5, n_beams: int = 4, *, dtype: str = "uint8", t: int = 10**18,
