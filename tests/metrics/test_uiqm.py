@@ -237,3 +237,16 @@ def test_named_conventions_finite(img: np.ndarray) -> None:
         for c in ("funie", "xueleichen", "matlab"):
             r = uiqm(img, convention=c)
             assert all(math.isfinite(v) for v in dataclasses.astuple(r)[:4]), c
+
+
+def test_float_images_outside_unit_range_are_refused():
+    import numpy as np
+    import pytest
+
+    from sonoptic.metrics import uciqe, uiqm
+
+    img = np.random.default_rng(0).random((32, 32, 3)).astype(np.float32) * 255
+    for fn in (uiqm, uciqe):
+        with pytest.raises(ValueError, match=r"must lie in \[0, 1\]"):
+            fn(img)
+    assert np.isfinite(uiqm(img / 255).uiqm)

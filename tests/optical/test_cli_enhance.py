@@ -121,3 +121,30 @@ def test_sonar_recording(shared_data: Path, tmp_path: Path) -> None:
             assert fb.same_geometry(fa)
             assert fb.timestamp_ns == fa.timestamp_ns
             np.testing.assert_array_equal(fb.intensity, enhance_sonar(fa.intensity))
+
+
+def test_enhance_cli_takes_a_bag_folder_and_mjpeg_video(tmp_path):
+    import cv2
+
+    from sonoptic.cli import main
+    from sonoptic.io.native import open_npz
+    from sonoptic.io.rosbag import write_sonar_bag
+    from sonoptic.sonar.frame import SonarFrame
+
+    rng = np.random.default_rng(1)
+    frames = [SonarFrame(rng.integers(0, 255, (40, 16), dtype=np.uint8),
+                         np.radians(np.linspace(-20, 20, 16)),
+                         np.linspace(1.0, 5.0, 40).astype(np.float32).astype(np.float64),
+                         timestamp_ns=10 + i) for i in range(2)]
+    bag = tmp_path / "dive"
+    write_sonar_bag(bag, frames)
+    clip = tmp_path / "clip.mjpeg"
+    w = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"MJPG"), 5, (64, 48))
+    for _ in range(3):
+        w.write(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    w.release()
+    out = tmp_path / "out"
+    assert main(["enhance", str(bag), str(clip), "-o", str(out), "-q"]) == 0
+    with open_npz(out / "dive.npz") as src:
+        assert len(src) == 2 and src[0].same_geometry(frames[0])
+    assert (out / "clip.mjpeg").stat().st_size > 0

@@ -269,7 +269,7 @@ def test_real_photos_uiqm_uciqe(shared_data: Path) -> None:
     raises UCIQE on >= 80 % and on average; and the full pipeline raises the
     contrast-dominated UCIQE of the article's scale (xueleichen).
     """
-    metrics = pytest.importorskip("sonoptic.metrics", reason="sonoptic.metrics not available")
+    import sonoptic.metrics as metrics
     uiqm, uciqe = metrics.uiqm, metrics.uciqe
     imgs = _real_images(shared_data)
     q0, q1, c0, c1, cx0, cx1, cn, con, mus = [], [], [], [], [], [], [], [], []
@@ -294,3 +294,15 @@ def test_real_photos_uiqm_uciqe(shared_data: Path) -> None:
     # the default-convention shortfall: contrast up everywhere, saturation down on average
     assert min(con) > 0 and np.mean(mus) < -0.1
     assert np.sum(c1 > c0) >= 6  # 7 of 30 measured; guards against losing more
+
+
+def test_enhance_in_a_forked_child_after_the_parent_used_the_helper_thread():
+    """A forked child must not wait on the parent's (absent) helper thread."""
+    import multiprocessing as mp
+
+    img = np.random.default_rng(0).integers(0, 256, (300, 400, 3), dtype=np.uint8)
+    expected = enhance(img)  # starts the helper thread in this process
+    ctx = mp.get_context("fork")
+    with ctx.Pool(1) as pool:
+        got = pool.apply_async(enhance, (img,)).get(timeout=60)
+    assert np.array_equal(got, expected)

@@ -187,8 +187,8 @@ def choose_rois(data: np.ndarray) -> tuple[tuple[int, int, int, int], tuple[int,
 
 @pytest.mark.parametrize("rel", ["sonar/aris/sample.aris", "sonar/oculus/three_pings_8bit.raw"])
 def test_real_frames_cnr_rises_and_geometry_kept(shared_data: Path, rel: str) -> None:
-    io = pytest.importorskip("sonoptic.io", reason="sonar readers not available")
-    metrics = pytest.importorskip("sonoptic.metrics", reason="sonoptic.metrics not available")
+    import sonoptic.io as io
+    import sonoptic.metrics as metrics
     with io.open_sonar(shared_data / rel) as src:
         frames = list(src)
     assert frames

@@ -24,6 +24,7 @@ from typing import Any
 
 import yaml
 
+from sonoptic.errors import SonopticError
 from sonoptic.optical import EnhanceParams, enhance
 from sonoptic.sonar.enhance import SonarEnhanceParams, enhance_sonar
 
@@ -96,8 +97,14 @@ class _Job:
 
 
 def _plan(inputs: list[str], outdir: Path, recursive: bool) -> list[_Job]:
-    from sonoptic.io import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, open_sonar
+    from sonoptic.io import IMAGE_EXTENSIONS, VIDEO_EXTENSIONS, detect_format, open_sonar
     from sonoptic.io.optical import VideoReader, iter_images
+
+    def is_bag(folder: Path) -> bool:
+        try:
+            return detect_format(folder) == "ros2bag"
+        except SonopticError:
+            return False
 
     jobs: list[_Job] = []
     for item in inputs:
@@ -105,7 +112,11 @@ def _plan(inputs: list[str], outdir: Path, recursive: bool) -> list[_Job]:
         if not path.exists():
             raise FileNotFoundError(f"{path}: no such file or directory")
         ext = path.suffix.lower()
-        if path.is_dir():
+        if path.is_dir() and is_bag(path):
+            with open_sonar(path) as src:
+                n = len(src)
+            jobs.append(_Job("sonar", path, outdir / f"{path.name}.npz", max(n, 1)))
+        elif path.is_dir():
             found = list(iter_images(path, recursive=recursive))
             if not found:
                 raise ValueError(f"{path}: folder holds no image files")

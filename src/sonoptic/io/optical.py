@@ -419,7 +419,7 @@ def video_info(path: _PathLike) -> dict[str, Any]:
 
 
 _DEFAULT_FOURCC = {".avi": "MJPG", ".mp4": "mp4v", ".m4v": "mp4v", ".mov": "mp4v",
-                   ".mkv": "MJPG"}
+                   ".mkv": "MJPG", ".mjpeg": "MJPG", ".mjpg": "MJPG"}
 
 
 class VideoWriter:

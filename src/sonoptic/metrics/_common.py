@@ -40,7 +40,8 @@ def check_rgb(image: ArrayLike, *, name: str = "image") -> NDArray[Any]:
     ------
     ValueError
         If the image is not 3-D with 3 channels, is empty, or is neither an unsigned
-        8-bit nor a floating-point array, or holds non-finite floats.
+        8-bit nor a floating-point array, or holds non-finite floats or floats outside
+        [0, 1].
     """
     arr = np.asarray(image)
     if arr.ndim != 3 or arr.shape[2] != 3:
@@ -56,6 +57,12 @@ def check_rgb(image: ArrayLike, *, name: str = "image") -> NDArray[Any]:
     if arr.dtype.kind == "f":
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{name} holds NaN or infinite values")
+        lo, hi = float(arr.min()), float(arr.max())
+        half = 0.5 / 255  # values that still round into 0..255
+        if lo < -half or hi > 1.0 + half:
+            raise ValueError(
+                f"{name} is a float image with values in [{lo:g}, {hi:g}]; float images "
+                "must lie in [0, 1] (divide 0-255 data by 255, or pass uint8)")
         return arr
     if arr.dtype == np.bool_ or arr.dtype.kind in "iu":
         raise ValueError(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
@@ -215,6 +216,17 @@ def release_scratch() -> None:
 
 _EXECUTOR: ThreadPoolExecutor | None = None
 _EXECUTOR_LOCK = threading.Lock()
+
+
+def _forget_executor_after_fork() -> None:
+    # A forked child inherits the pool object but not its worker thread: a job
+    # submitted there would never run. Start afresh in the child.
+    global _EXECUTOR, _EXECUTOR_LOCK
+    _EXECUTOR = None
+    _EXECUTOR_LOCK = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_executor_after_fork)
 
 
 def run_beside(fn: Any, *args: Any) -> Future[Any]:
