@@ -250,3 +250,15 @@ def test_float_images_outside_unit_range_are_refused():
         with pytest.raises(ValueError, match=r"must lie in \[0, 1\]"):
             fn(img)
     assert np.isfinite(uiqm(img / 255).uiqm)
+
+
+def test_default_uiconm_does_not_depend_on_the_number_of_blocks():
+    import numpy as np
+
+    from sonoptic.metrics import uiqm
+
+    rng = np.random.default_rng(5)
+    tile = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    one = uiqm(tile)
+    four = uiqm(np.tile(tile, (4, 4, 1)))
+    assert four.uiconm == pytest.approx(one.uiconm, rel=1e-9)

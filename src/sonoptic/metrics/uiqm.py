@@ -565,10 +565,13 @@ def _default_uiconm(planes_f: list[NDArray[Any]]) -> float:
     m = np.divide(top, bot, out=np.zeros_like(top), where=bot > 0)
     m = np.clip(m, 0.0, 1.0)
     pos = m > 0
-    s = float(np.sum(m[pos] * np.log(m[pos])))  # <= 0
-    w = 1.0 / mn.size
-    # PLIP scalar multiplication w (x) |s|, on the side where it is always defined
-    return gamma * ((1.0 + (-s) / gamma) ** w - 1.0)
+    t = -(m[pos] * np.log(m[pos]))  # |m log m| >= 0 per block
+    # logAMEE = (1/N) (x) PLIP-sum of the block terms. PLIP addition of the terms gives
+    # gamma - gamma * prod(1 + t_i / gamma) (they are <= 0); PLIP scalar multiplication by
+    # 1/N turns the product into its geometric mean. Magnitude taken: the PLIP mean
+    # gamma * (exp(mean(log1p(t / gamma))) - 1), which equals t when every block has the
+    # same t, so the value does not depend on how many blocks the image has.
+    return gamma * math.expm1(float(np.sum(np.log1p(t / gamma))) / mn.size)
 
 
 def _uiqm_default(image: NDArray[Any], name: str) -> UIQMResult:
@@ -652,10 +655,13 @@ def uiqm(image: ArrayLike, *, convention: str = "sonoptic") -> UIQMResult:
       0.587, 0.114 (the paper's; FUnIE's 0.144 for blue is a typo).
     * UIConM: logAMEE of the Rec. 601 intensity on the 0-255 scale with the paper's PLIP
       operations (gamma = k = 1026, the constants designed for that scale): per 8x8 block
-      ``m = (Imax (-) Imin) / (Imax (+) Imin)`` and the sum of ``m log m``; the PLIP scalar
-      product with ``1 / (number of blocks)`` is taken on the magnitude of that (negative)
-      sum so that UIConM is positive like the paper's contrast measure and always
-      defined. Blocks with ``Imax (+) Imin = 0`` (all black) add 0.
+      ``m = (Imax (-) Imin) / (Imax (+) Imin)`` and the term ``m log m``; the terms are
+      PLIP-added over the blocks and PLIP-multiplied by ``1 / (number of blocks)``, as
+      the paper writes it, which is the PLIP mean of the terms. Its magnitude is taken
+      so that UIConM is positive like the paper's contrast measure. Because both
+      operations are PLIP, the value does not depend on the number of blocks (an image
+      and the same image tiled 2 x 2 score alike). Blocks with ``Imax (+) Imin = 0``
+      (all black) add 0.
 
     The defaults never produce the blow-ups of the named conventions, and are bounded:
     UISM <= 2 ln 256.
