@@ -11,6 +11,7 @@ __all__ = [
     "SonopticError",
     "SonopticWarning",
     "TruncatedFileWarning",
+    "with_source",
 ]
 
 
@@ -66,6 +67,13 @@ class SonarFormatError(SonopticError, ValueError):
 
 class OpticalFormatError(SonopticError, ValueError):
     """An optical image or video could not be read or written."""
+
+
+def with_source(source: object, exc: BaseException) -> str:
+    """``exc``'s message prefixed with ``source`` (a file, or file and frame) unless it
+    already names it."""
+    text = str(exc)
+    return text if str(source) in text else f"{source}: {text}"
 
 
 class SonopticWarning(UserWarning):

@@ -111,3 +111,22 @@ def test_real_images_reproduce_reference(shared_data: Path,
     ref = reference(shared_data)["euvp_4.jpg"]
     assert row["uiqm"] == pytest.approx(ref["uiqm_xuelei"], rel=1e-5)
     assert row["uciqe"] == pytest.approx(ref["uciqe_xuelei"], rel=1e-5)
+
+
+def test_one_bad_file_is_named_and_the_rest_are_scored(tmp_path, capsys):
+    import json as _json
+
+    import cv2
+    import numpy as np
+
+    from sonoptic.cli import main
+
+    rng = np.random.default_rng(0)
+    for name in ("a.png", "c.png"):
+        cv2.imwrite(str(tmp_path / name), rng.integers(0, 255, (40, 40, 3), dtype=np.uint8))
+    (tmp_path / "b.jpg").write_bytes(b"not a jpeg")
+    rc = main(["metrics", str(tmp_path), "--json"])
+    out = capsys.readouterr()
+    assert rc == 1
+    assert [r["file"].rsplit("/", 1)[-1] for r in _json.loads(out.out)] == ["a.png", "c.png"]
+    assert "b.jpg" in out.err and out.err.startswith("sonoptic: error:")

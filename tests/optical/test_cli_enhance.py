@@ -148,3 +148,21 @@ def test_enhance_cli_takes_a_bag_folder_and_mjpeg_video(tmp_path):
     with open_npz(out / "dive.npz") as src:
         assert len(src) == 2 and src[0].same_geometry(frames[0])
     assert (out / "clip.mjpeg").stat().st_size > 0
+
+
+def test_enhance_cli_names_a_bad_file_and_does_the_rest(tmp_path, capsys):
+    import cv2
+
+    from sonoptic.cli import main
+
+    src = tmp_path / "in"
+    src.mkdir()
+    rng = np.random.default_rng(0)
+    for name in ("a.png", "c.png"):
+        cv2.imwrite(str(src / name), rng.integers(0, 255, (40, 40, 3), dtype=np.uint8))
+    (src / "b.jpg").write_bytes(b"not a jpeg")
+    out = tmp_path / "out"
+    assert main(["enhance", str(src), "-o", str(out), "-q"]) == 1
+    assert sorted(p.name for p in out.iterdir()) == ["a.png", "c.png"]
+    err = capsys.readouterr().err
+    assert "b.jpg" in err and "sonoptic: error:" in err

@@ -17,6 +17,7 @@ become sonoptic NPZ (``<stem>.npz``).
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +25,7 @@ from typing import Any
 
 import yaml
 
-from sonoptic.errors import SonopticError
+from sonoptic.errors import SonopticError, with_source
 from sonoptic.optical import EnhanceParams, enhance
 from sonoptic.sonar.enhance import SonarEnhanceParams, enhance_sonar
 
@@ -169,9 +170,12 @@ def _sonar_frames(job: _Job, params: SonarEnhanceParams, tick: Any) -> int:
     def frames() -> Iterator[Any]:
         nonlocal count
         with open_sonar(job.src) as src:
-            for frame in src:
-                yield enhance_sonar(frame, median_ksize=params.median_ksize,
-                                    gamma=params.gamma)
+            for i, frame in enumerate(src):
+                try:
+                    yield enhance_sonar(frame, median_ksize=params.median_ksize,
+                                        gamma=params.gamma)
+                except ValueError as exc:
+                    raise ValueError(with_source(f"{job.src}: frame {i}", exc)) from exc
                 count += 1
                 tick(1)
 
@@ -197,16 +201,21 @@ def run(args: argparse.Namespace) -> int:
     bar = tqdm(total=total, unit="frame", disable=args.quiet or total <= PROGRESS_MIN_ITEMS,
                desc="enhance")
     counts = {"image": 0, "video": 0, "sonar": 0}
+    failed = 0
     try:
         for job in jobs:
-            if job.kind == "image":
-                write_image(job.dst, enhance(read_image(job.src), optical))
-                counts["image"] += 1
-                bar.update(1)
-            elif job.kind == "video":
-                counts["video"] += _video_frames(job, optical, bar.update)
-            else:
-                counts["sonar"] += _sonar_frames(job, sonar, bar.update)
+            try:
+                if job.kind == "image":
+                    write_image(job.dst, enhance(read_image(job.src), optical))
+                    counts["image"] += 1
+                    bar.update(1)
+                elif job.kind == "video":
+                    counts["video"] += _video_frames(job, optical, bar.update)
+                else:
+                    counts["sonar"] += _sonar_frames(job, sonar, bar.update)
+            except (SonopticError, ValueError, OSError) as exc:  # report it, do the rest
+                bar.write(f"sonoptic: error: {with_source(job.src, exc)}", file=sys.stderr)
+                failed += 1
     finally:
         bar.close()
     if not args.quiet:
@@ -214,4 +223,4 @@ def run(args: argparse.Namespace) -> int:
             f"enhanced {counts['image']} image(s), {counts['video']} video frame(s), "
             f"{counts['sonar']} sonar frame(s) -> {outdir}"
         )
-    return 0
+    return 1 if failed else 0

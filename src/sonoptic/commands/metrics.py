@@ -17,6 +17,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from sonoptic.errors import SonopticError, with_source
 from sonoptic.io.optical import iter_images, read_image
 from sonoptic.metrics import UCIQE_CONVENTIONS, UIQM_CONVENTIONS, uciqe, uiqm
 
@@ -100,18 +101,25 @@ def run(args: argparse.Namespace) -> int:
     if not paths:
         raise ValueError(f"no image files found in {', '.join(map(str, args.inputs))}")
     rows = []
+    failed = 0
     for path in paths:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            rows.append(
-                score_file(
-                    path,
-                    uiqm_convention=args.uiqm_convention,
-                    uciqe_convention=args.uciqe_convention,
+            try:
+                rows.append(
+                    score_file(
+                        path,
+                        uiqm_convention=args.uiqm_convention,
+                        uciqe_convention=args.uciqe_convention,
+                    )
                 )
-            )
+            except (SonopticError, ValueError, OSError) as exc:  # report it, score the rest
+                print(f"sonoptic: error: {with_source(path, exc)}", file=sys.stderr)
+                failed += 1
         for w in caught:
             print(f"sonoptic: warning: {path}: {w.message}", file=sys.stderr)
+    if not rows:
+        return 1
     if args.json:
         print(json.dumps(rows, indent=2))
     elif args.csv:
@@ -133,4 +141,4 @@ def run(args: argparse.Namespace) -> int:
                 f"{r['file']:<{name_w}}  {r['uiqm']:8.4f} {r['uicm']:8.4f} {r['uism']:8.4f} "
                 f"{r['uiconm']:8.4f}  {r['uciqe']:8.4f}"
             )
-    return 0
+    return 1 if failed else 0
