@@ -203,3 +203,33 @@ def test_real_frames_cnr_rises_and_geometry_kept(shared_data: Path, rel: str) ->
         assert after > before, f"{rel} frame: CNR {before:.3f} -> {after:.3f}"
         ratios.append(after / before)
     assert np.mean(ratios) > 1.05
+
+
+def test_float_data_need_their_full_scale(tmp_path, capsys):
+    import numpy as np
+    import pytest
+
+    from sonoptic.cli import main
+    from sonoptic.io.native import open_npz, write_npz
+    from sonoptic.sonar.enhance import SonarEnhanceParams, enhance_sonar
+    from sonoptic.sonar.frame import SonarFrame
+
+    data = np.random.default_rng(2).uniform(0.2, 999.5, (30, 12)).astype(np.float32)
+    frame = SonarFrame(data, np.radians(np.linspace(-10, 10, 12)), np.linspace(1, 4, 30))
+    with pytest.raises(ValueError, match="above full_scale=1"):
+        enhance_sonar(frame)
+    out = enhance_sonar(frame, full_scale=1000.0)
+    assert out.intensity.max() <= 1000.0 and out.intensity.min() > 200.0  # 1000*(0.2e-3)^0.2
+    assert SonarEnhanceParams.from_mapping({"full_scale": 1000}).full_scale == 1000.0
+    with pytest.raises(ValueError, match="full_scale must be a finite number > 0"):
+        SonarEnhanceParams(full_scale=-1)
+    src = tmp_path / "f.npz"
+    write_npz(src, [frame])
+    params = tmp_path / "p.yaml"
+    params.write_text("sonar:\n  full_scale: 1000\n")
+    assert main(["enhance", str(src), "-o", str(tmp_path / "o"), "-q"]) == 1
+    assert "frame 0" in capsys.readouterr().err
+    assert main(["enhance", str(src), "-o", str(tmp_path / "o2"), "--params", str(params),
+                 "-q"]) == 0
+    with open_npz(tmp_path / "o2" / "f.npz") as s:
+        assert np.allclose(s[0].intensity, out.intensity)

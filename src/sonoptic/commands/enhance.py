@@ -173,7 +173,7 @@ def _sonar_frames(job: _Job, params: SonarEnhanceParams, tick: Any) -> int:
             for i, frame in enumerate(src):
                 try:
                     yield enhance_sonar(frame, median_ksize=params.median_ksize,
-                                        gamma=params.gamma)
+                                        gamma=params.gamma, full_scale=params.full_scale)
                 except ValueError as exc:
                     raise ValueError(with_source(f"{job.src}: frame {i}", exc)) from exc
                 count += 1

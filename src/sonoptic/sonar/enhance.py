@@ -40,14 +40,20 @@ class SonarEnhanceParams:
     gamma : float
         Exponent gamma2 of Eq. 6, in [0.01, 10]; default 0.2 (article). Below 1 it
         brightens weak echoes.
+    full_scale : float or None
+        The intensity that maps to itself (see :func:`enhance_sonar`); ``None`` (default)
+        is the dtype's maximum for integers and 1.0 for floats.
     """
 
     median_ksize: int = 5
     gamma: float = 0.2
+    full_scale: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "median_ksize", _check_ksize(self.median_ksize))
         object.__setattr__(self, "gamma", _check_gamma(self.gamma))
+        if self.full_scale is not None:
+            object.__setattr__(self, "full_scale", _check_full_scale(self.full_scale))
 
     @classmethod
     def from_mapping(cls, values: Any) -> SonarEnhanceParams:
@@ -56,17 +62,18 @@ class SonarEnhanceParams:
             raise ValueError(
                 f"sonar parameters must be a mapping, got {type(values).__name__}"
             )
-        unknown = sorted(set(values) - {"median_ksize", "gamma"})
+        unknown = sorted(set(values) - {"median_ksize", "gamma", "full_scale"})
         if unknown:
             raise ValueError(
                 f"unknown sonar enhancement parameter(s) {unknown}; expected some of "
-                "['gamma', 'median_ksize']"
+                "['full_scale', 'gamma', 'median_ksize']"
             )
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values."""
-        return {"median_ksize": self.median_ksize, "gamma": self.gamma}
+        return {"median_ksize": self.median_ksize, "gamma": self.gamma,
+                "full_scale": self.full_scale}
 
 
 def _check_ksize(value: Any) -> int:
@@ -77,6 +84,16 @@ def _check_ksize(value: Any) -> int:
     if not (lo <= k <= hi) or k % 2 == 0:
         raise ValueError(f"median_ksize must be an odd integer in [{lo}, {hi}], got {value!r}")
     return k
+
+
+def _check_full_scale(value: Any) -> float:
+    try:
+        fs = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"full_scale must be a finite number > 0, got {value!r}") from None
+    if isinstance(value, bool) or not (math.isfinite(fs) and fs > 0):
+        raise ValueError(f"full_scale must be a finite number > 0, got {value!r}")
+    return fs
 
 
 def _check_gamma(value: Any) -> float:
@@ -207,8 +224,8 @@ def enhance_sonar(
     ------
     ValueError
         Bad parameters, an empty array, NaN/inf values, negative values (the power
-        is undefined), a wrong ``mask`` shape, or an unsupported dtype (bool, complex,
-        object).
+        is undefined), float values above the full scale, a wrong ``mask`` shape, or an
+        unsupported dtype (bool, complex, object).
 
     References
     ----------
@@ -218,7 +235,7 @@ def enhance_sonar(
     k = _check_ksize(median_ksize)
     g = _check_gamma(gamma)
     if full_scale is not None:
-        fs = float(full_scale)
+        fs = _check_full_scale(full_scale)
         if not math.isfinite(fs) or fs <= 0:
             raise ValueError(f"full_scale must be a finite number > 0, got {full_scale!r}")
         full_scale = fs
@@ -251,6 +268,13 @@ def _enhance_array(
         raise ValueError(
             f"data values must be >= 0 for the gamma correction, got minimum {arr.min()!r}"
         )
+    if arr.dtype.kind == "f":
+        top, scale = float(arr.max()), 1.0 if full_scale is None else full_scale
+        if top > scale * (1 + 1e-6):
+            raise ValueError(
+                f"float data reach {top:g}, above full_scale={scale:g}; Eq. 6 needs the "
+                "data's full scale (pass full_scale=, e.g. the sonar's maximum or 80 for "
+                "dB; in `sonoptic enhance` set sonar: {full_scale: ...} with --params)")
     if mask is not None:
         mask = np.asarray(mask)
         if mask.dtype != np.bool_ or mask.shape != arr.shape[:2]:
