@@ -166,3 +166,20 @@ def test_enhance_cli_names_a_bad_file_and_does_the_rest(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["a.png", "c.png"]
     err = capsys.readouterr().err
     assert "b.jpg" in err and "sonoptic: error:" in err
+
+
+def test_enhance_cli_recursive_keeps_the_folder_layout(tmp_path):
+    import cv2
+
+    from sonoptic.cli import main
+
+    rng = np.random.default_rng(0)
+    for sub in ("a", "b"):
+        (tmp_path / "in" / sub).mkdir(parents=True)
+        cv2.imwrite(str(tmp_path / "in" / sub / "001.png"),
+                    rng.integers(0, 255, (24, 24, 3), dtype=np.uint8))
+    out = tmp_path / "in" / "enhanced"  # inside the input: must not be re-read
+    for _ in range(2):
+        assert main(["enhance", str(tmp_path / "in"), "-o", str(out), "--recursive", "-q"]) == 0
+    assert sorted(str(p.relative_to(out)) for p in out.rglob("*.png")) == ["a/001.png",
+                                                                        "b/001.png"]

@@ -118,10 +118,14 @@ def _plan(inputs: list[str], outdir: Path, recursive: bool) -> list[_Job]:
                 n = len(src)
             jobs.append(_Job("sonar", path, outdir / f"{path.name}.npz", max(n, 1)))
         elif path.is_dir():
-            found = list(iter_images(path, recursive=recursive))
+            out_abs = outdir.resolve()
+            skip_out = out_abs != path.resolve()  # OUTDIR == INPUT is refused below
+            found = [f for f in iter_images(path, recursive=recursive)  # not our outputs
+                     if not (skip_out and out_abs in f.resolve().parents)]
             if not found:
                 raise ValueError(f"{path}: folder holds no image files")
-            jobs += [_Job("image", f, outdir / f.name, 1) for f in found]
+            # sub-folders are kept below OUTDIR, so a/001.png and b/001.png both survive
+            jobs += [_Job("image", f, outdir / f.relative_to(path), 1) for f in found]
         elif ext in IMAGE_EXTENSIONS:
             jobs.append(_Job("image", path, outdir / path.name, 1))
         elif ext in VIDEO_EXTENSIONS:
@@ -205,6 +209,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         for job in jobs:
             try:
+                job.dst.parent.mkdir(parents=True, exist_ok=True)
                 if job.kind == "image":
                     write_image(job.dst, enhance(read_image(job.src), optical))
                     counts["image"] += 1
