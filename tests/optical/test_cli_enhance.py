@@ -183,3 +183,15 @@ def test_enhance_cli_recursive_keeps_the_folder_layout(tmp_path):
         assert main(["enhance", str(tmp_path / "in"), "-o", str(out), "--recursive", "-q"]) == 0
     assert sorted(str(p.relative_to(out)) for p in out.rglob("*.png")) == ["a/001.png",
                                                                         "b/001.png"]
+
+
+def test_params_file_that_is_not_utf8_is_named(tmp_path, capsys):
+    from sonoptic.cli import main
+
+    bad = tmp_path / "p.yaml"
+    bad.write_bytes(b"optical:\n  alpha: 2\xe9\n")
+    write_image(tmp_path / "x.png", _img(1))
+    assert main(["enhance", str(tmp_path / "x.png"), "-o", str(tmp_path / "o"),
+                 "--params", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "p.yaml: not a UTF-8 text file" in err

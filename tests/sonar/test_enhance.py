@@ -112,7 +112,7 @@ def test_frame_keeps_geometry_and_metadata() -> None:
     [
         ({"median_ksize": 4}, r"median_ksize must be an odd integer in \[1, 31\], got 4"),
         ({"median_ksize": 33}, r"median_ksize must be an odd integer in \[1, 31\]"),
-        ({"median_ksize": 5.0}, "median_ksize must be an odd integer"),
+        ({"median_ksize": 5.5}, "median_ksize must be an odd integer"),
         ({"gamma": 0.0}, r"gamma must be a number in \[0.01, 10.0\], got 0.0"),
         ({"gamma": float("nan")}, "gamma must be a number"),
         ({"full_scale": -1.0}, "full_scale must be a finite number > 0"),
@@ -233,3 +233,13 @@ def test_float_data_need_their_full_scale(tmp_path, capsys):
                  "-q"]) == 0
     with open_npz(tmp_path / "o2" / "f.npz") as s:
         assert np.allclose(s[0].intensity, out.intensity)
+
+
+def test_integral_float_kernel_size_is_accepted():
+    import pytest
+
+    from sonoptic.sonar.enhance import SonarEnhanceParams
+
+    assert SonarEnhanceParams(median_ksize=5.0).median_ksize == 5
+    with pytest.raises(ValueError, match="odd integer"):
+        SonarEnhanceParams(median_ksize=5.5)

@@ -68,7 +68,11 @@ def load_params(path: str | Path) -> tuple[EnhanceParams, SonarEnhanceParams]:
         The file cannot be read.
     """
     p = Path(path)
-    text = p.read_text(encoding="utf-8")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{p}: not a UTF-8 text file ({exc.reason} at byte {exc.start})"
+                         ) from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -83,9 +83,9 @@ def cnr(
 ) -> float:
     """Contrast-to-noise ratio between a target and a background region (Eq. 11).
 
-    ``CNR = |S_a - S_b| / sigma_b`` with ``S_a`` the mean of the target region,
-    ``S_b`` the mean of the background region and ``sigma_b`` the (population)
-    standard deviation of the background region.
+    ``CNR = |S_a - S_b| / sigma`` with, as in the article, ``S_a`` the mean of the
+    background region, ``S_b`` the mean of the target (phantom) region and ``sigma``
+    the (population) standard deviation of the background region.
 
     Parameters
     ----------

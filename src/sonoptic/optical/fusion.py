@@ -280,8 +280,8 @@ def effective_levels(shape: tuple[int, ...], levels: int) -> int:
     """Number of pyramid levels actually used for an image of ``shape``.
 
     At most ``levels``; a level is only added while its short side stays at least 4
-    pixels (``cv2.pyrDown`` halves and rounds up), so images under 8 pixels on a side
-    get one level (no pyramid).
+    pixels (``cv2.pyrDown`` halves and rounds up), so images whose short side is
+    under 7 pixels get one level (no pyramid).
     """
     h, w = int(shape[0]), int(shape[1])
     n = 1

@@ -101,7 +101,8 @@ class EnhanceParams:
         of the inputs and a Gaussian pyramid of the weights (default).
     pyramid_levels : int
         Number of pyramid levels, in [1, 16]; default 6. A fixed count keeps the cost
-        predictable; small images use fewer (the coarsest level keeps >= 1 pixel).
+        predictable; small images use fewer (the coarsest level keeps a short side of at
+        least 4 pixels; see :func:`~sonoptic.optical.fusion.effective_levels`).
 
     Raises
     ------

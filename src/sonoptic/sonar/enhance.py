@@ -78,7 +78,8 @@ class SonarEnhanceParams:
 
 def _check_ksize(value: Any) -> int:
     lo, hi = MEDIAN_KSIZE_LIMITS
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+    integral_float = isinstance(value, float | np.floating) and float(value).is_integer()
+    if isinstance(value, bool) or not (isinstance(value, int | np.integer) or integral_float):
         raise ValueError(f"median_ksize must be an odd integer in [{lo}, {hi}], got {value!r}")
     k = int(value)
     if not (lo <= k <= hi) or k % 2 == 0:
