@@ -48,14 +48,27 @@ def test_points_outside_the_fan_are_reported(b, r):
     half = (bearings[1] - bearings[0]) / 2
     expect = (bearings[0] - half <= b <= bearings[-1] + half) and (1.95 <= r <= 10.05)
     assert inside == expect
-    if not inside and 0 <= r <= 30:
-        u, v = g.polar_to_pixel(b, r)
-        ui, vi = int(round(float(u))), int(round(float(v)))
-        if 0 <= vi < g.shape[0] and 0 <= ui < g.shape[1]:
-            # the mask agrees away from the boundary (1.5 px margin)
-            bb, rr, ins = g.pixel_to_polar(ui, vi)
-            if not ins:
-                assert not g.mask[vi, ui]
+    # The rendered maps agree (an all-bright frame lights exactly the fan): a pixel
+    # whose centre is outside the extent is dark, one inside is lit. This checks the
+    # remap maps, not contains_polar against itself.
+    u, v = g.polar_to_pixel(b, r)
+    ui, vi = int(round(float(u))), int(round(float(v)))
+    if 0 <= vi < g.shape[0] and 0 <= ui < g.shape[1]:
+        lit = _all_bright_fan(g)[vi, ui] > 0
+        _, _, centre_inside = g.pixel_to_polar(ui, vi)
+        assert lit == bool(centre_inside)
+        assert g.mask[vi, ui] == lit
+
+
+_BRIGHT: dict[int, np.ndarray] = {}
+
+
+def _all_bright_fan(g):
+    key = id(g)
+    if key not in _BRIGHT:
+        data = np.full((g.ranges_m.size, g.bearings_rad.size), 255, np.uint8)
+        _BRIGHT[key] = g.warp(data, interpolation="nearest")
+    return _BRIGHT[key]
 
 
 @pytest.mark.parametrize("flip", [False, True])
