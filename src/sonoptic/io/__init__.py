@@ -20,7 +20,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from sonoptic.errors import SonarFormatError
+from sonoptic.io.aris import ARIS_SIGNATURE
 from sonoptic.io.base import SonarSource
+from sonoptic.io.oculus import OCULUS_ID
 from sonoptic.io.optical import IMAGE_EXTENSIONS
 
 __all__ = ["IMAGE_EXTENSIONS", "VIDEO_EXTENSIONS", "SonarSource", "detect_format", "is_optical",
@@ -28,8 +30,8 @@ __all__ = ["IMAGE_EXTENSIONS", "VIDEO_EXTENSIONS", "SonarSource", "detect_format
 
 VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mjpeg", ".mjpg"})
 
-_ARIS_MAGIC = (0x05464444).to_bytes(4, "little")
-_OCULUS_MAGIC = (0x4F53).to_bytes(2, "little")
+_ARIS_MAGIC = ARIS_SIGNATURE.to_bytes(4, "little")
+_OCULUS_MAGIC = OCULUS_ID.to_bytes(2, "little")
 
 
 def is_optical(path: str | Path) -> bool:

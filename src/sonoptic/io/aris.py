@@ -399,16 +399,6 @@ class ArisFile(BinaryFileSource):
                field: str | None = None) -> SonarFormatError:
         return SonarFormatError(self.path, message, offset=offset, field=field)
 
-    def _read_bytes(self, offset: int, size: int) -> bytes:
-        if self._fh is None:
-            raise ValueError(f"{self.path}: I/O on a closed ArisFile")
-        self._fh.seek(offset)
-        data = self._fh.read(size)
-        if len(data) != size:
-            raise self._error(f"expected {size} bytes, file ends after {len(data)}",
-                              offset=offset)
-        return data
-
     def _open(self) -> None:
         assert self._fh is not None
         self._fh.seek(0, 2)
@@ -418,7 +408,7 @@ class ArisFile(BinaryFileSource):
                 f"file is {self.file_size} bytes, shorter than the "
                 f"{FILE_HEADER_BYTES}-byte ARIS file header"
             )
-        fhead = self._read_bytes(0, FILE_HEADER_BYTES)
+        fhead = self._read_at(0, FILE_HEADER_BYTES)
         self.file_header: dict[str, int] = _unpack(_FILE_FIELDS, fhead)
         if self.file_header["Version"] != ARIS_SIGNATURE:
             raise self._error(
@@ -504,7 +494,7 @@ class ArisFile(BinaryFileSource):
         )
 
     def _frame_header(self, index: int, offset: int) -> dict[str, Any]:
-        head = _unpack(_FRAME_FIELDS, self._read_bytes(offset, FRAME_HEADER_BYTES))
+        head = _unpack(_FRAME_FIELDS, self._read_at(offset, FRAME_HEADER_BYTES))
         if head["Version"] != ARIS_SIGNATURE:
             raise self._error(
                 f"frame {index}: expected frame header signature 0x{ARIS_SIGNATURE:08X}, "

@@ -9,6 +9,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+from sonoptic.errors import SonarFormatError
 from sonoptic.sonar.frame import SonarFrame
 
 __all__ = ["BinaryFileSource", "SonarSource"]
@@ -98,6 +99,17 @@ class BinaryFileSource(SonarSource):
     @abstractmethod
     def _open(self) -> None:
         """Parse the container (headers, index) from ``self._fh``."""
+
+    def _read_at(self, offset: int, size: int) -> bytes:
+        """Exactly ``size`` bytes at ``offset``; a short read is a SonarFormatError."""
+        if self._fh is None:
+            raise ValueError(f"{self.path}: I/O on a closed {type(self).__name__}")
+        self._fh.seek(offset)
+        data = self._fh.read(size)
+        if len(data) != size:
+            raise SonarFormatError(self.path, f"expected {size} bytes, file ends after "
+                                   f"{len(data)}", offset=offset)
+        return data
 
     def close(self) -> None:
         """Close the file handle."""

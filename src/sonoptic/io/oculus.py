@@ -465,25 +465,12 @@ class OculusFile(BinaryFileSource):
 
     def read_message(self, index: int) -> bytes:
         """The raw bytes of message ``index`` (of :attr:`messages`), header included."""
-        if self._fh is None:
-            raise ValueError(f"{self.path}: I/O on a closed OculusFile")
         m = self.messages[index]
-        self._fh.seek(m.offset)
-        data = self._fh.read(m.length)
-        if len(data) != m.length:
-            raise SonarFormatError(self.path, f"expected {m.length} bytes, file ends after "
-                                   f"{len(data)} (file changed while open?)", offset=m.offset)
-        return data
+        return self._read_at(m.offset, m.length)
 
     def _read(self, index: int) -> SonarFrame:
         m = self.pings[index]
-        if self._fh is None:
-            raise ValueError(f"{self.path}: I/O on a closed OculusFile")
-        self._fh.seek(m.offset)
-        data = self._fh.read(m.length)
-        if len(data) != m.length:
-            raise SonarFormatError(self.path, f"expected {m.length} bytes, file ends after "
-                                   f"{len(data)} (file changed while open?)", offset=m.offset)
+        data = self._read_at(m.offset, m.length)
         image, fields = decode_simple_ping(data, path=self.path, offset=m.offset)
         res = fields["range_resolution_m"]
         ranges = (np.arange(fields["n_ranges"], dtype=np.float64) + 0.5) * res

@@ -236,10 +236,7 @@ def enhance_sonar(
     k = _check_ksize(median_ksize)
     g = _check_gamma(gamma)
     if full_scale is not None:
-        fs = _check_full_scale(full_scale)
-        if not math.isfinite(fs) or fs <= 0:
-            raise ValueError(f"full_scale must be a finite number > 0, got {full_scale!r}")
-        full_scale = fs
+        full_scale = _check_full_scale(full_scale)
     if isinstance(data, SonarFrame):
         if mask is not None:
             raise ValueError("mask applies to fan images only, not to a SonarFrame")
