@@ -249,7 +249,7 @@ def test_corrupt_member(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------- real data
 @pytest.mark.parametrize("rel", ["sonar/aris/sample.aris", "sonar/oculus/three_pings_8bit.raw"])
 def test_real_recordings_round_trip(shared_data: Path, tmp_path: Path, rel: str) -> None:
-    io = pytest.importorskip("sonoptic.io")
+    import sonoptic.io as io
     with io.open_sonar(shared_data / rel) as src:
         seq = list(src)
     assert len(seq) >= 3
@@ -263,7 +263,7 @@ def test_real_recordings_round_trip(shared_data: Path, tmp_path: Path, rel: str)
 
 
 def test_open_sonar_dispatch(tmp_path: Path) -> None:
-    io = pytest.importorskip("sonoptic.io")
+    import sonoptic.io as io
     path = write_npz(tmp_path / "d.npz", [simple_frame(t=3)])
     with io.open_sonar(path) as src:
         assert isinstance(src, NpzFile) and src[0].equals(simple_frame(t=3))

@@ -248,6 +248,8 @@ def test_synthetic_16bit(tmp_path: Path, with_gain: bool) -> None:
         assert f.metadata["image_size"] == 9 * (5 * 2 + (4 if with_gain else 0))
         if with_gain:
             np.testing.assert_array_equal(f.metadata["row_gains"], gains)
+        else:
+            assert "row_gains" not in f.metadata
 
 
 def test_synthetic_32bit_and_24bit() -> None:

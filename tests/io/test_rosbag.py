@@ -322,7 +322,7 @@ def test_legacy_package_name(tmp_path: Path) -> None:
 
 
 def test_open_sonar_dispatch(tmp_path: Path) -> None:
-    io = pytest.importorskip("sonoptic.io")
+    import sonoptic.io as io
     bag = write_sonar_bag(tmp_path / "d", [sample_frame()], topic="/a")
     with io.open_sonar(bag, topic="/a") as src:
         assert isinstance(src, RosbagSonarFile) and src[0].equals(sample_frame())
@@ -527,7 +527,7 @@ def test_cut_sqlite3_fails_while_reading_messages(tmp_path: Path) -> None:
 
 def test_cli_info_on_cut_bag_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]
                                          ) -> None:
-    cli = pytest.importorskip("sonoptic.cli")
+    import sonoptic.cli as cli
     bag, file, data = _twenty_frame_bag(tmp_path, "sqlite3")
     file.write_bytes(data[: int(len(data) * 0.99)])
     assert cli.main(["info", str(bag)]) == 1
@@ -650,7 +650,7 @@ def test_raw_image_encodings_by_hand(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------- real data
 @pytest.mark.parametrize("rel", ["sonar/aris/sample.aris", "sonar/oculus/three_pings_8bit.raw"])
 def test_real_recordings_through_a_bag(shared_data: Path, tmp_path: Path, rel: str) -> None:
-    io = pytest.importorskip("sonoptic.io")
+    import sonoptic.io as io
     with io.open_sonar(shared_data / rel) as src:
         seq = list(src)
     bag = write_sonar_bag(tmp_path / "real", seq)

@@ -186,7 +186,8 @@ def _overshoot_near_edges(stages: dict[str, np.ndarray], name: str) -> float:
     hi = cv2.dilate(np.maximum(y["clahe"], y["sharpened"]), k)
     edges = cv2.dilate(cv2.Canny((y["clahe"] * 255).astype(np.uint8), 100, 200), k) > 0
     over = np.maximum(y[name] - hi, 0) + np.maximum(lo - y[name], 0)
-    return float(np.mean(over[edges] > 1 / 255)) if edges.any() else 0.0
+    assert edges.any(), "no strong edges to test for halos"
+    return float(np.mean(over[edges] > 1 / 255))
 
 
 def test_no_halo_at_a_weight_seam() -> None:

@@ -96,6 +96,7 @@ def test_clahe_changes_luma_only() -> None:
     d = out - img
     inside = (out > 0) & (out < 1)
     ok = inside.all(axis=2)
+    assert ok.mean() > 0.9  # the comparison below covers most of the image
     np.testing.assert_allclose(d[ok, 0], d[ok, 1], atol=1e-6)
     np.testing.assert_allclose(d[ok, 2], d[ok, 1], atol=1e-6)
     y0 = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)

@@ -141,6 +141,9 @@ def test_live_generator_moves_and_obeys_controls() -> None:
         b = sim.next_frame()
         assert b.timestamp_ns - a.timestamp_ns == 100_000_000
         assert a.pose != b.pose
+        # the phantom itself moved (the pose name alone always differs: it holds the time)
+        assert (a.pose.distance_m, a.pose.rotation_deg) != (b.pose.distance_m,
+                                                            b.pose.rotation_deg)
         assert a.images["camera1"].shape == (144, 256, 3)
         assert a.sonar.intensity.dtype == np.uint8 and a.sonar_mask.any()
         sim.set_lights(on=False)

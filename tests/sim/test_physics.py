@@ -25,7 +25,8 @@ def _cam(scene: Scene, **kw: object) -> tuple[object, np.ndarray, np.ndarray]:
 
 
 def _plate_means(img: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    return np.array([img[labels == k].mean(axis=0) for k in range(1, 17) if (labels == k).any()])
+    assert all((labels == k).any() for k in range(1, 17)), "a plate is missing from view"
+    return np.array([img[labels == k].mean(axis=0) for k in range(1, 17)])
 
 
 def test_raw_camera_has_green_blue_cast() -> None:

@@ -16,13 +16,10 @@ from sonoptic.sim.sonar import render_sonar
 
 
 def _need(module: str, *names: str) -> object:
-    try:
-        mod = importlib.import_module(module)
-    except ImportError as exc:
-        pytest.skip(f"{module} not importable yet: {exc}")
+    """The module (sonoptic's own: a failed import is a failure, not a skip)."""
+    mod = importlib.import_module(module)
     for n in names:
-        if not hasattr(mod, n):
-            pytest.skip(f"{module}.{n} not available yet")
+        assert hasattr(mod, n), f"{module}.{n} is missing"
     return mod
 
 
