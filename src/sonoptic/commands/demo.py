@@ -68,16 +68,11 @@ def run(args: argparse.Namespace) -> int:
     report: dict[str, Any] = {"sonoptic_demo": 1}
     lines = ["# sonoptic demo report", ""]
 
+    from sonoptic.commands.simulate import parse_size
     from sonoptic.experiment import reproduce_article, summary_markdown
     from sonoptic.sim import ARTICLE_POSES
 
-    size = None
-    if args.size:
-        try:
-            w, h = (int(v) for v in args.size.lower().split("x"))
-        except ValueError:
-            raise ValueError(f"--size must look like 1280x720, got {args.size!r}") from None
-        size = (w, h)
+    size = parse_size(args.size)
     poses = None
     if args.quick:
         poses = [p for p in ARTICLE_POSES if p.distance_m == 5.0]

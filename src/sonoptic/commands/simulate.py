@@ -37,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.set_defaults(func=run)
 
 
-def _size(text: str | None) -> tuple[int, int] | None:
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    """``--size WxH`` as ``(width, height)`` (``None`` stays ``None``)."""
     if text is None:
         return None
     try:
@@ -101,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     except SceneConfigError as exc:
         src = None if args.poses == "article" else str(args.poses)
         raise SceneConfigError(exc.key, exc.reason, source=src) from None
-    manifest = write_dataset(args.out, scene, poses, seed=args.seed, camera_size=_size(args.size),
+    manifest = write_dataset(args.out, scene, poses, seed=args.seed,
+                             camera_size=parse_size(args.size),
                              npz=not args.no_npz, bag=args.bag, sheet=args.sheet,
                              progress=sys.stderr.isatty())
     print(f"simulated {len(poses)} poses -> {manifest}")

@@ -161,3 +161,14 @@ def block_minmax_planes(x: NDArray[Any], block: int) -> tuple[NDArray[Any], NDAr
             op(red, rows[:, :, k::block], out=red)
         out.append(red)
     return out[0], out[1]
+
+
+def resolve_convention(convention: str, names: tuple[str, ...]) -> str:
+    """``"default"`` -> ``"sonoptic"``; any other name must be one of ``names``."""
+    if convention == "default":
+        return "sonoptic"
+    if convention not in names:
+        raise ValueError(
+            f"unknown convention {convention!r}; choose one of {', '.join(names)} (or 'default')"
+        )
+    return convention

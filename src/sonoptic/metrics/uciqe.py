@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sonoptic.metrics._common import as_rgb_uint8, check_rgb, warn_blow_up
+from sonoptic.metrics._common import as_rgb_uint8, check_rgb, resolve_convention, warn_blow_up
 
 __all__ = ["UCIQE_CONVENTIONS", "UCIQEResult", "uciqe"]
 
@@ -478,13 +478,7 @@ def uciqe(image: ArrayLike, *, convention: str = "sonoptic") -> UCIQEResult:
     >>> (r.convention, round(r.con_l, 6), round(r.sigma_c, 6))
     ('sonoptic', 0.0, 0.0)
     """
-    if convention == "default":
-        convention = "sonoptic"
-    if convention not in UCIQE_CONVENTIONS:
-        raise ValueError(
-            f"unknown convention {convention!r}; choose one of "
-            f"{', '.join(UCIQE_CONVENTIONS)} (or 'default')"
-        )
+    convention = resolve_convention(convention, UCIQE_CONVENTIONS)
     if convention == "sonoptic":
         return _uciqe_default(check_rgb(image))
     rgb = as_rgb_uint8(image)

@@ -22,6 +22,7 @@ from sonoptic.metrics._common import (
     block_minmax,
     block_minmax_planes,
     check_rgb,
+    resolve_convention,
     warn_blow_up,
 )
 from sonoptic.metrics._imresize import imresize_bicubic_planes
@@ -584,16 +585,6 @@ def _uiqm_default(image: NDArray[Any], name: str) -> UIQMResult:
 # --------------------------------------------------------------------------------------
 
 
-def _resolve(convention: str, names: tuple[str, ...]) -> str:
-    if convention == "default":
-        return "sonoptic"
-    if convention not in names:
-        raise ValueError(
-            f"unknown convention {convention!r}; choose one of {', '.join(names)} (or 'default')"
-        )
-    return convention
-
-
 def uiqm(image: ArrayLike, *, convention: str = "sonoptic") -> UIQMResult:
     """Underwater Image Quality Measure with its components, under a named convention.
 
@@ -705,7 +696,7 @@ def uiqm(image: ArrayLike, *, convention: str = "sonoptic") -> UIQMResult:
     >>> abs(r.uiqm - (0.0282 * r.uicm + 0.2953 * r.uism + 3.5753 * r.uiconm)) < 1e-12
     True
     """
-    name = _resolve(convention, UIQM_CONVENTIONS)
+    name = resolve_convention(convention, UIQM_CONVENTIONS)
     if name == "sonoptic":
         return _uiqm_default(check_rgb(image), name)
     rgb = as_rgb_uint8(image)

@@ -318,7 +318,7 @@ def render_sonar(
     # volume reverberation: uniform after the TVG, falling as r**-2 without it
     energy += (water.volume_backscatter * float(np.sum(vw)) * gain(ranges)).astype(
         np.float32)[:, None]
-    mask = _cumsum_rows(geo[:-1], np.int64) > 0
+    mask = _cumsum_rows(geo[:-1], np.int32) > 0  # counts of a few rays: int32 is ample
 
     # receiver noise enters before the TVG: its level rises with the gain (amplitude
     # factor sqrt(r ** tvg * 10 ** (2 alpha r / 10)), 1 without TVG)
