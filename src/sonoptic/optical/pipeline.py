@@ -409,12 +409,15 @@ def enhance_stages(
 
     def run(xt: NDArray[np.float32]) -> dict[str, NDArray[np.float32]]:
         stages: dict[str, Any] = {"input": xt.copy()}
-        _run(xt, p, stages)
+        # _run fuses the selected way; only the other fusion is computed here
+        stages[p.fusion] = np.clip(_run(xt, p, stages), 0.0, 1.0)
         i1, i2 = stages["clahe"], stages["sharpened"]
         w1, w2 = stages["weight_clahe"], stages["weight_sharpened"]
-        stages["naive"] = np.clip(_fuse_naive([i1, i2], [w1, w2]), 0.0, 1.0)
-        ms = _fuse_two_multiscale(i1.copy(), i2, w1.copy(), p.pyramid_levels)
-        stages["multiscale"] = np.clip(ms, 0.0, 1.0)
+        if p.fusion == "multiscale":
+            stages["naive"] = np.clip(_fuse_naive([i1, i2], [w1, w2]), 0.0, 1.0)
+        else:
+            ms = _fuse_two_multiscale(i1.copy(), i2, w1.copy(), p.pyramid_levels)
+            stages["multiscale"] = np.clip(ms, 0.0, 1.0)
         return stages
 
     if min(h, w) < MIN_SIDE:  # see run_tiled
