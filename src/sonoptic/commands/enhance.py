@@ -99,6 +99,7 @@ class _Job:
     src: Path
     dst: Path
     units: int  # frames or 1
+    source: Any = None  # an opened SonarSource, kept from planning so it is read once
 
 
 def _plan(inputs: list[str], outdir: Path, recursive: bool) -> list[_Job]:
@@ -118,9 +119,8 @@ def _plan(inputs: list[str], outdir: Path, recursive: bool) -> list[_Job]:
             raise FileNotFoundError(f"{path}: no such file or directory")
         ext = path.suffix.lower()
         if path.is_dir() and is_bag(path):
-            with open_sonar(path) as src:
-                n = len(src)
-            jobs.append(_Job("sonar", path, outdir / f"{path.name}.npz", max(n, 1)))
+            src = open_sonar(path)
+            jobs.append(_Job("sonar", path, outdir / f"{path.name}.npz", max(len(src), 1), src))
         elif path.is_dir():
             out_abs = outdir.resolve()
             skip_out = out_abs != path.resolve()  # OUTDIR == INPUT is refused below
@@ -137,9 +137,8 @@ def _plan(inputs: list[str], outdir: Path, recursive: bool) -> list[_Job]:
                 n = len(video)
             jobs.append(_Job("video", path, outdir / path.name, max(n, 1)))
         else:
-            with open_sonar(path) as src:
-                n = len(src)
-            jobs.append(_Job("sonar", path, outdir / f"{path.stem}.npz", max(n, 1)))
+            src = open_sonar(path)
+            jobs.append(_Job("sonar", path, outdir / f"{path.stem}.npz", max(len(src), 1), src))
     seen: dict[Path, Path] = {}
     for job in jobs:
         if job.dst in seen:
@@ -177,7 +176,7 @@ def _sonar_frames(job: _Job, params: SonarEnhanceParams, tick: Any) -> int:
 
     def frames() -> Iterator[Any]:
         nonlocal count
-        with open_sonar(job.src) as src:
+        with job.source if job.source is not None else open_sonar(job.src) as src:
             for i, frame in enumerate(src):
                 try:
                     yield enhance_sonar(frame, median_ksize=params.median_ksize,
@@ -227,6 +226,9 @@ def run(args: argparse.Namespace) -> int:
                 failed += 1
     finally:
         bar.close()
+        for job in jobs:  # sources of jobs that failed or never ran
+            if job.source is not None:
+                job.source.close()
     if not args.quiet:
         print(
             f"enhanced {counts['image']} image(s), {counts['video']} video frame(s), "
