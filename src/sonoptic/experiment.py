@@ -73,7 +73,14 @@ def reproduce_article(
     """
     from sonoptic.metrics import UCIQE_CONVENTIONS, UIQM_CONVENTIONS, cnr, uciqe, uiqm
     from sonoptic.optical import enhance
-    from sonoptic.sim import ARTICLE_POSES, Scene, cnr_rois, contact_sheet, simulate_dataset
+    from sonoptic.sim import (
+        ARTICLE_POSES,
+        Scene,
+        cnr_rois,
+        contact_sheet,
+        sheet_tile,
+        simulate_dataset,
+    )
     from sonoptic.sonar.enhance import enhance_sonar
     from sonoptic.sonar.fan import render
 
@@ -119,8 +126,9 @@ def reproduce_article(
         t_met += time.perf_counter() - ts
         if out_dir is not None:
             cam1 = next(iter(sim.images))
-            sheet_rows.append([sim.images[cam1], enhanced[cam1], render(sim.sonar, height=360),
-                               render(sonar_enh, height=360)])
+            sheet_rows.append([sheet_tile(t) for t in (
+                sim.images[cam1], enhanced[cam1], render(sim.sonar, height=360),
+                render(sonar_enh, height=360))])
             p = sim.pose
             labels.append(f"{k:02d} d={p.depth_m:g} m r={p.distance_m:g} m "
                           f"rot={p.rotation_deg:+g}")

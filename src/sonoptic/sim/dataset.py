@@ -352,17 +352,30 @@ def _write_png(path: Path, img: NDArray[Any]) -> None:
         raise OSError(f"cannot write {path}")
 
 
+def sheet_tile(img: NDArray[np.uint8], tile_height: int = 180) -> NDArray[np.uint8]:
+    """One contact-sheet tile: ``img`` as RGB, ``tile_height`` px tall (aspect kept).
+
+    Shrink frames to tiles as they are produced, so a sheet of many poses never holds
+    the full-size frames.
+    """
+    rgb = img if img.ndim == 3 else np.repeat(img[..., None], 3, axis=2)
+    if rgb.shape[0] == tile_height:
+        return rgb
+    w = max(1, round(rgb.shape[1] * tile_height / rgb.shape[0]))
+    return np.asarray(cv2.resize(rgb, (w, tile_height), interpolation=cv2.INTER_AREA),
+                      dtype=np.uint8)
+
+
 def contact_sheet(rows: Sequence[Sequence[NDArray[np.uint8]]], *, tile_height: int = 180,
                   labels: Sequence[str] | None = None) -> NDArray[np.uint8]:
-    """Tile RGB images into one sheet: one row per pose (camera 1, camera 2, sonar fan)."""
+    """Tile RGB images into one sheet: one row per pose (camera 1, camera 2, sonar fan).
+
+    Images are brought to ``tile_height`` with :func:`sheet_tile` (tiles already that
+    tall are used as they are).
+    """
     out_rows = []
     for i, row in enumerate(rows):
-        tiles = []
-        for img in row:
-            rgb = img if img.ndim == 3 else np.repeat(img[..., None], 3, axis=2)
-            w = max(1, round(rgb.shape[1] * tile_height / rgb.shape[0]))
-            tiles.append(cv2.resize(rgb, (w, tile_height), interpolation=cv2.INTER_AREA))
-        line = np.concatenate(tiles, axis=1)
+        line = np.concatenate([sheet_tile(img, tile_height) for img in row], axis=1)
         if labels is not None:
             cv2.putText(line, labels[i], (6, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
                         (255, 255, 255), 1, cv2.LINE_AA)
@@ -460,7 +473,7 @@ def write_dataset(
                                 "timestamp_ns": fr.sonar.timestamp_ns, "files": files,
                                 "truth": fr.truth})
             if sheet:
-                sheet_rows.append([*fr.images.values(), fan])
+                sheet_rows.append([sheet_tile(t) for t in (*fr.images.values(), fan)])
                 sheet_labels.append(f"{tag} {fr.pose.name}")
     finally:
         if writer is not None:
