@@ -70,7 +70,7 @@ from numpy.typing import NDArray
 
 from sonoptic.errors import FrameValidationError, SonarFormatError, TruncatedFileWarning
 from sonoptic.io.base import BinaryFileSource
-from sonoptic.sonar.frame import SonarFrame
+from sonoptic.sonar.frame import SonarFrame, first_non_monotonic
 
 __all__ = [
     "HEADER_BYTES",
@@ -273,13 +273,11 @@ def decode_simple_ping(
         raise err(f"bearing table of {n_beams} beams ends at byte {table_end}, after the "
                   f"end of the {n}-byte message", o_nb, "nBeams")
     bearings = np.frombuffer(buf, dtype="<i2", count=n_beams, offset=fixed).astype(np.int64)
-    if n_beams > 1:
-        d = np.diff(bearings)
-        if not (np.all(d > 0) or np.all(d < 0)):
-            j = int(np.argmax(d <= 0) if d[0] > 0 else np.argmax(d >= 0)) + 1
-            raise err(f"bearing table is not strictly monotonic at beam {j} "
-                      f"({int(bearings[j - 1])} then {int(bearings[j])} x 0.01 deg)",
-                      fixed + 2 * j, "bearings")
+    j = first_non_monotonic(bearings)
+    if j is not None:
+        raise err(f"bearing table is not strictly monotonic at beam {j} "
+                  f"({int(bearings[j - 1])} then {int(bearings[j])} x 0.01 deg)",
+                  fixed + 2 * j, "bearings")
     if np.any(np.abs(bearings) >= 18000):
         raise err("bearings must lie within +-180 deg, got "
                   f"[{bearings.min() / 100}, {bearings.max() / 100}] deg", fixed, "bearings")

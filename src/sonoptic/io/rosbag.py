@@ -88,7 +88,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from sonoptic.errors import FrameValidationError, OpticalFormatError, SonarFormatError
 from sonoptic.io.base import SonarSource
 from sonoptic.io.optical import _check_rgb, to_rgb8
-from sonoptic.sonar.frame import SUPPORTED_DTYPES, SonarFrame
+from sonoptic.sonar.frame import SUPPORTED_DTYPES, SonarFrame, first_non_monotonic
 
 __all__ = [
     "COMPRESSED_IMAGE_MSGTYPE",
@@ -241,17 +241,6 @@ def _looks_x_forward(d: NDArray[np.float64]) -> bool:
     return bool(np.all(np.abs(d[:, 2]) <= _Z_FORWARD_TOL * norm) and np.all(d[:, 0] > 0))
 
 
-def _first_non_monotonic(b: NDArray[np.float64]) -> int | None:
-    """Index ``i`` such that bearings ``i, i + 1`` break strict monotonicity, or None."""
-    step = np.diff(b)
-    if step.size == 0 or np.all(step > 0) or np.all(step < 0):
-        return None
-    if step[0] == 0:
-        return 0
-    bad = step <= 0 if step[0] > 0 else step >= 0
-    return int(np.argmax(bad))
-
-
 def _decode_directions(d: NDArray[np.float64], convention: str
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64], str, str | None]:
     """``(bearings, elevations, convention used, problem)`` of beam direction vectors.
@@ -269,9 +258,10 @@ def _decode_directions(d: NDArray[np.float64], convention: str
     else:
         bearings = _bearings_from_directions(d)
         elevation = np.arcsin(np.clip(unit[:, 0], -1.0, 1.0))
-    i = _first_non_monotonic(bearings)
-    if i is None:
+    j = first_non_monotonic(bearings)
+    if j is None:
         return bearings, elevation, used, None
+    i = j - 1
     detail = (f"decoded with direction_convention={used!r} ({_CONVENTION_TEXT[used]}) the "
               f"bearings are not strictly monotonic: beam {i} {float(bearings[i])!r} rad, "
               f"beam {i + 1} {float(bearings[i + 1])!r} rad")

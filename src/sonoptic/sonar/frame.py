@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sonoptic.errors import FrameValidationError
 
-__all__ = ["SUPPORTED_DTYPES", "SonarFrame"]
+__all__ = ["SUPPORTED_DTYPES", "SonarFrame", "first_non_monotonic"]
 
 #: Intensity dtypes a frame may hold (the ones ``ProjectedSonarImage`` can carry).
 SUPPORTED_DTYPES: tuple[np.dtype[Any], ...] = tuple(
@@ -49,6 +49,19 @@ SUPPORTED_DTYPES: tuple[np.dtype[Any], ...] = tuple(
         np.float64,
     )
 )
+
+
+def first_non_monotonic(values: ArrayLike) -> int | None:
+    """Index ``j`` of the first value breaking strict monotonicity (``None`` if none).
+
+    The direction is set by the first step; ``values[j - 1], values[j]`` is the first
+    pair that does not continue it (a zero first step gives ``j = 1``).
+    """
+    step = np.diff(np.asarray(values))
+    if step.size == 0 or np.all(step > 0) or np.all(step < 0):
+        return None
+    bad = step <= 0 if step[0] > 0 else step >= 0
+    return int(np.argmax(bad)) + 1
 
 
 def _as_float_vector(name: str, value: ArrayLike | None, n: int) -> NDArray[np.float64] | None:
@@ -133,13 +146,10 @@ class SonarFrame:
             )
         if not np.all(np.isfinite(bearings)):
             raise FrameValidationError("bearings_rad must be finite")
-        if n_beams > 1:
-            d = np.diff(bearings)
-            if not (np.all(d > 0) or np.all(d < 0)):
-                raise FrameValidationError(
-                    "bearings_rad must be strictly monotonic; first offending beam "
-                    f"index {int(np.argmax(d <= 0) if d[0] > 0 else np.argmax(d >= 0)) + 1}"
-                )
+        j = first_non_monotonic(bearings)
+        if j is not None:
+            raise FrameValidationError(
+                f"bearings_rad must be strictly monotonic; first offending beam index {j}")
         if np.any(np.abs(bearings) >= np.pi):
             raise FrameValidationError(
                 "bearings_rad must lie in (-pi, pi), got range "
