@@ -20,7 +20,15 @@ class SonopticError(Exception):
 
 
 class FrameValidationError(SonopticError, ValueError):
-    """A :class:`~sonoptic.sonar.frame.SonarFrame` was given inconsistent data."""
+    """A :class:`~sonoptic.sonar.frame.SonarFrame` was given inconsistent data.
+
+    ``field`` names the frame field at fault (``"intensity"``, ``"bearings_rad"``, ...),
+    so readers can map it to their own format's field.
+    """
+
+    def __init__(self, message: str, *, field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 class SonarFormatError(SonopticError, ValueError):

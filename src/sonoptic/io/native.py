@@ -358,7 +358,7 @@ class NpzFile(SonarSource):
             )
         except FrameValidationError as exc:
             raise SonarFormatError(self.path, f"frame {i}: {exc}",
-                                   field=_guess_field(str(exc), fields)) from None
+                                   field=fields.get(exc.field or "", exc.field)) from None
 
     def info(self) -> dict[str, Any]:
         out = super().info()
@@ -369,16 +369,6 @@ class NpzFile(SonarSource):
         """Close the archive."""
         self._npz.close()
         self._stack = None
-
-
-def _guess_field(message: str, fields: dict[str, str]) -> str | None:
-    for name, key in fields.items():
-        if message.startswith(name):
-            return key
-    for name in _SCALARS:
-        if message.startswith(name):
-            return name
-    return None
 
 
 def open_npz(path: str | os.PathLike[str]) -> NpzFile:

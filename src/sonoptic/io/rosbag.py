@@ -513,14 +513,12 @@ def message_to_frame(
             metadata=metadata,
         )
     except FrameValidationError as exc:
-        text = str(exc)
         field = {"intensity": "image.data", "bearings_rad": "beam_directions",
                  "ranges_m": "ranges", "beam_widths_rad": "ping_info.rx_beamwidths",
                  "sound_speed_mps": "ping_info.sound_speed",
                  "frequency_hz": "ping_info.frequency",
                  "vertical_aperture_rad": "ping_info.tx_beamwidths"}
-        name = next((v for k, v in field.items() if text.startswith(k)), None)
-        raise fail(text, name) from None
+        raise fail(str(exc), field.get(exc.field or "")) from None
 
 
 # ---------------------------------------------------------------------------- writing

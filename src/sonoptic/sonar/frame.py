@@ -71,9 +71,9 @@ def _as_float_vector(name: str, value: ArrayLike | None, n: int) -> NDArray[np.f
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise FrameValidationError(f"{name} must have shape ({n},), got {arr.shape}")
+        raise FrameValidationError(f"{name} must have shape ({n},), got {arr.shape}", field=name)
     if not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise FrameValidationError(f"{name} must be finite and >= 0, got {arr!r}")
+        raise FrameValidationError(f"{name} must be finite and >= 0, got {arr!r}", field=name)
     return arr
 
 
@@ -126,49 +126,61 @@ class SonarFrame:
         if data.dtype not in SUPPORTED_DTYPES:
             raise FrameValidationError(
                 f"intensity dtype must be one of {[str(d) for d in SUPPORTED_DTYPES]}, "
-                f"got {data.dtype}"
+                f"got {data.dtype}",
+                field="intensity",
             )
         if data.ndim != 2:
             raise FrameValidationError(
-                f"intensity must be 2-D (n_ranges, n_beams), got shape {data.shape}"
+                f"intensity must be 2-D (n_ranges, n_beams), got shape {data.shape}",
+                field="intensity",
             )
         n_ranges, n_beams = data.shape
         if n_ranges < 1 or n_beams < 1:
-            raise FrameValidationError(f"intensity must not be empty, got shape {data.shape}")
+            raise FrameValidationError(
+                f"intensity must not be empty, got shape {data.shape}", field="intensity"
+            )
         if data.dtype.kind == "f" and not np.all(np.isfinite(data)):
-            raise FrameValidationError("intensity values must be finite (found NaN or inf)")
+            raise FrameValidationError(
+                "intensity values must be finite (found NaN or inf)", field="intensity"
+            )
 
         bearings = np.asarray(self.bearings_rad, dtype=np.float64)
         if bearings.shape != (n_beams,):
             raise FrameValidationError(
                 f"bearings_rad must have shape ({n_beams},) to match intensity "
-                f"{data.shape}, got {bearings.shape}"
+                f"{data.shape}, got {bearings.shape}",
+                field="bearings_rad",
             )
         if not np.all(np.isfinite(bearings)):
-            raise FrameValidationError("bearings_rad must be finite")
+            raise FrameValidationError("bearings_rad must be finite", field="bearings_rad")
         j = first_non_monotonic(bearings)
         if j is not None:
             raise FrameValidationError(
-                f"bearings_rad must be strictly monotonic; first offending beam index {j}")
+                f"bearings_rad must be strictly monotonic; first offending beam index {j}",
+                field="bearings_rad",
+            )
         if np.any(np.abs(bearings) >= np.pi):
             raise FrameValidationError(
                 "bearings_rad must lie in (-pi, pi), got range "
-                f"[{bearings.min()}, {bearings.max()}]"
+                f"[{bearings.min()}, {bearings.max()}]",
+                field="bearings_rad",
             )
 
         ranges = np.asarray(self.ranges_m, dtype=np.float64)
         if ranges.shape != (n_ranges,):
             raise FrameValidationError(
                 f"ranges_m must have shape ({n_ranges},) to match intensity "
-                f"{data.shape}, got {ranges.shape}"
+                f"{data.shape}, got {ranges.shape}",
+                field="ranges_m",
             )
         if not np.all(np.isfinite(ranges)) or np.any(ranges < 0):
-            raise FrameValidationError("ranges_m must be finite and >= 0")
+            raise FrameValidationError("ranges_m must be finite and >= 0", field="ranges_m")
         if n_ranges > 1 and not np.all(np.diff(ranges) > 0):
             i = int(np.argmax(np.diff(ranges) <= 0)) + 1
             raise FrameValidationError(
                 f"ranges_m must be strictly increasing; bin {i} ({ranges[i]!r} m) is not "
-                f"after bin {i - 1} ({ranges[i - 1]!r} m)"
+                f"after bin {i - 1} ({ranges[i - 1]!r} m)",
+                field="ranges_m",
             )
 
         for name in ("sound_speed_mps", "frequency_hz", "vertical_aperture_rad"):
@@ -176,15 +188,18 @@ class SonarFrame:
             if v is not None:
                 v = float(v)
                 if not np.isfinite(v) or v < 0:
-                    raise FrameValidationError(f"{name} must be finite and >= 0, got {v!r}")
+                    raise FrameValidationError(
+                        f"{name} must be finite and >= 0, got {v!r}", field=name
+                    )
                 object.__setattr__(self, name, v)
 
         object.__setattr__(self, "intensity", data)
         object.__setattr__(self, "bearings_rad", bearings)
         object.__setattr__(self, "ranges_m", ranges)
         object.__setattr__(
-            self, "beam_widths_rad", _as_float_vector("beam_widths_rad", self.beam_widths_rad,
-                                                      n_beams)
+            self,
+            "beam_widths_rad",
+            _as_float_vector("beam_widths_rad", self.beam_widths_rad, n_beams),
         )
         object.__setattr__(self, "timestamp_ns", int(self.timestamp_ns))
         object.__setattr__(self, "metadata", dict(self.metadata))
@@ -240,7 +255,8 @@ class SonarFrame:
         arr = np.asarray(intensity)
         if arr.shape != self.shape:
             raise FrameValidationError(
-                f"new intensity must have shape {self.shape}, got {arr.shape}"
+                f"new intensity must have shape {self.shape}, got {arr.shape}",
+                field="intensity",
             )
         return dataclasses.replace(self, intensity=arr)
 
