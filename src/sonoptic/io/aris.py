@@ -71,6 +71,7 @@ __all__ = [
 
 #: Signature at the start of the file header and at byte 12 of every frame header.
 ARIS_SIGNATURE = 0x05464444
+_SIGNATURE_BYTES = ARIS_SIGNATURE.to_bytes(4, "little")
 #: Size of the file header in bytes.
 FILE_HEADER_BYTES = 1024
 #: Size of each frame header in bytes.
@@ -448,6 +449,17 @@ class ArisFile(BinaryFileSource):
         self._n_frames, self.truncated_bytes = divmod(body, self.frame_bytes)
         if self._n_frames == 0:
             self._check_first_frame_claim(first, body)
+        elif self._n_frames > 1:
+            # Frame 0's size claim must land on frame 1's header; a corrupt
+            # SamplesPerBeam or PingMode would otherwise invent a different frame count.
+            nxt = FILE_HEADER_BYTES + self.frame_bytes
+            if self._read_at(nxt + _FRAME_FIELDS["Version"][0], 4) != _SIGNATURE_BYTES:
+                raise self._error(
+                    f"frame 0 claims {self.beam_count} beams x {self.samples_per_beam} "
+                    f"samples, but no frame header follows at byte {nxt}",
+                    offset=FILE_HEADER_BYTES + _FRAME_FIELDS["SamplesPerBeam"][0],
+                    field="SamplesPerBeam",
+                )
         if self.truncated_bytes:
             warnings.warn(
                 f"{self.path}: file ends {self.truncated_bytes} bytes into frame "
