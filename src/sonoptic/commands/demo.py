@@ -1,27 +1,27 @@
 """``sonoptic demo --out DIR``: the main job on built-in data, with a summary and a report.
 
-Renders the real sample recordings in ``../shared/data/sonar`` when they are present
-(else says so), and runs the tank reproduction on the built-in simulator when it is
-available. Ends with a readable summary on stdout and ``DIR/report.md`` +
-``DIR/report.json``.
+Renders the real sample recordings the checkout ships in ``data/sonar`` (or
+``$SONOPTIC_SHARED_DATA``; else says they are absent), and runs the tank reproduction
+on the built-in simulator when it is available. Ends with a readable summary on stdout
+and ``DIR/report.md`` + ``DIR/report.json``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
+
+from sonoptic.samples import sample_data_dir
 
 __all__ = ["register", "run", "shared_data_dir"]
 
 
 def shared_data_dir() -> Path:
-    """``$SONOPTIC_SHARED_DATA`` or ``../shared/data`` relative to the working directory."""
-    env = os.environ.get("SONOPTIC_SHARED_DATA")
-    return Path(env) if env else Path.cwd().parent / "shared" / "data"
+    """The sample-data folder (:func:`sonoptic.samples.sample_data_dir`)."""
+    return sample_data_dir()
 
 
 def _real_sonar(out: Path) -> dict[str, Any]:
