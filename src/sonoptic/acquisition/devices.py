@@ -485,7 +485,11 @@ class TiltServo(Device):
             raise self._fail(f"tilt {angle_deg!r} deg beyond the soft limits "
                              f"±{self.limit_deg:g} deg")
         with self._lock:
-            before = self.driver.get_position_us(self.channel)
+            try:
+                before = self.driver.get_position_us(self.channel)
+            except DeviceError as exc:
+                self.error = str(exc)
+                raise
             target = self._pulse(a)
             self._command(target, confirm_range=(before, target))
             self.target_deg = a
