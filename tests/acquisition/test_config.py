@@ -100,3 +100,13 @@ def test_yaml_syntax_error_names_the_file(tmp_path):
     p = _write(tmp_path, "sources: [unclosed\n")
     with pytest.raises(RigConfigError, match="invalid YAML"):
         load_rig_config(p)
+
+
+def test_bare_on_key_is_explained(tmp_path):
+    p = _write(tmp_path, """\
+        sources: [{name: c, type: simulated_camera}]
+        controllers: [{name: m, type: simulated}]
+        devices: [{name: l, type: light, controller: m, channel: 0, on: true}]
+        """)
+    with pytest.raises(RigConfigError, match=r"devices\[0\].*switched_on"):
+        load_rig_config(p)

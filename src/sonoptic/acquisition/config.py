@@ -178,7 +178,7 @@ class DeviceConfig:
     off_us: float = 1100.0
     full_us: float = 1900.0
     level: float = 1.0
-    on: bool = False
+    switched_on: bool = False
     # tilt
     center_us: float = 1500.0
     us_per_deg: float = 2000.0 / 270.0
@@ -307,9 +307,9 @@ DEFAULT_RIG: dict[str, Any] = {
     "controllers": [{"name": "servos", "type": "simulated"}],
     "devices": [
         {"name": "light1", "type": "light", "controller": "servos", "channel": 0,
-         "level": 0.8, "on": True},
+         "level": 0.8, "switched_on": True},
         {"name": "light2", "type": "light", "controller": "servos", "channel": 1,
-         "level": 0.8, "on": True},
+         "level": 0.8, "switched_on": True},
         {"name": "tilt_camera1", "type": "tilt", "controller": "servos", "channel": 2,
          "sensor": "camera1"},
         {"name": "tilt_camera2", "type": "tilt", "controller": "servos", "channel": 3,
@@ -429,6 +429,9 @@ def _from_mapping(data: Any, base: Path | None, source: str | None) -> RigConfig
         for req in ("name", "type", "controller", "channel"):
             if req not in d:
                 raise SceneConfigError(f"{key}.{req}", "required")
+        if True in d or False in d:
+            raise SceneConfigError(key, "a key reads as a boolean: YAML takes a bare on / off "
+                                        "/ yes / no as true / false; write switched_on: true")
         dev = from_mapping(DeviceConfig, d, path=key)
         if dev.controller not in cnames:
             raise SceneConfigError(f"{key}.controller", f"no controller named "

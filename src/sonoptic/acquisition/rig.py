@@ -174,7 +174,7 @@ class Rig:
             dev: Device
             if d.type == "light":
                 light = Light(d.name, drv, d.channel, off_us=d.off_us, full_us=d.full_us)
-                light.set(on=d.on, level=d.level)
+                light.set(on=d.switched_on, level=d.level)
                 dev = light
             else:
                 tilt = TiltServo(d.name, drv, d.channel, center_us=d.center_us,
