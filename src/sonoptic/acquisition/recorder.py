@@ -258,6 +258,9 @@ class Recorder:
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._attached: list[Source] = []
+        #: Samples that could not be encoded (e.g. a frame OpenCV cannot JPEG-encode).
+        self.sample_errors = 0
+        self.last_sample_error: str | None = None
 
     # ------------------------------------------------------------- public
     def start(self) -> Recorder:
@@ -398,7 +401,9 @@ class Recorder:
         if self.calibration is not None:
             self._put(CALIBRATION_TOPIC, STRING_MSGTYPE,
                       self._store.types[STRING_MSGTYPE](data=self.calibration), ts)
-        self._flush()
+        fd = self._flush()
+        if fd is not None:
+            os.close(fd)
 
     @staticmethod
     def _part_size(part: _Part) -> int:
@@ -448,19 +453,32 @@ class Recorder:
         part.messages += 1
         self._counts[topic] = self._counts.get(topic, 0) + 1
 
-    def _flush(self) -> None:
+    def _flush(self) -> int | None:
+        """Close the pending chunk and hand the file to the OS (caller holds the lock).
+
+        Returns a duplicate of the file descriptor for :func:`os.fsync` *outside* the lock
+        (the caller closes it), or ``None``; so a slow disk stalls only the monitor thread,
+        never the encoders.
+        """
         part = self._part
         if part is None:
-            return
+            return None
         storage: Any = part.writer.storage
         if storage is None:
-            return
+            return None
         if storage.chunk.bio.tell():
             storage.close_chunk()
         storage.bio.flush()
-        if self.fsync:
-            os.fsync(storage.bio.fileno())
         self._last_flush = time.monotonic()
+        return os.dup(storage.bio.fileno()) if self.fsync else None
+
+    def _sync(self, fd: int | None) -> None:
+        if fd is None:
+            return
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def _fail(self, message: str) -> None:
         first = self.error is None
@@ -546,16 +564,14 @@ class Recorder:
                 msgs = self._messages_of(kind, payload)
                 raws = [(t, m, self._store.serialize_cdr(msg, m), ts) for t, m, msg, ts in msgs]
             except Exception as exc:  # noqa: BLE001 - one bad sample must not stop recording
-                self.error_samples = getattr(self, "error_samples", 0) + 1
-                self._last_sample_error = f"{type(exc).__name__}: {exc}"
+                self.sample_errors += 1
+                self.last_sample_error = f"{type(exc).__name__}: {exc}"
                 continue
             with self._lock:
                 if self._part is None or self._state == "failed":
                     continue
                 try:
                     self._write_raw(raws)
-                    if time.monotonic() - self._last_flush >= self.flush_interval_s:
-                        self._flush()
                 except OSError as exc:
                     self._fail(f"{self.path}: write failed, recording stopped: {exc}")
                     with contextlib.suppress(Exception):
@@ -576,7 +592,8 @@ class Recorder:
             self._counts[topic] = self._counts.get(topic, 0) + 1
 
     def _monitor(self) -> None:
-        while not self._stop.wait(0.2):
+        while not self._stop.wait(0.1):
+            fd: int | None = None
             if self._state not in ("recording", "stopping"):
                 if self._state == "failed" or self._queue.closed and not len(self._queue):
                     return
@@ -587,12 +604,14 @@ class Recorder:
                     continue
                 try:
                     if time.monotonic() - self._last_flush >= self.flush_interval_s:
-                        self._flush()
+                        fd = self._flush()
                     free = shutil.disk_usage(self.path).free
                     if free < self.min_free_bytes:
                         self._fail(f"{self.path}: disk nearly full ({free / 1e6:.0f} MB free, "
                                    f"min_free_mb {self.min_free_bytes / 1e6:g}); recording "
                                    "stopped")
+                        if fd is not None:
+                            os.close(fd)
                         self._close_part(ok=True)
                         return
                     part = self._part
@@ -601,16 +620,26 @@ class Recorder:
                         (self.split_duration_s is not None
                          and time.monotonic() - part.started >= self.split_duration_s)
                     if split and self._state == "recording":
+                        if fd is not None:
+                            os.close(fd)
+                            fd = None
                         self._close_part(ok=True)
                         if self.error is None:
                             self._open_part()
                 except OSError as exc:
+                    if fd is not None:
+                        os.close(fd)
                     self._fail(f"{self.path}: write failed, recording stopped: {exc}")
                     with contextlib.suppress(Exception):
                         if self._part is not None:
                             self._part.writer.abort()
                     self._part = None
                     return
+            try:
+                self._sync(fd)
+            except OSError as exc:
+                self._fail(f"{self.path}: write failed, recording stopped: {exc}")
+                return
             if self._queue.closed and not len(self._queue) and self._state != "recording":
                 return
 
