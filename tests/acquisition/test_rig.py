@@ -12,10 +12,12 @@ from rosbags.highlevel import AnyReader
 from sonoptic.acquisition import (
     DEFAULT_RIG,
     DeviceError,
+    RecorderError,
     Rig,
     RigConfigError,
     rig_config_from_mapping,
 )
+from sonoptic.acquisition.replay import BagReplay
 from sonoptic.io.rosbag import sonar_typestore
 
 
@@ -68,8 +70,11 @@ def test_record_through_the_rig(rig, tmp_path):
     _next(rig, "sonar")
     _next(rig, "sonar")
     rig.refresh_devices()
+    t_mark = rig.mark({"label": "wreck", "bearing_deg": 12.5})
     time.sleep(0.5)
     st = rig.stop_recording()
+    with pytest.raises(RecorderError, match="not recording"):
+        rec.write_marker({"late": True})
     assert st.error is None and rec.status().state == "stopped" and not rig.recording
     status = rig.status()
     assert json.dumps(status)  # JSON-friendly for the GUI
@@ -87,6 +92,11 @@ def test_record_through_the_rig(rig, tmp_path):
             "/rig/tilt", "/rig/devices"} <= topics
     assert levels[-1] == pytest.approx(0.25)
     assert desc["devices"]["tilt_sonar"]["limit_deg"] == 45.0
+    rp = BagReplay(bag)
+    try:
+        assert rp.markers == [(t_mark, {"label": "wreck", "bearing_deg": 12.5})]
+    finally:
+        rp.close()
 
 
 def test_rig_with_bad_source_options_names_the_key(tmp_path):

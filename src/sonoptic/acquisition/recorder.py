@@ -20,6 +20,8 @@ Topics (``<name>`` is the source name):
                                        message of every file
 ``/rig/calibration``                   ``std_msgs/msg/String``: the rig calibration file's
                                        text, first message of every file (when given)
+``/sonoptic/markers``                  ``std_msgs/msg/String``: JSON markers (points of
+                                       interest) from :meth:`Recorder.write_marker`
 ====================================== ===================================================
 
 Log time = ``header.stamp`` = capture time of the sample.
@@ -93,6 +95,7 @@ __all__ = [
     "DEVICES_TOPIC",
     "JOINT_STATE_MSGTYPE",
     "LIGHTS_TOPIC",
+    "MARKER_TOPIC",
     "STRING_MSGTYPE",
     "TILT_TOPIC",
     "RecoveryReport",
@@ -111,6 +114,7 @@ TILT_TOPIC = "/rig/tilt"
 DEVICES_TOPIC = "/rig/devices"
 DESCRIPTION_TOPIC = "/rig/description"
 CALIBRATION_TOPIC = "/rig/calibration"
+MARKER_TOPIC = "/sonoptic/markers"
 
 ImageMode = Literal["jpeg", "raw", "both"]
 
@@ -330,6 +334,40 @@ class Recorder:
             return False
         ts = time.time_ns() if timestamp_ns is None else int(timestamp_ns)
         return self._queue.put(("devices", (ts, list(states))))
+
+    def write_marker(self, payload: Mapping[str, Any], *, timestamp_ns: int | None = None,
+                     topic: str = MARKER_TOPIC) -> int:
+        """Write a marker (a point of interest: JSON ``payload``) into the bag at once.
+
+        Unlike samples it is not queued: when this returns it is in the bag (and on disk
+        after the next flush, within ``flush_interval_s``).
+
+        Returns
+        -------
+        int
+            The marker's timestamp (ns).
+
+        Raises
+        ------
+        RecorderError
+            If not recording (stopped or failed; the message says why).
+        TypeError
+            If ``payload`` is not JSON-serializable.
+        """
+        ts = time.time_ns() if timestamp_ns is None else int(timestamp_ns)
+        text = json.dumps(dict(payload), sort_keys=True)
+        msg = self._store.types[STRING_MSGTYPE](data=text)
+        raw = self._store.serialize_cdr(msg, STRING_MSGTYPE)
+        with self._lock:
+            if self._state != "recording" or self._part is None:
+                raise RecorderError(f"{self.path}: not recording ({self._state}"
+                                    + (f": {self.error}" if self.error else "") + ")")
+            try:
+                self._write_raw([(topic, STRING_MSGTYPE, raw, ts)])
+            except OSError as exc:
+                self._fail(f"{self.path}: write failed, recording stopped: {exc}")
+                raise RecorderError(self.error or str(exc)) from None
+        return ts
 
     def attach(self, sources: Iterable[Source]) -> Recorder:
         """Record every later sample of these sources (through a non-blocking listener)."""

@@ -35,6 +35,7 @@ from sonoptic.acquisition.recorder import (
     CALIBRATION_TOPIC,
     DESCRIPTION_TOPIC,
     DEVICES_TOPIC,
+    MARKER_TOPIC,
     RecoveryReport,
     needs_recovery,
     recover_bag,
@@ -149,6 +150,8 @@ class BagReplay:
         self.end_ns = int(self._reader.end_time)
         self.description: dict[str, Any] = {}
         self.calibration: str | None = None
+        #: ``[(timestamp_ns, payload)]`` of the bag's markers (``/sonoptic/markers``).
+        self.markers: list[tuple[int, Any]] = []
         self._read_rig_topics()
         self._states: dict[str, DeviceState] = {}
         self._lock = threading.Lock()
@@ -168,6 +171,15 @@ class BagReplay:
 
     # ------------------------------------------------------------- info
     def _read_rig_topics(self) -> None:
+        marks = [c for c in self._reader.connections if c.topic == MARKER_TOPIC]
+        if marks:
+            for conn, ts, raw in self._reader.messages(connections=marks):
+                mmsg: Any = self._reader.deserialize(raw, conn.msgtype)
+                text = str(mmsg.data)
+                try:
+                    self.markers.append((int(ts), json.loads(text)))
+                except ValueError:
+                    self.markers.append((int(ts), text))
         conns = [c for c in self._reader.connections
                  if c.topic in (DESCRIPTION_TOPIC, CALIBRATION_TOPIC)]
         if not conns:

@@ -402,6 +402,21 @@ class Rig:
                 rec.write_devices(self.device_states().values())
             return rec.stop()
 
+    def mark(self, payload: Mapping[str, Any], *, timestamp_ns: int | None = None) -> int:
+        """Write a marker (JSON ``payload``) into the running recording; returns its time.
+
+        Raises
+        ------
+        RecorderError
+            If no recording is running.
+        """
+        from sonoptic.acquisition.errors import RecorderError
+
+        rec = self.recorder
+        if rec is None:
+            raise RecorderError("no recording is running; start one to save markers")
+        return rec.write_marker(payload, timestamp_ns=timestamp_ns)
+
     @property
     def recording(self) -> bool:
         return self.recorder is not None and self.recorder.recording
