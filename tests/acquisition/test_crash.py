@@ -7,6 +7,7 @@ import sys
 import textwrap
 import time
 
+import pytest
 from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
@@ -21,9 +22,10 @@ _CHILD = textwrap.dedent("""
     from sonoptic.acquisition import Recorder
     from sonoptic.acquisition.synthetic import PatternCameraSource, PatternSonarSource
     bag, log = sys.argv[1], open(sys.argv[2], "w", buffering=1)
+    split = float(sys.argv[3]) if len(sys.argv) > 3 else None
     cams = [PatternCameraSource(f"camera{i}", width=640, height=480, fps=30) for i in (1, 2)]
     son = PatternSonarSource("sonar", n_beams=256, n_ranges=512, rate_hz=25)
-    rec = Recorder(bag).start()
+    rec = Recorder(bag, split_size_mb=split).start()
     rec.attach(cams + [son])
     topic = {"camera1": "/camera1/image_raw/compressed",
              "camera2": "/camera2/image_raw/compressed", "sonar": "/sonar/image"}
@@ -43,9 +45,11 @@ def _logged(path):
     return out
 
 
-def test_sigkill_mid_recording_keeps_all_but_the_last_moments(tmp_path):
+@pytest.mark.parametrize("split_mb", [None, 4.0])
+def test_sigkill_mid_recording_keeps_all_but_the_last_moments(tmp_path, split_mb):
     bag, log = tmp_path / "crash", tmp_path / "handed.log"
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(bag), str(log)])
+    extra = [] if split_mb is None else [str(split_mb)]
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(bag), str(log), *extra])
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
@@ -74,18 +78,23 @@ def test_sigkill_mid_recording_keeps_all_but_the_last_moments(tmp_path):
     with AnyReader([bag], default_typestore=sonar_typestore()) as reader:
         kept = {(c.topic, ts) for c, ts, _ in reader.messages()
                 if not c.topic.startswith("/rig/")}
-    (mcap_file,) = bag.glob("*.mcap")
-    with mcap_file.open("rb") as fh:
-        r = make_reader(fh)
-        n_mcap = sum(1 for _ in r.iter_messages())
-        assert r.get_summary().statistics.message_count == n_mcap
-    assert n_mcap == report.total_messages == n_raw
+    files = sorted(bag.glob("*.mcap"))
+    assert (len(files) > 2) == (split_mb is not None)
+    n_mcap = 0
+    for f in files:
+        with f.open("rb") as fh:
+            r = make_reader(fh)
+            n = sum(1 for _ in r.iter_messages())
+            assert r.get_summary().statistics.message_count == n
+            n_mcap += n if f == files[-1] else 0
+    assert n_mcap == report.total_messages == n_raw  # the rebuilt last file
     assert kept <= handed
     last_handed = max(t for _, t in handed)
     last_kept = max(t for _, t in kept)
     lost_s = (last_handed - last_kept) / 1e9
-    print(f"\nSIGKILL crash test: kept {len(kept)} of {len(handed)} camera/sonar messages "
-          f"handed to the recorder; lost the last {lost_s:.2f} s "
+    print(f"\nSIGKILL crash test (split {split_mb} MB, {len(files)} files): kept {len(kept)} "
+          f"of {len(handed)} camera/sonar messages handed to the recorder; lost the last "
+          f"{lost_s:.2f} s "
           f"({len(handed) - len(kept)} messages)")
     assert lost_s <= 2.0
     assert len(kept) >= 0.5 * len(handed)
