@@ -72,3 +72,20 @@ def test_devices(tmp_path, capsys):
     assert "on, off or a level" in capsys.readouterr().err
     assert main(["devices", "--rig", rig]) == 0
     assert "tilt_camera1" in capsys.readouterr().out
+
+
+def test_record_test_pattern_rig_without_simulator(tmp_path, capsys):
+    rig = tmp_path / "pattern.yaml"
+    rig.write_text(textwrap.dedent("""\
+        sources:
+          - {name: cam, type: test_pattern_camera, width: 320, height: 240, fps: 25}
+          - {name: fls, type: test_pattern_sonar, n_beams: 128, n_ranges: 256, rate_hz: 20}
+        sync: {reference: fls, policy: hold}
+        """))
+    bag = tmp_path / "p"
+    assert main(["record", "--rig", str(rig), "-o", str(bag), "--duration", "1", "--quiet",
+                 "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec["messages"]["/cam/image_raw/compressed"] >= 15
+    assert rec["messages"]["/fls/image"] >= 12
+    assert "/rig/lights" not in rec["messages"]  # no devices in this rig

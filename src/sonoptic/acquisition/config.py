@@ -30,6 +30,8 @@ __all__ = [
     "DEFAULT_RIG",
     "CameraOptions",
     "ControllerConfig",
+    "PatternCameraOptions",
+    "PatternSonarOptions",
     "DeviceConfig",
     "RecordingConfig",
     "RigConfig",
@@ -112,12 +114,54 @@ class SonarFileOptions:
             raise _bad("fps", f"must be > 0, got {self.fps!r}")
 
 
+@dataclass(frozen=True)
+class PatternCameraOptions:
+    """``type: test_pattern_camera`` (a moving colour test card; no hardware)."""
+
+    width: int = 640
+    height: int = 480
+    fps: float = 30.0
+    queue_size: int = 8
+
+    def __post_init__(self) -> None:
+        if not (16 <= self.width <= 8192 and 16 <= self.height <= 8192):
+            raise _bad("width", f"width and height must be in 16..8192, got {self.width!r} x "
+                                f"{self.height!r}")
+        if not 0 < self.fps <= 240:
+            raise _bad("fps", f"must be in (0, 240], got {self.fps!r}")
+
+
+@dataclass(frozen=True)
+class PatternSonarOptions:
+    """``type: test_pattern_sonar`` (pings of a fixed fan with a moving target)."""
+
+    n_beams: int = 256
+    n_ranges: int = 512
+    rate_hz: float = 25.0
+    fov_deg: float = 130.0
+    range_max_m: float = 20.0
+    queue_size: int = 8
+
+    def __post_init__(self) -> None:
+        if not (2 <= self.n_beams <= 4096 and 16 <= self.n_ranges <= 16384):
+            raise _bad("n_beams", f"need 2 <= n_beams <= 4096 and 16 <= n_ranges <= 16384, "
+                                  f"got {self.n_beams!r}, {self.n_ranges!r}")
+        if not 0 < self.rate_hz <= 100:
+            raise _bad("rate_hz", f"must be in (0, 100], got {self.rate_hz!r}")
+        if not 0 < self.fov_deg < 360:
+            raise _bad("fov_deg", f"must be in (0, 360), got {self.fov_deg!r}")
+        if not self.range_max_m > 0.5:
+            raise _bad("range_max_m", f"must be > 0.5, got {self.range_max_m!r}")
+
+
 #: Built-in ``sources[i].type`` values and their option classes.
 BUILTIN_SOURCE_TYPES: dict[str, type] = {
     "camera": CameraOptions,
     "simulated_camera": SimCameraOptions,
     "simulated_sonar": SimSonarOptions,
     "sonar_file": SonarFileOptions,
+    "test_pattern_camera": PatternCameraOptions,
+    "test_pattern_sonar": PatternSonarOptions,
 }
 
 
@@ -131,9 +175,9 @@ class SourceConfig:
 
     @property
     def kind(self) -> str:
-        if self.type in ("camera", "simulated_camera"):
+        if self.type in ("camera", "simulated_camera", "test_pattern_camera"):
             return "camera"
-        if self.type in ("simulated_sonar", "sonar_file"):
+        if self.type in ("simulated_sonar", "sonar_file", "test_pattern_sonar"):
             return "sonar"
         return str(getattr(self.options, "get", lambda k, d=None: d)("kind", "sonar"))
 

@@ -46,6 +46,8 @@ from typing import Any
 from sonoptic.acquisition.camera import CameraSource
 from sonoptic.acquisition.config import (
     CameraOptions,
+    PatternCameraOptions,
+    PatternSonarOptions,
     RigConfig,
     SimCameraOptions,
     SonarFileOptions,
@@ -66,6 +68,7 @@ from sonoptic.acquisition.simulated import SimCameraSource, SimSonarSource, Simu
 from sonoptic.acquisition.sonar import FileSonarSource
 from sonoptic.acquisition.source import SOURCE_TYPES, Sample, Source, SourceHealth
 from sonoptic.acquisition.sync import Synchronizer
+from sonoptic.acquisition.synthetic import PatternCameraSource, PatternSonarSource
 
 __all__ = ["Rig"]
 
@@ -154,6 +157,16 @@ class Rig:
                 return FileSonarSource(sc.name, opts.path, speed=opts.speed, loop=opts.loop,
                                        fps=opts.fps, queue_size=opts.queue_size,
                                        options={"topic": opts.topic} if opts.topic else None)
+            if sc.type == "test_pattern_camera":
+                assert isinstance(opts, PatternCameraOptions)
+                return PatternCameraSource(sc.name, width=opts.width, height=opts.height,
+                                           fps=opts.fps, queue_size=opts.queue_size)
+            if sc.type == "test_pattern_sonar":
+                assert isinstance(opts, PatternSonarOptions)
+                return PatternSonarSource(sc.name, n_beams=opts.n_beams, n_ranges=opts.n_ranges,
+                                          rate_hz=opts.rate_hz, fov_deg=opts.fov_deg,
+                                          range_max_m=opts.range_max_m,
+                                          queue_size=opts.queue_size)
             return SOURCE_TYPES[sc.type](sc.name, opts, key)
         except RigConfigError:
             raise
@@ -387,7 +400,8 @@ class Rig:
                 calib = Path(self.config.calibration).read_text(encoding="utf-8")
             rec = Recorder(path, description=self.description(), calibration=calib, **kw)
             rec.start()
-            rec.write_devices(self.device_states().values())
+            if self.devices:
+                rec.write_devices(self.device_states().values())
             rec.attach(self.sources.values())
             self.recorder = rec
             return rec
@@ -398,7 +412,7 @@ class Rig:
             rec = self.recorder
             if rec is None:
                 return None
-            if rec.recording:
+            if rec.recording and self.devices:
                 rec.write_devices(self.device_states().values())
             return rec.stop()
 
