@@ -98,3 +98,28 @@ def test_simulated_driver_ramps_and_confirms():
         light.dim(1.5)
     with pytest.raises(DeviceError, match="channel 30"):
         Light("x", drv, 30)
+
+
+def test_reopens_the_port_after_a_replug(tmp_path):
+    """Unplugged mid-command, plugged back (a new device node behind the same name)."""
+    first = MaestroEmulator()
+    link = tmp_path / "ttyMaestro"
+    link.symlink_to(first.port)
+    drv = MaestroDriver(str(link), timeout_s=0.3)
+    second = None
+    try:
+        light = Light("light1", drv, 0)
+        assert light.dim(0.5).value == pytest.approx(0.5)
+        first.mode = "disconnect"
+        with pytest.raises(DeviceError, match=str(link)):
+            light.dim(0.6)
+        second = MaestroEmulator()
+        link.unlink()
+        link.symlink_to(second.port)
+        assert light.dim(0.7).pulse_us == pytest.approx(1660.0)  # reopened, confirmed
+        assert second.ch[0][1] == 1660 * 4
+    finally:
+        drv.close()
+        first.close()
+        if second is not None:
+            second.close()

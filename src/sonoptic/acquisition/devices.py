@@ -150,20 +150,27 @@ class MaestroDriver(ServoDriver):
         self.channels = int(channels)
         self.timeout_s = float(timeout_s)
         self.min_us, self.max_us = float(min_us), float(max_us)
+        self.baudrate = int(baudrate)
         self._lock = threading.Lock()
+        self._closed = False
+        self._serial_mod = serial
+        self._serial: Any = self._connect()
+
+    def _connect(self) -> Any:
+        serial = self._serial_mod
         try:
-            self._serial: Any = serial.Serial(self.port, baudrate=int(baudrate),
-                                              timeout=self.timeout_s,
-                                              write_timeout=self.timeout_s)
-        except (serial.SerialException, OSError, ValueError) as exc:
+            return serial.Serial(self.port, baudrate=self.baudrate, timeout=self.timeout_s,
+                                 write_timeout=self.timeout_s)
+        except Exception as exc:  # noqa: BLE001 - SerialException, OSError, termios.error
             raise DeviceError(self.port, f"cannot open serial port: {exc}") from None
-        self._serial_exc = serial.SerialException
 
     def _io(self, request: bytes, reply_len: int, what: str) -> bytes:
         with self._lock:
-            ser = self._serial
-            if ser is None:
+            if self._closed:
                 raise DeviceError(self.port, "port is closed")
+            if self._serial is None:  # lost earlier (unplugged): try to open it again
+                self._serial = self._connect()
+            ser = self._serial
             try:
                 if reply_len and ser.in_waiting:
                     ser.reset_input_buffer()  # stale bytes of an earlier garbled reply
@@ -172,7 +179,12 @@ class MaestroDriver(ServoDriver):
                 if not reply_len:
                     return b""
                 reply = ser.read(reply_len)
-            except (self._serial_exc, OSError) as exc:
+            except Exception as exc:  # noqa: BLE001 - SerialException, OSError, termios.error
+                self._serial = None  # reopened by the next command
+                try:
+                    ser.close()
+                except Exception:  # noqa: BLE001 - a vanished port cannot be closed cleanly
+                    pass
                 raise DeviceError(self.port, f"{what}: serial I/O failed: {exc}") from None
             if len(reply) != reply_len:
                 raise DeviceError(self.port, f"{what}: timeout after {self.timeout_s:g} s, "
@@ -210,6 +222,7 @@ class MaestroDriver(ServoDriver):
 
     def close(self) -> None:
         with self._lock:
+            self._closed = True
             ser, self._serial = self._serial, None
         if ser is not None:
             try:

@@ -610,7 +610,7 @@ class Recorder:
                     continue
                 try:
                     self._write_raw(raws)
-                except OSError as exc:
+                except Exception as exc:  # noqa: BLE001 - OSError (disk) or a writer error
                     self._fail(f"{self.path}: write failed, recording stopped: {exc}")
                     with contextlib.suppress(Exception):
                         if self._part is not None:
