@@ -123,3 +123,46 @@ def test_reopens_the_port_after_a_replug(tmp_path):
         first.close()
         if second is not None:
             second.close()
+
+
+def _serial_rig(tmp_path, port):
+    p = tmp_path / "serial_rig.yaml"
+    p.write_text(f"""\
+sources: [{{name: cam, type: test_pattern_camera, width: 64, height: 48, fps: 5}}]
+controllers: [{{name: maestro, type: maestro, port: {port}, timeout_s: 0.3}}]
+devices:
+  - {{name: light1, type: light, controller: maestro, channel: 0, switched_on: true,
+      level: 0.5}}
+  - {{name: tilt_cam, type: tilt, controller: maestro, channel: 5, sensor: cam,
+      initial_deg: 10, rate_deg_s: null}}
+""")
+    return p
+
+
+def test_devices_command_over_serial(emu, tmp_path, capsys):
+    import json
+
+    from sonoptic.acquisition import Rig
+    from sonoptic.cli import main
+
+    rig_file = _serial_rig(tmp_path, emu.port)
+    # listing reads the hardware and commands nothing
+    assert main(["devices", "--rig", str(rig_file), "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows["light1"]["pulse_us"] == 1500.0 and rows["light1"]["port"] == emu.port
+    assert not any(r[0] == 0x84 for r in emu.requests)
+    assert main(["devices", "--rig", str(rig_file), "--json", "light", "light1", "0.75"]) == 0
+    assert json.loads(capsys.readouterr().out)["light1"]["pulse_us"] == 1700.0
+    assert emu.ch[0][1] == 1700 * 4
+    assert main(["devices", "--rig", str(rig_file), "tilt", "tilt_cam", "-50"]) == 1
+    assert "beyond the soft limits" in capsys.readouterr().err
+    # a rig opened for work applies the configured start state
+    rig = Rig.open(rig_file)
+    try:
+        st = rig.device_states()
+        assert st["light1"].value == 0.5 and st["tilt_cam"].value == pytest.approx(10, abs=0.05)
+        emu.mode = "silent"
+        states = rig.refresh_devices()  # a dead controller: errors in the states, no hang
+        assert emu.port in states["light1"].error
+    finally:
+        rig.close()

@@ -405,6 +405,15 @@ class Light(Device):
             self._command(self._pulse(self.level) if self.on_ else self.off_us)
         return self.state()
 
+    def adopt(self) -> DeviceState:
+        """Take the switch state and level from the hardware's output (no command sent)."""
+        st = self.state()
+        if st.pulse_us > self.off_us + 0.5:
+            self.on_, self.level = True, st.value
+        else:
+            self.on_ = False
+        return self.state()
+
     def on(self) -> DeviceState:
         return self.set(on=True)
 
@@ -516,6 +525,12 @@ class TiltServo(Device):
                 if time.monotonic() > deadline:
                     raise self._fail(f"did not reach {a:g} deg in time (at {self._deg(pos):.2f})")
                 time.sleep(0.02)
+        return self.state()
+
+    def adopt(self) -> DeviceState:
+        """Take the target from the servo's present output (no command sent)."""
+        pos = self.driver.get_position_us(self.channel)
+        self.target_deg = min(max(self._deg(pos), -self.limit_deg), self.limit_deg)
         return self.state()
 
     def nudge(self, delta_deg: float) -> DeviceState:

@@ -81,6 +81,10 @@ class Rig:
     config : RigConfig, optional
         A validated rig (:func:`~sonoptic.acquisition.config.load_rig_config`); default
         the simulated rig.
+    initialize_devices : bool
+        Command every device to its configured start state (lights ``switched_on`` /
+        ``level``, tilts ``initial_deg``; default). False only reads the hardware's present
+        outputs (what ``sonoptic devices`` does, so listing changes nothing).
 
     Raises
     ------
@@ -91,8 +95,10 @@ class Rig:
         setting (the message names the port).
     """
 
-    def __init__(self, config: RigConfig | None = None) -> None:
+    def __init__(self, config: RigConfig | None = None, *,
+                 initialize_devices: bool = True) -> None:
         self.config = config if config is not None else load_rig_config(None)
+        self.initialize_devices = bool(initialize_devices)
         cfg = self.config
         self.hub: SimulatorHub | None = None
         if cfg.simulated:
@@ -130,9 +136,10 @@ class Rig:
 
     # ------------------------------------------------------------- construction
     @classmethod
-    def open(cls, path: str | os.PathLike[str] | None = None) -> Rig:
+    def open(cls, path: str | os.PathLike[str] | None = None, *,
+             initialize_devices: bool = True) -> Rig:
         """Load ``path`` (a rig YAML; ``None``: the simulated rig) and build the rig."""
-        return cls(load_rig_config(path))
+        return cls(load_rig_config(path), initialize_devices=initialize_devices)
 
     def _build_source(self, i: int, sc: Any) -> Source:
         key = f"sources[{i}]"
@@ -187,13 +194,20 @@ class Rig:
             dev: Device
             if d.type == "light":
                 light = Light(d.name, drv, d.channel, off_us=d.off_us, full_us=d.full_us)
-                light.set(on=d.switched_on, level=d.level)
+                if self.initialize_devices or isinstance(drv, SimulatedServoDriver):
+                    light.set(on=d.switched_on, level=d.level)
+                else:
+                    light.level = d.level
+                    light.adopt()
                 dev = light
             else:
                 tilt = TiltServo(d.name, drv, d.channel, center_us=d.center_us,
                                  us_per_deg=d.us_per_deg, limit_deg=d.limit_deg,
                                  rate_deg_s=d.rate_deg_s, sensor=d.sensor)
-                tilt.set_deg(d.initial_deg)
+                if self.initialize_devices or isinstance(drv, SimulatedServoDriver):
+                    tilt.set_deg(d.initial_deg)
+                else:
+                    tilt.adopt()
                 dev = tilt
             self.devices[d.name] = dev
 

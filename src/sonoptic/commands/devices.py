@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 def run(args: argparse.Namespace) -> int:
     from sonoptic.acquisition import Rig
 
-    rig = Rig.open(args.rig)
+    rig = Rig.open(args.rig, initialize_devices=False)  # listing must not move anything
     try:
         action = args.action or "list"
         if action == "light":
