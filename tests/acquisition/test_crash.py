@@ -13,7 +13,7 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 from rosbags.highlevel import AnyReader
 
-from sonoptic.acquisition import needs_recovery, recover_bag
+from sonoptic.acquisition import RecorderError, needs_recovery, recover_bag
 from sonoptic.acquisition.replay import BagReplay
 from sonoptic.io.rosbag import sonar_typestore
 
@@ -56,6 +56,8 @@ def test_sigkill_mid_recording_keeps_all_but_the_last_moments(tmp_path, split_mb
             time.sleep(0.2)
             if log.exists() and len(_logged(log)) > 3.5 * 85:  # ~3.5 s of 30+30+25 msgs/s
                 break
+        with pytest.raises(RecorderError, match=f"being recorded by process {proc.pid}"):
+            recover_bag(bag)  # never touch a bag that is still being written
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
     finally:

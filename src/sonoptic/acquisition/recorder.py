@@ -103,6 +103,7 @@ __all__ = [
     "RecorderStatus",
     "camera_topic",
     "needs_recovery",
+    "recording_pid",
     "recover_bag",
     "sonar_topic",
 ]
@@ -117,6 +118,8 @@ CALIBRATION_TOPIC = "/rig/calibration"
 MARKER_TOPIC = "/sonoptic/markers"
 
 ImageMode = Literal["jpeg", "raw", "both"]
+#: File in a bag directory while a recorder writes it (holds the recorder's process id).
+PID_FILE = "_recording.pid"
 
 
 def camera_topic(name: str, *, compressed: bool = True) -> str:
@@ -293,6 +296,7 @@ class Recorder:
                                 f"on {parent} (min_free_mb {self.min_free_bytes / 1e6:g})")
         try:
             self.path.mkdir()
+            (self.path / PID_FILE).write_text(f"{os.getpid()}\n", encoding="utf-8")
             self._open_part()
         except OSError as exc:
             shutil.rmtree(self.path, ignore_errors=True)
@@ -415,6 +419,9 @@ class Recorder:
             self._state = "stopped"
         if self._t_end is None:
             self._t_end = time.monotonic()
+        if self._part is None:
+            with contextlib.suppress(OSError):
+                (self.path / PID_FILE).unlink()
         return self.status()
 
     def __enter__(self) -> Recorder:
@@ -780,6 +787,21 @@ def _mcap_complete(path: Path) -> bool:
         return False
 
 
+def recording_pid(path: str | os.PathLike[str]) -> int | None:
+    """The id of a live process still recording into bag ``path`` (``None`` when none)."""
+    try:
+        pid = int((Path(path) / PID_FILE).read_text(encoding="utf-8").strip())
+    except (OSError, ValueError):
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:
+        return pid
+    return pid
+
+
 def needs_recovery(path: str | os.PathLike[str]) -> bool:
     """Whether a bag written by :class:`Recorder` was cut short (crash, kill, power loss)."""
     p = Path(path)
@@ -808,7 +830,8 @@ def recover_bag(path: str | os.PathLike[str]) -> RecoveryReport:
     FileNotFoundError
         If ``path`` is not a directory.
     RecorderError
-        If a damaged file holds not even its header.
+        If a damaged file holds not even its header, or a live process is still recording
+        into the bag.
     """
     from mcap.records import Channel, Message, Schema
     from mcap.stream_reader import StreamReader
@@ -816,6 +839,10 @@ def recover_bag(path: str | os.PathLike[str]) -> RecoveryReport:
     bag = Path(path)
     if not bag.is_dir():
         raise FileNotFoundError(f"{bag}: no such bag directory")
+    pid = recording_pid(bag)
+    if pid is not None:
+        raise RecorderError(f"{bag}: is being recorded by process {pid}; recover it only "
+                            "after that recording has ended or died")
     store = sonar_typestore()
     recovered: list[str] = []
     counts: dict[str, int] = {}
@@ -891,6 +918,8 @@ def recover_bag(path: str | os.PathLike[str]) -> RecoveryReport:
                 if f["path"] not in known:
                     old.append(_file_info(bag, info, f))
         _write_metadata(bag, old + parts_meta)
+    with contextlib.suppress(OSError):
+        (bag / PID_FILE).unlink()
     return RecoveryReport(str(bag), recovered, counts, sorted(set(skipped)))
 
 
