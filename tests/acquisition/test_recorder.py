@@ -159,3 +159,21 @@ def test_full_disk_stops_cleanly_and_is_reported(tmp_path):
     with AnyReader([bag], default_typestore=sonar_typestore()) as reader:
         n = sum(1 for _ in reader.messages())
     assert n == report.total_messages > 0
+
+
+def test_source_restart_keeps_its_subscribers():
+    cam = PatternCameraSource("c", width=32, height=24, fps=50)
+    q = cam.subscribe(maxsize=4)
+    cam.start()
+    assert q.get(timeout=5) is not None
+    cam.stop()
+    while q.get_nowait() is not None:
+        pass
+    assert q.get(timeout=0.1) is None and cam.state == "stopped"
+    cam.start()  # e.g. the GUI switching a sensor off and on
+    try:
+        s = q.get(timeout=5)
+        assert s is not None and cam.state == "running"
+        assert cam.health().dropped == q.dropped
+    finally:
+        cam.stop()

@@ -199,6 +199,11 @@ class FrameQueue:
             self._closed = True
             self._cond.notify_all()
 
+    def reopen(self) -> None:
+        """Accept waiters again after :meth:`close` (a restarted source)."""
+        with self._cond:
+            self._closed = False
+
     @property
     def closed(self) -> bool:
         return self._closed
@@ -351,6 +356,9 @@ class Source:
         if self._thread is not None and self._thread.is_alive():
             return self
         self._stop.clear()
+        with self._lock:
+            for q in self._subscribers:
+                q.reopen()
         self._set_state("starting")
         self._thread = threading.Thread(target=self._run, name=f"source-{self.name}",
                                         daemon=True)
