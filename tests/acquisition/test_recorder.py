@@ -177,3 +177,13 @@ def test_source_restart_keeps_its_subscribers():
         assert cam.health().dropped == q.dropped
     finally:
         cam.stop()
+
+
+def test_split_by_duration(tmp_path):
+    bag = tmp_path / "dur"
+    status, cam, son = _record(bag, seconds=1.6, split_duration_s=0.5)
+    assert len(status.files) >= 3, status.files
+    with AnyReader([bag], default_typestore=sonar_typestore()) as reader:
+        n = sum(1 for c, _, _ in reader.messages() if c.topic == "/sonar/image")
+        assert reader.duration > 1.2e9
+    assert n == son.health().frames
