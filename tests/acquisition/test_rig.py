@@ -143,3 +143,41 @@ def test_vendor_sdk_extension_point(shared_data):
             rig.close()
     finally:
         SOURCE_TYPES.pop("test_sdk", None)
+
+
+def test_sdk_source_from_an_installed_entry_point(tmp_path, monkeypatch, shared_data):
+    """A package that declares a ``sonoptic.sources`` entry point is found by type name."""
+    from sonoptic.acquisition import SOURCE_TYPES
+
+    pkg = tmp_path / "fake_vendor_sdk.py"
+    pkg.write_text(
+        "import time\n"
+        "from sonoptic.acquisition import SdkSonarSource\n"
+        "from sonoptic.io import open_sonar\n"
+        "class Src(SdkSonarSource):\n"
+        "    def connect(self):\n"
+        "        self.r = open_sonar(self.options['file']); self.k = 0\n"
+        "    def next_ping(self):\n"
+        "        f = self.r[self.k % len(self.r)]; self.k += 1; time.sleep(0.02)\n"
+        "        return f.replace(timestamp_ns=time.time_ns())\n"
+        "def make(name, options, key):\n"
+        "    return Src(name, options)\n")
+    dist = tmp_path / "fake_vendor_sdk-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: fake-vendor-sdk\n"
+                                   "Version: 1.0\n")
+    (dist / "entry_points.txt").write_text("[sonoptic.sources]\nvendor_fls = "
+                                           "fake_vendor_sdk:make\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        cfg = rig_config_from_mapping({"sources": [{
+            "name": "fls", "type": "vendor_fls",
+            "file": str(shared_data / "sonar/oculus/three_pings_8bit.raw")}]})
+        rig = Rig(cfg).start()
+        try:
+            s = rig.sources["fls"].wait_latest(timeout=10)
+            assert s is not None and s.frame.n_beams == 256
+        finally:
+            rig.close()
+    finally:
+        SOURCE_TYPES.pop("vendor_fls", None)

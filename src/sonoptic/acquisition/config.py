@@ -28,6 +28,7 @@ from sonoptic.sim.config import SceneConfigError, from_mapping, load_yaml
 __all__ = [
     "BUILTIN_SOURCE_TYPES",
     "DEFAULT_RIG",
+    "ENTRY_POINT_GROUP",
     "CameraOptions",
     "ControllerConfig",
     "PatternCameraOptions",
@@ -419,12 +420,42 @@ def _parse_source(i: int, item: Any, base: Path | None) -> SourceConfig:
         if type_ == "sonar_file" and "path" not in opts:
             raise SceneConfigError(f"{key}.path", "required (an ARIS, Oculus, bag or NPZ file)")
         return SourceConfig(name, type_, from_mapping(cls, opts, path=key))
+    if type_ not in SOURCE_TYPES and isinstance(type_, str):
+        _load_plugin(type_, f"{key}.type")
     if type_ in SOURCE_TYPES:
         return SourceConfig(name, type_, dict(opts))
     known = sorted(set(BUILTIN_SOURCE_TYPES) | set(SOURCE_TYPES))
     raise SceneConfigError(f"{key}.type", f"unknown source type {type_!r}; known types: "
                                           f"{', '.join(known)} (vendor SDK sources are added "
                                           "with register_source_type)")
+
+
+#: Entry-point group through which installed packages add source types.
+ENTRY_POINT_GROUP = "sonoptic.sources"
+
+
+def _load_plugin(type_name: str, key: str) -> None:
+    """Register source type ``type_name`` from an installed package's entry point, if any.
+
+    A package declares ``[project.entry-points."sonoptic.sources"] blueview =
+    "mypkg.sonar:make_source"``; the object is the factory of
+    :func:`~sonoptic.acquisition.source.register_source_type`.
+    """
+    from importlib.metadata import entry_points
+
+    from sonoptic.acquisition.source import register_source_type
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == type_name:
+            try:
+                factory = ep.load()
+            except Exception as exc:  # noqa: BLE001 - a broken plugin is a config error
+                raise SceneConfigError(key, f"source type {type_name!r} comes from "
+                                            f"{ep.value!r}, which failed to load: {exc}"
+                                       ) from None
+            if type_name not in SOURCE_TYPES:
+                register_source_type(type_name, factory)
+            return
 
 
 def rig_config_from_mapping(data: Any, *, source: str | None = None,
