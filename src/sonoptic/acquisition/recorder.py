@@ -414,7 +414,7 @@ class Recorder:
         self._threads = []
         with self._lock:
             if self._part is not None:
-                self._close_part(ok=self.error is None)
+                self._close_part()
         if self._state == "stopping":
             self._state = "stopped"
         if self._t_end is None:
@@ -458,7 +458,7 @@ class Recorder:
         except (AttributeError, ValueError, OSError):
             return 0
 
-    def _close_part(self, *, ok: bool) -> None:
+    def _close_part(self) -> None:
         part, self._part = self._part, None
         if part is None:
             return
@@ -483,7 +483,6 @@ class Recorder:
             _write_metadata(self.path, self._parts_meta)
         except OSError as exc:
             self._fail(f"{self.path}: writing metadata.yaml failed: {exc}")
-        _ = ok
 
     def _put(self, topic: str, msgtype: str, msg: Any, ts: int) -> None:
         """Serialize and append (caller holds the lock or is the only writer)."""
@@ -657,7 +656,7 @@ class Recorder:
                                    "stopped")
                         if fd is not None:
                             os.close(fd)
-                        self._close_part(ok=True)
+                        self._close_part()
                         return
                     part = self._part
                     split = (self.split_bytes is not None
@@ -668,7 +667,7 @@ class Recorder:
                         if fd is not None:
                             os.close(fd)
                             fd = None
-                        self._close_part(ok=True)
+                        self._close_part()
                         if self.error is None:
                             self._open_part()
                 except OSError as exc:
