@@ -85,3 +85,15 @@ def test_three_streams_and_bad_arguments():
         Synchronizer(["a"], reference="x")
     with pytest.raises(ValueError, match="policy"):
         Synchronizer(["a", "b"], reference="a", policy="latest")  # type: ignore[arg-type]
+
+
+def test_time_jumping_back_resets_the_history():
+    sync = Synchronizer(["cam", "sonar"], reference="sonar", tolerance_s=0.01, buffer_s=1.0)
+    _feed(sync, [("cam", 5000), ("sonar", 5002), ("cam", 5030)])
+    assert sync.stats.emitted == 1
+    # a replay seeked back to t = 0: the old (later) frames must not linger or match
+    sets = _feed(sync, [("cam", 0), ("sonar", 3), ("cam", 30)])
+    assert [s.samples["cam"].timestamp_ns // MS for s in sets] == [0]
+    assert all(len(b) <= 2 for b in sync._buf.values())
+    sync.reset()
+    assert not any(sync._buf.values())

@@ -256,6 +256,7 @@ class BagReplay:
             self._position_ns = self._seek_to
             self.finished.clear()
             self._cond.notify_all()
+        self.synchronizer.reset()
 
     def pause(self) -> None:
         with self._cond:

@@ -137,6 +137,7 @@ class Synchronizer:
         self._buf: dict[str, collections.deque[_Buffered]] = {n: collections.deque()
                                                              for n in self.others}
         self._pending: collections.deque[tuple[Sample, int]] = collections.deque()
+        self._last_ts: dict[str, int] = {}
         self._lock = threading.RLock()
         self._out = FrameQueue(queue_size, name="sync")
         self._latest: SyncedSet | None = None
@@ -145,10 +146,25 @@ class Synchronizer:
         self._stop = threading.Event()
 
     # ------------------------------------------------------------- pure logic
+    def reset(self) -> None:
+        """Forget buffered and waiting samples (after a seek in a replay); counters stay."""
+        with self._lock:
+            for buf in self._buf.values():
+                buf.clear()
+            self._pending.clear()
+
     def push(self, sample: Sample, *, now_ns: int | None = None) -> list[SyncedSet]:
         """Add one sample; returns the sets it completed (also queued for :meth:`get`)."""
         now = time.time_ns() if now_ns is None else int(now_ns)
         with self._lock:
+            last = self._last_ts.get(sample.source)
+            if last is not None and sample.timestamp_ns < last - self.buffer_ns:
+                # time jumped back (a replay seeked): older history no longer applies
+                for buf in self._buf.values():
+                    buf.clear()
+                self._pending.clear()
+                self._last_ts.clear()
+            self._last_ts[sample.source] = sample.timestamp_ns
             if sample.source == self.reference:
                 if self.policy == "hold":
                     out = [s for s in [self._hold(sample)] if s is not None]
