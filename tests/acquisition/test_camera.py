@@ -158,3 +158,15 @@ def test_unreachable_stream_backs_off():
 def test_bad_camera_urls(url, match):
     with pytest.raises(ValueError, match=match):
         parse_camera_url(url)
+
+
+def test_corrupt_video_file_fails_instead_of_looping(tmp_path):
+    path = tmp_path / "broken.avi"
+    path.write_bytes(b"RIFF\x00\x00\x00\x00AVI garbage" * 10)
+    src = CameraSource("cam", str(path), backoff_initial_s=0.05, backoff_max_s=0.1)
+    src.start()
+    src.join(10)
+    h = src.health()
+    assert h.frames == 0 and h.errors >= 1
+    assert src.state == "failed" and "cannot open" in h.last_error
+    src.stop()

@@ -440,7 +440,7 @@ class Source:
                 self._open()
             except Exception as exc:
                 self._error(f"cannot open {self.describe()}: {exc}")
-                if not self.reconnect:
+                if not self.reconnect or self.finite:  # a file does not come back
                     self._set_state("failed")
                     return
                 self._set_state("reconnecting")
@@ -481,7 +481,7 @@ class Source:
                 except Exception as exc:  # noqa: BLE001 - closing must not kill the thread
                     self._error(f"closing {self.describe()} failed: {exc}")
             if lost:
-                if not self.reconnect:
+                if not self.reconnect or self.finite:  # a broken file would replay again
                     self._set_state("failed")
                     return
                 if got_frame:
