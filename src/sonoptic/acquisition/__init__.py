@@ -39,9 +39,11 @@ from sonoptic.acquisition.recorder import (
     RecoveryReport,
     camera_topic,
     needs_recovery,
+    recording_pid,
     recover_bag,
     sonar_topic,
 )
+from sonoptic.acquisition.replay import BagReplay, open_recording
 from sonoptic.acquisition.rig import Rig
 from sonoptic.acquisition.simulated import SimCameraSource, SimSonarSource, SimulatorHub
 from sonoptic.acquisition.sonar import FileSonarSource, SdkSonarSource
@@ -54,12 +56,14 @@ from sonoptic.acquisition.source import (
     register_source_type,
 )
 from sonoptic.acquisition.sync import POLICIES, SyncedSet, Synchronizer, SyncStats
+from sonoptic.acquisition.synthetic import PatternCameraSource, PatternSonarSource
 
 __all__ = [
     "DEFAULT_RIG",
     "POLICIES",
     "SOURCE_TYPES",
     "AcquisitionError",
+    "BagReplay",
     "CameraSource",
     "Device",
     "DeviceError",
@@ -68,6 +72,8 @@ __all__ = [
     "FrameQueue",
     "Light",
     "MaestroDriver",
+    "PatternCameraSource",
+    "PatternSonarSource",
     "Recorder",
     "RecorderError",
     "RecorderStatus",
@@ -91,7 +97,9 @@ __all__ = [
     "camera_topic",
     "load_rig_config",
     "needs_recovery",
+    "open_recording",
     "parse_camera_url",
+    "recording_pid",
     "recover_bag",
     "register_source_type",
     "rig_config_from_mapping",
