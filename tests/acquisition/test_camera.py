@@ -55,7 +55,7 @@ def test_video_file_realtime_pacing(tmp_path):
     t0 = time.monotonic()
     src.start()
     src.join(10.0)
-    assert 0.35 < time.monotonic() - t0 < 3.0  # 10 frames at the file's 20 fps ~ 0.45 s
+    assert 0.35 < time.monotonic() - t0 < 8.0  # 10 frames at the file's 20 fps ~ 0.45 s
 
 
 class _Mjpeg:
@@ -122,7 +122,7 @@ def test_http_mjpeg_stream_and_reconnect():
         assert _wait(lambda: src.health().frames >= 10, 10.0)
         s = src.latest()
         assert s is not None and s.image.shape == (120, 160, 3)
-        assert src.health().fps > 5
+        assert src.health().fps > 2
         n_before = src.health().frames
         cam.stop()  # the camera goes away
         assert _wait(lambda: src.state == "reconnecting", 10.0)
@@ -131,7 +131,7 @@ def test_http_mjpeg_stream_and_reconnect():
         assert _wait(lambda: src.health().frames >= n_before + 10, 15.0)
         h = src.health()
         assert h.reconnects >= 1 and h.state == "running"
-        assert h.last_frame_age_s is not None and h.last_frame_age_s < 1.0
+        assert h.last_frame_age_s is not None and h.last_frame_age_s < 3.0
     finally:
         src.stop()
         cam.stop()

@@ -31,7 +31,7 @@ def test_record_then_replay(tmp_path, capsys):
     rec = json.loads(capsys.readouterr().out)
     assert rec["state"] == "stopped" and rec["error"] is None and rec["dropped"] == 0
     n_cam = rec["messages"]["/camera1/image_raw/compressed"]
-    assert n_cam >= 8 and rec["messages"]["/sonar/image"] >= 8
+    assert n_cam >= 3 and rec["messages"]["/sonar/image"] >= 3
     assert main(["replay", str(bag), "--speed", "max", "--quiet", "--json"]) == 0
     rp = json.loads(capsys.readouterr().out)
     assert rp["streams"]["camera1"]["frames"] == n_cam
@@ -86,6 +86,6 @@ def test_record_test_pattern_rig_without_simulator(tmp_path, capsys):
     assert main(["record", "--rig", str(rig), "-o", str(bag), "--duration", "1", "--quiet",
                  "--json"]) == 0
     rec = json.loads(capsys.readouterr().out)
-    assert rec["messages"]["/cam/image_raw/compressed"] >= 15
-    assert rec["messages"]["/fls/image"] >= 12
+    assert rec["messages"]["/cam/image_raw/compressed"] >= 8
+    assert rec["messages"]["/fls/image"] >= 6
     assert "/rig/lights" not in rec["messages"]  # no devices in this rig

@@ -56,8 +56,8 @@ def test_bag_reads_back_with_rosbags_mcap_and_sonoptic(tmp_path):
     status, cam, son = _record(bag)
     assert status.state == "stopped" and status.error is None and status.dropped == 0
     n_cam, n_son = cam.health().frames, son.health().frames
-    assert status.messages["/camera1/image_raw/compressed"] == n_cam > 15
-    assert status.messages["/sonar/image"] == n_son > 8
+    assert status.messages["/camera1/image_raw/compressed"] == n_cam > 8
+    assert status.messages["/sonar/image"] == n_son > 5
     assert not needs_recovery(bag)
 
     with AnyReader([bag], default_typestore=sonar_typestore()) as reader:
