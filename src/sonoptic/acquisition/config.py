@@ -355,12 +355,14 @@ DEFAULT_RIG: dict[str, Any] = {
          "level": 0.8, "switched_on": True},
         {"name": "light2", "type": "light", "controller": "servos", "channel": 1,
          "level": 0.8, "switched_on": True},
+        # start where the simulator's brackets look (17 deg down: the phantom at 2.1 m
+        # depth lies in the sonar's vertical aperture)
         {"name": "tilt_camera1", "type": "tilt", "controller": "servos", "channel": 2,
-         "sensor": "camera1"},
+         "sensor": "camera1", "initial_deg": -17.0},
         {"name": "tilt_camera2", "type": "tilt", "controller": "servos", "channel": 3,
-         "sensor": "camera2"},
+         "sensor": "camera2", "initial_deg": -17.0},
         {"name": "tilt_sonar", "type": "tilt", "controller": "servos", "channel": 4,
-         "sensor": "sonar"},
+         "sensor": "sonar", "initial_deg": -17.0},
     ],
     "sync": {"reference": "sonar", "tolerance_s": 0.05, "policy": "nearest"},
 }
