@@ -26,7 +26,7 @@ def _rig_file(tmp_path, extra=""):
 def test_record_then_replay(tmp_path, capsys):
     bag = tmp_path / "bag"
     rig = _rig_file(tmp_path)
-    assert main(["record", "--rig", str(rig), "-o", str(bag), "--duration", "1.5", "--quiet",
+    assert main(["record", "--rig", str(rig), "-o", str(bag), "--duration", "2.5", "--quiet",
                  "--json"]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["state"] == "stopped" and rec["error"] is None and rec["dropped"] == 0
@@ -43,9 +43,13 @@ def test_record_then_replay(tmp_path, capsys):
 
 def test_record_default_rig_and_errors(tmp_path, capsys):
     bag = tmp_path / "b"
-    assert main(["record", "-o", str(bag), "--duration", "1", "--quiet"]) == 0
-    out = capsys.readouterr().out
-    assert "/camera2/image_raw/compressed" in out and "dropped 0" in out
+    assert main(["record", "-o", str(bag), "--duration", "1", "--quiet", "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out)
+    # the simulated rig's streams and devices (how many frames a loaded machine renders
+    # in 1 s varies: the small-rig test above checks the frames themselves)
+    assert set(rec["sources"]) == {"camera1", "camera2", "sonar"}
+    assert rec["sources"]["camera2"]["frames"] >= 1 and rec["error"] is None
+    assert rec["dropped"] == 0 and rec["messages"]["/rig/tilt"] >= 1
     assert main(["record", "-o", str(bag), "--duration", "1", "--quiet"]) == 1
     assert "exists already" in capsys.readouterr().err
     bad = _rig_file(tmp_path, "recording: {images: png}\n")
