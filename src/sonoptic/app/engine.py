@@ -1,0 +1,376 @@
+"""The GUI's core, independent of the web layer: render thread, metrics, commands.
+
+:class:`Engine` takes frame sets from a :class:`~sonoptic.app.source.RigSource`, renders
+the panes under the current :class:`~sonoptic.app.views.ViewSettings`, encodes each as
+JPEG once and hands it to the :class:`~sonoptic.app.hub.FrameHub`. A second thread
+computes the image-quality figures (UIQM, UCIQE of the camera panes, CNR of the sonar
+pane) at a low rate from the newest images, off the frame path. :meth:`Engine.command`
+validates and executes one control message (the same for the WebSocket and HTTP).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+import warnings
+from collections import deque
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from sonoptic.app.hub import EncodedFrame, FrameHub
+from sonoptic.app.security import RateLimiter, SecurityError, safe_child
+from sonoptic.app.source import TILT_LIMIT_DEG, FrameSet, RigSource, SourceError
+from sonoptic.app.views import PANES, ControlError, ViewSettings, render_panes
+
+__all__ = ["Engine", "stamp_code", "read_stamp"]
+
+_STAMP_BITS = 24
+_STAMP_CELL = 6
+
+
+def stamp_code(img: NDArray[np.uint8], value: int) -> None:
+    """Paint ``value`` (24 bits) as black/white cells in the top-left corner, in place.
+
+    Used only by the benchmark (``Engine(stamp=True)``) to find which frame a browser
+    displays; :func:`read_stamp` decodes it.
+    """
+    c = _STAMP_CELL
+    h = min(img.shape[0], 2 * c)
+    img[:h, : (_STAMP_BITS + 2) * c] = 0
+    for i in range(_STAMP_BITS):
+        if (value >> i) & 1:
+            img[c // 2: c // 2 + c, (i + 1) * c: (i + 2) * c] = 255
+
+
+def read_stamp(img: NDArray[np.uint8]) -> int:
+    """Decode :func:`stamp_code` (from an RGB or grey image)."""
+    c = _STAMP_CELL
+    g = img if img.ndim == 2 else img.mean(axis=2)
+    v = 0
+    for i in range(_STAMP_BITS):
+        cell = g[c // 2 + 1: c // 2 + c - 1, (i + 1) * c + 1: (i + 2) * c - 1]
+        if float(cell.mean()) > 127:
+            v |= 1 << i
+    return v
+
+
+class _Rate:
+    """Frames/s and latency over the last few seconds."""
+
+    def __init__(self) -> None:
+        self.times: deque[float] = deque(maxlen=120)
+        self.lat_ms: deque[float] = deque(maxlen=120)
+
+    def add(self, t: float, latency_ms: float) -> None:
+        self.times.append(t)
+        self.lat_ms.append(latency_ms)
+
+    def fps(self, now: float) -> float:
+        recent = [t for t in self.times if now - t <= 2.0]
+        if len(recent) < 2:
+            return 0.0
+        span = max(now - recent[0], recent[-1] - recent[0])
+        return (len(recent) - 1) / span if span > 0 else 0.0
+
+    def latency(self) -> float | None:
+        if not self.lat_ms:
+            return None
+        return float(np.median(list(self.lat_ms)[-25:]))
+
+
+class Engine:
+    """Render, encode and serve the panes of one rig source.
+
+    Parameters
+    ----------
+    source : RigSource
+        Frames and devices.
+    output_dir : Path
+        The only folder the server writes to (recordings, snapshots).
+    fan_height : int
+        Height of the sonar and fused fan images in pixels.
+    stamp : bool
+        Paint the frame number into each pane (benchmark only).
+    metrics_period_s : float
+        Seconds between two quality-figure updates.
+    """
+
+    def __init__(self, source: RigSource, output_dir: Path, *, fan_height: int = 720,
+                 stamp: bool = False, metrics_period_s: float = 2.0) -> None:
+        self.source = source
+        self.output_dir = Path(output_dir)
+        self.output_dir.mkdir(parents=True, exist_ok=True)
+        self.fan_height = int(fan_height)
+        self.stamp = stamp
+        self.metrics_period_s = float(metrics_period_s)
+        self.hub = FrameHub(PANES)
+        self.settings = ViewSettings()
+        self._settings_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._rates = {p: _Rate() for p in PANES}
+        self._rgb: dict[str, NDArray[np.uint8]] = {}
+        self._polar: NDArray[Any] | None = None
+        self._polar_mask: NDArray[np.bool_] | None = None
+        self._fan: dict[str, Any] | None = None
+        self.metrics: dict[str, dict[str, float | None]] = {}
+        self.render_error: str | None = None
+        self.limiter = RateLimiter(rate=15.0, burst=8)
+        self.events: deque[dict[str, Any]] = deque(maxlen=50)
+        self.capture_log: dict[int, int] = {}
+
+    # ----------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        self.source.start()
+        for target, name in ((self._render_loop, "sonoptic-render"),
+                             (self._metrics_loop, "sonoptic-metrics")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=5)
+        self._threads.clear()
+        self.source.close()
+
+    # ----------------------------------------------------------------- render
+    def _render_loop(self) -> None:
+        seq = 0
+        while not self._stop.is_set():
+            fs = self.source.wait_next(seq, timeout=0.5)
+            if fs is None:
+                continue
+            seq = fs.seq
+            try:
+                self._render(fs)
+                self.render_error = None
+            except Exception as exc:  # a bad frame must not end the view
+                self.render_error = f"{type(exc).__name__}: {exc}"
+                time.sleep(0.05)
+
+    def _render(self, fs: FrameSet) -> None:
+        with self._settings_lock:
+            s = self.settings
+        panes = render_panes(fs, s, fan_height=self.fan_height)
+        params = [cv2.IMWRITE_JPEG_QUALITY, s.jpeg_quality]
+        for name, rgb in panes.images.items():
+            if self.stamp:
+                rgb = np.ascontiguousarray(rgb).copy()
+                stamp_code(rgb, fs.seq)
+            ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
+            if not ok:
+                continue
+            self._rgb[name] = rgb
+            self.hub.publish(name, EncodedFrame(fs.seq, buf.tobytes(), rgb, fs.capture_wall_ns,
+                                                fs.timestamp_ns))
+            now = time.monotonic()
+            self._rates[name].add(now, (time.time_ns() - fs.capture_wall_ns) / 1e6)
+        if self.stamp:
+            self.capture_log[fs.seq] = fs.capture_wall_ns
+            if len(self.capture_log) > 5000:
+                for k in sorted(self.capture_log)[:1000]:
+                    del self.capture_log[k]
+        self._polar = panes.sonar_polar
+        mask = fs.sonar_mask
+        if mask is not None and panes.sonar_polar is not None:
+            mask = mask[: panes.sonar_polar.shape[0]]
+        self._polar_mask = mask
+        g = panes.fan_geometry
+        self._fan = None if g is None else {
+            "width": g.shape[1], "height": g.shape[0], "x0_m": g.x0_m, "ytop_m": g.ytop_m,
+            "metres_per_pixel": g.metres_per_pixel,
+            "bearing_edges_deg": [math.degrees(b) for b in g.bearing_edges_rad],
+            "range_edges_m": list(g.range_edges_m)}
+
+    # ----------------------------------------------------------------- metrics
+    def _metrics_loop(self) -> None:
+        from sonoptic.metrics import cnr, uciqe, uiqm
+        from sonoptic.sim.dataset import cnr_rois
+
+        while not self._stop.wait(self.metrics_period_s):
+            out: dict[str, dict[str, float | None]] = {}
+            for name in ("camera1", "camera2", "fused"):
+                img = self._rgb.get(name)
+                if img is None or self.hub.latest(name) is None:
+                    continue
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        out[name] = {"uiqm": round(float(uiqm(img).uiqm), 3),
+                                     "uciqe": round(float(uciqe(img).uciqe), 3)}
+                except Exception:
+                    out[name] = {"uiqm": None, "uciqe": None}
+            polar, mask = self._polar, self._polar_mask
+            if polar is not None:
+                val: float | None = None
+                if mask is not None and mask.shape == polar.shape and mask.any():
+                    try:
+                        t, b = cnr_rois(mask)
+                        val = round(cnr(polar, t, b), 3)
+                    except ValueError:
+                        val = None
+                out["sonar"] = {"cnr": val}
+            self.metrics = out
+
+    # ----------------------------------------------------------------- status
+    def status(self) -> dict[str, Any]:
+        """The telemetry message (JSON-ready)."""
+        now = time.monotonic()
+        panes = {}
+        for p in PANES:
+            fr = self.hub.latest(p)
+            r = self._rates[p]
+            age = None if not r.times else now - r.times[-1]
+            panes[p] = {"fps": round(r.fps(now), 1),
+                        "latency_ms": None if r.latency() is None else round(r.latency() or 0, 1),
+                        "live": fr is not None and age is not None and age < 2.0,
+                        "width": None if fr is None else int(fr.rgb.shape[1]),
+                        "height": None if fr is None else int(fr.rgb.shape[0]),
+                        "seq": None if fr is None else fr.seq}
+        with self._settings_lock:
+            settings = self.settings.to_dict()
+        return {"type": "status", "time": datetime.now(UTC).isoformat(timespec="seconds"),
+                "panes": panes, "metrics": self.metrics, "devices": self.source.status(),
+                "settings": settings, "fan": self._fan, "render_error": self.render_error}
+
+    # ----------------------------------------------------------------- commands
+    def command(self, msg: Any, *, client: str = "") -> dict[str, Any]:
+        """Validate and run one control message; returns the reply (``ok`` or ``error``)."""
+        try:
+            result = self._dispatch(msg, client)
+            reply = {"type": "reply", "ok": True, "cmd": msg.get("cmd"), **result}
+        except (ControlError, SourceError, SecurityError) as exc:
+            reply = {"type": "reply", "ok": False, "cmd": msg.get("cmd") if isinstance(
+                msg, dict) else None, "error": str(exc)}
+        except (OSError, ValueError) as exc:
+            reply = {"type": "reply", "ok": False,
+                     "cmd": msg.get("cmd") if isinstance(msg, dict) else None,
+                     "error": f"{type(exc).__name__}: {exc}"}
+        if "id" in (msg if isinstance(msg, dict) else {}):
+            reply["id"] = msg["id"]
+        self.events.append({"time": time.time(), **{k: v for k, v in reply.items()
+                                                      if k in ("cmd", "ok", "error", "file")}})
+        return reply
+
+    def _rate(self, kind: str, client: str) -> None:
+        if not self.limiter.allow(f"{kind}:{client}") or not self.limiter.allow(f"{kind}:*"):
+            raise ControlError(f"{kind}: too many commands, slow down (limit "
+                               f"{self.limiter.rate:g}/s)")
+
+    def _dispatch(self, msg: Any, client: str) -> dict[str, Any]:
+        if not isinstance(msg, dict):
+            raise ControlError(f"a command must be a JSON object, got {msg!r:.80}")
+        cmd = msg.get("cmd")
+        if cmd == "lights":
+            self._rate("lights", client)
+            on = msg.get("on")
+            level = msg.get("intensity")
+            if on is not None and not isinstance(on, bool):
+                raise ControlError(f"lights: 'on' must be true or false, got {on!r}")
+            if level is not None and (isinstance(level, bool) or not isinstance(
+                    level, int | float) or not math.isfinite(level) or not 0 <= level <= 1):
+                raise ControlError(f"lights: 'intensity' must be a number within 0..1, "
+                                   f"got {level!r}")
+            if on is None and level is None:
+                raise ControlError("lights: give 'on' and/or 'intensity'")
+            self.source.set_lights(on=on, intensity=None if level is None else float(level))
+            return {}
+        if cmd == "tilt":
+            self._rate("tilt", client)
+            sensor, deg = msg.get("sensor"), msg.get("deg")
+            if not isinstance(sensor, str):
+                raise ControlError(f"tilt: 'sensor' must be a sensor name, got {sensor!r}")
+            if isinstance(deg, bool) or not isinstance(deg, int | float) or not math.isfinite(
+                    deg) or abs(deg) > TILT_LIMIT_DEG:
+                raise ControlError(f"tilt: 'deg' must be a number within -45..45, got {deg!r}")
+            self.source.set_tilt(sensor, float(deg))
+            return {}
+        if cmd == "settings":
+            values = msg.get("values")
+            if not isinstance(values, dict):
+                raise ControlError(f"settings: 'values' must be an object of name: value, "
+                                   f"got {values!r:.80}")
+            with self._settings_lock:
+                self.settings = self.settings.updated(values)  # validates every key first
+            return {}
+        if cmd == "record":
+            action = msg.get("action")
+            if action == "start":
+                name = msg.get("name") or datetime.now(UTC).strftime("rec_%Y%m%d_%H%M%S")
+                path = safe_child(self.output_dir, name)
+                if path.exists():
+                    raise SecurityError(f"recording {name!r} exists already in the output "
+                                        "folder; choose another name")
+                self.source.start_recording(path)
+                return {"file": path.name}
+            if action == "stop":
+                return self.source.stop_recording()
+            raise ControlError(f"record: 'action' must be 'start' or 'stop', got {action!r}")
+        if cmd == "snapshot":
+            return self.snapshot(msg.get("name"))
+        if cmd == "marker":
+            label = msg.get("label", "")
+            if not isinstance(label, str) or len(label) > 200:
+                raise ControlError(f"marker: 'label' must be a string of <= 200 characters, "
+                                   f"got {label!r:.80}")
+            payload: dict[str, Any] = {"label": label, "wall_time": time.time()}
+            for key, lo, hi in (("bearing_deg", -180, 180), ("range_m", 0, 1000)):
+                v = msg.get(key)
+                if v is not None:
+                    if isinstance(v, bool) or not isinstance(v, int | float) or not (
+                            math.isfinite(v) and lo <= v <= hi):
+                        raise ControlError(f"marker: {key!r} must be within {lo}..{hi}, "
+                                           f"got {v!r}")
+                    payload[key] = float(v)
+            pane = msg.get("pane")
+            if pane is not None and pane not in PANES:
+                raise ControlError(f"marker: unknown pane {pane!r}; panes: {list(PANES)}")
+            payload["pane"] = pane
+            self.source.add_marker(payload)
+            return {"marker": payload}
+        if cmd == "replay":
+            action = msg.get("action")
+            if action not in ("play", "pause", "seek", "speed"):
+                raise ControlError(f"replay: 'action' must be play, pause, seek or speed, "
+                                   f"got {action!r}")
+            pos, speed = msg.get("position_s"), msg.get("speed")
+            for key, v in (("position_s", pos), ("speed", speed)):
+                if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                                      or not math.isfinite(v)):
+                    raise ControlError(f"replay: {key!r} must be a number, got {v!r}")
+            return self.source.replay_command(action=action, position_s=pos, speed=speed)
+        raise ControlError(f"unknown command {cmd!r}; commands: lights, tilt, settings, "
+                           "record, snapshot, marker, replay")
+
+    # ----------------------------------------------------------------- snapshot
+    def snapshot(self, name: Any = None) -> dict[str, Any]:
+        """PNG of every pane plus ``metrics.json`` into a new folder of the output folder."""
+        if name is None:
+            name = datetime.now(UTC).strftime("snapshot_%Y%m%d_%H%M%S_%f")
+        folder = safe_child(self.output_dir, name)
+        if folder.exists():
+            raise SecurityError(f"snapshot {name!r} exists already in the output folder")
+        folder.mkdir()
+        files = []
+        for pane in PANES:
+            fr = self.hub.latest(pane)
+            if fr is None:
+                continue
+            path = folder / f"{pane}.png"
+            cv2.imwrite(str(path), cv2.cvtColor(fr.rgb, cv2.COLOR_RGB2BGR))
+            files.append(path.name)
+        status = self.status()
+        meta = {"time": status["time"], "metrics": self.metrics, "panes": status["panes"],
+                "settings": status["settings"], "devices": status["devices"]}
+        (folder / "metrics.json").write_text(json.dumps(meta, indent=2, default=str))
+        files.append("metrics.json")
+        return {"file": folder.name, "files": files}
