@@ -1,0 +1,213 @@
+"""The GUI engine without a browser: commands, devices, recording, snapshot, status."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from sonoptic.app.engine import Engine, read_stamp, stamp_code
+from sonoptic.app.source import RigSource
+from sonoptic.app.views import PANES, ControlError, ViewSettings
+
+
+@pytest.fixture(scope="module")
+def engine(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Engine]:
+    out = tmp_path_factory.mktemp("engine_out")
+    eng = Engine(RigSource(camera_size=(320, 180), fps=10), out, fan_height=180,
+                 metrics_period_s=0.5)
+    eng.start()
+    try:
+        _wait(lambda: all(eng.hub.latest(p) is not None for p in PANES), "first frames")
+        yield eng
+    finally:
+        eng.close()
+
+
+def _wait(cond, what: str, timeout: float = 30.0) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def _fresh(engine: Engine, pane: str) -> np.ndarray:
+    """The RGB of a pane frame captured after this call."""
+    seq = engine.source.latest().seq  # type: ignore[union-attr]
+    _wait(lambda: (engine.hub.latest(pane) is not None
+                   and engine.hub.latest(pane).seq > seq + 1), f"a new {pane} frame")  # type: ignore[union-attr]
+    return engine.hub.latest(pane).rgb  # type: ignore[union-attr]
+
+
+def _ok(engine: Engine, msg: dict) -> dict:  # type: ignore[type-arg]
+    reply = engine.command(msg)
+    assert reply["ok"], reply
+    return reply
+
+
+def test_lights_switch_and_dim_the_simulated_lights(engine: Engine) -> None:
+    _ok(engine, {"cmd": "lights", "on": True, "intensity": 0.1})
+    dark = float(_fresh(engine, "camera1").mean())
+    st = engine.status()["devices"]["lights"]
+    assert all(li["intensity"] == pytest.approx(0.1) and li["on"] for li in st)
+    _ok(engine, {"cmd": "lights", "intensity": 1.0})
+    bright = float(_fresh(engine, "camera1").mean())
+    assert bright > dark + 3, (dark, bright)
+    _ok(engine, {"cmd": "lights", "on": False})
+    assert not engine.status()["devices"]["lights"][0]["on"]
+    _ok(engine, {"cmd": "lights", "on": True, "intensity": 0.7})
+
+
+def test_tilt_moves_the_servo_and_the_view(engine: Engine) -> None:
+    before = _fresh(engine, "camera1").astype(np.float32)
+    _ok(engine, {"cmd": "tilt", "sensor": "camera1", "deg": 10})
+    assert engine.status()["devices"]["tilt_deg"]["camera1"] == pytest.approx(10.0)
+    after = _fresh(engine, "camera1").astype(np.float32)
+    assert float(np.abs(after - before).mean()) > 5
+    _ok(engine, {"cmd": "tilt", "sensor": "camera1", "deg": -17})
+
+
+@pytest.mark.parametrize("msg, words", [
+    ({"cmd": "tilt", "sensor": "camera1", "deg": 60}, "-45..45"),
+    ({"cmd": "tilt", "sensor": "camera9", "deg": 0}, "camera9"),
+    ({"cmd": "tilt", "sensor": "camera1", "deg": "up"}, "'deg'"),
+    ({"cmd": "lights", "intensity": 1.5}, "0..1"),
+    ({"cmd": "lights", "on": "yes"}, "'on'"),
+    ({"cmd": "settings", "values": {"opacity": 2}}, "'opacity'"),
+    ({"cmd": "settings", "values": {"colormap": "rainbow"}}, "'colormap'"),
+    ({"cmd": "settings", "values": {"nope": 1}}, "'nope'"),
+    ({"cmd": "record", "action": "start", "name": "../escape"}, "bad file name"),
+    ({"cmd": "marker", "label": "x"}, "no recording"),
+    ({"cmd": "replay", "action": "play"}, "--recording"),
+    ({"cmd": "fly"}, "unknown command"),
+    (["not", "an", "object"], "JSON object"),
+])
+def test_bad_commands_are_refused_with_the_reason(engine: Engine, msg: object,
+                                                   words: str) -> None:
+    reply = engine.command(msg)
+    assert not reply["ok"] and words in reply["error"]
+    assert engine.hub.latest("camera1") is not None  # still serving
+
+
+def test_settings_change_the_panes(engine: Engine) -> None:
+    raw = _fresh(engine, "sonar").astype(np.float32)
+    _ok(engine, {"cmd": "settings", "values": {"colormap": "gray", "rings": False,
+                                                "bearing_lines": False}})
+    grey = _fresh(engine, "sonar")
+    inside = grey[100:170, 140:190]  # around the apex, inside the fan
+    assert np.array_equal(inside[..., 0], inside[..., 1])
+    assert float(np.abs(grey.astype(np.float32) - raw).mean()) > 5
+    _ok(engine, {"cmd": "settings", "values": {"enhance_camera": True}})
+    assert engine.status()["settings"]["enhance_camera"] is True
+    _fresh(engine, "camera1")
+    _ok(engine, {"cmd": "settings", "values": {"fusion_view": "camera", "opacity": 0.8}})
+    fused = _fresh(engine, "fused")
+    assert fused.shape == (180, 320, 3)
+    _ok(engine, {"cmd": "settings", "values": ViewSettings().to_dict()})
+
+
+def test_view_settings_validation() -> None:
+    s = ViewSettings().updated({"median_ksize": 7, "gain_db": 6})
+    assert s.median_ksize == 7 and s.gain_db == 6.0
+    with pytest.raises(ControlError, match="odd"):
+        ViewSettings().updated({"median_ksize": 4})
+    with pytest.raises(ControlError, match="true or false"):
+        ViewSettings().updated({"rings": 1})
+
+
+def test_record_start_stop_writes_a_bag_rosbags_reads(engine: Engine) -> None:
+    from rosbags.highlevel import AnyReader
+
+    from sonoptic.io.rosbag import sonar_typestore
+
+    reply = _ok(engine, {"cmd": "record", "action": "start", "name": "dive_01"})
+    assert reply["file"] == "dive_01"
+    _fresh(engine, "camera1")
+    _ok(engine, {"cmd": "marker", "label": "wreck", "bearing_deg": 12.5, "range_m": 4.2,
+                 "pane": "sonar"})
+    _fresh(engine, "camera1")
+    assert engine.status()["devices"]["recording"]["file"] == "dive_01"
+    done = _ok(engine, {"cmd": "record", "action": "stop"})
+    assert done["size_bytes"] > 0
+    path = engine.output_dir / "dive_01"
+    with AnyReader([path], default_typestore=sonar_typestore()) as reader:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        assert topics["/sonar/image"] == "marine_acoustic_msgs/msg/ProjectedSonarImage"
+        assert topics["/camera1/image/compressed"] == "sensor_msgs/msg/CompressedImage"
+        markers = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages(
+            [c for c in reader.connections if c.topic == "/sonoptic/markers"])]
+        n_sonar = sum(1 for _ in reader.messages(
+            [c for c in reader.connections if c.topic == "/sonar/image"]))
+    assert n_sonar >= 2
+    assert json.loads(markers[0])["label"] == "wreck"
+    # the same name again is refused; nothing is overwritten
+    again = engine.command({"cmd": "record", "action": "start", "name": "dive_01"})
+    assert not again["ok"] and "exists" in again["error"]
+
+
+def test_snapshot_writes_every_pane_and_the_metrics(engine: Engine) -> None:
+    _wait(lambda: "sonar" in engine.metrics, "metrics")
+    reply = _ok(engine, {"cmd": "snapshot", "name": "snap_a"})
+    folder = engine.output_dir / "snap_a"
+    assert sorted(reply["files"]) == sorted([f"{p}.png" for p in PANES] + ["metrics.json"])
+    for p in PANES:
+        img = cv2.imread(str(folder / f"{p}.png"))
+        assert img is not None and img.size > 0
+    meta = json.loads((folder / "metrics.json").read_text())
+    assert meta["metrics"]["camera1"]["uiqm"] is not None
+    assert "cnr" in meta["metrics"]["sonar"]
+
+
+def test_a_vanished_sensor_shows_in_the_status(engine: Engine) -> None:
+    engine.source.set_connected("camera2", False)
+    try:
+        _wait(lambda: not engine.status()["devices"]["sensors"]["camera2"]["connected"],
+              "camera2 reported disconnected", timeout=10)
+        _wait(lambda: not engine.status()["panes"]["camera2"]["live"], "pane not live",
+              timeout=10)
+        _fresh(engine, "camera1")  # the rest keeps running
+        assert engine.status()["panes"]["camera1"]["live"]
+    finally:
+        engine.source.set_connected("camera2", True)
+    _wait(lambda: engine.status()["devices"]["sensors"]["camera2"]["connected"], "back")
+
+
+def test_frame_stamp_round_trip() -> None:
+    img = np.full((40, 200, 3), 90, np.uint8)
+    stamp_code(img, 123456)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 70])
+    assert read_stamp(cv2.imdecode(buf, cv2.IMREAD_COLOR)) == 123456
+
+
+def test_replay_plays_a_recording_in_step(engine: Engine, tmp_path: Path) -> None:
+    _ok(engine, {"cmd": "record", "action": "start", "name": "for_replay"})
+    time.sleep(1.5)
+    _ok(engine, {"cmd": "record", "action": "stop"})
+    rep = Engine(RigSource(recording=engine.output_dir / "for_replay"), tmp_path,
+                 fan_height=180)
+    rep.start()
+    try:
+        _wait(lambda: all(rep.hub.latest(p) is not None for p in ("camera1", "sonar")),
+              "replayed frames")
+        st = rep.status()["devices"]
+        assert st["mode"] == "replay" and st["replay"]["duration_s"] > 0.5
+        r = rep.command({"cmd": "replay", "action": "pause"})
+        assert r["ok"] and r["replay"]["paused"]
+        r = rep.command({"cmd": "replay", "action": "seek", "position_s": 0.2, "speed": 2})
+        assert r["ok"] and r["replay"]["position_s"] == pytest.approx(0.2, abs=0.05)
+        bad = rep.command({"cmd": "replay", "action": "seek", "position_s": 99})
+        assert not bad["ok"] and "position_s" in bad["error"]
+        lights = rep.command({"cmd": "lights", "on": False})
+        assert not lights["ok"] and "replaying" in lights["error"]
+        # camera and sonar shown are from the same instant of the recording
+        fs = rep.source.latest()
+        assert fs is not None and fs.sonar is not None
+        assert abs(fs.sonar.timestamp_ns - fs.timestamp_ns) < 0.2e9
+    finally:
+        rep.close()
