@@ -113,7 +113,7 @@ function onStatus(st) {
       li.on ? "ok" : "idle", "light"]);
   }
   for (const [name, deg] of Object.entries(dev.tilt_deg)) {
-    chips.push([`${name} ${deg >= 0 ? "+" : ""}${deg.toFixed(0)}°`, "idle", "tilt"]);
+    chips.push([`${name} ${fmtDeg(deg)}`, "idle", "tilt (0° = horizontal)"]);
   }
   if (dev.error) chips.push([`SOURCE: ${dev.error}`, "bad", "capture error"]);
   if (st.render_error) chips.push([`RENDER: ${st.render_error}`, "bad", "render error"]);
@@ -185,7 +185,7 @@ function buildTilts(tilts) {
         `<span class="mono val"></span><button class="small" title="centre (C)">0°</button>`;
       $(".name", row).textContent = n;
       const input = $("input", row);
-      input.addEventListener("input", () => { $(".val", row).textContent = `${input.value}°`; });
+      input.addEventListener("input", () => { $(".val", row).textContent = fmtDeg(Number(input.value)); });
       input.addEventListener("change", () => { selectTilt(n); send({ cmd: "tilt", sensor: n, deg: Number(input.value) }); });
       $("button", row).addEventListener("click", () => { selectTilt(n); send({ cmd: "tilt", sensor: n, deg: 0 }); });
       row.addEventListener("click", () => selectTilt(n));
@@ -198,10 +198,11 @@ function buildTilts(tilts) {
     row.classList.toggle("selected", n === state.tiltSensor);
     if (document.activeElement !== input) {
       input.value = tilts[n];
-      $(".val", row).textContent = `${tilts[n] >= 0 ? "+" : ""}${tilts[n].toFixed(0)}°`;
+      $(".val", row).textContent = fmtDeg(tilts[n]);
     }
   }
 }
+function fmtDeg(d) { return `${d > 0 ? "+" : ""}${d.toFixed(0)}°`; }
 function selectTilt(n) { state.tiltSensor = n; for (const r of $$(".tilt")) r.classList.toggle("selected", r.dataset.sensor === n); }
 
 // ------------------------------------------------------------------ settings
