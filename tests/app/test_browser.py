@@ -122,15 +122,15 @@ def test_tilt_slider_moves_the_servo_and_the_view(page: Any, gui_server: Running
     _wait(lambda: page.locator('.tilt[data-sensor="camera1"]').count() == 1, "tilt rows")
     before = _pane_rgb(page, "camera1")
     page.locator('.tilt[data-sensor="camera1"] input').fill("10")
-    _wait(lambda: src.status()["tilt_deg"]["camera1"] == pytest.approx(10.0), "servo at 10")
+    _wait(lambda: src.status()["tilt_deg"]["camera1"] == pytest.approx(10.0, abs=0.05), "servo at 10")
     _wait(lambda: float(np.abs(_pane_rgb(page, "camera1") - before).mean()) > 5, "view moves")
     _wait(lambda: "+10°" in page.locator('.tilt[data-sensor="camera1"] .val').inner_text(),
           "tilt readout in degrees")
     page.locator('.tilt[data-sensor="camera1"]').click()
     page.keyboard.press("ArrowDown")  # shortcut: tilt down 5 deg
-    _wait(lambda: src.status()["tilt_deg"]["camera1"] == pytest.approx(5.0), "tilt by key")
+    _wait(lambda: src.status()["tilt_deg"]["camera1"] == pytest.approx(5.0, abs=0.05), "tilt by key")
     page.keyboard.press("c")  # centre
-    _wait(lambda: src.status()["tilt_deg"]["camera1"] == pytest.approx(0.0), "centred")
+    _wait(lambda: src.status()["tilt_deg"]["camera1"] == pytest.approx(0.0, abs=0.05), "centred")
     page.evaluate("send({cmd: 'tilt', sensor: 'camera1', deg: -17})")
 
 
@@ -156,7 +156,7 @@ def test_record_button_produces_a_bag_rosbags_reads(page: Any,
     bag = gui_server.output_dir / "browser_dive"
     with AnyReader([bag], default_typestore=sonar_typestore()) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-    assert counts["/sonar/image"] >= 5 and counts["/camera1/image/compressed"] >= 5
+    assert counts["/sonar/image"] >= 5 and counts["/camera1/image_raw/compressed"] >= 5
     assert counts["/sonoptic/markers"] == 1
 
 

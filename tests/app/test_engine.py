@@ -39,9 +39,13 @@ def _wait(cond, what: str, timeout: float = 30.0) -> None:  # type: ignore[no-un
 
 def _fresh(engine: Engine, pane: str) -> np.ndarray:
     """The RGB of a pane frame captured after this call."""
-    seq = engine.source.latest().seq  # type: ignore[union-attr]
-    _wait(lambda: (engine.hub.latest(pane) is not None
-                   and engine.hub.latest(pane).seq > seq + 1), f"a new {pane} frame")  # type: ignore[union-attr]
+    t0 = time.time_ns()
+
+    def new() -> bool:
+        fr = engine.hub.latest(pane)
+        return fr is not None and fr.capture_wall_ns > t0
+
+    _wait(new, f"a new {pane} frame")
     return engine.hub.latest(pane).rgb  # type: ignore[union-attr]
 
 
@@ -51,12 +55,25 @@ def _ok(engine: Engine, msg: dict) -> dict:  # type: ignore[type-arg]
     return reply
 
 
+def _settled(engine: Engine) -> None:
+    """Wait until the devices' outputs reached their targets (lights, servos)."""
+    def done() -> bool:
+        dev = engine.status()["devices"]
+        tilts = engine.source.rig.device_states()
+        return all(abs(li["output"] - (li["intensity"] if li["on"] else 0)) < 1e-6
+                   for li in dev["lights"]) and all(
+            abs(s.value - s.target) < 0.05 for s in tilts.values() if s.kind == "tilt")
+    _wait(done, "devices to settle", timeout=10)
+
+
 def test_lights_switch_and_dim_the_simulated_lights(engine: Engine) -> None:
     _ok(engine, {"cmd": "lights", "on": True, "intensity": 0.1})
+    _settled(engine)
     dark = float(_fresh(engine, "camera1").mean())
     st = engine.status()["devices"]["lights"]
     assert all(li["intensity"] == pytest.approx(0.1) and li["on"] for li in st)
     _ok(engine, {"cmd": "lights", "intensity": 1.0})
+    _settled(engine)
     bright = float(_fresh(engine, "camera1").mean())
     assert bright > dark + 3, (dark, bright)
     _ok(engine, {"cmd": "lights", "on": False})
@@ -67,7 +84,8 @@ def test_lights_switch_and_dim_the_simulated_lights(engine: Engine) -> None:
 def test_tilt_moves_the_servo_and_the_view(engine: Engine) -> None:
     before = _fresh(engine, "camera1").astype(np.float32)
     _ok(engine, {"cmd": "tilt", "sensor": "camera1", "deg": 10})
-    assert engine.status()["devices"]["tilt_deg"]["camera1"] == pytest.approx(10.0)
+    _settled(engine)
+    assert engine.status()["devices"]["tilt_deg"]["camera1"] == pytest.approx(10.0, abs=0.05)
     after = _fresh(engine, "camera1").astype(np.float32)
     assert float(np.abs(after - before).mean()) > 5
     _ok(engine, {"cmd": "tilt", "sensor": "camera1", "deg": -17})
@@ -139,7 +157,7 @@ def test_record_start_stop_writes_a_bag_rosbags_reads(engine: Engine) -> None:
     with AnyReader([path], default_typestore=sonar_typestore()) as reader:
         topics = {c.topic: c.msgtype for c in reader.connections}
         assert topics["/sonar/image"] == "marine_acoustic_msgs/msg/ProjectedSonarImage"
-        assert topics["/camera1/image/compressed"] == "sensor_msgs/msg/CompressedImage"
+        assert topics["/camera1/image_raw/compressed"] == "sensor_msgs/msg/CompressedImage"
         markers = [reader.deserialize(raw, c.msgtype).data for c, _, raw in reader.messages(
             [c for c in reader.connections if c.topic == "/sonoptic/markers"])]
         n_sonar = sum(1 for _ in reader.messages(

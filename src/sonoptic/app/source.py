@@ -5,11 +5,12 @@ synchronized :class:`FrameSet`, actuator commands (lights, servo tilt), device s
 the recorder (start/stop, markers) and replay (seek, speed, pause). The rest of
 :mod:`sonoptic.app` never touches a device, a simulator or a bag directly.
 
-The live source runs the tank simulator (:class:`~sonoptic.sim.live.LiveSimulator`) in a
-capture thread that paces frames at the rig's rate; lights and tilt change the simulated
-rig between frames, as the real devices would. A sensor can be unplugged
-(:meth:`RigSource.set_connected`), which stops its frames and shows in the status, so
-the GUI's handling of a vanished sensor is exercised on the simulated rig.
+Live frames come from :class:`sonoptic.acquisition.Rig` (``Rig.open(rig.yaml)``; without a
+file the simulated rig, whose lights and tilt servos drive the tank simulator): the
+synchronizer's newest set (camera and sonar of one instant), or, while the reference
+stream is silent, the newest sample of every running source. Lights and tilt go to the
+rig's devices; recording is the rig's crash-safe recorder. A source can be stopped and
+restarted (:meth:`RigSource.set_connected`), which is how a vanished sensor is exercised.
 """
 
 from __future__ import annotations
@@ -17,8 +18,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sonoptic.errors import SonopticError
-from sonoptic.sim.live import LiveSimulator
-from sonoptic.sim.scene import Rig, Scene, load_rig
+from sonoptic.sim.scene import Rig
 from sonoptic.sonar.frame import SonarFrame
 
 __all__ = ["TILT_LIMIT_DEG", "FrameSet", "RigSource", "SourceError", "rig_mapping"]
@@ -35,9 +34,8 @@ __all__ = ["TILT_LIMIT_DEG", "FrameSet", "RigSource", "SourceError", "rig_mappin
 #: Servo range of every sensor bracket (degrees, 0 = horizontal, positive looks up).
 TILT_LIMIT_DEG = 45.0
 
-CAMERA_TOPICS = {"camera1": "/camera1/image/compressed", "camera2": "/camera2/image/compressed"}
-SONAR_TOPIC = "/sonar/image"
 MARKER_TOPIC = "/sonoptic/markers"
+_STALE_S = 0.5
 
 
 class SourceError(SonopticError, ValueError):
@@ -75,25 +73,17 @@ class FrameSet:
     rig: Rig | None = None
 
 
-@dataclass
-class _Recording:
-    path: Path
-    writer: Any
-    started: float
-    messages: int = 0
-    markers: int = 0
-    error: str | None = None
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-
-def rig_mapping(path: str | Path) -> dict[str, Any]:
-    """The rig YAML as a mapping without its ``gui`` section (read by the server)."""
+def rig_mapping(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A rig YAML split into the rig (for acquisition) and its ``gui`` section (server)."""
     from sonoptic.sim.config import load_yaml
 
     data = load_yaml(Path(path)) or {}
     if not isinstance(data, dict):
         raise SourceError(f"{path}: a rig file must hold a mapping, got {type(data).__name__}")
-    return {k: v for k, v in data.items() if k != "gui"}
+    gui = data.get("gui") or {}
+    if not isinstance(gui, dict):
+        raise SourceError(f"{path}: 'gui' must be a mapping, got {gui!r}")
+    return {k: v for k, v in data.items() if k != "gui"}, gui
 
 
 def _dir_size(path: Path) -> int:
@@ -104,79 +94,90 @@ def _dir_size(path: Path) -> int:
 
 
 class RigSource:
-    """A live simulated rig or a replayed recording, as one object for the server.
+    """A live rig (simulated by default), a replayed recording or a frame loop.
 
     Parameters
     ----------
     rig_path : path, optional
-        Rig YAML (the simulator's rig format); default: the article's simulated rig.
+        Rig YAML of :mod:`sonoptic.acquisition` (an extra ``gui`` section is read by the
+        server); default: the simulated rig.
     recording : path, optional
         A bag to replay instead of the live rig.
     camera_size : (int, int)
-        Live camera resolution.
+        Camera resolution of the default simulated rig.
     fps : float
-        Live frame rate.
+        Frame rate of the default simulated rig (and of a frame loop).
     frames : list of FrameSet, optional
         Pre-captured frame sets to loop at ``fps`` (benchmarks: the GUI's own cost
-        without the simulator's render time).
+        without the simulator's render time; no devices).
     """
 
     def __init__(self, *, rig_path: str | Path | None = None,
                  recording: str | Path | None = None,
                  camera_size: tuple[int, int] = (1280, 720), fps: float = 25.0,
                  frames: list[FrameSet] | None = None) -> None:
-        if not (math.isfinite(fps) and 0 < fps <= 120):
-            raise SourceError(f"fps must be in (0, 120], got {fps!r}")
+        if not (math.isfinite(fps) and 0 < fps <= 60):
+            raise SourceError(f"fps must be in (0, 60], got {fps!r}")
         self.fps = float(fps)
-        self.camera_size = camera_size
         self._lock = threading.Lock()
-        self._cond = threading.Condition(self._lock)
         self._latest: FrameSet | None = None
         self._seq = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._recording: _Recording | None = None
-        self._connected: dict[str, bool] = {}
-        self._last_seen: dict[str, float] = {}
         self._loop = frames
         self._replay: Any = None
-        self.mode = "live"
+        self.rig: Any = None
         self.error: str | None = None
+        self._markers = 0
+        self._rec_path: Path | None = None
         if recording is not None:
             from sonoptic.app.replay import Replay
 
             self._replay = Replay(Path(recording))
             self.mode = "replay"
-            self._sim = None
             self.sensors = list(self._replay.cameras) + (["sonar"] if self._replay.has_sonar
                                                           else [])
+        elif frames is not None:
+            if not frames:
+                raise SourceError("frames: give at least one frame set to loop")
+            self.mode = "loop"
+            self.sensors = list(frames[0].images) + (["sonar"] if frames[0].sonar else [])
         else:
-            scene = Scene() if rig_path is None else Scene(rig=load_rig(rig_mapping(rig_path)))
-            self._sim = LiveSimulator(scene, camera_size=camera_size, fps=fps)
-            self.sensors = [c.name for c in scene.rig.cameras] + ["sonar"]
-        for s in self.sensors:
-            self._connected[s] = True
-            self._last_seen[s] = 0.0
-        self.on_frame: list[Callable[[FrameSet], None]] = []
+            from sonoptic.acquisition import DEFAULT_RIG
+            from sonoptic.acquisition import Rig as AcqRig
+            from sonoptic.acquisition.config import rig_config_from_mapping
+
+            if rig_path is None:
+                data: dict[str, Any] = {**DEFAULT_RIG, "simulator": {
+                    "camera_size": [int(camera_size[0]), int(camera_size[1])], "fps": fps}}
+                cfg = rig_config_from_mapping(data, source="the simulated rig")
+            else:
+                data, _ = rig_mapping(rig_path)
+                cfg = rig_config_from_mapping(data, source=str(rig_path),
+                                              base_dir=Path(rig_path).parent)
+            self.rig = AcqRig(cfg)
+            self.mode = "live"
+            self.sensors = list(self.rig.sources)
+        self._last_seen = dict.fromkeys(self.sensors, 0.0)
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
-        """Start the capture (or replay) thread."""
+        """Start capturing (the rig's threads and the frame-set thread)."""
         if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="sonoptic-capture",
+            if self.rig is not None:
+                self.rig.start()
+            self._thread = threading.Thread(target=self._run, name="sonoptic-frames",
                                             daemon=True)
             self._thread.start()
 
     def close(self) -> None:
-        """Stop capturing and finish a running recording."""
+        """Stop capturing; a running recording is finished first."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
             self._thread = None
-        if self._recording is not None:
-            self.stop_recording()
-        if self._sim is not None:
-            self._sim.close()
+        if self.rig is not None:
+            self.rig.close()
         if self._replay is not None:
             self._replay.close()
 
@@ -184,57 +185,84 @@ class RigSource:
         now = time.monotonic()
         for name in fs.images:
             self._last_seen[name] = now
-        if fs.sonar is not None:
+        if fs.sonar is not None and "sonar" in self._last_seen:
             self._last_seen["sonar"] = now
-        with self._cond:
+        with self._lock:
             self._latest = fs
-            self._cond.notify_all()
-        rec = self._recording
-        if rec is not None:
-            self._record(rec, fs)
-        for cb in list(self.on_frame):
-            cb(fs)
-
-    def _next_seq(self) -> int:
-        self._seq += 1
-        return self._seq
 
     def _run(self) -> None:
         period = 1.0 / self.fps
         next_t = time.perf_counter()
         k = 0
+        last_key: tuple[int, ...] = ()
         while not self._stop.is_set():
             try:
                 if self._replay is not None:
-                    fs = self._replay.step(self._next_seq())
+                    fs = self._replay.step(self._seq + 1)
                     if fs is not None:
+                        self._seq += 1
                         self._publish(fs)
                     period = self._replay.period_s()
-                elif self._loop:
+                elif self._loop is not None:
                     src = self._loop[k % len(self._loop)]
                     k += 1
-                    self._publish(FrameSet(self._next_seq(), src.timestamp_ns, time.time_ns(),
+                    self._seq += 1
+                    self._publish(FrameSet(self._seq, src.timestamp_ns, time.time_ns(),
                                            dict(src.images), src.sonar, src.sonar_mask,
                                            src.rig))
                 else:
-                    assert self._sim is not None
-                    t_wall = time.time_ns()
-                    lf = self._sim.next_frame()
-                    images = {n: im for n, im in lf.images.items() if self._connected.get(n)}
-                    son = lf.sonar if self._connected.get("sonar") else None
-                    self._publish(FrameSet(self._next_seq(), lf.timestamp_ns, t_wall, images,
-                                           son, lf.sonar_mask if son is not None else None,
-                                           lf.rig))
+                    period = 0.01  # poll the rig's newest samples
+                    got = self._from_rig()
+                    if got is not None:
+                        key, samples = got
+                        if key != last_key:
+                            last_key = key
+                            self._seq += 1
+                            self._publish(self._frame_set(self._seq, samples))
                 self.error = None
             except Exception as exc:  # a failing sensor must not end the capture
                 self.error = f"{type(exc).__name__}: {exc}"
-                time.sleep(0.2)
+                self._stop.wait(0.2)
             next_t += period
             delay = next_t - time.perf_counter()
             if delay > 0:
                 self._stop.wait(delay)
             else:
-                next_t = time.perf_counter()  # late: do not try to catch up
+                next_t = time.perf_counter()
+
+    def _from_rig(self) -> tuple[tuple[int, ...], dict[str, Any]] | None:
+        """The newest synchronized samples, or the newest of each running source."""
+        rig = self.rig
+        health = rig.health()
+        running = {n for n, h in health.items() if h.state == "running"}
+        ss = rig.synchronizer.latest()
+        now = time.time_ns()
+        if ss is not None and now - ss.timestamp_ns < _STALE_S * 1e9:
+            samples = {n: s for n, s in ss.samples.items()
+                       if n in running and n not in ss.stale}
+        else:  # the reference stream is silent: show what the others still deliver
+            samples = {n: s for n in running if (s := rig.latest(n)) is not None
+                       and now - s.timestamp_ns < _STALE_S * 1e9}
+        if not samples:
+            return None
+        return tuple(s.seq for _, s in sorted(samples.items())), samples
+
+    def _frame_set(self, seq: int, samples: dict[str, Any]) -> FrameSet:
+        images = {n: s.data for n, s in samples.items() if s.kind == "camera"}
+        sonars = [s for s in samples.values() if s.kind == "sonar"]
+        son = sonars[0] if sonars else None
+        ref = son if son is not None else next(iter(samples.values()))
+        mask = None
+        geo = None
+        hub = self.rig.hub
+        if hub is not None:  # the simulated rig: ground truth and the rig's geometry
+            geo = hub.simulator.rig
+            if son is not None:
+                got = hub.wait_frame(son.timestamp_ns - 1, 0.0)
+                if got is not None and got[0] == son.timestamp_ns:
+                    mask, geo = got[1].sonar_mask, got[1].rig
+        return FrameSet(seq, ref.timestamp_ns, min(s.timestamp_ns for s in samples.values()),
+                        images, None if son is None else son.data, mask, geo)
 
     # ----------------------------------------------------------------- frames
     def latest(self) -> FrameSet | None:
@@ -243,71 +271,113 @@ class RigSource:
             return self._latest
 
     def wait_next(self, after_seq: int, timeout: float = 1.0) -> FrameSet | None:
-        """Block until a frame set newer than ``after_seq`` exists (None on timeout)."""
+        """Wait until a frame set newer than ``after_seq`` exists (None on timeout)."""
         deadline = time.monotonic() + timeout
-        with self._cond:
-            while self._latest is None or self._latest.seq <= after_seq:
-                left = deadline - time.monotonic()
-                if left <= 0 or self._stop.is_set():
-                    return None
-                self._cond.wait(left)
-            return self._latest
+        while not self._stop.is_set():
+            fs = self.latest()
+            if fs is not None and fs.seq > after_seq:
+                return fs
+            if time.monotonic() >= deadline:
+                return None
+            self._stop.wait(0.004)
+        return None
 
     # ----------------------------------------------------------------- actuators
-    def _need_live(self, what: str) -> LiveSimulator:
-        if self._sim is None:
+    def _need_rig(self, what: str) -> Any:
+        if self.rig is None:
             raise SourceError(f"{what}: not available while replaying a recording")
-        return self._sim
+        return self.rig
+
+    def _tilt_device(self, sensor: str) -> list[str]:
+        from sonoptic.acquisition.devices import TiltServo
+
+        rig = self._need_rig("tilt")
+        devs = {d.sensor or n: n for n, d in rig.devices.items() if isinstance(d, TiltServo)}
+        if sensor == "all":
+            return list(devs.values())
+        if sensor in devs:
+            return [devs[sensor]]
+        if sensor in devs.values():
+            return [sensor]
+        raise SourceError(f"no tilt servo for sensor {sensor!r}; have {sorted(devs) + ['all']}")
 
     def set_lights(self, *, on: bool | None = None, intensity: float | None = None) -> None:
         """Switch and/or dim every light (intensity 0..1)."""
-        sim = self._need_live("lights")
+        from sonoptic.acquisition.errors import DeviceError
+
+        rig = self._need_rig("lights")
         if intensity is not None and not (math.isfinite(intensity) and 0 <= intensity <= 1):
             raise SourceError(f"light intensity must be within 0..1, got {intensity!r}")
-        sim.set_lights(on=on, intensity=intensity)
+        if not rig.lights:
+            raise SourceError("lights: this rig has no lights")
+        try:
+            rig.set_light("all", on=on, level=intensity)
+        except DeviceError as exc:
+            raise SourceError(str(exc)) from None
 
     def set_tilt(self, sensor: str, tilt_deg: float) -> None:
         """Servo tilt of one sensor (or ``"all"``) in degrees, 0 = horizontal."""
-        sim = self._need_live("tilt")
-        if sensor not in self.sensors and sensor != "all":
-            raise SourceError(f"no sensor named {sensor!r}; have {self.sensors + ['all']}")
+        from sonoptic.acquisition.errors import DeviceError
+
         if not (math.isfinite(tilt_deg) and -TILT_LIMIT_DEG <= tilt_deg <= TILT_LIMIT_DEG):
             raise SourceError(f"tilt must be within -45..45 deg, got {tilt_deg!r}")
-        sim.set_tilt(sensor, float(tilt_deg))
+        for dev in self._tilt_device(sensor):
+            try:
+                self.rig.set_tilt(dev, float(tilt_deg))
+            except DeviceError as exc:
+                raise SourceError(str(exc)) from None
 
     def set_connected(self, sensor: str, connected: bool) -> None:
-        """Plug or unplug a simulated sensor (its frames stop; status shows it)."""
-        if sensor not in self._connected:
+        """Stop or restart a source (a sensor vanishing and coming back)."""
+        rig = self._need_rig("connect")
+        if sensor not in rig.sources:
             raise SourceError(f"no sensor named {sensor!r}; have {self.sensors}")
-        self._connected[sensor] = bool(connected)
+        if connected:
+            rig.sources[sensor].start()
+        else:
+            rig.sources[sensor].stop()
 
     # ----------------------------------------------------------------- status
     def status(self) -> dict[str, Any]:
         """Devices and recording as a JSON-ready dict."""
         now = time.monotonic()
-        sensors = {}
-        for s in self.sensors:
-            age = now - self._last_seen[s] if self._last_seen[s] else None
-            ok = age is not None and age < max(1.0, 5.0 / self.fps)
-            if self.mode == "replay" and self._replay is not None and self._replay.paused:
-                ok = True
-            sensors[s] = {"connected": bool(ok),
-                          "last_frame_age_s": None if age is None else round(age, 3)}
-        out: dict[str, Any] = {"mode": self.mode, "sensors": sensors, "error": self.error}
-        rig = self._sim.rig if self._sim is not None else None
-        if rig is not None:
-            out["lights"] = [{"name": li.name, "on": li.on, "intensity": li.intensity}
-                             for li in rig.lights]
-            out["tilt_deg"] = {c.name: c.mount.tilt_deg for c in rig.cameras}
-            out["tilt_deg"][rig.sonar.name] = rig.sonar.mount.tilt_deg
+        sensors: dict[str, Any] = {}
+        out: dict[str, Any] = {"mode": self.mode, "sensors": sensors, "error": self.error,
+                               "lights": [], "tilt_deg": {}, "recording": None}
+        if self.rig is not None:
+            for n, h in self.rig.health().items():
+                age = h.last_frame_age_s
+                ok = h.state == "running" and age is not None and age < max(1.0, 5.0 / self.fps)
+                sensors[n] = {"connected": bool(ok), "state": h.state, "fps": round(h.fps, 1),
+                              "last_frame_age_s": None if age is None else round(age, 2),
+                              "error": h.last_error}
+            from sonoptic.acquisition.devices import TiltServo
+
+            states = self.rig.device_states()
+            for n, st in sorted(states.items()):
+                if st.kind == "light":
+                    out["lights"].append({"name": n, "on": st.on, "intensity": st.target,
+                                          "output": st.value, "error": st.error})
+                else:
+                    dev = self.rig.devices.get(n)
+                    key = dev.sensor if isinstance(dev, TiltServo) and dev.sensor else n
+                    out["tilt_deg"][key] = round(st.value, 2)
+            rec = self.rig.recorder
+            if rec is not None and rec.recording:
+                rs = rec.status()
+                out["recording"] = {"file": Path(rs.path).name, "elapsed_s": round(rs.elapsed_s, 1),
+                                    "size_bytes": rs.bytes_written,
+                                    "messages": sum(rs.messages.values()),
+                                    "markers": self._markers, "dropped": rs.dropped,
+                                    "error": rs.error}
         else:
-            out["lights"] = []
-            out["tilt_deg"] = {}
-        rec = self._recording
-        out["recording"] = None if rec is None else {
-            "file": rec.path.name, "elapsed_s": round(time.monotonic() - rec.started, 1),
-            "size_bytes": _dir_size(rec.path), "messages": rec.messages,
-            "markers": rec.markers, "error": rec.error}
+            for s in self.sensors:
+                age = now - self._last_seen[s] if self._last_seen[s] else None
+                ok = age is not None and age < 2.0
+                if self._replay is not None and self._replay.paused:
+                    ok = True
+                sensors[s] = {"connected": bool(ok),
+                              "last_frame_age_s": None if age is None else round(age, 2)}
         if self._replay is not None:
             out["replay"] = self._replay.status()
         return out
@@ -315,63 +385,49 @@ class RigSource:
     # ----------------------------------------------------------------- recording
     @property
     def recording(self) -> bool:
-        return self._recording is not None
+        return self.rig is not None and self.rig.recording
 
     def start_recording(self, path: Path) -> Path:
-        """Record every following frame set into a new bag directory ``path``."""
-        from sonoptic.io.rosbag import BagWriter
+        """Record every source and the devices into a new bag directory ``path``."""
+        from sonoptic.acquisition.errors import RecorderError
 
-        if self._recording is not None:
-            raise SourceError(f"already recording to {self._recording.path.name!r}")
-        writer = BagWriter(path, storage="mcap")
-        self._recording = _Recording(path, writer, time.monotonic())
+        rig = self._need_rig("record")
+        try:
+            rig.start_recording(path)
+        except RecorderError as exc:
+            raise SourceError(str(exc)) from None
+        self._markers = 0
+        self._rec_path = path
         return path
 
-    def _record(self, rec: _Recording, fs: FrameSet) -> None:
-        with rec.lock:
-            if rec.writer is None:
-                return
-            try:
-                for name, img in fs.images.items():
-                    topic = CAMERA_TOPICS.get(name, f"/{name}/image/compressed")
-                    rec.writer.add_compressed_image(topic, img, timestamp_ns=fs.timestamp_ns,
-                                                    frame_id=name)
-                    rec.messages += 1
-                if fs.sonar is not None:
-                    rec.writer.add_sonar(SONAR_TOPIC, fs.sonar)
-                    rec.messages += 1
-            except Exception as exc:
-                rec.error = f"{type(exc).__name__}: {exc}"
-
     def add_marker(self, payload: dict[str, Any]) -> None:
-        """Save a marker (point of interest, JSON payload) into the running recording."""
+        """Save a marker (point of interest, JSON on ``/sonoptic/markers``) into the bag."""
         import json
 
-        rec = self._recording
-        if rec is None:
+        rec = None if self.rig is None else self.rig.recorder
+        if rec is None or not rec.recording:
             raise SourceError("no recording is running; start one to save markers")
         latest = self.latest()
         stamp = latest.timestamp_ns if latest is not None else time.time_ns()
-        with rec.lock:
-            writer = rec.writer
-            store = writer._store
-            msg = store.types["std_msgs/msg/String"](data=json.dumps(payload, sort_keys=True))
-            writer._write(MARKER_TOPIC, "std_msgs/msg/String", msg, stamp)
-            rec.markers += 1
+        from sonoptic.acquisition.recorder import STRING_MSGTYPE
+
+        msg = rec._store.types[STRING_MSGTYPE](data=json.dumps(payload, sort_keys=True))
+        raw = rec._store.serialize_cdr(msg, STRING_MSGTYPE)
+        with rec._lock:  # the recorder has no public marker call yet
+            if rec._part is None:
+                raise SourceError("the recording is not writable (see its error)")
+            rec._write_raw([(MARKER_TOPIC, STRING_MSGTYPE, raw, stamp)])
+        self._markers += 1
 
     def stop_recording(self) -> dict[str, Any]:
         """Finish the bag; returns its name, size and message counts."""
-        rec = self._recording
-        if rec is None:
+        rig = self._need_rig("record")
+        if not rig.recording:
             raise SourceError("no recording is running")
-        self._recording = None
-        with rec.lock:
-            rec.writer.close()
-            counts = dict(rec.writer.message_counts)
-            rec.writer = None
-        return {"file": rec.path.name, "size_bytes": _dir_size(rec.path),
-                "duration_s": round(time.monotonic() - rec.started, 2),
-                "message_counts": counts}
+        st = rig.stop_recording()
+        return {"file": Path(st.path).name, "size_bytes": st.bytes_written,
+                "duration_s": round(st.elapsed_s, 2), "message_counts": dict(st.messages),
+                "error": st.error}
 
     # ----------------------------------------------------------------- replay
     def replay_command(self, *, action: str, position_s: float | None = None,
