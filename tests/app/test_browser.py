@@ -117,20 +117,24 @@ def test_light_slider_brightens_the_simulated_light_and_camera(
     page.evaluate("lights(true, 0.7)")
 
 
+def _tilt(src: Any) -> float:
+    return float(src.status()["tilt_deg"]["camera1"])
+
+
 def test_tilt_slider_moves_the_servo_and_the_view(page: Any, gui_server: RunningServer) -> None:
     src = gui_server.engine.source
     _wait(lambda: page.locator('.tilt[data-sensor="camera1"]').count() == 1, "tilt rows")
     before = _pane_rgb(page, "camera1")
     page.locator('.tilt[data-sensor="camera1"] input').fill("10")
-    _wait(lambda: src.status()["tilt_deg"]["camera1"] == pytest.approx(10.0, abs=0.05), "servo at 10")
+    _wait(lambda: _tilt(src) == pytest.approx(10.0, abs=0.05), "servo at 10")
     _wait(lambda: float(np.abs(_pane_rgb(page, "camera1") - before).mean()) > 5, "view moves")
     _wait(lambda: "+10°" in page.locator('.tilt[data-sensor="camera1"] .val').inner_text(),
           "tilt readout in degrees")
     page.locator('.tilt[data-sensor="camera1"]').click()
     page.keyboard.press("ArrowDown")  # shortcut: tilt down 5 deg
-    _wait(lambda: src.status()["tilt_deg"]["camera1"] == pytest.approx(5.0, abs=0.05), "tilt by key")
+    _wait(lambda: _tilt(src) == pytest.approx(5.0, abs=0.05), "tilt by key")
     page.keyboard.press("c")  # centre
-    _wait(lambda: src.status()["tilt_deg"]["camera1"] == pytest.approx(0.0, abs=0.05), "centred")
+    _wait(lambda: _tilt(src) == pytest.approx(0.0, abs=0.05), "centred")
     page.evaluate("send({cmd: 'tilt', sensor: 'camera1', deg: -17})")
 
 
