@@ -1,8 +1,19 @@
 """Camera–sonar calibration against the RGB phantom (article §2.3).
 
-:mod:`~sonoptic.calibration.model` holds the rig calibration that fusion consumes.
+:mod:`~sonoptic.calibration.model` holds the rig calibration that fusion consumes,
+:mod:`~sonoptic.calibration.io` its files (rig YAML, ROS ``camera_info``, OpenCV YAML) and
+:mod:`~sonoptic.calibration.truth` the exact calibration of a simulated dataset.
 """
 
+from sonoptic.calibration.io import (
+    load_camera_info,
+    load_intrinsics,
+    load_opencv_yaml,
+    load_rig_calibration,
+    save_camera_info,
+    save_opencv_yaml,
+    save_rig_calibration,
+)
 from sonoptic.calibration.model import (
     CAMERA_FROM_BODY,
     CalibrationError,
@@ -14,6 +25,7 @@ from sonoptic.calibration.model import (
     euler_to_matrix,
     matrix_to_euler,
 )
+from sonoptic.calibration.truth import rig_calibration_from_truth, rig_name_for
 
 __all__ = [
     "CAMERA_FROM_BODY",
@@ -24,5 +36,14 @@ __all__ = [
     "RigCalibration",
     "SonarCalibration",
     "euler_to_matrix",
+    "load_camera_info",
+    "load_intrinsics",
+    "load_opencv_yaml",
+    "load_rig_calibration",
     "matrix_to_euler",
+    "rig_calibration_from_truth",
+    "rig_name_for",
+    "save_camera_info",
+    "save_opencv_yaml",
+    "save_rig_calibration",
 ]
