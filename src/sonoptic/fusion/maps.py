@@ -434,7 +434,9 @@ def fuse_into_fan(
         ``"blend"``: ``(1 - a) sonar + a camera``. ``"modulate"``: the camera colour
         times the echo strength, so colour shows where the sonar sees something.
     out : ndarray, optional
-        Output buffer of the fan's RGB shape (may be ``sonar_fan`` itself).
+        Output buffer of the fan's RGB shape, already holding the picture to draw on
+        (e.g. ``sonar_fan`` itself, or the result of another camera): only the pixels
+        this camera covers are written. Default: a copy of ``sonar_fan``.
 
     Returns
     -------
@@ -455,8 +457,8 @@ def fuse_into_fan(
         son = np.asarray(cv2.cvtColor(son, cv2.COLOR_GRAY2RGB), dtype=np.uint8)
     if out is None:
         out = son.copy()
-    elif out is not son:
-        np.copyto(out, son)
+    elif out.shape != (gh, gw, 3) or out.dtype != np.uint8:
+        raise FusionError(f"out: expected uint8 {(gh, gw, 3)}, got {out.dtype} {out.shape}")
     r0, r1, c0, c1 = maps.roi
     if r1 <= r0 or c1 <= c0:
         return out
