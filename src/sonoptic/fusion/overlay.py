@@ -51,7 +51,7 @@ def returns_mask(frame: SonarFrame, *, threshold: float | None = None,
         sm = cv2.medianBlur(data, 5).astype(np.float32)
     else:
         sm = cv2.medianBlur(np.clip(data, -1e30, 1e30).astype(np.float32), 5)
-    sm = cv2.blur(sm, (5, 9))
+    sm = np.asarray(cv2.blur(sm, (5, 9)), dtype=np.float32)
     med = np.median(sm, axis=1, keepdims=True)
     mad = np.median(np.abs(sm - med), axis=1, keepdims=True) * 1.4826 + 1e-6
     return np.asarray((sm - med) / mad > z_score)
