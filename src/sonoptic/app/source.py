@@ -61,7 +61,9 @@ class FrameSet:
     sonar_mask : ndarray of bool or None
         Ground-truth phantom footprint on the polar grid (simulated rig only).
     rig : Rig or None
-        Rig geometry at capture (lights and tilts included) when known.
+        Simulated rig geometry at capture (lights and tilts included) when known.
+    calibration : RigCalibration or None
+        The rig's calibration file (a real rig), used by the fused views.
     """
 
     seq: int
@@ -71,6 +73,7 @@ class FrameSet:
     sonar: SonarFrame | None
     sonar_mask: NDArray[np.bool_] | None = None
     rig: Rig | None = None
+    calibration: Any = None
 
 
 def rig_mapping(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -127,6 +130,7 @@ class RigSource:
         self._loop = frames
         self._replay: Any = None
         self.rig: Any = None
+        self.calibration: Any = None
         self.error: str | None = None
         self._markers = 0
         self._rec_path: Path | None = None
@@ -156,6 +160,10 @@ class RigSource:
                 cfg = rig_config_from_mapping(data, source=str(rig_path),
                                               base_dir=Path(rig_path).parent)
             self.rig = AcqRig(cfg)
+            if cfg.calibration:
+                from sonoptic.calibration.io import load_rig_calibration
+
+                self.calibration = load_rig_calibration(cfg.calibration)
             self.mode = "live"
             self.sensors = list(self.rig.sources)
         self._last_seen = dict.fromkeys(self.sensors, 0.0)
@@ -262,7 +270,8 @@ class RigSource:
                 if got is not None and got[0] == son.timestamp_ns:
                     mask, geo = got[1].sonar_mask, got[1].rig
         return FrameSet(seq, ref.timestamp_ns, min(s.timestamp_ns for s in samples.values()),
-                        images, None if son is None else son.data, mask, geo)
+                        images, None if son is None else son.data, mask, geo,
+                        self.calibration)
 
     # ----------------------------------------------------------------- frames
     def latest(self) -> FrameSet | None:

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from sonoptic.app.fusion_view import fuse_on_camera, fuse_on_fan
+from sonoptic.app.fusion_view import FUSION_METHODS, fuse_on_camera, fuse_on_fan
 from sonoptic.errors import SonopticError
 from sonoptic.optical import enhance
 from sonoptic.sonar import fan as fanmod
@@ -33,7 +33,7 @@ __all__ = ["PANES", "ControlError", "PaneImages", "ViewSettings", "render_panes"
 PANES: tuple[str, ...] = ("camera1", "camera2", "sonar", "fused")
 
 FUSION_VIEWS = ("fan", "camera")
-FUSION_METHODS = ("blend", "modulate")
+FUSION_MODES = ("blend", "modulate")
 
 
 class ControlError(SonopticError, ValueError):
@@ -58,6 +58,7 @@ _SPEC: dict[str, tuple[str, Any, Any]] = {
     "bearing_lines": ("bool", None, None),
     "fusion_view": ("choice", None, FUSION_VIEWS),
     "fusion_method": ("choice", None, FUSION_METHODS),
+    "fusion_mode": ("choice", None, FUSION_MODES),
     "fusion_camera": ("choice", None, ("camera1", "camera2")),
     "opacity": ("float", 0.0, 1.0),
     "jpeg_quality": ("int", 30, 95),
@@ -83,7 +84,8 @@ class ViewSettings:
     rings: bool = True
     bearing_lines: bool = True
     fusion_view: str = "fan"
-    fusion_method: str = "blend"
+    fusion_method: str = "plane"
+    fusion_mode: str = "blend"
     fusion_camera: str = "camera1"
     opacity: float = 0.6
     jpeg_quality: int = 80
@@ -203,16 +205,17 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int) -> PaneImages:
                                 color=(170, 220, 255))
         images["sonar"] = rgb
         cam = images.get(s.fusion_camera)
-        if cam is not None and fs.rig is not None:
+        calib = fs.calibration if fs.calibration is not None else fs.rig
+        if cam is not None and calib is not None:
             if s.fusion_view == "fan":
-                fused = fuse_on_fan(cam, base, geom, fs.rig, s.fusion_camera,
-                                    method=s.fusion_method, opacity=s.opacity, intensity=fan8)
+                fused = fuse_on_fan(cam, base, geom, calib, s.fusion_camera,
+                                    method=s.fusion_method, mode=s.fusion_mode,
+                                    opacity=s.opacity)
                 if s.rings or s.bearing_lines:
                     fanmod.draw_overlay(fused, geom, rings=s.rings,
                                         bearing_lines=s.bearing_lines, color=(170, 220, 255))
             else:
-                fused = fuse_on_camera(cam, disp, fs.rig, s.fusion_camera,
-                                       colormap=s.colormap, method=s.fusion_method,
-                                       opacity=s.opacity, rings=s.rings)
+                fused = fuse_on_camera(cam, disp, calib, s.fusion_camera, colormap="turbo",
+                                       method=s.fusion_method, opacity=s.opacity)
             images["fused"] = fused
     return PaneImages(images, geom, polar)
