@@ -156,7 +156,8 @@ def test_record_button_produces_a_bag_rosbags_reads(page: Any,
     page.wait_for_selector("#link.ok", timeout=20000)
     _wait(lambda: "browser_dive" in page.locator("#rec-info").inner_text(), "still recording")
     page.keyboard.press("r")  # shortcut: stop
-    _wait(lambda: page.locator("#rec").inner_text() == "● REC OFF", "stopped")
+    _wait(lambda: "recording saved browser_dive" in _log_text(page), "stop reply", timeout=30)
+    assert page.locator("#rec").inner_text() == "● REC OFF"
     bag = gui_server.output_dir / "browser_dive"
     with AnyReader([bag], default_typestore=sonar_typestore()) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}

@@ -120,8 +120,10 @@ class Engine:
         self._polar: NDArray[Any] | None = None
         self._polar_mask: NDArray[np.bool_] | None = None
         self._fan: dict[str, Any] | None = None
+        self._sonar_max_m: float | None = None
         self.metrics: dict[str, dict[str, float | None]] = {}
         self.render_error: str | None = None
+        self.pane_errors: dict[str, str] = {}
         self.limiter = RateLimiter(rate=15.0, burst=8)
         self.events: deque[dict[str, Any]] = deque(maxlen=50)
         self.capture_log: dict[int, int] = {}
@@ -180,6 +182,9 @@ class Engine:
                 for k in sorted(self.capture_log)[:1000]:
                     del self.capture_log[k]
         self._polar = panes.sonar_polar
+        self.pane_errors = panes.errors
+        if fs.sonar is not None:
+            self._sonar_max_m = float(fs.sonar.range_max_m)
         mask = fs.sonar_mask
         if mask is not None and panes.sonar_polar is not None:
             mask = mask[: panes.sonar_polar.shape[0]]
@@ -235,12 +240,14 @@ class Engine:
                         "live": fr is not None and age is not None and age < 2.0,
                         "width": None if fr is None else int(fr.rgb.shape[1]),
                         "height": None if fr is None else int(fr.rgb.shape[0]),
-                        "seq": None if fr is None else fr.seq}
+                        "seq": None if fr is None else fr.seq,
+                        "error": self.pane_errors.get(p)}
         with self._settings_lock:
             settings = self.settings.to_dict()
         return {"type": "status", "time": datetime.now(UTC).isoformat(timespec="seconds"),
                 "panes": panes, "metrics": self.metrics, "devices": self.source.status(),
-                "settings": settings, "fan": self._fan, "render_error": self.render_error}
+                "settings": settings, "fan": self._fan, "render_error": self.render_error,
+                "sonar_max_range_m": self._sonar_max_m}
 
     # ----------------------------------------------------------------- commands
     def command(self, msg: Any, *, client: str = "") -> dict[str, Any]:

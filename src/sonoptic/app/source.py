@@ -89,11 +89,24 @@ def rig_mapping(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
     return {k: v for k, v in data.items() if k != "gui"}, gui
 
 
-def _dir_size(path: Path) -> int:
-    try:
-        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    except OSError:
-        return 0
+def _sim_devices(devices: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The default rig's devices with the servos starting at the simulator's mount tilts.
+
+    The article's brackets look down 17 deg so that the phantom at 2.1 m depth lies in the
+    sonar's 20 deg vertical aperture; starting there shows a working picture at once.
+    """
+    from sonoptic.sim.scene import Rig as SimRig
+
+    rig = SimRig()
+    tilts = {c.name: c.mount.tilt_deg for c in rig.cameras}
+    tilts[rig.sonar.name] = rig.sonar.mount.tilt_deg
+    out = []
+    for d in devices:
+        d = dict(d)
+        if d.get("type") == "tilt" and d.get("sensor") in tilts:
+            d["initial_deg"] = tilts[d["sensor"]]
+        out.append(d)
+    return out
 
 
 class RigSource:
@@ -153,7 +166,8 @@ class RigSource:
 
             if rig_path is None:
                 data: dict[str, Any] = {**DEFAULT_RIG, "simulator": {
-                    "camera_size": [int(camera_size[0]), int(camera_size[1])], "fps": fps}}
+                    "camera_size": [int(camera_size[0]), int(camera_size[1])], "fps": fps},
+                    "devices": _sim_devices(DEFAULT_RIG["devices"])}
                 cfg = rig_config_from_mapping(data, source="the simulated rig")
             else:
                 data, _ = rig_mapping(rig_path)

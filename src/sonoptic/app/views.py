@@ -140,6 +140,7 @@ class PaneImages:
     images: dict[str, NDArray[np.uint8]]
     fan_geometry: fanmod.FanGeometry | None
     sonar_polar: NDArray[Any] | None  # displayed polar intensity (for CNR)
+    errors: dict[str, str] = dataclasses.field(default_factory=dict)  # pane -> why missing
 
 
 _LUT_CACHE: dict[tuple[float, float], NDArray[np.uint8]] = {}
@@ -182,6 +183,7 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int) -> PaneImages:
     Missing sensors give no image for their pane (the page shows "no signal").
     """
     images: dict[str, NDArray[np.uint8]] = {}
+    errors: dict[str, str] = {}
     for name in ("camera1", "camera2"):
         img = fs.images.get(name)
         if img is None:
@@ -206,16 +208,25 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int) -> PaneImages:
         images["sonar"] = rgb
         cam = images.get(s.fusion_camera)
         calib = fs.calibration if fs.calibration is not None else fs.rig
-        if cam is not None and calib is not None:
-            if s.fusion_view == "fan":
-                fused = fuse_on_fan(cam, base, geom, calib, s.fusion_camera,
-                                    method=s.fusion_method, mode=s.fusion_mode,
-                                    opacity=s.opacity)
-                if s.rings or s.bearing_lines:
-                    fanmod.draw_overlay(fused, geom, rings=s.rings,
-                                        bearing_lines=s.bearing_lines, color=(170, 220, 255))
-            else:
-                fused = fuse_on_camera(cam, disp, calib, s.fusion_camera, colormap="turbo",
-                                       method=s.fusion_method, opacity=s.opacity)
-            images["fused"] = fused
-    return PaneImages(images, geom, polar)
+        if cam is None:
+            errors["fused"] = f"no image from {s.fusion_camera}"
+        elif calib is None:
+            errors["fused"] = "no calibration: give the rig a calibration file"
+        else:
+            try:
+                if s.fusion_view == "fan":
+                    fused = fuse_on_fan(cam, base, geom, calib, s.fusion_camera,
+                                        method=s.fusion_method, mode=s.fusion_mode,
+                                        opacity=s.opacity)
+                    if s.rings or s.bearing_lines:
+                        fanmod.draw_overlay(fused, geom, rings=s.rings,
+                                            bearing_lines=s.bearing_lines,
+                                            color=(170, 220, 255))
+                else:
+                    fused = fuse_on_camera(cam, disp, calib, s.fusion_camera,
+                                           colormap="turbo", method=s.fusion_method,
+                                           opacity=s.opacity)
+                images["fused"] = fused
+            except Exception as exc:  # one pane failing must not stop the others
+                errors["fused"] = f"fusion failed: {type(exc).__name__}: {exc}"
+    return PaneImages(images, geom, polar, errors)

@@ -139,6 +139,7 @@ function onStatus(st) {
     const ps = st.panes[p];
     const fig = $(`.pane[data-pane="${p}"]`);
     fig.classList.toggle("dead", !ps.live);
+    $(".nosignal", fig).textContent = ps.error && !ps.live ? ps.error : "NO SIGNAL";
     const m = st.metrics[p] || {};
     let figs = `${ps.fps.toFixed(1)} fps · ${ps.latency_ms == null ? "–" : ps.latency_ms.toFixed(0)} ms`;
     if (ps.width) figs += ` · ${ps.width}×${ps.height}`;
@@ -159,6 +160,10 @@ function onStatus(st) {
     $("#lights-value").textContent = `${Math.round(state.lightLevel * 100)} %`;
   }
   buildTilts(dev.tilt_deg);
+  if (st.sonar_max_range_m) {
+    const r = $('input[data-setting="range_m"]');
+    r.max = Math.ceil(st.sonar_max_range_m * 2) / 2;
+  }
   syncSettings(st.settings);
   // replay
   if (dev.replay) {
@@ -214,7 +219,10 @@ function syncSettings(s) {
     if (el.type === "checkbox") el.checked = s[k];
     else el.value = s[k];
     const v = $(`[data-val="${k}"]`);
-    if (v) v.textContent = typeof s[k] === "number" ? String(+s[k].toFixed(2)) : s[k];
+    let shown = s[k];
+    if (k === "range_m" && state.status && state.status.sonar_max_range_m)
+      shown = Math.min(shown, state.status.sonar_max_range_m);
+    if (v) v.textContent = typeof shown === "number" ? String(+shown.toFixed(2)) + (k === "range_m" ? " m" : "") : shown;
   }
 }
 function bindSettings() {
