@@ -23,7 +23,7 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: Subcommand modules, in the order ``sonoptic --help`` lists them.
 COMMANDS: tuple[str, ...] = ("info", "render", "enhance", "metrics", "simulate", "demo",
-                             "serve")
+                             "record", "replay", "devices", "serve")
 
 
 def build_parser() -> argparse.ArgumentParser:

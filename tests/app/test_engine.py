@@ -211,8 +211,8 @@ def test_replay_plays_a_recording_in_step(engine: Engine, tmp_path: Path) -> Non
                  fan_height=180)
     rep.start()
     try:
-        _wait(lambda: all(rep.hub.latest(p) is not None for p in ("camera1", "sonar")),
-              "replayed frames")
+        _wait(lambda: all(rep.hub.latest(p) is not None for p in PANES),
+              "replayed frames (the fused pane from the recorded simulated rig)")
         st = rep.status()["devices"]
         assert st["mode"] == "replay" and st["replay"]["duration_s"] > 0.5
         r = rep.command({"cmd": "replay", "action": "pause"})

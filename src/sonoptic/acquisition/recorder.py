@@ -20,6 +20,8 @@ Topics (``<name>`` is the source name):
                                        message of every file
 ``/rig/calibration``                   ``std_msgs/msg/String``: the rig calibration file's
                                        text, first message of every file (when given)
+``/sonoptic/markers``                  ``std_msgs/msg/String``: JSON markers (points of
+                                       interest) from :meth:`Recorder.write_marker`
 ====================================== ===================================================
 
 Log time = ``header.stamp`` = capture time of the sample.
@@ -93,6 +95,7 @@ __all__ = [
     "DEVICES_TOPIC",
     "JOINT_STATE_MSGTYPE",
     "LIGHTS_TOPIC",
+    "MARKER_TOPIC",
     "STRING_MSGTYPE",
     "TILT_TOPIC",
     "RecoveryReport",
@@ -111,6 +114,7 @@ TILT_TOPIC = "/rig/tilt"
 DEVICES_TOPIC = "/rig/devices"
 DESCRIPTION_TOPIC = "/rig/description"
 CALIBRATION_TOPIC = "/rig/calibration"
+MARKER_TOPIC = "/sonoptic/markers"
 
 ImageMode = Literal["jpeg", "raw", "both"]
 
@@ -258,6 +262,9 @@ class Recorder:
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._attached: list[Source] = []
+        #: Samples that could not be encoded (e.g. a frame OpenCV cannot JPEG-encode).
+        self.sample_errors = 0
+        self.last_sample_error: str | None = None
 
     # ------------------------------------------------------------- public
     def start(self) -> Recorder:
@@ -327,6 +334,40 @@ class Recorder:
             return False
         ts = time.time_ns() if timestamp_ns is None else int(timestamp_ns)
         return self._queue.put(("devices", (ts, list(states))))
+
+    def write_marker(self, payload: Mapping[str, Any], *, timestamp_ns: int | None = None,
+                     topic: str = MARKER_TOPIC) -> int:
+        """Write a marker (a point of interest: JSON ``payload``) into the bag at once.
+
+        Unlike samples it is not queued: when this returns it is in the bag (and on disk
+        after the next flush, within ``flush_interval_s``).
+
+        Returns
+        -------
+        int
+            The marker's timestamp (ns).
+
+        Raises
+        ------
+        RecorderError
+            If not recording (stopped or failed; the message says why).
+        TypeError
+            If ``payload`` is not JSON-serializable.
+        """
+        ts = time.time_ns() if timestamp_ns is None else int(timestamp_ns)
+        text = json.dumps(dict(payload), sort_keys=True)
+        msg = self._store.types[STRING_MSGTYPE](data=text)
+        raw = self._store.serialize_cdr(msg, STRING_MSGTYPE)
+        with self._lock:
+            if self._state != "recording" or self._part is None:
+                raise RecorderError(f"{self.path}: not recording ({self._state}"
+                                    + (f": {self.error}" if self.error else "") + ")")
+            try:
+                self._write_raw([(topic, STRING_MSGTYPE, raw, ts)])
+            except OSError as exc:
+                self._fail(f"{self.path}: write failed, recording stopped: {exc}")
+                raise RecorderError(self.error or str(exc)) from None
+        return ts
 
     def attach(self, sources: Iterable[Source]) -> Recorder:
         """Record every later sample of these sources (through a non-blocking listener)."""
@@ -398,7 +439,9 @@ class Recorder:
         if self.calibration is not None:
             self._put(CALIBRATION_TOPIC, STRING_MSGTYPE,
                       self._store.types[STRING_MSGTYPE](data=self.calibration), ts)
-        self._flush()
+        fd = self._flush()
+        if fd is not None:
+            os.close(fd)
 
     @staticmethod
     def _part_size(part: _Part) -> int:
@@ -448,19 +491,32 @@ class Recorder:
         part.messages += 1
         self._counts[topic] = self._counts.get(topic, 0) + 1
 
-    def _flush(self) -> None:
+    def _flush(self) -> int | None:
+        """Close the pending chunk and hand the file to the OS (caller holds the lock).
+
+        Returns a duplicate of the file descriptor for :func:`os.fsync` *outside* the lock
+        (the caller closes it), or ``None``; so a slow disk stalls only the monitor thread,
+        never the encoders.
+        """
         part = self._part
         if part is None:
-            return
+            return None
         storage: Any = part.writer.storage
         if storage is None:
-            return
+            return None
         if storage.chunk.bio.tell():
             storage.close_chunk()
         storage.bio.flush()
-        if self.fsync:
-            os.fsync(storage.bio.fileno())
         self._last_flush = time.monotonic()
+        return os.dup(storage.bio.fileno()) if self.fsync else None
+
+    def _sync(self, fd: int | None) -> None:
+        if fd is None:
+            return
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def _fail(self, message: str) -> None:
         first = self.error is None
@@ -546,16 +602,14 @@ class Recorder:
                 msgs = self._messages_of(kind, payload)
                 raws = [(t, m, self._store.serialize_cdr(msg, m), ts) for t, m, msg, ts in msgs]
             except Exception as exc:  # noqa: BLE001 - one bad sample must not stop recording
-                self.error_samples = getattr(self, "error_samples", 0) + 1
-                self._last_sample_error = f"{type(exc).__name__}: {exc}"
+                self.sample_errors += 1
+                self.last_sample_error = f"{type(exc).__name__}: {exc}"
                 continue
             with self._lock:
                 if self._part is None or self._state == "failed":
                     continue
                 try:
                     self._write_raw(raws)
-                    if time.monotonic() - self._last_flush >= self.flush_interval_s:
-                        self._flush()
                 except OSError as exc:
                     self._fail(f"{self.path}: write failed, recording stopped: {exc}")
                     with contextlib.suppress(Exception):
@@ -576,7 +630,8 @@ class Recorder:
             self._counts[topic] = self._counts.get(topic, 0) + 1
 
     def _monitor(self) -> None:
-        while not self._stop.wait(0.2):
+        while not self._stop.wait(0.1):
+            fd: int | None = None
             if self._state not in ("recording", "stopping"):
                 if self._state == "failed" or self._queue.closed and not len(self._queue):
                     return
@@ -587,12 +642,14 @@ class Recorder:
                     continue
                 try:
                     if time.monotonic() - self._last_flush >= self.flush_interval_s:
-                        self._flush()
+                        fd = self._flush()
                     free = shutil.disk_usage(self.path).free
                     if free < self.min_free_bytes:
                         self._fail(f"{self.path}: disk nearly full ({free / 1e6:.0f} MB free, "
                                    f"min_free_mb {self.min_free_bytes / 1e6:g}); recording "
                                    "stopped")
+                        if fd is not None:
+                            os.close(fd)
                         self._close_part(ok=True)
                         return
                     part = self._part
@@ -601,16 +658,26 @@ class Recorder:
                         (self.split_duration_s is not None
                          and time.monotonic() - part.started >= self.split_duration_s)
                     if split and self._state == "recording":
+                        if fd is not None:
+                            os.close(fd)
+                            fd = None
                         self._close_part(ok=True)
                         if self.error is None:
                             self._open_part()
                 except OSError as exc:
+                    if fd is not None:
+                        os.close(fd)
                     self._fail(f"{self.path}: write failed, recording stopped: {exc}")
                     with contextlib.suppress(Exception):
                         if self._part is not None:
                             self._part.writer.abort()
                     self._part = None
                     return
+            try:
+                self._sync(fd)
+            except OSError as exc:
+                self._fail(f"{self.path}: write failed, recording stopped: {exc}")
+                return
             if self._queue.closed and not len(self._queue) and self._state != "recording":
                 return
 

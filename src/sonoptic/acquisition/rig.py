@@ -174,7 +174,7 @@ class Rig:
             dev: Device
             if d.type == "light":
                 light = Light(d.name, drv, d.channel, off_us=d.off_us, full_us=d.full_us)
-                light.set(on=d.on, level=d.level)
+                light.set(on=d.switched_on, level=d.level)
                 dev = light
             else:
                 tilt = TiltServo(d.name, drv, d.channel, center_us=d.center_us,
@@ -401,6 +401,21 @@ class Rig:
             if rec.recording:
                 rec.write_devices(self.device_states().values())
             return rec.stop()
+
+    def mark(self, payload: Mapping[str, Any], *, timestamp_ns: int | None = None) -> int:
+        """Write a marker (JSON ``payload``) into the running recording; returns its time.
+
+        Raises
+        ------
+        RecorderError
+            If no recording is running.
+        """
+        from sonoptic.acquisition.errors import RecorderError
+
+        rec = self.recorder
+        if rec is None:
+            raise RecorderError("no recording is running; start one to save markers")
+        return rec.write_marker(payload, timestamp_ns=timestamp_ns)
 
     @property
     def recording(self) -> bool:

@@ -89,6 +89,14 @@ def rig_mapping(path: str | Path) -> tuple[dict[str, Any], dict[str, Any]]:
     return {k: v for k, v in data.items() if k != "gui"}, gui
 
 
+def _recorded_simulated(description: dict[str, Any]) -> bool:
+    """Whether a recording's rig description is the simulated rig."""
+    config = description.get("config") if isinstance(description, dict) else None
+    sources = config.get("sources", []) if isinstance(config, dict) else []
+    return any(isinstance(sc, dict) and str(sc.get("type", "")).startswith("simulated")
+               for sc in sources)
+
+
 def _sim_devices(devices: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The default rig's devices with the servos starting at the simulator's mount tilts.
 
@@ -147,13 +155,15 @@ class RigSource:
         self.error: str | None = None
         self._markers = 0
         self._rec_path: Path | None = None
+        self._sim_replay = False
         if recording is not None:
-            from sonoptic.app.replay import Replay
+            from sonoptic.acquisition.replay import BagReplay
 
-            self._replay = Replay(Path(recording))
+            self._replay = BagReplay(Path(recording))
             self.mode = "replay"
-            self.sensors = list(self._replay.cameras) + (["sonar"] if self._replay.has_sonar
-                                                          else [])
+            self.sensors = list(self._replay.sources)
+            self._sim_replay = _recorded_simulated(self._replay.description)
+            self._recorded_calibration(self._replay.calibration)
         elif frames is not None:
             if not frames:
                 raise SourceError("frames: give at least one frame set to loop")
@@ -188,6 +198,8 @@ class RigSource:
         if self._thread is None:
             if self.rig is not None:
                 self.rig.start()
+            if self._replay is not None:
+                self._replay.start()
             self._thread = threading.Thread(target=self._run, name="sonoptic-frames",
                                             daemon=True)
             self._thread.start()
@@ -219,13 +231,7 @@ class RigSource:
         last_key: tuple[int, ...] = ()
         while not self._stop.is_set():
             try:
-                if self._replay is not None:
-                    fs = self._replay.step(self._seq + 1)
-                    if fs is not None:
-                        self._seq += 1
-                        self._publish(fs)
-                    period = self._replay.period_s()
-                elif self._loop is not None:
+                if self._loop is not None:
                     src = self._loop[k % len(self._loop)]
                     k += 1
                     self._seq += 1
@@ -233,8 +239,8 @@ class RigSource:
                                            dict(src.images), src.sonar, src.sonar_mask,
                                            src.rig))
                 else:
-                    period = 0.01  # poll the rig's newest samples
-                    got = self._from_rig()
+                    period = 0.01  # poll the newest samples of the rig or the replay
+                    got = self._from_feed()
                     if got is not None:
                         key, samples = got
                         if key != last_key:
@@ -252,22 +258,60 @@ class RigSource:
             else:
                 next_t = time.perf_counter()
 
-    def _from_rig(self) -> tuple[tuple[int, ...], dict[str, Any]] | None:
+    def _from_feed(self) -> tuple[tuple[int, ...], dict[str, Any]] | None:
         """The newest synchronized samples, or the newest of each running source."""
-        rig = self.rig
-        health = rig.health()
-        running = {n for n, h in health.items() if h.state == "running"}
-        ss = rig.synchronizer.latest()
-        now = time.time_ns()
-        if ss is not None and now - ss.timestamp_ns < _STALE_S * 1e9:
-            samples = {n: s for n, s in ss.samples.items()
-                       if n in running and n not in ss.stale}
-        else:  # the reference stream is silent: show what the others still deliver
-            samples = {n: s for n in running if (s := rig.latest(n)) is not None
-                       and now - s.timestamp_ns < _STALE_S * 1e9}
+        feed = self.rig if self.rig is not None else self._replay
+        health = feed.health()
+        running = {n for n, h in health.items() if h.state in ("running", "finished")}
+        ss = feed.synchronizer.latest()
+        if self.rig is None:  # replay: recorded times; the synchronizer's set is the step
+            if ss is None:
+                return None
+            samples = {n: s for n, s in ss.samples.items() if n not in ss.stale}
+        else:
+            now = time.time_ns()
+            if ss is not None and now - ss.timestamp_ns < _STALE_S * 1e9:
+                samples = {n: s for n, s in ss.samples.items()
+                           if n in running and n not in ss.stale}
+            else:  # the reference stream is silent: show what the others still deliver
+                samples = {n: s for n in running if (s := feed.latest(n)) is not None
+                           and now - s.timestamp_ns < _STALE_S * 1e9}
         if not samples:
             return None
         return tuple(s.seq for _, s in sorted(samples.items())), samples
+
+    def _recorded_calibration(self, text: str | None) -> None:
+        """The calibration a recording carries (``/rig/calibration``), if it parses."""
+        if not text:
+            return
+        import tempfile
+
+        from sonoptic.calibration.io import load_rig_calibration
+
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / "calibration.yaml"
+            p.write_text(text, encoding="utf-8")
+            try:
+                self.calibration = load_rig_calibration(p)
+            except (ValueError, OSError) as exc:
+                self.error = f"the recording's calibration is unusable: {exc}"
+
+    def _replay_geometry(self) -> Rig | None:
+        """The simulated rig as recorded (its tilts from ``/rig/devices``)."""
+        if not self._sim_replay:
+            return None
+        from sonoptic.sim.scene import Rig as SimRig
+
+        rig = SimRig()
+        desc = self._replay.description.get("devices", {})
+        for n, st in self._replay.device_states().items():
+            sensor = desc.get(n, {}).get("sensor")
+            if st.kind == "tilt" and sensor and st.value == st.value:
+                try:
+                    rig = rig.with_tilt(sensor, max(min(st.value, 45.0), -45.0))
+                except ValueError:
+                    pass
+        return rig
 
     def _frame_set(self, seq: int, samples: dict[str, Any]) -> FrameSet:
         images = {n: s.data for n, s in samples.items() if s.kind == "camera"}
@@ -276,16 +320,19 @@ class RigSource:
         ref = son if son is not None else next(iter(samples.values()))
         mask = None
         geo = None
-        hub = self.rig.hub
-        if hub is not None:  # the simulated rig: ground truth and the rig's geometry
+        hub = None if self.rig is None else self.rig.hub
+        if self._replay is not None:
+            geo = self._replay_geometry()
+        elif hub is not None:  # the simulated rig: ground truth and the rig's geometry
             geo = hub.simulator.rig
             if son is not None:
                 got = hub.wait_frame(son.timestamp_ns - 1, 0.0)
                 if got is not None and got[0] == son.timestamp_ns:
                     mask, geo = got[1].sonar_mask, got[1].rig
-        return FrameSet(seq, ref.timestamp_ns, min(s.timestamp_ns for s in samples.values()),
-                        images, None if son is None else son.data, mask, geo,
-                        self.calibration)
+        wall = time.time_ns() if self._replay is not None else min(
+            s.timestamp_ns for s in samples.values())
+        return FrameSet(seq, ref.timestamp_ns, wall, images, None if son is None else son.data,
+                        mask, geo, self.calibration)
 
     # ----------------------------------------------------------------- frames
     def latest(self) -> FrameSet | None:
@@ -367,8 +414,9 @@ class RigSource:
         sensors: dict[str, Any] = {}
         out: dict[str, Any] = {"mode": self.mode, "sensors": sensors, "error": self.error,
                                "lights": [], "tilt_deg": {}, "recording": None}
-        if self.rig is not None:
-            for n, h in self.rig.health().items():
+        feed = self.rig if self.rig is not None else self._replay
+        if feed is not None:
+            for n, h in feed.health().items():
                 age = h.last_frame_age_s
                 ok = h.state == "running" and age is not None and age < max(1.0, 5.0 / self.fps)
                 sensors[n] = {"connected": bool(ok), "state": h.state, "fps": round(h.fps, 1),
@@ -376,16 +424,19 @@ class RigSource:
                               "error": h.last_error}
             from sonoptic.acquisition.devices import TiltServo
 
-            states = self.rig.device_states()
+            states = feed.device_states()
+            recorded = {} if self._replay is None else self._replay.description.get("devices",
+                                                                                    {})
             for n, st in sorted(states.items()):
                 if st.kind == "light":
                     out["lights"].append({"name": n, "on": st.on, "intensity": st.target,
                                           "output": st.value, "error": st.error})
                 else:
-                    dev = self.rig.devices.get(n)
-                    key = dev.sensor if isinstance(dev, TiltServo) and dev.sensor else n
+                    dev = None if self.rig is None else self.rig.devices.get(n)
+                    key = (dev.sensor if isinstance(dev, TiltServo) and dev.sensor else
+                           recorded.get(n, {}).get("sensor") or n)
                     out["tilt_deg"][key] = round(st.value, 2)
-            rec = self.rig.recorder
+            rec = None if self.rig is None else self.rig.recorder
             if rec is not None and rec.recording:
                 rs = rec.status()
                 out["recording"] = {"file": Path(rs.path).name, "elapsed_s": round(rs.elapsed_s, 1),
@@ -393,16 +444,21 @@ class RigSource:
                                     "messages": sum(rs.messages.values()),
                                     "markers": self._markers, "dropped": rs.dropped,
                                     "error": rs.error}
+            if self._replay is not None:  # a paused or finished replay is not a lost sensor
+                rs = self._replay.status()
+                held = rs["paused"] or rs["finished"]
+                for v in sensors.values():
+                    v["connected"] = v["connected"] or held
+                out["replay"] = {"file": self._replay.path.name,
+                                 "position_s": round(rs["position_s"], 2),
+                                 "duration_s": round(rs["duration_s"], 2),
+                                 "speed": rs["speed"], "paused": bool(held),
+                                 "markers": len(self._replay.markers)}
         else:
             for s in self.sensors:
                 age = now - self._last_seen[s] if self._last_seen[s] else None
-                ok = age is not None and age < 2.0
-                if self._replay is not None and self._replay.paused:
-                    ok = True
-                sensors[s] = {"connected": bool(ok),
+                sensors[s] = {"connected": age is not None and age < 2.0,
                               "last_frame_age_s": None if age is None else round(age, 2)}
-        if self._replay is not None:
-            out["replay"] = self._replay.status()
         return out
 
     # ----------------------------------------------------------------- recording
@@ -425,21 +481,15 @@ class RigSource:
 
     def add_marker(self, payload: dict[str, Any]) -> None:
         """Save a marker (point of interest, JSON on ``/sonoptic/markers``) into the bag."""
-        import json
+        from sonoptic.acquisition.errors import RecorderError
 
-        rec = None if self.rig is None else self.rig.recorder
-        if rec is None or not rec.recording:
+        if self.rig is None or not self.rig.recording:
             raise SourceError("no recording is running; start one to save markers")
         latest = self.latest()
-        stamp = latest.timestamp_ns if latest is not None else time.time_ns()
-        from sonoptic.acquisition.recorder import STRING_MSGTYPE
-
-        msg = rec._store.types[STRING_MSGTYPE](data=json.dumps(payload, sort_keys=True))
-        raw = rec._store.serialize_cdr(msg, STRING_MSGTYPE)
-        with rec._lock:  # the recorder has no public marker call yet
-            if rec._part is None:
-                raise SourceError("the recording is not writable (see its error)")
-            rec._write_raw([(MARKER_TOPIC, STRING_MSGTYPE, raw, stamp)])
+        try:
+            self.rig.mark(payload, timestamp_ns=None if latest is None else latest.timestamp_ns)
+        except RecorderError as exc:
+            raise SourceError(str(exc)) from None
         self._markers += 1
 
     def stop_recording(self) -> dict[str, Any]:
@@ -456,6 +506,24 @@ class RigSource:
     def replay_command(self, *, action: str, position_s: float | None = None,
                        speed: float | None = None) -> dict[str, Any]:
         """Play / pause / seek / set the speed of the replay."""
-        if self._replay is None:
+        rep = self._replay
+        if rep is None:
             raise SourceError("replay: the server was not started with --recording")
-        return dict(self._replay.command(action=action, position_s=position_s, speed=speed))
+        if speed is not None:
+            if not 0.05 <= speed <= 16:
+                raise SourceError(f"replay: speed must be within 0.05..16, got {speed!r}")
+            rep.set_speed(float(speed))
+        if action == "seek":
+            if position_s is None:
+                raise SourceError("replay seek: give 'position_s'")
+            if not 0 <= position_s <= rep.duration_s:
+                raise SourceError(f"replay seek: position_s must be within "
+                                  f"0..{rep.duration_s:.2f}, got {position_s!r}")
+            rep.seek(float(position_s))
+        elif action == "play":
+            if rep.finished.is_set():
+                rep.seek(0.0)
+            rep.resume()
+        elif action == "pause":
+            rep.pause()
+        return {"replay": self.status()["replay"]}
