@@ -16,6 +16,7 @@ import threading
 import time
 import warnings
 from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -127,6 +128,7 @@ class Engine:
         self.limiter = RateLimiter(rate=15.0, burst=8)
         self.events: deque[dict[str, Any]] = deque(maxlen=50)
         self.capture_log: dict[int, int] = {}
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="sonoptic-jpeg")
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -142,6 +144,7 @@ class Engine:
         for t in self._threads:
             t.join(timeout=5)
         self._threads.clear()
+        self._pool.shutdown(wait=True)
         self.source.close()
 
     # ----------------------------------------------------------------- render
@@ -164,20 +167,27 @@ class Engine:
             s = self.settings
         panes = render_panes(fs, s, fan_height=self.fan_height)
         params = [cv2.IMWRITE_JPEG_QUALITY, s.jpeg_quality]
-        for name, rgb in panes.images.items():
+        if self.stamp:
+            self.capture_log[fs.seq] = fs.capture_wall_ns
+
+        def encode(item: tuple[str, NDArray[np.uint8]]) -> tuple[str, NDArray[np.uint8],
+                                                                   bytes | None]:
+            name, rgb = item
             if self.stamp:
                 rgb = np.ascontiguousarray(rgb).copy()
                 stamp_code(rgb, fs.seq)
             ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
-            if not ok:
+            return name, rgb, buf.tobytes() if ok else None
+
+        # JPEG once per pane and frame, two panes at a time (OpenCV releases the GIL)
+        for name, rgb, jpeg in self._pool.map(encode, list(panes.images.items())):
+            if jpeg is None:
                 continue
             self._rgb[name] = rgb
-            self.hub.publish(name, EncodedFrame(fs.seq, buf.tobytes(), rgb, fs.capture_wall_ns,
+            self.hub.publish(name, EncodedFrame(fs.seq, jpeg, rgb, fs.capture_wall_ns,
                                                 fs.timestamp_ns))
-            now = time.monotonic()
-            self._rates[name].add(now, (time.time_ns() - fs.capture_wall_ns) / 1e6)
+            self._rates[name].add(time.monotonic(), (time.time_ns() - fs.capture_wall_ns) / 1e6)
         if self.stamp:
-            self.capture_log[fs.seq] = fs.capture_wall_ns
             if len(self.capture_log) > 5000:
                 for k in sorted(self.capture_log)[:1000]:
                     del self.capture_log[k]
