@@ -157,7 +157,7 @@ def test_record_button_produces_a_bag_rosbags_reads(page: Any,
     _wait(lambda: "browser_dive" in page.locator("#rec-info").inner_text(), "still recording")
     page.keyboard.press("r")  # shortcut: stop
     _wait(lambda: "recording saved browser_dive" in _log_text(page), "stop reply", timeout=30)
-    assert page.locator("#rec").inner_text() == "● REC OFF"
+    _wait(lambda: page.locator("#rec").inner_text() == "● REC OFF", "REC OFF shown")
     bag = gui_server.output_dir / "browser_dive"
     with AnyReader([bag], default_typestore=sonar_typestore()) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
