@@ -28,8 +28,11 @@ from sonoptic.sim.config import SceneConfigError, from_mapping, load_yaml
 __all__ = [
     "BUILTIN_SOURCE_TYPES",
     "DEFAULT_RIG",
+    "ENTRY_POINT_GROUP",
     "CameraOptions",
     "ControllerConfig",
+    "PatternCameraOptions",
+    "PatternSonarOptions",
     "DeviceConfig",
     "RecordingConfig",
     "RigConfig",
@@ -112,12 +115,54 @@ class SonarFileOptions:
             raise _bad("fps", f"must be > 0, got {self.fps!r}")
 
 
+@dataclass(frozen=True)
+class PatternCameraOptions:
+    """``type: test_pattern_camera`` (a moving colour test card; no hardware)."""
+
+    width: int = 640
+    height: int = 480
+    fps: float = 30.0
+    queue_size: int = 8
+
+    def __post_init__(self) -> None:
+        if not (16 <= self.width <= 8192 and 16 <= self.height <= 8192):
+            raise _bad("width", f"width and height must be in 16..8192, got {self.width!r} x "
+                                f"{self.height!r}")
+        if not 0 < self.fps <= 240:
+            raise _bad("fps", f"must be in (0, 240], got {self.fps!r}")
+
+
+@dataclass(frozen=True)
+class PatternSonarOptions:
+    """``type: test_pattern_sonar`` (pings of a fixed fan with a moving target)."""
+
+    n_beams: int = 256
+    n_ranges: int = 512
+    rate_hz: float = 25.0
+    fov_deg: float = 130.0
+    range_max_m: float = 20.0
+    queue_size: int = 8
+
+    def __post_init__(self) -> None:
+        if not (2 <= self.n_beams <= 4096 and 16 <= self.n_ranges <= 16384):
+            raise _bad("n_beams", f"need 2 <= n_beams <= 4096 and 16 <= n_ranges <= 16384, "
+                                  f"got {self.n_beams!r}, {self.n_ranges!r}")
+        if not 0 < self.rate_hz <= 100:
+            raise _bad("rate_hz", f"must be in (0, 100], got {self.rate_hz!r}")
+        if not 0 < self.fov_deg < 360:
+            raise _bad("fov_deg", f"must be in (0, 360), got {self.fov_deg!r}")
+        if not self.range_max_m > 0.5:
+            raise _bad("range_max_m", f"must be > 0.5, got {self.range_max_m!r}")
+
+
 #: Built-in ``sources[i].type`` values and their option classes.
 BUILTIN_SOURCE_TYPES: dict[str, type] = {
     "camera": CameraOptions,
     "simulated_camera": SimCameraOptions,
     "simulated_sonar": SimSonarOptions,
     "sonar_file": SonarFileOptions,
+    "test_pattern_camera": PatternCameraOptions,
+    "test_pattern_sonar": PatternSonarOptions,
 }
 
 
@@ -131,9 +176,9 @@ class SourceConfig:
 
     @property
     def kind(self) -> str:
-        if self.type in ("camera", "simulated_camera"):
+        if self.type in ("camera", "simulated_camera", "test_pattern_camera"):
             return "camera"
-        if self.type in ("simulated_sonar", "sonar_file"):
+        if self.type in ("simulated_sonar", "sonar_file", "test_pattern_sonar"):
             return "sonar"
         return str(getattr(self.options, "get", lambda k, d=None: d)("kind", "sonar"))
 
@@ -375,12 +420,42 @@ def _parse_source(i: int, item: Any, base: Path | None) -> SourceConfig:
         if type_ == "sonar_file" and "path" not in opts:
             raise SceneConfigError(f"{key}.path", "required (an ARIS, Oculus, bag or NPZ file)")
         return SourceConfig(name, type_, from_mapping(cls, opts, path=key))
+    if type_ not in SOURCE_TYPES and isinstance(type_, str):
+        _load_plugin(type_, f"{key}.type")
     if type_ in SOURCE_TYPES:
         return SourceConfig(name, type_, dict(opts))
     known = sorted(set(BUILTIN_SOURCE_TYPES) | set(SOURCE_TYPES))
     raise SceneConfigError(f"{key}.type", f"unknown source type {type_!r}; known types: "
                                           f"{', '.join(known)} (vendor SDK sources are added "
                                           "with register_source_type)")
+
+
+#: Entry-point group through which installed packages add source types.
+ENTRY_POINT_GROUP = "sonoptic.sources"
+
+
+def _load_plugin(type_name: str, key: str) -> None:
+    """Register source type ``type_name`` from an installed package's entry point, if any.
+
+    A package declares ``[project.entry-points."sonoptic.sources"] blueview =
+    "mypkg.sonar:make_source"``; the object is the factory of
+    :func:`~sonoptic.acquisition.source.register_source_type`.
+    """
+    from importlib.metadata import entry_points
+
+    from sonoptic.acquisition.source import register_source_type
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == type_name:
+            try:
+                factory = ep.load()
+            except Exception as exc:  # noqa: BLE001 - a broken plugin is a config error
+                raise SceneConfigError(key, f"source type {type_name!r} comes from "
+                                            f"{ep.value!r}, which failed to load: {exc}"
+                                       ) from None
+            if type_name not in SOURCE_TYPES:
+                register_source_type(type_name, factory)
+            return
 
 
 def rig_config_from_mapping(data: Any, *, source: str | None = None,

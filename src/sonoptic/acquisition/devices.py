@@ -150,20 +150,27 @@ class MaestroDriver(ServoDriver):
         self.channels = int(channels)
         self.timeout_s = float(timeout_s)
         self.min_us, self.max_us = float(min_us), float(max_us)
+        self.baudrate = int(baudrate)
         self._lock = threading.Lock()
+        self._closed = False
+        self._serial_mod = serial
+        self._serial: Any = self._connect()
+
+    def _connect(self) -> Any:
+        serial = self._serial_mod
         try:
-            self._serial: Any = serial.Serial(self.port, baudrate=int(baudrate),
-                                              timeout=self.timeout_s,
-                                              write_timeout=self.timeout_s)
-        except (serial.SerialException, OSError, ValueError) as exc:
+            return serial.Serial(self.port, baudrate=self.baudrate, timeout=self.timeout_s,
+                                 write_timeout=self.timeout_s)
+        except Exception as exc:  # noqa: BLE001 - SerialException, OSError, termios.error
             raise DeviceError(self.port, f"cannot open serial port: {exc}") from None
-        self._serial_exc = serial.SerialException
 
     def _io(self, request: bytes, reply_len: int, what: str) -> bytes:
         with self._lock:
-            ser = self._serial
-            if ser is None:
+            if self._closed:
                 raise DeviceError(self.port, "port is closed")
+            if self._serial is None:  # lost earlier (unplugged): try to open it again
+                self._serial = self._connect()
+            ser = self._serial
             try:
                 if reply_len and ser.in_waiting:
                     ser.reset_input_buffer()  # stale bytes of an earlier garbled reply
@@ -172,7 +179,12 @@ class MaestroDriver(ServoDriver):
                 if not reply_len:
                     return b""
                 reply = ser.read(reply_len)
-            except (self._serial_exc, OSError) as exc:
+            except Exception as exc:  # noqa: BLE001 - SerialException, OSError, termios.error
+                self._serial = None  # reopened by the next command
+                try:
+                    ser.close()
+                except Exception:  # noqa: BLE001 - a vanished port cannot be closed cleanly
+                    pass
                 raise DeviceError(self.port, f"{what}: serial I/O failed: {exc}") from None
             if len(reply) != reply_len:
                 raise DeviceError(self.port, f"{what}: timeout after {self.timeout_s:g} s, "
@@ -210,6 +222,7 @@ class MaestroDriver(ServoDriver):
 
     def close(self) -> None:
         with self._lock:
+            self._closed = True
             ser, self._serial = self._serial, None
         if ser is not None:
             try:
@@ -392,6 +405,15 @@ class Light(Device):
             self._command(self._pulse(self.level) if self.on_ else self.off_us)
         return self.state()
 
+    def adopt(self) -> DeviceState:
+        """Take the switch state and level from the hardware's output (no command sent)."""
+        st = self.state()
+        if st.pulse_us > self.off_us + 0.5:
+            self.on_, self.level = True, st.value
+        else:
+            self.on_ = False
+        return self.state()
+
     def on(self) -> DeviceState:
         return self.set(on=True)
 
@@ -503,6 +525,12 @@ class TiltServo(Device):
                 if time.monotonic() > deadline:
                     raise self._fail(f"did not reach {a:g} deg in time (at {self._deg(pos):.2f})")
                 time.sleep(0.02)
+        return self.state()
+
+    def adopt(self) -> DeviceState:
+        """Take the target from the servo's present output (no command sent)."""
+        pos = self.driver.get_position_us(self.channel)
+        self.target_deg = min(max(self._deg(pos), -self.limit_deg), self.limit_deg)
         return self.state()
 
     def nudge(self, delta_deg: float) -> DeviceState:

@@ -46,6 +46,8 @@ from typing import Any
 from sonoptic.acquisition.camera import CameraSource
 from sonoptic.acquisition.config import (
     CameraOptions,
+    PatternCameraOptions,
+    PatternSonarOptions,
     RigConfig,
     SimCameraOptions,
     SonarFileOptions,
@@ -66,6 +68,7 @@ from sonoptic.acquisition.simulated import SimCameraSource, SimSonarSource, Simu
 from sonoptic.acquisition.sonar import FileSonarSource
 from sonoptic.acquisition.source import SOURCE_TYPES, Sample, Source, SourceHealth
 from sonoptic.acquisition.sync import Synchronizer
+from sonoptic.acquisition.synthetic import PatternCameraSource, PatternSonarSource
 
 __all__ = ["Rig"]
 
@@ -78,6 +81,10 @@ class Rig:
     config : RigConfig, optional
         A validated rig (:func:`~sonoptic.acquisition.config.load_rig_config`); default
         the simulated rig.
+    initialize_devices : bool
+        Command every device to its configured start state (lights ``switched_on`` /
+        ``level``, tilts ``initial_deg``; default). False only reads the hardware's present
+        outputs (what ``sonoptic devices`` does, so listing changes nothing).
 
     Raises
     ------
@@ -88,8 +95,10 @@ class Rig:
         setting (the message names the port).
     """
 
-    def __init__(self, config: RigConfig | None = None) -> None:
+    def __init__(self, config: RigConfig | None = None, *,
+                 initialize_devices: bool = True) -> None:
         self.config = config if config is not None else load_rig_config(None)
+        self.initialize_devices = bool(initialize_devices)
         cfg = self.config
         self.hub: SimulatorHub | None = None
         if cfg.simulated:
@@ -127,9 +136,10 @@ class Rig:
 
     # ------------------------------------------------------------- construction
     @classmethod
-    def open(cls, path: str | os.PathLike[str] | None = None) -> Rig:
+    def open(cls, path: str | os.PathLike[str] | None = None, *,
+             initialize_devices: bool = True) -> Rig:
         """Load ``path`` (a rig YAML; ``None``: the simulated rig) and build the rig."""
-        return cls(load_rig_config(path))
+        return cls(load_rig_config(path), initialize_devices=initialize_devices)
 
     def _build_source(self, i: int, sc: Any) -> Source:
         key = f"sources[{i}]"
@@ -154,6 +164,16 @@ class Rig:
                 return FileSonarSource(sc.name, opts.path, speed=opts.speed, loop=opts.loop,
                                        fps=opts.fps, queue_size=opts.queue_size,
                                        options={"topic": opts.topic} if opts.topic else None)
+            if sc.type == "test_pattern_camera":
+                assert isinstance(opts, PatternCameraOptions)
+                return PatternCameraSource(sc.name, width=opts.width, height=opts.height,
+                                           fps=opts.fps, queue_size=opts.queue_size)
+            if sc.type == "test_pattern_sonar":
+                assert isinstance(opts, PatternSonarOptions)
+                return PatternSonarSource(sc.name, n_beams=opts.n_beams, n_ranges=opts.n_ranges,
+                                          rate_hz=opts.rate_hz, fov_deg=opts.fov_deg,
+                                          range_max_m=opts.range_max_m,
+                                          queue_size=opts.queue_size)
             return SOURCE_TYPES[sc.type](sc.name, opts, key)
         except RigConfigError:
             raise
@@ -174,13 +194,20 @@ class Rig:
             dev: Device
             if d.type == "light":
                 light = Light(d.name, drv, d.channel, off_us=d.off_us, full_us=d.full_us)
-                light.set(on=d.switched_on, level=d.level)
+                if self.initialize_devices or isinstance(drv, SimulatedServoDriver):
+                    light.set(on=d.switched_on, level=d.level)
+                else:
+                    light.level = d.level
+                    light.adopt()
                 dev = light
             else:
                 tilt = TiltServo(d.name, drv, d.channel, center_us=d.center_us,
                                  us_per_deg=d.us_per_deg, limit_deg=d.limit_deg,
                                  rate_deg_s=d.rate_deg_s, sensor=d.sensor)
-                tilt.set_deg(d.initial_deg)
+                if self.initialize_devices or isinstance(drv, SimulatedServoDriver):
+                    tilt.set_deg(d.initial_deg)
+                else:
+                    tilt.adopt()
                 dev = tilt
             self.devices[d.name] = dev
 
@@ -387,7 +414,8 @@ class Rig:
                 calib = Path(self.config.calibration).read_text(encoding="utf-8")
             rec = Recorder(path, description=self.description(), calibration=calib, **kw)
             rec.start()
-            rec.write_devices(self.device_states().values())
+            if self.devices:
+                rec.write_devices(self.device_states().values())
             rec.attach(self.sources.values())
             self.recorder = rec
             return rec
@@ -398,7 +426,7 @@ class Rig:
             rec = self.recorder
             if rec is None:
                 return None
-            if rec.recording:
+            if rec.recording and self.devices:
                 rec.write_devices(self.device_states().values())
             return rec.stop()
 
