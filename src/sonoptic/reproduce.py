@@ -1,0 +1,464 @@
+"""``sonoptic reproduce``: the article's whole experiment on the simulator, scored.
+
+Simulates the 28 poses of the article's Table 3 (both cameras and the sonar), detects
+the phantom's corners, calibrates the rig (the nonlinear method and the article's),
+enhances every image (optical: the article's reading of Eq. 2-5; sonar: Eq. 6), fuses
+the camera colours into the sonar fan and scores everything against the article
+(UIQM, UCIQE, CNR, IoU of Eq. 12 in the layout of Table 4, calibration errors).
+:func:`reproduce` returns the ``results.json`` object; :mod:`sonoptic.reproduce_report`
+writes ``report.html``.
+
+References
+----------
+.. [1] "Underwater Optical-Sonar Image Fusion Systems", Sensors 22, 2022, §3, Tables 3-4.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import statistics
+import threading
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sonoptic.calibration.model import RigCalibration, SonarCalibration
+from sonoptic.experiment import ARTICLE_RESULTS
+from sonoptic.fusion.geometry import FusionError, ScenePlane
+from sonoptic.fusion.iou import fused_phantom_iou, iou_table
+from sonoptic.sim.scene import PhantomPose, Scene
+from sonoptic.sonar.frame import SonarFrame
+
+__all__ = ["ARTICLE_IOU", "BEST_METHOD", "enhance_for_reproduction", "reproduce"]
+
+#: The article's Table 4 summary (IoU of the fused phantom pixels).
+ARTICLE_IOU: dict[str, float] = {"5.0": 0.69, "6.0": 0.81, "mean": 0.75}
+#: sonoptic's best elevation choice (no scene knowledge needed: two cameras).
+BEST_METHOD = "stereo"
+#: Metric conventions scored: sonoptic's default and the article's scale.
+DEFAULT_CONVENTION = "sonoptic"
+ARTICLE_CONVENTION = "xueleichen"
+
+
+def enhance_for_reproduction(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """The optical enhancement the reproduction uses: the article's literal reading.
+
+    One function so the preset can be switched in one place (``enhance(img,
+    preset="article")`` once the presets exist; today's default *is* that reading).
+    """
+    from sonoptic.optical import enhance
+
+    return enhance(image)
+
+
+def _stats(vals: Sequence[float]) -> dict[str, float]:
+    v = [float(x) for x in vals]
+    return {"mean": statistics.fmean(v), "sd": statistics.stdev(v) if len(v) > 1 else 0.0}
+
+
+def _pair(convention: str | None, before: Sequence[float], after: Sequence[float]
+          ) -> dict[str, Any]:
+    b, a = _stats(before), _stats(after)
+    out: dict[str, Any] = {"before": b, "after": a,
+                           "change_pct": (a["mean"] - b["mean"]) / abs(b["mean"]) * 100
+                           if b["mean"] else float("nan"),
+                           "raised": sum(1 for x, y in zip(before, after, strict=True) if y > x),
+                           "n": len(before), "values_before": [float(x) for x in before],
+                           "values_after": [float(x) for x in after]}
+    if convention is not None:
+        out = {"convention": convention, **out}
+    return out
+
+
+@dataclass
+class _Pose:
+    index: int
+    pose: PhantomPose
+    images: dict[str, NDArray[np.uint8]]
+    enhanced: dict[str, NDArray[np.uint8]]
+    masks: dict[str, NDArray[np.bool_]]
+    sonar: SonarFrame
+    sonar_enh: SonarFrame
+    sonar_mask: NDArray[np.bool_]
+    truth: dict[str, Any]
+    plane_truth: ScenePlane
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _truth_plane(scene: Scene, pose: PhantomPose) -> ScenePlane:
+    from sonoptic.sim import place_phantom, sonar_pose
+
+    pl = place_phantom(scene.phantom, pose, scene.rig)
+    sp = sonar_pose(scene.rig)
+    return ScenePlane.from_point_normal(sp.to_sensor(pl.centre), sp.rotation.T @ pl.n)
+
+
+def _sonar_calibration(scene: Scene) -> SonarCalibration:
+    s = scene.rig.sonar
+    return SonarCalibration(name=s.name, vertical_aperture_rad=math.radians(
+        s.vertical_aperture_deg), n_beams=s.n_beams, fov_rad=math.radians(s.fov_deg))
+
+
+def _calibrate(views: list[Any], scene: Scene, sizes: dict[str, tuple[int, int]],
+               truth: RigCalibration, rig_name: str
+               ) -> tuple[RigCalibration, RigCalibration | None, dict[str, Any]]:
+    """Nonlinear and article calibrations from the views (calibration pipeline)."""
+    from sonoptic.calibration.pipeline import calibrate_observations
+
+    sonar = _sonar_calibration(scene)
+    nl = calibrate_observations(views, scene.phantom, sizes, method="nonlinear", sonar=sonar,
+                                rig_name=rig_name, truth=truth)
+    art = calibrate_observations(views, scene.phantom, sizes, method="article", sonar=sonar,
+                                 rig_name=rig_name, truth=truth)
+    js = nl.to_json()
+    js["article_method"] = art.to_json()
+    return nl.rig, art.rig, js
+
+
+def _views_of(p: _Pose, phantom: Any) -> Any:
+    from sonoptic.calibration.optical_corners import detect_optical_corners
+    from sonoptic.calibration.pipeline import CameraView, SonarView, View
+    from sonoptic.calibration.sonar_corners import detect_sonar_corners
+
+    v = View(p.index, p.pose.name, truth=p.truth)
+    for cam, img in p.images.items():
+        res = detect_optical_corners(img, phantom)
+        v.cameras[cam] = CameraView(res.ids, res.uv, res.sigma_px,
+                                    len(res.ids) + len(res.missing))
+    sres = detect_sonar_corners(p.sonar)
+    if sres.found:
+        v.sonar = SonarView(sres.ids, sres.bearing_rad, sres.range_m, sres.sigma_bearing_rad,
+                            sres.sigma_range_m)
+    return v
+
+
+def _homography_key(calib: RigCalibration, camera: str, p: _Pose) -> str | None:
+    hs = calib.camera(camera).plane_homographies
+    for key in (f"{p.index:04d}_{p.pose.name}", p.pose.name, str(p.index)):
+        if key in hs:
+            return key
+    return None
+
+
+def reproduce(
+    out_dir: str | Path,
+    *,
+    scene: Scene | None = None,
+    seed: int = 0,
+    poses: Sequence[PhantomPose] | None = None,
+    camera_size: tuple[int, int] | None = None,
+    fan_height: int = 1000,
+    methods: Sequence[str] = ("stereo", "article", "plane"),
+    progress: Callable[[str], None] | None = None,
+    bar: bool = True,
+    figures: bool = True,
+) -> dict[str, Any]:
+    """Run the experiment, write figures into ``out_dir`` and return ``results.json``.
+
+    Parameters
+    ----------
+    out_dir : path
+        Output folder (``figures/`` inside it; the report is written by the caller or
+        :func:`sonoptic.reproduce_report.write_report`).
+    scene : Scene, optional
+        Tank, water, rig, phantom (default: the article's).
+    seed : int
+        Simulator seed.
+    poses : sequence of PhantomPose, optional
+        Default: the article's 28.
+    camera_size : (width, height), optional
+        Render size of the cameras (default the rig's).
+    fan_height : int
+        Height of the fused fan images.
+    methods : sequence of str
+        Fusion methods scored by IoU: ``"stereo"`` (best), ``"article"`` (Eq. 8),
+        ``"plane"`` (the phantom's true plane: an oracle, for reference), ``"arc"``.
+    progress : callable, optional
+        Called with a line per pose.
+    bar : bool
+        Show a tqdm progress bar on stderr.
+    figures : bool
+        Write the figures.
+
+    Returns
+    -------
+    dict
+        With the keys the issue spells out (``uiqm``, ``uciqe``, ``uiqm_article``,
+        ``uciqe_article``, ``cnr``, ``iou``, ``iou_article_method``, ``calibration``)
+        and more (``per_pose``, ``article``, ``timing_s``, ``figures``, ``notes``).
+    """
+    from sonoptic.calibration.truth import rig_calibration_from_truth, rig_name_for
+    from sonoptic.metrics import cnr, uciqe, uiqm
+    from sonoptic.sim import ARTICLE_POSES, cnr_rois, simulate_dataset
+    from sonoptic.sonar.enhance import enhance_sonar
+
+    scene = scene or Scene()
+    poses = list(ARTICLE_POSES if poses is None else poses)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rig_name = rig_name_for(scene.rig)
+    timing: dict[str, float] = {}
+    t_all = time.perf_counter()
+    notes: list[str] = []
+    pbar: Any = None
+    if bar:
+        import sys
+
+        from tqdm import tqdm
+
+        pbar = tqdm(total=2 * len(poses) + 1, desc="reproduce", unit="step", file=sys.stderr)
+
+    def step(msg: str) -> None:
+        if pbar is not None:
+            pbar.set_postfix_str(msg[:40])
+            pbar.update(1)
+        if progress is not None:
+            progress(msg)
+
+    # ---------------------------------------------------------------- pass 1
+    vals: dict[str, tuple[list[float], list[float]]] = {
+        k: ([], []) for k in ("uiqm", "uciqe", "uiqm_article", "uciqe_article", "cnr")}
+    data: list[_Pose] = []
+    views: list[Any] = []
+    detect_ok = True
+    t_sim = t_enh = t_met = t_det = 0.0
+    it = _prefetch(simulate_dataset(scene, poses, seed=seed, camera_size=camera_size))
+    for k in range(len(poses)):
+        ts = time.perf_counter()
+        fr = next(it)
+        t_sim += time.perf_counter() - ts  # time waited for the simulator thread
+        ts = time.perf_counter()
+        enh = {n: enhance_for_reproduction(img) for n, img in fr.images.items()}
+        son_enh = enhance_sonar(fr.sonar)
+        t_enh += time.perf_counter() - ts
+        ts = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for n, img in fr.images.items():
+                for key, fn, conv in (("uiqm", uiqm, DEFAULT_CONVENTION),
+                                      ("uiqm_article", uiqm, ARTICLE_CONVENTION)):
+                    vals[key][0].append(fn(img, convention=conv).uiqm)
+                    vals[key][1].append(fn(enh[n], convention=conv).uiqm)
+                for key, conv in (("uciqe", DEFAULT_CONVENTION),
+                                  ("uciqe_article", ARTICLE_CONVENTION)):
+                    vals[key][0].append(uciqe(img, convention=conv).uciqe)
+                    vals[key][1].append(uciqe(enh[n], convention=conv).uciqe)
+        try:
+            tgt, bg = cnr_rois(fr.sonar_mask)
+        except ValueError as exc:
+            raise FusionError(f"poses[{k}] ({fr.pose.name!r}): no sonar CNR ROIs: {exc}"
+                              ) from None
+        vals["cnr"][0].append(cnr(fr.sonar.intensity, tgt, bg))
+        vals["cnr"][1].append(cnr(son_enh.intensity, tgt, bg))
+        t_met += time.perf_counter() - ts
+        p = _Pose(k, fr.pose, fr.images, enh, fr.camera_masks, fr.sonar, son_enh,
+                  fr.sonar_mask, fr.truth, _truth_plane(scene, fr.pose))
+        data.append(p)
+        if detect_ok:
+            ts = time.perf_counter()
+            try:
+                views.append(_views_of(p, scene.phantom))
+            except ImportError:
+                detect_ok = False
+            t_det += time.perf_counter() - ts
+        step(f"pose {k + 1}/{len(poses)} {fr.pose.name}")
+    timing.update(simulate=t_sim, enhance=t_enh, metrics=t_met, detect=t_det)
+
+    # ---------------------------------------------------------------- calibration
+    ts = time.perf_counter()
+    truth = rig_calibration_from_truth(data[0].truth, sonar=_sonar_calibration(scene),
+                                       rig_name=rig_name)
+    calib_nl: RigCalibration
+    calib_art: RigCalibration | None = None
+    calib_json: dict[str, Any]
+    sizes = {n: (img.shape[1], img.shape[0]) for n, img in data[0].images.items()}
+    if detect_ok:
+        calib_nl, calib_art, calib_json = _calibrate(views, scene, sizes, truth, rig_name)
+    else:
+        calib_nl = truth
+        calib_json = {"method": "truth", "rig": rig_name,
+                      "note": "the calibration pipeline (sonoptic.calibration.pipeline) is not "
+                              "in this build: fusion used the simulator's exact calibration"}
+        notes.append(calib_json["note"])
+    timing["calibrate"] = time.perf_counter() - ts
+    step("calibrated")
+
+    # ---------------------------------------------------------------- pass 2: fusion
+    from sonoptic.fusion.fuser import Fuser
+    from sonoptic.fusion.maps import fusion_maps
+    from sonoptic.sonar.fan import fan_geometry
+
+    ts = time.perf_counter()
+    fuser = Fuser(calib_nl, method="stereo", fan_height=fan_height)
+    per_pose: list[dict[str, Any]] = []
+    rows: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
+    half = calib_nl.sonar.vertical_aperture_rad / 2
+    fig_poses = _figure_poses(data)
+    figs: dict[int, dict[str, str]] = {}
+    for p in data:
+        geo = fan_geometry(p.sonar.bearings_rad, p.sonar.ranges_m, height=fan_height)
+        rec: dict[str, Any] = {"index": p.index, "pose": p.pose.name,
+                               "distance_m": p.pose.distance_m, "depth_m": p.pose.depth_m,
+                               "rotation_deg": p.pose.rotation_deg, "iou": {}}
+        fit = None
+        fig_maps: dict[tuple[str, str], Any] = {}
+        if "stereo" in methods:
+            try:
+                fit = fuser.fit_stereo(p.enhanced, p.sonar)
+                rec["stereo_plane"] = {"normal": fit.plane.normal.tolist(),
+                                       "offset_m": fit.plane.offset_m, "rms_m": fit.rms_m,
+                                       "inliers": fit.inliers,
+                                       "offset_error_m": fit.plane.offset_m - float(np.sign(
+                                           fit.plane.normal @ p.plane_truth.normal))
+                                       * p.plane_truth.offset_m,
+                                       "normal_error_deg": math.degrees(math.acos(min(1.0, abs(
+                                           float(fit.plane.normal @ p.plane_truth.normal)))))}
+            except FusionError as exc:
+                notes.append(f"pose {p.pose.name}: stereo failed: {exc}")
+        for method in methods:
+            rec["iou"][method] = {}
+            for cam in p.images:
+                calib = calib_art if method == "article" and calib_art is not None else calib_nl
+                cc = calib.camera(cam)
+                common: dict[str, Any] = {"half_aperture_rad": half,
+                                          "bearing_model": calib.sonar.bearing_model}
+                if method == "stereo":
+                    if fit is None:
+                        continue
+                    maps = fusion_maps(geo, cc, method="stereo", plane=fit.plane, **common)
+                elif method == "plane":
+                    maps = fusion_maps(geo, cc, method="plane", plane=p.plane_truth, **common)
+                elif method == "arc":
+                    maps = fusion_maps(geo, cc, method="arc", **common)
+                elif method == "article":
+                    hom = _article_homography(calib_art, cam, p)
+                    if hom is None:
+                        continue
+                    maps = fusion_maps(geo, cc, method="article", homography=hom, **common)
+                else:
+                    raise FusionError(f"methods: unknown method {method!r}")
+                score = fused_phantom_iou(maps, p.masks[cam], p.sonar_mask)
+                rec["iou"][method][cam] = score["iou"]
+                rows[method].append({"distance_m": p.pose.distance_m, "camera": cam,
+                                     "iou": score["iou"], "pose": p.pose.name})
+                if figures and p.index in fig_poses and method in ("stereo", "article"):
+                    fig_maps[(method, cam)] = maps
+        if figures and p.index in fig_poses:
+            from sonoptic.reproduce_report import pose_figures
+
+            figs[p.index] = pose_figures(out / "figures", p, fig_maps, calib_nl,
+                                         fit.plane if fit is not None else None)
+        per_pose.append(rec)
+        step(f"fused {p.pose.name}")
+    timing["fuse_and_score"] = time.perf_counter() - ts
+    if pbar is not None:
+        pbar.close()
+
+    def iou_block(method: str) -> dict[str, Any]:
+        if not rows.get(method):
+            return {"method": method, "mean": None, "rows": [],
+                    "note": f"method {method!r} not available in this run"}
+        t = iou_table(rows[method])
+        return {"method": method, "mean": t["mean"], "rows": t["rows"],
+                "by_distance": t["by_distance"], "cameras": t["cameras"]}
+
+    results: dict[str, Any] = {
+        "uiqm": _pair(DEFAULT_CONVENTION, *vals["uiqm"]),
+        "uciqe": _pair(DEFAULT_CONVENTION, *vals["uciqe"]),
+        "uiqm_article": _pair(ARTICLE_CONVENTION, *vals["uiqm_article"]),
+        "uciqe_article": _pair(ARTICLE_CONVENTION, *vals["uciqe_article"]),
+        "cnr": _pair(None, *vals["cnr"]),
+        "iou": iou_block(BEST_METHOD),
+        "iou_article_method": iou_block("article"),
+        "iou_other_methods": {m: iou_block(m) for m in methods if m not in (BEST_METHOD,
+                                                                              "article")},
+        "calibration": calib_json,
+        "article": {**{k: {s: list(v) for s, v in d.items()} for k, d in
+                       ARTICLE_RESULTS.items()}, "iou": ARTICLE_IOU},
+        "poses": len(poses),
+        "images": len(vals["uiqm"][0]),
+        "seed": int(seed),
+        "rig": rig_name,
+        "per_pose": per_pose,
+        "notes": notes,
+        "figures": {str(k): v for k, v in figs.items()},
+    }
+    timing["total"] = time.perf_counter() - t_all
+    results["timing_s"] = timing
+    return results
+
+
+def _prefetch(iterator: Iterator[Any], depth: int = 2) -> Iterator[Any]:
+    """Run ``iterator`` in a helper thread, ``depth`` items ahead (the simulator renders
+    the next pose while this one is scored: two cores)."""
+    q: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for item in iterator:
+                while not stop.is_set():
+                    try:
+                        q.put(("item", item), timeout=0.2)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(("end", None))
+        except BaseException as exc:  # handed to the consumer
+            q.put(("error", exc))
+
+    th = threading.Thread(target=work, name="sonoptic-sim", daemon=True)
+    th.start()
+    try:
+        while True:
+            kind, val = q.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                raise val
+            yield val
+    finally:
+        stop.set()
+        th.join(timeout=5)
+
+
+def _figure_poses(data: Sequence[_Pose]) -> set[int]:
+    """Poses drawn as figures: rotation 0 at 5 m and 6 m (the article's Fig. 11), else the
+    first and the last pose."""
+    want = [p.index for p in data if p.pose.rotation_deg == 0.0
+            and p.pose.distance_m in (5.0, 6.0)]
+    return set(want) if want else {data[0].index, data[-1].index}
+
+
+def _article_homography(calib: RigCalibration | None, camera: str, p: _Pose
+                        ) -> NDArray[np.float64] | None:
+    """The Eq. 8 homography of the pose's own view (from the article calibration), or,
+    without it, one fitted to the simulator's exact corners (the article's method with
+    perfectly picked corners)."""
+    if calib is not None:
+        key = _homography_key(calib, camera, p)
+        if key is not None:
+            return np.asarray(calib.camera(camera).plane_homographies[key], dtype=np.float64)
+    import cv2
+
+    uv, xy = [], []
+    for c in p.truth["corners"]:
+        cam = c["cameras"].get(camera)
+        sp = c["sonar_polar"]
+        if cam and cam["visible"] and sp["visible"]:
+            uv.append(cam["uv"])
+            xy.append([sp["range_m"] * math.sin(sp["bearing_rad"]),
+                       sp["range_m"] * math.cos(sp["bearing_rad"])])
+    if len(uv) < 4:
+        return None
+    h, _ = cv2.findHomography(np.asarray(uv, float), np.asarray(xy, float), 0)
+    return None if h is None else np.asarray(h, dtype=np.float64)
