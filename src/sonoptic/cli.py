@@ -22,7 +22,7 @@ from sonoptic.errors import SonopticError
 __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: Subcommand modules, in the order ``sonoptic --help`` lists them.
-COMMANDS: tuple[str, ...] = ("info", "render", "enhance", "metrics", "simulate",
+COMMANDS: tuple[str, ...] = ("info", "render", "enhance", "metrics", "simulate", "fuse",
                              "reproduce", "demo")
 
 

@@ -81,15 +81,25 @@ class Fuser:
         Colormap of the sonar underneath.
     n_arc : int
         Elevation samples of ``"arc"``.
-    stereo_scale : float
-        Matching resolution of ``"stereo"``.
+    stereo_scale : float, optional
+        Matching resolution of ``"stereo"`` relative to the images (default: matching at
+        about 960 px wide, i.e. 0.5 for 1080p, 1 for images up to 960 px).
+    stereo_every : int
+        Refit the stereo plane every this many frames (1: every frame); in between the
+        last plane and its cached maps are used, so a video runs at remap speed.
     """
 
     def __init__(self, calibration: RigCalibration, *, method: str = "stereo",
                  cameras: Sequence[str] | None = None, plane: ScenePlane | None = None,
                  view: str | None = None, fan_height: int | None = 1000,
                  fan_width: int | None = None, opacity: float = 0.6, mode: str = "blend",
-                 colormap: str = "gray", n_arc: int = 16, stereo_scale: float = 0.5) -> None:
+                 colormap: str = "gray", n_arc: int = 16, stereo_scale: float | None = None,
+                 stereo_every: int = 1) -> None:
+        if int(stereo_every) < 1:
+            raise FusionError(f"stereo_every: expected >= 1, got {stereo_every!r}")
+        self.stereo_every = int(stereo_every)
+        self._count = 0
+        self._last_fit: PlaneFit | None = None
         if method not in METHODS:
             raise FusionError(f"method: expected one of {list(METHODS)}, got {method!r}")
         self.calibration = calibration
@@ -182,10 +192,12 @@ class Fuser:
                    frame: SonarFrame) -> PlaneFit:
         """The stereo plane of a rig frame (the first two calibrated cameras)."""
         c1, c2 = list(self.calibration.cameras)[:2]
+        width = self.calibration.camera(c1).intrinsics.width
+        scale = self.stereo_scale if self.stereo_scale is not None else min(1.0, 960 / width)
         return stereo_plane(images[c1], images[c2], self.calibration.camera(c1),
                             self.calibration.camera(c2), half_aperture_rad=self.half_aperture_rad,
                             min_range_m=float(frame.ranges_m[0]),
-                            max_range_m=float(frame.ranges_m[-1]), scale=self.stereo_scale)
+                            max_range_m=float(frame.ranges_m[-1]), scale=scale)
 
     def fuse(self, images: Mapping[str, NDArray[np.uint8]], frame: SonarFrame, *,
              sonar_fan: NDArray[np.uint8] | None = None) -> FusedFrame:
@@ -208,16 +220,20 @@ class Fuser:
         fit = None
         plane = self.plane
         notes: list[str] = []
-        if self.method == "stereo":
+        if self.method == "stereo" and (self._last_plane is not None
+                                        and self._count % self.stereo_every != 0):
+            plane, fit = self._last_plane, self._last_fit
+        elif self.method == "stereo":
             try:
                 fit = self.fit_stereo(images, frame)
                 plane = fit.plane
-                self._last_plane = plane
+                self._last_plane, self._last_fit = plane, fit
             except FusionError as exc:
                 if self._last_plane is None:
                     raise
                 plane = self._last_plane
                 notes.append(f"stereo failed ({exc}); the previous frame's plane is used")
+        self._count += 1
         out = sonar_fan.copy() if sonar_fan.ndim == 3 else np.repeat(sonar_fan[..., None], 3, 2)
         maps: dict[str, FusionMaps] = {}
         for name in reversed(self.cameras):
