@@ -44,6 +44,7 @@ def _crop(img: NDArray[np.uint8], roi: tuple[int, int, int, int], pad: int = 40
 def pose_figures(folder: Path, p: Any, maps: Mapping[tuple[str, str], Any], calib: Any,
                  plane: Any) -> dict[str, str]:
     """Write one pose's figures into ``folder``; returns ``{figure key: file name}``."""
+    from sonoptic.fusion.iou import sonar_mask_in_fan
     from sonoptic.fusion.maps import fuse_into_fan
     from sonoptic.fusion.overlay import coloured_returns, sonar_overlay, write_ply
     from sonoptic.sonar.enhance import enhance_sonar
@@ -69,8 +70,16 @@ def pose_figures(folder: Path, p: Any, maps: Mapping[tuple[str, str], Any], cali
         fused = fuse_into_fan(p.enhanced[cam], under, m, opacity=0.75)
         out[f"fused_{method}_{cam}"] = _write(folder / f"{tag}_fused_{method}_{cam}.png",
                                               fused, width=1200)
+        # zoom on the phantom's sonar footprint (x3, as the article's Fig. 11 crops)
+        foot = sonar_mask_in_fan(m, p.sonar_mask)
+        rows, cols = np.flatnonzero(foot.any(axis=1)), np.flatnonzero(foot.any(axis=0))
+        box = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1) \
+            if rows.size else m.roi
+        zoom = _crop(fused, box, pad=max(30, (box[3] - box[2]) // 4))
+        zoom = np.asarray(cv2.resize(zoom, (zoom.shape[1] * 3, zoom.shape[0] * 3),
+                                     interpolation=cv2.INTER_CUBIC), dtype=np.uint8)
         out[f"fused_{method}_{cam}_zoom"] = _write(
-            folder / f"{tag}_fused_{method}_{cam}_zoom.png", _crop(fused, m.roi), width=1200)
+            folder / f"{tag}_fused_{method}_{cam}_zoom.png", zoom, width=1200)
     cams = list(p.images)
     ov = sonar_overlay(p.enhanced[cams[0]], p.sonar_enh, calib.camera(cams[0]), plane=plane,
                        half_aperture_rad=calib.sonar.vertical_aperture_rad / 2)
