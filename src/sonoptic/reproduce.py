@@ -16,12 +16,10 @@ References
 from __future__ import annotations
 
 import math
-import queue
 import statistics
-import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +31,7 @@ from sonoptic.calibration.model import RigCalibration, SonarCalibration
 from sonoptic.experiment import ARTICLE_RESULTS
 from sonoptic.fusion.geometry import FusionError, ScenePlane
 from sonoptic.fusion.iou import fused_phantom_iou, iou_table
+from sonoptic.fusion.recording import prefetch
 from sonoptic.sim.scene import PhantomPose, Scene
 from sonoptic.sonar.frame import SonarFrame
 
@@ -229,7 +228,7 @@ def reproduce(
     views: list[Any] = []
     detect_ok = True
     t_sim = t_enh = t_met = t_det = 0.0
-    it = _prefetch(simulate_dataset(scene, poses, seed=seed, camera_size=camera_size))
+    it = prefetch(simulate_dataset(scene, poses, seed=seed, camera_size=camera_size))
     for k in range(len(poses)):
         ts = time.perf_counter()
         fr = next(it)
@@ -393,42 +392,6 @@ def reproduce(
     timing["total"] = time.perf_counter() - t_all
     results["timing_s"] = timing
     return results
-
-
-def _prefetch(iterator: Iterator[Any], depth: int = 2) -> Iterator[Any]:
-    """Run ``iterator`` in a helper thread, ``depth`` items ahead (the simulator renders
-    the next pose while this one is scored: two cores)."""
-    q: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-
-    def work() -> None:
-        try:
-            for item in iterator:
-                while not stop.is_set():
-                    try:
-                        q.put(("item", item), timeout=0.2)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            q.put(("end", None))
-        except BaseException as exc:  # handed to the consumer
-            q.put(("error", exc))
-
-    th = threading.Thread(target=work, name="sonoptic-sim", daemon=True)
-    th.start()
-    try:
-        while True:
-            kind, val = q.get()
-            if kind == "end":
-                return
-            if kind == "error":
-                raise val
-            yield val
-    finally:
-        stop.set()
-        th.join(timeout=5)
 
 
 def _figure_poses(data: Sequence[_Pose]) -> set[int]:

@@ -61,8 +61,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--fps", type=float, default=10.0, help="video frame rate (default 10)")
     p.add_argument("--max-dt", type=float, default=0.1,
                    help="largest camera-sonar time offset paired, s (default 0.1)")
-    p.add_argument("--stereo-every", type=int, default=10,
-                   help="video: refit the stereo plane every N frames (default 10)")
+    p.add_argument("--stereo-every", type=int, default=30,
+                   help="video: refit the stereo plane every N frames (default 30); the "
+                        "maps are rebuilt only when the plane moved")
     p.add_argument("--no-bar", action="store_true", help="no progress bar (video)")
     p.set_defaults(func=run)
 
@@ -171,10 +172,8 @@ def _pair(args: argparse.Namespace, calib: Any, plane: ScenePlane | None) -> int
 
 
 def _video(args: argparse.Namespace, calib: Any, plane: ScenePlane | None) -> int:
-    import cv2
-
     from sonoptic.fusion.fuser import Fuser
-    from sonoptic.fusion.recording import open_recording
+    from sonoptic.fusion.recording import VideoSink, open_recording, prefetch
     from sonoptic.sonar.enhance import enhance_sonar
 
     rec = open_recording(args.recording, calib, max_dt_s=args.max_dt)
@@ -183,34 +182,20 @@ def _video(args: argparse.Namespace, calib: Any, plane: ScenePlane | None) -> in
                   fan_height=args.fan_height, opacity=args.opacity, mode=args.mode,
                   colormap=args.colormap, stereo_every=args.stereo_every)
     out = Path(args.output)
-    fourcc = {".mp4": "mp4v", ".avi": "MJPG", ".mkv": "mp4v"}.get(out.suffix.lower())
-    if fourcc is None:
-        raise FusionError(f"-o {out}: expected a .mp4, .avi or .mkv video file")
-    writer = None
-    it: Any = iter(rec)
+    sink = VideoSink(out, args.fps)
+    it: Any = prefetch(iter(rec))
     if not args.no_bar:
         from tqdm import tqdm
 
         it = tqdm(it, total=len(rec), desc="fuse", unit="frame", file=sys.stderr)
-    n = 0
     try:
         for rf in it:
             images, son = rf.images, rf.sonar
             if args.enhance:
                 images = _enhance_images(images)
                 son = enhance_sonar(son)
-            fused = fuser.fuse(images, son)
-            img = fused.image
-            if writer is None:
-                h, w = img.shape[:2]
-                writer = cv2.VideoWriter(str(out), cv2.VideoWriter.fourcc(*fourcc), args.fps,
-                                         (w, h))
-                if not writer.isOpened():
-                    raise OSError(f"{out}: cannot open a {fourcc} video writer")
-            writer.write(np.ascontiguousarray(img[..., ::-1]))
-            n += 1
+            sink.write(fuser.fuse(images, son).image)
     finally:
-        if writer is not None:
-            writer.release()
-    print(f"{out}: {n} fused frames ({method}) from {rec.kind} {rec.path}")
+        sink.close()
+    print(f"{out}: {sink.frames} fused frames ({method}) from {rec.kind} {rec.path}")
     return 0

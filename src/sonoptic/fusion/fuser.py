@@ -39,6 +39,14 @@ class FusedFrame:
     notes: list[str] = field(default_factory=list)
 
 
+def _same_plane(a: ScenePlane, b: ScenePlane, *, offset_m: float = 0.003,
+                angle_deg: float = 0.15) -> bool:
+    """Planes closer than ``offset_m`` and ``angle_deg`` (maps would not change visibly)."""
+    cos = float(a.normal @ b.normal)
+    return (abs(a.offset_m - b.offset_m) <= offset_m
+            and math.degrees(math.acos(min(1.0, cos))) <= angle_deg)
+
+
 def check_sonar_geometry(calibration: RigCalibration, frame: SonarFrame, *,
                          source: str = "sonar frame") -> None:
     """Raise :class:`FusionError` when ``frame``'s beams do not match the calibrated sonar."""
@@ -227,6 +235,9 @@ class Fuser:
             try:
                 fit = self.fit_stereo(images, frame)
                 plane = fit.plane
+                last = self._last_plane
+                if last is not None and _same_plane(last, plane):
+                    plane = last  # unchanged scene: keep the cached maps
                 self._last_plane, self._last_fit = plane, fit
             except FusionError as exc:
                 if self._last_plane is None:

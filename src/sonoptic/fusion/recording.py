@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import json
 import os
+import queue
+import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -22,7 +25,7 @@ from sonoptic.calibration.model import RigCalibration
 from sonoptic.fusion.geometry import FusionError
 from sonoptic.sonar.frame import SonarFrame
 
-__all__ = ["RigFrame", "Recording", "open_recording"]
+__all__ = ["RigFrame", "Recording", "VideoSink", "open_recording", "prefetch"]
 
 
 @dataclass
@@ -215,3 +218,93 @@ def open_recording(path: str | os.PathLike[str], calibration: RigCalibration, *,
         return _bag(p, calibration, cams, max_dt_s, sonar_topic)
     raise FusionError(f"{p}: not a recording sonoptic can fuse (a dataset folder with "
                       "manifest.json, or a ROS 2 bag)")
+
+
+def prefetch(iterator: Iterator[Any], depth: int = 2) -> Iterator[Any]:
+    """Run ``iterator`` in a helper thread, ``depth`` items ahead (reading or simulating
+    the next frame while this one is processed: two cores). Errors reach the consumer."""
+    q: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for item in iterator:
+                while not stop.is_set():
+                    try:
+                        q.put(("item", item), timeout=0.2)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(("end", None))
+        except BaseException as exc:  # handed to the consumer
+            q.put(("error", exc))
+
+    th = threading.Thread(target=work, name="sonoptic-sim", daemon=True)
+    th.start()
+    try:
+        while True:
+            kind, val = q.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                raise val
+            yield val
+    finally:
+        stop.set()
+        th.join(timeout=5)
+
+
+class VideoSink:
+    """A video file written by a helper thread (encoding overlaps the fusion of the next
+    frame). ``write`` takes RGB uint8 frames of one size; ``close`` flushes and raises
+    any error of the writer."""
+
+    def __init__(self, path: str | os.PathLike[str], fps: float, *, depth: int = 4) -> None:
+        self.path = Path(path)
+        fourcc = {".mp4": "mp4v", ".avi": "MJPG", ".mkv": "mp4v"}.get(self.path.suffix.lower())
+        if fourcc is None:
+            raise FusionError(f"{self.path}: expected a .mp4, .avi or .mkv video file")
+        if not fps > 0:
+            raise FusionError(f"fps: expected > 0, got {fps!r}")
+        self.fourcc, self.fps = fourcc, float(fps)
+        self._q: queue.Queue[NDArray[np.uint8] | None] = queue.Queue(maxsize=depth)
+        self._error: BaseException | None = None
+        self._writer: Any = None
+        self.frames = 0
+        self._th = threading.Thread(target=self._run, name="sonoptic-video", daemon=True)
+        self._th.start()
+
+    def _run(self) -> None:
+        while True:
+            img = self._q.get()
+            if img is None:
+                break
+            if self._error is not None:
+                continue
+            try:
+                if self._writer is None:
+                    h, w = img.shape[:2]
+                    self._writer = cv2.VideoWriter(str(self.path),
+                                                   cv2.VideoWriter.fourcc(*self.fourcc),
+                                                   self.fps, (w, h))
+                    if not self._writer.isOpened():
+                        raise OSError(f"{self.path}: cannot open a {self.fourcc} video writer")
+                self._writer.write(np.ascontiguousarray(img[..., ::-1]))
+            except BaseException as exc:  # reported by write()/close()
+                self._error = exc
+        if self._writer is not None:
+            self._writer.release()
+
+    def write(self, rgb: NDArray[np.uint8]) -> None:
+        if self._error is not None:
+            raise self._error
+        self._q.put(rgb)
+        self.frames += 1
+
+    def close(self) -> None:
+        self._q.put(None)
+        self._th.join()
+        if self._error is not None:
+            raise self._error
