@@ -1,0 +1,526 @@
+"""Automatic optical corners of the RGB phantom, sub-pixel, labelled by id.
+
+Method
+------
+1. *Find the phantom*: on a reduced copy the multichannel gradient magnitude is
+   thresholded (relative to its own noise level), closed, hole-filled and every large
+   blob whose outline is close to a quadrilateral is a candidate.
+2. *Label it*: for each candidate and each of the four ways the quadrilateral can be
+   the frame's outline, the plate centres are sampled through the homography and the
+   phantom description's albedos are fitted to the observed colours (per channel
+   ``observed = gain * albedo + offset`` for the opaque plates and frame, one free
+   colour per transparent material). The layout has no rotational symmetry, so the
+   best fit names every corner; the fit quality tells a phantom from clutter.
+3. *Sub-pixel corners*: along every edge arm leaving a corner (an edge between two
+   different cells) colour profiles are sampled across the arm; the edge is where the
+   profile, projected on the colour difference, crosses half way (in linear intensity:
+   a symmetric blur keeps it in place). A straight line is fitted (robustly) to each of
+   the corner's two grid lines and the corner is their intersection, with the
+   covariance of the fit. Interior corners first (long arms tolerate a rough
+   homography), then a homography through them predicts every corner, refined again.
+4. A corner is *found* when both lines are fitted from enough samples, the fit is
+   tight and it lies where the refined homography expects it; every other corner the
+   layout defines is reported in ``missing`` (or ``outside`` when it falls outside the
+   image) -- never guessed.
+
+References
+----------
+.. [1] R. Hartley, A. Zisserman, *Multiple View Geometry*, 2nd ed., 2003 (homographies).
+.. [2] "Underwater Optical-Sonar Image Fusion Systems", Sensors 22, 2022, section 2.3.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sonoptic.calibration.model import CalibrationError
+from sonoptic.calibration.phantom import TargetModel
+from sonoptic.sim.scene import Phantom
+
+__all__ = ["OpticalCorners", "detect_optical_corners"]
+
+F64 = NDArray[np.float64]
+F32 = NDArray[np.float32]
+
+
+@dataclass
+class OpticalCorners:
+    """Corners found in one camera frame.
+
+    Attributes
+    ----------
+    ids : list of str
+        Corner ids (``n<r><c>``, ``f0..f3``), in the order of the rows of ``uv``.
+    uv : ndarray (N, 2)
+        Pixel positions (column, row; pixel centres at integers).
+    sigma_px : ndarray (N,)
+        One-sigma position uncertainty of each corner (pixels, isotropic equivalent).
+    missing : list of str
+        Corners of the layout inside the image that were not found.
+    outside : list of str
+        Corners of the layout that fall outside the image.
+    homography : ndarray (3, 3) or None
+        Phantom plane ``(u, v, 1)`` in metres -> pixels, fitted to the found corners.
+    found : bool
+        Whether the phantom itself was found.
+    """
+
+    ids: list[str]
+    uv: F64
+    sigma_px: F64
+    missing: list[str] = field(default_factory=list)
+    outside: list[str] = field(default_factory=list)
+    homography: F64 | None = None
+    found: bool = True
+    score: float = math.nan
+
+    def as_dict(self) -> dict[str, F64]:
+        """``{id: uv}``."""
+        return {i: self.uv[k] for k, i in enumerate(self.ids)}
+
+
+# --------------------------------------------------------------------------- utilities
+def _as_float_rgb(image: ArrayLike, linearize: float) -> F32:
+    img = np.asarray(image)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
+        raise CalibrationError(f"image: expected an RGB image (H, W, 3), got shape {img.shape}")
+    img = img[..., :3]
+    if img.dtype == np.uint8:
+        lut = ((np.arange(256, dtype=np.float32) / 255.0) ** np.float32(linearize))
+        return lut[img]
+    if not np.issubdtype(img.dtype, np.floating):
+        raise CalibrationError(f"image: expected uint8 or float in [0, 1], got {img.dtype}")
+    f = np.clip(np.nan_to_num(img.astype(np.float32)), 0.0, 1.0)
+    return f if linearize == 1.0 else np.power(f, np.float32(linearize))
+
+
+def _apply_h(h: F64, pts: F64) -> F64:
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    q = np.c_[p, np.ones(len(p))] @ h.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def _order_quad(quad: F64) -> F64:
+    """Quadrilateral vertices clockwise in image coordinates (y down), from any start."""
+    c = quad.mean(axis=0)
+    ang = np.arctan2(quad[:, 1] - c[1], quad[:, 0] - c[0])
+    return quad[np.argsort(ang)]
+
+
+def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
+    """Quadrilateral outlines (full-resolution pixels) of phantom-like blobs."""
+    h, w = img.shape[:2]
+    s = min(1.0, max_side / max(h, w))
+    small = cv2.resize(img, (max(8, round(w * s)), max(8, round(h * s))),
+                       interpolation=cv2.INTER_AREA) if s < 1 else img
+    small = cv2.GaussianBlur(small, (0, 0), 1.0)
+    mag2 = np.zeros(small.shape[:2], np.float32)
+    for ch in range(3):
+        gx = cv2.Sobel(small[..., ch], cv2.CV_32F, 1, 0, ksize=3)
+        gy = cv2.Sobel(small[..., ch], cv2.CV_32F, 0, 1, ksize=3)
+        mag2 += gx * gx + gy * gy
+    mag = np.sqrt(mag2)
+    med = float(np.median(mag))
+    mad = float(np.median(np.abs(mag - med))) + 1e-9
+    out: list[F64] = []
+    seen_area: list[float] = []
+    for k in (12.0, 6.0, 24.0):
+        thr = max(med + k * mad, 0.25 * float(np.percentile(mag, 99.5)))
+        bw = (mag > thr).astype(np.uint8)
+        bw = cv2.morphologyEx(bw, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(bw, connectivity=8)
+        order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
+        for lbl in order[:6]:
+            if stats[lbl, cv2.CC_STAT_AREA] < 40:
+                break
+            comp = (lab == lbl).astype(np.uint8)
+            cnts, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            cnt = max(cnts, key=cv2.contourArea)
+            hull = cv2.convexHull(cnt)
+            area = cv2.contourArea(hull)
+            if area < 200:
+                continue
+            peri = cv2.arcLength(hull, True)
+            quad = None
+            for eps in (0.02, 0.04, 0.06, 0.08, 0.1):
+                ap = cv2.approxPolyDP(hull, eps * peri, True)
+                if len(ap) == 4:
+                    quad = ap.reshape(4, 2).astype(np.float64)
+                    break
+                if len(ap) < 4:
+                    break
+            if quad is None or not cv2.isContourConvex(quad.astype(np.float32)):
+                continue
+            qa = cv2.contourArea(quad.astype(np.float32))
+            if qa < 0.7 * area or any(abs(qa - a) < 0.02 * qa for a in seen_area):
+                continue
+            seen_area.append(qa)
+            # the blob's outline is the frame's outer edge blurred by the gradient kernel
+            out.append(_order_quad((quad + 0.5) / s - 0.5))
+    return out
+
+
+def _sample(img: F32, pts: F64) -> F32:
+    """Bilinear colours at ``pts`` (N, 2) (column, row)."""
+    p = pts.astype(np.float32).reshape(-1, 2)
+    n = p.shape[0]
+    cols = 1024
+    rows = -(-n // cols) if n else 1
+    m = np.zeros((rows * cols, 2), np.float32)
+    m[:n] = p
+    m = m.reshape(rows, cols, 2)
+    out = cv2.remap(img, m[..., 0], m[..., 1], cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return np.asarray(out, dtype=np.float32).reshape(-1, 3)[:n]
+
+
+def _colour_fit(model: TargetModel, colours: F32, codes: list[str]) -> float:
+    """Unexplained fraction of the colour variance under the albedo model (0 best)."""
+    ph = model.phantom
+    trans = {m.code for m in ph.materials if m.transmittance > 0.5}
+    albedo: dict[str, tuple[float, float, float]] = {m.code: m.albedo_rgb for m in ph.materials}
+    albedo["F"] = ph.frame_albedo_rgb
+    total = float(((colours - colours.mean(axis=0)) ** 2).sum()) + 1e-12
+    rss = 0.0
+    opaque = [k for k, c in enumerate(codes) if c not in trans]
+    for code in trans:
+        idx = [k for k, c in enumerate(codes) if c == code]
+        if idx:
+            x = colours[idx]
+            rss += float(((x - x.mean(axis=0)) ** 2).sum())
+    if opaque:
+        a = np.array([albedo[codes[k]] for k in opaque], dtype=np.float64)
+        y = colours[opaque].astype(np.float64)
+        for ch in range(3):
+            x = a[:, ch]
+            xm, ym = x.mean(), y[:, ch].mean()
+            var = float(((x - xm) ** 2).sum())
+            gain = float(((x - xm) * (y[:, ch] - ym)).sum() / var) if var > 0 else 0.0
+            gain = max(gain, 0.0)
+            rss += float(((y[:, ch] - ym - gain * (x - xm)) ** 2).sum())
+    return rss / total
+
+
+def _label(model: TargetModel, img: F32, quad: F64) -> tuple[F64, float]:
+    """Best plane->pixel homography for a quadrilateral and its colour-fit score."""
+    ni, nj = model.node_shape
+    outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
+                      model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
+    pts, codes = model.plate_centres()
+    best: tuple[F64, float] = (np.eye(3), math.inf)
+    for k in range(4):
+        q = np.roll(quad, -k, axis=0)
+        hom, _ = cv2.findHomography(outer, q)
+        if hom is None:
+            continue
+        px = _apply_h(hom, pts)
+        # average a small patch around each sample point (plate-size relative)
+        step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
+        rad = np.linalg.norm(step, axis=1, keepdims=True)
+        offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+        samples = np.stack([_sample(img, px + o * rad) for o in offs]).mean(axis=0)
+        score = _colour_fit(model, samples, codes)
+        if score < best[1]:
+            best = (hom, score)
+    return best
+
+
+# --------------------------------------------------------------------------- refinement
+def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float = 0.5
+                  ) -> tuple[F64, F64]:
+    """Signed sub-pixel edge offset along ``normals`` at every centre, and its contrast.
+
+    Each profile spans ``2 * half`` pixels and is averaged over three lines along the
+    edge; the colours are projected on the difference of the two ends and the edge is
+    the centroid of the squared rising slope. NaN where no edge is seen.
+    """
+    n = centres.shape[0]
+    n_s = int(np.ceil(float(half.max()) / step)) if n else 1
+    s = np.arange(-n_s, n_s + 1, dtype=np.float64) * step  # (S,)
+    tang = np.stack([normals[:, 1], -normals[:, 0]], axis=1)
+    col = np.zeros((n, s.size, 3))
+    for a in (-1.0, 0.0, 1.0):
+        pts = (centres + a * tang)[:, None, :] + s[None, :, None] * normals[:, None, :]
+        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
+    col /= 3.0
+    rows = np.arange(n)
+    q = np.clip(np.round(half / step).astype(int), 2, n_s)
+    lo_idx = n_s - q
+    hi_idx = n_s + q
+    k_end = np.maximum(1, q // 3)
+    cs = np.cumsum(np.concatenate([np.zeros((n, 1, 3)), col], axis=1), axis=1)
+    lo_mean = (cs[rows, lo_idx + k_end] - cs[rows, lo_idx]) / k_end[:, None]
+    hi_mean = (cs[rows, hi_idx + 1] - cs[rows, hi_idx + 1 - k_end]) / k_end[:, None]
+    d = hi_mean - lo_mean
+    contrast = np.linalg.norm(d, axis=1)
+    e = d / np.maximum(contrast, 1e-12)[:, None]
+    p = np.einsum("nsc,nc->ns", col, e)
+    inside = np.abs(s)[None, :] <= half[:, None] + 1e-9
+    # least-squares fit of a blurred step a + b * Phi((s - s0) / sigma) to every profile:
+    # a, b by linear least squares for each (s0, sigma) on a grid, then a parabola
+    # through the best three s0 of the best sigma
+    from scipy.special import ndtr
+
+    s0_grid = np.arange(-0.6, 0.6 + 1e-9, 0.05)  # fraction of the half window
+    sig_grid = np.array([0.7, 1.2, 2.0, 3.0, 4.5])
+    w_in = inside.astype(np.float64)
+    best_sse = np.full(n, np.inf)
+    best_off = np.full(n, np.nan)
+    for sig in sig_grid:
+        sse_all = np.empty((n, s0_grid.size))
+        for g, f in enumerate(s0_grid):
+            s0 = f * half
+            x = ndtr((s[None, :] - s0[:, None]) / sig)
+            sw = w_in.sum(axis=1)
+            sx = (w_in * x).sum(axis=1)
+            sxx = (w_in * x * x).sum(axis=1)
+            sy = (w_in * p).sum(axis=1)
+            sxy = (w_in * x * p).sum(axis=1)
+            syy = (w_in * p * p).sum(axis=1)
+            det = sw * sxx - sx * sx
+            det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+            bb = (sw * sxy - sx * sy) / det
+            aa = (sy - bb * sx) / sw
+            sse = syy - aa * sy - bb * sxy
+            sse_all[:, g] = np.where(bb > 0, sse, np.inf)
+        k = np.argmin(sse_all, axis=1)
+        kk = np.clip(k, 1, s0_grid.size - 2)
+        y0, y1, y2 = (sse_all[rows, kk - 1], sse_all[rows, kk], sse_all[rows, kk + 1])
+        den = y0 - 2 * y1 + y2
+        shift = np.where(np.isfinite(den) & (den > 0), 0.5 * (y0 - y2) / np.where(den > 0, den,
+                                                                              1.0), 0.0)
+        shift = np.clip(shift, -1.0, 1.0)
+        f_best = (s0_grid[kk] + shift * (s0_grid[1] - s0_grid[0]))
+        interior = (k > 0) & (k < s0_grid.size - 1)
+        cur = sse_all[rows, k]
+        better = interior & (cur < best_sse)
+        best_sse = np.where(better, cur, best_sse)
+        best_off = np.where(better, f_best * half, best_off)
+    off = np.where(contrast > 0, best_off, np.nan)
+    return off, contrast
+
+
+@dataclass
+class _Fit:
+    uv: F64
+    sigma: float
+    n: int
+    rms: float
+
+
+def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
+    """Robust TLS line: (point, direction, residual rms, inliers)."""
+    if points.shape[0] < 3:
+        return None
+    keep = np.ones(points.shape[0], bool)
+    for _ in range(3):
+        p = points[keep]
+        if p.shape[0] < 3:
+            return None
+        c = p.mean(axis=0)
+        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+        d = vt[0]
+        nrm = np.array([-d[1], d[0]])
+        res = (points - c) @ nrm
+        mad = float(np.median(np.abs(res[keep]))) * 1.4826 + 0.05
+        new = np.abs(res) <= 3.0 * mad
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    p = points[keep]
+    c = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
+    d = vt[0]
+    nrm = np.array([-d[1], d[0]])
+    rms = float(np.sqrt(np.mean(((p - c) @ nrm) ** 2)))
+    return c, d, rms, int(keep.sum())
+
+
+def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, int]],
+            *, half_cap: float, min_samples: int = 4) -> dict[str, _Fit]:
+    """Refine each node by intersecting its two edge lines (see the module notes)."""
+    ni, nj = model.node_shape
+    h, w = img.shape[:2]
+    centres: list[F64] = []
+    normals: list[F64] = []
+    halves: list[float] = []
+    owner: list[tuple[int, int]] = []  # (node index, axis: 0 horizontal line, 1 vertical)
+    pred = {}
+    for k, (cid, i, j) in enumerate(nodes):
+        p0 = _apply_h(hom, model.node_uv(i, j)[None])[0]
+        pred[cid] = p0
+        arms = model.arms(i, j)
+        if not arms:
+            continue
+        # perpendicular arm lengths (pixels) bound the profile half-length
+
+        def plen(di: int, dj: int, i: int = i, j: int = j, p0: F64 = p0) -> float:
+            ii, jj = i + di, j + dj
+            if not (0 <= ii < ni and 0 <= jj < nj):
+                return math.inf
+            return float(np.linalg.norm(_apply_h(hom, model.node_uv(ii, jj)[None])[0] - p0))
+
+        lens = {(di, dj): plen(di, dj) for di, dj in ((0, 1), (0, -1), (1, 0), (-1, 0))}
+        for di, dj, ie, je in arms:
+            end = _apply_h(hom, model.node_uv(ie, je)[None])[0]
+            arm_len = float(np.linalg.norm(end - p0))
+            other = min(lens[(1, 0)], lens[(-1, 0)]) if di == 0 else min(lens[(0, 1)],
+                                                                          lens[(0, -1)])
+            half = float(min(half_cap, 0.42 * other))
+            if half < 1.5 or not math.isfinite(arm_len):
+                continue
+            t0 = max(2.5, 0.6 * half)
+            t1 = min(arm_len - max(2.5, 0.6 * half), 0.45 * arm_len + 6.0, 40.0)
+            if t1 <= t0:
+                continue
+            n_t = int(min(16, max(3, (t1 - t0) / 1.5)))
+            dvec = (end - p0) / max(arm_len, 1e-9)
+            nvec = np.array([-dvec[1], dvec[0]])
+            for t in np.linspace(t0, t1, n_t):
+                c = p0 + t * dvec
+                if not (half <= c[0] <= w - 1 - half and half <= c[1] <= h - 1 - half):
+                    continue
+                centres.append(c)
+                normals.append(nvec)
+                halves.append(half)
+                owner.append((k, 0 if di == 0 else 1))
+    out: dict[str, _Fit] = {}
+    if not centres:
+        return out
+    c_arr = np.asarray(centres)
+    n_arr = np.asarray(normals)
+    h_arr = np.asarray(halves)
+    off = np.zeros(len(c_arr))
+    for _ in range(2):  # re-centre the profiles on the edge found so far
+        o, _contrast = _edge_offsets(img, c_arr + np.nan_to_num(off)[:, None] * n_arr, n_arr,
+                                     h_arr)
+        off = off + o
+        off[~(np.abs(off) <= 1.5 * h_arr)] = np.nan
+    edge_pts = c_arr + off[:, None] * n_arr
+    own = np.asarray(owner)
+    for k, (cid, _i, _j) in enumerate(nodes):
+        lines = []
+        for axis in (0, 1):
+            sel = (own[:, 0] == k) & (own[:, 1] == axis) & np.isfinite(off)
+            if sel.sum() < min_samples:
+                break
+            fit = _fit_line(edge_pts[sel])
+            if fit is None or fit[3] < min_samples:
+                break
+            lines.append(fit)
+        if len(lines) != 2:
+            continue
+        (c1, d1, r1, n1), (c2, d2, r2, n2) = lines
+        a = np.array([d1, -d2]).T
+        det = float(np.linalg.det(a))
+        if abs(det) < 0.2:  # lines closer than ~12 degrees to parallel
+            continue
+        t = np.linalg.solve(a, c2 - c1)
+        uv = c1 + t[0] * d1
+        sig = math.sqrt((r1 ** 2 / n1 + r2 ** 2 / n2) / 2) / abs(det) + 0.02
+        out[cid] = _Fit(uv, sig, n1 + n2, max(r1, r2))
+    return out
+
+
+# --------------------------------------------------------------------------- public
+def detect_optical_corners(
+    image: ArrayLike,
+    phantom: Phantom | None = None,
+    *,
+    linearize: float = 2.2,
+    max_line_rms_px: float = 0.6,
+    max_offset_px: float = 3.0,
+) -> OpticalCorners:
+    """Find the phantom and its labelled corners in one camera frame.
+
+    Parameters
+    ----------
+    image : ndarray (H, W, 3)
+        RGB, uint8 or float in [0, 1]; raw or enhanced.
+    phantom : Phantom, optional
+        The target description (default: the article's phantom).
+    linearize : float
+        Exponent undoing the image's gamma before edges are located (2.2 for a camera's
+        8-bit output; 1.0 for linear images).
+    max_line_rms_px : float
+        Largest RMS scatter of the edge samples about a fitted line.
+    max_offset_px : float
+        Largest distance between a refined corner and the homography through all found
+        corners (beyond it the corner is dropped as not found).
+
+    Returns
+    -------
+    OpticalCorners
+        Found corners by id, their uncertainty, what was missing or outside.
+
+    Raises
+    ------
+    CalibrationError
+        The image is not an RGB image.
+    """
+    model = TargetModel(phantom or Phantom())
+    img = _as_float_rgb(image, linearize)
+    h, w = img.shape[:2]
+    nodes = model.corner_nodes()
+    all_ids = [c for c, _, _ in nodes]
+    empty = OpticalCorners([], np.zeros((0, 2)), np.zeros(0), [], [], None, False)
+    best: tuple[F64, float] | None = None
+    for quad in _candidates(img):
+        hom, score = _label(model, img, quad)
+        if best is None or score < best[1]:
+            best = (hom, score)
+    if best is None or best[1] > 0.5:
+        empty.missing = all_ids
+        empty.score = math.nan if best is None else best[1]
+        return empty
+    hom, score = best
+    ni, nj = model.node_shape
+    interior = [(c, i, j) for c, i, j in nodes if 2 <= i <= ni - 3 and 2 <= j <= nj - 3]
+    fits = _refine(model, img, hom, interior or nodes, half_cap=25.0)
+    for _ in range(2):
+        if len(fits) >= 4:
+            src = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
+            dst = np.array([fits[c].uv for c, _, _ in nodes if c in fits])
+            h1, _ = cv2.findHomography(src, dst, cv2.RANSAC if len(fits) > 6 else 0, 3.0)
+            if h1 is not None:
+                hom = h1
+        fits = _refine(model, img, hom, nodes, half_cap=12.0)
+    # final check against a homography through the found corners
+    good = {c: f for c, f in fits.items() if f.rms <= max_line_rms_px}
+    if len(good) >= 4:
+        src = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
+        dst = np.array([good[c].uv for c, _, _ in nodes if c in good])
+        h2, _ = cv2.findHomography(src, dst, cv2.LMEDS if len(good) > 8 else 0)
+        if h2 is not None:
+            hom = h2
+    pred = {c: _apply_h(hom, model.node_uv(i, j)[None])[0] for c, i, j in nodes}
+    ids, uv, sig, missing, outside = [], [], [], [], []
+    for c, _i, _j in nodes:
+        p = pred[c]
+        if not (-0.5 <= p[0] <= w - 0.5 and -0.5 <= p[1] <= h - 0.5):
+            outside.append(c)
+            continue
+        f = good.get(c)
+        if f is None or float(np.linalg.norm(f.uv - p)) > max_offset_px:
+            missing.append(c)
+            continue
+        ids.append(c)
+        uv.append(f.uv)
+        sig.append(f.sigma)
+    return OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
+                          np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
+                          float(score))
+
+
+def corner_summary(result: OpticalCorners) -> dict[str, Any]:
+    """JSON-friendly summary (counts and lists)."""
+    return {"found": len(result.ids), "missing": list(result.missing),
+            "outside": list(result.outside)}
