@@ -269,8 +269,8 @@ def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float =
     # through the best three s0 of the best sigma
     from scipy.special import ndtr
 
-    s0_grid = np.arange(-0.6, 0.6 + 1e-9, 0.05)  # fraction of the half window
-    sig_grid = np.array([0.7, 1.2, 2.0, 3.0, 4.5])
+    s0_grid = np.arange(-0.6, 0.6 + 1e-9, 0.1)  # fraction of the half window
+    sig_grid = np.array([0.8, 1.8, 3.5])
     w_in = inside.astype(np.float64)
     best_sse = np.full(n, np.inf)
     best_off = np.full(n, np.nan)
@@ -369,7 +369,7 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
             return float(np.linalg.norm(_apply_h(hom, model.node_uv(ii, jj)[None])[0] - p0))
 
         lens = {(di, dj): plen(di, dj) for di, dj in ((0, 1), (0, -1), (1, 0), (-1, 0))}
-        for di, dj, ie, je in arms:
+        for di, _dj, ie, je in arms:
             end = _apply_h(hom, model.node_uv(ie, je)[None])[0]
             arm_len = float(np.linalg.norm(end - p0))
             other = min(lens[(1, 0)], lens[(-1, 0)]) if di == 0 else min(lens[(0, 1)],
