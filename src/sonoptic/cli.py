@@ -22,7 +22,8 @@ from sonoptic.errors import SonopticError
 __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: Subcommand modules, in the order ``sonoptic --help`` lists them.
-COMMANDS: tuple[str, ...] = ("info", "render", "enhance", "metrics", "simulate", "demo")
+COMMANDS: tuple[str, ...] = ("info", "render", "enhance", "metrics", "simulate", "calibrate",
+                             "demo")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -135,7 +135,8 @@ def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
     for k in (12.0, 6.0, 24.0):
         thr = max(med + k * mad, 0.25 * float(np.percentile(mag, 99.5)))
         bw = (mag > thr).astype(np.uint8)
-        bw = cv2.morphologyEx(bw, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+        bw = np.asarray(cv2.morphologyEx(bw, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)),
+                        np.uint8)
         n, lab, stats, _ = cv2.connectedComponentsWithStats(bw, connectivity=8)
         order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1
         for lbl in order[:6]:
@@ -176,8 +177,8 @@ def _sample(img: F32, pts: F64) -> F32:
     rows = -(-n // cols) if n else 1
     m = np.zeros((rows * cols, 2), np.float32)
     m[:n] = p
-    m = m.reshape(rows, cols, 2)
-    out = cv2.remap(img, m[..., 0], m[..., 1], cv2.INTER_LINEAR,
+    m3 = m.reshape(rows, cols, 2)
+    out = cv2.remap(img, m3[..., 0], m3[..., 1], cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_REPLICATE)
     return np.asarray(out, dtype=np.float32).reshape(-1, 3)[:n]
 
@@ -200,7 +201,7 @@ def _colour_fit(model: TargetModel, colours: F32, codes: list[str]) -> float:
         a = np.array([albedo[codes[k]] for k in opaque], dtype=np.float64)
         y = colours[opaque].astype(np.float64)
         for ch in range(3):
-            x = a[:, ch]
+            x = np.asarray(a[:, ch], dtype=np.float64)
             xm, ym = x.mean(), y[:, ch].mean()
             var = float(((x - xm) ** 2).sum())
             gain = float(((x - xm) * (y[:, ch] - ym)).sum() / var) if var > 0 else 0.0
@@ -218,9 +219,10 @@ def _label(model: TargetModel, img: F32, quad: F64) -> tuple[F64, float]:
     best: tuple[F64, float] = (np.eye(3), math.inf)
     for k in range(4):
         q = np.roll(quad, -k, axis=0)
-        hom, _ = cv2.findHomography(outer, q)
-        if hom is None:
+        hom_raw, _ = cv2.findHomography(outer, q)
+        if hom_raw is None:
             continue
+        hom = np.asarray(hom_raw, dtype=np.float64)
         px = _apply_h(hom, pts)
         # average a small patch around each sample point (plate-size relative)
         step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
@@ -491,7 +493,7 @@ def detect_optical_corners(
             dst = np.array([fits[c].uv for c, _, _ in nodes if c in fits])
             h1, _ = cv2.findHomography(src, dst, cv2.RANSAC if len(fits) > 6 else 0, 3.0)
             if h1 is not None:
-                hom = h1
+                hom = np.asarray(h1, dtype=np.float64)
         fits = _refine(model, img, hom, nodes, half_cap=12.0)
     # final check against a homography through the found corners
     good = {c: f for c, f in fits.items() if f.rms <= max_line_rms_px}
@@ -500,7 +502,7 @@ def detect_optical_corners(
         dst = np.array([good[c].uv for c, _, _ in nodes if c in good])
         h2, _ = cv2.findHomography(src, dst, cv2.LMEDS if len(good) > 8 else 0)
         if h2 is not None:
-            hom = h2
+            hom = np.asarray(h2, dtype=np.float64)
     pred = {c: _apply_h(hom, model.node_uv(i, j)[None])[0] for c, i, j in nodes}
     ids, uv, sig, missing, outside = [], [], [], [], []
     for c, _i, _j in nodes:

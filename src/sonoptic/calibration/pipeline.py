@@ -212,7 +212,7 @@ def load_dataset_views(
         mine_s = [p for p in picked if p.frame == idx and p.sensor == sonar_name]
         if mine_s:
             v.sonar = SonarView([p.id for p in mine_s],
-                                np.radians([p.bearing_deg for p in mine_s]),
+                                np.radians([float(p.bearing_deg or 0.0) for p in mine_s]),
                                 np.array([p.range_m for p in mine_s], float),
                                 np.radians([p.sigma_bearing_deg or 0.2 for p in mine_s]),
                                 np.array([p.sigma_range_m or 0.01 for p in mine_s]))
@@ -254,7 +254,8 @@ def _intrinsics(name: str, views: Sequence[View], model: TargetModel,
     sd = np.asarray(std_in).reshape(-1)
     names = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
     sigma = {n: float(sd[i]) for i, n in enumerate(names) if i < sd.size}
-    intr = CameraIntrinsics(np.asarray(k), np.asarray(dist).reshape(-1)[:5], (w, h), sigma)
+    intr = CameraIntrinsics(np.asarray(k, np.float64),
+                            np.asarray(dist, np.float64).reshape(-1)[:5], (w, h), sigma)
     return intr, {vi: float(e) for vi, e in zip(which, np.asarray(per_view).reshape(-1),
                                                   strict=True)}
 
@@ -295,7 +296,8 @@ def _camera_poses(name: str, intr: CameraIntrinsics, views: Sequence[View],
         ok, rv, tv = cv2.solvePnP(o, cv_.uv.astype(np.float64), intr.camera_matrix,
                                   intr.dist_coeffs, flags=cv2.SOLVEPNP_IPPE)
         if ok:
-            out[v.index] = (_rodrigues(rv), np.asarray(tv, np.float64).reshape(3))
+            out[v.index] = (_rodrigues(np.asarray(rv, np.float64)),
+                            np.asarray(tv, np.float64).reshape(3))
     return out
 
 
@@ -535,7 +537,7 @@ def calibrate_observations(
             intr[c], per_view_rms[c] = _intrinsics(c, views, model, image_sizes[c])
     poses = {c: _camera_poses(c, intr[c], views, model) for c in cams}
     n_son = [v for v in views if v.sonar is not None and len(v.sonar.ids) >= 3]
-    n_corr = sum(len(v.sonar.ids) for v in n_son)
+    n_corr = sum(len(v.sonar.ids) for v in n_son if v.sonar is not None)
     if len(n_son) < 2:
         raise CalibrationError(f"camera-sonar calibration needs at least 2 views with sonar "
                                f"corners, got {len(n_son)} (one pose only is degenerate)")
@@ -559,11 +561,11 @@ def calibrate_observations(
                     v.sonar.range_m * np.cos(v.sonar.bearing_rad)]
         h_son, _ = cv2.findHomography(src, dst, 0)
         for c in cams:
-            cv_ = v.cameras.get(c)
-            if cv_ is None or len(cv_.ids) < 4 or h_son is None:
+            cvh = v.cameras.get(c)
+            if cvh is None or len(cvh.ids) < 4 or h_son is None:
                 continue
-            uvc = model.corner_uv(cv_.ids)
-            h_cam, _ = cv2.findHomography(np.array([uvc[i] for i in cv_.ids]), cv_.uv, 0)
+            uvc = model.corner_uv(cvh.ids)
+            h_cam, _ = cv2.findHomography(np.array([uvc[i] for i in cvh.ids]), cvh.uv, 0)
             if h_cam is not None:
                 homs[c][f"{v.index:04d}_{v.name}"] = h_son @ np.linalg.inv(h_cam)
     if method == "nonlinear":
@@ -587,27 +589,27 @@ def calibrate_observations(
     for v in views:
         row: dict[str, Any] = {"index": v.index, "name": v.name, "cameras": {}, "sonar": {}}
         for c in cams:
-            cv_ = v.cameras.get(c)
-            n = 0 if cv_ is None else len(cv_.ids)
+            cvo = v.cameras.get(c)
+            n = 0 if cvo is None else len(cvo.ids)
             exp = None
             if v.truth is not None:
                 exp = sum(1 for t in v.truth["corners"] if t["optical"]
                           and t["cameras"].get(c, {}).get("visible"))
-            elif cv_ is not None:
-                exp = cv_.expected if cv_.expected is not None else n
+            elif cvo is not None:
+                exp = cvo.expected if cvo.expected is not None else n
             found[c][0] += n
             found[c][1] += exp or 0
-            rms = math.nan
-            if n and v.index in ph_poses:
+            view_rms = math.nan
+            if cvo is not None and n and v.index in ph_poses:
                 rp, tp = ph_poses[v.index]
-                uvm = model.corner_uv(cv_.ids)  # type: ignore[union-attr]
-                ps = np.array([rp @ np.array([*uvm[i], 0.0]) + tp for i in cv_.ids])  # type: ignore[union-attr]
+                uvm = model.corner_uv(cvo.ids)
+                ps = np.array([rp @ np.array([*uvm[i], 0.0]) + tp for i in cvo.ids])
                 uv, _ = CameraCalibration(c, intr[c], exts[c]).sonar_to_pixels(ps)
-                e = np.linalg.norm(uv - cv_.uv, axis=1)  # type: ignore[union-attr]
+                e = np.linalg.norm(uv - cvo.uv, axis=1)
                 e = e[np.isfinite(e)]
                 cam_err[c] += e.tolist()
-                rms = float(np.sqrt(np.mean(e ** 2))) if e.size else math.nan
-            row["cameras"][c] = {"n": n, "rms_px": rms,
+                view_rms = float(np.sqrt(np.mean(e ** 2))) if e.size else math.nan
+            row["cameras"][c] = {"n": n, "rms_px": view_rms,
                                  "intrinsics_rms_px": per_view_rms.get(c, {}).get(v.index)}
         sb = sr = math.nan
         ns = 0 if v.sonar is None else len(v.sonar.ids)

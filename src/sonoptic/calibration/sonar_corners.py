@@ -146,7 +146,7 @@ def detect_sonar_corners(frame: SonarFrame, *, cell_m: float | None = None,
         return none
     bw = (cart >= level).astype(np.uint8)
     k = max(3, int(round(0.06 / cell)) | 1)
-    bw = cv2.morphologyEx(bw, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8))
+    bw = np.asarray(cv2.morphologyEx(bw, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)), np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(bw, connectivity=8)
     if n < 2:
         return none
