@@ -70,6 +70,8 @@ __all__ = ["CalibrationResult", "CameraView", "SonarView", "View", "calibrate_da
 
 F64 = NDArray[np.float64]
 METHODS = ("nonlinear", "article")
+#: Parameters per camera in the joint problem: 6 extrinsic, then fx, fy, k1, k2.
+_NP = 10
 
 
 @dataclass
@@ -248,7 +250,7 @@ def _intrinsics(name: str, views: Sequence[View], model: TargetModel,
     w, h = size
     k0 = np.array([[max(w, h), 0, (w - 1) / 2], [0, max(w, h), (h - 1) / 2], [0, 0, 1]],
                   np.float64)
-    flags = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3
+    flags = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3 | cv2.CALIB_FIX_PRINCIPAL_POINT
     out = cv2.calibrateCameraExtended(obj, img, (w, h), k0, np.zeros(5), flags=flags)
     _rms, k, dist, _rv, _tv, std_in, _std_ex, per_view = out
     sd = np.asarray(std_in).reshape(-1)
@@ -333,6 +335,7 @@ class _Problem:
     views: list[View]
     model: TargetModel
     half_aperture: float
+    frozen: frozenset[str] = frozenset()
     cam_mask: dict[tuple[int, str], NDArray[np.bool_]] = field(default_factory=dict)
     son_mask: dict[int, NDArray[np.bool_]] = field(default_factory=dict)
 
@@ -343,12 +346,12 @@ class _Problem:
         nc = len(self.cams)
         rows: list[tuple[int, list[int]]] = []
         for k, v in enumerate(self.views):
-            vcols = list(range(6 * nc + 6 * k, 6 * nc + 6 * k + 6))
+            vcols = list(range(_NP * nc + 6 * k, _NP * nc + 6 * k + 6))
             for i, c in enumerate(self.cams):
                 cv_ = v.cameras.get(c)
                 if cv_ is None or not len(cv_.ids):
                     continue
-                rows += [(2 * len(cv_.ids), vcols + list(range(6 * i, 6 * i + 6)))]
+                rows += [(2 * len(cv_.ids), vcols + list(range(_NP * i, _NP * i + _NP)))]
             if v.sonar is not None:
                 rows += [(3 * len(v.sonar.ids), vcols)]
         m = lil_matrix((sum(n for n, _ in rows), n_params), dtype=int)
@@ -375,13 +378,23 @@ class _Problem:
     def residuals(self, x: F64) -> F64:
         nc = len(self.cams)
         inv = []
+        kd = []
         for i in range(nc):
-            p = x[6 * i:6 * i + 6]
+            p = x[_NP * i:_NP * i + _NP]
             r = euler_to_matrix(float(p[0]), float(p[1]), float(p[2])) @ CAMERA_FROM_BODY
             inv.append((r.T, -r.T @ p[3:6]))
+            k0 = self.intr[self.cams[i]]
+            if self.cams[i] in self.frozen:
+                kd.append((k0.camera_matrix, k0.dist_coeffs))
+                continue
+            km = k0.camera_matrix.copy()
+            km[0, 0], km[1, 1] = p[6], p[7]
+            dist = k0.dist_coeffs.copy()
+            dist[0], dist[1] = p[8], p[9]
+            kd.append((km, dist))
         out = []
         for k, v in enumerate(self.views):
-            q = x[6 * nc + 6 * k: 6 * nc + 6 * k + 6]
+            q = x[_NP * nc + 6 * k: _NP * nc + 6 * k + 6]
             rp, tp = _rodrigues(q[:3]), q[3:]
             for i, c in enumerate(self.cams):
                 obj = self._obj.get((k, c))
@@ -393,7 +406,7 @@ class _Problem:
                 pc = (obj @ rp.T + tp) @ ri.T + ti
                 pc[:, 2] = np.maximum(pc[:, 2], 1e-3)
                 img, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
-                                           self.intr[c].camera_matrix, self.intr[c].dist_coeffs)
+                                           kd[i][0], kd[i][1])
                 d = (np.asarray(img).reshape(-1, 2) - cv_.uv) / cv_.sigma_px[:, None]
                 out.append(np.where(m[:, None], d, 0.0).reshape(-1))
             obj = self._obj.get((k, ""))
@@ -412,13 +425,15 @@ class _Problem:
 
 def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: list[View],
                      model: TargetModel, sonar: SonarCalibration,
-                     inits: dict[str, Extrinsics], poses: dict[str, dict[int, tuple[F64, F64]]]
+                     inits: dict[str, Extrinsics], poses: dict[str, dict[int, tuple[F64, F64]]],
+                     frozen: frozenset[str] = frozenset(),
                      ) -> tuple[dict[str, Extrinsics], dict[int, tuple[F64, F64]], _Problem]:
     from scipy.optimize import least_squares
 
     use = [v for v in views if any(v.index in poses[c] for c in cams)]
-    prob = _Problem(cams, intr, use, model, sonar.vertical_aperture_rad / 2)
-    x0 = [_euler_of(inits[c]) for c in cams]
+    prob = _Problem(cams, intr, use, model, sonar.vertical_aperture_rad / 2, frozen)
+    x0 = [np.r_[_euler_of(inits[c]), intr[c].camera_matrix[0, 0], intr[c].camera_matrix[1, 1],
+                intr[c].dist_coeffs[0], intr[c].dist_coeffs[1]] for c in cams]
     for k, v in enumerate(use):
         for c in cams:
             cv_ = v.cameras.get(c)
@@ -467,16 +482,28 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     except np.linalg.LinAlgError:
         cov_all = None
     out = {}
+    intr_out = {}
     for i, c in enumerate(cams):
-        cov = None if cov_all is None else cov_all[6 * i:6 * i + 6, 6 * i:6 * i + 6]
-        p = x[6 * i:6 * i + 6]
+        b0 = _NP * i
+        cov = None if cov_all is None else cov_all[b0:b0 + 6, b0:b0 + 6]
+        p = x[b0:b0 + _NP]
         out[c] = Extrinsics.from_camera_euler(float(p[0]), float(p[1]), float(p[2]), p[3:6], cov)
+        km = intr[c].camera_matrix.copy()
+        km[0, 0], km[1, 1] = p[6], p[7]
+        dist = intr[c].dist_coeffs.copy()
+        dist[0], dist[1] = p[8], p[9]
+        sig = dict(intr[c].sigma)
+        if cov_all is not None:
+            sd = np.sqrt(np.clip(np.diag(cov_all)[b0 + 6:b0 + _NP], 0.0, None))
+            sig.update(fx=float(sd[0]), fy=float(sd[1]), k1=float(sd[2]), k2=float(sd[3]))
+        if c not in frozen:
+            intr_out[c] = CameraIntrinsics(km, dist, intr[c].image_size, sig)
     ph = {}
     nc = len(cams)
     for k, v in enumerate(use):
-        q = x[6 * nc + 6 * k: 6 * nc + 6 * k + 6]
+        q = x[_NP * nc + 6 * k: _NP * nc + 6 * k + 6]
         ph[v.index] = (_rodrigues(q[:3]), q[3:].copy())
-    prob.cam_mask = {kk: vv for kk, vv in prob.cam_mask.items()}
+    intr.update(intr_out)
     return out, ph, prob
 
 
@@ -569,7 +596,9 @@ def calibrate_observations(
             if h_cam is not None:
                 homs[c][f"{v.index:04d}_{v.name}"] = h_son @ np.linalg.inv(h_cam)
     if method == "nonlinear":
-        exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits, poses)
+        given = frozenset(c for c in cams if intrinsics is not None and c in intrinsics)
+        exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits, poses,
+                                                given)
     else:
         exts = inits
         ph_poses = {}

@@ -67,9 +67,32 @@ def _line_intersection(l1: F64, l2: F64) -> F64:
     return p1 + t[0] * d1
 
 
+def _quad(hull: NDArray[np.float32], peri: float) -> F64 | None:
+    """Four vertices approximating a convex outline (Douglas-Peucker, then the vertex
+    whose removal loses least area while more than four remain)."""
+    ap = None
+    for eps in (0.005, 0.01, 0.02, 0.03, 0.05, 0.08):
+        cand = cv2.approxPolyDP(hull, eps * peri, True).reshape(-1, 2).astype(np.float64)
+        if len(cand) < 4:
+            break
+        ap = cand
+        if len(cand) == 4:
+            return ap
+    if ap is None:
+        return None
+    pts = [p for p in ap]
+    while len(pts) > 4:
+        areas = []
+        for q in range(len(pts)):
+            a, b, c = pts[q - 1], pts[q], pts[(q + 1) % len(pts)]
+            areas.append(abs((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])))
+        pts.pop(int(np.argmin(areas)))
+    return np.asarray(pts)
+
+
 def detect_sonar_corners(frame: SonarFrame, *, cell_m: float | None = None,
-                         smooth_m: float | None = None, min_area_m2: float = 0.05
-                         ) -> SonarCorners:
+                         smooth_m: float | None = None, min_area_m2: float = 0.05,
+                         threshold_sigma: float = 3.5) -> SonarCorners:
     """Find the phantom's outer corners ``f0..f3`` in a polar sonar frame.
 
     Parameters
@@ -82,6 +105,8 @@ def detect_sonar_corners(frame: SonarFrame, *, cell_m: float | None = None,
         Gaussian smoothing against speckle (default: 3 cells).
     min_area_m2 : float
         Smallest echo blob accepted as the phantom.
+    threshold_sigma : float
+        Echo threshold in standard deviations of the smoothed background.
 
     Returns
     -------
@@ -92,122 +117,102 @@ def detect_sonar_corners(frame: SonarFrame, *, cell_m: float | None = None,
         raise CalibrationError(f"frame: expected a SonarFrame, got {type(frame).__name__}")
     ids = ["f0", "f1", "f2", "f3"]
     none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), ids, False)
-    inten = np.asarray(frame.intensity, dtype=np.float32)
-    if not np.all(np.isfinite(inten)):
-        inten = np.nan_to_num(inten)
-    # per range row, relative to the row's background (TVG noise grows with range)
-    med = np.median(inten, axis=1, keepdims=True)
-    mad = np.median(np.abs(inten - med), axis=1, keepdims=True) * 1.4826 + 1e-6
-    inten = np.clip((inten - med) / mad, 0.0, None).astype(np.float32)
+    inten = np.nan_to_num(np.asarray(frame.intensity, dtype=np.float32))
     b = np.asarray(frame.bearings_rad, dtype=np.float64)
     r = np.asarray(frame.ranges_m, dtype=np.float64)
+    n_r, n_b = inten.shape
+    if n_r < 16 or n_b < 16:
+        return none
+    # per range row, relative to that row's background (TVG noise grows with range)
+    edge = max(2, n_b // 30)
+    core = inten[:, edge:n_b - edge]
+    med = np.median(core, axis=1, keepdims=True)
+    mad = np.median(np.abs(core - med), axis=1, keepdims=True) * 1.4826 + 1e-6
+    z = np.clip((inten - med) / mad, -3.0, 10.0).astype(np.float32)
     dr = float(np.median(np.diff(r)))
-    cell = float(cell_m) if cell_m else max(dr, 0.003)
-    # robust echo level: find where the strong echo is, then map only that window
-    sm = cv2.GaussianBlur(inten, (0, 0), 4.0)
-    peak = float(sm.max())
-    bg = float(np.median(sm)) + 3 * float(np.std(sm))
-    if peak <= bg:
+    db = float(np.median(np.abs(np.diff(b))))
+    sm_m = float(smooth_m) if smooth_m else 0.03
+    sig_r = max(1.0, sm_m / dr)
+    sig_b = max(1.0, math.radians(0.4) / db)
+    sm = cv2.GaussianBlur(z, (0, 0), sigmaX=sig_b, sigmaY=sig_r)
+    valid = np.zeros_like(sm, dtype=bool)
+    valid[int(3 * sig_r) + 1:n_r - int(3 * sig_r) - 1, edge + int(3 * sig_b):
+          n_b - edge - int(3 * sig_b)] = True
+    noise = float(np.std(sm[valid])) + 1e-9
+    masked = np.where(valid, sm, -np.inf)
+    pk = np.unravel_index(int(np.argmax(masked)), sm.shape)
+    peak = float(sm[pk])
+    if peak < 5.0 * noise:
         return none
-    n0, lab0, st0, _ = cv2.connectedComponentsWithStats((sm >= 0.5 * peak).astype(np.uint8))
-    if n0 < 2:
-        return none
-    big0 = 1 + int(np.argmax(st0[1:, cv2.CC_STAT_AREA]))
-    rows, cols = np.nonzero(lab0 == big0)
-    if rows.size < 10:
-        return none
-    r_lo = r[max(0, rows.min() - 20)]
-    r_hi = r[min(r.size - 1, rows.max() + 20)]
-    b_lo = min(b[max(0, cols.min() - 10)], b[min(b.size - 1, cols.max() + 10)])
-    b_hi = max(b[max(0, cols.min() - 10)], b[min(b.size - 1, cols.max() + 10)])
-    xs = np.array([r_lo * math.sin(b_lo), r_hi * math.sin(b_lo), r_lo * math.sin(b_hi),
-                   r_hi * math.sin(b_hi)])
-    x0, x1 = float(xs.min()) - 0.05, float(xs.max()) + 0.05
-    y0 = r_lo * min(math.cos(b_lo), math.cos(b_hi)) - 0.05
-    y1 = r_hi + 0.05
-    nx = int(math.ceil((x1 - x0) / cell)) + 1
-    ny = int(math.ceil((y1 - y0) / cell)) + 1
-    if nx * ny > 4_000_000:
-        return none
-    gx, gy = np.meshgrid(x0 + cell * np.arange(nx), y0 + cell * np.arange(ny))
-    rr = np.hypot(gx, gy)
-    bb = np.arctan2(gx, gy)
-    fb = _frac_index(b, bb)
-    fr = _frac_index(r, rr)
-    valid = np.isfinite(fb) & np.isfinite(fr)
-    cart = cv2.remap(inten, np.nan_to_num(fb, nan=-1).astype(np.float32),
-                     np.nan_to_num(fr, nan=-1).astype(np.float32), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-    cart = np.where(valid, cart, 0.0).astype(np.float32)
-    sig = (float(smooth_m) if smooth_m else 0.03) / cell
-    cart = cv2.GaussianBlur(cart, (0, 0), sig)
-    level = 0.5 * float(np.percentile(cart[cart > 0], 99.5)) if np.any(cart > 0) else 0.0
-    if level <= 0:
-        return none
-    bw = (cart >= level).astype(np.uint8)
-    k = max(3, int(round(0.06 / cell)) | 1)
+    bw = ((sm >= max(threshold_sigma * noise, 0.15 * peak)) & valid).astype(np.uint8)
+    k = max(3, int(round(3 * sig_r)) | 1)
     bw = np.asarray(cv2.morphologyEx(bw, cv2.MORPH_CLOSE, np.ones((k, k), np.uint8)), np.uint8)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(bw, connectivity=8)
-    if n < 2:
+    lbl = int(lab[pk])
+    if lbl == 0:
         return none
-    big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    if stats[big, cv2.CC_STAT_AREA] * cell * cell < min_area_m2:
-        return none
-    comp = (lab == big).astype(np.uint8)
+    comp = (lab == lbl).astype(np.uint8)
     cnts, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    cnt = max(cnts, key=cv2.contourArea)
-    hull = cv2.convexHull(cnt)
+    cnt = max(cnts, key=cv2.contourArea).reshape(-1, 2).astype(np.float64)
+    # contour (beam, bin) -> bearing, range through the true tables -> fan-plane metres
+    cb = np.interp(cnt[:, 0], np.arange(n_b), b)
+    cr = np.interp(cnt[:, 1], np.arange(n_r), r)
+    xy = np.c_[cr * np.sin(cb), cr * np.cos(cb)]
+    area = cv2.contourArea((xy * 1000).astype(np.float32))
+    if area * 1e-6 < min_area_m2:
+        return none
+    mm = (xy * 1000.0).astype(np.float32)
+    hull = cv2.convexHull(mm)
     peri = cv2.arcLength(hull, True)
-    quad = None
-    for eps in (0.02, 0.04, 0.06, 0.08, 0.12):
-        ap = cv2.approxPolyDP(hull, eps * peri, True)
-        if len(ap) == 4:
-            quad = ap.reshape(4, 2).astype(np.float64)
-            break
-        if len(ap) < 4:
-            break
+    quad = _quad(hull, peri)
     if quad is None:
         return none
-    pts = cnt.reshape(-1, 2).astype(np.float64)
-    # assign outline points to the nearest quad side, fit a line per side
+    quad = quad / 1000.0
     lines = []
     side_rms = []
-    for s in range(4):
-        a, c = quad[s], quad[(s + 1) % 4]
-        d = c - a
+    for s_ in range(4):
+        a0, c0 = quad[s_], quad[(s_ + 1) % 4]
+        d = c0 - a0
         length = float(np.linalg.norm(d))
-        if length < 3:
+        if length < 0.02:
             return none
         u = d / length
         nrm = np.array([-u[1], u[0]])
-        t = (pts - a) @ u
-        dist = np.abs((pts - a) @ nrm)
-        sel = (t > 0.15 * length) & (t < 0.85 * length) & (dist < max(4.0, 0.08 * length))
-        if sel.sum() < 5:
-            return none
-        ln = cv2.fitLine(pts[sel].astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01)
+        t = (xy - a0) @ u
+        dist = np.abs((xy - a0) @ nrm)
+        sel = (t > 0.15 * length) & (t < 0.85 * length) & (dist < max(0.02, 0.1 * length))
+        if sel.sum() < 4:
+            lines.append(np.r_[u, a0])
+            side_rms.append(0.02)
+            continue
+        ln = cv2.fitLine(xy[sel].astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01)
         ln = np.asarray(ln, dtype=np.float64).reshape(4)
         lines.append(ln)
-        res = (pts[sel] - ln[2:]) @ np.array([-ln[1], ln[0]])
-        side_rms.append(float(np.sqrt(np.mean(res ** 2))) / math.sqrt(max(1, sel.sum() / 4)))
+        res = (xy[sel] - ln[2:]) @ np.array([-ln[1], ln[0]])
+        side_rms.append(float(np.sqrt(np.mean(res ** 2))))
     corners = []
-    for s in range(4):
+    for s_ in range(4):
         try:
-            p = _line_intersection(lines[s - 1], lines[s])
+            corners.append(_line_intersection(lines[s_ - 1], lines[s_]))
         except np.linalg.LinAlgError:
             return none
-        corners.append(p)
-    cxy = np.array([[x0 + cell * p[0], y0 + cell * p[1]] for p in corners])
+    cxy = np.asarray(corners)
     ranges = np.hypot(cxy[:, 0], cxy[:, 1])
     bears = np.arctan2(cxy[:, 0], cxy[:, 1])
-    order = np.argsort(ranges)
-    near, far = order[:2], order[2:]
-    near = near[np.argsort(bears[near])]
-    far = far[np.argsort(bears[far])]
-    sel = [near[0], near[1], far[1], far[0]]  # f0 TL, f1 TR, f2 BR, f3 BL
+    # the two short sides are the phantom's vertical edges (their ends differ only by
+    # the height); left/right by bearing; on each, the nearer end is the top
+    side_len = [float(np.linalg.norm(cxy[(q + 1) % 4] - cxy[q])) for q in range(4)]
+    first = 0 if side_len[0] + side_len[2] < side_len[1] + side_len[3] else 1
+    e1 = (first, (first + 1) % 4)
+    e2 = ((first + 2) % 4, (first + 3) % 4)
+    if np.mean(bears[list(e1)]) > np.mean(bears[list(e2)]):
+        e1, e2 = e2, e1
+    left = sorted(e1, key=lambda q: ranges[q])
+    right = sorted(e2, key=lambda q: ranges[q])
+    sel_c = [left[0], right[0], right[1], left[1]]  # f0 TL, f1 TR, f2 BR, f3 BL
     bw_rad = (float(np.median(frame.beam_widths_rad)) if frame.beam_widths_rad is not None
-              else float(np.median(np.abs(np.diff(b)))) * 2)
-    fit_m = cell * float(np.mean(side_rms))
-    sig_b = np.array([math.hypot(0.15 * bw_rad, fit_m / ranges[i]) for i in sel])
-    sig_r = np.array([math.hypot(0.75 * dr, fit_m) for _ in sel])
-    return SonarCorners(ids, bears[sel], ranges[sel], sig_b, sig_r, [], True)
+              else 2 * db)
+    fit_m = float(np.mean(side_rms))
+    sig_bear = np.array([math.hypot(0.25 * bw_rad, fit_m / ranges[i]) for i in sel_c])
+    sig_rng = np.array([math.hypot(1.0 * dr, fit_m) for _ in sel_c])
+    return SonarCorners(ids, bears[sel_c], ranges[sel_c], sig_bear, sig_rng, [], True)

@@ -1,0 +1,49 @@
+"""Shared simulated datasets for the calibration tests (rendered once per session)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sonoptic.calibration.points import PickedPoint, write_points
+from sonoptic.sim import PhantomPose, Scene, write_dataset
+
+#: 10 poses spanning the article's distances and rotations (fewer than 28 to keep it short).
+POSES = [PhantomPose(depth_m=z, distance_m=d, rotation_deg=a)
+         for z, d, a in ((2.0, 4.5, 0.0), (2.0, 4.5, -30.0), (2.0, 4.5, 45.0),
+                         (2.2, 5.0, 15.0), (2.2, 5.0, -45.0), (2.2, 5.5, 0.0),
+                         (2.2, 5.5, 30.0), (2.2, 6.0, -15.0), (2.2, 6.0, 45.0),
+                         (2.2, 5.0, -30.0))]
+
+
+def truth_points(manifest: dict, path: Path, *, seed: int = 0, sigma_px: float = 0.3,
+                 sigma_bearing_deg: float = 0.1, sigma_range_m: float = 0.01) -> Path:
+    """A hand-picked points file: the true corners plus Gaussian picking noise."""
+    rng = np.random.default_rng(seed)
+    pts = []
+    for fr in manifest["frames"]:
+        for c in fr["truth"]["corners"]:
+            for cam, o in c["cameras"].items():
+                if c["optical"] and o["visible"]:
+                    u, v = np.asarray(o["uv"]) + rng.normal(0.0, sigma_px, 2)
+                    pts.append(PickedPoint(fr["index"], cam, c["id"], float(u), float(v),
+                                           sigma_px=sigma_px))
+            sp = c["sonar_polar"]
+            if c["sonar"] and sp["visible"]:
+                pts.append(PickedPoint(
+                    fr["index"], "sonar", c["id"],
+                    bearing_deg=math.degrees(sp["bearing_rad"]) + rng.normal(0, sigma_bearing_deg),
+                    range_m=sp["range_m"] + rng.normal(0, sigma_range_m),
+                    sigma_bearing_deg=sigma_bearing_deg, sigma_range_m=sigma_range_m))
+    return write_points(path, pts)
+
+
+@pytest.fixture(scope="session")
+def small_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """10 poses of the default rig and tank water at 640x360 (intrinsics scaled)."""
+    out = tmp_path_factory.mktemp("calib_ds")
+    write_dataset(out, Scene(), POSES, seed=3, camera_size=(640, 360))
+    return out
