@@ -596,9 +596,9 @@ def calibrate_observations(
             if h_cam is not None:
                 homs[c][f"{v.index:04d}_{v.name}"] = h_son @ np.linalg.inv(h_cam)
     if method == "nonlinear":
-        given = frozenset(c for c in cams if intrinsics is not None and c in intrinsics)
+        frozen = frozenset(c for c in cams if intrinsics is not None and c in intrinsics)
         exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits, poses,
-                                                given)
+                                                frozen)
     else:
         exts = inits
         ph_poses = {}

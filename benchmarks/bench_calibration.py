@@ -1,0 +1,119 @@
+"""Benchmarks of calibration: corner detection per 1080p frame, the whole 28-pose calibration,
+and the honesty of the nonlinear method's uncertainties over many noise seeds.
+
+    python benchmarks/bench_calibration.py [--dataset DIR] [--seeds N] [--skip-detect]
+
+Without ``--dataset`` the 28 article poses are simulated into a temporary folder
+(1920x1080, ~40 s). The coverage study calibrates from the true corners plus picking
+noise (0.3 px, 0.1 deg, 1 cm; a fresh noise seed each time) and counts how often the true
+error of each parameter lies within 1 and 2 reported sigmas.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parent.parent))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+from tests.calibration.conftest import truth_points  # noqa: E402
+
+from _util import median_ms, print_table  # noqa: E402
+from sonoptic.calibration.optical_corners import detect_optical_corners  # noqa: E402
+from sonoptic.calibration.pipeline import calibrate_dataset  # noqa: E402
+from sonoptic.calibration.sonar_corners import detect_sonar_corners  # noqa: E402
+from sonoptic.calibration.truth import load_manifest, rig_calibration_from_truth  # noqa: E402
+from sonoptic.io.native import open_npz  # noqa: E402
+from sonoptic.sim import ARTICLE_POSES, Scene, write_dataset  # noqa: E402
+
+PARAMS = ("roll", "pitch", "yaw", "tx", "ty", "tz")
+
+
+def _errors(res: dict, truth) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    out = {}
+    for cam, e in res["camera_to_sonar"].items():
+        t = truth.cameras[cam].camera_to_sonar
+        tr, ta = t.translation_m, t.rotation_deg()
+        err = np.r_[[e["rotation_deg"][k] - ta[k] for k in ("roll", "pitch", "yaw")],
+                    np.asarray(e["translation_m"]) - tr]
+        sig = np.r_[[e["sigma"]["rotation_deg"][k] for k in ("roll", "pitch", "yaw")],
+                    e["sigma"]["translation_m"]]
+        out[cam] = (err, sig)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--dataset", help="an existing 28-pose dataset folder")
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--skip-detect", action="store_true")
+    args = ap.parse_args()
+    tmp = None
+    if args.dataset:
+        ds = Path(args.dataset)
+    else:
+        tmp = tempfile.TemporaryDirectory()
+        ds = Path(tmp.name) / "article"
+        write_dataset(ds, Scene(), list(ARTICLE_POSES), seed=0)
+    manifest, _ = load_manifest(ds)
+    truth = rig_calibration_from_truth(manifest)
+    rows: list[tuple[str, float, str]] = []
+    img = cv2.imread(str(ds / manifest["frames"][7]["files"]["camera1"]))[..., ::-1].copy()
+    rows.append(("optical corners 1920x1080", median_ms(lambda: detect_optical_corners(img),
+                                                        repeat=10, warmup=1), "one frame"))
+    src = open_npz(ds / "sonar.npz")
+    frame = src[7]
+    rows.append(("sonar corners 768x1500", median_ms(lambda: detect_sonar_corners(frame),
+                                                     repeat=10, warmup=1), "one ping"))
+    pts = truth_points(manifest, ds / "bench_points.csv", seed=0)
+    t0 = time.perf_counter()
+    calibrate_dataset(ds, points=pts, detect=False)
+    rows.append(("calibrate 28 poses (points)", (time.perf_counter() - t0) * 1e3,
+                 "nonlinear, hand-picked points, intrinsics in water"))
+    if not args.skip_detect:
+        t0 = time.perf_counter()
+        res = calibrate_dataset(ds)
+        rows.append(("calibrate 28 poses (detect)", (time.perf_counter() - t0) * 1e3,
+                     "nonlinear, automatic corners"))
+        print("automatic corners:", {c: (round(d["rms_px"], 3), round(d["found_fraction"], 3))
+                                     for c, d in res.to_json()["cameras"].items()},
+              res.to_json()["sonar"])
+    print_table("calibration", rows)
+    within1 = {p: 0 for p in PARAMS}
+    within2 = {p: 0 for p in PARAMS}
+    n = 0
+    worst = {p: 0.0 for p in PARAMS}
+    for seed in range(1, args.seeds + 1):
+        pts = truth_points(manifest, ds / "bench_points.csv", seed=seed)
+        res = calibrate_dataset(ds, points=pts, detect=False).to_json()
+        for _cam, (err, sig) in _errors(res, truth).items():
+            n += 1
+            z = np.abs(err) / sig
+            for k, p in enumerate(PARAMS):
+                within1[p] += int(z[k] <= 1)
+                within2[p] += int(z[k] <= 2)
+                worst[p] = max(worst[p], abs(err[k]) * (1 if k < 3 else 100))
+        print(f"seed {seed}: " + ", ".join(
+            f"{c}: {np.linalg.norm(e[3:]) * 100:.2f} cm, r/p/y "
+            f"{abs(e[0]):.3f}/{abs(e[1]):.3f}/{abs(e[2]):.3f} deg"
+            for c, (e, _s) in _errors(res, truth).items()))
+    print(f"\n## coverage over {args.seeds} seeds x 2 cameras ({n} estimates per parameter)")
+    print(f"{'param':<6} {'within 1 sigma':>15} {'within 2 sigma':>15} {'worst error':>12}")
+    for p in PARAMS:
+        unit = "deg" if p in ("roll", "pitch", "yaw") else "cm"
+        print(f"{p:<6} {within1[p] / n:>15.2f} {within2[p] / n:>15.2f} "
+              f"{worst[p]:>8.3f} {unit}")
+    if tmp is not None:
+        tmp.cleanup()
+    _ = math
+
+
+if __name__ == "__main__":
+    main()
