@@ -339,6 +339,8 @@ def reproduce(
                 elif method == "article":
                     hom = _article_homography(calib_art, cam, p)
                     if hom is None:
+                        notes.append(f"pose {p.pose.name}: {cam}: no article homography for "
+                                     "this view (the article calibration left it out)")
                         continue
                     maps = fusion_maps(geo, cc, method="article", homography=hom, **common)
                 else:
@@ -409,8 +411,9 @@ def _article_homography(calib: RigCalibration | None, camera: str, p: _Pose
     perfectly picked corners)."""
     if calib is not None:
         key = _homography_key(calib, camera, p)
-        if key is not None:
-            return np.asarray(calib.camera(camera).plane_homographies[key], dtype=np.float64)
+        if key is None:  # the article calibration left this view out
+            return None
+        return np.asarray(calib.camera(camera).plane_homographies[key], dtype=np.float64)
     import cv2
 
     uv, xy = [], []

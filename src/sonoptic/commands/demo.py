@@ -1,9 +1,10 @@
 """``sonoptic demo --out DIR``: the main job on built-in data, with a summary and a report.
 
-Renders the real sample recordings the checkout ships in ``data/sonar`` (or
-``$SONOPTIC_SHARED_DATA``; else says they are absent), and runs the tank reproduction
-on the built-in simulator when it is available. Ends with a readable summary on stdout
-and ``DIR/report.md`` + ``DIR/report.json``.
+Runs ``sonoptic reproduce`` (the article's tank experiment on the built-in simulator:
+simulate, detect, calibrate, enhance, fuse, score; ``DIR/report.html`` and
+``DIR/results.json``) and renders the real sample recordings the checkout ships in
+``data/sonar`` (or ``$SONOPTIC_SHARED_DATA``; else says they are absent). Ends with a
+readable summary on stdout and ``DIR/report.md`` + ``DIR/report.json``.
 """
 
 from __future__ import annotations
@@ -58,33 +59,34 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--size", default=None, metavar="WxH",
                    help="camera resolution for the tank run (default the rig's 1920x1080)")
     p.add_argument("--quick", action="store_true",
-                   help="7 poses (the 5 m row of Table 3) at 960x540, for a fast look")
+                   help="14 poses (the 5 m and 6 m rows of Table 3) at 960x540, a fast look")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    report: dict[str, Any] = {"sonoptic_demo": 1}
+    report: dict[str, Any] = {"sonoptic_demo": 2}
     lines = ["# sonoptic demo report", ""]
 
-    from sonoptic.commands.simulate import parse_size
-    from sonoptic.experiment import reproduce_article, summary_markdown
+    from sonoptic.commands.reproduce import run_reproduction
+    from sonoptic.reproduce_report import summary_lines
     from sonoptic.sim import ARTICLE_POSES
 
-    size = parse_size(args.size)
-    poses = None
+    poses: Any = "article"
+    size = args.size
     if args.quick:
-        poses = [p for p in ARTICLE_POSES if p.distance_m == 5.0]
-        size = size or (960, 540)
+        poses = [p for p in ARTICLE_POSES if p.distance_m in (5.0, 6.0)]
+        size = size or "960x540"
     print("sonoptic demo: the article's tank experiment on the built-in simulator ...")
-    tank = reproduce_article(out, seed=args.seed, camera_size=size, poses=poses,
-                             progress=lambda m: print("  " + m, flush=True))
-    report["tank"] = tank
-    lines.append("## Tank experiment (simulated)")
-    lines.extend(summary_markdown(tank))
-    lines.append(f"Contact sheet (camera 1 raw / enhanced, sonar raw / enhanced): "
-                 f"{Path(tank['sheet']).name}")
+    tank = run_reproduction(out, seed=args.seed, poses=poses, size=size)
+    report["reproduction"] = {"results": str(out / "results.json"),
+                              "report": str(out / "report.html")}
+    lines.append("## Tank experiment (simulated): `sonoptic reproduce`")
+    lines.append("```")
+    lines.extend(summary_lines(tank))
+    lines.append("```")
+    lines.append("Full report with figures: report.html; numbers: results.json.")
     lines.append("")
 
     real = _real_sonar(out)
@@ -106,5 +108,5 @@ def run(args: argparse.Namespace) -> int:
     (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
     (out / "report.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
-    print(f"report: {out / 'report.md'} and {out / 'report.json'}")
+    print(f"report: {out / 'report.md'}, {out / 'report.html'} and {out / 'report.json'}")
     return 0

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def run_reproduction(out: Path, *, rig: str | None = None, water: str = "tank", seed: int = 0,
-                     poses: str = "article", size: str | None = None,
+                     poses: str | Sequence[Any] = "article", size: str | None = None,
                      methods: str = "stereo,article,plane", bar: bool = True) -> dict[str, Any]:
     """Run, write ``results.json`` and ``report.html`` into ``out``, print the summary."""
     from sonoptic.commands.simulate import parse_size
@@ -44,7 +45,8 @@ def run_reproduction(out: Path, *, rig: str | None = None, water: str = "tank", 
     if rig:
         scene = Scene(scene.tank, scene.water, load_rig(rig), scene.phantom)
     meth = [m.strip() for m in methods.split(",") if m.strip()]
-    res = reproduce(out, scene=scene, seed=seed, poses=load_poses(poses),
+    pose_list = load_poses(poses) if isinstance(poses, str) else list(poses)
+    res = reproduce(out, scene=scene, seed=seed, poses=pose_list,
                     camera_size=parse_size(size), methods=meth, bar=bar)
     res["water"] = water
 
