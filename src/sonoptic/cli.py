@@ -22,8 +22,9 @@ from sonoptic.errors import SonopticError
 __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: Subcommand modules, in the order ``sonoptic --help`` lists them.
-COMMANDS: tuple[str, ...] = ("info", "render", "enhance", "metrics", "simulate", "demo",
-                             "record", "replay", "devices", "serve")
+COMMANDS: tuple[str, ...] = ("info", "render", "enhance", "metrics", "simulate", "calibrate",
+                             "fuse", "reproduce", "demo", "record", "replay", "devices",
+                             "serve")
 
 
 def build_parser() -> argparse.ArgumentParser:
