@@ -229,3 +229,26 @@ def test_replay_plays_a_recording_in_step(engine: Engine, tmp_path: Path) -> Non
         assert abs(fs.sonar.timestamp_ns - fs.timestamp_ns) < 0.2e9
     finally:
         rep.close()
+
+
+def test_a_rig_file_with_a_gui_section_opens(tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    import yaml
+
+    from sonoptic.acquisition import DEFAULT_RIG
+    from sonoptic.commands.serve import token_from
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump({**DEFAULT_RIG, "simulator": {"camera_size": [64, 36]},
+                                   "gui": {"token": "rig-token-0123456789abcdef"}}))
+    src = RigSource(rig_path=rig)
+    try:
+        assert src.sensors == ["camera1", "camera2", "sonar"] and src.mode == "live"
+    finally:
+        src.close()
+    monkeypatch.delenv("SONOPTIC_TOKEN", raising=False)
+    assert token_from(rig)[0] == "rig-token-0123456789abcdef"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("sources: 3\n")
+    with pytest.raises(ValueError, match="sources"):
+        RigSource(rig_path=bad)
