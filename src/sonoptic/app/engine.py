@@ -268,7 +268,7 @@ class Engine:
         except (ControlError, SourceError, SecurityError) as exc:
             reply = {"type": "reply", "ok": False, "cmd": msg.get("cmd") if isinstance(
                 msg, dict) else None, "error": str(exc)}
-        except (OSError, ValueError) as exc:
+        except Exception as exc:  # e.g. a device or disk failure: reported, never fatal
             reply = {"type": "reply", "ok": False,
                      "cmd": msg.get("cmd") if isinstance(msg, dict) else None,
                      "error": f"{type(exc).__name__}: {exc}"}
