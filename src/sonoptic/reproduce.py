@@ -158,6 +158,7 @@ def reproduce(
     progress: Callable[[str], None] | None = None,
     bar: bool = True,
     figures: bool = True,
+    corners: str = "detected",
 ) -> dict[str, Any]:
     """Run the experiment, write figures into ``out_dir`` and return ``results.json``.
 
@@ -185,6 +186,11 @@ def reproduce(
         Show a tqdm progress bar on stderr.
     figures : bool
         Write the figures.
+    corners : {"detected", "picked"}
+        Corners the headline calibration uses: found by the detectors, or the simulator's
+        exact corners plus picking noise (0.3 px, 0.1 deg, 1 cm: hand-picked done well).
+        The other kind is calibrated too and scored in ``iou_by_calibration``, beside the
+        exact calibration (``truth``).
 
     Returns
     -------
@@ -198,6 +204,8 @@ def reproduce(
     from sonoptic.sim import ARTICLE_POSES, cnr_rois, simulate_dataset
     from sonoptic.sonar.enhance import enhance_sonar
 
+    if corners not in ("detected", "picked"):
+        raise FusionError(f"corners: expected 'detected' or 'picked', got {corners!r}")
     scene = scene or Scene()
     poses = list(ARTICLE_POSES if poses is None else poses)
     out = Path(out_dir)
@@ -278,8 +286,23 @@ def reproduce(
     calib_art: RigCalibration | None = None
     calib_json: dict[str, Any]
     sizes = {n: (img.shape[1], img.shape[0]) for n, img in data[0].images.items()}
+    extra_calibs: dict[str, tuple[RigCalibration, RigCalibration | None]] = {}
     if detect_ok:
+        picked = _picked_views(data, seed=seed)
+        if corners == "picked":
+            views, picked = picked, views
         calib_nl, calib_art, calib_json = _calibrate(views, scene, sizes, truth, rig_name)
+        calib_json["corners"] = corners
+        try:
+            o_nl, o_art, o_js = _calibrate(picked, scene, sizes, truth, rig_name)
+            other = "detected" if corners == "picked" else "picked"
+            extra_calibs[other] = (o_nl, o_art)
+            calib_json[f"with_{other}_corners"] = {
+                "camera_to_sonar": o_js.get("camera_to_sonar"), "sonar": o_js.get("sonar"),
+                "cameras": {c: {"rms_px": v.get("rms_px")} for c, v in
+                            o_js.get("cameras", {}).items()}}
+        except Exception as exc:  # noqa: BLE001 - reported, the primary result stands
+            notes.append(f"calibration with the other corners failed: {exc}")
     else:
         calib_nl = truth
         calib_json = {"method": "truth", "rig": rig_name,
@@ -290,18 +313,81 @@ def reproduce(
     step("calibrated")
 
     # ---------------------------------------------------------------- pass 2: fusion
+    ts = time.perf_counter()
+    fig_poses = _figure_poses(data) if figures else set()
+    figs: dict[int, dict[str, str]] = {}
+    primary = _score(data, calib_nl, calib_art, methods, fan_height, notes, fig_poses,
+                     figs, out, step)
+    by_calib: dict[str, Any] = {corners: _summary(primary, methods)}
+    for name, (c_nl, c_art) in extra_calibs.items():
+        sub = _score(data, c_nl, c_art, [m for m in methods if m in ("stereo", "article")],
+                     fan_height, notes, set(), {}, out, None)
+        by_calib[name] = _summary(sub, methods)
+    if "plane" in methods:  # the oracle: exact calibration and the phantom's true plane
+        by_calib["truth"] = _summary(_score(data, truth, None, ["plane"], fan_height, [],
+                                            set(), {}, out, None), methods)
+    timing["fuse_and_score"] = time.perf_counter() - ts
+    if pbar is not None:
+        pbar.close()
+    rows, per_pose = primary
+
+    def iou_block(method: str) -> dict[str, Any]:
+        if not rows.get(method):
+            return {"method": method, "mean": None, "rows": [],
+                    "note": f"method {method!r} not available in this run"}
+        t = iou_table(rows[method])
+        return {"method": method, "mean": t["mean"], "rows": t["rows"],
+                "by_distance": t["by_distance"], "cameras": t["cameras"],
+                "calibration": corners}
+
+    results: dict[str, Any] = {
+        "uiqm": _pair(DEFAULT_CONVENTION, *vals["uiqm"]),
+        "uciqe": _pair(DEFAULT_CONVENTION, *vals["uciqe"]),
+        "uiqm_article": _pair(ARTICLE_CONVENTION, *vals["uiqm_article"]),
+        "uciqe_article": _pair(ARTICLE_CONVENTION, *vals["uciqe_article"]),
+        "cnr": _pair(None, *vals["cnr"]),
+        "iou": iou_block(BEST_METHOD),
+        "iou_article_method": iou_block("article"),
+        "iou_other_methods": {m: iou_block(m) for m in methods if m not in (BEST_METHOD,
+                                                                              "article")},
+        "iou_by_calibration": by_calib,
+        "calibration": calib_json,
+        "article": {**{k: {s: list(v) for s, v in d.items()} for k, d in
+                       ARTICLE_RESULTS.items()}, "iou": ARTICLE_IOU},
+        "poses": len(poses),
+        "images": len(vals["uiqm"][0]),
+        "seed": int(seed),
+        "rig": rig_name,
+        "per_pose": per_pose,
+        "notes": notes,
+        "figures": {str(k): v for k, v in figs.items()},
+    }
+    timing["total"] = time.perf_counter() - t_all
+    results["timing_s"] = timing
+    return results
+
+
+def _summary(scored: tuple[dict[str, list[dict[str, Any]]], list[dict[str, Any]]],
+             methods: Sequence[str]) -> dict[str, Any]:
+    rows, _ = scored
+    return {m: (iou_table(rows[m])["mean"] if rows.get(m) else None) for m in methods
+            if m in rows}
+
+
+def _score(data: Sequence[_Pose], calib_nl: RigCalibration, calib_art: RigCalibration | None,
+           methods: Sequence[str], fan_height: int, notes: list[str], fig_poses: set[int],
+           figs: dict[int, dict[str, str]], out: Path, step: Callable[[str], None] | None
+           ) -> tuple[dict[str, list[dict[str, Any]]], list[dict[str, Any]]]:
+    """Fuse every pose with one calibration and score each method's IoU (Eq. 12)."""
     from sonoptic.fusion.fuser import Fuser
     from sonoptic.fusion.maps import fusion_maps
     from sonoptic.sonar.fan import fan_geometry
 
-    ts = time.perf_counter()
     fuser = Fuser(calib_nl, method="stereo", fan_height=fan_height)
-    per_pose: list[dict[str, Any]] = []
     rows: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
     half = calib_nl.sonar.vertical_aperture_rad / 2
-    fig_poses = _figure_poses(data)
-    figs: dict[int, dict[str, str]] = {}
-    for p in data:
+
+    def one(p: _Pose) -> dict[str, Any]:
         geo = fan_geometry(p.sonar.bearings_rad, p.sonar.ranges_m, height=fan_height)
         rec: dict[str, Any] = {"index": p.index, "pose": p.pose.name,
                                "distance_m": p.pose.distance_m, "depth_m": p.pose.depth_m,
@@ -311,14 +397,13 @@ def reproduce(
         if "stereo" in methods:
             try:
                 fit = fuser.fit_stereo(p.enhanced, p.sonar)
-                rec["stereo_plane"] = {"normal": fit.plane.normal.tolist(),
-                                       "offset_m": fit.plane.offset_m, "rms_m": fit.rms_m,
-                                       "inliers": fit.inliers,
-                                       "offset_error_m": fit.plane.offset_m - float(np.sign(
-                                           fit.plane.normal @ p.plane_truth.normal))
-                                       * p.plane_truth.offset_m,
-                                       "normal_error_deg": math.degrees(math.acos(min(1.0, abs(
-                                           float(fit.plane.normal @ p.plane_truth.normal)))))}
+                cos = float(fit.plane.normal @ p.plane_truth.normal)
+                rec["stereo_plane"] = {
+                    "normal": fit.plane.normal.tolist(), "offset_m": fit.plane.offset_m,
+                    "rms_m": fit.rms_m, "inliers": fit.inliers,
+                    "offset_error_m": fit.plane.offset_m - float(np.sign(cos))
+                    * p.plane_truth.offset_m,
+                    "normal_error_deg": math.degrees(math.acos(min(1.0, abs(cos))))}
             except FusionError as exc:
                 notes.append(f"pose {p.pose.name}: stereo failed: {exc}")
         for method in methods:
@@ -347,53 +432,58 @@ def reproduce(
                     raise FusionError(f"methods: unknown method {method!r}")
                 score = fused_phantom_iou(maps, p.masks[cam], p.sonar_mask)
                 rec["iou"][method][cam] = score["iou"]
-                rows[method].append({"distance_m": p.pose.distance_m, "camera": cam,
-                                     "iou": score["iou"], "pose": p.pose.name})
-                if figures and p.index in fig_poses and method in ("stereo", "article"):
+                if p.index in fig_poses and method in ("stereo", "article"):
                     fig_maps[(method, cam)] = maps
-        if figures and p.index in fig_poses:
+        if p.index in fig_poses:
             from sonoptic.reproduce_report import pose_figures
 
             figs[p.index] = pose_figures(out / "figures", p, fig_maps, calib_nl,
                                          fit.plane if fit is not None else None)
-        per_pose.append(rec)
-        step(f"fused {p.pose.name}")
-    timing["fuse_and_score"] = time.perf_counter() - ts
-    if pbar is not None:
-        pbar.close()
+        return rec
 
-    def iou_block(method: str) -> dict[str, Any]:
-        if not rows.get(method):
-            return {"method": method, "mean": None, "rows": [],
-                    "note": f"method {method!r} not available in this run"}
-        t = iou_table(rows[method])
-        return {"method": method, "mean": t["mean"], "rows": t["rows"],
-                "by_distance": t["by_distance"], "cameras": t["cameras"]}
+    # two poses at a time (SGBM, remap and the projections release the GIL)
+    from concurrent.futures import ThreadPoolExecutor
 
-    results: dict[str, Any] = {
-        "uiqm": _pair(DEFAULT_CONVENTION, *vals["uiqm"]),
-        "uciqe": _pair(DEFAULT_CONVENTION, *vals["uciqe"]),
-        "uiqm_article": _pair(ARTICLE_CONVENTION, *vals["uiqm_article"]),
-        "uciqe_article": _pair(ARTICLE_CONVENTION, *vals["uciqe_article"]),
-        "cnr": _pair(None, *vals["cnr"]),
-        "iou": iou_block(BEST_METHOD),
-        "iou_article_method": iou_block("article"),
-        "iou_other_methods": {m: iou_block(m) for m in methods if m not in (BEST_METHOD,
-                                                                              "article")},
-        "calibration": calib_json,
-        "article": {**{k: {s: list(v) for s, v in d.items()} for k, d in
-                       ARTICLE_RESULTS.items()}, "iou": ARTICLE_IOU},
-        "poses": len(poses),
-        "images": len(vals["uiqm"][0]),
-        "seed": int(seed),
-        "rig": rig_name,
-        "per_pose": per_pose,
-        "notes": notes,
-        "figures": {str(k): v for k, v in figs.items()},
-    }
-    timing["total"] = time.perf_counter() - t_all
-    results["timing_s"] = timing
-    return results
+    per_pose: list[dict[str, Any]] = []
+    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="sonoptic-fuse") as pool:
+        for p, rec in zip(data, pool.map(one, data), strict=True):
+            per_pose.append(rec)
+            for method, cams in rec["iou"].items():
+                for cam, val in cams.items():
+                    rows[method].append({"distance_m": p.pose.distance_m, "camera": cam,
+                                         "iou": val, "pose": p.pose.name})
+            if step is not None:
+                step(f"fused {p.pose.name}")
+    return rows, per_pose
+
+
+def _picked_views(data: Sequence[_Pose], *, seed: int, sigma_px: float = 0.3,
+                  sigma_bearing_deg: float = 0.1, sigma_range_m: float = 0.01) -> list[Any]:
+    """Views from the simulator's exact corners plus picking noise: the article's hand-picked
+    corners (36 optical, 8 sonar) done well, for the calibration's best case."""
+    from sonoptic.calibration.pipeline import CameraView, SonarView, View
+
+    rng = np.random.default_rng([int(seed), 4242])
+    views = []
+    for p in data:
+        v = View(p.index, p.pose.name, truth=p.truth)
+        corners = p.truth["corners"]
+        for cam in p.images:
+            sel = [c for c in corners if c["optical"] and c["cameras"][cam]["visible"]]
+            uv = np.array([c["cameras"][cam]["uv"] for c in sel], float).reshape(-1, 2)
+            v.cameras[cam] = CameraView([c["id"] for c in sel],
+                                        uv + rng.normal(0.0, sigma_px, uv.shape),
+                                        np.full(len(sel), sigma_px), len(sel))
+        ss = [c for c in corners if c["sonar"] and c["sonar_polar"]["visible"]]
+        if ss:
+            b = np.array([c["sonar_polar"]["bearing_rad"] for c in ss])
+            r = np.array([c["sonar_polar"]["range_m"] for c in ss])
+            sb = math.radians(sigma_bearing_deg)
+            v.sonar = SonarView([c["id"] for c in ss], b + rng.normal(0, sb, b.shape),
+                                r + rng.normal(0, sigma_range_m, r.shape),
+                                np.full(len(ss), sb), np.full(len(ss), sigma_range_m))
+        views.append(v)
+    return views
 
 
 def _figure_poses(data: Sequence[_Pose]) -> set[int]:

@@ -192,6 +192,9 @@ def summary_lines(res: Mapping[str, Any]) -> list[str]:
             continue
         per = ", ".join(f"{r['distance_m']:g} m: {r['mean']:.2f}" for r in d["by_distance"])
         lines.append(f"IoU {d['method']:<10} mean {d['mean']:.3f}  ({per})")
+    for name, d in res.get("iou_by_calibration", {}).items():
+        lines.append(f"  calibration {name:<9}: " + ", ".join(
+            f"{m} {v:.3f}" for m, v in d.items() if v is not None))
     lines.append("article IoU: 5 m 0.69, 6 m 0.81, mean 0.75; "
                  f"time {res['timing_s']['total']:.0f} s")
     return lines
@@ -275,6 +278,19 @@ def write_report(folder: str | Path, res: Mapping[str, Any]) -> Path:
                                colours.get(m, "#333") + "88"))
     h.append(_svg_series("IoU per pose (distance m / rotation deg)", series, labels,
                          ylim=(0.0, 1.0), ylabel="IoU"))
+    bc = res.get("iou_by_calibration", {})
+    if bc:
+        meths = sorted({m for d in bc.values() for m in d})
+        h.append("<h3>Mean IoU by calibration</h3><table><tr><th>calibration</th>"
+                 + "".join(f"<th>{html.escape(m)}</th>" for m in meths) + "</tr>")
+        for name, d in bc.items():
+            h.append(f"<tr><td>{html.escape(name)}</td>" + "".join(
+                f"<td>{d[m]:.3f}</td>" if d.get(m) is not None else "<td>—</td>"
+                for m in meths) + "</tr>")
+        h.append("</table><p><i>detected</i>: corners found by sonoptic's detectors; "
+                 "<i>picked</i>: the exact corners plus picking noise (0.3 px, 0.1°, 1 cm), "
+                 "what careful hand picking gives; <i>truth</i>: the simulator's exact "
+                 "calibration.</p>")
     h.append(_discussion_iou(res))
     h.append("<h2>Figures (like the article's Figs. 9-11)</h2>")
     for key, f in sorted(res.get("figures", {}).items(), key=lambda kv: int(kv[0])):

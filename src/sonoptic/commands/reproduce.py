@@ -28,13 +28,17 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--size", metavar="WxH", help="camera resolution (default: the rig's)")
     p.add_argument("--methods", default="stereo,article,plane",
                    help="fusion methods scored (comma list of stereo, article, plane, arc)")
+    p.add_argument("--corners", choices=["detected", "picked"], default="detected",
+                   help="corners of the headline calibration: detected (default) or the exact "
+                        "corners plus picking noise; the other kind is scored beside it")
     p.add_argument("--no-bar", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run_reproduction(out: Path, *, rig: str | None = None, water: str = "tank", seed: int = 0,
                      poses: str | Sequence[Any] = "article", size: str | None = None,
-                     methods: str = "stereo,article,plane", bar: bool = True) -> dict[str, Any]:
+                     methods: str = "stereo,article,plane", bar: bool = True,
+                     corners: str = "detected") -> dict[str, Any]:
     """Run, write ``results.json`` and ``report.html`` into ``out``, print the summary."""
     from sonoptic.commands.simulate import parse_size
     from sonoptic.reproduce import reproduce
@@ -47,7 +51,7 @@ def run_reproduction(out: Path, *, rig: str | None = None, water: str = "tank", 
     meth = [m.strip() for m in methods.split(",") if m.strip()]
     pose_list = load_poses(poses) if isinstance(poses, str) else list(poses)
     res = reproduce(out, scene=scene, seed=seed, poses=pose_list,
-                    camera_size=parse_size(size), methods=meth, bar=bar)
+                    camera_size=parse_size(size), methods=meth, bar=bar, corners=corners)
     res["water"] = water
 
     def clean(o: Any) -> Any:
@@ -72,5 +76,5 @@ def run_reproduction(out: Path, *, rig: str | None = None, water: str = "tank", 
 def run(args: argparse.Namespace) -> int:
     run_reproduction(Path(args.out), rig=args.rig, water=args.water, seed=args.seed,
                      poses=args.poses, size=args.size, methods=args.methods,
-                     bar=not args.no_bar)
+                     bar=not args.no_bar, corners=args.corners)
     return 0
