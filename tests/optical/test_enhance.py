@@ -36,7 +36,7 @@ def _scene(h: int = 90, w: int = 120, seed: int = 0) -> np.ndarray:
 # ---------------------------------------------------------------- composition
 def test_enhance_is_the_composition_of_the_public_steps() -> None:
     img = _scene()
-    p = EnhanceParams(gray_world=False)
+    p = EnhanceParams.preset("article").replace(gray_world=False)
     wb = compensate_color(img, alpha=p.alpha, beta=p.beta)
     i1 = clahe_luminance(wb, clip_limit=p.clahe_clip_limit, tile_grid=p.clahe_tile_grid)
     i2 = unsharp_mask(wb, gamma=p.unsharp_gamma, sigma=p.unsharp_sigma)
@@ -51,12 +51,12 @@ def test_enhance_is_the_composition_of_the_public_steps() -> None:
 def test_dtype_in_dtype_out_and_input_untouched() -> None:
     img = _scene()
     keep = img.copy()
-    out8 = enhance(img)
+    out8 = enhance(img, preset="article")
     assert out8.dtype == np.uint8 and out8.shape == img.shape
     np.testing.assert_array_equal(img, keep)
     f = img.astype(np.float32) / 255
     fkeep = f.copy()
-    outf = enhance(f)
+    outf = enhance(f, preset="article")
     assert outf.dtype == np.float32 and outf.min() >= 0 and outf.max() <= 1
     np.testing.assert_array_equal(f, fkeep)
     # uint8 input runs with 8-bit intermediates: close to the rounded float output.
@@ -66,14 +66,16 @@ def test_dtype_in_dtype_out_and_input_untouched() -> None:
     assert diff.mean() <= 1.0 and np.percentile(diff, 99) <= 6 and diff.max() <= 24
 
 
-def test_stages_are_consistent_with_enhance() -> None:
+@pytest.mark.parametrize("preset", ["article", "default"])
+def test_stages_are_consistent_with_enhance(preset: str) -> None:
     img = _scene()
-    st_ = enhance_stages(img)
-    expected = {"input", "compensated", "balanced", "clahe", "sharpened", "weight_clahe",
-                "weight_sharpened", "naive", "multiscale", "result"}
+    st_ = enhance_stages(img, preset=preset)
+    expected = {"input", "compensated", "balanced", "clahe", "contrast", "sharpened",
+                "weight_clahe", "weight_sharpened", "naive", "multiscale", "result"}
     assert set(st_) == expected
     np.testing.assert_allclose(st_["weight_clahe"] + st_["weight_sharpened"], 1, atol=1e-6)
-    np.testing.assert_allclose(st_["result"], enhance(img.astype(np.float32) / 255), atol=1e-6)
+    np.testing.assert_allclose(st_["result"],
+                               enhance(img.astype(np.float32) / 255, preset=preset), atol=1e-6)
 
 
 @settings(max_examples=60, deadline=None)
@@ -83,7 +85,8 @@ def test_stages_are_consistent_with_enhance() -> None:
 def test_any_size_and_options(h: int, w: int, seed: int, fusion: str, saliency: bool,
                               sharpen: str, gray: bool) -> None:
     img = np.random.default_rng(seed).integers(0, 256, (h, w, 3), dtype=np.uint8)
-    out = enhance(img, fusion=fusion, saliency=saliency, sharpen=sharpen, gray_world=gray)
+    out = enhance(img, preset="article", fusion=fusion, saliency=saliency, sharpen=sharpen,
+                  gray_world=gray)
     assert out.shape == img.shape and out.dtype == np.uint8
     outf = enhance(img.astype(np.float32) / 255, fusion=fusion, saliency=saliency)
     assert outf.dtype == np.float32 and np.all(np.isfinite(outf))
@@ -92,19 +95,19 @@ def test_any_size_and_options(h: int, w: int, seed: int, fusion: str, saliency: 
 
 def test_uniform_image_stays_finite_and_uniform() -> None:
     img = np.full((31, 17, 3), (20, 140, 120), np.uint8)
-    out = enhance(img)
+    out = enhance(img, preset="article")
     assert np.ptp(out.reshape(-1, 3), axis=0).max() <= 1
 
 
 def test_large_odd_size() -> None:
     img = cv2.resize(_scene(), (1001, 667), interpolation=cv2.INTER_LINEAR)
-    out = enhance(img)
+    out = enhance(img, preset="article")
     assert out.shape == (667, 1001, 3)
 
 
 # ---------------------------------------------------------------- parameters
 def test_params_defaults_roundtrip_and_validation() -> None:
-    p = EnhanceParams()
+    p = EnhanceParams.preset("article")
     assert 1.8 <= p.alpha <= 2.3 and 1.3 <= p.beta <= 1.8
     assert p.fusion == "multiscale"
     assert EnhanceParams.from_mapping(p.to_dict()) == p
@@ -170,7 +173,7 @@ def test_nan_is_reported_with_its_position() -> None:
     img = np.full((8, 8, 3), 0.5, np.float32)
     img[3, 5, 2] = np.nan
     with pytest.raises(ValueError, match=r"finite .* at pixel \(row 3, column 5, channel 2\)"):
-        enhance(img)
+        enhance(img, preset="article")
 
 
 # ---------------------------------------------------------------- halos
@@ -217,9 +220,9 @@ def test_visual_sheets_on_real_photos(shared_data: Path, tmp_path: Path) -> None
     spread_before, spread_after = [], []
     for f in files:
         img = read_image(f)
-        stages = enhance_stages(img)
+        stages = enhance_stages(img, preset="article")
         write_image(tmp_path / f"sheet_{f.stem}.jpg", _sheet(stages))
-        out = enhance(img)
+        out = enhance(img, preset="article")
         # cast reduced: channel means closer together
         spread_before.append(np.ptp(img.reshape(-1, 3).mean(0)))
         spread_after.append(np.ptp(out.reshape(-1, 3).mean(0)))
@@ -253,7 +256,7 @@ def test_real_photos_minimal_measures(shared_data: Path) -> None:
     imgs = _real_images(shared_data)
     better = 0
     for _, img in imgs:
-        out = enhance(img)
+        out = enhance(img, preset="article")
         spread = np.ptp(out.reshape(-1, 3).mean(0)) < np.ptp(img.reshape(-1, 3).mean(0))
         better += int(spread and _rms_contrast(out) > _rms_contrast(img))
     assert better >= 0.8 * len(imgs)
@@ -278,8 +281,8 @@ def test_real_photos_uiqm_uciqe(shared_data: Path) -> None:
     imgs = _real_images(shared_data)
     q0, q1, c0, c1, cx0, cx1, cn, con, mus = [], [], [], [], [], [], [], [], []
     for _, img in imgs:
-        out = enhance(img)
-        plain = enhance(img, alpha=0.0, beta=0.0)
+        out = enhance(img, preset="article")
+        plain = enhance(img, preset="article", alpha=0.0, beta=0.0)
         q0.append(uiqm(img).uiqm)
         q1.append(uiqm(out).uiqm)
         r0, r1 = uciqe(img), uciqe(out)
@@ -306,10 +309,10 @@ def test_enhance_in_a_forked_child_after_the_parent_used_the_helper_thread():
     import multiprocessing as mp
 
     img = np.random.default_rng(0).integers(0, 256, (300, 400, 3), dtype=np.uint8)
-    expected = enhance(img)  # starts the helper thread in this process
+    expected = enhance(img, preset="article")  # starts the helper thread in this process
     ctx = mp.get_context("fork")
     with ctx.Pool(1) as pool:
-        got = pool.apply_async(enhance, (img,)).get(timeout=60)
+        got = pool.apply_async(enhance, (img,), {"preset": "article"}).get(timeout=60)
     assert np.array_equal(got, expected)
 
 
@@ -318,7 +321,7 @@ def test_regularization_below_float32_range_counts_as_none(saliency: bool) -> No
     """A flat image has zero weights; a regularization that is 0 in float32 must give
     the equal shares of regularization 0, not NaN weights (a black image)."""
     flat = np.full((40, 40, 3), 100, np.uint8)
-    tiny = enhance(flat, saliency=saliency, weight_regularization=1e-46)
-    np.testing.assert_array_equal(tiny, enhance(flat, saliency=saliency,
+    tiny = enhance(flat, preset="article", saliency=saliency, weight_regularization=1e-46)
+    np.testing.assert_array_equal(tiny, enhance(flat, preset="article", saliency=saliency,
                                                 weight_regularization=0.0))
     assert tiny.min() > 0

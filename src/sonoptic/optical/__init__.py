@@ -7,13 +7,14 @@ shape (H, W, 3)) and returning float32 in [0, 1]; :func:`enhance` composes them 
 ==============================  ======================================================
 :func:`compensate_color`        red/blue compensation from green (article Eq. 2-3)
 :func:`gray_world`              gray-world white balance (Ancuti 2018)
+:func:`stretch_channels`        per-channel percentile stretch (simple colour balance)
 :func:`clahe_luminance`         CLAHE on the luma only
 :func:`unsharp_mask`            Eq. 4, ``I + gamma (I - G * I)``
 :func:`normalized_unsharp_mask` Ancuti's ``(I + N{I - G * I}) / 2``
 :func:`fusion_weights`          Laplacian contrast + saturation (+ saliency), sum to 1
 :func:`fuse_naive`              per-pixel Eq. 5
 :func:`fuse_multiscale`         pyramid Eq. 5 (Laplacian inputs, Gaussian weights)
-:func:`enhance`                 the whole pipeline
+:func:`enhance`                 the whole pipeline (presets: ``ENHANCE_PRESETS``)
 ==============================  ======================================================
 """
 
@@ -23,6 +24,7 @@ from sonoptic.optical.color import (
     BETA_ARTICLE_RANGE,
     compensate_color,
     gray_world,
+    stretch_channels,
 )
 from sonoptic.optical.contrast import clahe_luminance, normalized_unsharp_mask, unsharp_mask
 from sonoptic.optical.fusion import (
@@ -37,6 +39,8 @@ from sonoptic.optical.fusion import (
     saturation_weight,
 )
 from sonoptic.optical.pipeline import (
+    CONTRAST_MODES,
+    ENHANCE_PRESETS,
     FUSION_MODES,
     SHARPEN_MODES,
     EnhanceParams,
@@ -47,6 +51,8 @@ from sonoptic.optical.pipeline import (
 __all__ = [
     "ALPHA_ARTICLE_RANGE",
     "BETA_ARTICLE_RANGE",
+    "CONTRAST_MODES",
+    "ENHANCE_PRESETS",
     "FUSION_MODES",
     "SHARPEN_MODES",
     "EnhanceParams",
@@ -66,5 +72,6 @@ __all__ = [
     "release_work_buffers",
     "saliency_weight",
     "saturation_weight",
+    "stretch_channels",
     "unsharp_mask",
 ]

@@ -23,8 +23,10 @@ __all__ = [
     "BETA_ARTICLE_RANGE",
     "COMPENSATION_LIMITS",
     "GRAY_WORLD_GAIN_LIMITS",
+    "STRETCH_PERCENT_LIMITS",
     "compensate_color",
     "gray_world",
+    "stretch_channels",
 ]
 
 #: Range of the red weight alpha the article found experimentally (Eq. 2).
@@ -36,6 +38,8 @@ BETA_ARTICLE_RANGE: tuple[float, float] = (1.3, 1.8)
 COMPENSATION_LIMITS: tuple[float, float] = (0.0, 5.0)
 #: Values accepted for ``max_gain`` of :func:`gray_world`.
 GRAY_WORLD_GAIN_LIMITS: tuple[float, float] = (1.0, 100.0)
+#: Values accepted for the percentage saturated at each end by :func:`stretch_channels`.
+STRETCH_PERCENT_LIMITS: tuple[float, float] = (0.0, 25.0)
 
 
 def _compensate(
@@ -139,40 +143,47 @@ def compensate_color(
     return run_tiled(_compensate, x, a, b)
 
 
-def _gray_world_gains(means_in: tuple[float, ...], max_gain: float) -> NDArray[np.float64] | None:
+def _gray_world_gains(means_in: tuple[float, ...], max_gain: float, strength: float = 1.0
+                      ) -> NDArray[np.float64] | None:
     means = np.array(means_in[:3])
     target = float(means.mean())
     if target <= 0.0:
         return None
     gains = np.minimum(target / np.maximum(means, 1e-12), max_gain)
     gains[means <= 0] = 1.0
+    if strength != 1.0:
+        gains = gains ** strength
     return gains
 
 
-def _gray_world_u8(x8: NDArray[np.uint8], max_gain: float) -> NDArray[Any]:
+def _gray_world_u8(x8: NDArray[np.uint8], max_gain: float, strength: float = 1.0
+                   ) -> NDArray[Any]:
     """Gray-world balance of a uint8 image in place, by a per-channel lookup table."""
-    gains = _gray_world_gains(cv2.mean(x8), max_gain)
+    gains = _gray_world_gains(cv2.mean(x8), max_gain, strength)
     if gains is None:
         return x8
     lut = np.clip(np.rint(np.arange(256.0)[:, None] * gains[None, :]), 0, 255)
     return cv2.LUT(x8, lut.astype(np.uint8).reshape(256, 1, 3), dst=x8)
 
 
-def _gray_world(x: NDArray[np.float32], max_gain: float) -> NDArray[np.float32]:
+def _gray_world(x: NDArray[np.float32], max_gain: float, strength: float = 1.0
+                ) -> NDArray[np.float32]:
     """Gray-world balance in place on a validated float32 image."""
-    gains = _gray_world_gains(cv2.mean(x), max_gain)
+    gains = _gray_world_gains(cv2.mean(x), max_gain, strength)
     if gains is None:
         return x
     cv2.multiply(x, (float(gains[0]), float(gains[1]), float(gains[2]), 0.0), dst=x)
     return clip01(x)
 
 
-def gray_world(image: NDArray[Any], *, max_gain: float = 4.0) -> NDArray[np.float32]:
+def gray_world(image: NDArray[Any], *, max_gain: float = 4.0, strength: float = 1.0
+               ) -> NDArray[np.float32]:
     """Gray-world white balance: scale each channel so its mean equals the grey mean.
 
-    Each channel ``c`` is multiplied by ``min(max_gain, mean(I) / mean(I_c))`` where
-    ``mean(I)`` is the mean of the three channel means, then the image is clipped to
-    [0, 1]. Ancuti et al. (2018) apply it after the red compensation.
+    Each channel ``c`` is multiplied by ``min(max_gain, mean(I) / mean(I_c))^strength``
+    where ``mean(I)`` is the mean of the three channel means, then the image is clipped
+    to [0, 1]. Ancuti et al. (2018) apply it (``strength`` 1) after the red
+    compensation; a strength below 1 moves the channel means only part of the way.
 
     Parameters
     ----------
@@ -181,6 +192,9 @@ def gray_world(image: NDArray[Any], *, max_gain: float = 4.0) -> NDArray[np.floa
     max_gain : float, optional
         Largest gain any channel receives, in [1, 100]. It keeps an almost empty
         channel (deep water red) from being amplified into noise.
+    strength : float, optional
+        Exponent of the gains, in [0, 1]: 1 (default) is the full gray world, 0 no
+        change.
 
     Returns
     -------
@@ -195,5 +209,99 @@ def gray_world(image: NDArray[Any], *, max_gain: float = 4.0) -> NDArray[np.floa
            Enhancement", IEEE Trans. Image Process. 27(1), 2018.
     """
     g = check_float_param("max_gain", max_gain, *GRAY_WORLD_GAIN_LIMITS)
+    t = check_float_param("strength", strength, 0.0, 1.0)
     x = as_float_rgb(image, copy=True)
-    return run_tiled(_gray_world, x, g)
+    return run_tiled(_gray_world, x, g, t)
+
+
+def stretch_limits(hist: NDArray[Any], percent: float) -> tuple[int, int]:
+    """The 8-bit levels ``(lo, hi)`` that leave ``percent`` % of a histogram's count below
+    ``lo`` and above ``hi`` (at most); ``(0, 255)`` for ``percent == 0``.
+
+    ``hist`` holds the counts of the 256 levels. ``lo`` is the smallest level with more
+    than ``percent`` % of the pixels at or below it, ``hi`` the largest with more than
+    ``percent`` % at or above it.
+    """
+    counts = np.asarray(hist, dtype=np.float64).ravel()
+    if percent <= 0.0:
+        return 0, 255
+    cut = counts.sum() * percent / 100.0
+    cdf = np.cumsum(counts)
+    lo = int(np.searchsorted(cdf, cut, side="right"))
+    rcdf = np.cumsum(counts[::-1])
+    hi = 255 - int(np.searchsorted(rcdf, cut, side="right"))
+    return min(lo, 255), max(hi, 0)
+
+
+def _channel_limits_u8(x8: NDArray[np.uint8], percent: float) -> list[tuple[int, int]]:
+    return [stretch_limits(cv2.calcHist([x8], [c], None, [256], [0, 256]), percent)
+            for c in range(3)]
+
+
+def _stretch_lut(lo: int, hi: int) -> NDArray[np.uint8]:
+    """The 8-bit table of ``255 (v - lo) / (hi - lo)``, rounded and clipped (identity if
+    ``hi <= lo``)."""
+    v = np.arange(256.0)
+    if hi <= lo:
+        return v.astype(np.uint8)
+    return np.clip(np.rint((v - lo) * (255.0 / (hi - lo))), 0, 255).astype(np.uint8)
+
+
+def _stretch_channels_u8(x8: NDArray[np.uint8], percent: float,
+                         dst: NDArray[np.uint8] | None = None) -> NDArray[Any]:
+    """:func:`stretch_channels` of a uint8 image by one lookup per channel (into ``dst``)."""
+    lut = np.stack([_stretch_lut(lo, hi) for lo, hi in _channel_limits_u8(x8, percent)],
+                   axis=1)
+    return cv2.LUT(x8, lut.reshape(256, 1, 3), dst=dst)
+
+
+def _stretch_channels(x: NDArray[np.float32], percent: float) -> NDArray[np.float32]:
+    """:func:`stretch_channels` in place on a validated float32 image.
+
+    The limits come from the histogram of the image rounded to 8 bits, as in the 8-bit
+    path; the map itself is applied to the float values.
+    """
+    x8: NDArray[Any] = cv2.convertScaleAbs(x, alpha=255.0)
+    scale, offset = [1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]
+    for c, (lo, hi) in enumerate(_channel_limits_u8(x8, percent)):
+        if hi > lo:
+            scale[c] = 255.0 / (hi - lo)
+            offset[c] = -lo / (hi - lo)
+    cv2.multiply(x, tuple(scale), dst=x)
+    cv2.add(x, tuple(offset), dst=x)
+    return clip01(x)
+
+
+def stretch_channels(image: NDArray[Any], *, percent: float = 0.5) -> NDArray[np.float32]:
+    """Per-channel percentile stretch ("simple colour balance").
+
+    Each channel is mapped linearly so that its level ``lo`` goes to 0 and ``hi`` to 1,
+    where at most ``percent`` % of the channel's pixels lie below ``lo`` and at most
+    ``percent`` % above ``hi`` (those are saturated). The limits are found on the
+    image's 8-bit histogram (:func:`stretch_limits`). A channel whose limits meet is
+    left unchanged. Ancuti et al. (2018) name this white balance among the ones their
+    fusion works with; it removes a cast and stretches the contrast in one step.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W, 3)
+        RGB image, uint8 or float32 in [0, 1].
+    percent : float, optional
+        Share saturated at each end of each channel, in [0, 25] per cent; 0 maps the
+        full range (no change).
+
+    Returns
+    -------
+    ndarray, float32, shape (H, W, 3)
+        Stretched image in [0, 1] (a new array).
+
+    References
+    ----------
+    .. [1] N. Limare, J.-L. Lisani, J.-M. Morel, A. B. Petro, C. Sbert, "Simplest Color
+           Balance", Image Processing On Line 1, 297-315, 2011.
+    .. [2] C. O. Ancuti et al., "Color Balance and Fusion for Underwater Image
+           Enhancement", IEEE Trans. Image Process. 27(1), 2018.
+    """
+    pct = check_float_param("percent", percent, *STRETCH_PERCENT_LIMITS)
+    x = as_float_rgb(image, copy=True)
+    return run_tiled(_stretch_channels, x, pct)

@@ -23,6 +23,7 @@ from sonoptic.optical._image import (
 
 __all__ = [
     "CLIP_LIMIT_LIMITS",
+    "CONTRAST_GAMMA_LIMITS",
     "SIGMA_LIMITS",
     "TILE_GRID_LIMITS",
     "UNSHARP_GAMMA_LIMITS",
@@ -40,6 +41,8 @@ TILE_GRID_LIMITS: tuple[int, int] = (1, 256)
 UNSHARP_GAMMA_LIMITS: tuple[float, float] = (0.0, 20.0)
 #: Accepted Gaussian standard deviations in pixels.
 SIGMA_LIMITS: tuple[float, float] = (0.0, 100.0)
+#: Accepted exponents of the gamma-corrected (global contrast) input.
+CONTRAST_GAMMA_LIMITS: tuple[float, float] = (0.1, 10.0)
 
 
 def check_tile_grid(value: Any) -> tuple[int, int]:
@@ -202,10 +205,19 @@ def _unsharp(
     gamma: float,
     sigma: float,
     out: NDArray[np.float32] | None = None,
+    denoise_sigma: float = 0.0,
 ) -> NDArray[np.float32]:
-    """Eq. 4 on a validated float32 image into ``out`` (new if None), clipped."""
+    """Eq. 4 on a validated float32 image into ``out`` (new if None), clipped.
+
+    With ``denoise_sigma > 0``: ``I + gamma (G_d * I - G_sigma * I)``.
+    """
     blur = _blur(x, sigma, out)
-    cv2.addWeighted(x, 1.0 + gamma, blur, -gamma, 0.0, dst=blur)
+    if denoise_sigma > 0.0:
+        near = _blur(x, denoise_sigma)
+        cv2.subtract(near, blur, dst=blur)
+        cv2.scaleAdd(blur, gamma, x, dst=blur)
+    else:
+        cv2.addWeighted(x, 1.0 + gamma, blur, -gamma, 0.0, dst=blur)
     return clip01(blur)
 
 
@@ -268,11 +280,19 @@ def unsharp_mask(
 
 
 def _normalized_unsharp(
-    x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None
+    x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None,
+    denoise_sigma: float = 0.0,
 ) -> NDArray[np.float32]:
-    """Ancuti's normalized unsharp mask of a validated float32 image into ``out``."""
+    """Ancuti's normalized unsharp mask of a validated float32 image into ``out``.
+
+    With ``denoise_sigma > 0`` the detail is the band ``G_d * I - G_sigma * I`` (a
+    difference of Gaussians) instead of ``I - G_sigma * I``.
+    """
     hp = _blur(x, sigma, out)
-    cv2.subtract(x, hp, dst=hp)
+    if denoise_sigma > 0.0:
+        cv2.subtract(_blur(x, denoise_sigma), hp, dst=hp)
+    else:
+        cv2.subtract(x, hp, dst=hp)
     scale = [0.0, 0.0, 0.0, 0.0]
     offset = [0.25, 0.25, 0.25, 0.0]  # a constant channel has N = 0.5
     for c in range(3):
@@ -287,7 +307,69 @@ def _normalized_unsharp(
     return clip01(hp)
 
 
-def normalized_unsharp_mask(image: NDArray[Any], *, sigma: float = 3.0) -> NDArray[np.float32]:
+def _blur_u8(x8: NDArray[np.uint8], sigma: float, key: str) -> NDArray[Any]:
+    """The Gaussian blur of :func:`_blur` of a uint8 image, rounded (scratch ``key``).
+
+    The compiled Eq. 4 kernel with gain -1, ``round(0 x + 1 G*x)``: the float32
+    separable blur of the 8-bit values, rounded once.
+    """
+    out = scratch(key, x8.shape, np.uint8)
+    if sigma == 0.0:
+        np.copyto(out, x8)
+        return out
+    h, w = x8.shape[:2]
+    run_rows(partial(_kernels.unsharp_u8, x8, out, _half_kernel(sigma), -1.0), h,
+             parallel=worth_splitting(h * w))
+    return out
+
+
+def _normalized_unsharp_u8(x8: NDArray[np.uint8], sigma: float, denoise_sigma: float
+                           ) -> NDArray[Any]:
+    """:func:`_normalized_unsharp` of a uint8 image, rounded to uint8.
+
+    The two blurs are rounded to 8 bits (:func:`_blur_u8`), so the detail band is an
+    exact integer image; its per-channel range and the final
+    ``round((I + N{band}) / 2)`` are computed by OpenCV in float32. The result is a
+    new array.
+    """
+    far = _blur_u8(x8, sigma, "nu.far")
+    near = _blur_u8(x8, denoise_sigma, "nu.near") if denoise_sigma > 0.0 else x8
+    band = cv2.subtract(near, far, dtype=cv2.CV_16S, dst=scratch("nu.band", x8.shape, np.int16))
+    scale = [0.0, 0.0, 0.0, 0.0]
+    offset = [127.5, 127.5, 127.5, 0.0]  # a constant channel has N = 0.5
+    planes = cv2.split(band)
+    for c in range(3):
+        lo, hi, _, _ = cv2.minMaxLoc(planes[c])
+        if hi > lo:
+            scale[c] = 255.0 / (hi - lo)
+            offset[c] = -lo * scale[c]
+    # N in 0-255 units, then (I + N) / 2
+    nb = cv2.multiply(band, tuple(scale), dtype=cv2.CV_32F,
+                      dst=scratch("nu.n", x8.shape, np.float32))
+    cv2.add(nb, tuple(offset), dst=nb)
+    return cv2.addWeighted(x8, 0.5, nb, 0.5, 0.0, dtype=cv2.CV_8U)
+
+
+def _gamma_lut(gamma: float) -> NDArray[np.uint8]:
+    v = np.arange(256.0) / 255.0
+    return np.rint(255.0 * v ** gamma).astype(np.uint8)
+
+
+def _gamma_u8(x8: NDArray[np.uint8], gamma: float, key: str) -> NDArray[Any]:
+    """``round(255 (x / 255)^gamma)`` of a uint8 image by a lookup (scratch ``key``)."""
+    return cv2.LUT(x8, _gamma_lut(gamma), dst=scratch(key, x8.shape, np.uint8))
+
+
+def _gamma_float(x: NDArray[np.float32], gamma: float, out: NDArray[np.float32] | None = None
+                 ) -> NDArray[np.float32]:
+    """``x ** gamma`` of a validated float32 image in [0, 1] into ``out``."""
+    res: NDArray[Any] = cv2.pow(x, gamma, dst=out)
+    return clip01(res)
+
+
+def normalized_unsharp_mask(
+    image: NDArray[Any], *, sigma: float = 3.0, denoise_sigma: float = 0.0
+) -> NDArray[np.float32]:
     """Ancuti et al.'s normalized unsharp mask: ``S = (I + N{I - G_sigma * I}) / 2``.
 
     ``N{.}`` is the linear stretch of each channel of the high-pass image to [0, 1]
@@ -301,6 +383,11 @@ def normalized_unsharp_mask(image: NDArray[Any], *, sigma: float = 3.0) -> NDArr
         RGB image, uint8 or float32 in [0, 1].
     sigma : float, optional
         Standard deviation of the Gaussian in pixels, in [0, 100].
+    denoise_sigma : float, optional
+        If > 0, the detail is ``G_d * I - G_sigma * I`` with ``G_d`` a Gaussian of this
+        standard deviation (pixels, in [0, 100]): the finest scale, where sensor noise,
+        JPEG blocks and backscatter specks live, is smoothed before it is amplified
+        (denoising before sharpening). 0 (default) is Ancuti's form.
 
     Returns
     -------
@@ -313,5 +400,6 @@ def normalized_unsharp_mask(image: NDArray[Any], *, sigma: float = 3.0) -> NDArr
            Enhancement", IEEE Trans. Image Process. 27(1), 2018, Eq. 6.
     """
     s = check_float_param("sigma", sigma, *SIGMA_LIMITS)
+    d = check_float_param("denoise_sigma", denoise_sigma, *SIGMA_LIMITS)
     x = as_float_rgb(image)
-    return run_tiled(_normalized_unsharp, x, s)
+    return run_tiled(_normalized_unsharp, x, s, None, d)

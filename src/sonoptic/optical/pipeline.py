@@ -17,6 +17,7 @@ from sonoptic.optical._image import (
     check_float_param,
     check_int_param,
     check_rgb_shape,
+    clip01,
     from_float,
     luma_u8,
     run_tiled,
@@ -24,18 +25,27 @@ from sonoptic.optical._image import (
 from sonoptic.optical.color import (
     COMPENSATION_LIMITS,
     GRAY_WORLD_GAIN_LIMITS,
+    STRETCH_PERCENT_LIMITS,
     _compensate,
     _compensate_u8,
     _gray_world,
     _gray_world_u8,
+    _stretch_channels,
+    _stretch_channels_u8,
+    _stretch_lut,
+    stretch_limits,
 )
 from sonoptic.optical.contrast import (
     CLIP_LIMIT_LIMITS,
+    CONTRAST_GAMMA_LIMITS,
     SIGMA_LIMITS,
     UNSHARP_GAMMA_LIMITS,
     _clahe_luminance,
     _clahe_u8_luma,
+    _gamma_float,
+    _gamma_u8,
     _normalized_unsharp,
+    _normalized_unsharp_u8,
     _unsharp,
     _unsharp_u8,
     check_tile_grid,
@@ -53,59 +63,95 @@ from sonoptic.optical.fusion import (
     _normalized_weight_u8,
 )
 
-__all__ = ["FUSION_MODES", "SHARPEN_MODES", "EnhanceParams", "enhance", "enhance_stages"]
+__all__ = [
+    "CONTRAST_MODES",
+    "ENHANCE_PRESETS",
+    "FUSION_MODES",
+    "SHARPEN_MODES",
+    "EnhanceParams",
+    "enhance",
+    "enhance_stages",
+]
 
 #: Values of :attr:`EnhanceParams.fusion`.
 FUSION_MODES: tuple[str, ...] = ("multiscale", "naive")
 #: Values of :attr:`EnhanceParams.sharpen`.
 SHARPEN_MODES: tuple[str, ...] = ("eq4", "normalized")
+#: Values of :attr:`EnhanceParams.contrast`.
+CONTRAST_MODES: tuple[str, ...] = ("gamma", "clahe")
 
 
 @dataclass(frozen=True)
 class EnhanceParams:
-    """Validated parameters of :func:`enhance` (all have documented defaults).
+    """Validated parameters of :func:`enhance`; the defaults are sonoptic's default preset.
+
+    Every value of the optical enhancement lives here. Named presets are instances of
+    this class (:data:`ENHANCE_PRESETS`, :meth:`preset`): ``"default"`` (=
+    ``EnhanceParams()``) and ``"article"``, the literal reading of the article's Eq. 2-5.
 
     Parameters
     ----------
     alpha : float
-        Red compensation weight of Eq. 2, in [0, 5]; default 1.8, the low end of the
-        article's range [1.8, 2.3] (stronger compensation greys the image further and
-        costs UCIQE, see Notes).
+        Red compensation weight of Eq. 2, in [0, 5]; default 1.0, Ancuti et al.'s
+        (2018) value (the article's range is [1.8, 2.3]; ``article`` uses 1.8).
     beta : float
-        Blue compensation weight of Eq. 3, in [0, 5]; default 1.3, the low end of the
-        article's [1.3, 1.8].
+        Blue compensation weight of Eq. 3, in [0, 5]; default 0.0 (Ancuti 2018
+        compensates red only; ``article`` uses 1.3, the low end of [1.3, 1.8]).
+    stretch_percent : float
+        White balance by a per-channel percentile stretch ("simple colour balance",
+        :func:`~sonoptic.optical.stretch_channels`) after the compensation: the
+        share, in per cent in [0, 25], saturated at each end of each channel; 0 is off.
+        Default 0.5 (``article``: 0).
     gray_world : bool
-        Apply a gray-world white balance after the compensation (Ancuti et al. 2018).
-        Default False, as in the article.
+        Apply a gray-world balance after the compensation and the stretch. Default
+        True (``article``: False).
     gray_world_max_gain : float
         Largest per-channel gray-world gain, in [1, 100]; default 4.0.
+    gray_world_strength : float
+        Exponent of the gray-world gains, in [0, 1] (1 is Ancuti's full gray world);
+        default 0.15, a partial pull of the channel means together (see Notes).
+    contrast : {"gamma", "clahe"}
+        The first (global contrast) input: the balanced image to the power
+        ``contrast_gamma`` (Ancuti 2018; default) or CLAHE on its luma (the article).
+    contrast_gamma : float
+        Exponent of the "gamma" input, in [0.1, 10]; default 1.2 (Ancuti 2018).
     clahe_clip_limit : float
         CLAHE clip limit (OpenCV convention: multiples of a tile's mean bin count), in
-        [0, 100]; default 20.0 (the article gives no value; see Notes).
+        [0, 100], for ``contrast="clahe"``; 20.0 (the ``article`` value, chosen by the
+        sweep described in the Notes of the previous sessions; the article gives none).
     clahe_tile_grid : (int, int)
-        CLAHE tiles (columns, rows), each in [1, 256]; default (2, 2).
-    sharpen : {"eq4", "normalized"}
-        Second input: the article's Eq. 4 unsharp mask ``I + gamma (I - G * I)`` or
-        Ancuti's normalized unsharp mask ``(I + N{I - G * I}) / 2``. Default "eq4".
+        CLAHE tiles (columns, rows), each in [1, 256]; (2, 2).
+    sharpen : {"normalized", "eq4"}
+        Second (detail) input: Ancuti's normalized unsharp mask
+        ``(I + N{D}) / 2`` (default) or the article's Eq. 4 ``I + gamma D``, with the
+        detail ``D = G_d * I - G_sigma * I`` (``G_d`` the identity when
+        ``denoise_sigma`` is 0).
     unsharp_gamma : float
-        Gain gamma of Eq. 4, in [0, 20]; default 3.0 (unused by "normalized"; the
-        article gives no value).
+        Gain gamma of Eq. 4, in [0, 20]; 3.0 (unused by "normalized").
     unsharp_sigma : float
-        Gaussian standard deviation of the unsharp mask in pixels, in [0, 100];
-        default 3.0.
+        Gaussian standard deviation ``sigma`` of the detail in pixels, in [0, 100];
+        default 5.0 (``article``: 3.0).
+    denoise_sigma : float
+        Gaussian ``d`` smoothing the finest scale out of the detail before it is
+        amplified (denoising before sharpening), pixels in [0, 100]; default 1.0, 0 is
+        off (``article``: 0).
     saliency : bool
-        Add the frequency-tuned saliency weight (Ancuti); default False, as the
-        article uses only Laplacian contrast and saturation.
+        Add the frequency-tuned saliency weight (Ancuti); default False.
     weight_regularization : float
         ``delta`` of the weight normalization ``(W_k + delta) / (sum W + K delta)``,
         in [0, 10]; default 0.1 (Ancuti 2018).
     fusion : {"multiscale", "naive"}
-        Eq. 5 evaluated per pixel ("naive", shows halos) or over a Laplacian pyramid
-        of the inputs and a Gaussian pyramid of the weights (default).
+        Eq. 5 over a Laplacian pyramid of the inputs and a Gaussian pyramid of the
+        weights (default) or per pixel ("naive", shows halos).
     pyramid_levels : int
-        Number of pyramid levels, in [1, 16]; default 6. A fixed count keeps the cost
-        predictable; small images use fewer (the coarsest level keeps a short side of at
-        least 4 pixels; see :func:`~sonoptic.optical.fusion.effective_levels`).
+        Number of pyramid levels, in [1, 16]; default 3 (Ancuti 2018's public code;
+        ``article``: 6). Small images use fewer (see
+        :func:`~sonoptic.optical.fusion.effective_levels`).
+    output_stretch_percent : float
+        Final auto-levels of the fused image: one linear map of all three channels
+        (hue kept) that takes the luma level below which this share of the pixels lies
+        to 0 and the one above which the same share lies to 255; in per cent, [0, 25].
+        Default 0.1 (``article``: 0, off).
 
     Raises
     ------
@@ -114,38 +160,60 @@ class EnhanceParams:
 
     Notes
     -----
-    The article fixes alpha and beta (ranges) but no CLAHE or unsharp-mask values;
-    those were chosen on the 30 real photographs of the test data, by a sweep of clip
-    limit, tile grid, gamma and sigma, and by eye. With the defaults UIQM (sonoptic
-    convention) rises on all 30 (mean 1.685 -> 2.355) and UCIQE (sonoptic convention)
-    on 18 (mean 0.369 -> 0.370); the earlier defaults (clip 3 on 8x8 tiles, gamma =
-    sigma = 2) gave 30 and 7 (UCIQE mean 0.337). UCIQE's saturation and chroma terms
-    reward a colour cast: the compensation of Eq. 2-3 removes the cast and with it
-    most of the mean saturation ``mu_s`` (-0.23 on average; on every photo where
-    UCIQE falls it is the largest loss), which the contrast term ``con_l`` (raised on
-    every photo) must make up. On the 12 photos where it does not (already high
-    contrast, a colourful subject or a strong uniform cast), 11 could not even with
-    ``con_l = 1`` and the compensated chroma. The stronger the
-    compensation (higher alpha/beta, gray world) the more UCIQE falls; with
-    ``alpha = beta = 0`` (no colour step) it rises on 28 of 30. Settings that raise it
-    on 24+ photos exist (gamma >= 8 with sigma >= 12 px) but turn Eq. 4 into a
-    per-channel contrast stretch that clips 38-59 % of the pixels and paints false
-    colour, so they were not adopted.
+    **How the default was chosen.** The 30 photographs of ``data/optical/images`` were
+    split once, before any choice, into two halves of 15 (per source, sorted by
+    number, alternate photos: ``tune`` = EUVP 2, 5, 15, 19; LSUI 25, 35, 53, 62, 81,
+    94, 467, 492; SUIM d_r_47_, n_l_52_, w_r_147_; ``test`` = the other 15, 12 of
+    each half with a reference). The method is Ancuti et al.'s (2018) family: red
+    compensation (alpha 1, no blue), a white balance, a gamma input and a normalized
+    unsharp-mask input, Laplacian + saturation weights and a pyramid. Each value was
+    chosen on ``tune`` only, one at a time around that reading and then in a few
+    joint changes, on PSNR, SSIM, CIEDE2000 against the references and UIQM/UCIQE
+    (sonoptic conventions):
+
+    * white balance: the percentile stretch beats gray world; 0.5 % saturated per end
+      is better on all three full-reference scores than 1 % or 2 % (0.25 % gains SSIM
+      but loses CIEDE2000 and UIQM);
+    * ``unsharp_sigma`` 5 over 2 or 3 (8 changes little); ``contrast_gamma`` 1.2 over
+      1.0, 1.1, 1.3, 1.5; three pyramid levels (five: the same);
+    * ``denoise_sigma`` 1: without it the detail input amplifies sensor noise, JPEG
+      blocks and backscatter specks; with it PSNR +0.3 dB, SSIM +0.01, CIEDE2000 -0.3
+      (0.7 and 1.5 do about as well). A soft threshold ("coring") of the detail
+      raised SSIM a little more but cost UIQM and was left out;
+    * the first input is a global gamma, not CLAHE: no local gain, so flat water
+      gains no noise (the article's CLAHE clip 20 on 2x2 tiles is what lowered SSIM
+      below the raw photo);
+    * ``output_stretch_percent`` 0.1: removing the cast lowers UCIQE's saturation
+      terms (the references have lower saturation than the raw photos on 17 of 24);
+      the references span nearly the full luminance range (UCIQE's ``con_l`` 0.75 to
+      1.0), and the final auto-levels restore that range (``con_l``), which is what
+      makes UCIQE rise on 14 of 15 ``tune`` photos. 0.5 % and more cost PSNR and
+      CIEDE2000; 0.05 % raises UCIQE on one photo fewer;
+    * the saliency weight gave SSIM +0.005 and CIEDE2000 -0.1 but UIQM -0.02 and a
+      third of the run time, so it stays off.
+
+    The results on ``tune``, ``test`` and all 30 are in ``docs/enhancement.md``.
     """
 
-    alpha: float = 1.8
-    beta: float = 1.3
-    gray_world: bool = False
+    alpha: float = 1.0
+    beta: float = 0.0
+    gray_world: bool = True
     gray_world_max_gain: float = 4.0
+    gray_world_strength: float = 0.15
+    stretch_percent: float = 0.5
+    contrast: Literal["gamma", "clahe"] = "gamma"
+    contrast_gamma: float = 1.2
     clahe_clip_limit: float = 20.0
     clahe_tile_grid: tuple[int, int] = field(default=(2, 2))
-    sharpen: Literal["eq4", "normalized"] = "eq4"
+    sharpen: Literal["eq4", "normalized"] = "normalized"
     unsharp_gamma: float = 3.0
-    unsharp_sigma: float = 3.0
+    unsharp_sigma: float = 5.0
+    denoise_sigma: float = 1.0
     saliency: bool = False
     weight_regularization: float = 0.1
     fusion: Literal["multiscale", "naive"] = "multiscale"
-    pyramid_levels: int = 6
+    pyramid_levels: int = 3
+    output_stretch_percent: float = 0.1
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
@@ -158,6 +226,14 @@ class EnhanceParams:
             check_float_param("gray_world_max_gain", self.gray_world_max_gain,
                               *GRAY_WORLD_GAIN_LIMITS),
         )
+        setf(self, "gray_world_strength",
+             check_float_param("gray_world_strength", self.gray_world_strength, 0.0, 1.0))
+        for name in ("stretch_percent", "output_stretch_percent"):
+            setf(self, name, check_float_param(name, getattr(self, name),
+                                               *STRETCH_PERCENT_LIMITS))
+        setf(self, "contrast", _check_choice("contrast", self.contrast, CONTRAST_MODES))
+        setf(self, "contrast_gamma",
+             check_float_param("contrast_gamma", self.contrast_gamma, *CONTRAST_GAMMA_LIMITS))
         setf(
             self,
             "clahe_clip_limit",
@@ -170,11 +246,8 @@ class EnhanceParams:
             "unsharp_gamma",
             check_float_param("unsharp_gamma", self.unsharp_gamma, *UNSHARP_GAMMA_LIMITS),
         )
-        setf(
-            self,
-            "unsharp_sigma",
-            check_float_param("unsharp_sigma", self.unsharp_sigma, *SIGMA_LIMITS),
-        )
+        for name in ("unsharp_sigma", "denoise_sigma"):
+            setf(self, name, check_float_param(name, getattr(self, name), *SIGMA_LIMITS))
         setf(self, "saliency", _check_bool("saliency", self.saliency))
         setf(
             self,
@@ -189,15 +262,28 @@ class EnhanceParams:
         )
 
     @classmethod
+    def preset(cls, name: str) -> EnhanceParams:
+        """The named preset of :data:`ENHANCE_PRESETS` (``"default"`` or ``"article"``)."""
+        if not isinstance(name, str) or name not in ENHANCE_PRESETS:
+            raise ValueError(
+                f"unknown optical enhancement preset {name!r}; expected one of "
+                f"{sorted(ENHANCE_PRESETS)}"
+            )
+        return ENHANCE_PRESETS[name]
+
+    @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> EnhanceParams:
-        """Build from a mapping (e.g. parsed YAML/JSON); unknown keys raise ValueError."""
+        """Build from a mapping (e.g. parsed YAML/JSON); unknown keys raise ValueError.
+
+        A key ``preset`` names the preset the other keys change (default ``"default"``).
+        """
         if not isinstance(values, Mapping):
             raise ValueError(
                 f"optical parameters must be a mapping of names to values, got "
                 f"{type(values).__name__}"
             )
         names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
+        unknown = sorted(set(values) - names - {"preset"})
         if unknown:
             raise ValueError(
                 f"unknown optical enhancement parameter(s) {unknown}; expected some of "
@@ -206,7 +292,8 @@ class EnhanceParams:
         kw = dict(values)
         if isinstance(kw.get("clahe_tile_grid"), list):
             kw["clahe_tile_grid"] = tuple(kw["clahe_tile_grid"])
-        return cls(**kw)
+        base = cls.preset(kw.pop("preset")) if "preset" in kw else cls()
+        return base.replace(**kw) if kw else base
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON/YAML-friendly values (tile grid as a list)."""
@@ -231,9 +318,32 @@ def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
     return str(value)
 
 
-def _resolve(params: EnhanceParams | Mapping[str, Any] | None, overrides: dict[str, Any]
-             ) -> EnhanceParams:
-    if params is None:
+#: Named presets. ``"default"`` is ``EnhanceParams()``; ``"article"`` is the literal
+#: reading of the article's Eq. 2-5 that sonoptic shipped as its default before:
+#: alpha 1.8 and beta 1.3 (the low ends of the article's ranges), no white balance
+#: beyond Eq. 2-3, CLAHE clip 20 on 2x2 tiles, Eq. 4 with gamma 3 and sigma 3, a
+#: 6-level pyramid, no final stretch. The reproduction of the article's tables uses it.
+ENHANCE_PRESETS: dict[str, EnhanceParams] = {
+    "default": EnhanceParams(),
+    "article": EnhanceParams(
+        alpha=1.8, beta=1.3, gray_world=False, gray_world_strength=1.0,
+        stretch_percent=0.0, contrast="clahe", clahe_clip_limit=20.0,
+        clahe_tile_grid=(2, 2), sharpen="eq4", unsharp_gamma=3.0, unsharp_sigma=3.0,
+        denoise_sigma=0.0, pyramid_levels=6, output_stretch_percent=0.0,
+    ),
+}
+
+
+def _resolve(params: EnhanceParams | Mapping[str, Any] | None, overrides: dict[str, Any],
+             preset: str | None = None) -> EnhanceParams:
+    if preset is not None:
+        if params is not None:
+            raise ValueError(
+                f"give either params or preset={preset!r}, not both (change a preset's "
+                "values with keyword overrides)"
+            )
+        p = EnhanceParams.preset(preset)
+    elif params is None:
         p = EnhanceParams()
     elif isinstance(params, EnhanceParams):
         p = params
@@ -246,47 +356,86 @@ def _resolve(params: EnhanceParams | Mapping[str, Any] | None, overrides: dict[s
     return p.replace(**overrides) if overrides else p
 
 
+def _output_limits(y8: NDArray[np.uint8], percent: float) -> tuple[int, int]:
+    return stretch_limits(cv2.calcHist([y8], [0], None, [256], [0, 256]), percent)
+
+
+def _output_stretch(x: NDArray[np.float32], percent: float) -> NDArray[np.float32]:
+    """The final auto-levels in place on a float32 image (limits from its 8-bit luma)."""
+    lo, hi = _output_limits(luma_u8_of_float(x), percent)
+    if hi > lo:
+        cv2.multiply(x, (255.0 / (hi - lo),) * 3 + (0.0,), dst=x)
+        cv2.add(x, (-lo / (hi - lo),) * 3 + (0.0,), dst=x)
+    return clip01(x)
+
+
+def luma_u8_of_float(x: NDArray[np.float32]) -> NDArray[Any]:
+    """OpenCV's 8-bit luma of a float32 image rounded to 8 bits."""
+    return cv2.cvtColor(cv2.convertScaleAbs(x, alpha=255.0), cv2.COLOR_RGB2GRAY)
+
+
 def _run(x: NDArray[np.float32], p: EnhanceParams, stages: dict[str, Any] | None
          ) -> NDArray[np.float32]:
     """The pipeline on a fresh float32 image ``x`` (overwritten; used as scratch).
 
     Three full-size RGB buffers are live at any time (``x``, the two inputs), which
     bounds the peak memory at about 3 x 12 bytes per pixel plus single-channel maps.
+    The final stretch (if any) is applied by the caller (:func:`_finish`).
     """
     b1 = np.empty_like(x)
     b2 = np.empty_like(x)
     _compensate(x, p.alpha, p.beta, scratch=(b1, b2))
     if stages is not None:
         stages["compensated"] = x.copy()
+    if p.stretch_percent > 0.0:
+        _stretch_channels(x, p.stretch_percent)
     if p.gray_world:
-        _gray_world(x, p.gray_world_max_gain)
+        _gray_world(x, p.gray_world_max_gain, p.gray_world_strength)
     if stages is not None:
         stages["balanced"] = x.copy()
-    i1 = _clahe_luminance(x, p.clahe_clip_limit, p.clahe_tile_grid, out=b1)
-    if p.sharpen == "eq4":
-        i2 = _unsharp(x, p.unsharp_gamma, p.unsharp_sigma, out=b2)
+    if p.contrast == "clahe":
+        i1 = _clahe_luminance(x, p.clahe_clip_limit, p.clahe_tile_grid, out=b1)
     else:
-        i2 = _normalized_unsharp(x, p.unsharp_sigma, out=b2)
+        i1 = _gamma_float(x, p.contrast_gamma, out=b1)
+    if p.sharpen == "eq4":
+        i2 = _unsharp(x, p.unsharp_gamma, p.unsharp_sigma, out=b2, denoise_sigma=p.denoise_sigma)
+    else:
+        i2 = _normalized_unsharp(x, p.unsharp_sigma, out=b2, denoise_sigma=p.denoise_sigma)
     scratch = x  # WB is no longer needed
     w1, w2 = _normalize_weights(
         [_aggregate_weight(i1, p.saliency, scratch), _aggregate_weight(i2, p.saliency, scratch)],
         p.weight_regularization,
     )
     if stages is not None:
-        stages.update(clahe=i1.copy(), sharpened=i2.copy(), weight_clahe=w1.copy(),
-                      weight_sharpened=w2.copy())
+        stages.update(clahe=i1.copy(), contrast=i1.copy(), sharpened=i2.copy(),
+                      weight_clahe=w1.copy(), weight_sharpened=w2.copy())
     if p.fusion == "naive":
         return _fuse_naive([i1, i2], [w1, w2])
     del w2
     return _fuse_two_multiscale(i1, i2, w1, p.pyramid_levels, scratch)
 
 
+def _finish(x: NDArray[np.float32], p: EnhanceParams) -> NDArray[np.float32]:
+    """Clip the fused float image to [0, 1] and apply the final stretch (in place)."""
+    x = clip01(x)
+    if p.output_stretch_percent > 0.0:
+        x = _output_stretch(x, p.output_stretch_percent)
+    return x
+
+
+def _run_float(x: NDArray[np.float32], p: EnhanceParams) -> NDArray[np.float32]:
+    return _finish(_run(x, p, None), p)
+
+
 def _second_input_u8(wb: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
     """The sharpened input of the 8-bit pipeline."""
-    if p.sharpen == "eq4":
+    if p.sharpen == "normalized":
+        return _normalized_unsharp_u8(wb, p.unsharp_sigma, p.denoise_sigma)
+    if p.denoise_sigma == 0.0:
         return _unsharp_u8(wb, p.unsharp_gamma, p.unsharp_sigma)
     wbf: NDArray[Any] = cv2.multiply(wb, 1.0, scale=1.0 / 255.0, dtype=cv2.CV_32F)
-    return from_float(_normalized_unsharp(wbf, p.unsharp_sigma), np.dtype(np.uint8))
+    return from_float(_unsharp(wbf, p.unsharp_gamma, p.unsharp_sigma,
+                               denoise_sigma=p.denoise_sigma), np.dtype(np.uint8))
 
 
 def _run_u8(x8: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
@@ -297,9 +446,15 @@ def _run_u8(x8: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
     side by side was slower, as each then had one core for its own two-thread steps.
     """
     wb = _compensate_u8(x8, p.alpha, p.beta)
+    if p.stretch_percent > 0.0:
+        wb = _stretch_channels_u8(wb, p.stretch_percent, dst=wb)
     if p.gray_world:
-        wb = _gray_world_u8(wb, p.gray_world_max_gain)
-    i1, y1 = _clahe_u8_luma(wb, p.clahe_clip_limit, p.clahe_tile_grid)
+        wb = _gray_world_u8(wb, p.gray_world_max_gain, p.gray_world_strength)
+    if p.contrast == "clahe":
+        i1, y1 = _clahe_u8_luma(wb, p.clahe_clip_limit, p.clahe_tile_grid)
+    else:
+        i1 = _gamma_u8(wb, p.contrast_gamma, "i1")
+        y1 = luma_u8(i1, "i1.y")
     i2 = _second_input_u8(wb, p)
     y2 = luma_u8(i2, "i2.y")
     if p.saliency:
@@ -309,13 +464,21 @@ def _run_u8(x8: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
     else:
         w1 = _normalized_weight_u8(i1, y1, i2, y2, p.weight_regularization)
     if p.fusion == "naive":
-        return _fuse_two_naive_u8(i1, i2, w1)
-    return _fuse_two_multiscale_u8(i1, i2, w1, p.pyramid_levels)
+        out = _fuse_two_naive_u8(i1, i2, w1)
+    else:
+        out = _fuse_two_multiscale_u8(i1, i2, w1, p.pyramid_levels)
+    if p.output_stretch_percent > 0.0:
+        lo, hi = _output_limits(luma_u8(out, "out.y"), p.output_stretch_percent)
+        if hi > lo:
+            cv2.LUT(out, _stretch_lut(lo, hi), dst=out)
+    return out
 
 
 def enhance(
     image: NDArray[Any],
     params: EnhanceParams | Mapping[str, Any] | None = None,
+    *,
+    preset: str | None = None,
     **overrides: Any,
 ) -> NDArray[Any]:
     """Enhance an underwater RGB photograph with the article's fusion pipeline.
@@ -385,19 +548,21 @@ def enhance(
     >>> out.shape, out.dtype
     ((4, 6, 3), dtype('uint8'))
     """
-    p = _resolve(params, overrides)
+    p = _resolve(params, overrides, preset)
     if isinstance(image, np.ndarray) and image.dtype == np.uint8:
         check_rgb_shape(image)
         return run_tiled(_run_u8, np.ascontiguousarray(image), p)  # type: ignore[no-any-return]
     dtype = image.dtype if isinstance(image, np.ndarray) else None
     x = as_float_rgb(image, copy=True)
-    out = run_tiled(_run, x, p, None)
+    out = run_tiled(_run_float, x, p)
     return from_float(out, np.dtype(dtype))
 
 
 def enhance_stages(
     image: NDArray[Any],
     params: EnhanceParams | Mapping[str, Any] | None = None,
+    *,
+    preset: str | None = None,
     **overrides: Any,
 ) -> dict[str, NDArray[np.float32]]:
     """Run :func:`enhance` and return every intermediate, for inspection.
@@ -405,27 +570,29 @@ def enhance_stages(
     Returns
     -------
     dict of str to ndarray (float32)
-        ``"input"``, ``"compensated"`` (Eq. 2-3), ``"balanced"`` (after gray world;
-        equals ``"compensated"`` when it is off), ``"clahe"``, ``"sharpened"``,
-        ``"weight_clahe"``, ``"weight_sharpened"`` (normalized, (H, W)), ``"naive"``
-        (per-pixel fusion), ``"multiscale"`` (pyramid fusion) and ``"result"`` (the
-        one selected by ``params.fusion``), all in [0, 1] except the weights.
+        ``"input"``, ``"compensated"`` (Eq. 2-3), ``"balanced"`` (after gray world
+        and the channel stretch; equals ``"compensated"`` when both are off),
+        ``"contrast"`` (the first input: gamma or CLAHE; also under its older name
+        ``"clahe"``), ``"sharpened"``, ``"weight_clahe"``, ``"weight_sharpened"``
+        (normalized, (H, W)), ``"naive"`` (per-pixel fusion), ``"multiscale"``
+        (pyramid fusion), both after the final stretch, and ``"result"`` (the one
+        selected by ``params.fusion``), all in [0, 1] except the weights.
     """
-    p = _resolve(params, overrides)
+    p = _resolve(params, overrides, preset)
     x = as_float_rgb(image, copy=True)
     h, w = x.shape[:2]
 
     def run(xt: NDArray[np.float32]) -> dict[str, NDArray[np.float32]]:
         stages: dict[str, Any] = {"input": xt.copy()}
         # _run fuses the selected way; only the other fusion is computed here
-        stages[p.fusion] = np.clip(_run(xt, p, stages), 0.0, 1.0)
+        stages[p.fusion] = _finish(_run(xt, p, stages), p)
         i1, i2 = stages["clahe"], stages["sharpened"]
         w1, w2 = stages["weight_clahe"], stages["weight_sharpened"]
         if p.fusion == "multiscale":
-            stages["naive"] = np.clip(_fuse_naive([i1, i2], [w1, w2]), 0.0, 1.0)
+            stages["naive"] = _finish(_fuse_naive([i1, i2], [w1, w2]), p)
         else:
             ms = _fuse_two_multiscale(i1.copy(), i2, w1.copy(), p.pyramid_levels)
-            stages["multiscale"] = np.clip(ms, 0.0, 1.0)
+            stages["multiscale"] = _finish(ms, p)
         return stages
 
     if min(h, w) < MIN_SIDE:  # see run_tiled
