@@ -41,7 +41,7 @@ def _reference(data: np.ndarray, k: int, gamma: float, full: float) -> np.ndarra
        gamma=st.floats(0.05, 3.0), seed=st.integers(0, 2**16))
 def test_uint8_matches_equation_6(h: int, w: int, k: int, gamma: float, seed: int) -> None:
     data = np.random.default_rng(seed).integers(0, 256, (h, w), dtype=np.uint8)
-    out = enhance_sonar(data, median_ksize=k, gamma=gamma)
+    out = enhance_sonar(data, preset="article", median_ksize=k, gamma=gamma)
     assert out.dtype == np.uint8 and out.shape == data.shape
     expected = np.rint(_reference(data, k, gamma, 255.0))
     np.testing.assert_array_equal(out, expected.astype(np.uint8))
@@ -58,7 +58,7 @@ def test_large_arrays_done_in_two_bands_match_one_pass(shape: tuple[int, ...], d
     rng = np.random.default_rng(3)
     top = np.iinfo(dtype).max
     data = rng.integers(0, top + 1, shape, dtype=dtype)
-    out = enhance_sonar(data, median_ksize=k)
+    out = enhance_sonar(data, preset="article", median_ksize=k)
     size = (k, k) if data.ndim == 2 else (k, k, 1)
     med = ndimage.median_filter(data, size=size, mode="nearest").astype(np.float64)
     np.testing.assert_array_equal(out, np.rint(top * (med / top) ** 0.2).astype(dtype))
@@ -66,37 +66,38 @@ def test_large_arrays_done_in_two_bands_match_one_pass(shape: tuple[int, ...], d
 
 def test_single_channel_3d_arrays_keep_their_shape() -> None:
     data = np.random.default_rng(4).integers(0, 256, (400, 300, 1), dtype=np.uint8)
-    out = enhance_sonar(data)
+    out = enhance_sonar(data, preset="article")
     assert out.shape == data.shape and out.dtype == np.uint8
-    np.testing.assert_array_equal(out[..., 0], enhance_sonar(data[..., 0]))
+    np.testing.assert_array_equal(out[..., 0], enhance_sonar(data[..., 0], preset="article"))
 
 
-def test_defaults_are_the_article_values() -> None:
-    p = SonarEnhanceParams()
-    assert (p.median_ksize, p.gamma) == (5, 0.2)
+def test_article_preset_is_equation_6() -> None:
+    p = SonarEnhanceParams.preset("article")
+    assert (p.median_ksize, p.gamma, p.smooth_sigma_rows, p.smooth_sigma_cols) == (5, 0.2, 0, 0)
     data = np.random.default_rng(0).integers(0, 256, (30, 20), dtype=np.uint8)
-    np.testing.assert_array_equal(enhance_sonar(data),
-                                  enhance_sonar(data, median_ksize=5, gamma=0.2))
+    np.testing.assert_array_equal(enhance_sonar(data, preset="article"),
+                                  enhance_sonar(data, median_ksize=5, gamma=0.2,
+                                                smooth_sigma_rows=0, smooth_sigma_cols=0))
     # gamma 0.2 brightens: J = 255 (I/255)^0.2
     flat = np.full((9, 9), 64, np.uint8)
-    assert enhance_sonar(flat)[4, 4] == round(255 * (64 / 255) ** 0.2)
+    assert enhance_sonar(flat, preset="article")[4, 4] == round(255 * (64 / 255) ** 0.2)
 
 
 def test_other_dtypes() -> None:
     rng = np.random.default_rng(1)
     d16 = rng.integers(0, 65536, (20, 30), dtype=np.uint16)
-    out16 = enhance_sonar(d16)
+    out16 = enhance_sonar(d16, preset="article")
     assert out16.dtype == np.uint16
     np.testing.assert_array_equal(out16, np.rint(_reference(d16, 5, 0.2, 65535.0)))
     f32 = rng.random((20, 30), dtype=np.float32)
-    outf = enhance_sonar(f32)
+    outf = enhance_sonar(f32, preset="article")
     assert outf.dtype == np.float32
     np.testing.assert_allclose(outf, _reference(f32, 5, 0.2, 1.0), rtol=1e-5)
     db = (f32 * 80).astype(np.float64)
-    np.testing.assert_allclose(enhance_sonar(db, full_scale=80.0),
+    np.testing.assert_allclose(enhance_sonar(db, preset="article", full_scale=80.0),
                                _reference(db, 5, 0.2, 80.0), rtol=1e-9)
     i32 = rng.integers(0, 1000, (12, 12)).astype(np.int32)
-    out32 = enhance_sonar(i32, median_ksize=3, full_scale=1000.0)
+    out32 = enhance_sonar(i32, preset="article", median_ksize=3, full_scale=1000.0)
     assert out32.dtype == np.int32
     np.testing.assert_array_equal(out32, np.rint(_reference(i32, 3, 0.2, 1000.0)))
 
@@ -104,12 +105,13 @@ def test_other_dtypes() -> None:
 def test_fan_images_2d_3d_and_mask() -> None:
     rng = np.random.default_rng(2)
     fan = rng.integers(0, 256, (40, 60, 3), dtype=np.uint8)
-    out = enhance_sonar(fan)
+    out = enhance_sonar(fan, preset="article")
     for c in range(3):
-        np.testing.assert_array_equal(out[..., c], enhance_sonar(fan[..., c].copy()))
+        np.testing.assert_array_equal(out[..., c],
+                                      enhance_sonar(fan[..., c].copy(), preset="article"))
     mask = np.zeros((40, 60), bool)
     mask[10:30, 15:45] = True
-    masked = enhance_sonar(fan, mask=mask)
+    masked = enhance_sonar(fan, preset="article", mask=mask)
     np.testing.assert_array_equal(masked[~mask], fan[~mask])
     np.testing.assert_array_equal(masked[mask], out[mask])
 
@@ -117,7 +119,7 @@ def test_fan_images_2d_3d_and_mask() -> None:
 def test_frame_keeps_geometry_and_metadata() -> None:
     data = np.random.default_rng(3).integers(0, 256, (50, 24), dtype=np.uint8)
     frame = _frame(data)
-    out = enhance_sonar(frame)
+    out = enhance_sonar(frame, preset="article")
     assert isinstance(out, SonarFrame)
     assert out.same_geometry(frame)
     assert out.timestamp_ns == frame.timestamp_ns
@@ -125,8 +127,8 @@ def test_frame_keeps_geometry_and_metadata() -> None:
     np.testing.assert_array_equal(out.beam_widths_rad, frame.beam_widths_rad)
     assert out.vertical_aperture_rad == frame.vertical_aperture_rad
     assert out.metadata == frame.metadata
-    np.testing.assert_array_equal(out.intensity, enhance_sonar(data))
-    assert out.equals(frame.with_intensity(enhance_sonar(data)))
+    np.testing.assert_array_equal(out.intensity, enhance_sonar(data, preset="article"))
+    assert out.equals(frame.with_intensity(enhance_sonar(data, preset="article")))
     np.testing.assert_array_equal(frame.intensity, data)  # input untouched
 
 
@@ -144,7 +146,7 @@ def test_frame_keeps_geometry_and_metadata() -> None:
 )
 def test_bad_parameters(kwargs: dict[str, object], match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        enhance_sonar(np.zeros((8, 8), np.uint8), **kwargs)  # type: ignore[arg-type]
+        enhance_sonar(np.zeros((8, 8), np.uint8), preset="article", **kwargs)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize(
@@ -160,14 +162,15 @@ def test_bad_parameters(kwargs: dict[str, object], match: str) -> None:
 )
 def test_bad_data(data: object, match: str) -> None:
     with pytest.raises(ValueError, match=match):
-        enhance_sonar(data)  # type: ignore[call-overload]
+        enhance_sonar(data, preset="article")  # type: ignore[call-overload]
 
 
 def test_bad_mask_and_params_mapping() -> None:
     with pytest.raises(ValueError, match=r"mask must be a bool array of shape \(8, 8\)"):
-        enhance_sonar(np.zeros((8, 8), np.uint8), mask=np.ones((8, 9), bool))
+        enhance_sonar(np.zeros((8, 8), np.uint8), preset="article", mask=np.ones((8, 9), bool))
     with pytest.raises(ValueError, match="mask applies to fan images only"):
-        enhance_sonar(_frame(np.zeros((8, 8), np.uint8)), mask=np.ones((8, 8), bool))
+        enhance_sonar(_frame(np.zeros((8, 8), np.uint8)), preset="article",
+                      mask=np.ones((8, 8), bool))
     assert SonarEnhanceParams.from_mapping({"gamma": 0.5}).gamma == 0.5
     with pytest.raises(ValueError, match=r"unknown sonar enhancement parameter\(s\) \['ksize'\]"):
         SonarEnhanceParams.from_mapping({"ksize": 3})
@@ -218,7 +221,7 @@ def test_real_frames_cnr_rises_and_geometry_kept(shared_data: Path, rel: str) ->
     assert frames
     ratios = []
     for frame in frames:
-        out = enhance_sonar(frame)
+        out = enhance_sonar(frame, preset="article")
         assert out.same_geometry(frame) and out.timestamp_ns == frame.timestamp_ns
         assert out.intensity.dtype == frame.intensity.dtype
         target, background = choose_rois(frame.intensity)
@@ -241,8 +244,8 @@ def test_float_data_need_their_full_scale(tmp_path, capsys):
     data = np.random.default_rng(2).uniform(0.2, 999.5, (30, 12)).astype(np.float32)
     frame = SonarFrame(data, np.radians(np.linspace(-10, 10, 12)), np.linspace(1, 4, 30))
     with pytest.raises(ValueError, match="above full_scale=1"):
-        enhance_sonar(frame)
-    out = enhance_sonar(frame, full_scale=1000.0)
+        enhance_sonar(frame, preset="article")
+    out = enhance_sonar(frame, preset="article", full_scale=1000.0)
     assert out.intensity.max() <= 1000.0 and out.intensity.min() > 200.0  # 1000*(0.2e-3)^0.2
     assert SonarEnhanceParams.from_mapping({"full_scale": 1000}).full_scale == 1000.0
     with pytest.raises(ValueError, match="full_scale must be a finite number > 0"):
@@ -250,7 +253,7 @@ def test_float_data_need_their_full_scale(tmp_path, capsys):
     src = tmp_path / "f.npz"
     write_npz(src, [frame])
     params = tmp_path / "p.yaml"
-    params.write_text("sonar:\n  full_scale: 1000\n")
+    params.write_text("sonar:\n  preset: article\n  full_scale: 1000\n")
     assert main(["enhance", str(src), "-o", str(tmp_path / "o"), "-q"]) == 1
     assert "frame 0" in capsys.readouterr().err
     assert main(["enhance", str(src), "-o", str(tmp_path / "o2"), "--params", str(params),
@@ -273,9 +276,87 @@ def test_results_are_fresh_arrays_not_work_buffers():
     rng = np.random.default_rng(4)
     a = rng.integers(0, 256, (64, 48), dtype=np.uint8)
     b = rng.integers(0, 256, (64, 48), dtype=np.uint8)
-    first = enhance_sonar(a)
+    first = enhance_sonar(a, preset="article")
     kept = first.copy()
-    second = enhance_sonar(b)
+    second = enhance_sonar(b, preset="article")
     np.testing.assert_array_equal(first, kept)  # not overwritten by the second call
     assert not np.shares_memory(first, second)
-    assert not np.shares_memory(enhance_sonar(a, median_ksize=1), a)
+    assert not np.shares_memory(enhance_sonar(a, preset="article", median_ksize=1), a)
+
+
+# ---------------------------------------------------------------- default preset: CNR
+def _documented_rois(shared_data: Path) -> list[tuple[str, np.ndarray, tuple, tuple]]:
+    import json
+
+    import sonoptic.io as io
+    doc = json.loads((shared_data / "sonar" / "cnr_rois.json").read_text())
+    out = []
+    for rel, pairs in doc["rois"].items():
+        with io.open_sonar(shared_data / "sonar" / rel) as src:
+            frames = list(src)
+        for p in pairs:
+            out.append((rel, frames[p["frame"]].intensity, tuple(p["target"]),
+                        tuple(p["background"])))
+    return out
+
+
+def test_default_raises_cnr_on_every_documented_real_roi(shared_data: Path) -> None:
+    import sonoptic.metrics as metrics
+    pairs = _documented_rois(shared_data)
+    assert len(pairs) == 12  # 6 ARIS frames, 3 Oculus pings x 2 backgrounds
+    ratios: dict[str, list[float]] = {}
+    for rel, data, target, background in pairs:
+        before = metrics.cnr(data, target, background)
+        after = metrics.cnr(enhance_sonar(data), target, background)
+        assert after > 1.5 * before, f"{rel}: CNR {before:.3f} -> {after:.3f}"
+        ratios.setdefault(rel.split("/")[0], []).append(after / before)
+    # measured: ARIS x6.1, Oculus x4.7 (docs/enhancement.md)
+    assert np.mean(ratios["aris"]) > 4.0 and np.mean(ratios["oculus"]) > 3.0
+
+
+def test_article_preset_leaves_oculus_cnr_about_unchanged(shared_data: Path) -> None:
+    """The observation the default answers: Eq. 6's gamma 0.2 lifts the background too."""
+    import sonoptic.metrics as metrics
+    ratios = [metrics.cnr(enhance_sonar(d, preset="article"), t, b) / metrics.cnr(d, t, b)
+              for rel, d, t, b in _documented_rois(shared_data) if rel.startswith("oculus")]
+    assert 0.8 < np.mean(ratios) < 1.2 and min(ratios) < 1.0
+
+
+def test_default_raises_cnr_on_the_28_simulated_poses() -> None:
+    import sonoptic.metrics as metrics
+    from sonoptic.sim import ARTICLE_POSES, Scene, cnr_rois, simulate_dataset
+    ratios = []
+    for sim in simulate_dataset(Scene(), list(ARTICLE_POSES), seed=0, camera_size=(160, 90)):
+        target, background = cnr_rois(sim.sonar_mask)
+        before = metrics.cnr(sim.sonar.intensity, target, background)
+        after = metrics.cnr(enhance_sonar(sim.sonar).intensity, target, background)
+        assert after > before, f"{sim.pose.name}: CNR {before:.3f} -> {after:.3f}"
+        ratios.append(after / before)
+    assert len(ratios) == 28 and np.mean(ratios) > 3.0  # measured x4.6
+
+
+@pytest.mark.parametrize(("shape", "dtype"), [((1500, 768), np.uint8), ((601, 250, 3), np.uint8),
+                                              ((513, 256), np.uint16)])
+def test_default_in_two_bands_matches_one_pass(shape: tuple[int, ...], dtype: type) -> None:
+    """The smoothing's radius is added to the bands' overlap, so the seam is invisible."""
+    data = np.random.default_rng(5).integers(0, np.iinfo(dtype).max + 1, shape, dtype=dtype)
+    out = enhance_sonar(data)
+    med = cv2.medianBlur(data, 5) if dtype == np.uint8 else ndimage.median_filter(
+        data, size=(5, 5) if data.ndim == 2 else (5, 5, 1), mode="nearest")
+    sm = cv2.GaussianBlur(med, (7, 13), sigmaX=1.0, sigmaY=2.0, borderType=cv2.BORDER_REPLICATE)
+    top = float(np.iinfo(dtype).max)
+    expected = np.rint(top * (sm.reshape(shape) / top) ** 1.5).astype(dtype)
+    np.testing.assert_array_equal(out, expected)
+
+
+def test_params_presets_and_mapping() -> None:
+    assert SonarEnhanceParams() == SonarEnhanceParams.preset("default")
+    assert SonarEnhanceParams.from_mapping({"preset": "article", "gamma": 0.3}).gamma == 0.3
+    assert SonarEnhanceParams.from_mapping({"preset": "article"}).smooth_sigma_rows == 0.0
+    with pytest.raises(ValueError, match="unknown sonar enhancement preset 'paper'"):
+        enhance_sonar(np.zeros((8, 8), np.uint8), preset="paper")
+    with pytest.raises(ValueError, match=r"smooth_sigma_rows must be a number in \[0.0, 10.0\]"):
+        enhance_sonar(np.zeros((8, 8), np.uint8), smooth_sigma_rows=-1)
+    f = np.random.default_rng(0).random((20, 30)).astype(np.float32)
+    out = enhance_sonar(f)
+    assert out.dtype == np.float32 and 0 <= out.min() and out.max() <= 1

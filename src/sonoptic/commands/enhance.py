@@ -7,11 +7,18 @@ extension, videos too (FFV1 input is written as FFV1, other videos with the
 extension's default codec, 25 fps when the container gives none), sonar recordings
 become sonoptic NPZ (``<stem>.npz``).
 
-``--params FILE`` reads YAML or JSON: either a mapping with ``optical`` and/or
-``sonar`` sections, or a flat mapping of optical parameters::
+``--preset NAME`` picks the optical and sonar presets (``default``, or ``article``
+for the literal reading of the article's Eq. 2-6). ``--params FILE`` reads YAML or
+JSON: either a mapping with ``optical`` and/or ``sonar`` sections, or a flat mapping of
+optical parameters; its values change the preset (a section may name its own
+``preset``)::
 
-    optical: {alpha: 2.0, clahe_clip_limit: 2.5, fusion: multiscale}
+    optical: {preset: article, alpha: 2.0, fusion: naive}
     sonar: {median_ksize: 5, gamma: 0.2}
+
+``--sheet`` also writes ``<output stem>.sheet.jpg`` per input: raw | article | default
+side by side (the first frame of a video or sonar recording), plus the reference image
+of the same stem from ``--reference DIR`` when there is one.
 """
 
 from __future__ import annotations
@@ -27,12 +34,15 @@ import yaml
 
 from sonoptic.errors import SonopticError, with_source
 from sonoptic.optical import EnhanceParams, enhance
-from sonoptic.sonar.enhance import SonarEnhanceParams, enhance_sonar
+from sonoptic.optical.pipeline import ENHANCE_PRESETS
+from sonoptic.sonar.enhance import SONAR_PRESETS, SonarEnhanceParams, enhance_sonar
 
-__all__ = ["PROGRESS_MIN_ITEMS", "load_params", "register", "run"]
+__all__ = ["PROGRESS_MIN_ITEMS", "SHEET_HEIGHT", "load_params", "register", "run"]
 
 #: A progress bar is shown when there are more than this many frames/images to do.
 PROGRESS_MIN_ITEMS = 3
+#: Height in pixels of each panel of a ``--sheet``.
+SHEET_HEIGHT = 256
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -40,9 +50,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "enhance",
         help="enhance optical images/videos and sonar recordings",
         description=(
-            "Enhance images, folders of images and videos with the article's optical "
-            "fusion pipeline, and sonar recordings with median filter + gamma (written "
-            "as sonoptic NPZ)."
+            "Enhance images, folders of images and videos with the optical fusion "
+            "pipeline, and sonar recordings with median filter, speckle smoothing and "
+            "gamma (written as sonoptic NPZ). --preset article is the literal reading of "
+            "the article's Eq. 2-6."
         ),
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT",
@@ -51,13 +62,21 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="output folder (created if missing)")
     p.add_argument("--params", metavar="FILE", default=None,
                    help="YAML or JSON file with 'optical' and/or 'sonar' parameter sections")
+    p.add_argument("--preset", default="default",
+                   choices=sorted(set(ENHANCE_PRESETS) & set(SONAR_PRESETS)),
+                   help="optical and sonar preset (default: %(default)s)")
+    p.add_argument("--sheet", action="store_true",
+                   help="also write <stem>.sheet.jpg: raw | article | default (| reference)")
+    p.add_argument("--reference", metavar="DIR", default=None,
+                   help="folder of reference images (same file stem) for --sheet")
     p.add_argument("--recursive", action="store_true", help="descend into sub-folders")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
 
 
-def load_params(path: str | Path) -> tuple[EnhanceParams, SonarEnhanceParams]:
-    """Read optical and sonar parameters from a YAML/JSON file.
+def load_params(path: str | Path, preset: str = "default"
+                ) -> tuple[EnhanceParams, SonarEnhanceParams]:
+    """Read optical and sonar parameters from a YAML/JSON file (changing ``preset``).
 
     Raises
     ------
@@ -83,11 +102,11 @@ def load_params(path: str | Path) -> tuple[EnhanceParams, SonarEnhanceParams]:
         raise ValueError(f"{p}: expected a mapping of parameters, got {type(data).__name__}")
     try:
         if set(data) <= {"optical", "sonar"}:
-            optical = EnhanceParams.from_mapping(data.get("optical") or {})
-            sonar = SonarEnhanceParams.from_mapping(data.get("sonar") or {})
+            optical = EnhanceParams.from_mapping({"preset": preset, **(data.get("optical") or {})})
+            sonar = SonarEnhanceParams.from_mapping({"preset": preset, **(data.get("sonar") or {})})
         else:
-            optical = EnhanceParams.from_mapping(data)
-            sonar = SonarEnhanceParams()
+            optical = EnhanceParams.from_mapping({"preset": preset, **data})
+            sonar = SonarEnhanceParams.preset(preset)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{p}: {exc}") from None
     return optical, sonar
@@ -179,8 +198,7 @@ def _sonar_frames(job: _Job, params: SonarEnhanceParams, tick: Any) -> int:
         with job.source if job.source is not None else open_sonar(job.src) as src:
             for i, frame in enumerate(src):
                 try:
-                    yield enhance_sonar(frame, median_ksize=params.median_ksize,
-                                        gamma=params.gamma, full_scale=params.full_scale)
+                    yield enhance_sonar(frame, params=params)
                 except ValueError as exc:
                     raise ValueError(with_source(f"{job.src}: frame {i}", exc)) from exc
                 count += 1
@@ -190,15 +208,75 @@ def _sonar_frames(job: _Job, params: SonarEnhanceParams, tick: Any) -> int:
     return count
 
 
+def _first_rgb(job: _Job) -> Any:
+    """The raw picture of a job for its sheet: the image, a video's first frame, or a
+    sonar recording's first polar frame as grey RGB (scaled to 0-255 if not uint8)."""
+    from sonoptic.io import open_sonar
+    from sonoptic.io.optical import VideoReader, read_image
+
+    if job.kind == "image":
+        return read_image(job.src)
+    if job.kind == "video":
+        with VideoReader(job.src) as video:
+            for rgb in video:
+                return rgb
+        raise ValueError(f"{job.src}: video has no frame")
+    with open_sonar(job.src) as src:
+        for frame in src:
+            return frame
+    raise ValueError(f"{job.src}: recording has no frame")
+
+
+def _grey_rgb(data: Any) -> Any:
+    import numpy as np
+
+    arr = np.asarray(data)
+    if arr.dtype != np.uint8:
+        top = float(arr.max()) or 1.0
+        arr = np.clip(np.rint(arr.astype(np.float64) * (255.0 / top)), 0, 255).astype(np.uint8)
+    return np.repeat(arr[:, :, None], 3, axis=2)
+
+
+def _write_sheet(job: _Job, refdir: Path | None) -> Path:
+    """Write ``<dst without suffix>.sheet.jpg`` for one job and return its path."""
+    from sonoptic.io import IMAGE_EXTENSIONS
+    from sonoptic.io.optical import read_image, write_image
+    from sonoptic.optical.sheet import comparison_panels, side_by_side
+    from sonoptic.sonar.frame import SonarFrame
+
+    raw = _first_rgb(job)
+    if isinstance(raw, SonarFrame):
+        panels = [("raw", _grey_rgb(raw.intensity)),
+                  ("article", _grey_rgb(enhance_sonar(raw, preset="article").intensity)),
+                  ("default", _grey_rgb(enhance_sonar(raw).intensity))]
+    else:
+        ref = None
+        if refdir is not None:
+            found = [f for f in sorted(refdir.iterdir())
+                     if f.stem == job.src.stem and f.suffix.lower() in IMAGE_EXTENSIONS]
+            if found:
+                ref = read_image(found[0])
+                if ref.shape != raw.shape:
+                    raise ValueError(f"{found[0]}: reference of shape {ref.shape}, the "
+                                     f"input has {raw.shape}")
+        panels = comparison_panels(raw, ref)
+    dst = job.dst.with_name(job.dst.name.split(".")[0] + ".sheet.jpg")
+    write_image(dst, side_by_side(panels, height=SHEET_HEIGHT), quality=85)
+    return dst
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from sonoptic.io.optical import read_image, write_image
 
     if args.params:
-        optical, sonar = load_params(args.params)
+        optical, sonar = load_params(args.params, args.preset)
     else:
-        optical, sonar = EnhanceParams(), SonarEnhanceParams()
+        optical, sonar = EnhanceParams.preset(args.preset), SonarEnhanceParams.preset(args.preset)
+    refdir = Path(args.reference) if args.reference else None
+    if refdir is not None and not refdir.is_dir():
+        raise ValueError(f"--reference {refdir}: not a folder")
     outdir = Path(args.output)
     if outdir.exists() and not outdir.is_dir():
         raise ValueError(f"-o {outdir}: exists and is not a folder")
@@ -221,6 +299,8 @@ def run(args: argparse.Namespace) -> int:
                     counts["video"] += _video_frames(job, optical, bar.update)
                 else:
                     counts["sonar"] += _sonar_frames(job, sonar, bar.update)
+                if args.sheet:
+                    _write_sheet(job, refdir)
             except (SonopticError, ValueError, OSError) as exc:  # report it, do the rest
                 bar.write(f"sonoptic: error: {with_source(job.src, exc)}", file=sys.stderr)
                 failed += 1

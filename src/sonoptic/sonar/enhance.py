@@ -1,12 +1,17 @@
-"""Sonar image enhancement of the article (Sec. 2.2): median filter, then gamma (Eq. 6).
+"""Sonar image enhancement: median filter, speckle smoothing, then gamma.
 
-``J = S (I / S)^gamma`` with ``S`` the full scale (255 for 8-bit data), after a
-``k x k`` median filter. Works on a :class:`~sonoptic.sonar.frame.SonarFrame` (polar
-data; the geometry is kept) and on plain 2-D or 3-D arrays such as rendered fan images.
+``J = S (G * median_k(I) / S)^gamma`` with ``S`` the full scale (255 for 8-bit data),
+``median_k`` a ``k x k`` median and ``G`` an anisotropic Gaussian. The ``article``
+preset is the article's Eq. 6 (median 5 x 5, no Gaussian, gamma 0.2); the default
+(median 5 x 5, Gaussian of 2 cells along rows and 1 across, gamma 1.5) raises the
+contrast-to-noise ratio on real frames as well (see ``docs/enhancement.md``). Works on
+a :class:`~sonoptic.sonar.frame.SonarFrame` (polar data; the geometry is kept) and on
+plain 2-D or 3-D arrays such as rendered fan images.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -20,61 +25,123 @@ from scipy import ndimage
 from sonoptic._work import run_rows, scratch, worth_splitting
 from sonoptic.sonar.frame import SonarFrame
 
-__all__ = ["GAMMA_LIMITS", "MEDIAN_KSIZE_LIMITS", "SonarEnhanceParams", "enhance_sonar"]
+__all__ = [
+    "GAMMA_LIMITS",
+    "MEDIAN_KSIZE_LIMITS",
+    "SMOOTH_SIGMA_LIMITS",
+    "SONAR_PRESETS",
+    "SonarEnhanceParams",
+    "enhance_sonar",
+]
 
 #: Accepted gamma values (Eq. 6); the article uses 0.2.
 GAMMA_LIMITS: tuple[float, float] = (0.01, 10.0)
 #: Accepted median kernel sides (odd); 1 switches the filter off. The article uses 5.
 MEDIAN_KSIZE_LIMITS: tuple[int, int] = (1, 31)
+#: Accepted standard deviations (in cells) of the speckle-smoothing Gaussian.
+SMOOTH_SIGMA_LIMITS: tuple[float, float] = (0.0, 10.0)
 
 A = TypeVar("A", bound=np.ndarray)  # type: ignore[type-arg]
 
 
 @dataclass(frozen=True)
 class SonarEnhanceParams:
-    """Validated parameters of :func:`enhance_sonar`.
+    """Validated parameters of :func:`enhance_sonar`; the defaults are the default preset.
+
+    Named presets are in :data:`SONAR_PRESETS` (:meth:`preset`): ``"default"`` (=
+    ``SonarEnhanceParams()``) and ``"article"`` (Eq. 6: median 5, no smoothing,
+    gamma 0.2).
 
     Parameters
     ----------
     median_ksize : int
-        Odd side of the square median window, in [1, 31]; default 5 (article).
+        Odd side of the square median window, in [1, 31]; default 5 (article). It
+        removes isolated speckle peaks and dropouts.
     gamma : float
-        Exponent gamma2 of Eq. 6, in [0.01, 10]; default 0.2 (article). Below 1 it
-        brightens weak echoes.
+        Exponent, in [0.01, 10]; default 1.5 (``article``: 0.2, which brightens weak
+        echoes and with them the background). Above 1 it widens the gap between
+        echoes and the darker water relative to the water's own spread.
+    smooth_sigma_rows, smooth_sigma_cols : float
+        Standard deviations in cells (rows = ranges, columns = beams of a polar frame)
+        of a Gaussian after the median, in [0, 10]; 0 switches an axis off. Defaults
+        2.0 and 1.0 (``article``: 0, 0). Speckle is averaged over a few cells (its
+        grain is about one cell), more along range where cells are finest.
     full_scale : float or None
         The intensity that maps to itself (see :func:`enhance_sonar`); ``None`` (default)
         is the dtype's maximum for integers and 1.0 for floats.
+
+    Notes
+    -----
+    The default was chosen on the contrast-to-noise ratio (CNR, article Eq. 11) of the
+    real ARIS and Oculus samples with the ROIs of ``data/sonar/cnr_rois.json`` and of
+    the simulator's 28 poses (``sim.dataset.cnr_rois``) among median, Lee filter,
+    log-domain Gaussian, median + Gaussian and gamma variants; the table is in
+    ``docs/enhancement.md``. Eq. 6 leaves the Oculus CNR unchanged on average (x1.00,
+    lower on 3 of 6 ROI pairs); the default raises it on every ROI pair of every
+    real and simulated frame.
     """
 
     median_ksize: int = 5
-    gamma: float = 0.2
+    gamma: float = 1.5
+    smooth_sigma_rows: float = 2.0
+    smooth_sigma_cols: float = 1.0
     full_scale: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "median_ksize", _check_ksize(self.median_ksize))
         object.__setattr__(self, "gamma", _check_gamma(self.gamma))
+        for name in ("smooth_sigma_rows", "smooth_sigma_cols"):
+            object.__setattr__(self, name, _check_sigma(name, getattr(self, name)))
         if self.full_scale is not None:
             object.__setattr__(self, "full_scale", _check_full_scale(self.full_scale))
 
     @classmethod
+    def preset(cls, name: str) -> SonarEnhanceParams:
+        """The named preset of :data:`SONAR_PRESETS` (``"default"`` or ``"article"``)."""
+        if not isinstance(name, str) or name not in SONAR_PRESETS:
+            raise ValueError(
+                f"unknown sonar enhancement preset {name!r}; expected one of "
+                f"{sorted(SONAR_PRESETS)}"
+            )
+        return SONAR_PRESETS[name]
+
+    @classmethod
     def from_mapping(cls, values: Any) -> SonarEnhanceParams:
-        """Build from a mapping (e.g. parsed YAML); unknown keys raise ValueError."""
+        """Build from a mapping (e.g. parsed YAML); unknown keys raise ValueError.
+
+        A key ``preset`` names the preset the other keys change (default ``"default"``).
+        """
         if not isinstance(values, dict):
             raise ValueError(
                 f"sonar parameters must be a mapping, got {type(values).__name__}"
             )
-        unknown = sorted(set(values) - {"median_ksize", "gamma", "full_scale"})
+        names = set(_FIELDS)
+        unknown = sorted(set(values) - names - {"preset"})
         if unknown:
             raise ValueError(
                 f"unknown sonar enhancement parameter(s) {unknown}; expected some of "
-                "['full_scale', 'gamma', 'median_ksize']"
+                f"{sorted(names | {'preset'})}"
             )
-        return cls(**values)
+        kw = dict(values)
+        base = cls.preset(kw.pop("preset")) if "preset" in kw else cls()
+        return dataclasses.replace(base, **kw) if kw else base
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values."""
-        return {"median_ksize": self.median_ksize, "gamma": self.gamma,
-                "full_scale": self.full_scale}
+        return {name: getattr(self, name) for name in _FIELDS}
+
+
+_FIELDS = ("median_ksize", "gamma", "smooth_sigma_rows", "smooth_sigma_cols", "full_scale")
+
+def _check_sigma(name: str, value: Any) -> float:
+    lo, hi = SMOOTH_SIGMA_LIMITS
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(v) or not lo <= v <= hi:
+        raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {value!r}")
+    return v
 
 
 def _check_ksize(value: Any) -> int:
@@ -109,6 +176,14 @@ def _check_gamma(value: Any) -> float:
     return g
 
 
+#: Named presets: ``"default"`` and ``"article"`` (Eq. 6, median 5 x 5 and gamma 0.2).
+SONAR_PRESETS: dict[str, SonarEnhanceParams] = {
+    "default": SonarEnhanceParams(),
+    "article": SonarEnhanceParams(median_ksize=5, gamma=0.2, smooth_sigma_rows=0.0,
+                                  smooth_sigma_cols=0.0),
+}
+
+
 @lru_cache(maxsize=32)
 def _gamma_lut(dtype_str: str, gamma: float) -> NDArray[Any]:
     dtype = np.dtype(dtype_str)
@@ -136,29 +211,61 @@ def _median(arr: NDArray[Any], k: int, *, work: bool = False) -> NDArray[Any]:
     return ndimage.median_filter(contiguous, size=size, mode="nearest")
 
 
-def _median_lut(arr: NDArray[Any], k: int, lut: NDArray[Any]) -> NDArray[Any]:
-    """``lut[median_k(arr)]`` for a contiguous uint8/uint16 array.
+def _ksize(sigma: float) -> int:
+    return 2 * math.ceil(3.0 * sigma) + 1 if sigma > 0.0 else 1
+
+
+def _smooth(arr: NDArray[Any], sigmas: tuple[float, float]) -> NDArray[Any]:
+    """The Gaussian of ``sigmas`` (rows, columns) of ``arr`` (edges replicated).
+
+    uint8, uint16 and float32/64 use OpenCV (each channel separately; integers are
+    rounded by OpenCV's fixed-point filter); other dtypes are returned as float64.
+    """
+    sr, sc = sigmas
+    if sr == 0.0 and sc == 0.0:
+        return arr
+    work = arr if arr.dtype in (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32),
+                                np.dtype(np.float64)) else arr.astype(np.float64)
+    out = cv2.GaussianBlur(np.ascontiguousarray(work), (_ksize(sc), _ksize(sr)),
+                           sigmaX=sc, sigmaY=sr, borderType=cv2.BORDER_REPLICATE)
+    return out.reshape(arr.shape)
+
+
+def _median_lut(arr: NDArray[Any], k: int, lut: NDArray[Any],
+                sigmas: tuple[float, float] = (0.0, 0.0)) -> NDArray[Any]:
+    """``lut[G * median_k(arr)]`` for a contiguous uint8/uint16 array.
 
     Large arrays are done in two row bands on two threads (OpenCV's median runs on one);
-    each band's median is computed with ``k // 2`` rows of its neighbour band, so the
-    result is the same as one call. The median goes to a kept work buffer and only the
-    lookup makes the returned array (a fresh multi-megabyte array costs first-touch
-    page faults worth about a third of the lookup pass).
+    each band is computed with ``k // 2`` plus the Gaussian's radius rows of its
+    neighbour band, so the result is the same as one call. The median goes to a kept
+    work buffer and only the lookup makes the returned array (a fresh multi-megabyte
+    array costs first-touch page faults worth about a third of the lookup pass).
     """
     out = np.empty_like(arr)
-    rows, half = arr.shape[0], k // 2
+    rows = arr.shape[0]
+    g_half = _ksize(sigmas[0]) // 2
+    half = k // 2 + g_half
 
     def band(r0: int, r1: int) -> None:
         if r0 == r1:
             return
         a, b = max(0, r0 - half), min(rows, r1 + half)
-        med = _median(arr[a:b], k, work=True)[r0 - a:r1 - a]
+        med = _smooth(_median(arr[a:b], k, work=True), sigmas)[r0 - a:r1 - a]
         if arr.dtype == np.uint8:
             cv2.LUT(med, lut, dst=out[r0:r1])
         else:
             np.take(lut, med, out=out[r0:r1])
 
-    run_rows(band, rows, parallel=rows >= 4 * k and worth_splitting(arr.size))
+    run_rows(band, rows, parallel=rows >= 4 * (k + 2 * g_half) and worth_splitting(arr.size))
+    return out
+
+
+def _smooth_keep_dtype(arr: NDArray[Any], sigmas: tuple[float, float]) -> NDArray[Any]:
+    """:func:`_smooth`; integer results of other dtypes are rounded back to the dtype."""
+    out = _smooth(arr, sigmas)
+    if out.dtype != arr.dtype:
+        info = np.iinfo(arr.dtype)
+        out = np.clip(np.rint(out), info.min, info.max).astype(arr.dtype)
     return out
 
 
@@ -192,10 +299,14 @@ def _gamma(arr: NDArray[Any], gamma: float, full_scale: float | None) -> NDArray
 def enhance_sonar(
     data: SonarFrame,
     *,
-    median_ksize: int = ...,
-    gamma: float = ...,
+    preset: str = ...,
+    median_ksize: int | None = ...,
+    gamma: float | None = ...,
+    smooth_sigma_rows: float | None = ...,
+    smooth_sigma_cols: float | None = ...,
     full_scale: float | None = ...,
     mask: NDArray[np.bool_] | None = ...,
+    params: SonarEnhanceParams | None = ...,
 ) -> SonarFrame: ...
 
 
@@ -203,24 +314,36 @@ def enhance_sonar(
 def enhance_sonar(
     data: A,
     *,
-    median_ksize: int = ...,
-    gamma: float = ...,
+    preset: str = ...,
+    median_ksize: int | None = ...,
+    gamma: float | None = ...,
+    smooth_sigma_rows: float | None = ...,
+    smooth_sigma_cols: float | None = ...,
     full_scale: float | None = ...,
     mask: NDArray[np.bool_] | None = ...,
+    params: SonarEnhanceParams | None = ...,
 ) -> A: ...
 
 
 def enhance_sonar(
     data: SonarFrame | NDArray[Any],
     *,
-    median_ksize: int = 5,
-    gamma: float = 0.2,
+    preset: str = "default",
+    median_ksize: int | None = None,
+    gamma: float | None = None,
+    smooth_sigma_rows: float | None = None,
+    smooth_sigma_cols: float | None = None,
     full_scale: float | None = None,
     mask: NDArray[np.bool_] | None = None,
+    params: SonarEnhanceParams | None = None,
 ) -> SonarFrame | NDArray[Any]:
-    """Median filter then gamma correction, the article's sonar enhancement (Eq. 6).
+    """Median filter, speckle smoothing, then gamma correction.
 
-    ``J = S (median_k(I) / S)^gamma`` with ``S`` the full scale.
+    ``J = S (G * median_k(I) / S)^gamma`` with ``S`` the full scale and ``G`` a
+    Gaussian of ``smooth_sigma_rows`` x ``smooth_sigma_cols`` cells. The ``article``
+    preset is Eq. 6 (median 5 x 5, no Gaussian, gamma 0.2); the default preset
+    (median 5, Gaussian 2 x 1 cells, gamma 1.5) is chosen on the contrast-to-noise
+    ratio of real and simulated frames (:class:`SonarEnhanceParams`).
 
     Parameters
     ----------
@@ -229,58 +352,79 @@ def enhance_sonar(
         with the same geometry, timestamp and metadata is returned), or an array of
         shape ``(H, W)`` or ``(H, W, C)``, e.g. a rendered fan image (each channel is
         filtered separately).
+    preset : {"default", "article"}, optional
+        The preset (:data:`SONAR_PRESETS`) that gives every value not passed.
     median_ksize : int, optional
-        Odd median window side in [1, 31]; 1 skips the filter. Default 5. Borders
-        replicate the edge values.
+        Odd median window side in [1, 31]; 1 skips the filter. Borders replicate the
+        edge values.
     gamma : float, optional
-        Exponent in [0.01, 10]; default 0.2.
+        Exponent in [0.01, 10].
+    smooth_sigma_rows, smooth_sigma_cols : float, optional
+        Gaussian standard deviations in cells along rows (ranges) and columns (beams),
+        in [0, 10]; 0 switches an axis off. Borders replicate.
     full_scale : float, optional
         The value ``S`` that maps to itself. Default: the dtype's maximum for integer
         data (255 for uint8, which is Eq. 6 exactly; 65535 for uint16) and 1.0 for
         float data. Pass e.g. 80.0 for float data in dB.
     mask : ndarray of bool, shape (H, W), optional
         For fan images: pixels where ``mask`` is false (outside the fan) are copied
-        unchanged. Without it the median also mixes background pixels into the fan's
-        outer edge, one to two pixels deep; only inside-fan pixels are meaningful
+        unchanged. Without it the filters also mix background pixels into the fan's
+        outer edge, a few pixels deep; only inside-fan pixels are meaningful
         either way. Not allowed for a SonarFrame (every polar cell is data).
+    params : SonarEnhanceParams, optional
+        All values at once (instead of ``preset``); keyword values still override it.
 
     Returns
     -------
     SonarFrame or ndarray
         Same type, shape and dtype as ``data``. uint8 and uint16 use a lookup table
-        (``rint``); other integer dtypes are computed in float64, rounded and clipped
-        to the dtype; float32/float64 stay float.
+        (``rint``) after OpenCV's integer filters; other integer dtypes are computed in
+        float64, rounded and clipped to the dtype; float32/float64 stay float.
 
     Raises
     ------
     ValueError
-        Bad parameters, an empty array, NaN/inf values, negative values (the power
-        is undefined), float values above the full scale, a wrong ``mask`` shape, or an
-        unsupported dtype (bool, complex, object).
+        Bad parameters or preset, an empty array, NaN/inf values, negative values (the
+        power is undefined), float values above the full scale, a wrong ``mask`` shape,
+        or an unsupported dtype (bool, complex, object).
 
     References
     ----------
     .. [1] Article Sec. 2.2, Eq. 6: median filter (5 x 5) and gamma correction
            (gamma2 = 0.2).
+    .. [2] J. W. Goodman, "Some fundamental properties of speckle", J. Opt. Soc. Am.
+           66(11), 1145-1150, 1976 (speckle averaging over independent cells).
     """
-    k = _check_ksize(median_ksize)
-    g = _check_gamma(gamma)
+    base = params if params is not None else SonarEnhanceParams.preset(preset)
+    if not isinstance(base, SonarEnhanceParams):
+        raise ValueError(f"params must be a SonarEnhanceParams, got {type(base).__name__}")
+    k = _check_ksize(base.median_ksize if median_ksize is None else median_ksize)
+    g = _check_gamma(base.gamma if gamma is None else gamma)
+    sigmas = (
+        _check_sigma("smooth_sigma_rows",
+                     base.smooth_sigma_rows if smooth_sigma_rows is None else smooth_sigma_rows),
+        _check_sigma("smooth_sigma_cols",
+                     base.smooth_sigma_cols if smooth_sigma_cols is None else smooth_sigma_cols),
+    )
+    if full_scale is None:
+        full_scale = base.full_scale
     if full_scale is not None:
         full_scale = _check_full_scale(full_scale)
     if isinstance(data, SonarFrame):
         if mask is not None:
             raise ValueError("mask applies to fan images only, not to a SonarFrame")
-        return data.with_intensity(_enhance_array(data.intensity, k, g, full_scale, None))
+        return data.with_intensity(_enhance_array(data.intensity, k, g, full_scale, None,
+                                                  sigmas))
     if not isinstance(data, np.ndarray):
         raise ValueError(
             f"data must be a SonarFrame or a numpy array, got {type(data).__name__}"
         )
-    return _enhance_array(data, k, g, full_scale, mask)
+    return _enhance_array(data, k, g, full_scale, mask, sigmas)
 
 
 def _enhance_array(
     arr: NDArray[Any], k: int, g: float, full_scale: float | None,
-    mask: NDArray[np.bool_] | None,
+    mask: NDArray[np.bool_] | None, sigmas: tuple[float, float] = (0.0, 0.0),
 ) -> NDArray[Any]:
     if arr.ndim not in (2, 3):
         raise ValueError(f"data must be 2-D (H, W) or 3-D (H, W, C), got shape {arr.shape}")
@@ -311,9 +455,9 @@ def _enhance_array(
                 f"{mask.dtype} {mask.shape}"
             )
     if full_scale is None and arr.dtype in (np.dtype(np.uint8), np.dtype(np.uint16)):
-        out = _median_lut(np.ascontiguousarray(arr), k, _gamma_lut(arr.dtype.str, g))
+        out = _median_lut(np.ascontiguousarray(arr), k, _gamma_lut(arr.dtype.str, g), sigmas)
     else:
-        out = _gamma(_median(arr, k), g, full_scale)
+        out = _gamma(_smooth_keep_dtype(_median(arr, k), sigmas), g, full_scale)
     if mask is not None:
         out[~mask] = arr[~mask]
     return out
