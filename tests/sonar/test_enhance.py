@@ -73,11 +73,11 @@ def test_single_channel_3d_arrays_keep_their_shape() -> None:
 
 def test_article_preset_is_equation_6() -> None:
     p = SonarEnhanceParams.preset("article")
-    assert (p.median_ksize, p.gamma, p.smooth_sigma_rows, p.smooth_sigma_cols) == (5, 0.2, 0, 0)
+    assert (p.median_ksize, p.gamma, p.smooth_rows, p.smooth_cols) == (5, 0.2, 1, 1)
     data = np.random.default_rng(0).integers(0, 256, (30, 20), dtype=np.uint8)
     np.testing.assert_array_equal(enhance_sonar(data, preset="article"),
                                   enhance_sonar(data, median_ksize=5, gamma=0.2,
-                                                smooth_sigma_rows=0, smooth_sigma_cols=0))
+                                                smooth_rows=1, smooth_cols=1))
     # gamma 0.2 brightens: J = 255 (I/255)^0.2
     flat = np.full((9, 9), 64, np.uint8)
     assert enhance_sonar(flat, preset="article")[4, 4] == round(255 * (64 / 255) ** 0.2)
@@ -310,7 +310,7 @@ def test_default_raises_cnr_on_every_documented_real_roi(shared_data: Path) -> N
         after = metrics.cnr(enhance_sonar(data), target, background)
         assert after > 1.5 * before, f"{rel}: CNR {before:.3f} -> {after:.3f}"
         ratios.setdefault(rel.split("/")[0], []).append(after / before)
-    # measured: ARIS x6.1, Oculus x4.7 (docs/enhancement.md)
+    # measured: ARIS x6.2, Oculus x4.7 (docs/enhancement.md)
     assert np.mean(ratios["aris"]) > 4.0 and np.mean(ratios["oculus"]) > 3.0
 
 
@@ -338,12 +338,12 @@ def test_default_raises_cnr_on_the_28_simulated_poses() -> None:
 @pytest.mark.parametrize(("shape", "dtype"), [((1500, 768), np.uint8), ((601, 250, 3), np.uint8),
                                               ((513, 256), np.uint16)])
 def test_default_in_two_bands_matches_one_pass(shape: tuple[int, ...], dtype: type) -> None:
-    """The smoothing's radius is added to the bands' overlap, so the seam is invisible."""
+    """The box mean's half height is added to the bands' overlap: no seam."""
     data = np.random.default_rng(5).integers(0, np.iinfo(dtype).max + 1, shape, dtype=dtype)
     out = enhance_sonar(data)
     med = cv2.medianBlur(data, 5) if dtype == np.uint8 else ndimage.median_filter(
         data, size=(5, 5) if data.ndim == 2 else (5, 5, 1), mode="nearest")
-    sm = cv2.GaussianBlur(med, (7, 13), sigmaX=1.0, sigmaY=2.0, borderType=cv2.BORDER_REPLICATE)
+    sm = cv2.boxFilter(med, -1, (3, 7), borderType=cv2.BORDER_REPLICATE)
     top = float(np.iinfo(dtype).max)
     expected = np.rint(top * (sm.reshape(shape) / top) ** 1.5).astype(dtype)
     np.testing.assert_array_equal(out, expected)
@@ -352,11 +352,11 @@ def test_default_in_two_bands_matches_one_pass(shape: tuple[int, ...], dtype: ty
 def test_params_presets_and_mapping() -> None:
     assert SonarEnhanceParams() == SonarEnhanceParams.preset("default")
     assert SonarEnhanceParams.from_mapping({"preset": "article", "gamma": 0.3}).gamma == 0.3
-    assert SonarEnhanceParams.from_mapping({"preset": "article"}).smooth_sigma_rows == 0.0
+    assert SonarEnhanceParams.from_mapping({"preset": "article"}).smooth_rows == 1
     with pytest.raises(ValueError, match="unknown sonar enhancement preset 'paper'"):
         enhance_sonar(np.zeros((8, 8), np.uint8), preset="paper")
-    with pytest.raises(ValueError, match=r"smooth_sigma_rows must be a number in \[0.0, 10.0\]"):
-        enhance_sonar(np.zeros((8, 8), np.uint8), smooth_sigma_rows=-1)
+    with pytest.raises(ValueError, match=r"smooth_rows must be an odd integer in \[1, 31\]"):
+        enhance_sonar(np.zeros((8, 8), np.uint8), smooth_rows=4)
     f = np.random.default_rng(0).random((20, 30)).astype(np.float32)
     out = enhance_sonar(f)
     assert out.dtype == np.float32 and 0 <= out.min() and out.max() <= 1

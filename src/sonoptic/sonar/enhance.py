@@ -1,9 +1,9 @@
 """Sonar image enhancement: median filter, speckle smoothing, then gamma.
 
 ``J = S (G * median_k(I) / S)^gamma`` with ``S`` the full scale (255 for 8-bit data),
-``median_k`` a ``k x k`` median and ``G`` an anisotropic Gaussian. The ``article``
-preset is the article's Eq. 6 (median 5 x 5, no Gaussian, gamma 0.2); the default
-(median 5 x 5, Gaussian of 2 cells along rows and 1 across, gamma 1.5) raises the
+``median_k`` a ``k x k`` median and ``G`` a box mean over a few cells (speckle
+averaging). The ``article`` preset is the article's Eq. 6 (median 5 x 5, no mean,
+gamma 0.2); the default (median 5 x 5, mean over 7 rows x 3 columns, gamma 1.5) raises the
 contrast-to-noise ratio on real frames as well (see ``docs/enhancement.md``). Works on
 a :class:`~sonoptic.sonar.frame.SonarFrame` (polar data; the geometry is kept) and on
 plain 2-D or 3-D arrays such as rendered fan images.
@@ -28,7 +28,7 @@ from sonoptic.sonar.frame import SonarFrame
 __all__ = [
     "GAMMA_LIMITS",
     "MEDIAN_KSIZE_LIMITS",
-    "SMOOTH_SIGMA_LIMITS",
+    "SMOOTH_SIZE_LIMITS",
     "SONAR_PRESETS",
     "SonarEnhanceParams",
     "enhance_sonar",
@@ -38,8 +38,8 @@ __all__ = [
 GAMMA_LIMITS: tuple[float, float] = (0.01, 10.0)
 #: Accepted median kernel sides (odd); 1 switches the filter off. The article uses 5.
 MEDIAN_KSIZE_LIMITS: tuple[int, int] = (1, 31)
-#: Accepted standard deviations (in cells) of the speckle-smoothing Gaussian.
-SMOOTH_SIGMA_LIMITS: tuple[float, float] = (0.0, 10.0)
+#: Accepted sides (odd, in cells) of the speckle-averaging box mean; 1 is off.
+SMOOTH_SIZE_LIMITS: tuple[int, int] = (1, 31)
 
 A = TypeVar("A", bound=np.ndarray)  # type: ignore[type-arg]
 
@@ -61,11 +61,13 @@ class SonarEnhanceParams:
         Exponent, in [0.01, 10]; default 1.5 (``article``: 0.2, which brightens weak
         echoes and with them the background). Above 1 it widens the gap between
         echoes and the darker water relative to the water's own spread.
-    smooth_sigma_rows, smooth_sigma_cols : float
-        Standard deviations in cells (rows = ranges, columns = beams of a polar frame)
-        of a Gaussian after the median, in [0, 10]; 0 switches an axis off. Defaults
-        2.0 and 1.0 (``article``: 0, 0). Speckle is averaged over a few cells (its
-        grain is about one cell), more along range where cells are finest.
+    smooth_rows, smooth_cols : int
+        Odd sides in cells (rows = ranges, columns = beams of a polar frame) of a box
+        mean after the median, in [1, 31]; 1 switches an axis off. Defaults 7 and 3
+        (``article``: 1, 1). Speckle is averaged over a few cells (its grain is about
+        one cell; averaging N independent looks divides its spread by sqrt(N)), more
+        along range where cells are finest. A Gaussian of 2 x 1 cells did the same
+        (CNR within 2 %) at six times the cost.
     full_scale : float or None
         The intensity that maps to itself (see :func:`enhance_sonar`); ``None`` (default)
         is the dtype's maximum for integers and 1.0 for floats.
@@ -83,15 +85,15 @@ class SonarEnhanceParams:
 
     median_ksize: int = 5
     gamma: float = 1.5
-    smooth_sigma_rows: float = 2.0
-    smooth_sigma_cols: float = 1.0
+    smooth_rows: int = 7
+    smooth_cols: int = 3
     full_scale: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "median_ksize", _check_ksize(self.median_ksize))
         object.__setattr__(self, "gamma", _check_gamma(self.gamma))
-        for name in ("smooth_sigma_rows", "smooth_sigma_cols"):
-            object.__setattr__(self, name, _check_sigma(name, getattr(self, name)))
+        for name in ("smooth_rows", "smooth_cols"):
+            object.__setattr__(self, name, _check_size(name, getattr(self, name)))
         if self.full_scale is not None:
             object.__setattr__(self, "full_scale", _check_full_scale(self.full_scale))
 
@@ -131,17 +133,17 @@ class SonarEnhanceParams:
         return {name: getattr(self, name) for name in _FIELDS}
 
 
-_FIELDS = ("median_ksize", "gamma", "smooth_sigma_rows", "smooth_sigma_cols", "full_scale")
+_FIELDS = ("median_ksize", "gamma", "smooth_rows", "smooth_cols", "full_scale")
 
-def _check_sigma(name: str, value: Any) -> float:
-    lo, hi = SMOOTH_SIGMA_LIMITS
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {value!r}") from None
-    if isinstance(value, bool) or not math.isfinite(v) or not lo <= v <= hi:
-        raise ValueError(f"{name} must be a number in [{lo}, {hi}], got {value!r}")
-    return v
+def _check_size(name: str, value: Any) -> int:
+    lo, hi = SMOOTH_SIZE_LIMITS
+    integral_float = isinstance(value, float | np.floating) and float(value).is_integer()
+    if isinstance(value, bool) or not (isinstance(value, int | np.integer) or integral_float):
+        raise ValueError(f"{name} must be an odd integer in [{lo}, {hi}], got {value!r}")
+    k = int(value)
+    if not (lo <= k <= hi) or k % 2 == 0:
+        raise ValueError(f"{name} must be an odd integer in [{lo}, {hi}], got {value!r}")
+    return k
 
 
 def _check_ksize(value: Any) -> int:
@@ -179,8 +181,7 @@ def _check_gamma(value: Any) -> float:
 #: Named presets: ``"default"`` and ``"article"`` (Eq. 6, median 5 x 5 and gamma 0.2).
 SONAR_PRESETS: dict[str, SonarEnhanceParams] = {
     "default": SonarEnhanceParams(),
-    "article": SonarEnhanceParams(median_ksize=5, gamma=0.2, smooth_sigma_rows=0.0,
-                                  smooth_sigma_cols=0.0),
+    "article": SonarEnhanceParams(median_ksize=5, gamma=0.2, smooth_rows=1, smooth_cols=1),
 }
 
 
@@ -211,28 +212,24 @@ def _median(arr: NDArray[Any], k: int, *, work: bool = False) -> NDArray[Any]:
     return ndimage.median_filter(contiguous, size=size, mode="nearest")
 
 
-def _ksize(sigma: float) -> int:
-    return 2 * math.ceil(3.0 * sigma) + 1 if sigma > 0.0 else 1
+def _smooth(arr: NDArray[Any], sizes: tuple[int, int]) -> NDArray[Any]:
+    """The box mean of ``sizes`` (rows, columns) cells of ``arr`` (edges replicated).
 
-
-def _smooth(arr: NDArray[Any], sigmas: tuple[float, float]) -> NDArray[Any]:
-    """The Gaussian of ``sigmas`` (rows, columns) of ``arr`` (edges replicated).
-
-    uint8, uint16 and float32/64 use OpenCV (each channel separately; integers are
-    rounded by OpenCV's fixed-point filter); other dtypes are returned as float64.
+    uint8, uint16 and float32/64 use OpenCV's ``boxFilter`` (each channel separately;
+    integers rounded); other dtypes are returned as float64.
     """
-    sr, sc = sigmas
-    if sr == 0.0 and sc == 0.0:
+    sr, sc = sizes
+    if sr == 1 and sc == 1:
         return arr
     work = arr if arr.dtype in (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32),
                                 np.dtype(np.float64)) else arr.astype(np.float64)
-    out = cv2.GaussianBlur(np.ascontiguousarray(work), (_ksize(sc), _ksize(sr)),
-                           sigmaX=sc, sigmaY=sr, borderType=cv2.BORDER_REPLICATE)
+    out = cv2.boxFilter(np.ascontiguousarray(work), -1, (sc, sr), normalize=True,
+                        borderType=cv2.BORDER_REPLICATE)
     return out.reshape(arr.shape)
 
 
 def _median_lut(arr: NDArray[Any], k: int, lut: NDArray[Any],
-                sigmas: tuple[float, float] = (0.0, 0.0)) -> NDArray[Any]:
+                sizes: tuple[int, int] = (1, 1)) -> NDArray[Any]:
     """``lut[G * median_k(arr)]`` for a contiguous uint8/uint16 array.
 
     Large arrays are done in two row bands on two threads (OpenCV's median runs on one);
@@ -243,14 +240,14 @@ def _median_lut(arr: NDArray[Any], k: int, lut: NDArray[Any],
     """
     out = np.empty_like(arr)
     rows = arr.shape[0]
-    g_half = _ksize(sigmas[0]) // 2
+    g_half = sizes[0] // 2
     half = k // 2 + g_half
 
     def band(r0: int, r1: int) -> None:
         if r0 == r1:
             return
         a, b = max(0, r0 - half), min(rows, r1 + half)
-        med = _smooth(_median(arr[a:b], k, work=True), sigmas)[r0 - a:r1 - a]
+        med = _smooth(_median(arr[a:b], k, work=True), sizes)[r0 - a:r1 - a]
         if arr.dtype == np.uint8:
             cv2.LUT(med, lut, dst=out[r0:r1])
         else:
@@ -260,9 +257,9 @@ def _median_lut(arr: NDArray[Any], k: int, lut: NDArray[Any],
     return out
 
 
-def _smooth_keep_dtype(arr: NDArray[Any], sigmas: tuple[float, float]) -> NDArray[Any]:
+def _smooth_keep_dtype(arr: NDArray[Any], sizes: tuple[int, int]) -> NDArray[Any]:
     """:func:`_smooth`; integer results of other dtypes are rounded back to the dtype."""
-    out = _smooth(arr, sigmas)
+    out = _smooth(arr, sizes)
     if out.dtype != arr.dtype:
         info = np.iinfo(arr.dtype)
         out = np.clip(np.rint(out), info.min, info.max).astype(arr.dtype)
@@ -302,8 +299,8 @@ def enhance_sonar(
     preset: str = ...,
     median_ksize: int | None = ...,
     gamma: float | None = ...,
-    smooth_sigma_rows: float | None = ...,
-    smooth_sigma_cols: float | None = ...,
+    smooth_rows: int | None = ...,
+    smooth_cols: int | None = ...,
     full_scale: float | None = ...,
     mask: NDArray[np.bool_] | None = ...,
     params: SonarEnhanceParams | None = ...,
@@ -317,8 +314,8 @@ def enhance_sonar(
     preset: str = ...,
     median_ksize: int | None = ...,
     gamma: float | None = ...,
-    smooth_sigma_rows: float | None = ...,
-    smooth_sigma_cols: float | None = ...,
+    smooth_rows: int | None = ...,
+    smooth_cols: int | None = ...,
     full_scale: float | None = ...,
     mask: NDArray[np.bool_] | None = ...,
     params: SonarEnhanceParams | None = ...,
@@ -331,19 +328,19 @@ def enhance_sonar(
     preset: str = "default",
     median_ksize: int | None = None,
     gamma: float | None = None,
-    smooth_sigma_rows: float | None = None,
-    smooth_sigma_cols: float | None = None,
+    smooth_rows: int | None = None,
+    smooth_cols: int | None = None,
     full_scale: float | None = None,
     mask: NDArray[np.bool_] | None = None,
     params: SonarEnhanceParams | None = None,
 ) -> SonarFrame | NDArray[Any]:
     """Median filter, speckle smoothing, then gamma correction.
 
-    ``J = S (G * median_k(I) / S)^gamma`` with ``S`` the full scale and ``G`` a
-    Gaussian of ``smooth_sigma_rows`` x ``smooth_sigma_cols`` cells. The ``article``
-    preset is Eq. 6 (median 5 x 5, no Gaussian, gamma 0.2); the default preset
-    (median 5, Gaussian 2 x 1 cells, gamma 1.5) is chosen on the contrast-to-noise
-    ratio of real and simulated frames (:class:`SonarEnhanceParams`).
+    ``J = S (B * median_k(I) / S)^gamma`` with ``S`` the full scale and ``B`` a box
+    mean over ``smooth_rows`` x ``smooth_cols`` cells. The ``article`` preset is Eq. 6
+    (median 5 x 5, no mean, gamma 0.2); the default preset (median 5, mean over 7 x 3
+    cells, gamma 1.5) is chosen on the contrast-to-noise ratio of real and simulated
+    frames (:class:`SonarEnhanceParams`).
 
     Parameters
     ----------
@@ -359,9 +356,9 @@ def enhance_sonar(
         edge values.
     gamma : float, optional
         Exponent in [0.01, 10].
-    smooth_sigma_rows, smooth_sigma_cols : float, optional
-        Gaussian standard deviations in cells along rows (ranges) and columns (beams),
-        in [0, 10]; 0 switches an axis off. Borders replicate.
+    smooth_rows, smooth_cols : int, optional
+        Odd box sides in cells along rows (ranges) and columns (beams), in [1, 31]; 1
+        switches an axis off. Borders replicate.
     full_scale : float, optional
         The value ``S`` that maps to itself. Default: the dtype's maximum for integer
         data (255 for uint8, which is Eq. 6 exactly; 65535 for uint16) and 1.0 for
@@ -400,11 +397,9 @@ def enhance_sonar(
         raise ValueError(f"params must be a SonarEnhanceParams, got {type(base).__name__}")
     k = _check_ksize(base.median_ksize if median_ksize is None else median_ksize)
     g = _check_gamma(base.gamma if gamma is None else gamma)
-    sigmas = (
-        _check_sigma("smooth_sigma_rows",
-                     base.smooth_sigma_rows if smooth_sigma_rows is None else smooth_sigma_rows),
-        _check_sigma("smooth_sigma_cols",
-                     base.smooth_sigma_cols if smooth_sigma_cols is None else smooth_sigma_cols),
+    sizes = (
+        _check_size("smooth_rows", base.smooth_rows if smooth_rows is None else smooth_rows),
+        _check_size("smooth_cols", base.smooth_cols if smooth_cols is None else smooth_cols),
     )
     if full_scale is None:
         full_scale = base.full_scale
@@ -414,17 +409,17 @@ def enhance_sonar(
         if mask is not None:
             raise ValueError("mask applies to fan images only, not to a SonarFrame")
         return data.with_intensity(_enhance_array(data.intensity, k, g, full_scale, None,
-                                                  sigmas))
+                                                  sizes))
     if not isinstance(data, np.ndarray):
         raise ValueError(
             f"data must be a SonarFrame or a numpy array, got {type(data).__name__}"
         )
-    return _enhance_array(data, k, g, full_scale, mask, sigmas)
+    return _enhance_array(data, k, g, full_scale, mask, sizes)
 
 
 def _enhance_array(
     arr: NDArray[Any], k: int, g: float, full_scale: float | None,
-    mask: NDArray[np.bool_] | None, sigmas: tuple[float, float] = (0.0, 0.0),
+    mask: NDArray[np.bool_] | None, sizes: tuple[int, int] = (1, 1),
 ) -> NDArray[Any]:
     if arr.ndim not in (2, 3):
         raise ValueError(f"data must be 2-D (H, W) or 3-D (H, W, C), got shape {arr.shape}")
@@ -455,9 +450,9 @@ def _enhance_array(
                 f"{mask.dtype} {mask.shape}"
             )
     if full_scale is None and arr.dtype in (np.dtype(np.uint8), np.dtype(np.uint16)):
-        out = _median_lut(np.ascontiguousarray(arr), k, _gamma_lut(arr.dtype.str, g), sigmas)
+        out = _median_lut(np.ascontiguousarray(arr), k, _gamma_lut(arr.dtype.str, g), sizes)
     else:
-        out = _gamma(_smooth_keep_dtype(_median(arr, k), sigmas), g, full_scale)
+        out = _gamma(_smooth_keep_dtype(_median(arr, k), sizes), g, full_scale)
     if mask is not None:
         out[~mask] = arr[~mask]
     return out
