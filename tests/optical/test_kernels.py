@@ -256,3 +256,41 @@ def test_kernels_check_shapes_and_rows() -> None:
         K.weight_u8(np.zeros((6, 6, 4), np.uint8), y, np.zeros((6, 6), np.float32), 0, 6)
     with pytest.raises(ValueError, match="out must have shape"):
         K.diff_down_u8(img, img, np.zeros((3, 3, 2), np.float32), 0, 3)
+
+
+# ---------------------------------------------------------------- normalized detail
+@settings(max_examples=40, deadline=None)
+@given(h=st.integers(1, 40), w=st.integers(1, 40), seed=st.integers(0, 2**16))
+def test_band_range_and_detail_match_the_opencv_chain(h: int, w: int, seed: int) -> None:
+    """The two kernels of the default's detail input against subtract / minMaxLoc /
+    multiply / add / addWeighted in float32."""
+    rng = np.random.default_rng(seed)
+    x = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    near = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    far = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    lo, hi = K.band_range_u8(near, far, 0, h)
+    band = near.astype(np.int16) - far.astype(np.int16)
+    assert lo == tuple(int(v) for v in band.reshape(-1, 3).min(0))
+    assert hi == tuple(int(v) for v in band.reshape(-1, 3).max(0))
+    cut = h // 2
+    parts = [K.band_range_u8(near, far, 0, cut), K.band_range_u8(near, far, cut, h)]
+    assert tuple(min(p[0][c] for p in parts) for c in range(3)) == lo
+    a = np.array([127.5 / (hi[c] - lo[c]) if hi[c] > lo[c] else 0.0 for c in range(3)],
+                 np.float32)
+    b = np.array([-lo[c] * a[c] if hi[c] > lo[c] else 63.75 for c in range(3)], np.float32)
+    out = np.empty_like(x)
+    _bands(lambda r0, r1: K.detail_u8(x, near, far, a, b, out, r0, r1), h, [cut])
+    chain = cv2.add(cv2.multiply(band.astype(np.float32), tuple(float(v) for v in a) + (0.0,)),
+                    tuple(float(v) for v in b) + (0.0,))
+    expected = np.clip(np.rint(0.5 * x.astype(np.float32) + chain), 0, 255)
+    assert np.abs(out.astype(int) - expected.astype(int)).max() <= 1  # float rounding order
+    assert np.mean(out != expected) < 0.05  # ties of 0.5 x, summed in another order
+
+
+def test_detail_rejects_bad_shapes() -> None:
+    x = np.zeros((4, 5, 3), np.uint8)
+    ab = np.zeros(3, np.float32)
+    with pytest.raises(ValueError, match="far"):
+        K.band_range_u8(x, np.zeros((4, 6, 3), np.uint8), 0, 4)
+    with pytest.raises(ValueError, match="3 values"):
+        K.detail_u8(x, x, x, np.zeros(2, np.float32), ab, x.copy(), 0, 4)

@@ -103,7 +103,7 @@ def full_reference(image: ArrayLike, reference: ArrayLike) -> FullReferenceResul
     >>> ref = np.full((16, 16, 3), 100, np.uint8)
     >>> r = full_reference(ref + 10, ref)
     >>> round(r.psnr, 2), round(r.ssim, 3)
-    (28.13, 0.99)
+    (28.13, 0.995)
     """
     from skimage.color import deltaE_ciede2000, rgb2lab
     from skimage.metrics import peak_signal_noise_ratio, structural_similarity

@@ -40,3 +40,16 @@ def fuse_naive_u8(
     i1: NDArray[Any], i2: NDArray[Any], weight: NDArray[Any], dst: NDArray[Any],
     row0: int, row1: int,
 ) -> None: ...
+def band_range_u8(
+    near: NDArray[Any], far: NDArray[Any], row0: int, row1: int
+) -> tuple[tuple[int, int, int], tuple[int, int, int]]: ...
+def detail_u8(
+    src: NDArray[Any],
+    near: NDArray[Any],
+    far: NDArray[Any],
+    a: NDArray[Any],
+    b: NDArray[Any],
+    dst: NDArray[Any],
+    row0: int,
+    row1: int,
+) -> None: ...

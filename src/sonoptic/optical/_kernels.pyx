@@ -17,7 +17,9 @@ full-image OpenCV passes into one pass per row, which keeps each row in the cach
   with the expansion (``cv2.pyrUp``'s, also alone as :func:`pyr_up`, which the tests
   compare with OpenCV) done row by row, and the finest level fused with the final
   rounding to uint8, so no full-size float colour level is ever stored;
-* :func:`compensate_u8`, :func:`fuse_naive_u8`: Eq. 2-3 and per-pixel Eq. 5.
+* :func:`compensate_u8`, :func:`fuse_naive_u8`: Eq. 2-3 and per-pixel Eq. 5;
+* :func:`band_range_u8`, :func:`detail_u8`: the per-channel range of a difference of
+  two blurs and the normalized unsharp mask built from it.
 
 The luma is OpenCV's 8-bit ``RGB2GRAY`` (BT.601 in 15-bit fixed point), borders are
 mirrored without repeating the edge (OpenCV's ``BORDER_REFLECT_101``) unless said
@@ -583,6 +585,52 @@ cdef extern from *:
             }
         }
     }
+
+    /* per-channel min and max of near - far over rows [row0, row1) of (H, W, 3) */
+    SONOPTIC_CLONES
+    static void sonoptic_band_range_rows(const uint8_t *restrict near,
+                                         const uint8_t *restrict far, Py_ssize_t W,
+                                         Py_ssize_t row0, Py_ssize_t row1,
+                                         int32_t *restrict lo, int32_t *restrict hi) {
+        int32_t l0 = 255, l1 = 255, l2 = 255, h0 = -255, h1 = -255, h2 = -255;
+        for (Py_ssize_t y = row0; y < row1; y++) {
+            const uint8_t *a = near + y * W * 3, *b = far + y * W * 3;
+            for (Py_ssize_t x = 0; x < W; x++) {
+                int32_t d0 = (int32_t)a[3 * x] - b[3 * x];
+                int32_t d1 = (int32_t)a[3 * x + 1] - b[3 * x + 1];
+                int32_t d2 = (int32_t)a[3 * x + 2] - b[3 * x + 2];
+                l0 = d0 < l0 ? d0 : l0; h0 = d0 > h0 ? d0 : h0;
+                l1 = d1 < l1 ? d1 : l1; h1 = d1 > h1 ? d1 : h1;
+                l2 = d2 < l2 ? d2 : l2; h2 = d2 > h2 ? d2 : h2;
+            }
+        }
+        lo[0] = l0; lo[1] = l1; lo[2] = l2; hi[0] = h0; hi[1] = h1; hi[2] = h2;
+    }
+
+    /* dst = round(clip(0.5 x + a_c (near - far) + b_c)) over rows [row0, row1) */
+    SONOPTIC_CLONES
+    static void sonoptic_detail_rows(const uint8_t *restrict src,
+                                     const uint8_t *restrict near,
+                                     const uint8_t *restrict far, const float *restrict a,
+                                     const float *restrict b, uint8_t *restrict dst,
+                                     Py_ssize_t W, Py_ssize_t row0, Py_ssize_t row1) {
+        const float a0 = a[0], a1 = a[1], a2 = a[2], b0 = b[0], b1 = b[1], b2 = b[2];
+        for (Py_ssize_t y = row0; y < row1; y++) {
+            const Py_ssize_t o = y * W * 3;
+            const uint8_t *s = src + o, *n = near + o, *f = far + o;
+            uint8_t *d = dst + o;
+            for (Py_ssize_t x = 0; x < W; x++) {
+                float v0 = 0.5f * (float)s[3 * x] + a0 * (float)((int32_t)n[3 * x] - f[3 * x]);
+                float v1 = 0.5f * (float)s[3 * x + 1]
+                           + a1 * (float)((int32_t)n[3 * x + 1] - f[3 * x + 1]);
+                float v2 = 0.5f * (float)s[3 * x + 2]
+                           + a2 * (float)((int32_t)n[3 * x + 2] - f[3 * x + 2]);
+                d[3 * x] = sonoptic_round_u8(v0 + b0);
+                d[3 * x + 1] = sonoptic_round_u8(v1 + b1);
+                d[3 * x + 2] = sonoptic_round_u8(v2 + b2);
+            }
+        }
+    }
     """
     Py_ssize_t sonoptic_reflect(Py_ssize_t i, Py_ssize_t n) nogil
     void sonoptic_unsharp_rows(
@@ -624,6 +672,12 @@ cdef extern from *:
     void sonoptic_fuse_naive_rows(const uint8_t *i1, const uint8_t *i2, const float *wt,
                                   uint8_t *dst, Py_ssize_t W, Py_ssize_t row0,
                                   Py_ssize_t row1) nogil
+    void sonoptic_band_range_rows(const uint8_t *near, const uint8_t *far, Py_ssize_t W,
+                                  Py_ssize_t row0, Py_ssize_t row1, int32_t *lo,
+                                  int32_t *hi) nogil
+    void sonoptic_detail_rows(const uint8_t *src, const uint8_t *near, const uint8_t *far,
+                              const float *a, const float *b, uint8_t *dst, Py_ssize_t W,
+                              Py_ssize_t row0, Py_ssize_t row1) nogil
 
 
 cdef void *_alloc(size_t nbytes) except NULL:
@@ -1015,3 +1069,50 @@ def fuse_naive_u8(const uint8_t[:, :, ::1] i1, const uint8_t[:, :, ::1] i2,
     with nogil:
         sonoptic_fuse_naive_rows(&i1[0, 0, 0], &i2[0, 0, 0], &weight[0, 0], &dst[0, 0, 0], W,
                                  row0, row1)
+
+
+def band_range_u8(const uint8_t[:, :, ::1] near, const uint8_t[:, :, ::1] far,
+                  Py_ssize_t row0, Py_ssize_t row1):
+    """Per-channel ``(min, max)`` of ``near - far`` (ints) over rows ``[row0, row1)``.
+
+    Returns two tuples of three ints; an empty row range gives ``(255,) * 3`` and
+    ``(-255,) * 3``.
+    """
+    cdef Py_ssize_t H = near.shape[0], W = near.shape[1]
+    cdef int32_t lo[3]
+    cdef int32_t hi[3]
+    if near.shape[2] != 3:
+        raise ValueError(f"near must have 3 channels, got {near.shape[2]}")
+    _check_same((H, W, 3), (far.shape[0], far.shape[1], far.shape[2]), "far")
+    _check_rows(row0, row1, H)
+    lo[0] = lo[1] = lo[2] = 255
+    hi[0] = hi[1] = hi[2] = -255
+    if row0 < row1 and W > 0:
+        with nogil:
+            sonoptic_band_range_rows(&near[0, 0, 0], &far[0, 0, 0], W, row0, row1, lo, hi)
+    return (lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2])
+
+
+def detail_u8(const uint8_t[:, :, ::1] src, const uint8_t[:, :, ::1] near,
+              const uint8_t[:, :, ::1] far, const float[::1] a, const float[::1] b,
+              uint8_t[:, :, ::1] dst, Py_ssize_t row0, Py_ssize_t row1):
+    """Rows ``[row0, row1)`` of ``round(clip(0.5 src + a_c (near - far) + b_c))``.
+
+    The normalized unsharp mask ``(I + N{near - far}) / 2`` in 0-255 units, with the
+    per-channel stretch ``N`` given as the gains ``a`` and offsets ``b`` (three float32
+    each, already halved).
+    """
+    cdef Py_ssize_t H = src.shape[0], W = src.shape[1]
+    if src.shape[2] != 3:
+        raise ValueError(f"src must have 3 channels, got {src.shape[2]}")
+    _check_same((H, W, 3), (near.shape[0], near.shape[1], near.shape[2]), "near")
+    _check_same((H, W, 3), (far.shape[0], far.shape[1], far.shape[2]), "far")
+    _check_same((H, W, 3), (dst.shape[0], dst.shape[1], dst.shape[2]), "dst")
+    if a.shape[0] != 3 or b.shape[0] != 3:
+        raise ValueError(f"a and b must hold 3 values, got {a.shape[0]} and {b.shape[0]}")
+    _check_rows(row0, row1, H)
+    if row0 == row1 or W == 0:
+        return
+    with nogil:
+        sonoptic_detail_rows(&src[0, 0, 0], &near[0, 0, 0], &far[0, 0, 0], &a[0], &b[0],
+                             &dst[0, 0, 0], W, row0, row1)

@@ -305,3 +305,28 @@ def stretch_channels(image: NDArray[Any], *, percent: float = 0.5) -> NDArray[np
     pct = check_float_param("percent", percent, *STRETCH_PERCENT_LIMITS)
     x = as_float_rgb(image, copy=True)
     return run_tiled(_stretch_channels, x, pct)
+
+
+def _balance_lut_u8(x8: NDArray[np.uint8], stretch_percent: float, gray_world: bool,
+                    max_gain: float, strength: float) -> NDArray[np.uint8] | None:
+    """One (256, 3) table doing :func:`stretch_channels` then :func:`gray_world`.
+
+    Exactly the two lookups of ``_stretch_channels_u8`` and ``_gray_world_u8`` one after
+    the other: the gray-world means of the stretched image come from the histograms
+    of ``x8`` through the stretch table, and the gains are applied to the table's
+    (rounded) values. None if both steps are off.
+    """
+    if stretch_percent <= 0.0 and not gray_world:
+        return None
+    hists = [cv2.calcHist([x8], [c], None, [256], [0, 256]).ravel() for c in range(3)]
+    lut = np.empty((256, 3), np.uint8)
+    for c in range(3):
+        lo, hi = stretch_limits(hists[c], stretch_percent)
+        lut[:, c] = _stretch_lut(lo, hi)
+    if gray_world:
+        n = float(hists[0].sum())
+        means = tuple(float(np.dot(hists[c], lut[:, c])) / n for c in range(3))
+        gains = _gray_world_gains(means, max_gain, strength)
+        if gains is not None:
+            lut = np.clip(np.rint(lut * gains[None, :]), 0, 255).astype(np.uint8)
+    return lut

@@ -279,16 +279,51 @@ def unsharp_mask(
     return run_tiled(_unsharp, x, g, s)
 
 
+#: Standard deviations (pixels) from which :func:`_blur_far` works at half resolution.
+FAR_BLUR_PYRAMID_MIN_SIGMA = 3.0
+
+
+def _blur_far(x: NDArray[Any], sigma: float) -> NDArray[Any]:
+    """A Gaussian of ``sigma`` pixels made at half resolution (float32 or uint8 image).
+
+    For ``sigma >= FAR_BLUR_PYRAMID_MIN_SIGMA``: ``pyrUp(G_s * pyrDown(x))`` with
+    ``s = sqrt(sigma^2 - 2) / 2``. OpenCV's 5-tap pyramid kernel has a variance of one
+    full-resolution pixel squared both down and up, so the variances add up to
+    ``sigma^2``; the work is about a quarter of the direct blur's. Smaller sigmas are
+    blurred directly (:func:`_blur`, or ``cv2.GaussianBlur`` for uint8). Borders are
+    mirrored (``BORDER_REFLECT_101``).
+    """
+    h, w = x.shape[:2]
+    if sigma < FAR_BLUR_PYRAMID_MIN_SIGMA or min(h, w) < 8:
+        if x.dtype == np.uint8:
+            k = gaussian_ksize(sigma)
+            return x.copy() if sigma == 0.0 else cv2.GaussianBlur(
+                x, (k, k), sigma, borderType=cv2.BORDER_REFLECT_101)
+        return _blur(x, sigma)
+    d = cv2.pyrDown(x)
+    s = float(np.sqrt(sigma * sigma - 2.0)) / 2.0
+    k = gaussian_ksize(s)
+    cv2.GaussianBlur(d, (k, k), s, dst=d, borderType=cv2.BORDER_REFLECT_101)
+    return cv2.pyrUp(d, dstsize=(w, h))
+
+
 def _normalized_unsharp(
     x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None,
-    denoise_sigma: float = 0.0,
+    denoise_sigma: float = 0.0, *, far_at_half: bool = False,
 ) -> NDArray[np.float32]:
     """Ancuti's normalized unsharp mask of a validated float32 image into ``out``.
 
     With ``denoise_sigma > 0`` the detail is the band ``G_d * I - G_sigma * I`` (a
-    difference of Gaussians) instead of ``I - G_sigma * I``.
+    difference of Gaussians) instead of ``I - G_sigma * I``. With ``far_at_half`` the
+    ``G_sigma`` blur is :func:`_blur_far` (the pipeline's choice, as in its 8-bit path).
     """
-    hp = _blur(x, sigma, out)
+    if far_at_half:
+        hp = _blur_far(x, sigma)
+        if out is not None:
+            np.copyto(out, hp)
+            hp = out
+    else:
+        hp = _blur(x, sigma, out)
     if denoise_sigma > 0.0:
         cv2.subtract(_blur(x, denoise_sigma), hp, dst=hp)
     else:
@@ -307,47 +342,41 @@ def _normalized_unsharp(
     return clip01(hp)
 
 
-def _blur_u8(x8: NDArray[np.uint8], sigma: float, key: str) -> NDArray[Any]:
-    """The Gaussian blur of :func:`_blur` of a uint8 image, rounded (scratch ``key``).
-
-    The compiled Eq. 4 kernel with gain -1, ``round(0 x + 1 G*x)``: the float32
-    separable blur of the 8-bit values, rounded once.
-    """
-    out = scratch(key, x8.shape, np.uint8)
-    if sigma == 0.0:
-        np.copyto(out, x8)
-        return out
-    h, w = x8.shape[:2]
-    run_rows(partial(_kernels.unsharp_u8, x8, out, _half_kernel(sigma), -1.0), h,
-             parallel=worth_splitting(h * w))
-    return out
-
-
 def _normalized_unsharp_u8(x8: NDArray[np.uint8], sigma: float, denoise_sigma: float
                            ) -> NDArray[Any]:
-    """:func:`_normalized_unsharp` of a uint8 image, rounded to uint8.
+    """:func:`_normalized_unsharp` of a uint8 image, rounded to uint8 (a new array).
 
-    The two blurs are rounded to 8 bits (:func:`_blur_u8`), so the detail band is an
-    exact integer image; its per-channel range and the final
-    ``round((I + N{band}) / 2)`` are computed by OpenCV in float32. The result is a
-    new array.
+    The two blurs are OpenCV's 8-bit ones (:func:`_blur_far`: the far one at half
+    resolution, as in the float path of the pipeline), so the detail band
+    ``near - far`` is an exact integer image. Its per-channel range and
+    ``round((I + N{band}) / 2)`` are two compiled passes
+    (:func:`~sonoptic.optical._kernels.band_range_u8`,
+    :func:`~sonoptic.optical._kernels.detail_u8`; the same values as the OpenCV chain
+    ``subtract`` / ``minMaxLoc`` / ``multiply`` / ``addWeighted`` in float32, tested),
+    with rows split over two threads.
     """
-    far = _blur_u8(x8, sigma, "nu.far")
-    near = _blur_u8(x8, denoise_sigma, "nu.near") if denoise_sigma > 0.0 else x8
-    band = cv2.subtract(near, far, dtype=cv2.CV_16S, dst=scratch("nu.band", x8.shape, np.int16))
-    scale = [0.0, 0.0, 0.0, 0.0]
-    offset = [127.5, 127.5, 127.5, 0.0]  # a constant channel has N = 0.5
-    planes = cv2.split(band)
+    far = _blur_far(x8, sigma)
+    near = _blur_far(x8, denoise_sigma) if denoise_sigma > 0.0 else x8
+    h, w = x8.shape[:2]
+    par = worth_splitting(h * w)
+    parts: list[tuple[tuple[int, int, int], tuple[int, int, int]]] = []
+
+    def rng(r0: int, r1: int) -> None:
+        parts.append(_kernels.band_range_u8(near, far, r0, r1))
+
+    run_rows(rng, h, parallel=par)
+    a = np.zeros(3, np.float32)
+    b = np.full(3, 63.75, np.float32)  # a constant channel has N = 0.5: (I + 127.5) / 2
     for c in range(3):
-        lo, hi, _, _ = cv2.minMaxLoc(planes[c])
+        lo = min(p[0][c] for p in parts)
+        hi = max(p[1][c] for p in parts)
         if hi > lo:
-            scale[c] = 255.0 / (hi - lo)
-            offset[c] = -lo * scale[c]
-    # N in 0-255 units, then (I + N) / 2
-    nb = cv2.multiply(band, tuple(scale), dtype=cv2.CV_32F,
-                      dst=scratch("nu.n", x8.shape, np.float32))
-    cv2.add(nb, tuple(offset), dst=nb)
-    return cv2.addWeighted(x8, 0.5, nb, 0.5, 0.0, dtype=cv2.CV_8U)
+            # 0.5 N in 0-255 units: 0.5 * 255 (d - lo) / (hi - lo)
+            a[c] = 127.5 / (hi - lo)
+            b[c] = -lo * a[c]
+    out = np.empty_like(x8)
+    run_rows(partial(_kernels.detail_u8, x8, near, far, a, b, out), h, parallel=par)
+    return out
 
 
 def _gamma_lut(gamma: float) -> NDArray[np.uint8]:

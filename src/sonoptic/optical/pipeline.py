@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from sonoptic._work import scratch
 from sonoptic.optical._image import (
     MIN_SIDE,
     as_float_rgb,
@@ -26,12 +27,11 @@ from sonoptic.optical.color import (
     COMPENSATION_LIMITS,
     GRAY_WORLD_GAIN_LIMITS,
     STRETCH_PERCENT_LIMITS,
+    _balance_lut_u8,
     _compensate,
     _compensate_u8,
     _gray_world,
-    _gray_world_u8,
     _stretch_channels,
-    _stretch_channels_u8,
     _stretch_lut,
     stretch_limits,
 )
@@ -43,7 +43,7 @@ from sonoptic.optical.contrast import (
     _clahe_luminance,
     _clahe_u8_luma,
     _gamma_float,
-    _gamma_u8,
+    _gamma_lut,
     _normalized_unsharp,
     _normalized_unsharp_u8,
     _unsharp,
@@ -400,7 +400,8 @@ def _run(x: NDArray[np.float32], p: EnhanceParams, stages: dict[str, Any] | None
     if p.sharpen == "eq4":
         i2 = _unsharp(x, p.unsharp_gamma, p.unsharp_sigma, out=b2, denoise_sigma=p.denoise_sigma)
     else:
-        i2 = _normalized_unsharp(x, p.unsharp_sigma, out=b2, denoise_sigma=p.denoise_sigma)
+        i2 = _normalized_unsharp(x, p.unsharp_sigma, out=b2, denoise_sigma=p.denoise_sigma,
+                                 far_at_half=True)
     scratch = x  # WB is no longer needed
     w1, w2 = _normalize_weights(
         [_aggregate_weight(i1, p.saliency, scratch), _aggregate_weight(i2, p.saliency, scratch)],
@@ -446,14 +447,20 @@ def _run_u8(x8: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
     side by side was slower, as each then had one core for its own two-thread steps.
     """
     wb = _compensate_u8(x8, p.alpha, p.beta)
-    if p.stretch_percent > 0.0:
-        wb = _stretch_channels_u8(wb, p.stretch_percent, dst=wb)
-    if p.gray_world:
-        wb = _gray_world_u8(wb, p.gray_world_max_gain, p.gray_world_strength)
+    # stretch, gray world (and the gamma input) as lookups of the compensated image
+    lut = _balance_lut_u8(wb, p.stretch_percent, p.gray_world, p.gray_world_max_gain,
+                          p.gray_world_strength)
+    comp = wb
+    if lut is not None:
+        wb = cv2.LUT(comp, lut.reshape(256, 1, 3), dst=scratch("wb.bal", comp.shape, np.uint8))
+    i1: NDArray[np.uint8]
     if p.contrast == "clahe":
         i1, y1 = _clahe_u8_luma(wb, p.clahe_clip_limit, p.clahe_tile_grid)
     else:
-        i1 = _gamma_u8(wb, p.contrast_gamma, "i1")
+        g = _gamma_lut(p.contrast_gamma)
+        glut = g[lut] if lut is not None else np.repeat(g[:, None], 3, axis=1)
+        i1 = cv2.LUT(comp, glut.reshape(256, 1, 3),  # type: ignore[assignment]
+                     dst=scratch("i1", comp.shape, np.uint8))
         y1 = luma_u8(i1, "i1.y")
     i2 = _second_input_u8(wb, p)
     y2 = luma_u8(i2, "i2.y")
