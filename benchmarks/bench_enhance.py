@@ -1,7 +1,8 @@
 """Benchmarks of optical and sonar enhancement (medians; no assertions).
 
-Targets from the issue: full optical ``enhance()`` (multi-scale fusion) on a 1920x1080
-uint8 image <= 50 ms; sonar enhancement of 768x1500 <= 3 ms; peak memory of one
+Targets from the issues: full optical ``enhance()`` (default preset) on a 1920x1080
+uint8 image <= 50 ms, the ``article`` preset as fast as before; sonar enhancement of
+768x1500 <= 5 ms; peak memory of one
 3840x2160 frame <= 1 GiB (measured in a fresh subprocess: growth of the peak RSS, VmHWM
 reset just before the call because a fork inherits its parent's, and the
 numpy/OpenCV output allocations seen by tracemalloc).
@@ -22,14 +23,20 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _util import median_ms, print_table  # noqa: E402
 from sonoptic.optical import EnhanceParams, enhance  # noqa: E402
 from sonoptic.optical._image import as_float_rgb, luma_u8  # noqa: E402
-from sonoptic.optical.color import _compensate_u8, _gray_world_u8  # noqa: E402
-from sonoptic.optical.contrast import _clahe_u8, _unsharp_u8  # noqa: E402
+from sonoptic.optical.color import _balance_lut_u8, _compensate_u8, _stretch_lut  # noqa: E402
+from sonoptic.optical.contrast import (  # noqa: E402
+    _clahe_u8,
+    _gamma_lut,
+    _normalized_unsharp_u8,
+    _unsharp_u8,
+)
 from sonoptic.optical.fusion import (  # noqa: E402
     _fuse_two_multiscale_u8,
     _fuse_two_naive_u8,
     _normalized_weight_u8,
     _saliency_weight,
 )
+from sonoptic.optical.pipeline import _output_limits  # noqa: E402
 from sonoptic.sonar.enhance import enhance_sonar  # noqa: E402
 
 _PEAK_SCRIPT = r"""
@@ -71,45 +78,77 @@ def _test_image(w: int, h: int) -> np.ndarray:
 
 
 def optical_rows(w: int, h: int) -> list[tuple[str, float, str]]:
-    """enhance() and each step of its uint8 path (8-bit intermediates, reused buffers)."""
+    """enhance() under both presets and each step of their uint8 paths."""
     img = _test_image(w, h)
+    art = EnhanceParams.preset("article")
     p = EnhanceParams()
-    wb = _compensate_u8(img, p.alpha, p.beta).copy()
-    i1 = _clahe_u8(wb, p.clahe_clip_limit, p.clahe_tile_grid).copy()
-    i2 = _unsharp_u8(wb, p.unsharp_gamma, p.unsharp_sigma).copy()
-    y1 = luma_u8(i1, "b.y1").copy()
-    y2 = luma_u8(i2, "b.y2").copy()
-    w1 = _normalized_weight_u8(i1, y1, i2, y2, p.weight_regularization).copy()
     x = as_float_rgb(img)
     tag = f"{w}x{h}"
+    # article steps
+    wa = _compensate_u8(img, art.alpha, art.beta).copy()
+    a1 = _clahe_u8(wa, art.clahe_clip_limit, art.clahe_tile_grid).copy()
+    a2 = _unsharp_u8(wa, art.unsharp_gamma, art.unsharp_sigma).copy()
+    ay1, ay2 = luma_u8(a1, "b.y1").copy(), luma_u8(a2, "b.y2").copy()
+    aw = _normalized_weight_u8(a1, ay1, a2, ay2, art.weight_regularization).copy()
+    # default steps
+    wd = _compensate_u8(img, p.alpha, p.beta).copy()
+    lut = _balance_lut_u8(wd, p.stretch_percent, p.gray_world, p.gray_world_max_gain,
+                          p.gray_world_strength)
+    assert lut is not None
+    wb = cv2.LUT(wd, lut.reshape(256, 1, 3))
+    d1 = cv2.LUT(wd, _gamma_lut(p.contrast_gamma)[lut].reshape(256, 1, 3))
+    d2 = _normalized_unsharp_u8(wb, p.unsharp_sigma, p.denoise_sigma)
+    dy1, dy2 = luma_u8(d1, "b.y1").copy(), luma_u8(d2, "b.y2").copy()
+    dw = _normalized_weight_u8(d1, dy1, d2, dy2, p.weight_regularization).copy()
+    fused = _fuse_two_multiscale_u8(d1, d2, dw, p.pyramid_levels)
     rows = [
-        (f"enhance() multiscale {tag} uint8", median_ms(lambda: enhance(img, p)),
+        (f"enhance() default {tag} uint8", median_ms(lambda: enhance(img)),
          "target <= 50 ms at 1920x1080"),
-        (f"enhance() naive {tag} uint8", median_ms(lambda: enhance(img, p, fusion="naive")), ""),
-        (f"enhance() +saliency {tag} uint8",
-         median_ms(lambda: enhance(img, p, saliency=True)), ""),
-        (f"enhance() multiscale {tag} float32", median_ms(lambda: enhance(x, p)),
+        (f"enhance() article {tag} uint8", median_ms(lambda: enhance(img, preset="article")),
+         "as fast as before (~35-40 ms)"),
+        (f"enhance() article naive {tag} uint8",
+         median_ms(lambda: enhance(img, preset="article", fusion="naive")), ""),
+        (f"enhance() default +saliency {tag} uint8",
+         median_ms(lambda: enhance(img, saliency=True)), ""),
+        (f"enhance() default {tag} float32", median_ms(lambda: enhance(x)),
          "float path (no 8-bit intermediates)"),
-        (f"  step: compensate Eq.2-3 {tag}",
-         median_ms(lambda: _compensate_u8(img, p.alpha, p.beta)), "uint8"),
-        (f"  step: gray world {tag}", median_ms(lambda: _gray_world_u8(wb.copy(), 4.0)),
-         "off by default; LUT; includes a copy"),
-        (f"  step: CLAHE luma {tag}",
-         median_ms(lambda: _clahe_u8(wb, p.clahe_clip_limit, p.clahe_tile_grid)),
-         "uint8; luma, CLAHE and the add in compiled passes, 2 threads"),
-        (f"  step: unsharp Eq.4 {tag}",
-         median_ms(lambda: _unsharp_u8(wb, p.unsharp_gamma, p.unsharp_sigma)),
+        (f"  default: compensate Eq.2 {tag}",
+         median_ms(lambda: _compensate_u8(img, p.alpha, p.beta)), "alpha 1, no blue"),
+        (f"  default: stretch+gray world table {tag}",
+         median_ms(lambda: _balance_lut_u8(wd, p.stretch_percent, p.gray_world,
+                                           p.gray_world_max_gain, p.gray_world_strength)),
+         "3 histograms"),
+        (f"  default: 2 lookups (balanced, gamma) {tag}",
+         median_ms(lambda: (cv2.LUT(wd, lut.reshape(256, 1, 3)),
+                            cv2.LUT(wd, lut.reshape(256, 1, 3)))), ""),
+        (f"  default: normalized detail input {tag}",
+         median_ms(lambda: _normalized_unsharp_u8(wb, p.unsharp_sigma, p.denoise_sigma)),
+         "blur 1 px, blur 5 px at half res, 2 compiled passes"),
+        (f"  default: weights {tag}",
+         median_ms(lambda: _normalized_weight_u8(d1, dy1, d2, dy2, p.weight_regularization)),
+         "one compiled pass"),
+        (f"  default: pyramid fusion {tag}",
+         median_ms(lambda: _fuse_two_multiscale_u8(d1, d2, dw, p.pyramid_levels)),
+         f"{p.pyramid_levels} levels"),
+        (f"  default: output stretch {tag}",
+         median_ms(lambda: cv2.LUT(fused, _stretch_lut(*_output_limits(
+             luma_u8(fused, "b.o"), p.output_stretch_percent)))), "luma histogram + lookup"),
+        (f"  article: compensate Eq.2-3 {tag}",
+         median_ms(lambda: _compensate_u8(img, art.alpha, art.beta)), "uint8"),
+        (f"  article: CLAHE luma {tag}",
+         median_ms(lambda: _clahe_u8(wa, art.clahe_clip_limit, art.clahe_tile_grid)),
+         "compiled, 2 threads"),
+        (f"  article: unsharp Eq.4 {tag}",
+         median_ms(lambda: _unsharp_u8(wa, art.unsharp_gamma, art.unsharp_sigma)),
          "float blur of uint8, uint8 out; 2 threads"),
-        (f"  step: luma of the unsharp input {tag}", median_ms(lambda: luma_u8(i2, "b.y")),
-         "cv2 RGB2GRAY"),
-        (f"  step: weights lap+sat x2, normalized {tag}",
-         median_ms(lambda: _normalized_weight_u8(i1, y1, i2, y2, p.weight_regularization)),
+        (f"  article: weights {tag}",
+         median_ms(lambda: _normalized_weight_u8(a1, ay1, a2, ay2, art.weight_regularization)),
          "one compiled pass, 2 threads"),
-        (f"  step: saliency weight x1 {tag}", median_ms(lambda: _saliency_weight(x)), "option"),
-        (f"  step: pyramid fusion {tag}",
-         median_ms(lambda: _fuse_two_multiscale_u8(i1, i2, w1, p.pyramid_levels)),
-         f"{p.pyramid_levels} levels, uint8 out"),
-        (f"  step: naive fusion {tag}", median_ms(lambda: _fuse_two_naive_u8(i1, i2, w1)), ""),
+        (f"  article: pyramid fusion {tag}",
+         median_ms(lambda: _fuse_two_multiscale_u8(a1, a2, aw, art.pyramid_levels)),
+         f"{art.pyramid_levels} levels, uint8 out"),
+        (f"  saliency weight x1 {tag}", median_ms(lambda: _saliency_weight(x)), "option"),
+        (f"  naive fusion {tag}", median_ms(lambda: _fuse_two_naive_u8(a1, a2, aw)), ""),
     ]
     return rows
 
@@ -121,8 +160,11 @@ def sonar_rows() -> list[tuple[str, float, str]]:
     polarf = rng.random((1500, 768), dtype=np.float32)
     fan = rng.integers(0, 256, (1000, 1800, 3), dtype=np.uint8)
     return [
-        ("sonar 1500x768 uint8 (median5+LUT)", median_ms(lambda: enhance_sonar(polar)),
-         "target <= 3 ms"),
+        ("sonar 1500x768 uint8 default", median_ms(lambda: enhance_sonar(polar)),
+         "median 5, box 7x3, LUT; target <= 5 ms"),
+        ("sonar 1500x768 uint8 article", median_ms(lambda: enhance_sonar(polar,
+                                                                        preset="article")),
+         "Eq. 6: median 5 + LUT"),
         ("sonar 1500x768 uint16", median_ms(lambda: enhance_sonar(polar16)), ""),
         ("sonar 1500x768 float32", median_ms(lambda: enhance_sonar(polarf)), ""),
         ("sonar fan 1800x1000x3 uint8", median_ms(lambda: enhance_sonar(fan)), ""),

@@ -101,8 +101,8 @@ def reproduce_article(
         sim = next(it)
         t_sim += time.perf_counter() - ts
         ts = time.perf_counter()
-        enhanced = {name: enhance(img) for name, img in sim.images.items()}
-        sonar_enh = enhance_sonar(sim.sonar)
+        enhanced = {name: enhance(img, preset="article") for name, img in sim.images.items()}
+        sonar_enh = enhance_sonar(sim.sonar, preset="article")
         t_enh += time.perf_counter() - ts
         ts = time.perf_counter()
         import warnings

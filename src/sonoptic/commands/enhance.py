@@ -42,7 +42,7 @@ __all__ = ["PROGRESS_MIN_ITEMS", "SHEET_HEIGHT", "load_params", "register", "run
 #: A progress bar is shown when there are more than this many frames/images to do.
 PROGRESS_MIN_ITEMS = 3
 #: Height in pixels of each panel of a ``--sheet``.
-SHEET_HEIGHT = 256
+SHEET_HEIGHT = 200
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -261,7 +261,7 @@ def _write_sheet(job: _Job, refdir: Path | None) -> Path:
                                      f"input has {raw.shape}")
         panels = comparison_panels(raw, ref)
     dst = job.dst.with_name(job.dst.name.split(".")[0] + ".sheet.jpg")
-    write_image(dst, side_by_side(panels, height=SHEET_HEIGHT), quality=85)
+    write_image(dst, side_by_side(panels, height=SHEET_HEIGHT), quality=80)
     return dst
 
 
