@@ -195,3 +195,52 @@ def test_params_file_that_is_not_utf8_is_named(tmp_path, capsys):
                  "--params", str(bad)]) == 1
     err = capsys.readouterr().err
     assert "p.yaml: not a UTF-8 text file" in err
+
+
+def test_preset_article_and_params_on_top(tmp_path: Path) -> None:
+    src = tmp_path / "a.png"
+    write_image(src, _img(3))
+    assert main(["enhance", str(src), "-o", str(tmp_path / "o"), "--preset", "article",
+                 "-q"]) == 0
+    np.testing.assert_array_equal(read_image(tmp_path / "o" / "a.png"),
+                                  enhance(_img(3), preset="article"))
+    params = tmp_path / "p.yaml"
+    params.write_text("optical: {alpha: 2.2}\n")
+    assert main(["enhance", str(src), "-o", str(tmp_path / "o2"), "--preset", "article",
+                 "--params", str(params), "-q"]) == 0
+    np.testing.assert_array_equal(read_image(tmp_path / "o2" / "a.png"),
+                                  enhance(_img(3), preset="article", alpha=2.2))
+    params.write_text("optical: {preset: article, fusion: naive}\n")
+    assert main(["enhance", str(src), "-o", str(tmp_path / "o3"), "--params", str(params),
+                 "-q"]) == 0
+    np.testing.assert_array_equal(read_image(tmp_path / "o3" / "a.png"),
+                                  enhance(_img(3), preset="article", fusion="naive"))
+
+
+def test_sheet_with_and_without_reference(tmp_path: Path, shared_data: Path) -> None:
+    from sonoptic.optical.sheet import SHEET_LABEL_HEIGHT
+
+    src = tmp_path / "in"
+    src.mkdir()
+    write_image(src / "x.png", _img(4))
+    write_image(src / "y.png", _img(5))
+    ref = tmp_path / "ref"
+    ref.mkdir()
+    write_image(ref / "x.png", _img(6))
+    out = tmp_path / "o"
+    assert main(["enhance", str(src), "-o", str(out), "--sheet", "--reference", str(ref),
+                 "-q"]) == 0
+    sx, sy = read_image(out / "x.sheet.jpg"), read_image(out / "y.sheet.jpg")
+    assert sx.shape[0] == sy.shape[0] == 200 + SHEET_LABEL_HEIGHT
+    assert sx.shape[1] > sy.shape[1] * 1.25  # four panels against three
+    # the second panel is the article preset, the third the default
+    w = round(56 * 200 / 40)
+    panel = sx[SHEET_LABEL_HEIGHT:, w + 4: 2 * w + 4].astype(int)
+    import cv2
+    art = cv2.resize(enhance(_img(4), preset="article"), (w, 200)).astype(int)
+    assert np.abs(panel - art).mean() < 6  # JPEG
+    sonar = shared_data / "sonar" / "oculus" / "three_pings_8bit.raw"
+    assert main(["enhance", str(sonar), "-o", str(tmp_path / "s"), "--sheet", "-q"]) == 0
+    assert read_image(tmp_path / "s" / "three_pings_8bit.sheet.jpg").shape[0] == 222
+    assert main(["enhance", str(src), "-o", str(out), "--sheet", "--reference",
+                 str(tmp_path / "none"), "-q"]) != 0

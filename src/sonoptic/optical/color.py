@@ -23,6 +23,7 @@ __all__ = [
     "BETA_ARTICLE_RANGE",
     "COMPENSATION_LIMITS",
     "GRAY_WORLD_GAIN_LIMITS",
+    "STRETCH_GAIN_LIMITS",
     "STRETCH_PERCENT_LIMITS",
     "compensate_color",
     "gray_world",
@@ -40,6 +41,8 @@ COMPENSATION_LIMITS: tuple[float, float] = (0.0, 5.0)
 GRAY_WORLD_GAIN_LIMITS: tuple[float, float] = (1.0, 100.0)
 #: Values accepted for the percentage saturated at each end by :func:`stretch_channels`.
 STRETCH_PERCENT_LIMITS: tuple[float, float] = (0.0, 25.0)
+#: Values accepted for the largest gain of :func:`stretch_channels`.
+STRETCH_GAIN_LIMITS: tuple[float, float] = (1.0, 255.0)
 
 
 def _compensate(
@@ -233,12 +236,25 @@ def stretch_limits(hist: NDArray[Any], percent: float) -> tuple[int, int]:
     return min(lo, 255), max(hi, 0)
 
 
-def _channel_limits_u8(x8: NDArray[np.uint8], percent: float) -> list[tuple[int, int]]:
-    return [stretch_limits(cv2.calcHist([x8], [c], None, [256], [0, 256]), percent)
-            for c in range(3)]
+def _cap_gain(lo: float, hi: float, max_gain: float) -> tuple[float, float]:
+    """Widen ``[lo, hi]`` so that ``255 / (hi - lo) <= max_gain`` and its middle keeps
+    its level (a channel with almost no range, i.e. mostly noise, is not stretched into
+    noise). A constant channel (``hi <= lo``) stays as it is (identity)."""
+    width = 255.0 / max_gain
+    if hi <= lo or hi - lo >= width:
+        return lo, hi
+    mid = 0.5 * (lo + hi)
+    start = mid * (1.0 - 1.0 / max_gain)  # maps mid to itself: (mid - start) max_gain = mid
+    return start, start + width
 
 
-def _stretch_lut(lo: int, hi: int) -> NDArray[np.uint8]:
+def _channel_limits_u8(x8: NDArray[np.uint8], percent: float, max_gain: float
+                       ) -> list[tuple[float, float]]:
+    return [_cap_gain(*stretch_limits(cv2.calcHist([x8], [c], None, [256], [0, 256]), percent),
+                      max_gain) for c in range(3)]
+
+
+def _stretch_lut(lo: float, hi: float) -> NDArray[np.uint8]:
     """The 8-bit table of ``255 (v - lo) / (hi - lo)``, rounded and clipped (identity if
     ``hi <= lo``)."""
     v = np.arange(256.0)
@@ -247,15 +263,16 @@ def _stretch_lut(lo: int, hi: int) -> NDArray[np.uint8]:
     return np.clip(np.rint((v - lo) * (255.0 / (hi - lo))), 0, 255).astype(np.uint8)
 
 
-def _stretch_channels_u8(x8: NDArray[np.uint8], percent: float,
+def _stretch_channels_u8(x8: NDArray[np.uint8], percent: float, max_gain: float = 6.0,
                          dst: NDArray[np.uint8] | None = None) -> NDArray[Any]:
     """:func:`stretch_channels` of a uint8 image by one lookup per channel (into ``dst``)."""
-    lut = np.stack([_stretch_lut(lo, hi) for lo, hi in _channel_limits_u8(x8, percent)],
-                   axis=1)
+    lut = np.stack([_stretch_lut(lo, hi)
+                    for lo, hi in _channel_limits_u8(x8, percent, max_gain)], axis=1)
     return cv2.LUT(x8, lut.reshape(256, 1, 3), dst=dst)
 
 
-def _stretch_channels(x: NDArray[np.float32], percent: float) -> NDArray[np.float32]:
+def _stretch_channels(x: NDArray[np.float32], percent: float, max_gain: float = 6.0
+                      ) -> NDArray[np.float32]:
     """:func:`stretch_channels` in place on a validated float32 image.
 
     The limits come from the histogram of the image rounded to 8 bits, as in the 8-bit
@@ -263,7 +280,7 @@ def _stretch_channels(x: NDArray[np.float32], percent: float) -> NDArray[np.floa
     """
     x8: NDArray[Any] = cv2.convertScaleAbs(x, alpha=255.0)
     scale, offset = [1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]
-    for c, (lo, hi) in enumerate(_channel_limits_u8(x8, percent)):
+    for c, (lo, hi) in enumerate(_channel_limits_u8(x8, percent, max_gain)):
         if hi > lo:
             scale[c] = 255.0 / (hi - lo)
             offset[c] = -lo / (hi - lo)
@@ -272,14 +289,17 @@ def _stretch_channels(x: NDArray[np.float32], percent: float) -> NDArray[np.floa
     return clip01(x)
 
 
-def stretch_channels(image: NDArray[Any], *, percent: float = 0.5) -> NDArray[np.float32]:
+def stretch_channels(image: NDArray[Any], *, percent: float = 0.5, max_gain: float = 6.0
+                     ) -> NDArray[np.float32]:
     """Per-channel percentile stretch ("simple colour balance").
 
     Each channel is mapped linearly so that its level ``lo`` goes to 0 and ``hi`` to 1,
     where at most ``percent`` % of the channel's pixels lie below ``lo`` and at most
     ``percent`` % above ``hi`` (those are saturated). The limits are found on the
-    image's 8-bit histogram (:func:`stretch_limits`). A channel whose limits meet is
-    left unchanged. Ancuti et al. (2018) name this white balance among the ones their
+    image's 8-bit histogram (:func:`stretch_limits`). The gain ``255 / (hi - lo)`` is
+    at most ``max_gain`` (the range is widened about its middle if needed), so a channel
+    that holds little more than noise is not stretched into noise; a constant channel
+    is left unchanged. Ancuti et al. (2018) name this white balance among the ones their
     fusion works with; it removes a cast and stretches the contrast in one step.
 
     Parameters
@@ -289,6 +309,9 @@ def stretch_channels(image: NDArray[Any], *, percent: float = 0.5) -> NDArray[np
     percent : float, optional
         Share saturated at each end of each channel, in [0, 25] per cent; 0 maps the
         full range (no change).
+    max_gain : float, optional
+        Largest gain, in [1, 255]; default 6 (the 30 sample photos need at most 5.7
+        after Eq. 2 at alpha 1).
 
     Returns
     -------
@@ -303,12 +326,14 @@ def stretch_channels(image: NDArray[Any], *, percent: float = 0.5) -> NDArray[np
            Enhancement", IEEE Trans. Image Process. 27(1), 2018.
     """
     pct = check_float_param("percent", percent, *STRETCH_PERCENT_LIMITS)
+    g = check_float_param("max_gain", max_gain, *STRETCH_GAIN_LIMITS)
     x = as_float_rgb(image, copy=True)
-    return run_tiled(_stretch_channels, x, pct)
+    return run_tiled(_stretch_channels, x, pct, g)
 
 
 def _balance_lut_u8(x8: NDArray[np.uint8], stretch_percent: float, gray_world: bool,
-                    max_gain: float, strength: float) -> NDArray[np.uint8] | None:
+                    max_gain: float, strength: float, stretch_max_gain: float = 6.0
+                    ) -> NDArray[np.uint8] | None:
     """One (256, 3) table doing :func:`stretch_channels` then :func:`gray_world`.
 
     Exactly the two lookups of ``_stretch_channels_u8`` and ``_gray_world_u8`` one after
@@ -322,7 +347,7 @@ def _balance_lut_u8(x8: NDArray[np.uint8], stretch_percent: float, gray_world: b
     lut = np.empty((256, 3), np.uint8)
     for c in range(3):
         lo, hi = stretch_limits(hists[c], stretch_percent)
-        lut[:, c] = _stretch_lut(lo, hi)
+        lut[:, c] = _stretch_lut(*_cap_gain(lo, hi, stretch_max_gain))
     if gray_world:
         n = float(hists[0].sum())
         means = tuple(float(np.dot(hists[c], lut[:, c])) / n for c in range(3))
