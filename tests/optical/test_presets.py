@@ -127,3 +127,15 @@ def test_side_by_side() -> None:
         side_by_side([("f", a.astype(np.float32))])
     with pytest.raises(ValueError, match="height must be an integer >= 16"):
         side_by_side([("a", a)], height=4)
+
+
+@pytest.mark.parametrize(("h", "w"), [(1, 1), (2, 3), (4, 9), (7, 31), (8, 8), (33, 48)])
+@pytest.mark.parametrize("kw", [{}, {"saliency": True}, {"fusion": "naive"},
+                                {"sharpen": "eq4"}, {"contrast": "clahe"}])
+def test_default_any_size_and_options(h: int, w: int, kw: dict[str, object]) -> None:
+    img = np.random.default_rng(h * 100 + w).integers(0, 256, (h, w, 3), dtype=np.uint8)
+    out = enhance(img, **kw)
+    assert out.shape == img.shape and out.dtype == np.uint8
+    outf = enhance(img.astype(np.float32) / 255, **kw)
+    assert outf.dtype == np.float32 and np.isfinite(outf).all()
+    assert 0.0 <= outf.min() and outf.max() <= 1.0

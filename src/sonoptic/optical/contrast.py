@@ -24,6 +24,7 @@ from sonoptic.optical._image import (
 __all__ = [
     "CLIP_LIMIT_LIMITS",
     "CONTRAST_GAMMA_LIMITS",
+    "FAR_BLUR_PYRAMID_MIN_SIGMA",
     "SIGMA_LIMITS",
     "TILE_GRID_LIMITS",
     "UNSHARP_GAMMA_LIMITS",
