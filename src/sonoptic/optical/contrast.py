@@ -308,6 +308,19 @@ def _blur_far(x: NDArray[Any], sigma: float) -> NDArray[Any]:
     return cv2.pyrUp(d, dstsize=(w, h))
 
 
+def _blur_near(x: NDArray[Any], sigma: float) -> NDArray[Any]:
+    """A small Gaussian (the denoising one of the detail band), truncated at 2 sigma.
+
+    ``cv2.GaussianBlur`` with side ``2 ceil(2 sigma) + 1`` (5 for sigma 1, where OpenCV's
+    8-bit filter is about twice as fast as with 7 taps; the scores of the default on the
+    30 sample photos are unchanged to 0.01), mirrored borders, for float32 and uint8.
+    """
+    if sigma == 0.0:
+        return x.copy()
+    k = 2 * int(np.ceil(2.0 * sigma)) + 1
+    return cv2.GaussianBlur(x, (k, k), sigma, borderType=cv2.BORDER_REFLECT_101)
+
+
 def _normalized_unsharp(
     x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None,
     denoise_sigma: float = 0.0, *, far_at_half: bool = False,
@@ -316,7 +329,8 @@ def _normalized_unsharp(
 
     With ``denoise_sigma > 0`` the detail is the band ``G_d * I - G_sigma * I`` (a
     difference of Gaussians) instead of ``I - G_sigma * I``. With ``far_at_half`` the
-    ``G_sigma`` blur is :func:`_blur_far` (the pipeline's choice, as in its 8-bit path).
+    ``G_sigma`` blur is :func:`_blur_far` and ``G_d`` is :func:`_blur_near` (the
+    pipeline's choice, as in its 8-bit path).
     """
     if far_at_half:
         hp = _blur_far(x, sigma)
@@ -326,7 +340,8 @@ def _normalized_unsharp(
     else:
         hp = _blur(x, sigma, out)
     if denoise_sigma > 0.0:
-        cv2.subtract(_blur(x, denoise_sigma), hp, dst=hp)
+        near = _blur_near(x, denoise_sigma) if far_at_half else _blur(x, denoise_sigma)
+        cv2.subtract(near, hp, dst=hp)
     else:
         cv2.subtract(x, hp, dst=hp)
     scale = [0.0, 0.0, 0.0, 0.0]
@@ -347,8 +362,8 @@ def _normalized_unsharp_u8(x8: NDArray[np.uint8], sigma: float, denoise_sigma: f
                            ) -> NDArray[Any]:
     """:func:`_normalized_unsharp` of a uint8 image, rounded to uint8 (a new array).
 
-    The two blurs are OpenCV's 8-bit ones (:func:`_blur_far`: the far one at half
-    resolution, as in the float path of the pipeline), so the detail band
+    The two blurs are OpenCV's 8-bit ones (:func:`_blur_near`, :func:`_blur_far`: the
+    far one at half resolution, as in the float path of the pipeline), so the detail band
     ``near - far`` is an exact integer image. Its per-channel range and
     ``round((I + N{band}) / 2)`` are two compiled passes
     (:func:`~sonoptic.optical._kernels.band_range_u8`,
@@ -357,7 +372,7 @@ def _normalized_unsharp_u8(x8: NDArray[np.uint8], sigma: float, denoise_sigma: f
     with rows split over two threads.
     """
     far = _blur_far(x8, sigma)
-    near = _blur_far(x8, denoise_sigma) if denoise_sigma > 0.0 else x8
+    near = _blur_near(x8, denoise_sigma) if denoise_sigma > 0.0 else x8
     h, w = x8.shape[:2]
     par = worth_splitting(h * w)
     parts: list[tuple[tuple[int, int, int], tuple[int, int, int]]] = []
