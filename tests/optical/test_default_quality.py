@@ -6,7 +6,7 @@ and mean CIEDE2000 <= 11.9 (a public Ancuti-2018 implementation: 21.12 / 0.850 /
 UIQM >= 2.08 and UCIQE >= 0.377 (sonoptic conventions) with UCIQE rising on >= 25; and
 the half the values were not chosen on says the same as the half they were.
 
-Measured (``benchmarks/enhance_quality.py``): 21.90 / 0.859 / 11.85, UIQM 2.131,
+Measured (``benchmarks/enhance_quality.py``): 21.90 / 0.859 / 11.84, UIQM 2.130,
 UCIQE 0.415, UCIQE raised on 23 of 30 -- below the 25 asked for. The tests assert what
 is reached; the UCIQE count and the test half's CIEDE2000 (12.8, above 11.9) are the
 shortfalls, explained in ``docs/enhancement.md``.

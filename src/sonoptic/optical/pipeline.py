@@ -206,14 +206,15 @@ class EnhanceParams:
     the stretch: ``gray_world_strength`` 0.3 was best on ``tune`` (CIEDE2000 10.6) but
     raised UCIQE on 22 of 30 only; 0.15 keeps 13/15 on ``tune`` and brings all 24 to
     11.85. This value was chosen with the test half's result known, so the test half is
-    no longer untouched for it; ``docs/enhancement.md`` gives both. Finally the far blur
-    of the detail input is computed at half resolution (``pyrDown``, Gaussian, ``pyrUp``,
-    the same variance; 20 ms -> 8 ms at 1080p), which changed the means by <= 0.02 and
-    UCIQE's count from 24 to 23 (suim_f_r_1965_ falls by 0.0002).
+    no longer untouched for it; ``docs/enhancement.md`` gives both. Finally, for speed,
+    the far blur of the detail input is computed at half resolution (``pyrDown``,
+    Gaussian, ``pyrUp``, the same variance; 20 ms -> 8 ms at 1080p) and the denoising
+    blur is truncated at 2 sigma, which changed the means by <= 0.02 and UCIQE's count
+    from 24 to 23 (suim_f_r_1965_ falls by 0.0002).
 
     Measured with these defaults (``benchmarks/enhance_quality.py``): on the 24 pairs
-    PSNR 21.90 dB, SSIM 0.859, CIEDE2000 11.85 (raw 15.10 / 0.746 / 21.7, ``article``
-    16.24 / 0.699 / 17.4); on the 30 photos UIQM 2.131, UCIQE 0.415, UCIQE raised on
+    PSNR 21.90 dB, SSIM 0.859, CIEDE2000 11.84 (raw 15.10 / 0.746 / 21.7, ``article``
+    16.24 / 0.699 / 17.4); on the 30 photos UIQM 2.130, UCIQE 0.415, UCIQE raised on
     23 (the issue asks 25: on lsui_467/482/494 the references themselves score below
     the raw photo, their cast being most of UCIQE's saturation).
 
