@@ -23,6 +23,8 @@ from sonoptic.optical._image import (
 
 __all__ = [
     "CLIP_LIMIT_LIMITS",
+    "CONTRAST_GAMMA_LIMITS",
+    "FAR_BLUR_PYRAMID_MIN_SIGMA",
     "SIGMA_LIMITS",
     "TILE_GRID_LIMITS",
     "UNSHARP_GAMMA_LIMITS",
@@ -40,6 +42,8 @@ TILE_GRID_LIMITS: tuple[int, int] = (1, 256)
 UNSHARP_GAMMA_LIMITS: tuple[float, float] = (0.0, 20.0)
 #: Accepted Gaussian standard deviations in pixels.
 SIGMA_LIMITS: tuple[float, float] = (0.0, 100.0)
+#: Accepted exponents of the gamma-corrected (global contrast) input.
+CONTRAST_GAMMA_LIMITS: tuple[float, float] = (0.1, 10.0)
 
 
 def check_tile_grid(value: Any) -> tuple[int, int]:
@@ -202,10 +206,19 @@ def _unsharp(
     gamma: float,
     sigma: float,
     out: NDArray[np.float32] | None = None,
+    denoise_sigma: float = 0.0,
 ) -> NDArray[np.float32]:
-    """Eq. 4 on a validated float32 image into ``out`` (new if None), clipped."""
+    """Eq. 4 on a validated float32 image into ``out`` (new if None), clipped.
+
+    With ``denoise_sigma > 0``: ``I + gamma (G_d * I - G_sigma * I)``.
+    """
     blur = _blur(x, sigma, out)
-    cv2.addWeighted(x, 1.0 + gamma, blur, -gamma, 0.0, dst=blur)
+    if denoise_sigma > 0.0:
+        near = _blur(x, denoise_sigma)
+        cv2.subtract(near, blur, dst=blur)
+        cv2.scaleAdd(blur, gamma, x, dst=blur)
+    else:
+        cv2.addWeighted(x, 1.0 + gamma, blur, -gamma, 0.0, dst=blur)
     return clip01(blur)
 
 
@@ -267,12 +280,70 @@ def unsharp_mask(
     return run_tiled(_unsharp, x, g, s)
 
 
+#: Standard deviations (pixels) from which :func:`_blur_far` works at half resolution.
+FAR_BLUR_PYRAMID_MIN_SIGMA = 3.0
+
+
+def _blur_far(x: NDArray[Any], sigma: float) -> NDArray[Any]:
+    """A Gaussian of ``sigma`` pixels made at half resolution (float32 or uint8 image).
+
+    For ``sigma >= FAR_BLUR_PYRAMID_MIN_SIGMA``: ``pyrUp(G_s * pyrDown(x))`` with
+    ``s = sqrt(sigma^2 - 2) / 2``. OpenCV's 5-tap pyramid kernel has a variance of one
+    full-resolution pixel squared both down and up, so the variances add up to
+    ``sigma^2``; the work is about a quarter of the direct blur's. Smaller sigmas are
+    blurred directly (:func:`_blur`, or ``cv2.GaussianBlur`` for uint8). Borders are
+    mirrored (``BORDER_REFLECT_101``).
+    """
+    h, w = x.shape[:2]
+    if sigma < FAR_BLUR_PYRAMID_MIN_SIGMA or min(h, w) < 8:
+        if x.dtype == np.uint8:
+            k = gaussian_ksize(sigma)
+            return x.copy() if sigma == 0.0 else cv2.GaussianBlur(
+                x, (k, k), sigma, borderType=cv2.BORDER_REFLECT_101)
+        return _blur(x, sigma)
+    d = cv2.pyrDown(x)
+    s = float(np.sqrt(sigma * sigma - 2.0)) / 2.0
+    k = gaussian_ksize(s)
+    cv2.GaussianBlur(d, (k, k), s, dst=d, borderType=cv2.BORDER_REFLECT_101)
+    return cv2.pyrUp(d, dstsize=(w, h))
+
+
+def _blur_near(x: NDArray[Any], sigma: float) -> NDArray[Any]:
+    """A small Gaussian (the denoising one of the detail band), truncated at 2 sigma.
+
+    ``cv2.GaussianBlur`` with side ``2 ceil(2 sigma) + 1`` (5 for sigma 1, where OpenCV's
+    8-bit filter is about twice as fast as with 7 taps; the scores of the default on the
+    30 sample photos are unchanged to 0.01), mirrored borders, for float32 and uint8.
+    """
+    if sigma == 0.0:
+        return x.copy()
+    k = 2 * int(np.ceil(2.0 * sigma)) + 1
+    return cv2.GaussianBlur(x, (k, k), sigma, borderType=cv2.BORDER_REFLECT_101)
+
+
 def _normalized_unsharp(
-    x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None
+    x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None,
+    denoise_sigma: float = 0.0, *, far_at_half: bool = False,
 ) -> NDArray[np.float32]:
-    """Ancuti's normalized unsharp mask of a validated float32 image into ``out``."""
-    hp = _blur(x, sigma, out)
-    cv2.subtract(x, hp, dst=hp)
+    """Ancuti's normalized unsharp mask of a validated float32 image into ``out``.
+
+    With ``denoise_sigma > 0`` the detail is the band ``G_d * I - G_sigma * I`` (a
+    difference of Gaussians) instead of ``I - G_sigma * I``. With ``far_at_half`` the
+    ``G_sigma`` blur is :func:`_blur_far` and ``G_d`` is :func:`_blur_near` (the
+    pipeline's choice, as in its 8-bit path).
+    """
+    if far_at_half:
+        hp = _blur_far(x, sigma)
+        if out is not None:
+            np.copyto(out, hp)
+            hp = out
+    else:
+        hp = _blur(x, sigma, out)
+    if denoise_sigma > 0.0:
+        near = _blur_near(x, denoise_sigma) if far_at_half else _blur(x, denoise_sigma)
+        cv2.subtract(near, hp, dst=hp)
+    else:
+        cv2.subtract(x, hp, dst=hp)
     scale = [0.0, 0.0, 0.0, 0.0]
     offset = [0.25, 0.25, 0.25, 0.0]  # a constant channel has N = 0.5
     for c in range(3):
@@ -287,7 +358,63 @@ def _normalized_unsharp(
     return clip01(hp)
 
 
-def normalized_unsharp_mask(image: NDArray[Any], *, sigma: float = 3.0) -> NDArray[np.float32]:
+def _normalized_unsharp_u8(x8: NDArray[np.uint8], sigma: float, denoise_sigma: float
+                           ) -> NDArray[Any]:
+    """:func:`_normalized_unsharp` of a uint8 image, rounded to uint8 (a new array).
+
+    The two blurs are OpenCV's 8-bit ones (:func:`_blur_near`, :func:`_blur_far`: the
+    far one at half resolution, as in the float path of the pipeline), so the detail band
+    ``near - far`` is an exact integer image. Its per-channel range and
+    ``round((I + N{band}) / 2)`` are two compiled passes
+    (:func:`~sonoptic.optical._kernels.band_range_u8`,
+    :func:`~sonoptic.optical._kernels.detail_u8`; the same values as the OpenCV chain
+    ``subtract`` / ``minMaxLoc`` / ``multiply`` / ``addWeighted`` in float32, tested),
+    with rows split over two threads.
+    """
+    far = _blur_far(x8, sigma)
+    near = _blur_near(x8, denoise_sigma) if denoise_sigma > 0.0 else x8
+    h, w = x8.shape[:2]
+    par = worth_splitting(h * w)
+    parts: list[tuple[tuple[int, int, int], tuple[int, int, int]]] = []
+
+    def rng(r0: int, r1: int) -> None:
+        parts.append(_kernels.band_range_u8(near, far, r0, r1))
+
+    run_rows(rng, h, parallel=par)
+    a = np.zeros(3, np.float32)
+    b = np.full(3, 63.75, np.float32)  # a constant channel has N = 0.5: (I + 127.5) / 2
+    for c in range(3):
+        lo = min(p[0][c] for p in parts)
+        hi = max(p[1][c] for p in parts)
+        if hi > lo:
+            # 0.5 N in 0-255 units: 0.5 * 255 (d - lo) / (hi - lo)
+            a[c] = 127.5 / (hi - lo)
+            b[c] = -lo * a[c]
+    out = np.empty_like(x8)
+    run_rows(partial(_kernels.detail_u8, x8, near, far, a, b, out), h, parallel=par)
+    return out
+
+
+def _gamma_lut(gamma: float) -> NDArray[np.uint8]:
+    v = np.arange(256.0) / 255.0
+    return np.rint(255.0 * v ** gamma).astype(np.uint8)
+
+
+def _gamma_u8(x8: NDArray[np.uint8], gamma: float, key: str) -> NDArray[Any]:
+    """``round(255 (x / 255)^gamma)`` of a uint8 image by a lookup (scratch ``key``)."""
+    return cv2.LUT(x8, _gamma_lut(gamma), dst=scratch(key, x8.shape, np.uint8))
+
+
+def _gamma_float(x: NDArray[np.float32], gamma: float, out: NDArray[np.float32] | None = None
+                 ) -> NDArray[np.float32]:
+    """``x ** gamma`` of a validated float32 image in [0, 1] into ``out``."""
+    res: NDArray[Any] = cv2.pow(x, gamma, dst=out)
+    return clip01(res)
+
+
+def normalized_unsharp_mask(
+    image: NDArray[Any], *, sigma: float = 3.0, denoise_sigma: float = 0.0
+) -> NDArray[np.float32]:
     """Ancuti et al.'s normalized unsharp mask: ``S = (I + N{I - G_sigma * I}) / 2``.
 
     ``N{.}`` is the linear stretch of each channel of the high-pass image to [0, 1]
@@ -301,6 +428,11 @@ def normalized_unsharp_mask(image: NDArray[Any], *, sigma: float = 3.0) -> NDArr
         RGB image, uint8 or float32 in [0, 1].
     sigma : float, optional
         Standard deviation of the Gaussian in pixels, in [0, 100].
+    denoise_sigma : float, optional
+        If > 0, the detail is ``G_d * I - G_sigma * I`` with ``G_d`` a Gaussian of this
+        standard deviation (pixels, in [0, 100]): the finest scale, where sensor noise,
+        JPEG blocks and backscatter specks live, is smoothed before it is amplified
+        (denoising before sharpening). 0 (default) is Ancuti's form.
 
     Returns
     -------
@@ -313,5 +445,6 @@ def normalized_unsharp_mask(image: NDArray[Any], *, sigma: float = 3.0) -> NDArr
            Enhancement", IEEE Trans. Image Process. 27(1), 2018, Eq. 6.
     """
     s = check_float_param("sigma", sigma, *SIGMA_LIMITS)
+    d = check_float_param("denoise_sigma", denoise_sigma, *SIGMA_LIMITS)
     x = as_float_rgb(image)
-    return run_tiled(_normalized_unsharp, x, s)
+    return run_tiled(_normalized_unsharp, x, s, None, d)
