@@ -111,9 +111,26 @@ def video(scene: Scene, calib: object) -> None:
         if res.returncode != 0:
             print(res.stderr)
             return
+        # the same loop in process, timed from the second frame (steady state)
+        from sonoptic.calibration.io import load_rig_calibration
+        from sonoptic.fusion.recording import VideoSink, open_recording, prefetch
+
+        cal = load_rig_calibration(rig)
+        fuser = Fuser(cal, method="stereo", stereo_every=30)
+        sink = VideoSink(Path(tmp) / "fused2.mp4", 10.0)
+        t1 = None
+        for k, rf in enumerate(prefetch(iter(open_recording(bag, cal)))):
+            sink.write(fuser.fuse(rf.images, rf.sonar).image)
+            if k == 0:
+                t1 = time.perf_counter()
+        sink.close()
+        assert t1 is not None
+        steady = time.perf_counter() - t1
         print_table("fused video (sonoptic fuse RIG.yaml BAG -o fused.mp4)", [
             (f"{n} frames, 2 x 1080p + sonar, stereo every 30", wall * 1e3 / n,
-             f"{n / wall:.1f} frames/s end to end incl. start-up ({wall:.1f} s)")])
+             f"{n / wall:.1f} frames/s end to end incl. start-up ({wall:.1f} s)"),
+            ("same, steady state (in process, after frame 1)", steady * 1e3 / (n - 1),
+             f"{(n - 1) / steady:.1f} frames/s")])
 
 
 if __name__ == "__main__":
