@@ -112,6 +112,16 @@ def _calibrate(views: list[Any], scene: Scene, sizes: dict[str, tuple[int, int]]
     from sonoptic.calibration.pipeline import calibrate_observations
 
     sonar = _sonar_calibration(scene)
+    with warnings.catch_warnings():  # NaN steps inside the solver's numerics
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _calibrate_quiet(calibrate_observations, views, scene, sizes, truth, rig_name,
+                                sonar)
+
+
+def _calibrate_quiet(calibrate_observations: Any, views: list[Any], scene: Scene,
+                     sizes: dict[str, tuple[int, int]], truth: RigCalibration, rig_name: str,
+                     sonar: SonarCalibration
+                     ) -> tuple[RigCalibration, RigCalibration | None, dict[str, Any]]:
     nl = calibrate_observations(views, scene.phantom, sizes, method="nonlinear", sonar=sonar,
                                 rig_name=rig_name, truth=truth)
     art = calibrate_observations(views, scene.phantom, sizes, method="article", sonar=sonar,
@@ -271,7 +281,9 @@ def reproduce(
         if detect_ok:
             ts = time.perf_counter()
             try:
-                views.append(_views_of(p, scene.phantom))
+                with warnings.catch_warnings():  # NaN steps inside the corner refinement
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    views.append(_views_of(p, scene.phantom))
             except ImportError:
                 detect_ok = False
             t_det += time.perf_counter() - ts
