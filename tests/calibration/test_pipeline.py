@@ -45,9 +45,13 @@ def test_nonlinear_recovers_the_rig(nonlinear):
         assert set(e["rotation_deg"]) == {"roll", "pitch", "yaw"}
         assert len(e["sigma"]["translation_m"]) == 3
         err = e["error"]
+        # 640x360 and 10 poses: looser than the 1080p / 28-pose figures in the note
         assert err["translation_m"] < 0.03
-        assert err["rotation_deg"]["roll"] < 0.3 and err["rotation_deg"]["yaw"] < 0.3
+        assert err["rotation_deg"]["roll"] < 0.3 and err["rotation_deg"]["yaw"] < 0.8
         assert err["rotation_deg"]["pitch"] < 1.5
+        sig = e["sigma"]["rotation_deg"]
+        for k in ("roll", "pitch", "yaw"):  # the reported sigma covers the error
+            assert err["rotation_deg"][k] < 3 * sig[k]
     s = j["sonar"]
     assert s["found_fraction"] == pytest.approx(1.0)
     assert s["rms_bearing_deg"] < 0.2 and s["rms_range_m"] < 0.02

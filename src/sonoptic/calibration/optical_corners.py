@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import cv2
@@ -236,6 +237,26 @@ def _label(model: TargetModel, img: F32, quad: F64) -> tuple[F64, float]:
 
 
 # --------------------------------------------------------------------------- refinement
+#: Edge blur widths (pixels) the step model tries.
+_STEP_SIGMAS = (0.8, 1.8, 3.5)
+_LAST_SIGMA: list[F64] = [np.zeros(0)]
+
+
+@lru_cache(maxsize=8)
+def _step_table_cached(n_s: int, step: float) -> tuple[F64, tuple[F64, ...]]:
+    from scipy.special import ndtr
+
+    s = np.arange(-n_s, n_s + 1, dtype=np.float64) * step
+    s0 = np.arange(-0.6 * n_s * step, 0.6 * n_s * step + 1e-9, 0.25)
+    tabs = tuple(ndtr((s[None, :] - s0[:, None]) / sig) for sig in _STEP_SIGMAS)
+    return s0, tabs
+
+
+def _step_table(s: F64, step: float) -> tuple[F64, tuple[F64, ...]]:
+    """Blurred-step templates on the profile grid ``s``: s0 grid and one table per sigma."""
+    return _step_table_cached((s.size - 1) // 2, float(step))
+
+
 def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float = 0.5
                   ) -> tuple[F64, F64]:
     """Signed sub-pixel edge offset along ``normals`` at every centre, and its contrast.
@@ -267,46 +288,46 @@ def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float =
     p = np.einsum("nsc,nc->ns", col, e)
     inside = np.abs(s)[None, :] <= half[:, None] + 1e-9
     # least-squares fit of a blurred step a + b * Phi((s - s0) / sigma) to every profile:
-    # a, b by linear least squares for each (s0, sigma) on a grid, then a parabola
-    # through the best three s0 of the best sigma
-    from scipy.special import ndtr
-
-    s0_grid = np.arange(-0.6, 0.6 + 1e-9, 0.1)  # fraction of the half window
-    sig_grid = np.array([0.8, 1.8, 3.5])
+    # for each (s0, sigma) on a grid the best a, b are linear (sums as matrix products),
+    # then a parabola through the best three s0 of the best sigma
+    s0_grid, x_tab = _step_table(s, step)
     w_in = inside.astype(np.float64)
+    wp = w_in * p
+    sw = w_in.sum(axis=1)[:, None]
+    sy = wp.sum(axis=1)[:, None]
+    syy = (wp * p).sum(axis=1)[:, None]
+    lim = 0.6 * half[:, None]
+    ok_s0 = np.abs(s0_grid[None, :]) <= lim
     best_sse = np.full(n, np.inf)
     best_off = np.full(n, np.nan)
-    for sig in sig_grid:
-        sse_all = np.empty((n, s0_grid.size))
-        for g, f in enumerate(s0_grid):
-            s0 = f * half
-            x = ndtr((s[None, :] - s0[:, None]) / sig)
-            sw = w_in.sum(axis=1)
-            sx = (w_in * x).sum(axis=1)
-            sxx = (w_in * x * x).sum(axis=1)
-            sy = (w_in * p).sum(axis=1)
-            sxy = (w_in * x * p).sum(axis=1)
-            syy = (w_in * p * p).sum(axis=1)
-            det = sw * sxx - sx * sx
-            det = np.where(np.abs(det) < 1e-12, 1e-12, det)
-            bb = (sw * sxy - sx * sy) / det
-            aa = (sy - bb * sx) / sw
-            sse = syy - aa * sy - bb * sxy
-            sse_all[:, g] = np.where(bb > 0, sse, np.inf)
-        k = np.argmin(sse_all, axis=1)
+    best_sig = np.full(n, np.nan)
+    ds0 = float(s0_grid[1] - s0_grid[0])
+    for x, sig_b in zip(x_tab, _STEP_SIGMAS, strict=True):  # one (G, S) table per sigma
+        sx = w_in @ x.T
+        sxx = w_in @ (x * x).T
+        sxy = wp @ x.T
+        det = sw * sxx - sx * sx
+        det = np.where(np.abs(det) < 1e-12, 1e-12, det)
+        bb = (sw * sxy - sx * sy) / det
+        aa = (sy - bb * sx) / sw
+        sse = syy - aa * sy - bb * sxy
+        sse = np.where((bb > 0) & ok_s0, sse, np.inf)
+        k = np.argmin(sse, axis=1)
         kk = np.clip(k, 1, s0_grid.size - 2)
-        y0, y1, y2 = (sse_all[rows, kk - 1], sse_all[rows, kk], sse_all[rows, kk + 1])
-        den = y0 - 2 * y1 + y2
-        shift = np.where(np.isfinite(den) & (den > 0), 0.5 * (y0 - y2) / np.where(den > 0, den,
-                                                                              1.0), 0.0)
-        shift = np.clip(shift, -1.0, 1.0)
-        f_best = (s0_grid[kk] + shift * (s0_grid[1] - s0_grid[0]))
-        interior = (k > 0) & (k < s0_grid.size - 1)
-        cur = sse_all[rows, k]
+        y0, y1, y2 = sse[rows, kk - 1], sse[rows, kk], sse[rows, kk + 1]
+        with np.errstate(invalid="ignore"):
+            den = y0 - 2 * y1 + y2
+            good = np.isfinite(den) & (den > 0)
+            shift = np.clip(np.where(good, 0.5 * (y0 - y2) / np.where(good, den, 1.0), 0.0),
+                            -1.0, 1.0)
+        cur = sse[rows, k]
+        interior = np.isfinite(y0) & np.isfinite(y2) & (k == kk)
         better = interior & (cur < best_sse)
         best_sse = np.where(better, cur, best_sse)
-        best_off = np.where(better, f_best * half, best_off)
+        best_off = np.where(better, s0_grid[kk] + shift * ds0, best_off)
+        best_sig = np.where(better, sig_b, best_sig)
     off = np.where(contrast > 0, best_off, np.nan)
+    _LAST_SIGMA[0] = best_sig
     return off, contrast
 
 
@@ -347,7 +368,8 @@ def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
 
 
 def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, int]],
-            *, half_cap: float, min_samples: int = 4) -> dict[str, _Fit]:
+            *, half_cap: float, min_samples: int = 4, min_window_sigmas: float = 0.0
+            ) -> dict[str, _Fit]:
     """Refine each node by intersecting its two edge lines (see the module notes)."""
     ni, nj = model.node_shape
     h, w = img.shape[:2]
@@ -406,6 +428,10 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
                                      h_arr)
         off = off + o
         off[~(np.abs(off) <= 1.5 * h_arr)] = np.nan
+        blur = _LAST_SIGMA[0]
+    # an edge is only located when the window holds enough of it on both sides
+    if min_window_sigmas > 0:
+        off[~(h_arr >= min_window_sigmas * np.nan_to_num(blur, nan=np.inf))] = np.nan
     edge_pts = c_arr + off[:, None] * n_arr
     own = np.asarray(owner)
     for k, (cid, _i, _j) in enumerate(nodes):
@@ -438,8 +464,9 @@ def detect_optical_corners(
     phantom: Phantom | None = None,
     *,
     linearize: float = 2.2,
-    max_line_rms_px: float = 0.6,
-    max_offset_px: float = 3.0,
+    max_line_rms_px: float = 1.5,
+    max_sigma_px: float = 0.35,
+    max_offset_px: float = 1.5,
 ) -> OpticalCorners:
     """Find the phantom and its labelled corners in one camera frame.
 
@@ -454,6 +481,8 @@ def detect_optical_corners(
         8-bit output; 1.0 for linear images).
     max_line_rms_px : float
         Largest RMS scatter of the edge samples about a fitted line.
+    max_sigma_px : float
+        Largest one-sigma uncertainty of an accepted corner.
     max_offset_px : float
         Largest distance between a refined corner and the homography through all found
         corners (beyond it the corner is dropped as not found).
@@ -469,13 +498,32 @@ def detect_optical_corners(
         The image is not an RGB image.
     """
     model = TargetModel(phantom or Phantom())
-    img = _as_float_rgb(image, linearize)
-    h, w = img.shape[:2]
+    raw = np.asarray(image)
+    if raw.ndim not in (2, 3):
+        raise CalibrationError(f"image: expected an RGB image (H, W, 3), got shape {raw.shape}")
+    h, w = raw.shape[:2]
+    scale = min(1.0, 480 / max(h, w))
+    small_raw = raw if scale == 1.0 else cv2.resize(
+        raw, (max(8, round(w * scale)), max(8, round(h * scale))), interpolation=cv2.INTER_AREA)
+    quads = _candidates(_as_float_rgb(small_raw, linearize), max_side=480)
+    quads = [(q + 0.5) / scale - 0.5 for q in quads]
+    if quads:
+        allq = np.concatenate(quads)
+        pad = 0.25 * float(np.ptp(allq, axis=0).max()) + 16
+        x0 = int(max(0, np.floor(allq[:, 0].min() - pad)))
+        y0 = int(max(0, np.floor(allq[:, 1].min() - pad)))
+        x1 = int(min(w, np.ceil(allq[:, 0].max() + pad)))
+        y1 = int(min(h, np.ceil(allq[:, 1].max() + pad)))
+    else:
+        x0, y0, x1, y1 = 0, 0, w, h
+    img = _as_float_rgb(raw[y0:y1, x0:x1], linearize)
+    off_xy = np.array([x0, y0], dtype=np.float64)
+    quads = [q - off_xy for q in quads]
     nodes = model.corner_nodes()
     all_ids = [c for c, _, _ in nodes]
     empty = OpticalCorners([], np.zeros((0, 2)), np.zeros(0), [], [], None, False)
     best: tuple[F64, float] | None = None
-    for quad in _candidates(img):
+    for quad in quads:
         hom, score = _label(model, img, quad)
         if best is None or score < best[1]:
             best = (hom, score)
@@ -495,14 +543,22 @@ def detect_optical_corners(
             if h1 is not None:
                 hom = np.asarray(h1, dtype=np.float64)
         fits = _refine(model, img, hom, nodes, half_cap=12.0)
-    # final check against a homography through the found corners
-    good = {c: f for c, f in fits.items() if f.rms <= max_line_rms_px}
+    # final pass from a homography through the corners that fitted well
+    def keep(fs: dict[str, _Fit]) -> dict[str, _Fit]:
+        return {c: f for c, f in fs.items()
+                if f.rms <= max_line_rms_px and f.sigma <= max_sigma_px}
+
+    good = keep(fits)
     if len(good) >= 4:
         src = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
         dst = np.array([good[c].uv for c, _, _ in nodes if c in good])
         h2, _ = cv2.findHomography(src, dst, cv2.LMEDS if len(good) > 8 else 0)
         if h2 is not None:
             hom = np.asarray(h2, dtype=np.float64)
+            good = keep(_refine(model, img, hom, nodes, half_cap=12.0))
+    shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+    hom = shift @ hom
+    good = {c: _Fit(f.uv + off_xy, f.sigma, f.n, f.rms) for c, f in good.items()}
     pred = {c: _apply_h(hom, model.node_uv(i, j)[None])[0] for c, i, j in nodes}
     ids, uv, sig, missing, outside = [], [], [], [], []
     for c, _i, _j in nodes:

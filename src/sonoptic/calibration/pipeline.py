@@ -70,8 +70,13 @@ __all__ = ["CalibrationResult", "CameraView", "SonarView", "View", "calibrate_da
 
 F64 = NDArray[np.float64]
 METHODS = ("nonlinear", "article")
-#: Parameters per camera in the joint problem: 6 extrinsic, then fx, fy, k1, k2.
-_NP = 10
+#: Parameters per camera in the joint problem: 6 extrinsic, then fx, fy, cx, cy, k1, k2, p1, p2.
+_NP = 14
+#: One-sigma prior of the principal point about the image centre, as a fraction of the
+#: image size (planar views that turn about one axis only observe it weakly).
+PRINCIPAL_POINT_PRIOR = 0.005
+_INTR = (("fx", 0, 0), ("fy", 1, 1), ("cx", 0, 2), ("cy", 1, 2))
+_DIST = (("k1", 0), ("k2", 1), ("p1", 2), ("p2", 3))
 
 
 @dataclass
@@ -328,6 +333,17 @@ def _euler_of(ext: Extrinsics) -> F64:
                     + ext.translation_m.tolist())
 
 
+def _intr_from(k0: CameraIntrinsics, p: F64) -> tuple[F64, F64]:
+    """Camera matrix and distortion with the problem's intrinsic parameters ``p[6:]``."""
+    km = k0.camera_matrix.copy()
+    for q, (_n, a, b) in enumerate(_INTR):
+        km[a, b] = p[6 + q]
+    dist = k0.dist_coeffs.copy()
+    for q, (_n, k) in enumerate(_DIST):
+        dist[k] = p[6 + len(_INTR) + q]
+    return km, dist
+
+
 @dataclass
 class _Problem:
     cams: list[str]
@@ -354,6 +370,9 @@ class _Problem:
                 rows += [(2 * len(cv_.ids), vcols + list(range(_NP * i, _NP * i + _NP)))]
             if v.sonar is not None:
                 rows += [(3 * len(v.sonar.ids), vcols)]
+        for i, c in enumerate(self.cams):  # principal-point prior
+            if c not in self.frozen:
+                rows += [(2, [_NP * i + 8, _NP * i + 9])]
         m = lil_matrix((sum(n for n, _ in rows), n_params), dtype=int)
         r0 = 0
         for n, cols in rows:
@@ -387,11 +406,7 @@ class _Problem:
             if self.cams[i] in self.frozen:
                 kd.append((k0.camera_matrix, k0.dist_coeffs))
                 continue
-            km = k0.camera_matrix.copy()
-            km[0, 0], km[1, 1] = p[6], p[7]
-            dist = k0.dist_coeffs.copy()
-            dist[0], dist[1] = p[8], p[9]
-            kd.append((km, dist))
+            kd.append(_intr_from(k0, p))
         out = []
         for k, v in enumerate(self.views):
             q = x[_NP * nc + 6 * k: _NP * nc + 6 * k + 6]
@@ -420,6 +435,12 @@ class _Problem:
                 out.append(np.where(m, db, 0.0))
                 out.append(np.where(m, dr, 0.0))
                 out.append(ex)
+        for i, c in enumerate(self.cams):
+            if c not in self.frozen:
+                w, h = self.intr[c].image_size
+                p = x[_NP * i:_NP * i + _NP]
+                out.append(np.array([(p[8] - (w - 1) / 2) / (PRINCIPAL_POINT_PRIOR * w),
+                                     (p[9] - (h - 1) / 2) / (PRINCIPAL_POINT_PRIOR * h)]))
         return np.concatenate(out) if out else np.zeros(0)
 
 
@@ -432,8 +453,8 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
 
     use = [v for v in views if any(v.index in poses[c] for c in cams)]
     prob = _Problem(cams, intr, use, model, sonar.vertical_aperture_rad / 2, frozen)
-    x0 = [np.r_[_euler_of(inits[c]), intr[c].camera_matrix[0, 0], intr[c].camera_matrix[1, 1],
-                intr[c].dist_coeffs[0], intr[c].dist_coeffs[1]] for c in cams]
+    x0 = [np.r_[_euler_of(inits[c]), [intr[c].camera_matrix[a, b] for _n, a, b in _INTR],
+                [intr[c].dist_coeffs[k] for _n, k in _DIST]] for c in cams]
     for k, v in enumerate(use):
         for c in cams:
             cv_ = v.cameras.get(c)
@@ -475,6 +496,7 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     j = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
     n_obs = int(sum(m.sum() * 2 for m in prob.cam_mask.values())
                 + sum(m.sum() * 2 for m in prob.son_mask.values()))
+    n_obs += 2 * sum(1 for c in cams if c not in frozen)
     dof = max(1, n_obs - x.size)
     s2 = float(2 * res.cost) / dof
     try:
@@ -488,14 +510,12 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
         cov = None if cov_all is None else cov_all[b0:b0 + 6, b0:b0 + 6]
         p = x[b0:b0 + _NP]
         out[c] = Extrinsics.from_camera_euler(float(p[0]), float(p[1]), float(p[2]), p[3:6], cov)
-        km = intr[c].camera_matrix.copy()
-        km[0, 0], km[1, 1] = p[6], p[7]
-        dist = intr[c].dist_coeffs.copy()
-        dist[0], dist[1] = p[8], p[9]
+        km, dist = _intr_from(intr[c], p)
         sig = dict(intr[c].sigma)
         if cov_all is not None:
             sd = np.sqrt(np.clip(np.diag(cov_all)[b0 + 6:b0 + _NP], 0.0, None))
-            sig.update(fx=float(sd[0]), fy=float(sd[1]), k1=float(sd[2]), k2=float(sd[3]))
+            names = [n for n, _a, _b in _INTR] + [n for n, _k in _DIST]
+            sig.update({n: float(v) for n, v in zip(names, sd, strict=True)})
         if c not in frozen:
             intr_out[c] = CameraIntrinsics(km, dist, intr[c].image_size, sig)
     ph = {}
