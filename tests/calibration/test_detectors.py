@@ -1,0 +1,163 @@
+"""Automatic corners: optical (raw, enhanced, rotated, turbid, another layout), sonar tables,
+hand-picked points files."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sonoptic.calibration import CalibrationError
+from sonoptic.calibration.optical_corners import detect_optical_corners
+from sonoptic.calibration.phantom import TargetModel
+from sonoptic.calibration.points import read_points
+from sonoptic.calibration.sonar_corners import detect_sonar_corners
+from sonoptic.sim import Phantom, PhantomPose, Scene, corner_table, place_phantom, simulate_pose
+from sonoptic.sim.scene import WATER_PRESETS, Rig
+
+SIZE = (1280, 720)
+
+
+def _score(fr, res, cam="camera1"):
+    d = res.as_dict()
+    vis = [c for c in fr.truth["corners"] if c["optical"] and c["cameras"][cam]["visible"]]
+    inner = [c for c in vis if c["id"][0] == "n" and c["id"][1] in "123" and c["id"][2] in "123"]
+    err = {c["id"]: float(np.linalg.norm(d[c["id"]] - np.asarray(c["cameras"][cam]["uv"])))
+           for c in vis if c["id"] in d}
+    return vis, inner, err
+
+
+@pytest.fixture(scope="module")
+def frames():
+    scene = Scene()
+    poses = [PhantomPose(depth_m=2.0, distance_m=4.5, rotation_deg=0.0),
+             PhantomPose(depth_m=2.2, distance_m=5.0, rotation_deg=45.0),
+             PhantomPose(depth_m=2.2, distance_m=5.5, rotation_deg=-45.0)]
+    return [simulate_pose(scene, p, index=i, seed=5, camera_size=SIZE, n_elevation_samples=8)
+            for i, p in enumerate(poses)]
+
+
+def test_target_model_matches_the_simulator_corner_table():
+    ph = Phantom()
+    table = corner_table(place_phantom(ph, PhantomPose(), Rig()))
+    model = TargetModel(ph)
+    assert [c for c, _, _ in model.corner_nodes()] == [c["id"] for c in table if c["optical"]]
+    assert ([c for c, _, _ in model.corner_nodes(sonar=True)]
+            == [c["id"] for c in table if c["sonar"]])
+    uv = model.corner_uv()
+    for c in table:
+        if c["optical"]:
+            assert np.allclose(uv[c["id"]], c["uv"])
+
+
+@pytest.mark.parametrize("k", [0, 1, 2])
+def test_optical_corners_raw_frames(frames, k):
+    fr = frames[k]
+    res = detect_optical_corners(fr.images["camera1"])
+    vis, inner, err = _score(fr, res)
+    assert res.found
+    # every reported corner is labelled right (no corner is more than 3 px off)
+    assert max(err.values()) < 3.0
+    # the interior corners: all found, sub-pixel
+    assert all(c["id"] in err for c in inner)
+    inner_e = np.array([err[c["id"]] for c in inner])
+    assert np.sqrt(np.mean(inner_e ** 2)) < 0.35
+    assert len(err) >= 0.5 * len(vis)
+    # what is not found is reported, never guessed
+    assert set(res.missing) | set(res.outside) | set(res.ids) == {
+        c for c, _, _ in TargetModel(Phantom()).corner_nodes()}
+
+
+def test_optical_corners_enhanced_frame(frames):
+    from sonoptic.optical import enhance
+
+    fr = frames[0]
+    res = detect_optical_corners(enhance(fr.images["camera1"]), linearize=1.0)
+    _vis, inner, err = _score(fr, res)
+    assert all(c["id"] in err for c in inner)
+    assert max(err.values()) < 3.0
+
+
+def test_optical_corners_clear_water_and_other_layout():
+    # (turbid water at 4.5 m is not handled yet: see docs/calibration.md)
+    ph = Phantom(layout=("GARB", "AAGR", "RBAA", "BGRA"))
+    scene = Scene(water=WATER_PRESETS["clear"], phantom=ph)
+    fr = simulate_pose(scene, PhantomPose(depth_m=2.0, distance_m=4.5, rotation_deg=-30.0),
+                       seed=2, camera_size=SIZE, n_elevation_samples=8)
+    res = detect_optical_corners(fr.images["camera2"], ph)
+    _vis, _inner, err = _score(fr, res, "camera2")
+    assert len(err) >= 8
+    assert max(err.values()) < 3.0  # labelled from the new layout, not the default one
+
+
+def test_no_phantom_means_nothing_found():
+    img = np.full((360, 640, 3), 90, np.uint8)
+    res = detect_optical_corners(img)
+    assert not res.found and not res.ids and res.missing
+    with pytest.raises(CalibrationError, match="RGB"):
+        detect_optical_corners(np.zeros((4, 4, 7), np.uint8))
+
+
+def test_sonar_corners_do_not_depend_on_the_beam_order(frames):
+    sf = frames[0].sonar
+    a = detect_sonar_corners(sf)
+    mirrored = sf.replace(intensity=np.ascontiguousarray(sf.intensity[:, ::-1]),
+                          bearings_rad=sf.bearings_rad[::-1].copy(),
+                          beam_widths_rad=None if sf.beam_widths_rad is None
+                          else sf.beam_widths_rad[::-1].copy())
+    b = detect_sonar_corners(mirrored)
+    assert a.found == b.found
+    if a.found:
+        # the same corners up to the contour tracing's start point (well within sigma)
+        assert a.ids == b.ids
+        assert np.all(np.abs(a.bearing_rad - b.bearing_rad) < 2 * a.sigma_bearing_rad)
+        assert np.all(np.abs(a.range_m - b.range_m) < 2 * a.sigma_range_m)
+        assert np.all(a.sigma_bearing_rad > 0) and np.all(a.sigma_range_m > 0)
+
+
+def test_sonar_corners_on_noise_only(frames):
+    sf = frames[0].sonar
+    rng = np.random.default_rng(0)
+    noise = sf.replace(intensity=rng.integers(0, 40, sf.intensity.shape).astype(np.uint8))
+    res = detect_sonar_corners(noise)
+    assert not res.found and res.missing == ["f0", "f1", "f2", "f3"]
+
+
+def test_points_csv_and_json(tmp_path):
+    p = tmp_path / "p.csv"
+    p.write_text("# picked by hand\nframe,sensor,id,u_px,v_px,bearing_deg,range_m,sigma_px\n"
+                 "0,camera1,n11,100.5,200.25,,,0.4\n\n3,sonar,f2,,,-9.5,4.62,\n")
+    pts = read_points(p, sonar_name="sonar")
+    assert len(pts) == 2 and pts[0].u_px == 100.5 and pts[0].sigma_px == 0.4
+    assert pts[1].is_sonar and pts[1].range_m == 4.62
+    j = tmp_path / "p.json"
+    j.write_text('{"points": [{"frame": 1, "sensor": "camera2", "id": "f0", "u_px": 3, '
+                 '"v_px": 4}]}')
+    assert read_points(j)[0].sensor == "camera2"
+
+
+@pytest.mark.parametrize(("line", "match"), [
+    ("0,camera1,n11,abc,2,,", "line 3: u_px must be a number"),
+    ("0,camera1,x9,1,2,,", "line 3: id must look like"),
+    ("0,camera1,n11,1,2,3,4", "line 3: give either"),
+    ("0,camera1,n11,1,,,", "line 3: a camera point needs both"),
+    ("zero,camera1,n11,1,2,,", "line 3: frame must be an integer"),
+    ("0,camera1,n11,1,2", "line 3: expected 7 columns"),
+    ("0,camera1,n11,nan,2,,", "line 3: u_px must be finite"),
+    ("0,sonar,f1,,,1.0,-2", "line 3: range_m must be > 0"),
+])
+def test_points_bad_line_is_named(tmp_path, line, match):
+    p = tmp_path / "p.csv"
+    p.write_text("frame,sensor,id,u_px,v_px,bearing_deg,range_m\n0,camera1,n12,1,2,,\n"
+                 + line + "\n")
+    with pytest.raises(CalibrationError, match=match):
+        read_points(p)
+
+
+def test_points_bad_json_entry(tmp_path):
+    p = tmp_path / "p.json"
+    p.write_text('[{"frame": 0, "sensor": "camera1", "id": "n11", "u_px": 1, "v_px": 2}, 5]')
+    with pytest.raises(CalibrationError, match="entry 1"):
+        read_points(p)
+    p.write_text('[{"frame": 0,\n "sensor": }]')
+    with pytest.raises(CalibrationError, match="line 2"):
+        read_points(p)
