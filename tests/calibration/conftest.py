@@ -47,3 +47,29 @@ def small_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("calib_ds")
     write_dataset(out, Scene(), POSES, seed=3, camera_size=(640, 360))
     return out
+
+
+@pytest.fixture(scope="session")
+def other_rig_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Another rig in turbid water: other intrinsics, a 0.9 m baseline, yawed and rolled
+    camera mounts, a 90 deg / 14 deg sonar tilted differently; 8 poses at 640x360."""
+    import dataclasses
+
+    from sonoptic.sim.scene import WATER_PRESETS, Camera, Mount, Rig, Sonar
+
+    cams = (Camera(name="camera1", fx=1200.0, fy=1195.0, cx=955.0, cy=545.0,
+                   distortion=(0.05, -0.02, 0.0002, 0.0001, 0.0),
+                   mount=Mount((-0.45, 0.08, 0.10), yaw_deg=4.0, tilt_deg=-20.0, roll_deg=1.5)),
+            Camera(name="camera2", fx=1210.0, fy=1212.0, cx=963.0, cy=536.0,
+                   distortion=(0.06, -0.03, -0.0002, 0.0002, 0.0),
+                   mount=Mount((0.45, 0.08, 0.10), yaw_deg=-4.0, tilt_deg=-15.0, roll_deg=-1.0)))
+    sonar = Sonar(n_beams=256, fov_deg=90.0, vertical_aperture_deg=14.0,
+                  mount=Mount((0.0, 0.0, 0.0), tilt_deg=-12.0), n_elevation_samples=6)
+    rig = dataclasses.replace(Rig(), cameras=cams, sonar=sonar)
+    scene = Scene(water=WATER_PRESETS["turbid"], rig=rig)
+    poses = [PhantomPose(depth_m=1.8, distance_m=d, rotation_deg=a)
+             for d, a in ((4.5, 0.0), (4.5, 30.0), (5.0, -30.0), (5.0, 45.0), (5.5, -15.0),
+                          (5.5, 15.0), (6.0, -45.0), (6.0, 0.0))]
+    out = tmp_path_factory.mktemp("calib_other")
+    write_dataset(out, scene, poses, seed=4, camera_size=(640, 360))
+    return out

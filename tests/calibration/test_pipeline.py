@@ -213,3 +213,19 @@ def test_cli_bad_points_line_is_named(small_dataset, tmp_path, capsys):
 
 def test_truth_rig_has_phantom():
     assert Phantom().shape == (4, 4)
+
+
+def test_another_rig_in_turbid_water(other_rig_dataset, tmp_path):
+    manifest, _ = load_manifest(other_rig_dataset)
+    pts = truth_points(manifest, tmp_path / "p.csv", seed=2)
+    j = calibrate_dataset(other_rig_dataset, points=pts, detect=False).to_json()
+    art = calibrate_dataset(other_rig_dataset, points=pts, detect=False,
+                            method="article").to_json()
+    for cam in ("camera1", "camera2"):
+        err = j["camera_to_sonar"][cam]["error"]
+        sig = j["camera_to_sonar"][cam]["sigma"]
+        assert err["translation_m"] < 0.04
+        assert err["rotation_deg"]["roll"] < 0.4 and err["rotation_deg"]["yaw"] < 1.0
+        for k in ("roll", "pitch", "yaw"):
+            assert err["rotation_deg"][k] < 3 * sig["rotation_deg"][k]
+        assert (art["camera_to_sonar"][cam]["error"]["translation_m"] > err["translation_m"])
