@@ -247,7 +247,7 @@ def _step_table_cached(n_s: int, step: float) -> tuple[F64, tuple[F64, ...]]:
     from scipy.special import ndtr
 
     s = np.arange(-n_s, n_s + 1, dtype=np.float64) * step
-    s0 = np.arange(-0.6 * n_s * step, 0.6 * n_s * step + 1e-9, 0.25)
+    s0 = np.arange(-0.6 * n_s * step, 0.6 * n_s * step + 1e-9, 0.5)
     tabs = tuple(ndtr((s[None, :] - s0[:, None]) / sig) for sig in _STEP_SIGMAS)
     return s0, tabs
 
@@ -405,7 +405,7 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
             t1 = min(arm_len - max(2.5, 0.6 * half), 0.45 * arm_len + 6.0, 40.0)
             if t1 <= t0:
                 continue
-            n_t = int(min(16, max(3, (t1 - t0) / 1.5)))
+            n_t = int(min(10, max(3, (t1 - t0) / 2.0)))
             dvec = (end - p0) / max(arm_len, 1e-9)
             nvec = np.array([-dvec[1], dvec[0]])
             for t in np.linspace(t0, t1, n_t):
