@@ -229,3 +229,14 @@ def test_another_rig_in_turbid_water(other_rig_dataset, tmp_path):
         for k in ("roll", "pitch", "yaw"):
             assert err["rotation_deg"][k] < 3 * sig["rotation_deg"][k]
         assert (art["camera_to_sonar"][cam]["error"]["translation_m"] > err["translation_m"])
+
+
+def test_sparse_sonar_corners_warn(small_dataset, picked):
+    from sonoptic.calibration.pipeline import load_dataset_views
+
+    views, _m, phantom, sizes = load_dataset_views(small_dataset, points=picked, detect=False)
+    half = [v if k % 2 == 0 else View(v.index, v.name, v.cameras, None)
+            for k, v in enumerate(views)]
+    with pytest.warns(UserWarning, match="sonar corners in only 50%"):
+        res = calibrate_observations(half, phantom, sizes)
+    assert res.to_json()["warnings"]

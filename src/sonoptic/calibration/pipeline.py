@@ -706,6 +706,21 @@ def calibrate_observations(
         if truth is not None and c in truth.cameras:
             entry["error"] = _error_vs_truth(e, truth.cameras[c].camera_to_sonar)
         summary["camera_to_sonar"][c] = entry
+    warn: list[str] = []
+    if summary["sonar"]["found_fraction"] < 0.9:
+        warn.append(f"sonar corners in only {summary['sonar']['found_fraction']:.0%} of the "
+                    "views: give hand-picked sonar points (--points) for an accurate result")
+    if prob is not None:
+        n_son_obs = sum(m.size for m in prob.son_mask.values())
+        n_son_out = int(sum((~m).sum() for m in prob.son_mask.values()))
+        if n_son_obs and n_son_out > 0.2 * n_son_obs:
+            warn.append(f"{n_son_out} of {n_son_obs} sonar corners rejected as outliers: the "
+                        "sonar corners are unreliable")
+    summary["warnings"] = warn
+    for w_ in warn:
+        import warnings
+
+        warnings.warn(w_, UserWarning, stacklevel=3)
     if prob is not None:
         summary["outliers"] = {
             "camera": int(sum((~m).sum() for m in prob.cam_mask.values())),
