@@ -339,6 +339,13 @@ def reproduce(
         by_calib["truth"] = _summary(_score(data, truth, None, ["plane"], fan_height, [],
                                             set(), {}, out, None), methods)
     timing["fuse_and_score"] = time.perf_counter() - ts
+    missing = sorted({n.split(":")[0].removeprefix("pose ") for n in notes
+                      if "no article homography" in n})
+    if missing:
+        notes[:] = [n for n in notes if "no article homography" not in n]
+        notes.append(f"the article calibration left {len(missing)} views out (no sonar "
+                     f"corners found there), so its method is not scored on them: "
+                     f"{', '.join(missing)}")
     if pbar is not None:
         pbar.close()
     rows, per_pose = primary
