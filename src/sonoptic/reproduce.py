@@ -112,6 +112,16 @@ def _calibrate(views: list[Any], scene: Scene, sizes: dict[str, tuple[int, int]]
     from sonoptic.calibration.pipeline import calibrate_observations
 
     sonar = _sonar_calibration(scene)
+    with warnings.catch_warnings():  # NaN steps inside the solver's numerics
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _calibrate_quiet(calibrate_observations, views, scene, sizes, truth, rig_name,
+                                sonar)
+
+
+def _calibrate_quiet(calibrate_observations: Any, views: list[Any], scene: Scene,
+                     sizes: dict[str, tuple[int, int]], truth: RigCalibration, rig_name: str,
+                     sonar: SonarCalibration
+                     ) -> tuple[RigCalibration, RigCalibration | None, dict[str, Any]]:
     nl = calibrate_observations(views, scene.phantom, sizes, method="nonlinear", sonar=sonar,
                                 rig_name=rig_name, truth=truth)
     art = calibrate_observations(views, scene.phantom, sizes, method="article", sonar=sonar,
@@ -271,7 +281,9 @@ def reproduce(
         if detect_ok:
             ts = time.perf_counter()
             try:
-                views.append(_views_of(p, scene.phantom))
+                with warnings.catch_warnings():  # NaN steps inside the corner refinement
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    views.append(_views_of(p, scene.phantom))
             except ImportError:
                 detect_ok = False
             t_det += time.perf_counter() - ts
@@ -327,6 +339,13 @@ def reproduce(
         by_calib["truth"] = _summary(_score(data, truth, None, ["plane"], fan_height, [],
                                             set(), {}, out, None), methods)
     timing["fuse_and_score"] = time.perf_counter() - ts
+    missing = sorted({n.split(":")[0].removeprefix("pose ") for n in notes
+                      if "no article homography" in n})
+    if missing:
+        notes[:] = [n for n in notes if "no article homography" not in n]
+        notes.append(f"the article calibration left {len(missing)} views out (no sonar "
+                     f"corners found there), so its method is not scored on them: "
+                     f"{', '.join(missing)}")
     if pbar is not None:
         pbar.close()
     rows, per_pose = primary

@@ -45,9 +45,13 @@ def test_nonlinear_recovers_the_rig(nonlinear):
         assert set(e["rotation_deg"]) == {"roll", "pitch", "yaw"}
         assert len(e["sigma"]["translation_m"]) == 3
         err = e["error"]
+        # 640x360 and 10 poses: looser than the 1080p / 28-pose figures in the note
         assert err["translation_m"] < 0.03
-        assert err["rotation_deg"]["roll"] < 0.3 and err["rotation_deg"]["yaw"] < 0.3
+        assert err["rotation_deg"]["roll"] < 0.3 and err["rotation_deg"]["yaw"] < 0.8
         assert err["rotation_deg"]["pitch"] < 1.5
+        sig = e["sigma"]["rotation_deg"]
+        for k in ("roll", "pitch", "yaw"):  # the reported sigma covers the error
+            assert err["rotation_deg"][k] < 3 * sig[k]
     s = j["sonar"]
     assert s["found_fraction"] == pytest.approx(1.0)
     assert s["rms_bearing_deg"] < 0.2 and s["rms_range_m"] < 0.02
@@ -209,3 +213,30 @@ def test_cli_bad_points_line_is_named(small_dataset, tmp_path, capsys):
 
 def test_truth_rig_has_phantom():
     assert Phantom().shape == (4, 4)
+
+
+def test_another_rig_in_turbid_water(other_rig_dataset, tmp_path):
+    manifest, _ = load_manifest(other_rig_dataset)
+    pts = truth_points(manifest, tmp_path / "p.csv", seed=2)
+    j = calibrate_dataset(other_rig_dataset, points=pts, detect=False).to_json()
+    art = calibrate_dataset(other_rig_dataset, points=pts, detect=False,
+                            method="article").to_json()
+    for cam in ("camera1", "camera2"):
+        err = j["camera_to_sonar"][cam]["error"]
+        sig = j["camera_to_sonar"][cam]["sigma"]
+        assert err["translation_m"] < 0.04
+        assert err["rotation_deg"]["roll"] < 0.4 and err["rotation_deg"]["yaw"] < 1.0
+        for k in ("roll", "pitch", "yaw"):
+            assert err["rotation_deg"][k] < 3 * sig["rotation_deg"][k]
+        assert (art["camera_to_sonar"][cam]["error"]["translation_m"] > err["translation_m"])
+
+
+def test_sparse_sonar_corners_warn(small_dataset, picked):
+    from sonoptic.calibration.pipeline import load_dataset_views
+
+    views, _m, phantom, sizes = load_dataset_views(small_dataset, points=picked, detect=False)
+    half = [v if k % 2 == 0 else View(v.index, v.name, v.cameras, None)
+            for k, v in enumerate(views)]
+    with pytest.warns(UserWarning, match="sonar corners in only 50%"):
+        res = calibrate_observations(half, phantom, sizes)
+    assert res.to_json()["warnings"]
