@@ -49,12 +49,12 @@ ARTICLE_CONVENTION = "xueleichen"
 def enhance_for_reproduction(image: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """The optical enhancement the reproduction uses: the article's literal reading.
 
-    One function so the preset can be switched in one place (``enhance(img,
-    preset="article")`` once the presets exist; today's default *is* that reading).
+    The tables are held against the article's, so they use the ``article`` preset (the
+    literal reading of Eq. 2-5), not sonoptic's default enhancement.
     """
     from sonoptic.optical import enhance
 
-    return enhance(image)
+    return enhance(image, preset="article")
 
 
 def _stats(vals: Sequence[float]) -> dict[str, float]:
@@ -253,7 +253,7 @@ def reproduce(
         t_sim += time.perf_counter() - ts  # time waited for the simulator thread
         ts = time.perf_counter()
         enh = {n: enhance_for_reproduction(img) for n, img in fr.images.items()}
-        son_enh = enhance_sonar(fr.sonar)
+        son_enh = enhance_sonar(fr.sonar, preset="article")
         t_enh += time.perf_counter() - ts
         ts = time.perf_counter()
         with warnings.catch_warnings():
