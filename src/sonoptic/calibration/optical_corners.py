@@ -458,6 +458,354 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
     return out
 
 
+# --------------------------------------------------------------------------- whole-grid
+@dataclass
+class _Profiles:
+    """Edge-normal profiles of the grid lines and their blurred-step fits."""
+
+    line: NDArray[np.int64]       # index into the list of grid lines
+    centre: F64                   # (N, 2) pixel position on the predicted line
+    normal: F64                   # (N, 2)
+    offset: F64                   # (N,) fitted edge offset along ``normal`` (NaN: rejected)
+    se: F64                       # (N,) standard error of ``offset``
+    snr: F64                      # (N,) edge contrast over the fit's noise
+
+
+def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
+               *, sigma: float | None = None, step: float = 0.5, iters: int = 10
+               ) -> tuple[F64, F64, F64, F64]:
+    """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
+
+    ``init`` (N, K) holds the starting edge offsets (the first one is the edge sought,
+    the others neighbouring edges of the same profile, e.g. the frame's two sides);
+    the offsets and the common blur ``sigma`` are shared by the channels, the levels
+    ``a``, ``b_k`` are per channel. Levenberg-Marquardt, vectorized over the profiles.
+    Returns the first offset, its standard error, the contrast-to-noise ratio of the
+    first edge and the blur (all (N,)); ``sigma`` fixes the blur (else it is fitted).
+    """
+    from scipy.special import ndtr
+
+    n, k_e = init.shape
+    s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
+    w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
+    tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
+    col = np.zeros((n, s.size, 3))
+    for a in (-1.0, 0.0, 1.0):
+        pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
+        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
+    col /= 3.0
+    n_lin = 1 + 2 * k_e
+    n_par = 3 * n_lin + k_e + 1
+    sharp = 0.5  # the unblurred part of an edge (backscatter veil, pixel footprint)
+
+    def design(theta: F64) -> tuple[F64, F64, F64, F64]:
+        sig = np.exp(theta[:, -1])[:, None, None]
+        ds = s[None, :, None] - theta[:, None, :k_e]
+        z = ds / sig                                                   # (N, S, K)
+        z0 = ds / sharp
+        dens = np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+        dens0 = np.exp(-0.5 * z0 * z0) / math.sqrt(2 * math.pi)
+        x = np.concatenate([np.ones((n, s.size, 1)), ndtr(z), ndtr(z0)], axis=2)
+        return x, dens, z, dens0
+
+    def linear(x: F64) -> F64:
+        xtx = np.einsum("nsi,ns,nsj->nij", x, w, x) + 1e-7 * np.eye(n_lin)
+        xty = np.einsum("nsi,ns,nsc->nic", x, w, col)
+        return np.asarray(np.linalg.solve(xtx, xty), dtype=np.float64)  # (N, 1+2K, 3)
+
+    def cost(x: F64, lin: F64) -> F64:
+        r = col - np.einsum("nsi,nic->nsc", x, lin)
+        return np.asarray(np.einsum("ns,nsc->n", w, r * r), dtype=np.float64)
+
+    theta = np.concatenate([init, np.full((n, 1), math.log(sigma or 1.5))], axis=1)
+    x, dens, z, dens0 = design(theta)
+    lin = linear(x)
+    cur = cost(x, lin)
+    lam = np.full(n, 1e-3)
+    hess = np.zeros((n, n_par, n_par))
+    wf = np.repeat(w, 3, axis=1)
+    for _ in range(iters):
+        sig = np.exp(theta[:, -1])[:, None, None]
+        b = lin[:, 1:1 + k_e, :]                                       # (N, K, 3) blurred
+        c0 = lin[:, 1 + k_e:, :]                                       # (N, K, 3) sharp
+        # Jacobian (N, S, 3 channels, P): per channel the levels, then s_k, log sigma
+        jac = np.zeros((n, s.size, 3, n_par))
+        for c in range(3):
+            jac[:, :, c, c * n_lin:(c + 1) * n_lin] = x
+        jac[:, :, :, 3 * n_lin:3 * n_lin + k_e] = -(
+            (dens / sig)[:, :, None, :] * np.transpose(b, (0, 2, 1))[:, None, :, :]
+            + (dens0 / sharp)[:, :, None, :] * np.transpose(c0, (0, 2, 1))[:, None, :, :])
+        if not sigma:
+            jac[:, :, :, -1] = -np.einsum("nsk,nkc->nsc", dens * z, b)
+        r = col - np.einsum("nsi,nic->nsc", x, lin)
+        jf = jac.reshape(n, -1, n_par)
+        hess = np.einsum("nmp,nm,nmq->npq", jf, wf, jf)
+        grad = np.einsum("nmp,nm,nm->np", jf, wf, r.reshape(n, -1))
+        damp = hess + (lam[:, None, None] * np.maximum(
+            np.einsum("npp->np", hess), 1e-12)[:, :, None] * np.eye(n_par))
+        if sigma:
+            damp[:, -1, -1] = 1.0
+        delta = np.linalg.solve(damp, grad[:, :, None])[:, :, 0]
+        d_th = delta[:, 3 * n_lin:]
+        d_th[:, :k_e] = np.clip(d_th[:, :k_e], -1.0, 1.0)
+        d_th[:, -1] = 0.0 if sigma else np.clip(d_th[:, -1], -0.5, 0.5)
+        th_new = theta + d_th
+        th_new[:, -1] = np.clip(th_new[:, -1], math.log(0.7), math.log(8.0))
+        x_new, dens_new, z_new, dens0_new = design(th_new)
+        lin_new = linear(x_new)
+        c_new = cost(x_new, lin_new)
+        better = c_new < cur
+        theta = np.where(better[:, None], th_new, theta)
+        x = np.where(better[:, None, None], x_new, x)
+        dens = np.where(better[:, None, None], dens_new, dens)
+        dens0 = np.where(better[:, None, None], dens0_new, dens0)
+        z = np.where(better[:, None, None], z_new, z)
+        lin = np.where(better[:, None, None], lin_new, lin)
+        cur = np.where(better, c_new, cur)
+        lam = np.where(better, lam / 3.0, lam * 10.0)
+    dof = np.maximum(3 * w.sum(axis=1) - n_par, 1.0)
+    var = cur / dof
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cov = np.linalg.pinv(hess)
+    se = np.sqrt(np.maximum(var * cov[:, 3 * n_lin, 3 * n_lin], 0.0))
+    contrast = np.linalg.norm(lin[:, 1, :] + lin[:, 1 + k_e, :], axis=1)
+    snr = contrast / np.sqrt(np.maximum(var, 1e-12))
+    off = theta[:, 0].copy()
+    bad = (off < lo + 0.5) | (off > hi - 0.5) | ~np.isfinite(off)
+    off[bad] = np.nan
+    return off, se, snr, np.exp(theta[:, -1])
+
+
+def _grid_runs(model: TargetModel) -> list[tuple[int, int, list[tuple[int, int]]]]:
+    """Grid lines as ``(axis, index, runs)``: axis 0 a row of nodes (horizontal), 1 a
+    column; ``runs`` the ``(first, last)`` segment indices of every stretch along which
+    the same two different cells flank the line."""
+    cells = model.cells
+    ni, nj = model.node_shape
+    out = []
+    for axis, n_lines, n_seg in ((0, ni, nj - 1), (1, nj, ni - 1)):
+        for idx in range(n_lines):
+            flanks = []
+            for g in range(n_seg):
+                if axis == 0:
+                    flanks.append((str(cells[idx, g + 1]), str(cells[idx + 1, g + 1])))
+                else:
+                    flanks.append((str(cells[g + 1, idx]), str(cells[g + 1, idx + 1])))
+            runs: list[tuple[int, int]] = []
+            g = 0
+            while g < n_seg:
+                if flanks[g][0] == flanks[g][1]:
+                    g += 1
+                    continue
+                e = g
+                while e + 1 < n_seg and flanks[e + 1] == flanks[g]:
+                    e += 1
+                runs.append((g, e))
+                g = e + 1
+            if runs:
+                out.append((axis, idx, runs))
+    return out
+
+
+def _line_plane(model: TargetModel, axis: int, idx: int, t: F64) -> F64:
+    """Plane points of grid line (axis, idx) at running coordinate(s) ``t``."""
+    t = np.asarray(t, dtype=np.float64)
+    if axis == 0:
+        return np.stack([t, np.full_like(t, model.breaks_v_top_down[idx])], axis=-1)
+    return np.stack([np.full_like(t, model.breaks_u[idx]), t], axis=-1)
+
+
+def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
+        tuple[int, int, list[tuple[int, int]]]], *, cap: float, margin: float) -> _Profiles:
+    """Sample and fit edge profiles along every run of every grid line."""
+    h, w = img.shape[:2]
+    bu, bv = model.breaks_u, model.breaks_v_top_down
+    edge_sets: dict[tuple[int, int], set[int]] = {}
+    for axis, idx, runs in lines:
+        edge_sets[(axis, idx)] = {g for a, b in runs for g in range(a, b + 1)}
+    rec: dict[str, list[Any]] = {k: [] for k in ("line", "c", "n", "lo", "hi", "init")}
+    for li, (axis, idx, runs) in enumerate(lines):
+        brk = bu if axis == 0 else bv
+        other = bv if axis == 0 else bu
+        for a, b in runs:
+            t0, t1 = float(brk[a]), float(brk[b + 1])
+            p0, p1 = _apply_h(hom, _line_plane(model, axis, idx, np.array([t0, t1])))
+            length = float(np.linalg.norm(p1 - p0))
+            if length <= 2 * margin + 1:
+                continue
+            n_t = int(min(16, max(2, (length - 2 * margin) / 4.0)))
+            frac = np.linspace(margin / length, 1 - margin / length, n_t)
+            for f in frac:
+                t = t0 + f * (t1 - t0)
+                asc = brk[-1] > brk[0]
+                seg = int(np.clip(np.searchsorted(brk if asc else -brk, t if asc else -t) - 1,
+                                  a, b))
+                pp = _line_plane(model, axis, idx, np.array([t, t + 1e-3 * np.sign(t1 - t0)]))
+                c, c2 = _apply_h(hom, pp)
+                d = (c2 - c) / max(float(np.linalg.norm(c2 - c)), 1e-12)
+                nv = np.array([-d[1], d[0]])
+                # signed distances to the other edge-carrying parallel lines here
+                dists = []
+                for jdx in range(other.size):
+                    if jdx == idx or seg not in edge_sets.get((axis, jdx), set()):
+                        continue
+                    q = _apply_h(hom, _line_plane(model, axis, jdx, np.array([t])))[0]
+                    dists.append(float((q - c) @ nv))
+                dd = np.asarray(dists)
+                init = [0.0]
+                lims = []
+                for sgn in (1.0, -1.0):
+                    side = np.sort(dd[dd * sgn > 0] * sgn)
+                    d1 = float(side[0]) if side.size else math.inf
+                    if d1 > 2.2 * cap:
+                        lims.append(min(cap, 0.45 * d1))
+                    else:
+                        d2 = float(side[1]) if side.size > 1 else math.inf
+                        init.append(sgn * d1)
+                        lims.append(d1 + min(cap, 0.45 * (d2 - d1)))
+                hi_, lo_ = lims[0], -lims[1]
+                ends = np.array([c + lo_ * nv, c + hi_ * nv])
+                if (ends.min() < 1 or ends[:, 0].max() > w - 2 or ends[:, 1].max() > h - 2
+                        or lims[0] < 1.5 or lims[1] < 1.5):
+                    continue
+                rec["line"].append(li)
+                rec["c"].append(c)
+                rec["n"].append(nv)
+                rec["lo"].append(lo_)
+                rec["hi"].append(hi_)
+                rec["init"].append(init)
+    n = len(rec["line"])
+    off = np.full(n, np.nan)
+    se = np.full(n, np.nan)
+    snr = np.zeros(n)
+    if n:
+        c_arr, n_arr = np.asarray(rec["c"]), np.asarray(rec["n"])
+        lo_a, hi_a = np.asarray(rec["lo"]), np.asarray(rec["hi"])
+        k_of = np.array([len(i) for i in rec["init"]])
+        # single edges first, free blur; the image's blur then fixes the blur of the
+        # profiles holding two close edges (a narrow frame band is otherwise ambiguous)
+        blur: float | None = None
+        for k in np.unique(k_of):
+            sel = np.flatnonzero(k_of == k)
+            init = np.array([rec["init"][i] for i in sel], dtype=np.float64)
+            o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel], init,
+                                      sigma=blur if k > 1 else None)
+            off[sel], se[sel], snr[sel] = o, e, r
+            if k == 1:
+                good = np.isfinite(o) & (r > 10) & (e < 0.3)
+                blur = float(np.median(sig[good])) if good.sum() >= 5 else None
+        return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr, off, se, snr)
+    return _Profiles(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), off, se, snr)
+
+
+@dataclass
+class _Curve:
+    origin: F64
+    d: F64
+    nrm: F64
+    coef: F64          # y = c0 + c1 x (+ c2 x^2) in the line's own frame
+    cov: F64
+    n: int
+
+    def at(self, x: float) -> tuple[F64, F64, float]:
+        """Point, tangent and 1-sigma normal offset at running coordinate ``x``."""
+        pw = np.array([x ** k for k in range(self.coef.size)])
+        dpw = np.array([k * x ** (k - 1) if k else 0.0 for k in range(self.coef.size)])
+        y = float(self.coef @ pw)
+        dy = float(self.coef @ dpw)
+        tan = self.d + dy * self.nrm
+        return (self.origin + x * self.d + y * self.nrm, tan / np.linalg.norm(tan),
+                math.sqrt(max(float(pw @ self.cov @ pw), 0.0)))
+
+
+def _fit_curve(pts: F64, se: F64, d: F64, *, quadratic: bool) -> _Curve | None:
+    """Robust weighted least-squares line (or parabola) through edge points along d."""
+    if pts.shape[0] < 3:
+        return None
+    origin = pts.mean(axis=0)
+    nrm = np.array([-d[1], d[0]])
+    x = (pts - origin) @ d
+    y = (pts - origin) @ nrm
+    wt = 1.0 / (se * se + 0.03 ** 2)
+    deg = 2 if quadratic and pts.shape[0] >= 10 else 1
+    design = np.stack([x ** k for k in range(deg + 1)], axis=1)
+    keep = np.ones(x.size, bool)
+    coef = np.zeros(deg + 1)
+    for _ in range(5):
+        if keep.sum() < deg + 2:
+            return None
+        sw = np.sqrt(wt[keep])
+        coef = np.linalg.lstsq(design[keep] * sw[:, None], y[keep] * sw, rcond=None)[0]
+        res = (y - design @ coef) * np.sqrt(wt)
+        mad = 1.4826 * float(np.median(np.abs(res[keep]))) + 1e-6
+        new = np.abs(res) <= 3.5 * max(mad, 1.0)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    res = ((y - design @ coef) * np.sqrt(wt))[keep]
+    dof = max(int(keep.sum()) - deg - 1, 1)
+    s2 = max(float(res @ res) / dof, 1.0)
+    xw = design[keep] * wt[keep][:, None]
+    cov = s2 * np.linalg.pinv(xw.T @ design[keep])
+    return _Curve(origin, d, nrm, coef, cov, int(keep.sum()))
+
+
+def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
+                  min_snr: float, quadratic: bool, min_support: int = 3) -> dict[str, _Fit]:
+    """Every corner as the intersection of its two whole grid lines (see the module notes)."""
+    lines = _grid_runs(model)
+    prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin)
+    ok = np.isfinite(prof.offset) & (prof.snr >= min_snr) & (prof.se < 1.0)
+    pts = prof.centre + np.nan_to_num(prof.offset)[:, None] * prof.normal
+    curves: dict[tuple[int, int], _Curve] = {}
+    support: dict[tuple[int, int], tuple[F64, NDArray[np.int64]]] = {}
+    for li, (axis, idx, _runs) in enumerate(lines):
+        sel = ok & (prof.line == li)
+        if sel.sum() < 3:
+            continue
+        brk = model.breaks_u if axis == 0 else model.breaks_v_top_down
+        a, b = _apply_h(hom, _line_plane(model, axis, idx, np.array([brk[0], brk[-1]])))
+        d = (b - a) / max(float(np.linalg.norm(b - a)), 1e-12)
+        cv_ = _fit_curve(pts[sel], prof.se[sel], d, quadratic=quadratic)
+        if cv_ is None:
+            continue
+        curves[(axis, idx)] = cv_
+        support[(axis, idx)] = (pts[sel], np.flatnonzero(sel))
+    plate_px = _plate_px(model, hom)
+    out: dict[str, _Fit] = {}
+    for cid, i, j in model.corner_nodes():
+        ch, cvv = curves.get((0, i)), curves.get((1, j))
+        if ch is None or cvv is None:
+            continue
+        p = _apply_h(hom, model.node_uv(i, j)[None])[0]
+        # local evidence: confirmed edge samples near the node on both lines
+        near = 0.75 * plate_px + margin
+        if min(int((np.linalg.norm(support[(0, i)][0] - p, axis=1) < near).sum()),
+               int((np.linalg.norm(support[(1, j)][0] - p, axis=1) < near).sum())) < min_support:
+            continue
+        s1 = s2 = 0.0
+        sin_t = 1.0
+        for _ in range(4):
+            q1, t1, s1 = ch.at(float((p - ch.origin) @ ch.d))
+            q2, t2, s2 = cvv.at(float((p - cvv.origin) @ cvv.d))
+            a_m = np.array([t1, -t2]).T
+            det = float(np.linalg.det(a_m))
+            if abs(det) < 0.2:
+                break
+            sin_t = abs(det)
+            p = q1 + np.linalg.solve(a_m, q2 - q1)[0] * t1
+        else:
+            sig = math.sqrt((s1 * s1 + s2 * s2) / 2) / sin_t + 0.02
+            out[cid] = _Fit(p, sig, ch.n + cvv.n, 0.0)
+    return out
+
+
+def _plate_px(model: TargetModel, hom: F64) -> float:
+    ps = model.phantom.plate_size_m
+    q = _apply_h(hom, np.array([[0.0, 0.0], [ps, 0.0], [0.0, ps]]))
+    return float(min(np.linalg.norm(q[1] - q[0]), np.linalg.norm(q[2] - q[0])))
+
+
 # --------------------------------------------------------------------------- public
 def detect_optical_corners(
     image: ArrayLike,
@@ -466,7 +814,9 @@ def detect_optical_corners(
     linearize: float = 2.2,
     max_line_rms_px: float = 1.5,
     max_sigma_px: float = 0.35,
-    max_offset_px: float = 1.5,
+    max_offset_px: float = 3.0,
+    min_snr: float = 6.0,
+    quadratic: bool = False,
 ) -> OpticalCorners:
     """Find the phantom and its labelled corners in one camera frame.
 
@@ -535,27 +885,26 @@ def detect_optical_corners(
     ni, nj = model.node_shape
     interior = [(c, i, j) for c, i, j in nodes if 2 <= i <= ni - 3 and 2 <= j <= nj - 3]
     fits = _refine(model, img, hom, interior or nodes, half_cap=25.0)
+    good: dict[str, _Fit] = {}
     for _ in range(2):
         if len(fits) >= 4:
-            src = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
-            dst = np.array([fits[c].uv for c, _, _ in nodes if c in fits])
-            h1, _ = cv2.findHomography(src, dst, cv2.RANSAC if len(fits) > 6 else 0, 3.0)
+            src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
+            dst_p = np.array([fits[c].uv for c, _, _ in nodes if c in fits])
+            h1, _ = cv2.findHomography(src_p, dst_p, cv2.RANSAC if len(fits) > 6 else 0, 2.0)
             if h1 is not None:
                 hom = np.asarray(h1, dtype=np.float64)
-        fits = _refine(model, img, hom, nodes, half_cap=12.0)
-    # final pass from a homography through the corners that fitted well
-    def keep(fs: dict[str, _Fit]) -> dict[str, _Fit]:
-        return {c: f for c, f in fs.items()
-                if f.rms <= max_line_rms_px and f.sigma <= max_sigma_px}
-
-    good = keep(fits)
+        plate_px = _plate_px(model, hom)
+        cap = float(np.clip(0.12 * plate_px, 4.0, 12.0))
+        margin = float(np.clip(0.08 * plate_px, 3.0, 9.0))
+        fits = _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
+                             quadratic=quadratic)
+        good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
     if len(good) >= 4:
-        src = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
-        dst = np.array([good[c].uv for c, _, _ in nodes if c in good])
-        h2, _ = cv2.findHomography(src, dst, cv2.LMEDS if len(good) > 8 else 0)
+        src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
+        dst_p = np.array([good[c].uv for c, _, _ in nodes if c in good])
+        h2, _ = cv2.findHomography(src_p, dst_p, cv2.LMEDS if len(good) > 8 else 0)
         if h2 is not None:
             hom = np.asarray(h2, dtype=np.float64)
-            good = keep(_refine(model, img, hom, nodes, half_cap=12.0))
     shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
     hom = shift @ hom
     good = {c: _Fit(f.uv + off_xy, f.sigma, f.n, f.rms) for c, f in good.items()}
