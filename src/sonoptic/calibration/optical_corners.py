@@ -472,7 +472,7 @@ class _Profiles:
 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
-               *, sigma: float | None = None, step: float = 0.5, iters: int = 10
+               *, sigma: float | None = None, step: float = 0.5, iters: int = 6
                ) -> tuple[F64, F64, F64, F64]:
     """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
 
@@ -509,44 +509,49 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         return x, dens, z, dens0
 
     def linear(x: F64) -> F64:
-        xtx = np.einsum("nsi,ns,nsj->nij", x, w, x) + 1e-7 * np.eye(n_lin)
-        xty = np.einsum("nsi,ns,nsc->nic", x, w, col)
+        xw = np.transpose(x * w[:, :, None], (0, 2, 1))
+        xtx = xw @ x + 1e-7 * np.eye(n_lin)
+        xty = xw @ col
         return np.asarray(np.linalg.solve(xtx, xty), dtype=np.float64)  # (N, 1+2K, 3)
 
     def cost(x: F64, lin: F64) -> F64:
-        r = col - np.einsum("nsi,nic->nsc", x, lin)
-        return np.asarray(np.einsum("ns,nsc->n", w, r * r), dtype=np.float64)
+        r = col - x @ lin
+        return np.asarray(((r * r).sum(axis=2) * w).sum(axis=1), dtype=np.float64)
 
     theta = np.concatenate([init, np.full((n, 1), math.log(sigma or 1.5))], axis=1)
     x, dens, z, dens0 = design(theta)
     lin = linear(x)
     cur = cost(x, lin)
     lam = np.full(n, 1e-3)
-    hess = np.zeros((n, n_par, n_par))
-    wf = np.repeat(w, 3, axis=1)
+    n_th = k_e + (0 if sigma else 1)
+    hess = np.zeros((n, n_th, n_th))
     for _ in range(iters):
+        # variable projection: Gauss-Newton on the offsets (and blur) only, with the
+        # Jacobian projected off the span of the per-channel levels (Kaufman)
         sig = np.exp(theta[:, -1])[:, None, None]
         b = lin[:, 1:1 + k_e, :]                                       # (N, K, 3) blurred
         c0 = lin[:, 1 + k_e:, :]                                       # (N, K, 3) sharp
-        # Jacobian (N, S, 3 channels, P): per channel the levels, then s_k, log sigma
-        jac = np.zeros((n, s.size, 3, n_par))
-        for c in range(3):
-            jac[:, :, c, c * n_lin:(c + 1) * n_lin] = x
-        jac[:, :, :, 3 * n_lin:3 * n_lin + k_e] = -(
-            (dens / sig)[:, :, None, :] * np.transpose(b, (0, 2, 1))[:, None, :, :]
-            + (dens0 / sharp)[:, :, None, :] * np.transpose(c0, (0, 2, 1))[:, None, :, :])
+        jt = -((dens / sig)[:, :, :, None] * b[:, None, :, :]
+               + (dens0 / sharp)[:, :, :, None] * c0[:, None, :, :])   # (N, S, K, 3)
         if not sigma:
-            jac[:, :, :, -1] = -np.einsum("nsk,nkc->nsc", dens * z, b)
-        r = col - np.einsum("nsi,nic->nsc", x, lin)
-        jf = jac.reshape(n, -1, n_par)
-        hess = np.einsum("nmp,nm,nmq->npq", jf, wf, jf)
-        grad = np.einsum("nmp,nm,nm->np", jf, wf, r.reshape(n, -1))
+            js = -np.einsum("nsk,nkc->nsc", dens * z, b)[:, :, None, :]
+            jt = np.concatenate([jt, js], axis=2)                      # (N, S, K+1, 3)
+        xw = x * w[:, :, None]
+        xtx = np.transpose(xw, (0, 2, 1)) @ x + 1e-7 * np.eye(n_lin)
+        r = col - x @ lin                                              # (N, S, 3)
+        hess = np.zeros((n, n_th, n_th))
+        grad = np.zeros((n, n_th))
+        for c in range(3):
+            jc = jt[:, :, :, c]                                        # (N, S, T)
+            coef = np.linalg.solve(xtx, np.transpose(xw, (0, 2, 1)) @ jc)
+            jp = jc - x @ coef
+            jpw = jp * w[:, :, None]
+            hess += np.transpose(jpw, (0, 2, 1)) @ jp
+            grad += np.einsum("nst,ns->nt", jpw, r[:, :, c])
         damp = hess + (lam[:, None, None] * np.maximum(
-            np.einsum("npp->np", hess), 1e-12)[:, :, None] * np.eye(n_par))
-        if sigma:
-            damp[:, -1, -1] = 1.0
-        delta = np.linalg.solve(damp, grad[:, :, None])[:, :, 0]
-        d_th = delta[:, 3 * n_lin:]
+            np.einsum("npp->np", hess), 1e-12)[:, :, None] * np.eye(n_th))
+        d_th = np.zeros_like(theta)
+        d_th[:, :n_th] = np.linalg.solve(damp, grad[:, :, None])[:, :, 0]
         d_th[:, :k_e] = np.clip(d_th[:, :k_e], -1.0, 1.0)
         d_th[:, -1] = 0.0 if sigma else np.clip(d_th[:, -1], -0.5, 0.5)
         th_new = theta + d_th
@@ -567,13 +572,17 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     var = cur / dof
     with np.errstate(invalid="ignore", divide="ignore"):
         cov = np.linalg.pinv(hess)
-    se = np.sqrt(np.maximum(var * cov[:, 3 * n_lin, 3 * n_lin], 0.0))
+    se = np.sqrt(np.maximum(var * cov[:, 0, 0], 0.0))
     contrast = np.linalg.norm(lin[:, 1, :] + lin[:, 1 + k_e, :], axis=1)
     snr = contrast / np.sqrt(np.maximum(var, 1e-12))
     off = theta[:, 0].copy()
     bad = (off < lo + 0.5) | (off > hi - 0.5) | ~np.isfinite(off)
     off[bad] = np.nan
     return off, se, snr, np.exp(theta[:, -1])
+
+
+_PER_PLATE = 6
+_PASSES = 1
 
 
 def _grid_runs(model: TargetModel) -> list[tuple[int, int, list[tuple[int, int]]]]:
@@ -624,6 +633,7 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
     for axis, idx, runs in lines:
         edge_sets[(axis, idx)] = {g for a, b in runs for g in range(a, b + 1)}
     rec: dict[str, list[Any]] = {k: [] for k in ("line", "c", "n", "lo", "hi", "init")}
+    spacing = max(4.0, _plate_px(model, hom) / _PER_PLATE)
     for li, (axis, idx, runs) in enumerate(lines):
         brk = bu if axis == 0 else bv
         other = bv if axis == 0 else bu
@@ -633,25 +643,28 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             length = float(np.linalg.norm(p1 - p0))
             if length <= 2 * margin + 1:
                 continue
-            n_t = int(min(16, max(2, (length - 2 * margin) / 4.0)))
+            n_t = int(max(2, (length - 2 * margin) / spacing))
             frac = np.linspace(margin / length, 1 - margin / length, n_t)
-            for f in frac:
-                t = t0 + f * (t1 - t0)
-                asc = brk[-1] > brk[0]
-                seg = int(np.clip(np.searchsorted(brk if asc else -brk, t if asc else -t) - 1,
-                                  a, b))
-                pp = _line_plane(model, axis, idx, np.array([t, t + 1e-3 * np.sign(t1 - t0)]))
-                c, c2 = _apply_h(hom, pp)
-                d = (c2 - c) / max(float(np.linalg.norm(c2 - c)), 1e-12)
-                nv = np.array([-d[1], d[0]])
-                # signed distances to the other edge-carrying parallel lines here
-                dists = []
-                for jdx in range(other.size):
-                    if jdx == idx or seg not in edge_sets.get((axis, jdx), set()):
-                        continue
-                    q = _apply_h(hom, _line_plane(model, axis, jdx, np.array([t])))[0]
-                    dists.append(float((q - c) @ nv))
-                dd = np.asarray(dists)
+            tt = t0 + frac * (t1 - t0)
+            asc = brk[-1] > brk[0]
+            segs = np.clip(np.searchsorted(brk if asc else -brk, tt if asc else -tt) - 1, a, b)
+            cc = _apply_h(hom, _line_plane(model, axis, idx, tt))
+            c2s = _apply_h(hom, _line_plane(model, axis, idx, tt + 1e-3 * np.sign(t1 - t0)))
+            dv = (c2s - cc) / np.maximum(np.linalg.norm(c2s - cc, axis=1), 1e-12)[:, None]
+            nvs = np.stack([-dv[:, 1], dv[:, 0]], axis=1)
+            # signed distances to the other edge-carrying parallel lines at each sample
+            dmat = np.full((other.size, tt.size), np.nan)
+            for jdx in range(other.size):
+                es = edge_sets.get((axis, jdx), set())
+                if jdx == idx or not es:
+                    continue
+                q = _apply_h(hom, _line_plane(model, axis, jdx, tt))
+                dd_j = np.einsum("ij,ij->i", q - cc, nvs)
+                dmat[jdx] = np.where(np.isin(segs, list(es)), dd_j, np.nan)
+            for q_i in range(tt.size):
+                c, nv = cc[q_i], nvs[q_i]
+                dd = dmat[:, q_i]
+                dd = dd[np.isfinite(dd)]
                 init = [0.0]
                 lims = []
                 for sgn in (1.0, -1.0):
@@ -886,7 +899,7 @@ def detect_optical_corners(
     interior = [(c, i, j) for c, i, j in nodes if 2 <= i <= ni - 3 and 2 <= j <= nj - 3]
     fits = _refine(model, img, hom, interior or nodes, half_cap=25.0)
     good: dict[str, _Fit] = {}
-    for _ in range(2):
+    for _ in range(_PASSES):
         if len(fits) >= 4:
             src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
             dst_p = np.array([fits[c].uv for c, _, _ in nodes if c in fits])
