@@ -96,7 +96,7 @@ def _as_float_rgb(image: ArrayLike, linearize: float) -> F32:
     img = img[..., :3]
     if img.dtype == np.uint8:
         lut = ((np.arange(256, dtype=np.float32) / 255.0) ** np.float32(linearize))
-        return lut[img]
+        return np.asarray(cv2.LUT(np.ascontiguousarray(img), lut), dtype=np.float32)
     if not np.issubdtype(img.dtype, np.floating):
         raise CalibrationError(f"image: expected uint8 or float in [0, 1], got {img.dtype}")
     f = np.clip(np.nan_to_num(img.astype(np.float32)), 0.0, 1.0)
@@ -472,7 +472,7 @@ class _Profiles:
 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
-               *, sigma: float | None = None, step: float = 0.5, iters: int = 6
+               *, sigma: float | None = None, step: float = 1.0, iters: int = 5
                ) -> tuple[F64, F64, F64, F64]:
     """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
 
@@ -490,10 +490,10 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
     tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
     col = np.zeros((n, s.size, 3))
-    for a in (-1.0, 0.0, 1.0):
+    for a in (-2.0, -1.0, 0.0, 1.0, 2.0):
         pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
         col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
-    col /= 3.0
+    col /= 5.0
     n_lin = 1 + 2 * k_e
     n_par = 3 * n_lin + k_e + 1
     sharp = 0.5  # the unblurred part of an edge (backscatter veil, pixel footprint)
