@@ -11,17 +11,26 @@ Method
    ``observed = gain * albedo + offset`` for the opaque plates and frame, one free
    colour per transparent material). The layout has no rotational symmetry, so the
    best fit names every corner; the fit quality tells a phantom from clutter.
-3. *Sub-pixel corners*: along every edge arm leaving a corner (an edge between two
-   different cells) colour profiles are sampled across the arm; the edge is where the
-   profile, projected on the colour difference, crosses half way (in linear intensity:
-   a symmetric blur keeps it in place). A straight line is fitted (robustly) to each of
-   the corner's two grid lines and the corner is their intersection, with the
-   covariance of the fit. Interior corners first (long arms tolerate a rough
-   homography), then a homography through them predicts every corner, refined again.
-4. A corner is *found* when both lines are fitted from enough samples, the fit is
-   tight and it lies where the refined homography expects it; every other corner the
-   layout defines is reported in ``missing`` (or ``outside`` when it falls outside the
-   image) -- never guessed.
+3. *Coarse homography*: the interior corners (long arms, away from the thin frame) are
+   located by intersecting short edge-line fits around each of them; a homography
+   through them predicts every grid line of the target.
+4. *Whole-grid refinement*: along every grid line of the target (each plate edge, the
+   mosaic border and the frame's outer edge), wherever two different cells flank it,
+   edge-normal colour profiles are sampled (averaged over five lines along the edge, in
+   linear intensity). Each profile is fitted by a model of blurred steps
+   ``a + sum_k [b_k Phi((s - s_k) / sigma) + c_k Phi((s - s_k) / 0.5)]`` per colour
+   channel (levels per channel, positions shared; the unblurred part models the
+   backscatter veil that forward scattering does not blur) by variable-projection
+   Gauss-Newton. A profile crossing the thin frame band holds both of its edges
+   (mosaic border and outer edge, 7-15 px apart), with the blur fixed at the one the
+   image's single edges show. Robust, weighted line fits through all the edge points of
+   a grid line give the line (with its covariance); every corner is the intersection of
+   its two lines, so border and frame corners inherit the accuracy of the whole edges.
+5. A corner is *found* only when both of its lines carry at least three confirmed edge
+   profiles near it (contrast above ``min_snr`` times the fit's noise) and it lies where
+   the homography through all found corners expects it; every other corner the layout
+   defines is reported in ``missing`` (or ``outside`` when it falls outside the image)
+   -- never guessed.
 
 References
 ----------
@@ -700,8 +709,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         blur: float | None = None
         for k in np.unique(k_of):
             sel = np.flatnonzero(k_of == k)
-            init = np.array([rec["init"][i] for i in sel], dtype=np.float64)
-            o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel], init,
+            start = np.array([rec["init"][i] for i in sel], dtype=np.float64)
+            o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel], start,
                                       sigma=blur if k > 1 else None)
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
@@ -843,12 +852,18 @@ def detect_optical_corners(
         Exponent undoing the image's gamma before edges are located (2.2 for a camera's
         8-bit output; 1.0 for linear images).
     max_line_rms_px : float
-        Largest RMS scatter of the edge samples about a fitted line.
+        Largest RMS scatter of the edge samples about a line in the coarse stage.
     max_sigma_px : float
         Largest one-sigma uncertainty of an accepted corner.
     max_offset_px : float
         Largest distance between a refined corner and the homography through all found
-        corners (beyond it the corner is dropped as not found).
+        corners (beyond it the corner is dropped as not found; lens distortion keeps
+        true corners up to ~1 px off a homography).
+    min_snr : float
+        Smallest edge contrast, in units of the profile fit's noise, of an edge profile
+        that counts as evidence.
+    quadratic : bool
+        Fit each grid line as a parabola (lens distortion) instead of a straight line.
 
     Returns
     -------
@@ -897,7 +912,8 @@ def detect_optical_corners(
     hom, score = best
     ni, nj = model.node_shape
     interior = [(c, i, j) for c, i, j in nodes if 2 <= i <= ni - 3 and 2 <= j <= nj - 3]
-    fits = _refine(model, img, hom, interior or nodes, half_cap=25.0)
+    fits = {c: f for c, f in _refine(model, img, hom, interior or nodes, half_cap=25.0).items()
+            if f.rms <= max_line_rms_px}
     good: dict[str, _Fit] = {}
     for _ in range(_PASSES):
         if len(fits) >= 4:
