@@ -49,22 +49,45 @@ def test_target_model_matches_the_simulator_corner_table():
             assert np.allclose(uv[c["id"]], c["uv"])
 
 
+def _all_ids(ph=None):
+    return {c for c, _, _ in TargetModel(ph or Phantom()).corner_nodes()}
+
+
 @pytest.mark.parametrize("k", [0, 1, 2])
 def test_optical_corners_raw_frames(frames, k):
     fr = frames[k]
     res = detect_optical_corners(fr.images["camera1"])
     vis, inner, err = _score(fr, res)
     assert res.found
-    # every reported corner is labelled right (no corner is more than 3 px off)
-    assert max(err.values()) < 3.0
-    # the interior corners: all found, sub-pixel
+    # >= 95 % of the visible corners found, every one labelled right and sub-pixel
+    # (border and frame corners too: they come from whole-edge line fits)
+    assert len(err) >= 0.95 * len(vis)
+    e = np.array(list(err.values()))
+    assert e.max() < 1.5
+    assert np.sqrt(np.mean(e ** 2)) <= 0.3
     assert all(c["id"] in err for c in inner)
-    inner_e = np.array([err[c["id"]] for c in inner])
-    assert np.sqrt(np.mean(inner_e ** 2)) < 0.35
-    assert len(err) >= 0.5 * len(vis)
-    # what is not found is reported, never guessed
-    assert set(res.missing) | set(res.outside) | set(res.ids) == {
-        c for c, _, _ in TargetModel(Phantom()).corner_nodes()}
+    # every reported corner is visible; what is not found is reported, never guessed
+    assert all(fr.truth["corners"][[c["id"] for c in fr.truth["corners"]].index(i)]
+               ["cameras"]["camera1"]["visible"] for i in res.ids)
+    assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
+    assert not set(res.missing) & set(res.ids)
+    assert np.all(res.sigma_px > 0) and np.all(res.sigma_px <= 0.35)
+
+
+def test_optical_corner_hidden_locally_is_missing_not_predicted(frames):
+    """A corner whose neighbourhood is covered is reported missing, although the
+    homography through the others predicts it well."""
+    fr = frames[0]
+    img = fr.images["camera1"].copy()
+    t = {c["id"]: np.asarray(c["cameras"]["camera1"]["uv"]) for c in fr.truth["corners"]}
+    plate_px = float(np.linalg.norm(t["n12"] - t["n11"]))
+    rr, cc = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    disc = (cc - t["n11"][0]) ** 2 + (rr - t["n11"][1]) ** 2 < (0.4 * plate_px) ** 2
+    img[disc] = np.median(img[disc], axis=0).astype(np.uint8)
+    res = detect_optical_corners(img)
+    assert res.found
+    assert "n11" in res.missing and "n11" not in res.ids
+    assert len(res.ids) >= 20
 
 
 def test_optical_corners_enhanced_frame(frames):
@@ -73,20 +96,41 @@ def test_optical_corners_enhanced_frame(frames):
     fr = frames[0]
     res = detect_optical_corners(enhance(fr.images["camera1"]), linearize=1.0)
     _vis, inner, err = _score(fr, res)
-    assert all(c["id"] in err for c in inner)
+    # enhanced frames (noise amplified, local tone mapping): fewer corners, less accurate
+    assert sum(c["id"] in err for c in inner) >= 0.75 * len(inner)
     assert max(err.values()) < 3.0
 
 
 def test_optical_corners_clear_water_and_other_layout():
-    # (turbid water at 4.5 m is not handled yet: see docs/calibration.md)
+    # (turbid water is not handled yet: see docs/calibration.md)
     ph = Phantom(layout=("GARB", "AAGR", "RBAA", "BGRA"))
     scene = Scene(water=WATER_PRESETS["clear"], phantom=ph)
     fr = simulate_pose(scene, PhantomPose(depth_m=2.0, distance_m=4.5, rotation_deg=-30.0),
                        seed=2, camera_size=SIZE, n_elevation_samples=8)
     res = detect_optical_corners(fr.images["camera2"], ph)
-    _vis, _inner, err = _score(fr, res, "camera2")
-    assert len(err) >= 8
-    assert max(err.values()) < 3.0  # labelled from the new layout, not the default one
+    vis, _inner, err = _score(fr, res, "camera2")
+    assert len(err) >= 0.95 * len(vis)
+    e = np.array(list(err.values()))
+    assert e.max() < 1.5  # labelled from the new layout, not the default one
+    assert np.sqrt(np.mean(e ** 2)) <= 0.3
+    assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids(ph)
+
+
+def test_optical_corners_cut_by_the_image_edge(frames):
+    """Part of the phantom outside the image: those corners are ``outside`` or
+    ``missing``; none is reported where the image holds no evidence."""
+    fr = frames[1]
+    img = fr.images["camera1"]
+    t = {c["id"]: np.asarray(c["cameras"]["camera1"]["uv"]) for c in fr.truth["corners"]}
+    x_cut = int(round(t["n03"][0] + 0.8 * (t["n04"][0] - t["n03"][0])))
+    part = np.ascontiguousarray(img[:, :x_cut])
+    res = detect_optical_corners(part)
+    assert res.found and len(res.ids) >= 15
+    assert {"n04", "f1", "f2"} <= set(res.outside)
+    for cid, uv in res.as_dict().items():
+        assert uv[0] < x_cut - 2
+        assert np.linalg.norm(uv - t[cid]) < 1.5
+    assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
 
 
 def test_no_phantom_means_nothing_found():

@@ -26,8 +26,8 @@ Method
    image's single edges show. Robust, weighted line fits through all the edge points of
    a grid line give the line (with its covariance); every corner is the intersection of
    its two lines, so border and frame corners inherit the accuracy of the whole edges.
-5. A corner is *found* only when both of its lines carry at least three confirmed edge
-   profiles near it (contrast above ``min_snr`` times the fit's noise) and it lies where
+5. A corner is *found* only when both of its lines carry at least two confirmed edge
+   profiles within a third of a plate of it (contrast above ``min_snr`` times the fit's noise) and it lies where
    the homography through all found corners expects it; every other corner the layout
    defines is reported in ``missing`` (or ``outside`` when it falls outside the image)
    -- never guessed.
@@ -773,7 +773,7 @@ def _fit_curve(pts: F64, se: F64, d: F64, *, quadratic: bool) -> _Curve | None:
 
 
 def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
-                  min_snr: float, quadratic: bool, min_support: int = 3) -> dict[str, _Fit]:
+                  min_snr: float, quadratic: bool, min_support: int = 2) -> dict[str, _Fit]:
     """Every corner as the intersection of its two whole grid lines (see the module notes)."""
     lines = _grid_runs(model)
     prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin)
@@ -801,7 +801,7 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
             continue
         p = _apply_h(hom, model.node_uv(i, j)[None])[0]
         # local evidence: confirmed edge samples near the node on both lines
-        near = 0.75 * plate_px + margin
+        near = 0.3 * plate_px + margin + 2.0
         if min(int((np.linalg.norm(support[(0, i)][0] - p, axis=1) < near).sum()),
                int((np.linalg.norm(support[(1, j)][0] - p, axis=1) < near).sum())) < min_support:
             continue
