@@ -27,9 +27,9 @@ Method
    a grid line give the line (with its covariance); every corner is the intersection of
    its two lines, so border and frame corners inherit the accuracy of the whole edges.
 5. A corner is *found* only when both of its lines carry at least two confirmed edge
-   profiles within a third of a plate of it (contrast above ``min_snr`` times the fit's noise) and it lies where
-   the homography through all found corners expects it; every other corner the layout
-   defines is reported in ``missing`` (or ``outside`` when it falls outside the image)
+   profiles within a third of a plate of it (contrast above ``min_snr`` times the fit's
+   noise) and it lies where the homography through all found corners expects it; every
+   other corner the layout defines is reported in ``missing`` (or ``outside`` when it falls outside the image)
    -- never guessed.
 
 References
