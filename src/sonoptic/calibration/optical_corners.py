@@ -29,8 +29,8 @@ Method
 5. A corner is *found* only when both of its lines carry at least two confirmed edge
    profiles within a third of a plate of it (contrast above ``min_snr`` times the fit's
    noise) and it lies where the homography through all found corners expects it; every
-   other corner the layout defines is reported in ``missing`` (or ``outside`` when it falls outside the image)
-   -- never guessed.
+   other corner the layout defines is reported in ``missing`` (or ``outside`` when it
+   falls outside the image) -- never guessed.
 
 References
 ----------
