@@ -28,15 +28,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sonoptic.calibration.model import RigCalibration, SonarCalibration
-from sonoptic.experiment import ARTICLE_RESULTS
 from sonoptic.fusion.geometry import FusionError, ScenePlane
 from sonoptic.fusion.iou import fused_phantom_iou, iou_table
 from sonoptic.fusion.recording import prefetch
 from sonoptic.sim.scene import PhantomPose, Scene
 from sonoptic.sonar.frame import SonarFrame
 
-__all__ = ["ARTICLE_IOU", "BEST_METHOD", "enhance_for_reproduction", "reproduce"]
+__all__ = ["ARTICLE_IOU", "ARTICLE_RESULTS", "BEST_METHOD", "enhance_for_reproduction", "reproduce"]
 
+#: The article's reported values (mean, SD) before and after enhancement (its §3).
+ARTICLE_RESULTS: dict[str, dict[str, tuple[float, float]]] = {
+    "uiqm": {"before": (0.56, 0.13), "after": (1.1, 0.17)},
+    "uciqe": {"before": (19.96, 1.15), "after": (25.53, 2.35)},
+    "cnr": {"before": (0.33, 0.05), "after": (2.03, 0.12)},
+}
 #: The article's Table 4 summary (IoU of the fused phantom pixels).
 ARTICLE_IOU: dict[str, float] = {"5.0": 0.69, "6.0": 0.81, "mean": 0.75}
 #: sonoptic's best elevation choice (no scene knowledge needed: two cameras).
