@@ -8,7 +8,9 @@ STAMP  := $(VENV)/.installed-stamp
 DEMO_OUT ?= demo-output
 PYTEST_ARGS ?= -n 2
 
-.PHONY: env demo test test-fast lint typecheck bench clean
+CHROMIUM ?= /usr/bin/chromium
+
+.PHONY: env browser demo test test-fast lint typecheck bench clean
 
 $(STAMP): pyproject.toml setup.py src/sonoptic/_kernels.pyx src/sonoptic/optical/_kernels.pyx
 	$(PYTHON) -m venv $(VENV)
@@ -17,6 +19,13 @@ $(STAMP): pyproject.toml setup.py src/sonoptic/_kernels.pyx src/sonoptic/optical
 	touch $(STAMP)
 
 env: $(STAMP)
+
+# Debian's chromium for the GUI's browser tests (Playwright drives it; no browser download).
+# Installed when running as root; otherwise those tests skip and say how to install it.
+browser:
+	@[ -x $(CHROMIUM) ] || [ "$$(id -u)" != 0 ] || { echo "installing Debian chromium for the browser tests"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+	@[ -x $(CHROMIUM) ] || echo "note: $(CHROMIUM) missing, browser tests will skip (sudo apt-get install chromium)"
 
 demo: env
 	$(VENV)/bin/sonoptic demo --out $(DEMO_OUT)
@@ -27,7 +36,7 @@ lint: env
 typecheck: env
 	$(VENV)/bin/mypy
 
-test: env lint typecheck
+test: env browser lint typecheck
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 test-fast: env
