@@ -224,7 +224,7 @@ def load_dataset_views(
                                 np.radians([p.sigma_bearing_deg or 0.2 for p in mine_s]),
                                 np.array([p.sigma_range_m or 0.01 for p in mine_s]))
         elif sonar_src is not None and k < len(sonar_src):
-            sres = detect_sonar_corners(sonar_src[k])
+            sres = detect_sonar_corners(sonar_src[k], phantom=phantom)
             if sres.found:
                 v.sonar = SonarView(sres.ids, sres.bearing_rad, sres.range_m,
                                     sres.sigma_bearing_rad, sres.sigma_range_m)
