@@ -119,7 +119,7 @@ def test_sonar_corners_on_noise_only(frames):
     rng = np.random.default_rng(0)
     noise = sf.replace(intensity=rng.integers(0, 40, sf.intensity.shape).astype(np.uint8))
     res = detect_sonar_corners(noise)
-    assert not res.found and res.missing == ["f0", "f1", "f2", "f3"]
+    assert not res.found and {"f0", "f1", "f2", "f3"} <= set(res.missing)
 
 
 def test_points_csv_and_json(tmp_path):

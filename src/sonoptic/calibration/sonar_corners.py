@@ -342,6 +342,36 @@ def _rough_blob(frame: SonarFrame) -> tuple[F64, F64] | None:
     return b[jj], r[ii]
 
 
+def _rough_centre(frame: SonarFrame, size_m: float) -> tuple[float, float] | None:
+    """Bearing and range of the strongest plate-sized echo: the row-normalised frame
+    (robust z-score per range row, so the floor and the rising noise do not count)
+    smoothed with a kernel of about half the target's size."""
+    inten = np.nan_to_num(np.asarray(frame.intensity, dtype=np.float32))
+    b = np.asarray(frame.bearings_rad, dtype=np.float64)
+    r = np.asarray(frame.ranges_m, dtype=np.float64)
+    n_r, n_b = inten.shape
+    if n_r < 16 or n_b < 16:
+        return None
+    edge = max(2, n_b // 30)
+    core = inten[:, edge:n_b - edge]
+    med = np.median(core, axis=1, keepdims=True)
+    mad = np.median(np.abs(core - med), axis=1, keepdims=True) * 1.4826 + 1e-6
+    z = np.clip((inten - med) / mad, -2.0, 6.0).astype(np.float32)
+    dr = float(np.median(np.abs(np.diff(r))))
+    db = float(np.median(np.abs(np.diff(b))))
+    r_mid = float(np.median(r))
+    sm = cv2.GaussianBlur(z, (0, 0), sigmaX=max(1.0, 0.25 * size_m / r_mid / db),
+                          sigmaY=max(1.0, 0.25 * size_m / dr))
+    bad = (r < max(float(r.min()) + size_m / 2, 1.0))
+    sm[bad, :] = -np.inf
+    sm[:, :edge + 2] = -np.inf
+    sm[:, n_b - edge - 2:] = -np.inf
+    pk = np.unravel_index(int(np.argmax(sm)), sm.shape)
+    if not np.isfinite(sm[pk]) or sm[pk] <= 0.0:
+        return None
+    return float(b[pk[1]]), float(r[pk[0]])
+
+
 def _as_model(phantom: Phantom | TargetModel | None) -> TargetModel:
     if phantom is None:
         return TargetModel(Phantom())
@@ -414,22 +444,18 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     .. [2] J. Nocedal, S. J. Wright, *Numerical Optimization*, 2nd ed., 2006, ch. 10
        (nonlinear least squares).
     """
-    from scipy.optimize import least_squares
+    from scipy.optimize import least_squares, nnls
 
     if not isinstance(frame, SonarFrame):
         raise CalibrationError(f"frame: expected a SonarFrame, got {type(frame).__name__}")
     model = _as_model(phantom)
     all_ids = [c for c, _i, _j in model.corner_nodes(sonar=True)]
     none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False)
-    rough = _outline_corners(frame, smooth_m=smooth_m, min_area_m2=min_area_m2,
-                             threshold_sigma=threshold_sigma)
-    if rough.found:
-        cb_, cr_ = rough.bearing_rad, rough.range_m
-    else:
-        blob = _rough_blob(frame)
-        if blob is None:
-            return none
-        cb_, cr_ = blob
+    size_m = float(model.breaks_u[-1] - model.breaks_u[0])
+    rc = _rough_centre(frame, size_m)
+    if rc is None:
+        return none
+    th0, r0 = rc
     if tilt_deg is None:
         tilt_deg = float(frame.metadata.get("tilt_deg", 0.0) or 0.0) if frame.metadata else 0.0
     b = np.asarray(frame.bearings_rad, dtype=np.float64)
@@ -440,23 +466,27 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     dr = float(np.median(np.abs(np.diff(r))))
     bw = (float(np.median(frame.beam_widths_rad)) if frame.beam_widths_rad is not None
           else 2 * db)
-    # rough centre: the outline's centroid in the fan plane
-    xy = np.c_[cr_ * np.sin(cb_), cr_ * np.cos(cb_)]
-    cx, cy = xy.mean(axis=0)
-    r0, th0 = float(math.hypot(cx, cy)), float(math.atan2(cx, cy))
-    extent = 0.75 * math.hypot(model.breaks_u[-1] - model.breaks_u[0],
+    extent = 0.6 * math.hypot(model.breaks_u[-1] - model.breaks_u[0],
                                model.breaks_v_top_down[0] - model.breaks_v_top_down[-1])
     order_b = np.argsort(b)
     bs = b[order_b]
     rs_sorted = np.sort(r)
-    j0, j1 = _window(bs, th0 - extent / max(r0 - extent, 0.3), th0 + extent / max(r0 - extent, 0.3))
+    half_b = 1.2 * extent / max(r0, 0.5)
+    j0, j1 = _window(bs, th0 - half_b, th0 + half_b)
     i0, i1 = _window(rs_sorted, r0 - extent, r0 + extent)
     if j1 - j0 < 8 or i1 - i0 < 8:
         return none
     inten = np.nan_to_num(np.asarray(frame.intensity, dtype=np.float32))
-    win = (inten[np.argsort(r)][:, order_b][i0:i1, j0:j1]) ** 2
+    full = inten[np.argsort(r)][:, order_b] ** 2
+    win = full[i0:i1, j0:j1]
+    # background per range (floor, walls, volume, receiver noise after the TVG): the
+    # median power of each range row over the whole fan, where the phantom is a minority
+    edge = max(2, full.shape[1] // 30)
+    row_bg = np.median(full[:, edge:full.shape[1] - edge], axis=1)
+    row_bg = np.asarray(cv2.GaussianBlur(row_bg.reshape(-1, 1).astype(np.float32), (1, 0),
+                                         sigmaX=0, sigmaY=max(1.0, 0.05 / dr)),
+                        np.float64).reshape(-1)[i0:i1]
     tilt_r = _rot_x(math.radians(tilt_deg))
-    c_s = r0 * np.array([math.sin(th0), math.cos(th0), 0.0])
 
     def prepare(cell: float, beam_frac: float) -> tuple[F64, _Footprint, F64]:
         step_r = max(1, int(round(cell / dr)))
@@ -472,32 +502,52 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
         fp = _Footprint(model, theta, rng_s, half_ap, tilt_r,
                         (max(0.3, 1.0 / step_r), max(0.3, beam_sig)),
                         soft_m=0.5 * step_r * dr)
-        return data, fp, (rng_s / r0) ** 2
+        return data, fp, row_bg[::step_r] / max(float(np.mean(row_bg)), 1e-9)
 
     def make_resid(data: F64, fp: _Footprint, rr2: F64) -> Any:
+        """Residuals over the pose only: the echo levels (aluminium, acrylic, background
+        ``b0 + b1 r**2``) are solved, non-negative, for each pose (variable projection;
+        power-domain least squares weighted as the amplitude residuals)."""
+        target = (data ** 2).reshape(-1)
+        wgt = 1.0 / np.maximum(data.reshape(-1), 0.05 * float(np.median(data)) + 1e-9)
+        ones = np.ones_like(target)
+        r2 = np.broadcast_to(rr2[:, None], data.shape).reshape(-1)
+
+        def levels(q: F64) -> tuple[F64, F64]:
+            s_map, w_map = fp.maps(q)
+            a = np.c_[s_map.reshape(-1), w_map.reshape(-1), ones, r2]
+            coef, _ = nnls(a * wgt[:, None], target * wgt, maxiter=50)
+            return coef, a @ coef
+
         def resid(q: F64) -> F64:
-            s_map, w_map = fp.maps(q[:4])
-            e = q[4] * s_map + q[5] * w_map + q[6] + q[7] * rr2[:, None]
-            return (np.sqrt(np.maximum(e, 1e-12)) - data).reshape(-1)
+            _c, e = levels(q)
+            return np.sqrt(np.maximum(e, 1e-12)) - data.reshape(-1)
+
+        resid.levels = levels  # type: ignore[attr-defined]
         return resid
 
-    # coarse stage: a few rotations about the vertical, on a coarse grid
-    data_c, fp_c, rr2_c = prepare(3 * (cell_m or 0.02), 1.2)
+    # coarse stage: a grid of rotations about the vertical and elevations of the centre
+    # (elevation is lost: the footprint alone decides it), the best few refined
+    data_c, fp_c, rr2_c = prepare(2.5 * (cell_m or 0.02), 1.0)
     resid_c = make_resid(data_c, fp_c, rr2_c)
-    pk = float(np.percentile(data_c, 99.0)) ** 2
-    bg = float(np.median(data_c)) ** 2
+    seeds = []
+    for el in np.linspace(-0.6, 0.6, 5) * half_ap:
+        c_s = r0 * np.array([math.cos(el) * math.sin(th0), math.cos(el) * math.cos(th0),
+                             math.sin(el)])
+        for yaw in np.radians([-50.0, -30.0, -15.0, 0.0, 15.0, 30.0, 50.0]):
+            # the brightest part may be an edge: shift the centre along the plate too
+            for shift in (-0.25 * size_m, 0.0, 0.25 * size_m):
+                c_l = tilt_r @ c_s + shift * np.array([math.cos(yaw), math.sin(yaw), 0.0])
+                q0 = np.r_[c_l, yaw]
+                seeds.append((float(np.sum(resid_c(q0) ** 2)), q0))
+    seeds.sort(key=lambda t: t[0])
+    lo_b = np.r_[np.full(3, -np.inf), -math.pi / 2]
+    hi_b = np.r_[np.full(3, np.inf), math.pi / 2]
     best = None
-    lo_b = np.r_[np.full(3, -np.inf), -math.pi / 2, 0.0, 0.0, 0.0, -np.inf]
-    hi_b = np.r_[np.full(3, np.inf), math.pi / 2, np.inf, np.inf, np.inf, np.inf]
-    for yaw in np.radians([-40.0, 0.0, 40.0]):
-        q0 = np.r_[tilt_r @ c_s, yaw, 0.0, 0.0, bg, 0.0]
-        s_map, _w = fp_c.maps(q0[:4])
-        q0[4] = pk / max(float(np.percentile(s_map, 99.0)), 1e-12)
-        q0[5] = 0.12 * q0[4]
-        q0[6] = max(bg * 0.5, 1e-6)
+    for _c0, q0 in seeds[:4]:
         try:
-            res = least_squares(resid_c, q0, method="trf", x_scale="jac", max_nfev=max_nfev // 3,
-                                bounds=(lo_b, hi_b))
+            res = least_squares(resid_c, q0, method="trf", x_scale="jac",
+                                max_nfev=max_nfev // 3, bounds=(lo_b, hi_b))
         except (ValueError, np.linalg.LinAlgError):
             continue
         if best is None or res.cost < best.cost:
@@ -510,7 +560,7 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     step_b = max(1, int(round(0.5 * bw / db)))
     res = least_squares(resid, best.x, method="trf", x_scale="jac", max_nfev=max_nfev,
                         bounds=(lo_b, hi_b))
-    q = res.x
+    q = np.r_[res.x, resid.levels(res.x)[0]]
     if not (np.all(np.isfinite(q)) and q[4] > 0):
         return none
     th_c, r_c, el_c = fp.corners(q[:4], all_ids)
@@ -544,6 +594,8 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     sd = np.sqrt(np.clip(np.diag(cc), 0.0, None))
     n = len(ids)
     sig_b = sigma_scale * np.hypot(sd[:n], 0.25 * bw)
-    sig_r = sigma_scale * np.hypot(sd[n:], dr)
+    # measured on the 28 article poses: range errors ~2x the fit's propagated sigma
+    # (the footprint model's residual structure), hence the factor and floor
+    sig_r = sigma_scale * np.hypot(2.0 * sd[n:], 2.0 * dr)
     return SonarCorners(ids, th_c[vis], r_c[vis], sig_b, sig_r,
                         [c for c, ok in zip(all_ids, vis, strict=True) if not ok], True)

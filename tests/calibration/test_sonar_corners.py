@@ -1,0 +1,78 @@
+"""Automatic sonar corners by the footprint-model fit: accuracy against ground truth,
+honest sigmas, mirrored bearing tables, noise only, and the automatic calibration."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sonoptic.calibration.phantom import TargetModel
+from sonoptic.calibration.pipeline import calibrate_dataset
+from sonoptic.calibration.sonar_corners import detect_sonar_corners
+from sonoptic.sim import Phantom, PhantomPose, Scene, simulate_pose
+
+
+@pytest.fixture(scope="module")
+def pings():
+    scene = Scene()
+    poses = [PhantomPose(depth_m=2.0, distance_m=4.5, rotation_deg=-15.0),
+             PhantomPose(depth_m=2.2, distance_m=5.5, rotation_deg=30.0)]
+    return [simulate_pose(scene, p, index=i, seed=11, camera_size=(320, 180),
+                          n_elevation_samples=12) for i, p in enumerate(poses)]
+
+
+def _errors(fr, res):
+    truth = {c["id"]: c["sonar_polar"] for c in fr.truth["corners"]}
+    db = np.array([res.bearing_rad[k] - truth[c]["bearing_rad"] for k, c in enumerate(res.ids)])
+    dr = np.array([res.range_m[k] - truth[c]["range_m"] for k, c in enumerate(res.ids)])
+    return db, dr
+
+
+def test_sonar_corners_match_the_truth(pings):
+    sonar_ids = {c for c, _i, _j in TargetModel(Phantom()).corner_nodes(sonar=True)}
+    for fr in pings:
+        res = detect_sonar_corners(fr.sonar, phantom=Phantom())
+        assert res.found
+        assert len(res.ids) >= 8 and set(res.ids) <= sonar_ids
+        assert any(c.startswith("n") for c in res.ids) and any(c.startswith("f") for c in res.ids)
+        truth = {c["id"]: c for c in fr.truth["corners"]}
+        # every reported corner is a sonar corner the sonar really sees
+        assert all(truth[c]["sonar"] and truth[c]["sonar_polar"]["visible"] for c in res.ids)
+        db, dr = _errors(fr, res)
+        assert np.sqrt(np.mean(np.degrees(db) ** 2)) < 0.5
+        assert np.sqrt(np.mean(dr ** 2)) < 0.04
+        # sigmas are not overconfident by much: most errors within 3 sigma
+        pull = np.hypot(db / res.sigma_bearing_rad, dr / res.sigma_range_m)
+        assert np.mean(pull < 3.0) >= 0.7
+
+
+def test_sonar_corners_with_a_mirrored_bearing_table(pings):
+    sf = pings[0].sonar
+    a = detect_sonar_corners(sf)
+    mirrored = sf.replace(intensity=np.ascontiguousarray(sf.intensity[:, ::-1]),
+                          bearings_rad=sf.bearings_rad[::-1].copy(),
+                          beam_widths_rad=None if sf.beam_widths_rad is None
+                          else sf.beam_widths_rad[::-1].copy())
+    b = detect_sonar_corners(mirrored)
+    assert a.found and b.found and a.ids == b.ids
+    assert np.all(np.abs(a.bearing_rad - b.bearing_rad) < a.sigma_bearing_rad)
+    assert np.all(np.abs(a.range_m - b.range_m) < a.sigma_range_m)
+
+
+def test_sonar_corners_not_found_in_noise(pings):
+    sf = pings[0].sonar
+    rng = np.random.default_rng(1)
+    noise = sf.replace(intensity=rng.rayleigh(6.0, sf.intensity.shape).astype(np.uint8))
+    res = detect_sonar_corners(noise)
+    assert not res.found and not res.ids and {"f0", "f1", "f2", "f3"} <= set(res.missing)
+
+
+@pytest.mark.slow
+def test_fully_automatic_calibration(small_dataset):
+    res = calibrate_dataset(small_dataset)
+    js = res.to_json()
+    assert js["sonar"]["found_fraction"] >= 0.9
+    for cam in ("camera1", "camera2"):
+        err = js["camera_to_sonar"][cam]["error"]
+        assert err["translation_m"] < 0.10
+        assert err["rotation_deg"]["roll"] < 1.0 and err["rotation_deg"]["yaw"] < 1.0
