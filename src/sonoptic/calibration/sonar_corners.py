@@ -482,8 +482,8 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     # background per range (floor, walls, volume, receiver noise after the TVG): the
     # median power of each range row over the whole fan, where the phantom is a minority
     edge = max(2, full.shape[1] // 30)
-    row_bg = np.median(full[:, edge:full.shape[1] - edge], axis=1)
-    row_bg = np.asarray(cv2.GaussianBlur(row_bg.reshape(-1, 1).astype(np.float32), (1, 0),
+    row_med = np.median(full[:, edge:full.shape[1] - edge], axis=1)
+    row_bg: F64 = np.asarray(cv2.GaussianBlur(row_med.reshape(-1, 1).astype(np.float32), (1, 0),
                                          sigmaX=0, sigmaY=max(1.0, 0.05 / dr)),
                         np.float64).reshape(-1)[i0:i1]
     tilt_r = _rot_x(math.radians(tilt_deg))
@@ -502,7 +502,8 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
         fp = _Footprint(model, theta, rng_s, half_ap, tilt_r,
                         (max(0.3, 1.0 / step_r), max(0.3, beam_sig)),
                         soft_m=0.5 * step_r * dr)
-        return data, fp, row_bg[::step_r] / max(float(np.mean(row_bg)), 1e-9)
+        return data, fp, np.asarray(row_bg[::step_r] / max(float(np.mean(row_bg)), 1e-9),
+                                    np.float64)
 
     def make_resid(data: F64, fp: _Footprint, rr2: F64) -> Any:
         """Residuals over the pose only: the echo levels (aluminium, acrylic, background
