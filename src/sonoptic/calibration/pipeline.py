@@ -470,8 +470,13 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     x = np.concatenate(x0)
     prob.prepare()
     sp = prob.sparsity(x.size)
+    # the trust-region steps are solved by LSMR on the sparse Jacobian; its default
+    # (regularised, 1e-8) inner solve stalls along the weakly observable pitch direction
+    # (rotation about the sonar's x axis), leaving a deterministic pitch error of ~1 deg
+    # that no covariance explains -- solve the inner problem tightly instead
+    tr_opt = {"regularize": False, "atol": 1e-12, "btol": 1e-12}
     res = least_squares(prob.residuals, x, loss="soft_l1", f_scale=3.0, x_scale="jac",
-                        method="trf", max_nfev=60, jac_sparsity=sp)
+                        method="trf", max_nfev=60, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
     # outliers: observations beyond 5 sigma of the robust solution
     r_all = prob.residuals(x)
@@ -491,7 +496,7 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
             prob.son_mask[k] = np.hypot(db, dr) < 5.0
             pos += 3 * n
     res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
-                        max_nfev=40, jac_sparsity=sp)
+                        max_nfev=40, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
     j = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
     n_obs = int(sum(m.sum() * 2 for m in prob.cam_mask.values())
