@@ -21,6 +21,11 @@ def pings():
                           n_elevation_samples=12) for i, p in enumerate(poses)]
 
 
+@pytest.fixture(scope="module")
+def found(pings):
+    return [detect_sonar_corners(fr.sonar, phantom=Phantom()) for fr in pings]
+
+
 def _errors(fr, res):
     truth = {c["id"]: c["sonar_polar"] for c in fr.truth["corners"]}
     db = np.array([res.bearing_rad[k] - truth[c]["bearing_rad"] for k, c in enumerate(res.ids)])
@@ -28,10 +33,9 @@ def _errors(fr, res):
     return db, dr
 
 
-def test_sonar_corners_match_the_truth(pings):
+def test_sonar_corners_match_the_truth(pings, found):
     sonar_ids = {c for c, _i, _j in TargetModel(Phantom()).corner_nodes(sonar=True)}
-    for fr in pings:
-        res = detect_sonar_corners(fr.sonar, phantom=Phantom())
+    for fr, res in zip(pings, found, strict=True):
         assert res.found
         assert len(res.ids) >= 8 and set(res.ids) <= sonar_ids
         assert any(c.startswith("n") for c in res.ids) and any(c.startswith("f") for c in res.ids)
@@ -46,9 +50,9 @@ def test_sonar_corners_match_the_truth(pings):
         assert np.mean(pull < 3.0) >= 0.7
 
 
-def test_sonar_corners_with_a_mirrored_bearing_table(pings):
+def test_sonar_corners_with_a_mirrored_bearing_table(pings, found):
     sf = pings[0].sonar
-    a = detect_sonar_corners(sf)
+    a = found[0]
     mirrored = sf.replace(intensity=np.ascontiguousarray(sf.intensity[:, ::-1]),
                           bearings_rad=sf.bearings_rad[::-1].copy(),
                           beam_widths_rad=None if sf.beam_widths_rad is None

@@ -342,8 +342,10 @@ def _rough_blob(frame: SonarFrame) -> tuple[F64, F64] | None:
     return b[jj], r[ii]
 
 
-def _rough_centre(frame: SonarFrame, size_m: float) -> tuple[float, float] | None:
-    """Bearing and range of the strongest plate-sized echo: the row-normalised frame
+def _rough_centres(frame: SonarFrame, size_m: float, *, n_peaks: int = 2
+                   ) -> list[tuple[float, float]]:
+    """Bearings and ranges of the strongest plate-sized echoes (at least a target size
+    apart): the row-normalised frame
     (robust z-score per range row, so the floor and the rising noise do not count)
     smoothed with a kernel of about half the target's size."""
     inten = np.nan_to_num(np.asarray(frame.intensity, dtype=np.float32))
@@ -351,7 +353,7 @@ def _rough_centre(frame: SonarFrame, size_m: float) -> tuple[float, float] | Non
     r = np.asarray(frame.ranges_m, dtype=np.float64)
     n_r, n_b = inten.shape
     if n_r < 16 or n_b < 16:
-        return None
+        return []
     edge = max(2, n_b // 30)
     core = inten[:, edge:n_b - edge]
     med = np.median(core, axis=1, keepdims=True)
@@ -366,10 +368,16 @@ def _rough_centre(frame: SonarFrame, size_m: float) -> tuple[float, float] | Non
     sm[bad, :] = -np.inf
     sm[:, :edge + 2] = -np.inf
     sm[:, n_b - edge - 2:] = -np.inf
-    pk = np.unravel_index(int(np.argmax(sm)), sm.shape)
-    if not np.isfinite(sm[pk]) or sm[pk] <= 0.0:
-        return None
-    return float(b[pk[1]]), float(r[pk[0]])
+    out: list[tuple[float, float]] = []
+    for _ in range(n_peaks):
+        pk = np.unravel_index(int(np.argmax(sm)), sm.shape)
+        if not np.isfinite(sm[pk]) or sm[pk] <= 0.0:
+            break
+        out.append((float(b[pk[1]]), float(r[pk[0]])))
+        hr = int(size_m / dr)
+        hb = int(size_m / max(float(r[pk[0]]), 0.5) / db)
+        sm[max(0, pk[0] - hr):pk[0] + hr + 1, max(0, pk[1] - hb):pk[1] + hb + 1] = -np.inf
+    return out
 
 
 def _as_model(phantom: Phantom | TargetModel | None) -> TargetModel:
@@ -395,7 +403,7 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
                          tilt_deg: float | None = None, cell_m: float | None = None,
                          smooth_m: float | None = None, min_area_m2: float = 0.05,
                          threshold_sigma: float = 3.5, max_nfev: int = 60,
-                         sigma_scale: float = 1.0) -> SonarCorners:
+                         sigma_scale: float = 1.0, n_candidates: int = 2) -> SonarCorners:
     """Find the phantom's sonar corners in a polar sonar frame by fitting its footprint.
 
     The rough echo blob of the phantom (outline, see the module notes) gives a first
@@ -428,6 +436,9 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
         Function evaluations per least-squares fit.
     sigma_scale : float
         Factor on the reported sigmas.
+    n_candidates : int
+        Rough echo peaks (plate-sized, apart) fitted; the fit gaining most over the
+        background-only model (in noise variances) wins.
 
     Returns
     -------
@@ -444,18 +455,29 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     .. [2] J. Nocedal, S. J. Wright, *Numerical Optimization*, 2nd ed., 2006, ch. 10
        (nonlinear least squares).
     """
-    from scipy.optimize import least_squares, nnls
-
     if not isinstance(frame, SonarFrame):
         raise CalibrationError(f"frame: expected a SonarFrame, got {type(frame).__name__}")
     model = _as_model(phantom)
     all_ids = [c for c, _i, _j in model.corner_nodes(sonar=True)]
     none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False)
     size_m = float(model.breaks_u[-1] - model.breaks_u[0])
-    rc = _rough_centre(frame, size_m)
-    if rc is None:
-        return none
-    th0, r0 = rc
+    best: tuple[float, SonarCorners] | None = None
+    for th0, r0 in _rough_centres(frame, size_m, n_peaks=n_candidates):
+        got = _fit_at(frame, model, th0, r0, size_m, all_ids, none, tilt_deg=tilt_deg,
+                      cell_m=cell_m, max_nfev=max_nfev, sigma_scale=sigma_scale)
+        if got[1].found and (best is None or got[0] > best[0]):
+            best = got
+    return none if best is None else best[1]
+
+
+def _fit_at(frame: SonarFrame, model: TargetModel, th0: float, r0: float, size_m: float,
+            all_ids: list[str], none: SonarCorners, *, tilt_deg: float | None,
+            cell_m: float | None, max_nfev: int, sigma_scale: float
+            ) -> tuple[float, SonarCorners]:
+    """Fit the footprint around a rough centre: ``(detection statistic, corners)``; the
+    statistic is the fit's gain over the background-only model in noise variances."""
+    from scipy.optimize import least_squares, nnls
+
     if tilt_deg is None:
         tilt_deg = float(frame.metadata.get("tilt_deg", 0.0) or 0.0) if frame.metadata else 0.0
     b = np.asarray(frame.bearings_rad, dtype=np.float64)
@@ -475,7 +497,7 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     j0, j1 = _window(bs, th0 - half_b, th0 + half_b)
     i0, i1 = _window(rs_sorted, r0 - extent, r0 + extent)
     if j1 - j0 < 8 or i1 - i0 < 8:
-        return none
+        return -math.inf, none
     inten = np.nan_to_num(np.asarray(frame.intensity, dtype=np.float32))
     full = inten[np.argsort(r)][:, order_b] ** 2
     win = full[i0:i1, j0:j1]
@@ -554,7 +576,7 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
         if best is None or res.cost < best.cost:
             best = res
     if best is None:
-        return none
+        return -math.inf, none
     data, fp, rr2 = prepare(cell_m or 0.02, 0.5)
     resid = make_resid(data, fp, rr2)
     step_r = max(1, int(round((cell_m or 0.02) / dr)))
@@ -563,23 +585,27 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
                         bounds=(lo_b, hi_b))
     q = np.r_[res.x, resid.levels(res.x)[0]]
     if not (np.all(np.isfinite(q)) and q[4] > 0):
-        return none
+        return -math.inf, none
     th_c, r_c, el_c = fp.corners(q[:4], all_ids)
     vis = ((np.abs(el_c) <= half_ap) & (th_c >= bs[0]) & (th_c <= bs[-1])
            & (r_c >= rs_sorted[0]) & (r_c <= rs_sorted[-1]))
     # goodness: the strong-echo model must explain the data better than a constant
     tot = float(np.sum((data - data.mean()) ** 2))
+    lv, _e = resid.levels(res.x)
+    e_bg = lv[2] + lv[3] * np.broadcast_to(rr2[:, None], data.shape)
+    cost_bg = 0.5 * float(np.sum((np.sqrt(np.maximum(e_bg, 1e-12)) - data) ** 2))
     if tot <= 0 or 1.0 - 2 * res.cost / tot < 0.2 or not vis.any():
-        return none
+        return -math.inf, none
     # covariance of the pose, inflated by the speckle grains per sample
     jac = np.asarray(res.jac)
     dof = max(1, data.size - q.size)
     s2 = 2 * float(res.cost) / dof
+    stat = (cost_bg - float(res.cost)) / max(s2, 1e-12)
     grain = max(1.0, (bw / (step_b * db)) * (2.0 / step_r))
     try:
         cov = np.linalg.pinv(jac.T @ jac)[:4, :4] * s2 * grain
     except np.linalg.LinAlgError:
-        return none
+        return -math.inf, none
     ids = [c for c, ok in zip(all_ids, vis, strict=True) if ok]
     jc = np.zeros((2 * len(ids), 4))
     for k in range(4):
@@ -598,5 +624,5 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     # measured on the 28 article poses: range errors ~2x the fit's propagated sigma
     # (the footprint model's residual structure), hence the factor and floor
     sig_r = sigma_scale * np.hypot(2.0 * sd[n:], 2.0 * dr)
-    return SonarCorners(ids, th_c[vis], r_c[vis], sig_b, sig_r,
+    return stat, SonarCorners(ids, th_c[vis], r_c[vis], sig_b, sig_r,
                         [c for c, ok in zip(all_ids, vis, strict=True) if not ok], True)
