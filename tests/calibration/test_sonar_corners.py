@@ -75,8 +75,12 @@ def test_sonar_corners_not_found_in_noise(pings):
 def test_fully_automatic_calibration(small_dataset):
     res = calibrate_dataset(small_dataset)
     js = res.to_json()
+    # measured (10 poses, 640x360): sonar found 100 %, 0.12 deg / 1.9 cm RMS; errors
+    # 4.6 / 4.1 cm, roll 0.45 / 0.47 deg, yaw 0.07 / 0.32 deg, pitch 1.6 / 1.8 deg
     assert js["sonar"]["found_fraction"] >= 0.9
+    assert js["sonar"]["rms_bearing_deg"] < 0.4 and js["sonar"]["rms_range_m"] < 0.04
     for cam in ("camera1", "camera2"):
         err = js["camera_to_sonar"][cam]["error"]
-        assert err["translation_m"] < 0.10
-        assert err["rotation_deg"]["roll"] < 1.0 and err["rotation_deg"]["yaw"] < 1.0
+        assert err["translation_m"] < 0.08
+        assert err["rotation_deg"]["roll"] < 0.8 and err["rotation_deg"]["yaw"] < 0.8
+        assert err["rotation_deg"]["pitch"] < 3.0
