@@ -67,6 +67,8 @@ def _settled(engine: Engine) -> None:
 
 
 def test_lights_switch_and_dim_the_simulated_lights(engine: Engine) -> None:
+    # the raw camera (the enhancement's auto-levels would hide the light's level)
+    _ok(engine, {"cmd": "settings", "values": {"enhance_camera": False}})
     _ok(engine, {"cmd": "lights", "on": True, "intensity": 0.1})
     _settled(engine)
     dark = float(_fresh(engine, "camera1").mean())
@@ -78,6 +80,7 @@ def test_lights_switch_and_dim_the_simulated_lights(engine: Engine) -> None:
     assert bright > dark + 3, (dark, bright)
     _ok(engine, {"cmd": "lights", "on": False})
     assert not engine.status()["devices"]["lights"][0]["on"]
+    _ok(engine, {"cmd": "settings", "values": {"enhance_camera": True}})
     _ok(engine, {"cmd": "lights", "on": True, "intensity": 0.7})
 
 
@@ -137,6 +140,66 @@ def test_view_settings_validation() -> None:
         ViewSettings().updated({"median_ksize": 4})
     with pytest.raises(ControlError, match="true or false"):
         ViewSettings().updated({"rings": 1})
+
+
+def test_enhancement_presets_defaults_and_reset() -> None:
+    from sonoptic.optical import EnhanceParams
+    from sonoptic.sonar.enhance import SonarEnhanceParams
+
+    s = ViewSettings()
+    assert s.enhance_camera and s.enhance_sonar
+    assert s.camera_preset == "default" and s.sonar_preset == "default"
+    assert s.camera_params() == EnhanceParams.preset("default")
+    assert s.sonar_params() == SonarEnhanceParams.preset("default")
+    a = s.updated({"clahe_clip_limit": 5.0}).updated({"camera_preset": "article"})
+    assert a.camera_params() == EnhanceParams.preset("article")  # reset, not 5.0
+    assert (a.alpha, a.beta, a.clahe_clip_limit) == (1.8, 1.3, 20.0)
+    b = a.updated({"camera_preset": "default", "denoise_sigma": 2.0})  # preset, then value
+    assert b.camera_params() == EnhanceParams.preset("default").replace(denoise_sigma=2.0)
+    c = s.updated({"sonar_preset": "article"})
+    assert c.sonar_params() == SonarEnhanceParams.preset("article")
+    assert (c.sonar_gamma, c.sonar_smooth_rows) == (0.2, 1)
+    summary = c.enhancement_summary()
+    assert summary["sonar"]["preset"] == "article" and summary["sonar"]["params"]["gamma"] == 0.2
+    assert summary["camera"]["preset"] == "default"
+    presets = ViewSettings.presets()
+    assert "clahe_clip_limit" in presets["camera"]["article"]["controls"]
+    assert "clahe_clip_limit" not in presets["camera"]["default"]["controls"]
+    assert presets["camera"]["default"]["values"]["contrast_gamma"] == 1.2
+    assert "sonar_smooth_rows" in presets["sonar"]["default"]["controls"]
+    for bad, match in (({"camera_preset": "fancy"}, "camera_preset.*one of"),
+                       ({"sonar_preset": 2}, "sonar_preset"),
+                       ({"contrast_gamma": 0.0}, "contrast_gamma.*0.1..10"),
+                       ({"sonar_smooth_rows": 4}, "odd"),
+                       ({"gray_world_strength": 1.5}, "gray_world_strength"),
+                       ({"camera_preset": "article", "alpha": "x"}, "alpha")):
+        with pytest.raises(ControlError, match=match):
+            s.updated(bad)
+
+
+def test_switching_the_preset_changes_the_panes_and_is_reported(engine: Engine) -> None:
+    default = _fresh(engine, "camera1").astype(np.float32)
+    sonar_default = _fresh(engine, "sonar").astype(np.float32)
+    _ok(engine, {"cmd": "settings", "values": {"camera_preset": "article",
+                                                "sonar_preset": "article"}})
+    st = engine.status()
+    assert st["enhancement"]["camera"]["preset"] == "article"
+    assert st["enhancement"]["camera"]["params"]["contrast"] == "clahe"
+    assert st["enhancement"]["sonar"]["params"]["gamma"] == 0.2
+    assert st["presets"]["sonar"]["article"]["controls"] == ["median_ksize", "sonar_gamma"]
+    article = _fresh(engine, "camera1").astype(np.float32)
+    sonar_article = _fresh(engine, "sonar").astype(np.float32)
+    assert float(np.abs(article - default).mean()) > 3
+    # gamma 0.2 brightens the water, gamma 1.5 darkens it
+    assert float(sonar_article.mean()) > float(sonar_default.mean()) + 3
+    reply = engine.command({"cmd": "settings", "values": {"camera_preset": "nope"}})
+    assert not reply["ok"] and "camera_preset" in reply["error"]
+    snap = _ok(engine, {"cmd": "snapshot", "name": "preset_snap"})
+    meta = json.loads((engine.output_dir / snap["file"] / "metrics.json").read_text())
+    assert meta["enhancement"]["camera"]["preset"] == "article"
+    assert meta["enhancement"]["sonar"]["preset"] == "article"
+    _ok(engine, {"cmd": "settings", "values": {"camera_preset": "default",
+                                                "sonar_preset": "default"}})
 
 
 def test_record_start_stop_writes_a_bag_rosbags_reads(engine: Engine) -> None:

@@ -212,3 +212,27 @@ def test_aris_beam_zero_is_drawn_on_the_right(shared_data):
     fan = fan_image(frame.with_intensity(data), height=400, interpolation="nearest")
     vs, us = np.nonzero(fan)
     assert us.size and us.min() > fan.shape[1] / 2
+
+
+def test_overlay_label_scale_and_outline():
+    from sonoptic.sonar.fan import draw_overlay
+
+    b, r = np.radians(np.linspace(-65, 65, 64)), np.linspace(0.5, 50, 100)
+    g = fan_geometry(b, r, height=400)
+    white = (255, 255, 255)
+    lines = draw_overlay(np.zeros(g.shape + (3,), np.uint8), g, color=white, labels=False)
+    small = draw_overlay(np.zeros(g.shape + (3,), np.uint8), g, color=white)
+    big = draw_overlay(np.zeros(g.shape + (3,), np.uint8), g, color=white, label_scale=3.0)
+    ink = [int((im > 0).any(axis=2).sum()) for im in (lines, small, big)]
+    # the labels' ink grows with the scale (about its square); the lines stay the same
+    assert ink[2] - ink[0] > 4 * (ink[1] - ink[0]) > 0
+    # outline: a dark halo around the labels, lines unchanged
+    halo = np.full(g.shape + (3,), 128, np.uint8)
+    draw_overlay(halo, g, color=white, label_scale=2.0, label_outline=(0, 0, 0))
+    assert (halo == 0).all(axis=2).sum() > 0
+    plain = np.full(g.shape + (3,), 128, np.uint8)
+    draw_overlay(plain, g, color=white, label_scale=2.0)
+    assert (plain == 0).all(axis=2).sum() == 0
+    for bad in (0.0, -1.0, float("inf"), 50.0):
+        with pytest.raises(ValueError, match="label_scale must be a number in"):
+            draw_overlay(np.zeros(g.shape + (3,), np.uint8), g, label_scale=bad)

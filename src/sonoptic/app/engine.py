@@ -32,6 +32,9 @@ from sonoptic.app.views import PANES, ControlError, ViewSettings, render_panes
 
 __all__ = ["Engine", "stamp_code", "read_stamp"]
 
+#: Per enhancement preset: the sliders to show and its values (sent with the telemetry).
+_PRESETS = ViewSettings.presets()
+
 _STAMP_BITS = 24
 _STAMP_CELL = 6
 
@@ -253,10 +256,11 @@ class Engine:
                         "seq": None if fr is None else fr.seq,
                         "error": self.pane_errors.get(p)}
         with self._settings_lock:
-            settings = self.settings.to_dict()
+            current = self.settings
         return {"type": "status", "time": datetime.now(UTC).isoformat(timespec="seconds"),
                 "panes": panes, "metrics": self.metrics, "devices": self.source.status(),
-                "settings": settings, "fan": self._fan, "render_error": self.render_error,
+                "settings": current.to_dict(), "enhancement": current.enhancement_summary(),
+                "presets": _PRESETS, "fan": self._fan, "render_error": self.render_error,
                 "sonar_max_range_m": self._sonar_max_m}
 
     # ----------------------------------------------------------------- commands
@@ -387,7 +391,8 @@ class Engine:
             files.append(path.name)
         status = self.status()
         meta = {"time": status["time"], "metrics": self.metrics, "panes": status["panes"],
-                "settings": status["settings"], "devices": status["devices"]}
+                "settings": status["settings"], "enhancement": status["enhancement"],
+                "devices": status["devices"]}
         (folder / "metrics.json").write_text(json.dumps(meta, indent=2, default=str))
         files.append("metrics.json")
         return {"file": folder.name, "files": files}

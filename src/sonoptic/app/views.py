@@ -11,6 +11,7 @@ a few LUT / remap / blend calls.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -21,13 +22,14 @@ from numpy.typing import NDArray
 
 from sonoptic.app.fusion_view import FUSION_METHODS, fuse_on_camera, fuse_on_fan
 from sonoptic.errors import SonopticError
-from sonoptic.optical import enhance
+from sonoptic.optical import EnhanceParams, enhance
+from sonoptic.optical.pipeline import ENHANCE_PRESETS
 from sonoptic.sonar import fan as fanmod
-from sonoptic.sonar.enhance import enhance_sonar
+from sonoptic.sonar.enhance import SONAR_PRESETS, SonarEnhanceParams, enhance_sonar
 from sonoptic.sonar.frame import SonarFrame
 
-__all__ = ["PANES", "ControlError", "PaneImages", "ViewSettings", "render_panes",
-           "sonar_display_frame"]
+__all__ = ["CAMERA_PRESET_CONTROLS", "PANES", "SONAR_PRESET_CONTROLS", "ControlError",
+           "PaneImages", "ViewSettings", "render_panes", "sonar_display_frame"]
 
 #: The video panes, in page order.
 PANES: tuple[str, ...] = ("camera1", "camera2", "sonar", "fused")
@@ -40,16 +42,60 @@ class ControlError(SonopticError, ValueError):
     """A control value the GUI refuses (the message names the key and the value)."""
 
 
+#: Camera enhancement: the GUI setting names (= :class:`~sonoptic.optical.EnhanceParams`
+#: fields) of each preset's main parameters, the sliders the page shows for it.
+CAMERA_PRESET_CONTROLS: dict[str, tuple[str, ...]] = {
+    "default": ("alpha", "stretch_percent", "gray_world_strength", "contrast_gamma",
+                "unsharp_sigma", "denoise_sigma", "output_stretch_percent"),
+    "article": ("alpha", "beta", "clahe_clip_limit", "unsharp_gamma", "unsharp_sigma"),
+}
+#: Every camera setting that is an :class:`~sonoptic.optical.EnhanceParams` field.
+_CAMERA_FIELDS: tuple[str, ...] = ("alpha", "beta", "stretch_percent", "gray_world_strength",
+                                   "contrast_gamma", "clahe_clip_limit", "unsharp_gamma",
+                                   "unsharp_sigma", "denoise_sigma", "output_stretch_percent")
+
+#: Sonar enhancement: GUI setting name -> :class:`~sonoptic.sonar.enhance.SonarEnhanceParams`
+#: field.
+_SONAR_FIELDS: dict[str, str] = {"median_ksize": "median_ksize", "sonar_gamma": "gamma",
+                                 "sonar_smooth_rows": "smooth_rows",
+                                 "sonar_smooth_cols": "smooth_cols"}
+#: The sliders the page shows for each sonar preset.
+SONAR_PRESET_CONTROLS: dict[str, tuple[str, ...]] = {
+    "default": ("median_ksize", "sonar_smooth_rows", "sonar_smooth_cols", "sonar_gamma"),
+    "article": ("median_ksize", "sonar_gamma"),
+}
+
+
+def _camera_values(name: str) -> dict[str, Any]:
+    p = EnhanceParams.preset(name)
+    return {k: getattr(p, k) for k in _CAMERA_FIELDS}
+
+
+def _sonar_values(name: str) -> dict[str, Any]:
+    p = SonarEnhanceParams.preset(name)
+    return {k: getattr(p, f) for k, f in _SONAR_FIELDS.items()}
+
+
 # name -> (kind, lo, hi or choices)
 _SPEC: dict[str, tuple[str, Any, Any]] = {
     "enhance_camera": ("bool", None, None),
+    "camera_preset": ("choice", None, tuple(sorted(ENHANCE_PRESETS))),
     "alpha": ("float", 0.0, 5.0),
     "beta": ("float", 0.0, 5.0),
+    "stretch_percent": ("float", 0.0, 25.0),
+    "gray_world_strength": ("float", 0.0, 1.0),
+    "contrast_gamma": ("float", 0.1, 10.0),
     "clahe_clip_limit": ("float", 0.0, 100.0),
     "unsharp_gamma": ("float", 0.0, 20.0),
+    "unsharp_sigma": ("float", 0.0, 100.0),
+    "denoise_sigma": ("float", 0.0, 100.0),
+    "output_stretch_percent": ("float", 0.0, 25.0),
     "enhance_sonar": ("bool", None, None),
+    "sonar_preset": ("choice", None, tuple(sorted(SONAR_PRESETS))),
     "sonar_gamma": ("float", 0.05, 5.0),
     "median_ksize": ("oddint", 1, 15),
+    "sonar_smooth_rows": ("oddint", 1, 31),
+    "sonar_smooth_cols": ("oddint", 1, 31),
     "colormap": ("choice", None, tuple(sorted(fanmod.COLORMAPS))),
     "gain_db": ("float", -20.0, 20.0),
     "contrast": ("float", 0.2, 5.0),
@@ -67,16 +113,34 @@ _SPEC: dict[str, tuple[str, Any, Any]] = {
 
 @dataclass(frozen=True)
 class ViewSettings:
-    """Display controls (all validated; see :data:`_SPEC` for ranges)."""
+    """Display controls (all validated; see :data:`_SPEC` for ranges).
 
-    enhance_camera: bool = False
-    alpha: float = 1.8
-    beta: float = 1.3
-    clahe_clip_limit: float = 20.0
-    unsharp_gamma: float = 3.0
-    enhance_sonar: bool = False
-    sonar_gamma: float = 0.2
-    median_ksize: int = 5
+    The enhancement of the cameras is :func:`sonoptic.optical.enhance` with
+    ``EnhanceParams.preset(camera_preset)`` changed by the camera fields here; the sonar
+    one is :func:`sonoptic.sonar.enhance.enhance_sonar` with ``sonar_preset`` likewise.
+    Setting ``camera_preset`` / ``sonar_preset`` resets those fields to the preset's
+    values (other values of the same update are applied after that). Defaults: both
+    enhancements on, with the ``default`` presets.
+    """
+
+    enhance_camera: bool = True
+    camera_preset: str = "default"
+    alpha: float = ENHANCE_PRESETS["default"].alpha
+    beta: float = ENHANCE_PRESETS["default"].beta
+    stretch_percent: float = ENHANCE_PRESETS["default"].stretch_percent
+    gray_world_strength: float = ENHANCE_PRESETS["default"].gray_world_strength
+    contrast_gamma: float = ENHANCE_PRESETS["default"].contrast_gamma
+    clahe_clip_limit: float = ENHANCE_PRESETS["default"].clahe_clip_limit
+    unsharp_gamma: float = ENHANCE_PRESETS["default"].unsharp_gamma
+    unsharp_sigma: float = ENHANCE_PRESETS["default"].unsharp_sigma
+    denoise_sigma: float = ENHANCE_PRESETS["default"].denoise_sigma
+    output_stretch_percent: float = ENHANCE_PRESETS["default"].output_stretch_percent
+    enhance_sonar: bool = True
+    sonar_preset: str = "default"
+    sonar_gamma: float = SONAR_PRESETS["default"].gamma
+    median_ksize: int = SONAR_PRESETS["default"].median_ksize
+    sonar_smooth_rows: int = SONAR_PRESETS["default"].smooth_rows
+    sonar_smooth_cols: int = SONAR_PRESETS["default"].smooth_cols
     colormap: str = "inferno"
     gain_db: float = 0.0
     contrast: float = 1.0
@@ -118,10 +182,41 @@ class ViewSettings:
                 else:
                     val = float(val)
             clean[key] = val
-        return dataclasses.replace(self, **clean)
+        base: dict[str, Any] = {}
+        if "camera_preset" in clean:  # a preset resets its values, then the others apply
+            base.update(_camera_values(clean["camera_preset"]))
+        if "sonar_preset" in clean:
+            base.update(_sonar_values(clean["sonar_preset"]))
+        out = dataclasses.replace(self, **{**base, **clean})
+        try:  # the enhancement modules' own validation of the combination
+            out.camera_params()
+            out.sonar_params()
+        except ValueError as exc:
+            raise ControlError(f"settings {sorted(values)} refused: {exc}") from None
+        return out
+
+    def camera_params(self) -> EnhanceParams:
+        """The camera enhancement: the preset changed by this object's camera fields."""
+        return _camera_params(self.camera_preset,
+                              tuple((k, getattr(self, k)) for k in _CAMERA_FIELDS))
+
+    def sonar_params(self) -> SonarEnhanceParams:
+        """The sonar enhancement: the preset changed by this object's sonar fields."""
+        return dataclasses.replace(SonarEnhanceParams.preset(self.sonar_preset),
+                                   **{f: getattr(self, k) for k, f in _SONAR_FIELDS.items()})
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    def enhancement_summary(self) -> dict[str, Any]:
+        """What the panes show, for telemetry and snapshot metadata."""
+        return {
+            "camera": {"enabled": self.enhance_camera, "preset": self.camera_preset,
+                       "params": self.camera_params().to_dict()},
+            "sonar": {"enabled": self.enhance_sonar, "preset": self.sonar_preset,
+                      "params": {k: v for k, v in self.sonar_params().to_dict().items()
+                                 if k != "full_scale"}},
+        }
 
     @staticmethod
     def spec() -> dict[str, dict[str, Any]]:
@@ -131,6 +226,21 @@ class ViewSettings:
             out[k] = ({"kind": kind, "choices": list(hi)} if kind == "choice" else
                       {"kind": kind} if kind == "bool" else {"kind": kind, "min": lo, "max": hi})
         return out
+
+    @staticmethod
+    def presets() -> dict[str, Any]:
+        """Per preset: the sliders to show and the preset's values (for the page)."""
+        return {
+            "camera": {n: {"controls": list(CAMERA_PRESET_CONTROLS[n]),
+                           "values": _camera_values(n)} for n in CAMERA_PRESET_CONTROLS},
+            "sonar": {n: {"controls": list(SONAR_PRESET_CONTROLS[n]),
+                          "values": _sonar_values(n)} for n in SONAR_PRESET_CONTROLS},
+        }
+
+
+@functools.lru_cache(maxsize=16)
+def _camera_params(preset: str, values: tuple[tuple[str, Any], ...]) -> EnhanceParams:
+    return EnhanceParams.preset(preset).replace(**dict(values))
 
 
 @dataclass
@@ -142,6 +252,11 @@ class PaneImages:
     sonar_polar: NDArray[Any] | None  # displayed polar intensity (for CNR)
     errors: dict[str, str] = dataclasses.field(default_factory=dict)  # pane -> why missing
 
+
+#: Rings and labels: the fan is shown at about half its pixel size in a pane, so the
+#: labels are drawn 2.5 times the library's size, light blue over a black outline.
+_OVERLAY_STYLE: dict[str, Any] = {"color": (170, 220, 255), "label_scale": 2.5,
+                                  "label_outline": (0, 0, 0)}
 
 _LUT_CACHE: dict[tuple[float, float], NDArray[np.uint8]] = {}
 
@@ -167,7 +282,7 @@ def sonar_display_frame(frame: SonarFrame, s: ViewSettings) -> SonarFrame:
         if n >= 2:
             f = f.replace(intensity=f.intensity[:n], ranges_m=f.ranges_m[:n])
     if s.enhance_sonar:
-        f = enhance_sonar(f, median_ksize=s.median_ksize, gamma=s.sonar_gamma)
+        f = enhance_sonar(f, params=s.sonar_params())
     data = f.intensity
     if data.dtype != np.uint8:
         lo, hi = fanmod.display_range(data)
@@ -189,8 +304,7 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int) -> PaneImages:
         if img is None:
             continue
         if s.enhance_camera:
-            img = enhance(img, alpha=s.alpha, beta=s.beta, clahe_clip_limit=s.clahe_clip_limit,
-                          unsharp_gamma=s.unsharp_gamma)
+            img = enhance(img, s.camera_params())
         images[name] = img
     geom = None
     polar = None
@@ -204,7 +318,7 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int) -> PaneImages:
         base = rgb.copy() if s.rings or s.bearing_lines else rgb
         if s.rings or s.bearing_lines:
             fanmod.draw_overlay(rgb, geom, rings=s.rings, bearing_lines=s.bearing_lines,
-                                color=(170, 220, 255))
+                                **_OVERLAY_STYLE)
         images["sonar"] = rgb
         cam = images.get(s.fusion_camera)
         calib = fs.calibration if fs.calibration is not None else fs.rig
@@ -220,8 +334,7 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int) -> PaneImages:
                                         opacity=s.opacity)
                     if s.rings or s.bearing_lines:
                         fanmod.draw_overlay(fused, geom, rings=s.rings,
-                                            bearing_lines=s.bearing_lines,
-                                            color=(170, 220, 255))
+                                            bearing_lines=s.bearing_lines, **_OVERLAY_STYLE)
                 else:
                     fused = fuse_on_camera(cam, disp, calib, s.fusion_camera,
                                            colormap="turbo", method=s.fusion_method,

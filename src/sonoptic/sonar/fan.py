@@ -532,11 +532,18 @@ def draw_overlay(
     bearing_step_deg: float | None = None,
     color: tuple[int, int, int] = (255, 255, 255),
     labels: bool = True,
+    label_scale: float = 1.0,
+    label_outline: tuple[int, int, int] | None = None,
 ) -> NDArray[np.uint8]:
     """Draw range rings and bearing lines (with labels) onto an RGB fan image in place.
 
     Ring spacing defaults to a round step giving about five rings; bearing lines to a
     round step giving about six sectors. Returns ``image``.
+
+    ``label_scale`` multiplies the labels' font size (and stroke), which by default
+    follows the image height (about 9 px per 720 px); a fan shown smaller than its pixel
+    size, e.g. in a GUI pane, needs 2-3. ``label_outline`` draws each label over a
+    wider stroke of that RGB colour, so it stays readable on bright echoes.
     """
     if image.ndim != 3 or image.shape[:2] != geometry.shape:
         raise ValueError(f"image must be RGB of shape {geometry.shape + (3,)}, got {image.shape}")
@@ -545,9 +552,19 @@ def draw_overlay(
         if step_value is not None and not (math.isfinite(step_value) and step_value > 0):
             raise ValueError(f"{name} must be a finite number > 0, got {step_value!r}")
     (b0, b1), (r0, r1) = geometry.bearing_edges_rad, geometry.range_edges_m
+    if not (math.isfinite(label_scale) and 0 < label_scale <= 20):
+        raise ValueError(f"label_scale must be a number in (0, 20], got {label_scale!r}")
     h = geometry.shape[0]
     thick = max(1, round(h / 700))
-    font = max(0.35, h / 1800)
+    font = max(0.35, h / 1800) * label_scale
+    tthick = max(1, round(thick * label_scale ** 0.5))
+
+    def put(text: str, org: tuple[int, int]) -> None:
+        if label_outline is not None:
+            cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, label_outline,
+                        tthick + 2 * max(1, round(label_scale)), cv2.LINE_AA)
+        cv2.putText(image, text, org, cv2.FONT_HERSHEY_SIMPLEX, font, color, tthick,
+                    cv2.LINE_AA)
     if rings:
         step = ring_step_m or _nice_step(r1 - r0 if r0 > 0 else r1, 5)
         step = max(step, (r1 - r0) / 200)  # at most ~200 rings
@@ -562,10 +579,9 @@ def draw_overlay(
                 if labels:
                     lu, lv = geometry.polar_to_pixel(b1, rr)
                     text = f"{rr:g} m"
-                    (tw, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font, thick)
+                    (tw, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font, tthick)
                     lx = min(int(lu) + 4, image.shape[1] - tw - 2)  # keep labels in the image
-                    cv2.putText(image, text, (max(0, lx), int(lv)),
-                                cv2.FONT_HERSHEY_SIMPLEX, font, color, thick, cv2.LINE_AA)
+                    put(text, (max(0, lx), int(lv)))
             k += 1
     if bearing_lines:
         step = math.radians(bearing_step_deg) if bearing_step_deg else math.radians(
@@ -579,8 +595,10 @@ def draw_overlay(
             p1 = (round(u[1] * 16), round(v[1] * 16))
             cv2.line(image, p0, p1, color, thick, cv2.LINE_AA, shift=4)
             if labels:
-                cv2.putText(image, f"{math.degrees(a):g}", (int(u[1]) - 10, max(12, int(v[1]) - 4)),
-                            cv2.FONT_HERSHEY_SIMPLEX, font, color, thick, cv2.LINE_AA)
+                text = f"{math.degrees(a):g}"
+                (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font, tthick)
+                lx = min(max(0, int(u[1]) - tw // 2), image.shape[1] - tw - 2)
+                put(text, (lx, max(th + 2, int(v[1]) - 4)))
             k += 1
     return image
 

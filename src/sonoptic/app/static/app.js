@@ -145,8 +145,9 @@ function onStatus(st) {
     if (ps.width) figs += ` · ${ps.width}×${ps.height}`;
     if (m.uiqm != null) figs += ` · UIQM ${m.uiqm.toFixed(2)} · UCIQE ${m.uciqe.toFixed(3)}`;
     if ("cnr" in m) figs += ` · CNR ${m.cnr == null ? "–" : m.cnr.toFixed(2)}`;
-    const enh = (p.startsWith("camera") && st.settings.enhance_camera) ||
-      (p === "sonar" && st.settings.enhance_sonar) ? " · ENH" : " · RAW";
+    const ss = st.settings;
+    const enh = p.startsWith("camera") ? (ss.enhance_camera ? ` · ENH ${ss.camera_preset}` : " · RAW") :
+      p === "sonar" ? (ss.enhance_sonar ? ` · ENH ${ss.sonar_preset}` : " · RAW") : "";
     $("[data-figs]", fig).textContent = figs + enh;
   }
   // lights & tilt controls follow the devices (unless the user is dragging)
@@ -213,6 +214,15 @@ function selectTilt(n) { state.tiltSensor = n; for (const r of $$(".tilt")) r.cl
 // ------------------------------------------------------------------ settings
 function syncSettings(s) {
   state.settings = s;
+  // show the sliders of the selected presets only
+  const presets = state.status && state.status.presets;
+  if (presets) {
+    for (const [grp, key] of [["camera", "camera_preset"], ["sonar", "sonar_preset"]]) {
+      const pr = presets[grp][s[key]];
+      for (const row of $$(`[data-group="${grp}"]`))
+        row.hidden = !pr || !pr.controls.includes(row.dataset.control);
+    }
+  }
   for (const el of $$("[data-setting]")) {
     const k = el.dataset.setting;
     if (!(k in s) || document.activeElement === el) continue;
