@@ -99,6 +99,8 @@ def test_every_pane_changes_over_time(page: Any) -> None:
 def test_light_slider_brightens_the_simulated_light_and_camera(
         page: Any, gui_server: RunningServer) -> None:
     src = gui_server.engine.source
+    page.locator('input[data-setting="enhance_camera"]').uncheck()  # raw camera brightness
+    _wait(lambda: not gui_server.engine.settings.enhance_camera, "camera enhancement off")
     page.evaluate("lights(true, 0.1)")
     _wait(lambda: src.status()["lights"][0]["intensity"] == pytest.approx(0.1), "dim light")
     time.sleep(1.0)
@@ -113,12 +115,49 @@ def test_light_slider_brightens_the_simulated_light_and_camera(
     _wait(lambda: not src.status()["lights"][0]["on"], "lights off by key")
     _wait(lambda: page.locator("#lights-toggle").inner_text() == "OFF", "toggle shows OFF")
     page.keyboard.press("l")
+    page.locator('input[data-setting="enhance_camera"]').check()
     _wait(lambda: src.status()["lights"][0]["on"], "lights on by key")
     page.evaluate("lights(true, 0.7)")
 
 
 def _tilt(src: Any) -> float:
     return float(src.status()["tilt_deg"]["camera1"])
+
+
+def test_preset_selector_shows_its_sliders_and_changes_the_picture(
+        page: Any, gui_server: RunningServer) -> None:
+    eng = gui_server.engine
+    clahe = page.locator('[data-control="clahe_clip_limit"]')
+    gamma = page.locator('[data-control="contrast_gamma"]')
+    smooth = page.locator('[data-control="sonar_smooth_rows"]')
+    _wait(lambda: gamma.is_visible() and not clahe.is_visible() and smooth.is_visible(),
+          "default preset sliders")
+    assert "ENH default" in page.locator('.pane[data-pane="camera1"] [data-figs]').inner_text()
+    before = {p: _pane_rgb(page, p) for p in ("camera1", "sonar")}
+    page.locator('select[data-setting="camera_preset"]').select_option("article")
+    page.locator('select[data-setting="sonar_preset"]').select_option("article")
+    _wait(lambda: eng.settings.camera_preset == "article" and eng.settings.sonar_preset
+          == "article", "article presets on the server")
+    _wait(lambda: clahe.is_visible() and not gamma.is_visible() and not smooth.is_visible(),
+          "article preset sliders")
+    # the sliders show the preset's values
+    _wait(lambda: page.locator('[data-val="clahe_clip_limit"]').inner_text() == "20", "CLAHE")
+    assert page.locator('input[data-setting="alpha"]').input_value() == "1.8"
+    _wait(lambda: "ENH article" in page.locator(
+        '.pane[data-pane="camera1"] [data-figs]').inner_text(), "pane names the preset")
+    cam = _wait(lambda: (lambda d: d if d > 3 else None)(
+        float(np.abs(_pane_rgb(page, "camera1") - before["camera1"]).mean())), "camera change")
+    son = _wait(lambda: (lambda d: d if d > 3 else None)(
+        float(_pane_rgb(page, "sonar").mean() - before["sonar"].mean())), "sonar brighter")
+    assert cam > 3 and son > 3
+    # a slider of the preset acts; back to default resets the values
+    page.locator('input[data-setting="clahe_clip_limit"]').fill("2")
+    _wait(lambda: eng.settings.clahe_clip_limit == 2.0, "CLAHE 2 on the server")
+    page.locator('select[data-setting="camera_preset"]').select_option("default")
+    page.locator('select[data-setting="sonar_preset"]').select_option("default")
+    _wait(lambda: eng.settings.camera_params() == type(eng.settings.camera_params()).preset(
+        "default") and eng.settings.sonar_preset == "default", "default preset again")
+    _wait(lambda: gamma.is_visible() and not clahe.is_visible(), "default sliders again")
 
 
 def test_tilt_slider_moves_the_servo_and_the_view(page: Any, gui_server: RunningServer) -> None:

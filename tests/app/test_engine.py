@@ -315,3 +315,37 @@ def test_a_rig_file_with_a_gui_section_opens(tmp_path: Path,
     bad.write_text("sources: 3\n")
     with pytest.raises(ValueError, match="sources"):
         RigSource(rig_path=bad)
+
+
+def test_stereo_fusion_method_fits_a_plane_and_moves_the_colour(tmp_path: Path) -> None:
+    # 640x360: at 320x180 the stereo pair has too little texture for a plane fit
+    eng = Engine(RigSource(camera_size=(640, 360), fps=5), tmp_path, fan_height=360,
+                 metrics_period_s=5.0)
+    eng.start()
+    try:
+        _wait(lambda: eng.hub.latest("fused") is not None, "first fused frame")
+        _ok(eng, {"cmd": "settings", "values": {"fusion_method": "plane"}})
+        centre = _fresh(eng, "fused").astype(np.float32)
+        assert eng.status()["panes"]["fused"]["note"] is None
+        _ok(eng, {"cmd": "settings", "values": {"fusion_method": "stereo"}})
+        _wait(lambda: (eng.status()["panes"]["fused"]["note"] or "").startswith(
+            "stereo plane"), "a stereo plane", timeout=40)
+        plane = eng.stereo.current
+        assert plane is not None and 1.0 < plane.offset_m < 20.0  # the scene, metres away
+        stereo = _fresh(eng, "fused").astype(np.float32)
+        assert stereo.shape == centre.shape
+        assert float(np.abs(stereo - centre).mean()) > 2  # the colour lands elsewhere
+        reply = eng.command({"cmd": "settings", "values": {"fusion_method": "sgbm"}})
+        assert not reply["ok"] and "stereo" in reply["error"]
+    finally:
+        eng.close()
+
+
+def test_stereo_without_texture_falls_back_to_the_centre_plane(engine: Engine) -> None:
+    # 320x180 frames: too few stereo points; the fused pane stays live and says why
+    _ok(engine, {"cmd": "settings", "values": {"fusion_method": "stereo"}})
+    _wait(lambda: "too little texture" in (engine.status()["panes"]["fused"]["note"] or ""),
+          "the fallback note", timeout=30)
+    assert engine.status()["panes"]["fused"]["note"].startswith("centre plane")
+    _fresh(engine, "fused")
+    _ok(engine, {"cmd": "settings", "values": ViewSettings().to_dict()})

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from sonoptic.app.fusion_view import StereoPlaneFitter
 from sonoptic.app.hub import EncodedFrame, FrameHub
 from sonoptic.app.security import RateLimiter, SecurityError, safe_child
 from sonoptic.app.source import TILT_LIMIT_DEG, FrameSet, RigSource, SourceError
@@ -128,10 +129,12 @@ class Engine:
         self.metrics: dict[str, dict[str, float | None]] = {}
         self.render_error: str | None = None
         self.pane_errors: dict[str, str] = {}
+        self.pane_notes: dict[str, str] = {}
         self.limiter = RateLimiter(rate=15.0, burst=8)
         self.events: deque[dict[str, Any]] = deque(maxlen=50)
         self.capture_log: dict[int, int] = {}
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="sonoptic-jpeg")
+        self.stereo = StereoPlaneFitter()
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -148,6 +151,7 @@ class Engine:
             t.join(timeout=5)
         self._threads.clear()
         self._pool.shutdown(wait=True)
+        self.stereo.close()
         self.source.close()
 
     # ----------------------------------------------------------------- render
@@ -168,7 +172,7 @@ class Engine:
     def _render(self, fs: FrameSet) -> None:
         with self._settings_lock:
             s = self.settings
-        panes = render_panes(fs, s, fan_height=self.fan_height)
+        panes = render_panes(fs, s, fan_height=self.fan_height, stereo=self.stereo)
         params = [cv2.IMWRITE_JPEG_QUALITY, s.jpeg_quality]
         if self.stamp:
             self.capture_log[fs.seq] = fs.capture_wall_ns
@@ -196,6 +200,7 @@ class Engine:
                     del self.capture_log[k]
         self._polar = panes.sonar_polar
         self.pane_errors = panes.errors
+        self.pane_notes = panes.notes
         if fs.sonar is not None:
             self._sonar_max_m = float(fs.sonar.range_max_m)
         mask = fs.sonar_mask
@@ -254,7 +259,8 @@ class Engine:
                         "width": None if fr is None else int(fr.rgb.shape[1]),
                         "height": None if fr is None else int(fr.rgb.shape[0]),
                         "seq": None if fr is None else fr.seq,
-                        "error": self.pane_errors.get(p)}
+                        "error": self.pane_errors.get(p),
+                        "note": self.pane_notes.get(p)}
         with self._settings_lock:
             current = self.settings
         return {"type": "status", "time": datetime.now(UTC).isoformat(timespec="seconds"),

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,8 +21,14 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from sonoptic.app.fusion_view import FUSION_METHODS, fuse_on_camera, fuse_on_fan
+from sonoptic.app.fusion_view import (
+    FUSION_METHODS,
+    StereoPlaneFitter,
+    fuse_on_camera,
+    fuse_on_fan,
+)
 from sonoptic.errors import SonopticError
+from sonoptic.fusion import FusionError
 from sonoptic.optical import EnhanceParams, enhance
 from sonoptic.optical.pipeline import ENHANCE_PRESETS
 from sonoptic.sonar import fan as fanmod
@@ -148,7 +155,7 @@ class ViewSettings:
     rings: bool = True
     bearing_lines: bool = True
     fusion_view: str = "fan"
-    fusion_method: str = "plane"
+    fusion_method: str = "stereo"
     fusion_mode: str = "blend"
     fusion_camera: str = "camera1"
     opacity: float = 0.6
@@ -251,6 +258,7 @@ class PaneImages:
     fan_geometry: fanmod.FanGeometry | None
     sonar_polar: NDArray[Any] | None  # displayed polar intensity (for CNR)
     errors: dict[str, str] = dataclasses.field(default_factory=dict)  # pane -> why missing
+    notes: dict[str, str] = dataclasses.field(default_factory=dict)  # pane -> shown caveat
 
 
 #: Rings and labels: the fan is shown at about half its pixel size in a pane, so the
@@ -292,13 +300,19 @@ def sonar_display_frame(frame: SonarFrame, s: ViewSettings) -> SonarFrame:
     return f.replace(intensity=np.ascontiguousarray(data))
 
 
-def render_panes(fs: Any, s: ViewSettings, *, fan_height: int) -> PaneImages:
+def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
+                 stereo: StereoPlaneFitter | None = None) -> PaneImages:
     """Render every pane of frame set ``fs`` under settings ``s``.
+
+    ``stereo`` fits the scene plane of the ``"stereo"`` fusion method; without it (or
+    while it has no plane) the fused pane uses the centre plane and says why in
+    ``notes``.
 
     Missing sensors give no image for their pane (the page shows "no signal").
     """
     images: dict[str, NDArray[np.uint8]] = {}
     errors: dict[str, str] = {}
+    notes: dict[str, str] = {}
     for name in ("camera1", "camera2"):
         img = fs.images.get(name)
         if img is None:
@@ -328,18 +342,29 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int) -> PaneImages:
             errors["fused"] = "no calibration: give the rig a calibration file"
         else:
             try:
+                plane = None
+                method = s.fusion_method
+                if method == "stereo":  # raw frames: what the calibration is for
+                    try:
+                        if stereo is None:
+                            raise FusionError("no stereo fitter")
+                        plane = stereo.plane(fs.images, calib, now=time.monotonic())
+                        notes["fused"] = (f"stereo plane {plane.offset_m:.2f} m")
+                    except FusionError as exc:  # no plane (yet): the centre plane meanwhile
+                        method = "plane"
+                        notes["fused"] = f"centre plane ({exc})"
                 if s.fusion_view == "fan":
                     fused = fuse_on_fan(cam, base, geom, calib, s.fusion_camera,
-                                        method=s.fusion_method, mode=s.fusion_mode,
-                                        opacity=s.opacity)
+                                        method=method, mode=s.fusion_mode,
+                                        opacity=s.opacity, plane=plane)
                     if s.rings or s.bearing_lines:
                         fanmod.draw_overlay(fused, geom, rings=s.rings,
                                             bearing_lines=s.bearing_lines, **_OVERLAY_STYLE)
                 else:
                     fused = fuse_on_camera(cam, disp, calib, s.fusion_camera,
-                                           colormap="turbo", method=s.fusion_method,
-                                           opacity=s.opacity)
+                                           colormap="turbo", method=method,
+                                           opacity=s.opacity, plane=plane)
                 images["fused"] = fused
             except Exception as exc:  # one pane failing must not stop the others
                 errors["fused"] = f"fusion failed: {type(exc).__name__}: {exc}"
-    return PaneImages(images, geom, polar, errors)
+    return PaneImages(images, geom, polar, errors, notes)

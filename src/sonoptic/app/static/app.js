@@ -148,7 +148,9 @@ function onStatus(st) {
     const ss = st.settings;
     const enh = p.startsWith("camera") ? (ss.enhance_camera ? ` · ENH ${ss.camera_preset}` : " · RAW") :
       p === "sonar" ? (ss.enhance_sonar ? ` · ENH ${ss.sonar_preset}` : " · RAW") : "";
-    $("[data-figs]", fig).textContent = figs + enh;
+    // the state first (it must not be cut off), then the figures
+    $("[data-figs]", fig).textContent = (enh ? enh.slice(3) + " · " : "") +
+      (ps.note ? ps.note + " · " : "") + figs;
   }
   // lights & tilt controls follow the devices (unless the user is dragging)
   if (dev.lights.length) {
