@@ -337,15 +337,41 @@ def test_stereo_fusion_method_fits_a_plane_and_moves_the_colour(tmp_path: Path) 
         assert float(np.abs(stereo - centre).mean()) > 2  # the colour lands elsewhere
         reply = eng.command({"cmd": "settings", "values": {"fusion_method": "sgbm"}})
         assert not reply["ok"] and "stereo" in reply["error"]
+        # camera panes at pane resolution; the fused pane still maps the full camera
+        assert _fresh(eng, "camera1").shape == (360, 640, 3)
+        _ok(eng, {"cmd": "settings", "values": {"camera_max_width": 320}})
+        time.sleep(0.3)
+        assert _fresh(eng, "camera1").shape == (180, 320, 3)
+        small = _fresh(eng, "fused").astype(np.float32)
+        assert small.shape == stereo.shape and eng.pane_errors.get("fused") is None
+        assert float(np.abs(small - stereo).mean()) < 10  # the same picture, a bit softer
+        reply = eng.command({"cmd": "settings", "values": {"camera_max_width": -5}})
+        assert not reply["ok"] and "camera_max_width" in reply["error"]
     finally:
         eng.close()
 
 
 def test_stereo_without_texture_falls_back_to_the_centre_plane(engine: Engine) -> None:
-    # 320x180 frames: too few stereo points; the fused pane stays live and says why
-    _ok(engine, {"cmd": "settings", "values": {"fusion_method": "stereo"}})
-    _wait(lambda: "too little texture" in (engine.status()["panes"]["fused"]["note"] or ""),
-          "the fallback note", timeout=30)
-    assert engine.status()["panes"]["fused"]["note"].startswith("centre plane")
-    _fresh(engine, "fused")
-    _ok(engine, {"cmd": "settings", "values": ViewSettings().to_dict()})
+    import dataclasses
+
+    from sonoptic.app.fusion_view import StereoPlaneFitter
+    from sonoptic.app.views import render_panes
+
+    fs = engine.source.wait_next(0, timeout=5)
+    assert fs is not None
+    flat = {n: np.full_like(img, 90) for n, img in fs.images.items()}  # nothing to match
+    fs = dataclasses.replace(fs, images=flat)
+    s = ViewSettings().updated({"fusion_method": "stereo"})
+    fitter = StereoPlaneFitter()
+    try:
+        first = render_panes(fs, s, fan_height=180, stereo=fitter)
+        assert first.notes["fused"].startswith("centre plane (stereo plane:")
+        assert "fused" in first.images  # the pane stays live
+        _wait(lambda: fitter.error is not None, "the failed fit", timeout=30)
+        again = render_panes(fs, s, fan_height=180, stereo=fitter)
+        assert again.notes["fused"].startswith("centre plane")
+        assert fitter.error in again.notes["fused"] and fitter.current is None
+        none = render_panes(fs, s, fan_height=180)  # no fitter at all
+        assert none.notes["fused"] == "centre plane (no stereo fitter)"
+    finally:
+        fitter.close()

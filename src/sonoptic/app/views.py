@@ -115,6 +115,7 @@ _SPEC: dict[str, tuple[str, Any, Any]] = {
     "fusion_camera": ("choice", None, ("camera1", "camera2")),
     "opacity": ("float", 0.0, 1.0),
     "jpeg_quality": ("int", 30, 95),
+    "camera_max_width": ("int", 0, 8192),
 }
 
 
@@ -160,6 +161,10 @@ class ViewSettings:
     fusion_camera: str = "camera1"
     opacity: float = 0.6
     jpeg_quality: int = 80
+    #: Camera panes are shown (and enhanced) at most this wide, in pixels (0: the camera's
+    #: own size). The grid shows a pane ~500-900 px wide, so 960 loses nothing visible
+    #: and makes the enhancement of a 1280x720 camera ~1.8x cheaper.
+    camera_max_width: int = 960
 
     def updated(self, values: dict[str, Any]) -> ViewSettings:
         """A copy with ``values`` applied; every key and value is checked first."""
@@ -313,10 +318,16 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
     images: dict[str, NDArray[np.uint8]] = {}
     errors: dict[str, str] = {}
     notes: dict[str, str] = {}
+    full_size: dict[str, tuple[int, int]] = {}
     for name in ("camera1", "camera2"):
         img = fs.images.get(name)
         if img is None:
             continue
+        h0, w0 = img.shape[:2]
+        full_size[name] = (w0, h0)
+        if 0 < s.camera_max_width < w0:  # at pane resolution: less to enhance and encode
+            size = (s.camera_max_width, max(1, round(h0 * s.camera_max_width / w0)))
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
         if s.enhance_camera:
             img = enhance(img, s.camera_params())
         images[name] = img
@@ -335,6 +346,9 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
                                 **_OVERLAY_STYLE)
         images["sonar"] = rgb
         cam = images.get(s.fusion_camera)
+        if cam is not None and cam.shape[1::-1] != full_size[s.fusion_camera]:
+            # the fusion maps are for the calibrated (full) camera size
+            cam = cv2.resize(cam, full_size[s.fusion_camera], interpolation=cv2.INTER_LINEAR)
         calib = fs.calibration if fs.calibration is not None else fs.rig
         if cam is None:
             errors["fused"] = f"no image from {s.fusion_camera}"

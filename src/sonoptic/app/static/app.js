@@ -142,15 +142,16 @@ function onStatus(st) {
     $(".nosignal", fig).textContent = ps.error && !ps.live ? ps.error : "NO SIGNAL";
     const m = st.metrics[p] || {};
     let figs = `${ps.fps.toFixed(1)} fps · ${ps.latency_ms == null ? "–" : ps.latency_ms.toFixed(0)} ms`;
-    if (ps.width) figs += ` · ${ps.width}×${ps.height}`;
     if (m.uiqm != null) figs += ` · UIQM ${m.uiqm.toFixed(2)} · UCIQE ${m.uciqe.toFixed(3)}`;
     if ("cnr" in m) figs += ` · CNR ${m.cnr == null ? "–" : m.cnr.toFixed(2)}`;
+    if (ps.width) figs += ` · ${ps.width}×${ps.height}`;
     const ss = st.settings;
     const enh = p.startsWith("camera") ? (ss.enhance_camera ? ` · ENH ${ss.camera_preset}` : " · RAW") :
       p === "sonar" ? (ss.enhance_sonar ? ` · ENH ${ss.sonar_preset}` : " · RAW") : "";
     // the state first (it must not be cut off), then the figures
-    $("[data-figs]", fig).textContent = (enh ? enh.slice(3) + " · " : "") +
-      (ps.note ? ps.note + " · " : "") + figs;
+    const el = $("[data-figs]", fig);
+    el.textContent = (enh ? enh.slice(3) + " · " : "") + (ps.note ? ps.note + " · " : "") + figs;
+    el.title = el.textContent;  // the whole line on hover when the pane is narrow
   }
   // lights & tilt controls follow the devices (unless the user is dragging)
   if (dev.lights.length) {
@@ -245,7 +246,8 @@ function bindSettings() {
   for (const el of $$("[data-setting]")) {
     const k = el.dataset.setting;
     const push = () => {
-      let v = el.type === "checkbox" ? el.checked : el.type === "range" ? Number(el.value) : el.value;
+      let v = el.type === "checkbox" ? el.checked :
+        el.type === "range" || "num" in el.dataset ? Number(el.value) : el.value;
       send({ cmd: "settings", values: { [k]: v } });
     };
     el.addEventListener("change", push);
