@@ -163,7 +163,7 @@ class ViewSettings:
     jpeg_quality: int = 80
     #: Camera panes are shown (and enhanced) at most this wide, in pixels (0: the camera's
     #: own size). The grid shows a pane ~500-900 px wide, so 960 loses nothing visible
-    #: and makes the enhancement of a 1280x720 camera ~1.8x cheaper.
+    #: and makes the render of a 1280x720 frame set 1.2-1.7x cheaper (bench_gui_render).
     camera_max_width: int = 960
 
     def updated(self, values: dict[str, Any]) -> ViewSettings:
@@ -348,7 +348,8 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
         cam = images.get(s.fusion_camera)
         if cam is not None and cam.shape[1::-1] != full_size[s.fusion_camera]:
             # the fusion maps are for the calibrated (full) camera size
-            cam = cv2.resize(cam, full_size[s.fusion_camera], interpolation=cv2.INTER_LINEAR)
+            cam = np.asarray(cv2.resize(cam, full_size[s.fusion_camera],
+                                        interpolation=cv2.INTER_LINEAR), dtype=np.uint8)
         calib = fs.calibration if fs.calibration is not None else fs.rig
         if cam is None:
             errors["fused"] = f"no image from {s.fusion_camera}"
