@@ -83,7 +83,8 @@ def _frames(size: tuple[int, int], n: int) -> list[Any]:
     return out
 
 
-def _serve(source: Any, out_dir: Path, fan_height: int) -> tuple[Any, Any, Any, int]:
+def _serve(source: Any, out_dir: Path, fan_height: int,
+           settings: dict[str, Any] | None = None) -> tuple[Any, Any, Any, int]:
     import socket
 
     import uvicorn
@@ -95,6 +96,10 @@ def _serve(source: Any, out_dir: Path, fan_height: int) -> tuple[Any, Any, Any, 
         s.bind(("127.0.0.1", 0))
         port = int(s.getsockname()[1])
     engine = Engine(source, out_dir, fan_height=fan_height, stamp=True, metrics_period_s=2.0)
+    if settings:
+        reply = engine.command({"cmd": "settings", "values": settings})
+        if not reply["ok"]:
+            raise SystemExit(f"--settings refused: {reply['error']}")
     app = create_app(engine, ServerConfig(token=TOKEN, port=port))
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port,
                                            log_level="warning"))
@@ -112,7 +117,7 @@ def _percentile(values: list[float], q: float) -> float:
 
 
 def run(source_kind: str, *, seconds: float, browsers: int, size: tuple[int, int],
-        fps: float) -> dict[str, Any]:
+        fps: float, settings: dict[str, Any] | None = None) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     from sonoptic.app.source import RigSource
@@ -122,7 +127,7 @@ def run(source_kind: str, *, seconds: float, browsers: int, size: tuple[int, int
     else:
         source = RigSource(camera_size=size, fps=fps)
     with tempfile.TemporaryDirectory() as tmp:
-        engine, server, th, port = _serve(source, Path(tmp), size[1])
+        engine, server, th, port = _serve(source, Path(tmp), size[1], settings)
         try:
             deadline = time.monotonic() + 120
             while any(engine.hub.latest(p) is None for p in PANES):
@@ -178,6 +183,8 @@ def main() -> None:
     ap.add_argument("--browsers", type=int, default=2)
     ap.add_argument("--size", default="1280x720")
     ap.add_argument("--fps", type=float, default=25.0)
+    ap.add_argument("--settings", type=json.loads, default=None,
+                    help='GUI settings as JSON, e.g. \'{"camera_max_width": 0}\'')
     args = ap.parse_args(sys.argv[1:] if __name__ == "__main__" else [])
     size = tuple(int(v) for v in args.size.split("x"))
     kinds = ("loop", "sim") if args.source == "both" else (args.source,)
@@ -186,7 +193,7 @@ def main() -> None:
           f"{'median ms':>10} {'p95 ms':>8}")
     for kind in kinds:
         r = run(kind, seconds=args.seconds, browsers=args.browsers,
-                size=(size[0], size[1]), fps=args.fps)
+                size=(size[0], size[1]), fps=args.fps, settings=args.settings)
         for p, v in r["panes"].items():
             fb = "/".join(f"{f:.1f}" for f in v["fps_per_browser"])
             print(f"{kind:<6} {p:<8} {v['frame_px']:>10} {v['server_fps']:>10} {fb:>16} "
