@@ -345,6 +345,12 @@ def test_stereo_fusion_method_fits_a_plane_and_moves_the_colour(tmp_path: Path) 
         small = _fresh(eng, "fused").astype(np.float32)
         assert small.shape == stereo.shape and eng.pane_errors.get("fused") is None
         assert float(np.abs(small - stereo).mean()) < 10  # the same picture, a bit softer
+        assert _fresh(eng, "sonar").shape[0] == 360  # below the fan_max_height default
+        _ok(eng, {"cmd": "settings", "values": {"fan_max_height": 200}})
+        time.sleep(0.3)
+        assert _fresh(eng, "sonar").shape[0] == 200
+        assert _fresh(eng, "fused").shape[0] == 200 and eng.pane_errors.get("fused") is None
+        _wait(lambda: (eng.status()["fan"] or {}).get("height") == 200, "fan geometry")
         reply = eng.command({"cmd": "settings", "values": {"camera_max_width": -5}})
         assert not reply["ok"] and "camera_max_width" in reply["error"]
     finally:

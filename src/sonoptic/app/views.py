@@ -116,6 +116,7 @@ _SPEC: dict[str, tuple[str, Any, Any]] = {
     "opacity": ("float", 0.0, 1.0),
     "jpeg_quality": ("int", 30, 95),
     "camera_max_width": ("int", 0, 8192),
+    "fan_max_height": ("int", 0, 8192),
 }
 
 
@@ -165,6 +166,10 @@ class ViewSettings:
     #: own size). The grid shows a pane ~500-900 px wide, so 960 loses nothing visible
     #: and makes the render of a 1280x720 frame set 1.2-1.7x cheaper (bench_gui_render).
     camera_max_width: int = 960
+    #: The sonar and fused fans are drawn at most this tall (0: the engine's fan height,
+    #: i.e. the camera height). 540 px fills a grid pane; smaller fans are cheaper to
+    #: warp, fuse, encode and decode.
+    fan_max_height: int = 540
 
     def updated(self, values: dict[str, Any]) -> ViewSettings:
         """A copy with ``values`` applied; every key and value is checked first."""
@@ -336,7 +341,8 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
     if fs.sonar is not None:
         disp = sonar_display_frame(fs.sonar, s)
         polar = disp.intensity
-        geom = fanmod.fan_geometry(disp.bearings_rad, disp.ranges_m, height=fan_height)
+        height = min(fan_height, s.fan_max_height) if s.fan_max_height > 0 else fan_height
+        geom = fanmod.fan_geometry(disp.bearings_rad, disp.ranges_m, height=height)
         fan8 = geom.warp(polar)
         rgb = fanmod.colorize(fan8, s.colormap)
         geom.set_outside(rgb, (12, 16, 22))
