@@ -54,6 +54,10 @@ def test_replay_controls_in_the_page(browser: Any, replay_server: RunningServer)
         _wait(lambda: abs(src.status()["replay"]["position_s"] - dur / 2) < 0.1, "seek")
         page.locator("#replay-speed").select_option("2")
         _wait(lambda: src.status()["replay"]["speed"] == 2.0, "speed 2x")
+        # shortcuts are ignored while a select has the focus (its own keys): leave it first
+        page.locator("#replay-speed").evaluate("e => e.blur()")
+        # the page toggles from the state it shows: wait until it shows "paused" (▶)
+        _wait(lambda: page.locator("#play-btn").inner_text() == "▶", "page shows paused")
         page.keyboard.press(" ")  # play again
         _wait(lambda: not src.status()["replay"]["paused"], "playing")
         for pane in ("camera1", "camera2", "sonar", "fused"):
