@@ -67,6 +67,8 @@ def _settled(engine: Engine) -> None:
 
 
 def test_lights_switch_and_dim_the_simulated_lights(engine: Engine) -> None:
+    # the raw camera (the enhancement's auto-levels would hide the light's level)
+    _ok(engine, {"cmd": "settings", "values": {"enhance_camera": False}})
     _ok(engine, {"cmd": "lights", "on": True, "intensity": 0.1})
     _settled(engine)
     dark = float(_fresh(engine, "camera1").mean())
@@ -78,6 +80,7 @@ def test_lights_switch_and_dim_the_simulated_lights(engine: Engine) -> None:
     assert bright > dark + 3, (dark, bright)
     _ok(engine, {"cmd": "lights", "on": False})
     assert not engine.status()["devices"]["lights"][0]["on"]
+    _ok(engine, {"cmd": "settings", "values": {"enhance_camera": True}})
     _ok(engine, {"cmd": "lights", "on": True, "intensity": 0.7})
 
 
@@ -137,6 +140,66 @@ def test_view_settings_validation() -> None:
         ViewSettings().updated({"median_ksize": 4})
     with pytest.raises(ControlError, match="true or false"):
         ViewSettings().updated({"rings": 1})
+
+
+def test_enhancement_presets_defaults_and_reset() -> None:
+    from sonoptic.optical import EnhanceParams
+    from sonoptic.sonar.enhance import SonarEnhanceParams
+
+    s = ViewSettings()
+    assert s.enhance_camera and s.enhance_sonar
+    assert s.camera_preset == "default" and s.sonar_preset == "default"
+    assert s.camera_params() == EnhanceParams.preset("default")
+    assert s.sonar_params() == SonarEnhanceParams.preset("default")
+    a = s.updated({"clahe_clip_limit": 5.0}).updated({"camera_preset": "article"})
+    assert a.camera_params() == EnhanceParams.preset("article")  # reset, not 5.0
+    assert (a.alpha, a.beta, a.clahe_clip_limit) == (1.8, 1.3, 20.0)
+    b = a.updated({"camera_preset": "default", "denoise_sigma": 2.0})  # preset, then value
+    assert b.camera_params() == EnhanceParams.preset("default").replace(denoise_sigma=2.0)
+    c = s.updated({"sonar_preset": "article"})
+    assert c.sonar_params() == SonarEnhanceParams.preset("article")
+    assert (c.sonar_gamma, c.sonar_smooth_rows) == (0.2, 1)
+    summary = c.enhancement_summary()
+    assert summary["sonar"]["preset"] == "article" and summary["sonar"]["params"]["gamma"] == 0.2
+    assert summary["camera"]["preset"] == "default"
+    presets = ViewSettings.presets()
+    assert "clahe_clip_limit" in presets["camera"]["article"]["controls"]
+    assert "clahe_clip_limit" not in presets["camera"]["default"]["controls"]
+    assert presets["camera"]["default"]["values"]["contrast_gamma"] == 1.2
+    assert "sonar_smooth_rows" in presets["sonar"]["default"]["controls"]
+    for bad, match in (({"camera_preset": "fancy"}, "camera_preset.*one of"),
+                       ({"sonar_preset": 2}, "sonar_preset"),
+                       ({"contrast_gamma": 0.0}, "contrast_gamma.*0.1..10"),
+                       ({"sonar_smooth_rows": 4}, "odd"),
+                       ({"gray_world_strength": 1.5}, "gray_world_strength"),
+                       ({"camera_preset": "article", "alpha": "x"}, "alpha")):
+        with pytest.raises(ControlError, match=match):
+            s.updated(bad)
+
+
+def test_switching_the_preset_changes_the_panes_and_is_reported(engine: Engine) -> None:
+    default = _fresh(engine, "camera1").astype(np.float32)
+    sonar_default = _fresh(engine, "sonar").astype(np.float32)
+    _ok(engine, {"cmd": "settings", "values": {"camera_preset": "article",
+                                                "sonar_preset": "article"}})
+    st = engine.status()
+    assert st["enhancement"]["camera"]["preset"] == "article"
+    assert st["enhancement"]["camera"]["params"]["contrast"] == "clahe"
+    assert st["enhancement"]["sonar"]["params"]["gamma"] == 0.2
+    assert st["presets"]["sonar"]["article"]["controls"] == ["median_ksize", "sonar_gamma"]
+    article = _fresh(engine, "camera1").astype(np.float32)
+    sonar_article = _fresh(engine, "sonar").astype(np.float32)
+    assert float(np.abs(article - default).mean()) > 3
+    # gamma 0.2 brightens the water, gamma 1.5 darkens it
+    assert float(sonar_article.mean()) > float(sonar_default.mean()) + 3
+    reply = engine.command({"cmd": "settings", "values": {"camera_preset": "nope"}})
+    assert not reply["ok"] and "camera_preset" in reply["error"]
+    snap = _ok(engine, {"cmd": "snapshot", "name": "preset_snap"})
+    meta = json.loads((engine.output_dir / snap["file"] / "metrics.json").read_text())
+    assert meta["enhancement"]["camera"]["preset"] == "article"
+    assert meta["enhancement"]["sonar"]["preset"] == "article"
+    _ok(engine, {"cmd": "settings", "values": {"camera_preset": "default",
+                                                "sonar_preset": "default"}})
 
 
 def test_record_start_stop_writes_a_bag_rosbags_reads(engine: Engine) -> None:
@@ -252,3 +315,69 @@ def test_a_rig_file_with_a_gui_section_opens(tmp_path: Path,
     bad.write_text("sources: 3\n")
     with pytest.raises(ValueError, match="sources"):
         RigSource(rig_path=bad)
+
+
+def test_stereo_fusion_method_fits_a_plane_and_moves_the_colour(tmp_path: Path) -> None:
+    # 640x360: at 320x180 the stereo pair has too little texture for a plane fit
+    eng = Engine(RigSource(camera_size=(640, 360), fps=5), tmp_path, fan_height=360,
+                 metrics_period_s=5.0)
+    eng.start()
+    try:
+        _wait(lambda: eng.hub.latest("fused") is not None, "first fused frame")
+        _ok(eng, {"cmd": "settings", "values": {"fusion_method": "plane"}})
+        centre = _fresh(eng, "fused").astype(np.float32)
+        assert eng.status()["panes"]["fused"]["note"] is None
+        _ok(eng, {"cmd": "settings", "values": {"fusion_method": "stereo"}})
+        _wait(lambda: (eng.status()["panes"]["fused"]["note"] or "").startswith(
+            "stereo plane"), "a stereo plane", timeout=40)
+        plane = eng.stereo.current
+        assert plane is not None and 1.0 < plane.offset_m < 20.0  # the scene, metres away
+        stereo = _fresh(eng, "fused").astype(np.float32)
+        assert stereo.shape == centre.shape
+        assert float(np.abs(stereo - centre).mean()) > 2  # the colour lands elsewhere
+        reply = eng.command({"cmd": "settings", "values": {"fusion_method": "sgbm"}})
+        assert not reply["ok"] and "stereo" in reply["error"]
+        # camera panes at pane resolution; the fused pane still maps the full camera
+        assert _fresh(eng, "camera1").shape == (360, 640, 3)
+        _ok(eng, {"cmd": "settings", "values": {"camera_max_width": 320}})
+        time.sleep(0.3)
+        assert _fresh(eng, "camera1").shape == (180, 320, 3)
+        small = _fresh(eng, "fused").astype(np.float32)
+        assert small.shape == stereo.shape and eng.pane_errors.get("fused") is None
+        assert float(np.abs(small - stereo).mean()) < 10  # the same picture, a bit softer
+        assert _fresh(eng, "sonar").shape[0] == 360  # below the fan_max_height default
+        _ok(eng, {"cmd": "settings", "values": {"fan_max_height": 200}})
+        time.sleep(0.3)
+        assert _fresh(eng, "sonar").shape[0] == 200
+        assert _fresh(eng, "fused").shape[0] == 200 and eng.pane_errors.get("fused") is None
+        _wait(lambda: (eng.status()["fan"] or {}).get("height") == 200, "fan geometry")
+        reply = eng.command({"cmd": "settings", "values": {"camera_max_width": -5}})
+        assert not reply["ok"] and "camera_max_width" in reply["error"]
+    finally:
+        eng.close()
+
+
+def test_stereo_without_texture_falls_back_to_the_centre_plane(engine: Engine) -> None:
+    import dataclasses
+
+    from sonoptic.app.fusion_view import StereoPlaneFitter
+    from sonoptic.app.views import render_panes
+
+    fs = engine.source.wait_next(0, timeout=5)
+    assert fs is not None
+    flat = {n: np.full_like(img, 90) for n, img in fs.images.items()}  # nothing to match
+    fs = dataclasses.replace(fs, images=flat)
+    s = ViewSettings().updated({"fusion_method": "stereo"})
+    fitter = StereoPlaneFitter()
+    try:
+        first = render_panes(fs, s, fan_height=180, stereo=fitter)
+        assert first.notes["fused"].startswith("centre plane (stereo plane:")
+        assert "fused" in first.images  # the pane stays live
+        _wait(lambda: fitter.error is not None, "the failed fit", timeout=30)
+        again = render_panes(fs, s, fan_height=180, stereo=fitter)
+        assert again.notes["fused"].startswith("centre plane")
+        assert fitter.error in again.notes["fused"] and fitter.current is None
+        none = render_panes(fs, s, fan_height=180)  # no fitter at all
+        assert none.notes["fused"] == "centre plane (no stereo fitter)"
+    finally:
+        fitter.close()

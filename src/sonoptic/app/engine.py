@@ -25,12 +25,16 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from sonoptic.app.fusion_view import StereoPlaneFitter
 from sonoptic.app.hub import EncodedFrame, FrameHub
 from sonoptic.app.security import RateLimiter, SecurityError, safe_child
 from sonoptic.app.source import TILT_LIMIT_DEG, FrameSet, RigSource, SourceError
 from sonoptic.app.views import PANES, ControlError, ViewSettings, render_panes
 
 __all__ = ["Engine", "stamp_code", "read_stamp"]
+
+#: Per enhancement preset: the sliders to show and its values (sent with the telemetry).
+_PRESETS = ViewSettings.presets()
 
 _STAMP_BITS = 24
 _STAMP_CELL = 6
@@ -125,10 +129,12 @@ class Engine:
         self.metrics: dict[str, dict[str, float | None]] = {}
         self.render_error: str | None = None
         self.pane_errors: dict[str, str] = {}
+        self.pane_notes: dict[str, str] = {}
         self.limiter = RateLimiter(rate=15.0, burst=8)
         self.events: deque[dict[str, Any]] = deque(maxlen=50)
         self.capture_log: dict[int, int] = {}
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="sonoptic-jpeg")
+        self.stereo = StereoPlaneFitter()
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -145,6 +151,7 @@ class Engine:
             t.join(timeout=5)
         self._threads.clear()
         self._pool.shutdown(wait=True)
+        self.stereo.close()
         self.source.close()
 
     # ----------------------------------------------------------------- render
@@ -165,7 +172,7 @@ class Engine:
     def _render(self, fs: FrameSet) -> None:
         with self._settings_lock:
             s = self.settings
-        panes = render_panes(fs, s, fan_height=self.fan_height)
+        panes = render_panes(fs, s, fan_height=self.fan_height, stereo=self.stereo)
         params = [cv2.IMWRITE_JPEG_QUALITY, s.jpeg_quality]
         if self.stamp:
             self.capture_log[fs.seq] = fs.capture_wall_ns
@@ -193,6 +200,7 @@ class Engine:
                     del self.capture_log[k]
         self._polar = panes.sonar_polar
         self.pane_errors = panes.errors
+        self.pane_notes = panes.notes
         if fs.sonar is not None:
             self._sonar_max_m = float(fs.sonar.range_max_m)
         mask = fs.sonar_mask
@@ -251,12 +259,14 @@ class Engine:
                         "width": None if fr is None else int(fr.rgb.shape[1]),
                         "height": None if fr is None else int(fr.rgb.shape[0]),
                         "seq": None if fr is None else fr.seq,
-                        "error": self.pane_errors.get(p)}
+                        "error": self.pane_errors.get(p),
+                        "note": self.pane_notes.get(p)}
         with self._settings_lock:
-            settings = self.settings.to_dict()
+            current = self.settings
         return {"type": "status", "time": datetime.now(UTC).isoformat(timespec="seconds"),
                 "panes": panes, "metrics": self.metrics, "devices": self.source.status(),
-                "settings": settings, "fan": self._fan, "render_error": self.render_error,
+                "settings": current.to_dict(), "enhancement": current.enhancement_summary(),
+                "presets": _PRESETS, "fan": self._fan, "render_error": self.render_error,
                 "sonar_max_range_m": self._sonar_max_m}
 
     # ----------------------------------------------------------------- commands
@@ -387,7 +397,8 @@ class Engine:
             files.append(path.name)
         status = self.status()
         meta = {"time": status["time"], "metrics": self.metrics, "panes": status["panes"],
-                "settings": status["settings"], "devices": status["devices"]}
+                "settings": status["settings"], "enhancement": status["enhancement"],
+                "devices": status["devices"]}
         (folder / "metrics.json").write_text(json.dumps(meta, indent=2, default=str))
         files.append("metrics.json")
         return {"file": folder.name, "files": files}

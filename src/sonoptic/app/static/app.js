@@ -142,12 +142,16 @@ function onStatus(st) {
     $(".nosignal", fig).textContent = ps.error && !ps.live ? ps.error : "NO SIGNAL";
     const m = st.metrics[p] || {};
     let figs = `${ps.fps.toFixed(1)} fps · ${ps.latency_ms == null ? "–" : ps.latency_ms.toFixed(0)} ms`;
-    if (ps.width) figs += ` · ${ps.width}×${ps.height}`;
     if (m.uiqm != null) figs += ` · UIQM ${m.uiqm.toFixed(2)} · UCIQE ${m.uciqe.toFixed(3)}`;
     if ("cnr" in m) figs += ` · CNR ${m.cnr == null ? "–" : m.cnr.toFixed(2)}`;
-    const enh = (p.startsWith("camera") && st.settings.enhance_camera) ||
-      (p === "sonar" && st.settings.enhance_sonar) ? " · ENH" : " · RAW";
-    $("[data-figs]", fig).textContent = figs + enh;
+    if (ps.width) figs += ` · ${ps.width}×${ps.height}`;
+    const ss = st.settings;
+    const enh = p.startsWith("camera") ? (ss.enhance_camera ? ` · ENH ${ss.camera_preset}` : " · RAW") :
+      p === "sonar" ? (ss.enhance_sonar ? ` · ENH ${ss.sonar_preset}` : " · RAW") : "";
+    // the state first (it must not be cut off), then the figures
+    const el = $("[data-figs]", fig);
+    el.textContent = (enh ? enh.slice(3) + " · " : "") + (ps.note ? ps.note + " · " : "") + figs;
+    el.title = el.textContent;  // the whole line on hover when the pane is narrow
   }
   // lights & tilt controls follow the devices (unless the user is dragging)
   if (dev.lights.length) {
@@ -213,6 +217,15 @@ function selectTilt(n) { state.tiltSensor = n; for (const r of $$(".tilt")) r.cl
 // ------------------------------------------------------------------ settings
 function syncSettings(s) {
   state.settings = s;
+  // show the sliders of the selected presets only
+  const presets = state.status && state.status.presets;
+  if (presets) {
+    for (const [grp, key] of [["camera", "camera_preset"], ["sonar", "sonar_preset"]]) {
+      const pr = presets[grp][s[key]];
+      for (const row of $$(`[data-group="${grp}"]`))
+        row.hidden = !pr || !pr.controls.includes(row.dataset.control);
+    }
+  }
   for (const el of $$("[data-setting]")) {
     const k = el.dataset.setting;
     if (!(k in s) || document.activeElement === el) continue;
@@ -233,7 +246,8 @@ function bindSettings() {
   for (const el of $$("[data-setting]")) {
     const k = el.dataset.setting;
     const push = () => {
-      let v = el.type === "checkbox" ? el.checked : el.type === "range" ? Number(el.value) : el.value;
+      let v = el.type === "checkbox" ? el.checked :
+        el.type === "range" || "num" in el.dataset ? Number(el.value) : el.value;
       send({ cmd: "settings", values: { [k]: v } });
     };
     el.addEventListener("change", push);
