@@ -16,10 +16,12 @@ References
 from __future__ import annotations
 
 import math
+import multiprocessing
 import statistics
 import time
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -136,17 +138,24 @@ def _calibrate_quiet(calibrate_observations: Any, views: list[Any], scene: Scene
     return nl.rig, art.rig, js
 
 
-def _views_of(p: _Pose, phantom: Any) -> Any:
+def _detect_views(index: int, name: str, truth: Any, images: dict[str, NDArray[np.uint8]],
+                  sonar: Any, phantom: Any) -> Any:
+    """One pose's automatic corners (both cameras and the sonar) as a calibration view.
+
+    A top-level function of plain arguments so it runs in a worker process.
+    """
     from sonoptic.calibration.optical_corners import detect_optical_corners
     from sonoptic.calibration.pipeline import CameraView, SonarView, View
     from sonoptic.calibration.sonar_corners import detect_sonar_corners
 
-    v = View(p.index, p.pose.name, truth=p.truth)
-    for cam, img in p.images.items():
-        res = detect_optical_corners(img, phantom)
-        v.cameras[cam] = CameraView(res.ids, res.uv, res.sigma_px,
-                                    len(res.ids) + len(res.missing))
-    sres = detect_sonar_corners(p.sonar)
+    v = View(index, name, truth=truth)
+    with warnings.catch_warnings():  # NaN steps inside the corner refinement
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for cam, img in images.items():
+            res = detect_optical_corners(img, phantom)
+            v.cameras[cam] = CameraView(res.ids, res.uv, res.sigma_px,
+                                        len(res.ids) + len(res.missing))
+        sres = detect_sonar_corners(sonar, phantom=phantom)
     if sres.found:
         v.sonar = SonarView(sres.ids, sres.bearing_rad, sres.range_m, sres.sigma_bearing_rad,
                             sres.sigma_range_m)
@@ -248,9 +257,9 @@ def reproduce(
     vals: dict[str, tuple[list[float], list[float]]] = {
         k: ([], []) for k in ("uiqm", "uciqe", "uiqm_article", "uciqe_article", "cnr")}
     data: list[_Pose] = []
-    views: list[Any] = []
-    detect_ok = True
-    t_sim = t_enh = t_met = t_det = 0.0
+    pending: list[Future[Any]] = []
+    detector = ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"))
+    t_sim = t_enh = t_met = 0.0
     it = prefetch(simulate_dataset(scene, poses, seed=seed, camera_size=camera_size))
     for k in range(len(poses)):
         ts = time.perf_counter()
@@ -283,17 +292,18 @@ def reproduce(
         p = _Pose(k, fr.pose, fr.images, enh, fr.camera_masks, fr.sonar, son_enh,
                   fr.sonar_mask, fr.truth, _truth_plane(scene, fr.pose))
         data.append(p)
-        if detect_ok:
-            ts = time.perf_counter()
-            try:
-                with warnings.catch_warnings():  # NaN steps inside the corner refinement
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    views.append(_views_of(p, scene.phantom))
-            except ImportError:
-                detect_ok = False
-            t_det += time.perf_counter() - ts
+        # corner detection (mostly the sonar footprint fit) runs in worker processes
+        # beside the enhancement and metrics of the next poses
+        pending.append(detector.submit(_detect_views, k, fr.pose.name, fr.truth, fr.images,
+                                       fr.sonar, scene.phantom))
         step(f"pose {k + 1}/{len(poses)} {fr.pose.name}")
-    timing.update(simulate=t_sim, enhance=t_enh, metrics=t_met, detect=t_det)
+    ts = time.perf_counter()
+    try:
+        views = [f.result() for f in pending]
+    finally:
+        detector.shutdown(cancel_futures=True)
+    t_det = time.perf_counter() - ts
+    timing.update(simulate=t_sim, enhance=t_enh, metrics=t_met, detect_wait=t_det)
 
     # ---------------------------------------------------------------- calibration
     ts = time.perf_counter()
@@ -304,28 +314,21 @@ def reproduce(
     calib_json: dict[str, Any]
     sizes = {n: (img.shape[1], img.shape[0]) for n, img in data[0].images.items()}
     extra_calibs: dict[str, tuple[RigCalibration, RigCalibration | None]] = {}
-    if detect_ok:
-        picked = _picked_views(data, seed=seed)
-        if corners == "picked":
-            views, picked = picked, views
-        calib_nl, calib_art, calib_json = _calibrate(views, scene, sizes, truth, rig_name)
-        calib_json["corners"] = corners
-        try:
-            o_nl, o_art, o_js = _calibrate(picked, scene, sizes, truth, rig_name)
-            other = "detected" if corners == "picked" else "picked"
-            extra_calibs[other] = (o_nl, o_art)
-            calib_json[f"with_{other}_corners"] = {
-                "camera_to_sonar": o_js.get("camera_to_sonar"), "sonar": o_js.get("sonar"),
-                "cameras": {c: {"rms_px": v.get("rms_px")} for c, v in
-                            o_js.get("cameras", {}).items()}}
-        except Exception as exc:  # noqa: BLE001 - reported, the primary result stands
-            notes.append(f"calibration with the other corners failed: {exc}")
-    else:
-        calib_nl = truth
-        calib_json = {"method": "truth", "rig": rig_name,
-                      "note": "the calibration pipeline (sonoptic.calibration.pipeline) is not "
-                              "in this build: fusion used the simulator's exact calibration"}
-        notes.append(calib_json["note"])
+    picked = _picked_views(data, seed=seed)
+    if corners == "picked":
+        views, picked = picked, views
+    calib_nl, calib_art, calib_json = _calibrate(views, scene, sizes, truth, rig_name)
+    calib_json["corners"] = corners
+    try:
+        o_nl, o_art, o_js = _calibrate(picked, scene, sizes, truth, rig_name)
+        other = "detected" if corners == "picked" else "picked"
+        extra_calibs[other] = (o_nl, o_art)
+        calib_json[f"with_{other}_corners"] = {
+            "camera_to_sonar": o_js.get("camera_to_sonar"), "sonar": o_js.get("sonar"),
+            "cameras": {c: {"rms_px": v.get("rms_px")} for c, v in
+                        o_js.get("cameras", {}).items()}}
+    except Exception as exc:  # noqa: BLE001 - reported, the primary result stands
+        notes.append(f"calibration with the other corners failed: {exc}")
     timing["calibrate"] = time.perf_counter() - ts
     step("calibrated")
 

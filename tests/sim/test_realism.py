@@ -89,10 +89,10 @@ def test_cnr_rois_clear_errors() -> None:
         cnr_rois(wide, gap=-1)
 
 
-def test_reproduce_article_names_a_pose_outside_the_sonar() -> None:
-    exp = _need("sonoptic.experiment", "reproduce_article")
+def test_reproduce_names_a_pose_outside_the_sonar(tmp_path: Path) -> None:
+    rep = _need("sonoptic.reproduce", "reproduce")
     from sonoptic.sim.scene import PhantomPose
 
     with pytest.raises(ValueError, match=r"poses\[0\].*d12"):
-        exp.reproduce_article(poses=[PhantomPose(distance_m=12.0)],  # type: ignore[attr-defined]
-                              camera_size=(64, 36))
+        rep.reproduce(tmp_path, poses=[PhantomPose(distance_m=12.0)],  # type: ignore[attr-defined]
+                      camera_size=(64, 36), bar=False)
