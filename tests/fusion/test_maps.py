@@ -37,6 +37,15 @@ def test_wrong_plane_scores_low(sim_pose, geo):
             < fused_phantom_iou(good, mask, son)["iou"] - 0.25)
 
 
+def test_a_plane_no_camera_pixel_reaches_is_a_clear_error(sim_pose, geo):
+    from sonoptic.fusion import ScenePlane
+
+    _, fr, calib, _ = sim_pose
+    beyond = ScenePlane(np.array([0.0, 1.0, 0.0]), float(fr.sonar.ranges_m[-1]) + 15.0)
+    with pytest.raises(FusionError, match="camera1 sees no part of the fan"):
+        fusion_maps(geo, calib.camera("camera1"), method="plane", plane=beyond)
+
+
 def test_live_step_colours_only_covered_pixels(sim_pose, geo):
     _, fr, calib, plane = sim_pose
     m = fusion_maps(geo, calib.camera("camera1"), method="plane", plane=plane)

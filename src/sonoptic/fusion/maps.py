@@ -252,6 +252,11 @@ def _build(geometry: FanGeometry, camera: CameraCalibration, method: str, *,
         ok_full[s_idx] = True
     ok2 = ok_full.reshape(gh, gw)
     r0, r1, c0, c1 = _crop(ok2)
+    if r1 == r0:
+        raise FusionError(f"{camera.name} sees no part of the fan with method {method!r}"
+                          + (f" (plane {plane.normal.round(3).tolist()} . p = "
+                             f"{plane.offset_m:.3f} m)" if plane is not None else "")
+                          + ": nothing to colour")
     rh, rw = r1 - r0, c1 - c0
 
     def roi_flat(flat: NDArray[np.intp]) -> NDArray[np.intp]:
