@@ -175,13 +175,10 @@ def fuse_on_fan(camera_rgb: NDArray[np.uint8], fan_rgb: NDArray[np.uint8],
     calib = _calibration(source, camera, (w, h))
     if method == "stereo" and plane is None:
         raise FusionError("fusion method 'stereo' needs the fitted scene plane")
-    try:
-        maps = fusion_maps(geom, calib, method=method,
-                           plane=CENTRE_PLANE if method == "plane" else plane,
-                           half_aperture_rad=_half_aperture(source), n_arc=8)
-    except TypeError as exc:  # sonoptic.fusion raises this when the ROI is empty
-        raise FusionError(f"{camera} sees no part of the fan with method {method!r} "
-                          f"(fusion_maps: {exc})") from None
+    # a camera that sees no part of the fan is a FusionError naming it (shown in the pane)
+    maps = fusion_maps(geom, calib, method=method,
+                       plane=CENTRE_PLANE if method == "plane" else plane,
+                       half_aperture_rad=_half_aperture(source), n_arc=8)
     return fuse_into_fan(camera_rgb, fan_rgb, maps, opacity=opacity,
                          mode=mode)  # type: ignore[arg-type]
 
