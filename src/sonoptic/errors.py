@@ -5,6 +5,7 @@ from __future__ import annotations
 from os import PathLike
 
 __all__ = [
+    "ConfigKeyError",
     "FrameValidationError",
     "OpticalFormatError",
     "SonarFormatError",
@@ -75,6 +76,27 @@ class SonarFormatError(SonopticError, ValueError):
 
 class OpticalFormatError(SonopticError, ValueError):
     """An optical image or video could not be read or written."""
+
+
+class ConfigKeyError(SonopticError, ValueError):
+    """A value or key of a configuration file (scene, rig, ...) is invalid.
+
+    Parameters
+    ----------
+    key : str
+        Dotted key path of the offending value (``"rig.cameras[1].tilt_deg"``).
+    message : str
+        What is wrong and what was expected.
+    source : str, optional
+        File the value came from.
+    """
+
+    def __init__(self, key: str, message: str, *, source: str | None = None) -> None:
+        self.key = key
+        self.reason = message
+        self.source = source
+        prefix = f"{source}: " if source else ""
+        super().__init__(f"{prefix}{key}: {message}" if key else f"{prefix}{message}")
 
 
 def with_source(source: object, exc: BaseException) -> str:

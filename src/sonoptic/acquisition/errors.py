@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sonoptic.errors import SonopticError
+from sonoptic.errors import ConfigKeyError, SonopticError
 
 __all__ = ["AcquisitionError", "DeviceError", "RecorderError", "RigConfigError"]
 
@@ -11,30 +11,14 @@ class AcquisitionError(SonopticError, ValueError):
     """A live source, synchronizer or replay failed in a way the caller must know about."""
 
 
-class RigConfigError(AcquisitionError):
-    """A rig YAML file (or mapping) is invalid.
-
-    Parameters
-    ----------
-    key : str
-        Dotted key path of the offending value (``"sources[1].url"``).
-    message : str
-        What is wrong and what was expected.
-    source : str, optional
-        File the value came from.
+class RigConfigError(ConfigKeyError, AcquisitionError):
+    """A rig YAML file (or mapping) is invalid: key path, message, source file.
 
     Examples
     --------
     >>> str(RigConfigError("sources[0].type", "unknown source type 'lidar'", source="rig.yaml"))
     "rig.yaml: sources[0].type: unknown source type 'lidar'"
     """
-
-    def __init__(self, key: str, message: str, *, source: str | None = None) -> None:
-        self.key = key
-        self.reason = message
-        self.source = source
-        prefix = f"{source}: " if source else ""
-        super().__init__(f"{prefix}{key}: {message}" if key else f"{prefix}{message}")
 
 
 class DeviceError(AcquisitionError):

@@ -27,7 +27,7 @@ from typing import Any, TypeVar, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
-from sonoptic.errors import SonopticError
+from sonoptic.errors import ConfigKeyError
 
 __all__ = ["SceneConfigError", "from_mapping", "load_yaml", "to_mapping"]
 
@@ -37,25 +37,8 @@ _UNIT_SUFFIXES = ("_m", "_deg", "_rad", "_hz", "_mps", "_db", "_per_m", "_rgb", 
                   "_s", "_ns", "_ft", "_khz", "_px")
 
 
-class SceneConfigError(SonopticError, ValueError):
-    """A simulator configuration value or key is invalid.
-
-    Parameters
-    ----------
-    key : str
-        Dotted key path of the offending value (``"rig.cameras[1].tilt_deg"``).
-    message : str
-        What is wrong and what was expected.
-    source : str, optional
-        File the value came from.
-    """
-
-    def __init__(self, key: str, message: str, *, source: str | None = None) -> None:
-        self.key = key
-        self.reason = message
-        self.source = source
-        prefix = f"{source}: " if source else ""
-        super().__init__(f"{prefix}{key}: {message}" if key else f"{prefix}{message}")
+class SceneConfigError(ConfigKeyError):
+    """A simulator configuration value or key is invalid (key path, message, source file)."""
 
 
 def _stem(name: str) -> str:
