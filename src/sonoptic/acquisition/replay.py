@@ -40,7 +40,7 @@ from sonoptic.acquisition.recorder import (
     needs_recovery,
     recover_bag,
 )
-from sonoptic.acquisition.source import Sample, Source, SourceHealth
+from sonoptic.acquisition.source import Sample, Source, SourceSet
 from sonoptic.acquisition.sync import Synchronizer
 from sonoptic.errors import SonarFormatError
 from sonoptic.io.rosbag import (
@@ -73,12 +73,7 @@ class ReplayStream(Source):
         return self
 
     def stop(self, timeout: float = 5.0) -> None:
-        if self._state not in ("finished", "failed"):
-            self._set_state("stopped")
-        with self._lock:
-            subs = list(self._subscribers)
-        for q in subs:
-            q.close()
+        self._close_stream()
 
     close = stop
 
@@ -88,7 +83,7 @@ def _stream_name(topic: str) -> str:
     return parts[0] if parts else topic
 
 
-class BagReplay:
+class BagReplay(SourceSet):
     """Play a recorded bag back as live streams (see the module notes).
 
     Parameters
@@ -198,14 +193,6 @@ class BagReplay:
                 break
 
     @property
-    def cameras(self) -> list[str]:
-        return [n for n, s in self.sources.items() if s.kind == "camera"]
-
-    @property
-    def sonars(self) -> list[str]:
-        return [n for n, s in self.sources.items() if s.kind == "sonar"]
-
-    @property
     def duration_s(self) -> float:
         return max(self.end_ns - self.start_ns, 0) / 1e9
 
@@ -213,12 +200,6 @@ class BagReplay:
     def position_s(self) -> float:
         """Playback position, seconds from the start of the bag."""
         return (self._position_ns - self.start_ns) / 1e9
-
-    def latest(self, name: str) -> Sample | None:
-        return self.sources[name].latest()
-
-    def health(self) -> dict[str, SourceHealth]:
-        return {n: s.health() for n, s in self.sources.items()}
 
     def device_states(self) -> dict[str, DeviceState]:
         """Device states at the playback position (from ``/rig/devices``)."""

@@ -66,14 +66,14 @@ from sonoptic.acquisition.errors import DeviceError, RigConfigError
 from sonoptic.acquisition.recorder import Recorder, RecorderStatus
 from sonoptic.acquisition.simulated import SimCameraSource, SimSonarSource, SimulatorHub
 from sonoptic.acquisition.sonar import FileSonarSource
-from sonoptic.acquisition.source import SOURCE_TYPES, Sample, Source, SourceHealth
+from sonoptic.acquisition.source import SOURCE_TYPES, Source, SourceSet
 from sonoptic.acquisition.sync import Synchronizer
 from sonoptic.acquisition.synthetic import PatternCameraSource, PatternSonarSource
 
 __all__ = ["Rig"]
 
 
-class Rig:
+class Rig(SourceSet):
     """Sources, devices, synchronizer and recorder of one rig (see the module notes).
 
     Parameters
@@ -221,14 +221,6 @@ class Rig:
         return self.hub is not None
 
     @property
-    def cameras(self) -> list[str]:
-        return [n for n, s in self.sources.items() if s.kind == "camera"]
-
-    @property
-    def sonars(self) -> list[str]:
-        return [n for n, s in self.sources.items() if s.kind == "sonar"]
-
-    @property
     def lights(self) -> list[str]:
         return [n for n, d in self.devices.items() if isinstance(d, Light)]
 
@@ -280,19 +272,6 @@ class Rig:
         return True
 
     # ------------------------------------------------------------- frames
-    def latest(self, name: str) -> Sample | None:
-        """The freshest sample of source ``name``."""
-        try:
-            return self.sources[name].latest()
-        except KeyError:
-            raise KeyError(f"no source {name!r}; sources: {', '.join(self.sources)}") from None
-
-    def latest_all(self) -> dict[str, Sample | None]:
-        return {n: s.latest() for n, s in self.sources.items()}
-
-    def health(self) -> dict[str, SourceHealth]:
-        return {n: s.health() for n, s in self.sources.items()}
-
     # ------------------------------------------------------------- devices
     def _device(self, name: str, kind: type) -> Any:
         dev = self.devices.get(name)

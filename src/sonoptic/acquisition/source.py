@@ -47,6 +47,7 @@ __all__ = [
     "SOURCE_TYPES",
     "FrameQueue",
     "Sample",
+    "SourceSet",
     "Source",
     "SourceHealth",
     "SourceState",
@@ -373,14 +374,18 @@ class Source:
         if t is not None and t is not threading.current_thread():
             t.join(timeout)
         self._thread = None
+        self._close_stream()
+
+    close = stop
+
+    def _close_stream(self) -> None:
+        """Mark the stream stopped (unless it ended on its own) and close every subscriber."""
         if self._state not in ("finished", "failed"):
             self._set_state("stopped")
         with self._lock:
             subs = list(self._subscribers)
         for q in subs:
             q.close()
-
-    close = stop
 
     def _interrupt(self) -> None:
         """Wake a blocked :meth:`_grab` (subclasses override when they can)."""
@@ -518,3 +523,30 @@ def register_source_type(type_name: str,
     if type_name in SOURCE_TYPES:
         raise AcquisitionError(f"source type {type_name!r} is registered already")
     SOURCE_TYPES[type_name] = factory
+
+
+class SourceSet:
+    """Named streams of a rig or a replay: ``sources`` maps names to :class:`Source`."""
+
+    sources: dict[str, Source]
+
+    @property
+    def cameras(self) -> list[str]:
+        return [n for n, s in self.sources.items() if s.kind == "camera"]
+
+    @property
+    def sonars(self) -> list[str]:
+        return [n for n, s in self.sources.items() if s.kind == "sonar"]
+
+    def latest(self, name: str) -> Sample | None:
+        """The freshest sample of source ``name``."""
+        try:
+            return self.sources[name].latest()
+        except KeyError:
+            raise KeyError(f"no source {name!r}; sources: {', '.join(self.sources)}") from None
+
+    def latest_all(self) -> dict[str, Sample | None]:
+        return {n: s.latest() for n, s in self.sources.items()}
+
+    def health(self) -> dict[str, SourceHealth]:
+        return {n: s.health() for n, s in self.sources.items()}
