@@ -69,6 +69,7 @@ __all__ = [
     "load_intrinsics",
     "load_opencv_yaml",
     "load_rig_calibration",
+    "read_text",
     "save_camera_info",
     "save_opencv_yaml",
     "save_rig_calibration",
@@ -161,14 +162,21 @@ class _Reader:
         return arr
 
 
-def _load_yaml(path: PathLike, what: str) -> Any:
+def read_text(path: PathLike, what: str) -> str:
+    """A calibration input file's text; a missing or unreadable file is a
+    :class:`CalibrationError` naming it and what it was to be (``what``)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        return p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise CalibrationError(f"{p}: no such {what} file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise CalibrationError(f"{p}: cannot read {what} file: {exc}") from None
+
+
+def _load_yaml(path: PathLike, what: str) -> Any:
+    p = Path(path)
+    text = read_text(p, what)
     if text.startswith("%YAML"):  # OpenCV FileStorage header: YAML 1.0 directive + !!opencv
         return None
     try:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sonoptic.calibration.io import read_text
 from sonoptic.calibration.model import CalibrationError
 
 __all__ = ["PickedPoint", "read_points", "write_points"]
@@ -112,12 +113,7 @@ def read_points(path: str | os.PathLike[str], *, sonar_name: str | None = None
                 ) -> list[PickedPoint]:
     """Read a hand-picked points file (CSV or JSON, see the module notes)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise CalibrationError(f"{p}: no such points file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationError(f"{p}: cannot read points file: {exc}") from None
+    text = read_text(p, "points")
     out: list[PickedPoint] = []
     if p.suffix.lower() == ".json" or text.lstrip().startswith(("[", "{")):
         try:
