@@ -3,17 +3,32 @@
 Raw sonar frames are too speckled (contrast-to-noise about 0.3) for local edge picking, so
 the phantom's whole echo is fitted: a vertical plate of the known layout (the
 :class:`~sonoptic.calibration.phantom.TargetModel`), placed by its centre and its rotation
-about the vertical, predicts for every (range bin, beam) -- through the frame's *true*
+about the vertical, predicts for every (range cell, beam) -- through the frame's *true*
 bearing and range tables, so mirrored, uneven or offset tables do not matter -- where the
 arc of all elevations at that bearing and range meets the plate and which material is
 there (aluminium echoes strongly, acrylic weakly). The pose is fitted by least squares to
-the despeckled frame; the corners' bearings and ranges are then read off the fitted plate
-(outer corners ``f0..f3`` and the inner material corners ``n<r><c>``), each with a
-one-sigma uncertainty propagated from the fit. See :func:`detect_sonar_corners`.
+the frame averaged over cells of a few bins and beams; the corners' bearings and ranges
+are then read off the fitted plate (outer corners ``f0..f3`` and the inner material
+corners ``n<r><c>``), each with a one-sigma uncertainty and their joint covariance
+propagated from the fit. See :func:`detect_sonar_corners`.
+
+The model, per range cell ``[r_k, r_k+1]`` (its true bin edges) and beam bearing
+``theta``: the plane ``n . p = D`` meets the elevation arc of range ``r`` at
+``phi = alpha +- arccos(D / (r rho))`` (``rho``, ``alpha`` from ``n`` and ``theta``), so the
+echo energy of the cell is the vertical pattern integrated *exactly* between the two
+cell edges' elevations (the footprint density ``|dphi/dr|`` and the grazing singularity
+at the plate's nearest range come out right at any cell size), times the incidence term
+``cos^2 = (D / r)^2``, times the material read from a pre-rendered, anti-aliased plate
+texture along the arc; then blurred by the horizontal beam width and the range
+resolution. Echo levels are solved per pose (variable projection, non-negative).
 
 References
 ----------
 .. [1] "Underwater Optical-Sonar Image Fusion Systems", Sensors 22, 2022, section 2.3.
+.. [2] G. Golub, V. Pereyra, "Separable nonlinear least squares: the variable projection
+   method and its applications", Inverse Problems 19, 2003.
+.. [3] W. K. Newey, K. D. West, "A simple, positive semi-definite, heteroskedasticity and
+   autocorrelation consistent covariance matrix", Econometrica 55, 1987.
 """
 
 from __future__ import annotations
@@ -34,11 +49,19 @@ from sonoptic.sonar.frame import SonarFrame
 __all__ = ["SonarCorners", "detect_sonar_corners"]
 
 F64 = NDArray[np.float64]
+F32 = NDArray[np.float32]
 
 
 @dataclass
 class SonarCorners:
-    """Corners found in one sonar frame: ids, bearings, ranges and their sigmas."""
+    """Corners found in one sonar frame: ids, bearings, ranges and their uncertainties.
+
+    ``covariance`` (``2n x 2n`` for ``n = len(ids)``) orders the variables
+    ``[bearing_0 .. bearing_{n-1}, range_0 .. range_{n-1}]`` in radians and metres; it
+    holds the correlation the corners of one ping share through the one fitted plate
+    pose, plus independent per-corner floors on the diagonal, and its diagonal equals
+    ``sigma_bearing_rad ** 2`` and ``sigma_range_m ** 2``. ``None`` when not known.
+    """
 
     ids: list[str]
     bearing_rad: F64
@@ -47,6 +70,7 @@ class SonarCorners:
     sigma_range_m: F64
     missing: list[str] = field(default_factory=list)
     found: bool = True
+    covariance: F64 | None = None
 
 
 def _rot_x(a: float) -> F64:
@@ -55,127 +79,248 @@ def _rot_x(a: float) -> F64:
 
 
 def _soft_intervals(x: F64, breaks: F64, width: float) -> F64:
-    """Soft membership (n_intervals, ...) of ``x`` in the intervals between sorted
+    """Soft membership (n_intervals, len(x)) of ``x`` in the intervals between sorted
     ``breaks`` (logistic edges of scale ``width``)."""
-    e = 0.5 * (1.0 + np.tanh((x[None, ...] - breaks.reshape(-1, *([1] * x.ndim)))
-                              / (2.0 * width)))
-    return e[:-1] - e[1:]
+    e = 0.5 * (1.0 + np.tanh((x[None, :] - breaks[:, None]) / (2.0 * width)))
+    return np.asarray(e[:-1] - e[1:], np.float64)
 
 
-@dataclass
-class _Footprint:
-    """Predicted strong/weak echo maps of the plate on a (bin, beam) sample grid."""
+@dataclass(frozen=True)
+class _Texture:
+    """The plate's echo materials on a fine (u, v) grid: channel 0 the strong echo
+    (aluminium: frame and metal plates, at their relative backscatter), channel 1 the
+    weak one (acrylic), each anti-aliased by logistic edges."""
 
-    model: TargetModel
-    theta: F64  # (n_b,) bearings of the sampled beams
-    rng: F64  # (n_r,) ranges of the sampled bins
-    half_ap: float
-    r_ls: F64  # level-from-sonar rotation
-    blur: tuple[float, float]  # Gaussian sigmas (range, beam) in samples
-    soft_m: float
+    image: F32  # (n_v, n_u, 2), row 0 at v = v0
+    u0: float
+    v0: float
+    res: float
 
-    def __post_init__(self) -> None:
-        m = self.model
-        self.bu = np.asarray(m.breaks_u, dtype=np.float64)
-        self.bv = np.asarray(m.breaks_v_top_down[::-1], dtype=np.float64)  # bottom to top
-        cls = m._classes(sonar=True)
-        codes = m.cells[1:-1, 1:-1][::-1]  # rows bottom to top, frame + plates
-        self.strong = (np.vectorize(lambda ch: cls[ch] == "M")(codes)).astype(np.float64)
-        self.weak = (np.vectorize(lambda ch: cls[ch] == "A")(codes)).astype(np.float64)
-        th, rr = np.meshgrid(self.theta, self.rng)
-        self.th, self.rr = th, rr
+
+_TEXTURES: dict[tuple[Any, ...], _Texture] = {}
+
+
+def _texture(model: TargetModel, soft_m: float, res_m: float = 0.004) -> _Texture:
+    key = (model.phantom, round(soft_m, 6), round(res_m, 6))
+    tex = _TEXTURES.get(key)
+    if tex is not None:
+        return tex
+    bu = np.asarray(model.breaks_u, dtype=np.float64)
+    bv = np.asarray(model.breaks_v_top_down[::-1], dtype=np.float64)  # bottom to top
+    ph = model.phantom
+    codes = model.cells[1:-1, 1:-1][::-1]  # rows bottom to top: frame + plates
+    strong = np.zeros(codes.shape)
+    weak = np.zeros(codes.shape)
+    cls = model._classes(sonar=True)
+    for (i, j), ch in np.ndenumerate(codes):
+        if cls[ch] == "A":
+            weak[i, j] = 1.0
+        elif ch == "F":
+            strong[i, j] = ph.frame_backscatter
+        else:
+            strong[i, j] = ph.material(ch).backscatter
+    strong /= max(float(strong.max()), 1e-9)
+    margin = 6 * soft_m + 2 * res_m
+    uu = np.arange(bu[0] - margin, bu[-1] + margin + res_m, res_m)
+    vv = np.arange(bv[0] - margin, bv[-1] + margin + res_m, res_m)
+    cu = _soft_intervals(uu, bu, soft_m)  # (n_cols, n_u)
+    cv = _soft_intervals(vv, bv, soft_m)  # (n_rows, n_v)
+    img = np.stack([cv.T @ strong @ cu, cv.T @ weak @ cu], axis=-1).astype(np.float32)
+    tex = _Texture(np.ascontiguousarray(img), float(uu[0]), float(vv[0]), res_m)
+    if len(_TEXTURES) > 16:
+        _TEXTURES.clear()
+    _TEXTURES[key] = tex
+    return tex
+
+
+class _Stage:
+    """One sampling of the frame (cells of ``step_r`` bins x ``step_b`` beams over a
+    window) with its data and the footprint model on it."""
+
+    def __init__(self, pw: F32, bs: F64, edges: F64, bg: F64, win: tuple[int, int, int, int],
+                 step_r: int, step_b: int, tex: _Texture, half_ap: float, r_ls: F64,
+                 beam_sigma_rad: float, pulse_sigma_bins: float, n_sub: int) -> None:
+        i0, i1, j0, j1 = win
+        nr = (i1 - i0) // step_r
+        nb = (j1 - j0) // step_b
+        self.nr, self.nb = nr, nb
+        blk = pw[i0:i0 + nr * step_r, j0:j0 + nb * step_b].reshape(nr, step_r, nb, step_b)
+        self.data: F64 = np.sqrt(np.maximum(blk.mean(axis=(1, 3), dtype=np.float64), 0.0))
+        self.theta: F64 = bs[j0:j0 + nb * step_b].reshape(nb, step_b).mean(axis=1)
+        self.edges: F64 = edges[i0:i0 + nr * step_r + 1:step_r]
+        self.r_mid: F64 = 0.5 * (self.edges[:-1] + self.edges[1:])
+        bgc = bg[i0:i0 + nr * step_r].reshape(nr, step_r).mean(axis=1)
+        self.bg: F64 = np.broadcast_to((bgc / max(float(bgc.mean()), 1e-12))[:, None],
+                                       (nr, nb)).reshape(-1)
+        self.st, self.ct = np.sin(self.theta), np.cos(self.theta)
+        self.tex, self.half_ap, self.r_ls, self.n_sub = tex, half_ap, r_ls, n_sub
+        db = float(np.median(np.abs(np.diff(bs)))) if bs.size > 1 else 1.0
+        box_var = (step_b ** 2 - 1) / 12.0 * db ** 2
+        self.sig_b = math.sqrt(beam_sigma_rad ** 2 + box_var) / (step_b * db)
+        self.sig_r = pulse_sigma_bins / step_r
+        self.kappa = math.sqrt(math.log(2.0)) / half_ap
+        d = self.data.reshape(-1)
+        self.target = d ** 2
+        self.wgt = 1.0 / np.maximum(d, 0.05 * float(np.median(d)) + 1e-9)
+        self.win = win
+        self.step = (step_r, step_b)
 
     def axes(self, p: F64) -> tuple[F64, F64, F64, F64]:
-        """Plate centre and axes u, v, n in the sonar frame for parameters
-        ``(x, y, z, yaw)`` (centre in the level frame, yaw about the vertical)."""
-        c_l = p[:3]
-        ps = float(p[3])
-        a_l = np.array([math.cos(ps), math.sin(ps), 0.0])
-        b_l = np.array([0.0, 0.0, 1.0])
-        n_l = np.cross(a_l, b_l)
-        rt = self.r_ls.T
-        return rt @ c_l, rt @ a_l, rt @ b_l, rt @ n_l
+        """Plate centre and axes u, v, n in the sonar frame for ``(x, y, z, yaw)``
+        (centre in the level frame, yaw about the vertical)."""
+        c, a, b, n = self._axes_batch(np.asarray(p, np.float64).reshape(1, 4))
+        return c[0], a[0], b[0], n[0]
+
+    def _axes_batch(self, p: F64) -> tuple[F64, F64, F64, F64]:
+        ps = p[:, 3]
+        cs, sn = np.cos(ps), np.sin(ps)
+        zero = np.zeros_like(ps)
+        a_l = np.stack([cs, sn, zero], axis=1)
+        n_l = np.stack([sn, -cs, zero], axis=1)  # a x b with b vertical
+        b_l = np.stack([zero, zero, np.ones_like(ps)], axis=1)
+        rl = self.r_ls  # rows @ r_ls == (r_ls.T @ column)
+        return p[:, :3] @ rl, a_l @ rl, b_l @ rl, n_l @ rl
+
+    def maps_batch(self, p: F64) -> tuple[F64, F64]:
+        """Strong and weak echo maps ``(k, nr, nb)`` of the plate at poses ``p (k, 4)``."""
+        from scipy.special import erf
+
+        p = np.asarray(p, np.float64).reshape(-1, 4)
+        k = p.shape[0]
+        c, a, b, n = self._axes_batch(p)
+        dist = np.einsum("ki,ki->k", n, c)
+        sgn_n = np.where(dist < 0, -1.0, 1.0)
+        n = n * sgn_n[:, None]
+        dist = np.abs(dist)
+        aa = n[:, :1] * self.st + n[:, 1:2] * self.ct  # (k, nb)
+        rho = np.hypot(aa, n[:, 2:3]) + 1e-12
+        alpha = np.arctan2(np.broadcast_to(n[:, 2:3], aa.shape), aa)
+        ck = (dist[:, None] / rho)[:, None, :] / self.edges[None, :, None]
+        acs = np.arccos(np.minimum(ck, 1.0))  # 0 before the nearest range: no arc yet
+        h = self.half_ap
+        inc = (dist[:, None] / self.r_mid[None, :]) ** 2  # (k, nr)
+        au = (a[:, :1] * self.st + a[:, 1:2] * self.ct)[:, None, :]
+        bu = (b[:, :1] * self.st + b[:, 1:2] * self.ct)[:, None, :]
+        a2 = a[:, 2, None, None]
+        b2 = b[:, 2, None, None]
+        cau = np.einsum("ki,ki->k", c, a)[:, None, None]
+        cbv = np.einsum("ki,ki->k", c, b)[:, None, None]
+        tex = self.tex
+        r = self.r_mid[None, :, None]
+        nr, nb = self.nr, self.nb
+        s_map = np.zeros((k, nr, nb))
+        w_map = np.zeros((k, nr, nb))
+        for sgn in (1.0, -1.0):
+            ph = alpha[:, None, :] + sgn * acs
+            lo = np.clip(np.minimum(ph[:, :-1], ph[:, 1:]), -h, h)
+            hi = np.clip(np.maximum(ph[:, :-1], ph[:, 1:]), -h, h)
+            energy = (erf(self.kappa * hi) - erf(self.kappa * lo)) * inc[:, :, None]
+            if not np.any(energy > 0):
+                continue
+            mat = np.zeros((k * nr, nb, 2), np.float32)
+            for m in range(self.n_sub):
+                phk = lo + (m + 0.5) / self.n_sub * (hi - lo)
+                cp, sp = np.cos(phk), np.sin(phk)
+                u = r * (cp * au + sp * a2) - cau
+                v = r * (cp * bu + sp * b2) - cbv
+                mx = ((u - tex.u0) * (1.0 / tex.res)).astype(np.float32).reshape(k * nr, nb)
+                my = ((v - tex.v0) * (1.0 / tex.res)).astype(np.float32).reshape(k * nr, nb)
+                mat += cv2.remap(tex.image, mx, my, cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            mat = mat.reshape(k, nr, nb, 2)
+            s_map += energy * mat[..., 0]
+            w_map += energy * mat[..., 1]
+        return self._blur(s_map), self._blur(w_map)
+
+    def _blur(self, m: F64) -> F64:
+        """Gaussian blur of each map of ``m (k, nr, nb)`` (zero outside the window)."""
+        k, nr, nb = m.shape
+        sb, sr = max(0.3, self.sig_b), max(0.3, self.sig_r)
+        hb, hr = int(math.ceil(3 * sb)), int(math.ceil(3 * sr))
+        kx = np.exp(-0.5 * (np.arange(-hb, hb + 1) / sb) ** 2)
+        ky = np.exp(-0.5 * (np.arange(-hr, hr + 1) / sr) ** 2)
+        pad = np.zeros((k, nr + 2 * hr, nb))
+        pad[:, hr:hr + nr] = m
+        out = cv2.sepFilter2D(pad.reshape(k * (nr + 2 * hr), nb), -1, kx / kx.sum(),
+                              ky / ky.sum(), borderType=cv2.BORDER_CONSTANT)
+        return np.asarray(out, np.float64).reshape(k, nr + 2 * hr, nb)[:, hr:hr + nr]
 
     def maps(self, p: F64) -> tuple[F64, F64]:
-        c, a, b, n = self.axes(p)
-        aa = n[0] * np.sin(self.th) + n[1] * np.cos(self.th)
-        rho = np.hypot(aa, n[2]) + 1e-12
-        alpha = np.arctan2(n[2], aa)
-        k = float(n @ c) / self.rr
-        ck = k / rho
-        ok = np.abs(ck) < 1.0
-        acs = np.arccos(np.clip(ck, -1.0, 1.0))
-        s_map = np.zeros_like(self.rr)
-        w_map = np.zeros_like(self.rr)
-        for sgn in (1.0, -1.0):
-            phi = alpha + sgn * acs
-            phi = np.angle(np.exp(1j * phi))
-            inside = ok & (np.abs(phi) <= self.half_ap)
-            cp = np.cos(phi)
-            d = np.stack([cp * np.sin(self.th), cp * np.cos(self.th), np.sin(phi)], axis=-1)
-            pts = d * self.rr[..., None] - c
-            u = pts @ a
-            v = pts @ b
-            cu = _soft_intervals(u, self.bu, self.soft_m)
-            cv = _soft_intervals(v, self.bv, self.soft_m)
-            # energy per range bin: vertical pattern times |dphi/dr| (footprint density)
-            dpdr = np.abs(float(n @ c) / (self.rr ** 2 * rho * np.maximum(
-                np.abs(np.sin(phi - alpha)), 0.05)))
-            vw = np.exp2(-((phi / self.half_ap) ** 2))
-            inc = np.abs(d @ n) ** 2
-            g = np.where(inside, vw * dpdr * inc, 0.0)
-            s_map += g * np.einsum("i...,ij,j...->...", cv, self.strong, cu)
-            w_map += g * np.einsum("i...,ij,j...->...", cv, self.weak, cu)
-        sr, sb = self.blur
-        s_out = np.asarray(cv2.GaussianBlur(s_map, (0, 0), sigmaX=sb, sigmaY=sr), np.float64)
-        w_out = np.asarray(cv2.GaussianBlur(w_map, (0, 0), sigmaX=sb, sigmaY=sr), np.float64)
-        return s_out, w_out
+        """Strong and weak echo maps ``(nr, nb)`` of the plate at pose ``p``."""
+        s, w = self.maps_batch(np.asarray(p, np.float64).reshape(1, 4))
+        return s[0], w[0]
 
-    def corners(self, p: F64, ids: list[str]) -> tuple[F64, F64, F64]:
+    def levels_batch(self, p: F64) -> tuple[F64, F64]:
+        """Non-negative echo levels ``(k, 4)`` (strong, weak, constant, background
+        profile) for poses ``p (k, 4)`` and the predicted power ``(k, N)`` (weighted
+        power-domain least squares)."""
+        from scipy.optimize import nnls
+
+        s_map, w_map = self.maps_batch(p)
+        k = s_map.shape[0]
+        nn = self.nr * self.nb
+        a = np.empty((k, nn, 4))
+        a[:, :, 0] = s_map.reshape(k, nn)
+        a[:, :, 1] = w_map.reshape(k, nn)
+        a[:, :, 2] = 1.0
+        a[:, :, 3] = self.bg
+        aw = a * self.wgt[None, :, None]
+        awt = aw.transpose(0, 2, 1)
+        g = awt @ aw
+        hv = awt @ (self.target * self.wgt)
+        g[:, np.arange(4), np.arange(4)] += 1e-12 * (np.trace(g, axis1=1, axis2=2)[:, None]
+                                                    + 1e-30)
+        try:
+            coef = np.linalg.solve(g, hv[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            coef = np.full((k, 4), -1.0)
+        for i in np.nonzero(np.any(coef < 0, axis=1) | ~np.all(np.isfinite(coef), axis=1))[0]:
+            try:
+                lc = np.linalg.cholesky(g[i])
+                coef[i], _ = nnls(lc.T, np.linalg.solve(lc, hv[i]))
+            except np.linalg.LinAlgError:
+                coef[i] = 0.0
+        return coef, (a @ coef[:, :, None])[:, :, 0]
+
+    def levels(self, q: F64) -> tuple[F64, F64]:
+        coef, e = self.levels_batch(np.asarray(q, np.float64).reshape(1, 4))
+        return coef[0], e[0]
+
+    def resid_batch(self, p: F64) -> F64:
+        _c, e = self.levels_batch(p)
+        return np.sqrt(np.maximum(e, 1e-12)) - self.data.reshape(1, -1)
+
+    def resid(self, q: F64) -> F64:
+        f = self.resid_batch(np.asarray(q, np.float64).reshape(1, 4))[0]
+        self._last = (np.array(q, np.float64), f)
+        return f
+
+    def jac(self, q: F64) -> F64:
+        """Forward-difference Jacobian of :meth:`resid`, the four steps in one batch."""
+        q = np.asarray(q, np.float64)
+        last = getattr(self, "_last", None)
+        f0 = last[1] if last is not None and np.array_equal(last[0], q) else self.resid(q)
+        steps = np.array([1e-4, 1e-4, 1e-4, 2e-5])
+        fp = self.resid_batch(q[None, :] + np.diag(steps))
+        return np.asarray(((fp - f0[None, :]) / steps[:, None]).T, np.float64)
+
+    def footprint_box(self, q: F64, frac: float = 0.02) -> tuple[int, int, int, int] | None:
+        """Sample-index box ``(k0, k1, l0, l1)`` where the plate echoes at pose ``q``."""
+        s_map, w_map = self.maps(q)
+        m = s_map + w_map
+        on = m > frac * float(m.max()) if m.max() > 0 else m > 0
+        if not on.any():
+            return None
+        rows = np.nonzero(on.any(axis=1))[0]
+        cols = np.nonzero(on.any(axis=0))[0]
+        return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+    def corners(self, p: F64, ids: list[str], uv: dict[str, F64]) -> tuple[F64, F64, F64]:
         c, a, b, _n = self.axes(p)
-        uv = self.model.corner_uv(ids)
-        pts = np.array([c + uv[i][0] * a + uv[i][1] * b for i in ids])
+        pts = np.array([c + uv[i][0] * a + uv[i][1] * b for i in ids]).reshape(-1, 3)
         r = np.linalg.norm(pts, axis=1)
         return (np.arctan2(pts[:, 0], pts[:, 1]), r,
                 np.arcsin(np.clip(pts[:, 2] / r, -1.0, 1.0)))
-
-
-def _rough_centres(frame: SonarFrame, size_m: float, *, n_peaks: int = 2
-                   ) -> list[tuple[float, float]]:
-    """Bearings and ranges of the strongest plate-sized echoes (at least a target size
-    apart): the row-normalised frame
-    (robust z-score per range row, so the floor and the rising noise do not count)
-    smoothed with a kernel of about half the target's size."""
-    inten = np.nan_to_num(np.asarray(frame.intensity, dtype=np.float32))
-    b = np.asarray(frame.bearings_rad, dtype=np.float64)
-    r = np.asarray(frame.ranges_m, dtype=np.float64)
-    n_r, n_b = inten.shape
-    if n_r < 16 or n_b < 16:
-        return []
-    edge = max(2, n_b // 30)
-    core = inten[:, edge:n_b - edge]
-    med = np.median(core, axis=1, keepdims=True)
-    mad = np.median(np.abs(core - med), axis=1, keepdims=True) * 1.4826 + 1e-6
-    z = np.clip((inten - med) / mad, -2.0, 6.0).astype(np.float32)
-    dr = float(np.median(np.abs(np.diff(r))))
-    db = float(np.median(np.abs(np.diff(b))))
-    r_mid = float(np.median(r))
-    sm = cv2.GaussianBlur(z, (0, 0), sigmaX=max(1.0, 0.25 * size_m / r_mid / db),
-                          sigmaY=max(1.0, 0.25 * size_m / dr))
-    bad = (r < max(float(r.min()) + size_m / 2, 1.0))
-    sm[bad, :] = -np.inf
-    sm[:, :edge + 2] = -np.inf
-    sm[:, n_b - edge - 2:] = -np.inf
-    out: list[tuple[float, float]] = []
-    for _ in range(n_peaks):
-        pk = np.unravel_index(int(np.argmax(sm)), sm.shape)
-        if not np.isfinite(sm[pk]) or sm[pk] <= 0.0:
-            break
-        out.append((float(b[pk[1]]), float(r[pk[0]])))
-        hr = int(size_m / dr)
-        hb = int(size_m / max(float(r[pk[0]]), 0.5) / db)
-        sm[max(0, pk[0] - hr):pk[0] + hr + 1, max(0, pk[1] - hb):pk[1] + hb + 1] = -np.inf
-    return out
 
 
 def _as_model(phantom: Phantom | TargetModel | None) -> TargetModel:
@@ -190,31 +335,150 @@ def _as_model(phantom: Phantom | TargetModel | None) -> TargetModel:
 
 
 def _window(table: F64, lo: float, hi: float) -> tuple[int, int]:
-    """Index range ``[i0, i1)`` of a monotonic table covering values in ``[lo, hi]``."""
-    inside = np.nonzero((table >= lo) & (table <= hi))[0]
-    if inside.size == 0:
-        return 0, 0
-    return int(inside.min()), int(inside.max()) + 1
+    """Index range ``[i0, i1)`` of an increasing table covering values in ``[lo, hi]``."""
+    i0 = int(np.searchsorted(table, lo, side="left"))
+    i1 = int(np.searchsorted(table, hi, side="right"))
+    return max(0, i0), min(table.size, i1)
+
+
+@dataclass
+class _Ping:
+    """A frame sorted to increasing range and bearing, in power, with its tables."""
+
+    pw: F32
+    bs: F64
+    rs: F64
+    edges: F64
+    bw: float
+    db: float
+    dr: float
+    half_ap: float
+    r_ls: F64
+
+
+def _prepare(frame: SonarFrame, tilt_deg: float | None) -> _Ping:
+    b = np.asarray(frame.bearings_rad, dtype=np.float64)
+    r = np.asarray(frame.ranges_m, dtype=np.float64)
+    inten = np.asarray(frame.intensity, dtype=np.float32)
+    if b.size > 1 and b[0] > b[-1]:
+        b = b[::-1]
+        inten = inten[:, ::-1]
+    pw = np.nan_to_num(inten, nan=0.0, posinf=0.0, neginf=0.0)
+    pw = np.ascontiguousarray(pw * pw)
+    edges = np.empty(r.size + 1)
+    if r.size > 1:
+        edges[1:-1] = 0.5 * (r[:-1] + r[1:])
+        edges[0] = r[0] - (edges[1] - r[0])
+        edges[-1] = r[-1] + (r[-1] - edges[-2])
+    else:
+        edges[:] = [r[0] - 0.005, r[0] + 0.005]
+    edges = np.maximum(edges, 1e-3)
+    db = float(np.median(np.abs(np.diff(b)))) if b.size > 1 else 0.01
+    dr = float(np.median(np.diff(r))) if r.size > 1 else 0.01
+    bw = (float(np.median(frame.beam_widths_rad)) if frame.beam_widths_rad is not None
+          else 2 * db)
+    half_ap = (float(frame.vertical_aperture_rad) / 2 if frame.vertical_aperture_rad
+               else math.radians(10.0))
+    if tilt_deg is None:
+        tilt_deg = float((frame.metadata or {}).get("tilt_deg", 0.0) or 0.0)
+    return _Ping(pw, b, r, edges, bw, db, dr, half_ap, _rot_x(math.radians(tilt_deg)))
+
+
+def _rough_blobs(ping: _Ping, size_m: float, n_peaks: int) -> tuple[list[dict[str, float]],
+                                                                     F64]:
+    """The strongest plate-sized echoes (at least a target size apart) of the frame in
+    cells of about 4 cm x half a beam width, row-normalised (robust z-score per range
+    row) and smoothed at a quarter of the target's size: for each its peak and echo
+    centroid (bearing, range), bearing spread and the slope ``d range / d bearing``
+    along it. Also returns the background power per range bin (median of the fan)."""
+    pw = ping.pw
+    n_r, n_b = pw.shape
+    fr = max(1, int(round(0.04 / ping.dr)))
+    fb = max(1, int(round(0.5 * ping.bw / ping.db)))
+    nr, nb = n_r // fr, n_b // fb
+    blk = pw[:nr * fr, :nb * fb].reshape(nr, fr, nb, fb).mean(axis=(1, 3))
+    edge = max(1, nb // 30)
+    core = blk[:, edge:nb - edge]
+    med = np.median(core, axis=1)
+    bg = np.interp(np.arange(n_r), (np.arange(nr) + 0.5) * fr - 0.5, med)
+    amp = np.sqrt(blk)
+    amed = np.median(amp[:, edge:nb - edge], axis=1, keepdims=True)
+    mad = np.median(np.abs(amp[:, edge:nb - edge] - amed), axis=1, keepdims=True) * 1.4826
+    z = np.clip((amp - amed) / (mad + 1e-6), -2.0, 6.0).astype(np.float32)
+    if nr < 8 or nb < 8:
+        return [], bg
+    r_c = ping.rs[:nr * fr].reshape(nr, fr).mean(axis=1)
+    b_c = ping.bs[:nb * fb].reshape(nb, fb).mean(axis=1)
+    r_mid = float(np.median(r_c))
+    sx = max(1.0, 0.25 * size_m / r_mid / (ping.db * fb))
+    sy = max(1.0, 0.25 * size_m / (ping.dr * fr))
+    sm = cv2.GaussianBlur(z, (0, 0), sigmaX=sx, sigmaY=sy)
+    sm[r_c < max(float(ping.rs[0]) + size_m / 2, 1.0), :] = -np.inf
+    sm[:, :edge + 1] = -np.inf
+    sm[:, nb - edge - 1:] = -np.inf
+    out: list[dict[str, float]] = []
+    for _ in range(n_peaks):
+        k = int(np.argmax(sm))
+        pr, pb = divmod(k, nb)
+        peak = float(sm[pr, pb])
+        if not math.isfinite(peak) or peak <= 0.0:
+            break
+        hr = max(1, int(size_m / (ping.dr * fr)))
+        hb = max(1, int(size_m / max(float(r_c[pr]), 0.5) / (ping.db * fb)))
+        sl = (slice(max(0, pr - hr), pr + hr + 1), slice(max(0, pb - hb), pb + hb + 1))
+        loc = sm[sl]
+        on = (loc >= 0.5 * peak) & np.isfinite(loc)
+        wz = np.where(on, np.maximum(z[sl], 0.0), 0.0).astype(np.float64)
+        rr = r_c[sl[0]][:, None]
+        bb = b_c[sl[1]][None, :]
+        wsum = float(wz.sum())
+        blob = {"peak_b": float(b_c[pb]), "peak_r": float(r_c[pr]), "score": peak}
+        if wsum > 0:
+            mb = float((wz * bb).sum() / wsum)
+            mr = float((wz * rr).sum() / wsum)
+            vb = float((wz * (bb - mb) ** 2).sum() / wsum)
+            cbr = float((wz * (bb - mb) * (rr - mr)).sum() / wsum)
+            pb_w = wz.sum(axis=0)
+            pr_w = wz.sum(axis=1)
+            cb = np.cumsum(pb_w) / wsum
+            cr = np.cumsum(pr_w) / wsum
+            bcol = b_c[sl[1]]
+            rrow = r_c[sl[0]]
+            b_lo = float(bcol[min(bcol.size - 1, int(np.searchsorted(cb, 0.05)))])
+            b_hi = float(bcol[min(bcol.size - 1, int(np.searchsorted(cb, 0.95)))])
+            r_near = float(rrow[min(rrow.size - 1, int(np.searchsorted(cr, 0.15)))])
+            blob.update(b=mb, r=mr, spread_b=math.sqrt(max(vb, 0.0)),
+                        slope=cbr / vb if vb > 0 else 0.0, b_mid=0.5 * (b_lo + b_hi),
+                        r_near=r_near)
+        else:
+            blob.update(b=blob["peak_b"], r=blob["peak_r"], spread_b=0.0, slope=0.0,
+                        b_mid=blob["peak_b"], r_near=blob["peak_r"])
+        out.append(blob)
+        sm[max(0, pr - hr):pr + hr + 1, max(0, pb - hb):pb + hb + 1] = -np.inf
+    return out, bg
 
 
 def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | None = None,
                          tilt_deg: float | None = None, cell_m: float | None = None,
                          smooth_m: float | None = None, min_area_m2: float = 0.05,
-                         threshold_sigma: float = 3.5, max_nfev: int = 60,
+                         threshold_sigma: float = 3.5, max_nfev: int = 30,
                          sigma_scale: float = 1.0, n_candidates: int = 2) -> SonarCorners:
     """Find the phantom's sonar corners in a polar sonar frame by fitting its footprint.
 
-    The rough echo blob of the phantom (outline, see the module notes) gives a first
-    centre; then the plate's pose in the sonar frame -- centre ``(x, y, z)`` in the
-    level frame and rotation about the vertical -- and the echo levels of aluminium
-    (frame and metal plates), acrylic and the background (``b0 + b1 r**2``, the receiver
-    noise rising with the time-varied gain) are fitted by least squares to the
-    despeckled frame: for every sampled (range bin, beam) the model intersects the arc
-    of all elevations at that bearing and range with the plate plane, reads the
-    material there (the phantom description), weights it by the vertical beam pattern,
-    the footprint density ``|dphi/dr|`` and ``cos^2`` incidence, and blurs with the beam
-    width and range resolution. The corners' bearings and ranges are read off the fitted
-    plate; only corners inside the vertical aperture and the fan are returned.
+    The strongest plate-sized echoes of the frame give rough centres, bearing spreads
+    and the slope of range along bearing (the plate's rotation); a few seeds around
+    them (centre elevations, rotations) are scored on a coarse sampling, the best are
+    refined by least squares and the candidate gaining most over the background-only
+    model wins; its pose -- centre ``(x, y, z)`` in the level frame and rotation about
+    the vertical -- is then refined on cells of about 2 cm x half a beam width over the
+    plate's footprint. The echo levels of aluminium (frame and metal plates, at the
+    phantom's relative backscatter), acrylic, a constant and the fan's median echo per
+    range are solved, non-negative, for each pose. For every (range cell, beam) the
+    model intersects the arc of all elevations between the cell's range edges with the
+    plate plane, integrates the vertical beam pattern over it exactly, reads the
+    material along it, weights by ``cos^2`` incidence and blurs with the beam width and
+    range resolution (module notes). The corners' bearings and ranges are read off the
+    fitted plate; only corners inside the vertical aperture and the fan are returned.
 
     Parameters
     ----------
@@ -227,200 +491,265 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
         Sonar tilt (negative: looking down) that defines the vertical the plate stands
         on; default ``frame.metadata["tilt_deg"]``, else 0.
     cell_m : float, optional
-        Range sampling step of the fit (default: about 2 cm, a whole number of bins).
+        Range size of the fine fit's cells (default: about 2 cm, a whole number of bins).
     smooth_m, min_area_m2, threshold_sigma : float
         Options of the earlier outline detector; accepted for compatibility, unused.
     max_nfev : int
-        Function evaluations per least-squares fit.
+        Function evaluations (besides the Jacobian's) per least-squares fit.
     sigma_scale : float
-        Factor on the reported sigmas.
+        Factor on the reported sigmas (the covariance scales by its square).
     n_candidates : int
-        Rough echo peaks (plate-sized, apart) fitted; the fit gaining most over the
-        background-only model (in noise variances) wins.
+        Rough echo peaks (plate-sized, apart) tried; the one whose coarse fit gains most
+        over the background-only model (in noise variances) is refined.
 
     Returns
     -------
     SonarCorners
         ``ids`` outer ``f0..f3`` and inner material corners ``n<r><c>`` (the sonar
-        corners of :meth:`TargetModel.corner_nodes`), bearings, ranges and 1-sigma
-        uncertainties (the fit's covariance, inflated for the speckle correlation,
-        with floors of a quarter beam width and one range bin); ``found=False`` when no
-        plate-like echo is fitted.
+        corners of :meth:`TargetModel.corner_nodes`), bearings, ranges, 1-sigma
+        uncertainties and their joint covariance (the fit's pose covariance, estimated
+        with the residuals' measured speckle correlation, propagated to the corners,
+        plus floors of a quarter beam width and two range bins); ``found=False`` when
+        no plate-like echo is fitted.
 
     References
     ----------
     .. [1] "Underwater Optical-Sonar Image Fusion Systems", Sensors 22, 2022, section 2.3.
     .. [2] J. Nocedal, S. J. Wright, *Numerical Optimization*, 2nd ed., 2006, ch. 10
        (nonlinear least squares).
+    .. [3] W. K. Newey, K. D. West, Econometrica 55, 1987 (autocorrelation-consistent
+       covariance).
     """
     if not isinstance(frame, SonarFrame):
         raise CalibrationError(f"frame: expected a SonarFrame, got {type(frame).__name__}")
     model = _as_model(phantom)
     all_ids = [c for c, _i, _j in model.corner_nodes(sonar=True)]
-    none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False)
+    none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False,
+                        None)
     size_m = float(model.breaks_u[-1] - model.breaks_u[0])
-    best: tuple[float, SonarCorners] | None = None
-    for th0, r0 in _rough_centres(frame, size_m, n_peaks=n_candidates):
-        got = _fit_at(frame, model, th0, r0, size_m, all_ids, none, tilt_deg=tilt_deg,
-                      cell_m=cell_m, max_nfev=max_nfev, sigma_scale=sigma_scale)
-        if got[1].found and (best is None or got[0] > best[0]):
+    ping = _prepare(frame, tilt_deg)
+    if ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16:
+        return none
+    blobs, bg = _rough_blobs(ping, size_m, max(1, n_candidates))
+    best: tuple[float, F64, _Stage] | None = None
+    for blob in blobs:
+        got = _coarse_fit(ping, model, blob, bg, size_m, max_nfev)
+        if got is not None and (best is None or got[0] > best[0]):
             best = got
-    return none if best is None else best[1]
+    if best is None:
+        return none
+    return _fine_fit(ping, model, best[1], best[2], bg, all_ids, none, size_m, cell_m=cell_m,
+                     max_nfev=max_nfev, sigma_scale=sigma_scale)
 
 
-def _fit_at(frame: SonarFrame, model: TargetModel, th0: float, r0: float, size_m: float,
-            all_ids: list[str], none: SonarCorners, *, tilt_deg: float | None,
-            cell_m: float | None, max_nfev: int, sigma_scale: float
-            ) -> tuple[float, SonarCorners]:
-    """Fit the footprint around a rough centre: ``(detection statistic, corners)``; the
-    statistic is the fit's gain over the background-only model in noise variances."""
-    from scipy.optimize import least_squares, nnls
+_DEBUG: dict[str, Any] = {}
+_LO = np.r_[np.full(3, -np.inf), -math.pi / 2]
+_HI = np.r_[np.full(3, np.inf), math.pi / 2]
 
-    if tilt_deg is None:
-        tilt_deg = float(frame.metadata.get("tilt_deg", 0.0) or 0.0) if frame.metadata else 0.0
-    b = np.asarray(frame.bearings_rad, dtype=np.float64)
-    r = np.asarray(frame.ranges_m, dtype=np.float64)
-    half_ap = (float(frame.vertical_aperture_rad) / 2 if frame.vertical_aperture_rad
-               else math.radians(10.0))
-    db = float(np.median(np.abs(np.diff(b))))
-    dr = float(np.median(np.abs(np.diff(r))))
-    bw = (float(np.median(frame.beam_widths_rad)) if frame.beam_widths_rad is not None
-          else 2 * db)
+
+def _stage(ping: _Ping, model: TargetModel, bg: F64, win: tuple[int, int, int, int],
+           step_r: int, step_b: int, soft_m: float, n_sub: int) -> _Stage:
+    return _Stage(ping.pw, ping.bs, ping.edges, bg, win, step_r, step_b,
+                  _texture(model, soft_m), ping.half_ap, ping.r_ls, ping.bw / 2.355, 1.0,
+                  n_sub)
+
+
+def _stat(st: _Stage, q: F64, cost: float) -> float:
+    """Gain of the fit over the background-only model, in noise variances."""
+    lv, _e = st.levels(q)
+    e_bg = lv[2] + lv[3] * st.bg
+    cost_bg = 0.5 * float(np.sum((np.sqrt(np.maximum(e_bg, 1e-12)) - st.data.reshape(-1)) ** 2))
+    s2 = 2 * cost / max(1, st.data.size - 8)
+    return (cost_bg - cost) / max(s2, 1e-12)
+
+
+def _coarse_fit(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64,
+                size_m: float, max_nfev: int, n_starts: int = 3
+                ) -> tuple[float, F64, _Stage] | None:
+    """Seeds around a rough echo, scored and refined on cells of ~5 cm x 1 beam width:
+    ``(detection statistic, pose, stage)`` of the best, or None."""
+    from scipy.optimize import least_squares
+
+    th0, r0 = blob["b"], blob["r"]
     extent = 0.6 * math.hypot(model.breaks_u[-1] - model.breaks_u[0],
-                               model.breaks_v_top_down[0] - model.breaks_v_top_down[-1])
-    order_b = np.argsort(b)
-    bs = b[order_b]
-    rs_sorted = np.sort(r)
+                              model.breaks_v_top_down[0] - model.breaks_v_top_down[-1])
     half_b = 1.2 * extent / max(r0, 0.5)
-    j0, j1 = _window(bs, th0 - half_b, th0 + half_b)
-    i0, i1 = _window(rs_sorted, r0 - extent, r0 + extent)
-    if j1 - j0 < 8 or i1 - i0 < 8:
-        return -math.inf, none
-    inten = np.nan_to_num(np.asarray(frame.intensity, dtype=np.float32))
-    full = inten[np.argsort(r)][:, order_b] ** 2
-    win = full[i0:i1, j0:j1]
-    # background per range (floor, walls, volume, receiver noise after the TVG): the
-    # median power of each range row over the whole fan, where the phantom is a minority
-    edge = max(2, full.shape[1] // 30)
-    row_med = np.median(full[:, edge:full.shape[1] - edge], axis=1)
-    row_bg: F64 = np.asarray(cv2.GaussianBlur(row_med.reshape(-1, 1).astype(np.float32), (1, 0),
-                                         sigmaX=0, sigmaY=max(1.0, 0.05 / dr)),
-                        np.float64).reshape(-1)[i0:i1]
-    tilt_r = _rot_x(math.radians(tilt_deg))
-
-    def prepare(cell: float, beam_frac: float) -> tuple[F64, _Footprint, F64]:
-        step_r = max(1, int(round(cell / dr)))
-        step_b = max(1, int(round(beam_frac * bw / db)))
-        # despeckle: mean power over the sampling cell, then a light Gaussian
-        pw = cv2.blur(win, (step_b, step_r))
-        pw = cv2.GaussianBlur(pw, (0, 0), sigmaX=max(0.5, 0.5 * step_b),
-                              sigmaY=max(0.5, 0.5 * step_r))
-        data = np.sqrt(np.maximum(pw[::step_r, ::step_b], 0.0)).astype(np.float64)
-        theta = bs[j0:j1][::step_b]
-        rng_s = rs_sorted[i0:i1][::step_r]
-        beam_sig = (bw / 2.355) / (step_b * db)
-        fp = _Footprint(model, theta, rng_s, half_ap, tilt_r,
-                        (max(0.3, 1.0 / step_r), max(0.3, beam_sig)),
-                        soft_m=0.5 * step_r * dr)
-        return data, fp, np.asarray(row_bg[::step_r] / max(float(np.mean(row_bg)), 1e-9),
-                                    np.float64)
-
-    def make_resid(data: F64, fp: _Footprint, rr2: F64) -> Any:
-        """Residuals over the pose only: the echo levels (aluminium, acrylic, background
-        ``b0 + b1 r**2``) are solved, non-negative, for each pose (variable projection;
-        power-domain least squares weighted as the amplitude residuals)."""
-        target = (data ** 2).reshape(-1)
-        wgt = 1.0 / np.maximum(data.reshape(-1), 0.05 * float(np.median(data)) + 1e-9)
-        ones = np.ones_like(target)
-        r2 = np.broadcast_to(rr2[:, None], data.shape).reshape(-1)
-
-        def levels(q: F64) -> tuple[F64, F64]:
-            s_map, w_map = fp.maps(q)
-            a = np.c_[s_map.reshape(-1), w_map.reshape(-1), ones, r2]
-            coef, _ = nnls(a * wgt[:, None], target * wgt, maxiter=50)
-            return coef, a @ coef
-
-        def resid(q: F64) -> F64:
-            _c, e = levels(q)
-            return np.sqrt(np.maximum(e, 1e-12)) - data.reshape(-1)
-
-        resid.levels = levels  # type: ignore[attr-defined]
-        return resid
-
-    # coarse stage: a grid of rotations about the vertical and elevations of the centre
-    # (elevation is lost: the footprint alone decides it), the best few refined
-    data_c, fp_c, rr2_c = prepare(2.5 * (cell_m or 0.02), 1.0)
-    resid_c = make_resid(data_c, fp_c, rr2_c)
+    j0, j1 = _window(ping.bs, th0 - half_b, th0 + half_b)
+    i0, i1 = _window(ping.rs, r0 - extent, r0 + extent)
+    step_r = max(1, int(round(0.05 / ping.dr)))
+    step_b = max(1, int(round(ping.bw / ping.db)))
+    if (j1 - j0) < 8 * step_b or (i1 - i0) < 8 * step_r:
+        return None
+    st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.01, 1)
+    # rotation relative to the line of sight from the slope of range along bearing
+    psi = math.atan(blob["slope"] / max(r0, 0.5)) if math.isfinite(blob["slope"]) else 0.0
+    psi = float(np.clip(psi, -math.radians(60), math.radians(60)))
+    half_ap = ping.half_ap
+    # centre: the middle of the echo's bearing extent, at (or a little beyond) the
+    # range of its leading edge, at a few elevations (which only the footprint tells)
     seeds = []
-    for el in np.linspace(-0.6, 0.6, 5) * half_ap:
-        c_s = r0 * np.array([math.cos(el) * math.sin(th0), math.cos(el) * math.cos(th0),
-                             math.sin(el)])
-        for yaw in np.radians([-50.0, -30.0, -15.0, 0.0, 15.0, 30.0, 50.0]):
-            # the brightest part may be an edge: shift the centre along the plate too
-            for shift in (-0.25 * size_m, 0.0, 0.25 * size_m):
-                c_l = tilt_r @ c_s + shift * np.array([math.cos(yaw), math.sin(yaw), 0.0])
-                q0 = np.r_[c_l, yaw]
-                seeds.append((float(np.sum(resid_c(q0) ** 2)), q0))
-    seeds.sort(key=lambda t: t[0])
-    lo_b = np.r_[np.full(3, -np.inf), -math.pi / 2]
-    hi_b = np.r_[np.full(3, np.inf), math.pi / 2]
+    th_m = blob["b_mid"]
+    for dist in (blob["r_near"], blob["r_near"] + 0.1 * size_m, r0):
+        for el in np.linspace(-0.6, 0.6, 5) * half_ap:
+            c_s = dist * np.array([math.cos(el) * math.sin(th_m),
+                                   math.cos(el) * math.cos(th_m), math.sin(el)])
+            c_l = ping.r_ls @ c_s
+            for dpsi in np.radians([-20.0, -10.0, 0.0, 10.0, 20.0]):
+                seeds.append(np.r_[c_l, float(np.clip(-th_m + psi + dpsi, -1.5, 1.5))])
+    sq = np.asarray(seeds)
+    costs = np.sum(st.resid_batch(sq) ** 2, axis=1)
+    # the brightest part of the echo may be one end of the plate: slide the best few
+    # seeds along their plates, keep the best two
+    top = sq[np.argsort(costs)[:6]]
+    sa = np.linspace(-0.4, 0.4, 17) * size_m
+    along = np.stack([np.cos(top[:, 3]), np.sin(top[:, 3]), np.zeros(len(top))], axis=1)
+    slid = np.concatenate([np.c_[t[None, :3] + sa[:, None] * al[None, :],
+                                 np.full(sa.size, t[3])] for t, al in zip(top, along, strict=True)])
+    costs = np.sum(st.resid_batch(slid) ** 2, axis=1)
+    order = np.argsort(costs)
+    starts = [slid[order[0]]]
+    for i in order[1:]:
+        if all(np.linalg.norm(slid[i, :3] - q[:3]) > 0.05 * size_m
+               or abs(slid[i, 3] - q[3]) > 0.1 for q in starts):
+            starts.append(slid[i])
+            if len(starts) >= n_starts:
+                break
     best = None
-    for _c0, q0 in seeds[:4]:
+    for q0 in starts:
         try:
-            res = least_squares(resid_c, q0, method="trf", x_scale="jac",
-                                max_nfev=max_nfev // 3, bounds=(lo_b, hi_b))
+            res = least_squares(st.resid, q0, st.jac, method="trf", x_scale="jac",
+                                max_nfev=max(5, max_nfev // 2), bounds=(_LO, _HI))
         except (ValueError, np.linalg.LinAlgError):
             continue
         if best is None or res.cost < best.cost:
             best = res
-    if best is None:
-        return -math.inf, none
-    data, fp, rr2 = prepare(cell_m or 0.02, 0.5)
-    resid = make_resid(data, fp, rr2)
-    step_r = max(1, int(round((cell_m or 0.02) / dr)))
-    step_b = max(1, int(round(0.5 * bw / db)))
-    res = least_squares(resid, best.x, method="trf", x_scale="jac", max_nfev=max_nfev,
-                        bounds=(lo_b, hi_b))
-    q = np.r_[res.x, resid.levels(res.x)[0]]
-    if not (np.all(np.isfinite(q)) and q[4] > 0):
-        return -math.inf, none
-    th_c, r_c, el_c = fp.corners(q[:4], all_ids)
-    vis = ((np.abs(el_c) <= half_ap) & (th_c >= bs[0]) & (th_c <= bs[-1])
-           & (r_c >= rs_sorted[0]) & (r_c <= rs_sorted[-1]))
-    # goodness: the strong-echo model must explain the data better than a constant
-    tot = float(np.sum((data - data.mean()) ** 2))
-    lv, _e = resid.levels(res.x)
-    e_bg = lv[2] + lv[3] * np.broadcast_to(rr2[:, None], data.shape)
-    cost_bg = 0.5 * float(np.sum((np.sqrt(np.maximum(e_bg, 1e-12)) - data) ** 2))
-    if tot <= 0 or 1.0 - 2 * res.cost / tot < 0.2 or not vis.any():
-        return -math.inf, none
-    # covariance of the pose, inflated by the speckle grains per sample
-    jac = np.asarray(res.jac)
-    dof = max(1, data.size - q.size)
-    s2 = 2 * float(res.cost) / dof
-    stat = (cost_bg - float(res.cost)) / max(s2, 1e-12)
-    grain = max(1.0, (bw / (step_b * db)) * (2.0 / step_r))
+    if best is None or not np.all(np.isfinite(best.x)):
+        return None
+    # the material pattern repeats along the plate: minima a fraction of a plate apart.
+    # Scan the centre along the plate's horizontal axis, refine from the best
+    q = np.asarray(best.x, np.float64)
+    along = np.array([math.cos(q[3]), math.sin(q[3]), 0.0])
+    # (and the centre's height, which only the footprint's shape tells)
+    sa, sz = np.meshgrid(np.linspace(-0.2, 0.2, 9) * size_m, np.linspace(-0.4, 0.4, 9)
+                         * size_m)
+    sa, sz = sa.reshape(-1), sz.reshape(-1)
+    qs = np.c_[q[None, :3] + sa[:, None] * along[None, :] + sz[:, None] * np.array([0, 0, 1.0]),
+               np.full(sa.size, q[3])]
+    i_best = int(np.argmin(np.sum(st.resid_batch(qs) ** 2, axis=1)))
+    if sa[i_best] != 0.0 or sz[i_best] != 0.0:
+        q1 = qs[i_best]
+        try:
+            res = least_squares(st.resid, q1, st.jac, method="trf", x_scale="jac",
+                                max_nfev=max(5, max_nfev // 2), bounds=(_LO, _HI))
+            if res.cost < best.cost and np.all(np.isfinite(res.x)):
+                best = res
+        except (ValueError, np.linalg.LinAlgError):
+            pass
+    return _stat(st, best.x, float(best.cost)), np.asarray(best.x, np.float64), st
+
+
+def _hac(jac: F64, e: F64, shape: tuple[int, int], lags: tuple[int, int]) -> F64:
+    """``sum_ij J_i^T e_i e_j J_j w(i - j)`` with a Bartlett window over sample lags
+    (range, bearing): the residuals' autocorrelation-consistent middle of the sandwich."""
+    ly, lx = lags
+    wy = 1.0 - np.abs(np.arange(-ly, ly + 1)) / (ly + 1.0)
+    wx = 1.0 - np.abs(np.arange(-lx, lx + 1)) / (lx + 1.0)
+    ker = np.outer(wy, wx)
+    k = jac.shape[1]
+    g = (jac * e[:, None]).T.reshape(k, *shape)
+    fg = np.stack([cv2.filter2D(gi, -1, ker, borderType=cv2.BORDER_CONSTANT) for gi in g])
+    return np.asarray(g.reshape(k, -1) @ fg.reshape(k, -1).T, np.float64)
+
+
+def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
+              all_ids: list[str], none: SonarCorners, size_m: float, *, cell_m: float | None,
+              max_nfev: int, sigma_scale: float, min_gain: float = 40.0) -> SonarCorners:
+    from scipy.optimize import least_squares
+
+    box = coarse.footprint_box(q0)
+    if box is None:
+        return none
+    sr_c, sb_c = coarse.step
+    ci0, _ci1, cj0, _cj1 = coarse.win
+    margin_r = max(1, int(round(0.12 / ping.dr)))
+    margin_b = max(1, int(round(2.5 * ping.bw / ping.db)))
+    i0 = max(0, ci0 + box[0] * sr_c - margin_r)
+    i1 = min(ping.pw.shape[0], ci0 + box[1] * sr_c + margin_r)
+    j0 = max(0, cj0 + box[2] * sb_c - margin_b)
+    j1 = min(ping.pw.shape[1], cj0 + box[3] * sb_c + margin_b)
+    step_r = max(1, int(round((cell_m or 0.02) / ping.dr)))
+    step_b = max(1, int(round(0.5 * ping.bw / ping.db)))
+    if (i1 - i0) < 8 * step_r or (j1 - j0) < 8 * step_b:
+        return none
+    st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.003, 2)
     try:
-        cov = np.linalg.pinv(jac.T @ jac)[:4, :4] * s2 * grain
+        res = least_squares(st.resid, q0, st.jac, method="trf", x_scale="jac",
+                            max_nfev=max_nfev, bounds=(_LO, _HI))
+    except (ValueError, np.linalg.LinAlgError):
+        return none
+    # the height of the centre and the rotation are the least determined (at long
+    # range above all): try a few others
+    dz, dyaw = np.meshgrid(np.linspace(-0.3, 0.3, 7) * size_m, np.radians([-10.0, 0.0, 10.0]))
+    keep = (dz != 0) | (dyaw != 0)
+    qs = np.repeat(res.x[None, :], int(keep.sum()), axis=0)
+    qs[:, 2] += dz[keep]
+    qs[:, 3] = np.clip(qs[:, 3] + dyaw[keep], -1.5, 1.5)
+    cs = 0.5 * np.sum(st.resid_batch(qs) ** 2, axis=1)
+    if float(cs.min()) < res.cost:
+        try:
+            r2 = least_squares(st.resid, qs[int(np.argmin(cs))], st.jac, method="trf",
+                               x_scale="jac", max_nfev=max_nfev, bounds=(_LO, _HI))
+            if r2.cost < res.cost and np.all(np.isfinite(r2.x)):
+                res = r2
+        except (ValueError, np.linalg.LinAlgError):
+            pass
+    _DEBUG.update(st=st, res=res, q0=q0)
+    lv, _e = st.levels(res.x)
+    if not (np.all(np.isfinite(res.x)) and lv[0] > 0):
+        return none
+    uv = model.corner_uv(all_ids)
+    th_c, r_c, el_c = st.corners(res.x, all_ids, uv)
+    data = st.data
+    tot = float(np.sum((data - data.mean()) ** 2))
+    # a plate-like echo: the fit explains the data clearly better than the background
+    # alone (gain in noise variances) and a part of its variance
+    if (tot <= 0 or 1.0 - 2 * res.cost / tot < 0.05
+            or _stat(st, res.x, float(res.cost)) < min_gain):
+        return none
+    # pose covariance: sandwich with the residuals' measured (speckle) correlation
+    jac = np.asarray(res.jac, np.float64)
+    e = np.asarray(res.fun, np.float64)
+    try:
+        hi = np.linalg.pinv(jac.T @ jac)
     except np.linalg.LinAlgError:
-        return -math.inf, none
-    ids = [c for c, ok in zip(all_ids, vis, strict=True) if ok]
-    jc = np.zeros((2 * len(ids), 4))
+        return none
+    cov = hi @ _hac(jac, e, (st.nr, st.nb), (2, 3)) @ hi
+    # corners as functions of the pose: bearing, range, elevation Jacobians
+    m = len(all_ids)
+    jc = np.zeros((3 * m, 4))
     for k in range(4):
-        h = 1e-4 if k < 3 else 1e-5
-        qp, qm = q[:4].copy(), q[:4].copy()
-        qp[k] += h
-        qm[k] -= h
-        tp, rp, _ = fp.corners(qp, ids)
-        tm, rm, _ = fp.corners(qm, ids)
-        jc[:len(ids), k] = (tp - tm) / (2 * h)
-        jc[len(ids):, k] = (rp - rm) / (2 * h)
-    cc = jc @ cov @ jc.T
-    sd = np.sqrt(np.clip(np.diag(cc), 0.0, None))
+        hk = 1e-4 if k < 3 else 1e-5
+        qp, qm = res.x.copy(), res.x.copy()
+        qp[k] += hk
+        qm[k] -= hk
+        jc[:, k] = (np.concatenate(st.corners(qp, all_ids, uv))
+                    - np.concatenate(st.corners(qm, all_ids, uv))) / (2 * hk)
+    sd_el = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", jc[2 * m:], cov, jc[2 * m:]), 0, None))
+    # inside the vertical aperture (with two sigmas, at least 1 deg, of the poorly
+    # determined elevation) and the fan
+    vis = ((np.abs(el_c) + np.maximum(2.0 * sd_el, math.radians(1.0)) <= ping.half_ap)
+           & (th_c >= ping.bs[0]) & (th_c <= ping.bs[-1])
+           & (r_c >= ping.rs[0]) & (r_c <= ping.rs[-1]))
+    if not vis.any():
+        return none
+    _DEBUG.update(el=el_c, sd_el=sd_el, ids=all_ids)
+    ids = [c for c, ok in zip(all_ids, vis, strict=True) if ok]
     n = len(ids)
-    sig_b = sigma_scale * np.hypot(sd[:n], 0.25 * bw)
-    # measured on the 28 article poses: range errors ~2x the fit's propagated sigma
-    # (the footprint model's residual structure), hence the factor and floor
-    sig_r = sigma_scale * np.hypot(2.0 * sd[n:], 2.0 * dr)
-    return stat, SonarCorners(ids, th_c[vis], r_c[vis], sig_b, sig_r,
-                        [c for c, ok in zip(all_ids, vis, strict=True) if not ok], True)
+    jbr = np.concatenate([jc[:m][vis], jc[m:2 * m][vis]])
+    cc = jbr @ cov @ jbr.T
+    floor = np.r_[np.full(n, (0.25 * ping.bw) ** 2), np.full(n, (2.0 * ping.dr) ** 2)]
+    cc[np.diag_indices(2 * n)] += floor
+    cc = 0.5 * (cc + cc.T) * sigma_scale ** 2
+    sd = np.sqrt(np.clip(np.diag(cc), 0.0, None))
+    return SonarCorners(ids, th_c[vis], r_c[vis], sd[:n], sd[n:],
+                        [c for c, ok in zip(all_ids, vis, strict=True) if not ok], True, cc)
