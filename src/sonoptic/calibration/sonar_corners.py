@@ -531,11 +531,12 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     if ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16:
         return none
     blobs, bg = _rough_blobs(ping, size_m, max(1, n_candidates))
-    best: tuple[float, F64, _Stage] | None = None
-    for blob in blobs:
-        got = _coarse_fit(ping, model, blob, bg, size_m, max_nfev)
-        if got is not None and (best is None or got[0] > best[0]):
-            best = got
+    # each rough echo seeded and scored cheaply; only the most plate-like one is fitted
+    seeded = [sd for blob in blobs if (sd := _seeds(ping, model, blob, bg, size_m)) is not None]
+    if not seeded:
+        return none
+    gain, st0, starts = max(seeded, key=lambda t: t[0])
+    best = _coarse_fit(st0, starts, size_m, max_nfev)
     if best is None:
         return none
     return _fine_fit(ping, model, best[1], best[2], bg, all_ids, none, size_m, cell_m=cell_m,
@@ -563,15 +564,12 @@ def _stat(st: _Stage, q: F64, cost: float) -> float:
     return (cost_bg - cost) / max(s2, 1e-12)
 
 
-def _coarse_fit(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64,
-                size_m: float, max_nfev: int, n_starts: int = 3
-                ) -> tuple[float, F64, _Stage] | None:
-    """Seeds around a rough echo, scored and refined on cells of ~5 cm x 1 beam width:
-    ``(detection statistic, pose, stage)`` of the best, or None."""
-    from scipy.optimize import least_squares
-
+def _seeds(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64, size_m: float,
+           n_starts: int = 2) -> tuple[float, _Stage, list[F64]] | None:
+    """Seeds around a rough echo scored on cells of ~5 cm x 1 beam width: ``(gain of the
+    best over the background-only model, stage, the best few distinct starts)``."""
     th0, r0 = blob["b"], blob["r"]
-    extent = 0.6 * math.hypot(model.breaks_u[-1] - model.breaks_u[0],
+    extent = 0.5 * math.hypot(model.breaks_u[-1] - model.breaks_u[0],
                               model.breaks_v_top_down[0] - model.breaks_v_top_down[-1])
     half_b = 1.2 * extent / max(r0, 0.5)
     j0, j1 = _window(ping.bs, th0 - half_b, th0 + half_b)
@@ -580,7 +578,7 @@ def _coarse_fit(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64
     step_b = max(1, int(round(ping.bw / ping.db)))
     if (j1 - j0) < 8 * step_b or (i1 - i0) < 8 * step_r:
         return None
-    st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.01, 1)
+    st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.03, 1)
     # rotation relative to the line of sight from the slope of range along bearing
     psi = math.atan(blob["slope"] / max(r0, 0.5)) if math.isfinite(blob["slope"]) else 0.0
     psi = float(np.clip(psi, -math.radians(60), math.radians(60)))
@@ -599,9 +597,9 @@ def _coarse_fit(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64
     sq = np.asarray(seeds)
     costs = np.sum(st.resid_batch(sq) ** 2, axis=1)
     # the brightest part of the echo may be one end of the plate: slide the best few
-    # seeds along their plates, keep the best two
-    top = sq[np.argsort(costs)[:6]]
-    sa = np.linspace(-0.4, 0.4, 17) * size_m
+    # seeds along their plates, keep the best distinct ones
+    top = sq[np.argsort(costs)[:4]]
+    sa = np.linspace(-0.4, 0.4, 13) * size_m
     along = np.stack([np.cos(top[:, 3]), np.sin(top[:, 3]), np.zeros(len(top))], axis=1)
     slid = np.concatenate([np.c_[t[None, :3] + sa[:, None] * al[None, :],
                                  np.full(sa.size, t[3])] for t, al in zip(top, along, strict=True)])
@@ -614,11 +612,20 @@ def _coarse_fit(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64
             starts.append(slid[i])
             if len(starts) >= n_starts:
                 break
+    return _stat(st, starts[0], 0.5 * float(costs[order[0]])), st, starts
+
+
+def _coarse_fit(st: _Stage, starts: list[F64], size_m: float, max_nfev: int
+                ) -> tuple[float, F64, _Stage] | None:
+    """Refine the starts on the coarse stage: ``(statistic, pose, stage)`` of the best."""
+    from scipy.optimize import least_squares
+
     best = None
     for q0 in starts:
         try:
             res = least_squares(st.resid, q0, st.jac, method="trf", x_scale="jac",
-                                max_nfev=max(5, max_nfev // 2), bounds=(_LO, _HI))
+                                max_nfev=max(5, max_nfev // 3), bounds=(_LO, _HI),
+                                ftol=1e-6, xtol=1e-6)
         except (ValueError, np.linalg.LinAlgError):
             continue
         if best is None or res.cost < best.cost:
@@ -630,7 +637,7 @@ def _coarse_fit(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64
     q = np.asarray(best.x, np.float64)
     along = np.array([math.cos(q[3]), math.sin(q[3]), 0.0])
     # (and the centre's height, which only the footprint's shape tells)
-    sa, sz = np.meshgrid(np.linspace(-0.2, 0.2, 9) * size_m, np.linspace(-0.4, 0.4, 9)
+    sa, sz = np.meshgrid(np.linspace(-0.2, 0.2, 5) * size_m, np.linspace(-0.4, 0.4, 9)
                          * size_m)
     sa, sz = sa.reshape(-1), sz.reshape(-1)
     qs = np.c_[q[None, :3] + sa[:, None] * along[None, :] + sz[:, None] * np.array([0, 0, 1.0]),
@@ -640,7 +647,8 @@ def _coarse_fit(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64
         q1 = qs[i_best]
         try:
             res = least_squares(st.resid, q1, st.jac, method="trf", x_scale="jac",
-                                max_nfev=max(5, max_nfev // 2), bounds=(_LO, _HI))
+                                max_nfev=max(5, max_nfev // 3), bounds=(_LO, _HI),
+                                ftol=1e-6, xtol=1e-6)
             if res.cost < best.cost and np.all(np.isfinite(res.x)):
                 best = res
         except (ValueError, np.linalg.LinAlgError):
@@ -684,7 +692,7 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
     st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.003, 2)
     try:
         res = least_squares(st.resid, q0, st.jac, method="trf", x_scale="jac",
-                            max_nfev=max_nfev, bounds=(_LO, _HI))
+                            max_nfev=max_nfev, bounds=(_LO, _HI), ftol=1e-7, xtol=1e-7)
     except (ValueError, np.linalg.LinAlgError):
         return none
     # the height of the centre and the rotation are the least determined (at long
@@ -698,7 +706,8 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
     if float(cs.min()) < res.cost:
         try:
             r2 = least_squares(st.resid, qs[int(np.argmin(cs))], st.jac, method="trf",
-                               x_scale="jac", max_nfev=max_nfev, bounds=(_LO, _HI))
+                               x_scale="jac", max_nfev=max_nfev, bounds=(_LO, _HI),
+                               ftol=1e-7, xtol=1e-7)
             if r2.cost < res.cost and np.all(np.isfinite(r2.x)):
                 res = r2
         except (ValueError, np.linalg.LinAlgError):
