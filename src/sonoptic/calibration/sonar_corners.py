@@ -195,36 +195,39 @@ class _Stage:
         aa = n[:, :1] * self.st + n[:, 1:2] * self.ct  # (k, nb)
         rho = np.hypot(aa, n[:, 2:3]) + 1e-12
         alpha = np.arctan2(np.broadcast_to(n[:, 2:3], aa.shape), aa)
-        ck = (dist[:, None] / rho)[:, None, :] / self.edges[None, :, None]
-        acs = np.arccos(np.minimum(ck, 1.0))  # 0 before the nearest range: no arc yet
-        h = self.half_ap
-        inc = (dist[:, None] / self.r_mid[None, :]) ** 2  # (k, nr)
-        au = (a[:, :1] * self.st + a[:, 1:2] * self.ct)[:, None, :]
-        bu = (b[:, :1] * self.st + b[:, 1:2] * self.ct)[:, None, :]
-        a2 = a[:, 2, None, None]
-        b2 = b[:, 2, None, None]
-        cau = np.einsum("ki,ki->k", c, a)[:, None, None]
-        cbv = np.einsum("ki,ki->k", c, b)[:, None, None]
+        # the bulky per-sample arithmetic in float32 (sub-micrometre at 10 m)
+        ck = ((dist[:, None] / rho)[:, None, :] / self.edges[None, :, None]).astype(np.float32)
+        acs = np.arccos(np.minimum(ck, np.float32(1.0)))  # 0 before the nearest range
+        inc = ((dist[:, None] / self.r_mid[None, :]) ** 2).astype(np.float32)  # (k, nr)
+        f32 = np.float32
+        au = (a[:, :1] * self.st + a[:, 1:2] * self.ct)[:, None, :].astype(f32)
+        bu = (b[:, :1] * self.st + b[:, 1:2] * self.ct)[:, None, :].astype(f32)
+        a2 = a[:, 2, None, None].astype(f32)
+        b2 = b[:, 2, None, None].astype(f32)
         tex = self.tex
-        r = self.r_mid[None, :, None]
+        inv = f32(1.0 / tex.res)
+        # texture coordinates directly: (u - u0) / res = r (...) / res - (c.a + u0) / res
+        cau = ((np.einsum("ki,ki->k", c, a) + tex.u0) / tex.res)[:, None, None].astype(f32)
+        cbv = ((np.einsum("ki,ki->k", c, b) + tex.v0) / tex.res)[:, None, None].astype(f32)
+        r = (self.r_mid[None, :, None] * inv).astype(f32)
+        alpha = alpha.astype(f32)
+        h32, kap = f32(self.half_ap), f32(self.kappa)
         nr, nb = self.nr, self.nb
         s_map = np.zeros((k, nr, nb))
         w_map = np.zeros((k, nr, nb))
         for sgn in (1.0, -1.0):
-            ph = alpha[:, None, :] + sgn * acs
-            lo = np.clip(np.minimum(ph[:, :-1], ph[:, 1:]), -h, h)
-            hi = np.clip(np.maximum(ph[:, :-1], ph[:, 1:]), -h, h)
-            energy = (erf(self.kappa * hi) - erf(self.kappa * lo)) * inc[:, :, None]
+            ph = alpha[:, None, :] + f32(sgn) * acs
+            lo = np.clip(np.minimum(ph[:, :-1], ph[:, 1:]), -h32, h32)
+            hi = np.clip(np.maximum(ph[:, :-1], ph[:, 1:]), -h32, h32)
+            energy = (erf(kap * hi) - erf(kap * lo)) * inc[:, :, None]
             if not np.any(energy > 0):
                 continue
             mat = np.zeros((k * nr, nb, 2), np.float32)
             for m in range(self.n_sub):
-                phk = lo + (m + 0.5) / self.n_sub * (hi - lo)
+                phk = lo + f32((m + 0.5) / self.n_sub) * (hi - lo)
                 cp, sp = np.cos(phk), np.sin(phk)
-                u = r * (cp * au + sp * a2) - cau
-                v = r * (cp * bu + sp * b2) - cbv
-                mx = ((u - tex.u0) * (1.0 / tex.res)).astype(np.float32).reshape(k * nr, nb)
-                my = ((v - tex.v0) * (1.0 / tex.res)).astype(np.float32).reshape(k * nr, nb)
+                mx = (r * (cp * au + sp * a2) - cau).reshape(k * nr, nb)
+                my = (r * (cp * bu + sp * b2) - cbv).reshape(k * nr, nb)
                 mat += cv2.remap(tex.image, mx, my, cv2.INTER_LINEAR,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
             mat = mat.reshape(k, nr, nb, 2)
@@ -544,6 +547,12 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
 
 
 _DEBUG: dict[str, Any] = {}
+
+#: Factor on the fitted pose's standard deviations (the speckle-correlated sandwich
+#: estimate). Measured on the 28 article poses (seed 0): the pose errors are ~2.5x that
+#: estimate -- the footprint model's mismatch and the multi-modal cost, which no
+#: residual correlation of one ping shows (a longer correlation window changed nothing).
+_POSE_INFLATION = 3.0
 _LO = np.r_[np.full(3, -np.inf), -math.pi / 2]
 _HI = np.r_[np.full(3, np.inf), math.pi / 2]
 
@@ -732,7 +741,7 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
         hi = np.linalg.pinv(jac.T @ jac)
     except np.linalg.LinAlgError:
         return none
-    cov = hi @ _hac(jac, e, (st.nr, st.nb), (2, 3)) @ hi
+    cov = hi @ _hac(jac, e, (st.nr, st.nb), (2, 3)) @ hi * _POSE_INFLATION ** 2
     # corners as functions of the pose: bearing, range, elevation Jacobians
     m = len(all_ids)
     jc = np.zeros((3 * m, 4))
