@@ -50,6 +50,24 @@ def test_sonar_corners_match_the_truth(pings, found):
         assert np.mean(pull < 3.0) >= 0.7
 
 
+def test_sonar_corners_covariance(pings, found):
+    for fr, res in zip(pings, found, strict=True):
+        n = len(res.ids)
+        c = res.covariance
+        assert c is not None and c.shape == (2 * n, 2 * n)
+        assert np.allclose(c, c.T)
+        assert np.linalg.eigvalsh(c).min() > 0
+        assert np.allclose(np.diag(c), np.r_[res.sigma_bearing_rad, res.sigma_range_m] ** 2)
+        # the corners share one fitted plate pose: their bearing errors are correlated
+        sd = np.sqrt(np.diag(c))
+        corr = c / np.outer(sd, sd)
+        assert np.mean(corr[:n, :n][np.triu_indices(n, 1)]) > 0.1
+        # the whole pose's error against the joint covariance (chi-square, 2n dof)
+        db, dr = _errors(fr, res)
+        e = np.r_[db, dr]
+        assert float(e @ np.linalg.solve(c, e)) < 3.0 * 2 * n
+
+
 def test_sonar_corners_with_a_mirrored_bearing_table(pings, found):
     sf = pings[0].sonar
     a = found[0]

@@ -230,9 +230,9 @@ class _Stage:
                 my = (r * (cp * bu + sp * b2) - cbv).reshape(k * nr, nb)
                 mat += cv2.remap(tex.image, mx, my, cv2.INTER_LINEAR,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            mat = mat.reshape(k, nr, nb, 2)
-            s_map += energy * mat[..., 0]
-            w_map += energy * mat[..., 1]
+            mat4 = mat.reshape(k, nr, nb, 2)
+            s_map += energy * mat4[..., 0]
+            w_map += energy * mat4[..., 1]
         return self._blur(s_map), self._blur(w_map)
 
     def _blur(self, m: F64) -> F64:
@@ -546,8 +546,6 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
                      max_nfev=max_nfev, sigma_scale=sigma_scale)
 
 
-_DEBUG: dict[str, Any] = {}
-
 #: Factor on the fitted pose's standard deviations (the speckle-correlated sandwich
 #: estimate). Measured on the 28 article poses (seed 0): the pose errors are ~2.5x that
 #: estimate -- the footprint model's mismatch and the multi-modal cost, which no
@@ -646,9 +644,9 @@ def _coarse_fit(st: _Stage, starts: list[F64], size_m: float, max_nfev: int
     q = np.asarray(best.x, np.float64)
     along = np.array([math.cos(q[3]), math.sin(q[3]), 0.0])
     # (and the centre's height, which only the footprint's shape tells)
-    sa, sz = np.meshgrid(np.linspace(-0.2, 0.2, 5) * size_m, np.linspace(-0.4, 0.4, 9)
+    ga, gz = np.meshgrid(np.linspace(-0.2, 0.2, 5) * size_m, np.linspace(-0.4, 0.4, 9)
                          * size_m)
-    sa, sz = sa.reshape(-1), sz.reshape(-1)
+    sa, sz = ga.reshape(-1), gz.reshape(-1)
     qs = np.c_[q[None, :3] + sa[:, None] * along[None, :] + sz[:, None] * np.array([0, 0, 1.0]),
                np.full(sa.size, q[3])]
     i_best = int(np.argmin(np.sum(st.resid_batch(qs) ** 2, axis=1)))
@@ -721,7 +719,6 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
                 res = r2
         except (ValueError, np.linalg.LinAlgError):
             pass
-    _DEBUG.update(st=st, res=res, q0=q0)
     lv, _e = st.levels(res.x)
     if not (np.all(np.isfinite(res.x)) and lv[0] > 0):
         return none
@@ -760,7 +757,6 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
            & (r_c >= ping.rs[0]) & (r_c <= ping.rs[-1]))
     if not vis.any():
         return none
-    _DEBUG.update(el=el_c, sd_el=sd_el, ids=all_ids)
     ids = [c for c, ok in zip(all_ids, vis, strict=True) if ok]
     n = len(ids)
     jbr = np.concatenate([jc[:m][vis], jc[m:2 * m][vis]])
