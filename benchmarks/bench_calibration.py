@@ -2,11 +2,14 @@
 and the honesty of the nonlinear method's uncertainties over many noise seeds.
 
     python benchmarks/bench_calibration.py [--dataset DIR] [--seeds N] [--skip-detect]
+                                           [--sonar-only]
 
 Without ``--dataset`` the 28 article poses are simulated into a temporary folder
 (1920x1080, ~40 s). The coverage study calibrates from the true corners plus picking
 noise (0.3 px, 0.1 deg, 1 cm; a fresh noise seed each time) and counts how often the true
-error of each parameter lies within 1 and 2 reported sigmas.
+error of each parameter lies within 1 and 2 reported sigmas. ``--sonar-only`` times the
+sonar corner detector on every ping of the dataset (median wall and CPU time, found
+fraction, bearing/range RMS against the truth) and stops.
 """
 
 from __future__ import annotations
@@ -49,11 +52,45 @@ def _errors(res: dict, truth) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+def _sonar_pings(ds: Path, manifest: dict) -> None:
+    """Sonar corner detection on every ping: median wall / CPU ms, found, accuracy."""
+    from sonoptic.sim.config import from_mapping
+    from sonoptic.sim.scene import Phantom
+
+    phantom = from_mapping(Phantom, manifest["scene"]["phantom"])
+    src = open_npz(ds / "sonar.npz")
+    detect_sonar_corners(src[0], phantom=phantom)  # warm-up (imports, texture)
+    wall, cpu, eb, er, found = [], [], [], [], 0
+    for k, fr in enumerate(manifest["frames"]):
+        ping = src[k]
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = detect_sonar_corners(ping, phantom=phantom)
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+        truth = {c["id"]: c["sonar_polar"] for c in fr["truth"]["corners"]}
+        found += int(res.found)
+        for i, c in enumerate(res.ids):
+            eb.append(math.degrees(res.bearing_rad[i] - truth[c]["bearing_rad"]))
+            er.append(res.range_m[i] - truth[c]["range_m"])
+    src.close()
+    n = len(wall)
+    print_table("sonar corners per ping", [
+        ("wall, median", float(np.median(wall)), f"{n} pings, max {max(wall):.0f} ms"),
+        ("CPU, median", float(np.median(cpu)), "process time, one thread"),
+    ])
+    e_b, e_r = np.asarray(eb), np.asarray(er)
+    print(f"found {found}/{n}; bearing RMS {np.sqrt(np.mean(e_b ** 2)):.3f} deg "
+          f"(mean {e_b.mean():+.3f}), range RMS {np.sqrt(np.mean(e_r ** 2)) * 100:.2f} cm "
+          f"(mean {e_r.mean() * 100:+.2f})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--dataset", help="an existing 28-pose dataset folder")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--skip-detect", action="store_true")
+    ap.add_argument("--sonar-only", action="store_true",
+                    help="time the sonar corner detector on every ping and stop")
     args = ap.parse_args()
     tmp = None
     if args.dataset:
@@ -63,6 +100,9 @@ def main() -> None:
         ds = Path(tmp.name) / "article"
         write_dataset(ds, Scene(), list(ARTICLE_POSES), seed=0)
     manifest, _ = load_manifest(ds)
+    if args.sonar_only:
+        _sonar_pings(ds, manifest)
+        return
     truth = rig_calibration_from_truth(manifest)
     rows: list[tuple[str, float, str]] = []
     img = cv2.imread(str(ds / manifest["frames"][7]["files"]["camera1"]))[..., ::-1].copy()

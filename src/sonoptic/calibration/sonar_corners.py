@@ -534,8 +534,15 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     if ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16:
         return none
     blobs, bg = _rough_blobs(ping, size_m, max(1, n_candidates))
-    # each rough echo seeded and scored cheaply; only the most plate-like one is fitted
-    seeded = [sd for blob in blobs if (sd := _seeds(ping, model, blob, bg, size_m)) is not None]
+    # each rough echo (strongest first) seeded and scored cheaply, until one is clearly
+    # plate-like; only the most plate-like one is fitted
+    seeded = []
+    for blob in blobs:
+        sd = _seeds(ping, model, blob, bg, size_m)
+        if sd is not None:
+            seeded.append(sd)
+            if sd[0] >= _CLEAR_GAIN:
+                break
     if not seeded:
         return none
     gain, st0, starts = max(seeded, key=lambda t: t[0])
@@ -551,6 +558,11 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
 #: estimate -- the footprint model's mismatch and the multi-modal cost, which no
 #: residual correlation of one ping shows (a longer correlation window changed nothing).
 _POSE_INFLATION = 3.0
+#: Seed gain (over the background-only model, in noise variances) beyond which the
+#: weaker rough echoes are not tried: measured on 84 simulated pings the phantom's best
+#: seed gains 46..1360 and the other echoes' 1..76 (one 355, beside 1198).
+_CLEAR_GAIN = 150.0
+
 _LO = np.r_[np.full(3, -np.inf), -math.pi / 2]
 _HI = np.r_[np.full(3, np.inf), math.pi / 2]
 
