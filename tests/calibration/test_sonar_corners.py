@@ -68,6 +68,27 @@ def test_sonar_corners_covariance(pings, found):
         assert float(e @ np.linalg.solve(c, e)) < 3.0 * 2 * n
 
 
+def test_sonar_corners_on_another_sonar():
+    """512 beams over 90 deg, a 14 deg aperture, tilted -12 deg, turbid water."""
+    import dataclasses
+
+    from sonoptic.sim.scene import WATER_PRESETS, Mount, Rig, Sonar
+
+    sonar = Sonar(n_beams=512, fov_deg=90.0, vertical_aperture_deg=14.0,
+                  mount=Mount((0.0, 0.0, 0.0), tilt_deg=-12.0), n_elevation_samples=12)
+    scene = Scene(water=WATER_PRESETS["turbid"], rig=dataclasses.replace(Rig(), sonar=sonar))
+    fr = simulate_pose(scene, PhantomPose(depth_m=1.9, distance_m=5.0, rotation_deg=-30.0),
+                       seed=5, camera_size=(160, 90))
+    res = detect_sonar_corners(fr.sonar, phantom=Phantom())
+    assert res.found and len(res.ids) >= 4
+    truth = {c["id"]: c for c in fr.truth["corners"]}
+    assert all(truth[c]["sonar_polar"]["visible"] for c in res.ids)
+    db, dr = _errors(fr, res)
+    # measured on 28 such pings (seed 2): 27 found, 0.33 deg / 6.2 cm RMS (one wrong fit)
+    assert np.sqrt(np.mean(np.degrees(db) ** 2)) < 0.5
+    assert np.sqrt(np.mean(dr ** 2)) < 0.04
+
+
 def test_sonar_corners_with_a_mirrored_bearing_table(pings, found):
     sf = pings[0].sonar
     a = found[0]
