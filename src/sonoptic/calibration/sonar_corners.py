@@ -162,6 +162,12 @@ class _Stage:
         d = self.data.reshape(-1)
         self.target = d ** 2
         self.wgt = 1.0 / np.maximum(d, 0.05 * float(np.median(d)) + 1e-9)
+        # the constant and background columns of the level solve, weighted, and their
+        # parts of the normal equations (the same for every pose)
+        self._cw = np.stack([self.wgt, self.bg * self.wgt], axis=1)
+        self._gcc = self._cw.T @ self._cw
+        self._tw = self.target * self.wgt
+        self._hc = self._cw.T @ self._tw
         self.win = win
         self.step = (step_r, step_b)
 
@@ -262,15 +268,17 @@ class _Stage:
         s_map, w_map = self.maps_batch(p)
         k = s_map.shape[0]
         nn = self.nr * self.nb
-        a = np.empty((k, nn, 4))
-        a[:, :, 0] = s_map.reshape(k, nn)
-        a[:, :, 1] = w_map.reshape(k, nn)
-        a[:, :, 2] = 1.0
-        a[:, :, 3] = self.bg
-        aw = a * self.wgt[None, :, None]
-        awt = aw.transpose(0, 2, 1)
-        g = awt @ aw
-        hv = awt @ (self.target * self.wgt)
+        sw = np.stack([s_map.reshape(k, nn), w_map.reshape(k, nn)], axis=1)  # (k, 2, N)
+        sww = sw * self.wgt
+        cw = self._cw  # (N, 2) weighted constant and background columns
+        g = np.empty((k, 4, 4))
+        g[:, :2, :2] = sww @ sww.transpose(0, 2, 1)
+        g[:, :2, 2:] = sww @ cw
+        g[:, 2:, :2] = g[:, :2, 2:].transpose(0, 2, 1)
+        g[:, 2:, 2:] = self._gcc
+        hv = np.empty((k, 4))
+        hv[:, :2] = sww @ self._tw
+        hv[:, 2:] = self._hc
         g[:, np.arange(4), np.arange(4)] += 1e-12 * (np.trace(g, axis1=1, axis2=2)[:, None]
                                                     + 1e-30)
         try:
@@ -283,7 +291,9 @@ class _Stage:
                 coef[i], _ = nnls(lc.T, np.linalg.solve(lc, hv[i]))
             except np.linalg.LinAlgError:
                 coef[i] = 0.0
-        return coef, (a @ coef[:, :, None])[:, :, 0]
+        e = (coef[:, 0, None] * sw[:, 0] + coef[:, 1, None] * sw[:, 1] + coef[:, 2, None]
+             + coef[:, 3, None] * self.bg[None, :])
+        return np.asarray(coef, np.float64), np.asarray(e, np.float64)
 
     def levels(self, q: F64) -> tuple[F64, F64]:
         coef, e = self.levels_batch(np.asarray(q, np.float64).reshape(1, 4))
