@@ -761,27 +761,26 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
     except np.linalg.LinAlgError:
         return none
     cov = hi @ _hac(jac, e, (st.nr, st.nb), (2, 3)) @ hi * _POSE_INFLATION ** 2
-    # corners as functions of the pose: bearing, range, elevation Jacobians
+    # corners as functions of the pose: bearing and range Jacobians
     m = len(all_ids)
-    jc = np.zeros((3 * m, 4))
+    jc = np.zeros((2 * m, 4))
     for k in range(4):
         hk = 1e-4 if k < 3 else 1e-5
         qp, qm = res.x.copy(), res.x.copy()
         qp[k] += hk
         qm[k] -= hk
-        jc[:, k] = (np.concatenate(st.corners(qp, all_ids, uv))
-                    - np.concatenate(st.corners(qm, all_ids, uv))) / (2 * hk)
-    sd_el = np.sqrt(np.clip(np.einsum("ij,jk,ik->i", jc[2 * m:], cov, jc[2 * m:]), 0, None))
-    # inside the vertical aperture (with two sigmas, at least 1 deg, of the poorly
-    # determined elevation) and the fan
-    vis = ((np.abs(el_c) + np.maximum(2.0 * sd_el, math.radians(1.0)) <= ping.half_ap)
+        jc[:, k] = (np.concatenate(st.corners(qp, all_ids, uv)[:2])
+                    - np.concatenate(st.corners(qm, all_ids, uv)[:2])) / (2 * hk)
+    # inside the vertical aperture (by the fitted elevation: corners near its edge are
+    # what holds the elevation, so they are kept) and the fan
+    vis = ((np.abs(el_c) <= ping.half_ap)
            & (th_c >= ping.bs[0]) & (th_c <= ping.bs[-1])
            & (r_c >= ping.rs[0]) & (r_c <= ping.rs[-1]))
     if not vis.any():
         return none
     ids = [c for c, ok in zip(all_ids, vis, strict=True) if ok]
     n = len(ids)
-    jbr = np.concatenate([jc[:m][vis], jc[m:2 * m][vis]])
+    jbr = np.concatenate([jc[:m][vis], jc[m:][vis]])
     cc = jbr @ cov @ jbr.T
     floor = np.r_[np.full(n, (0.25 * ping.bw) ** 2), np.full(n, (2.0 * ping.dr) ** 2)]
     cc[np.diag_indices(2 * n)] += floor
