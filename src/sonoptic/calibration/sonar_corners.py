@@ -144,8 +144,8 @@ class _Stage:
         nr = (i1 - i0) // step_r
         nb = (j1 - j0) // step_b
         self.nr, self.nb = nr, nb
-        blk = pw[i0:i0 + nr * step_r, j0:j0 + nb * step_b].reshape(nr, step_r, nb, step_b)
-        self.data: F64 = np.sqrt(np.maximum(blk.mean(axis=(1, 3), dtype=np.float64), 0.0))
+        self.data: F64 = np.sqrt(np.maximum(_block_mean(
+            pw[i0:i0 + nr * step_r, j0:j0 + nb * step_b], step_r, step_b), 0.0))
         self.theta: F64 = bs[j0:j0 + nb * step_b].reshape(nb, step_b).mean(axis=1)
         self.edges: F64 = edges[i0:i0 + nr * step_r + 1:step_r]
         self.r_mid: F64 = 0.5 * (self.edges[:-1] + self.edges[1:])
@@ -336,6 +336,16 @@ class _Stage:
                 np.arcsin(np.clip(pts[:, 2] / r, -1.0, 1.0)))
 
 
+def _block_mean(a: F32, fy: int, fx: int) -> F64:
+    """Means over whole ``fy x fx`` blocks of ``a`` (its shape a multiple of them)."""
+    ny, nx = a.shape[0] // fy, a.shape[1] // fx
+    if fy == 1 and fx == 1:
+        return np.asarray(a, np.float64)
+    out = cv2.resize(np.ascontiguousarray(a, dtype=np.float32), (nx, ny),
+                     interpolation=cv2.INTER_AREA)
+    return np.asarray(out, np.float64).reshape(ny, nx)
+
+
 def _as_model(phantom: Phantom | TargetModel | None) -> TargetModel:
     if phantom is None:
         return TargetModel(Phantom())
@@ -372,12 +382,15 @@ class _Ping:
 def _prepare(frame: SonarFrame, tilt_deg: float | None) -> _Ping:
     b = np.asarray(frame.bearings_rad, dtype=np.float64)
     r = np.asarray(frame.ranges_m, dtype=np.float64)
-    inten = np.asarray(frame.intensity, dtype=np.float32)
+    raw = np.asarray(frame.intensity)
+    inten = raw.astype(np.float32)
+    if raw.dtype.kind == "f":
+        inten = np.nan_to_num(inten, nan=0.0, posinf=0.0, neginf=0.0)
     if b.size > 1 and b[0] > b[-1]:
         b = b[::-1]
         inten = inten[:, ::-1]
-    pw = np.nan_to_num(inten, nan=0.0, posinf=0.0, neginf=0.0)
-    pw = np.ascontiguousarray(pw * pw)
+    pw = np.ascontiguousarray(inten)
+    np.multiply(pw, pw, out=pw)
     edges = np.empty(r.size + 1)
     if r.size > 1:
         edges[1:-1] = 0.5 * (r[:-1] + r[1:])
@@ -409,7 +422,7 @@ def _rough_blobs(ping: _Ping, size_m: float, n_peaks: int) -> tuple[list[dict[st
     fr = max(1, int(round(0.04 / ping.dr)))
     fb = max(1, int(round(0.5 * ping.bw / ping.db)))
     nr, nb = n_r // fr, n_b // fb
-    blk = pw[:nr * fr, :nb * fb].reshape(nr, fr, nb, fb).mean(axis=(1, 3))
+    blk = _block_mean(pw[:nr * fr, :nb * fb], fr, fb)
     edge = max(1, nb // 30)
     core = blk[:, edge:nb - edge]
     med = np.median(core, axis=1)
@@ -564,10 +577,12 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
 
 
 #: Factor on the fitted pose's standard deviations (the speckle-correlated sandwich
-#: estimate). Measured on the 28 article poses (seed 0): the pose errors are ~2.5x that
-#: estimate -- the footprint model's mismatch and the multi-modal cost, which no
-#: residual correlation of one ping shows (a longer correlation window changed nothing).
-_POSE_INFLATION = 3.0
+#: estimate). Measured on the 28 article poses (seed 0): the pose errors are ~2x that
+#: estimate -- the footprint model's mismatch, its small local minima and the
+#: multi-modal cost, which no residual correlation of one ping shows (a longer
+#: correlation window changed nothing). With it, the pose-level errors lie within 2
+#: sigma in 96 % (seed 0) and 100 % (seed 1, independent) of the poses.
+_POSE_INFLATION = 2.0
 #: Seed gain (over the background-only model, in noise variances) beyond which the
 #: weaker rough echoes are not tried: measured on 84 simulated pings the phantom's best
 #: seed gains 46..1360 and the other echoes' 1..76 (one 355, beside 1198).
@@ -718,7 +733,7 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
     step_b = max(1, int(round(0.5 * ping.bw / ping.db)))
     if (i1 - i0) < 8 * step_r or (j1 - j0) < 8 * step_b:
         return none
-    st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.003, 2)
+    st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.01, 2)
     try:
         res = least_squares(st.resid, q0, st.jac, method="trf", x_scale="jac",
                             max_nfev=max_nfev, bounds=(_LO, _HI), ftol=1e-7, xtol=1e-7)
