@@ -588,6 +588,10 @@ _POSE_INFLATION = 2.0
 #: seed gains 46..1360 and the other echoes' 1..76 (one 355, beside 1198).
 _CLEAR_GAIN = 150.0
 
+#: A second height is refined in the fine fit when its scanned cost is within this many
+#: noise variances of the best (the elevation of far plates is ambiguous).
+_HEIGHT_MARGIN = 60.0
+
 _LO = np.r_[np.full(3, -np.inf), -math.pi / 2]
 _HI = np.r_[np.full(3, np.inf), math.pi / 2]
 
@@ -741,15 +745,23 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
         return none
     # the height of the centre and the rotation are the least determined (at long
     # range above all): try a few others
-    dz, dyaw = np.meshgrid(np.linspace(-0.3, 0.3, 7) * size_m, np.radians([-10.0, 0.0, 10.0]))
+    dz, dyaw = np.meshgrid(np.linspace(-0.45, 0.45, 7) * size_m, np.radians([-10.0, 0.0, 10.0]))
     keep = (dz != 0) | (dyaw != 0)
     qs = np.repeat(res.x[None, :], int(keep.sum()), axis=0)
     qs[:, 2] += dz[keep]
     qs[:, 3] = np.clip(qs[:, 3] + dyaw[keep], -1.5, 1.5)
     cs = 0.5 * np.sum(st.resid_batch(qs) ** 2, axis=1)
-    if float(cs.min()) < res.cost:
+    # refine from the best scanned pose and from the best one at another height
+    order = np.argsort(cs)
+    tries = [int(order[0])]
+    other = [i for i in order[1:] if abs(qs[i, 2] - qs[order[0], 2]) > 0.2 * size_m]
+    s2 = 2.0 * float(res.cost) / max(1, st.data.size - 8)
+    # ... when that height is nearly as good (an elevation ambiguity, at long range)
+    if other and cs[other[0]] - min(float(cs[order[0]]), res.cost) < _HEIGHT_MARGIN * s2:
+        tries.append(int(other[0]))
+    for i in tries:
         try:
-            r2 = least_squares(st.resid, qs[int(np.argmin(cs))], st.jac, method="trf",
+            r2 = least_squares(st.resid, qs[i], st.jac, method="trf",
                                x_scale="jac", max_nfev=max_nfev, bounds=(_LO, _HI),
                                ftol=1e-7, xtol=1e-7)
             if r2.cost < res.cost and np.all(np.isfinite(r2.x)):
