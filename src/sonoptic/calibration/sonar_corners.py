@@ -673,7 +673,7 @@ def _coarse_fit(st: _Stage, starts: list[F64], size_m: float, max_nfev: int
         try:
             res = least_squares(st.resid, q0, st.jac, method="trf", x_scale="jac",
                                 max_nfev=max(5, max_nfev // 3), bounds=(_LO, _HI),
-                                ftol=1e-6, xtol=1e-6)
+                                ftol=1e-5, xtol=1e-4)
         except (ValueError, np.linalg.LinAlgError):
             continue
         if best is None or res.cost < best.cost:
@@ -696,7 +696,7 @@ def _coarse_fit(st: _Stage, starts: list[F64], size_m: float, max_nfev: int
         try:
             res = least_squares(st.resid, q1, st.jac, method="trf", x_scale="jac",
                                 max_nfev=max(5, max_nfev // 3), bounds=(_LO, _HI),
-                                ftol=1e-6, xtol=1e-6)
+                                ftol=1e-5, xtol=1e-4)
             if res.cost < best.cost and np.all(np.isfinite(res.x)):
                 best = res
         except (ValueError, np.linalg.LinAlgError):
@@ -740,7 +740,7 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
     st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.01, 2)
     try:
         res = least_squares(st.resid, q0, st.jac, method="trf", x_scale="jac",
-                            max_nfev=max_nfev, bounds=(_LO, _HI), ftol=1e-7, xtol=1e-7)
+                            max_nfev=max_nfev, bounds=(_LO, _HI), ftol=1e-6, xtol=1e-5)
     except (ValueError, np.linalg.LinAlgError):
         return none
     # the height of the centre and the rotation are the least determined (at long
@@ -763,7 +763,7 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
         try:
             r2 = least_squares(st.resid, qs[i], st.jac, method="trf",
                                x_scale="jac", max_nfev=max_nfev, bounds=(_LO, _HI),
-                               ftol=1e-7, xtol=1e-7)
+                               ftol=1e-6, xtol=1e-5)
             if r2.cost < res.cost and np.all(np.isfinite(r2.x)):
                 res = r2
         except (ValueError, np.linalg.LinAlgError):
