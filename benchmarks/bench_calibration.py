@@ -61,6 +61,7 @@ def _sonar_pings(ds: Path, manifest: dict) -> None:
     src = open_npz(ds / "sonar.npz")
     detect_sonar_corners(src[0], phantom=phantom)  # warm-up (imports, texture)
     wall, cpu, eb, er, found = [], [], [], [], 0
+    z_pose: list[tuple[float, float]] = []  # pose-level: mean error / its sigma
     for k, fr in enumerate(manifest["frames"]):
         ping = src[k]
         t0, c0 = time.perf_counter(), time.process_time()
@@ -69,9 +70,17 @@ def _sonar_pings(ds: Path, manifest: dict) -> None:
         cpu.append((time.process_time() - c0) * 1e3)
         truth = {c["id"]: c["sonar_polar"] for c in fr["truth"]["corners"]}
         found += int(res.found)
-        for i, c in enumerate(res.ids):
-            eb.append(math.degrees(res.bearing_rad[i] - truth[c]["bearing_rad"]))
-            er.append(res.range_m[i] - truth[c]["range_m"])
+        db = np.array([res.bearing_rad[i] - truth[c]["bearing_rad"]
+                       for i, c in enumerate(res.ids)])
+        d_r = np.array([res.range_m[i] - truth[c]["range_m"] for i, c in enumerate(res.ids)])
+        eb += list(np.degrees(db))
+        er += list(d_r)
+        if res.found and res.covariance is not None:
+            n = len(res.ids)
+            w = np.full(n, 1.0 / n)
+            cov = res.covariance
+            z_pose.append((float(db.mean() / math.sqrt(w @ cov[:n, :n] @ w)),
+                           float(d_r.mean() / math.sqrt(w @ cov[n:, n:] @ w))))
     src.close()
     n = len(wall)
     print_table("sonar corners per ping", [
@@ -82,6 +91,11 @@ def _sonar_pings(ds: Path, manifest: dict) -> None:
     print(f"found {found}/{n}; bearing RMS {np.sqrt(np.mean(e_b ** 2)):.3f} deg "
           f"(mean {e_b.mean():+.3f}), range RMS {np.sqrt(np.mean(e_r ** 2)) * 100:.2f} cm "
           f"(mean {e_r.mean() * 100:+.2f})")
+    z = np.abs(np.asarray(z_pose))
+    if z.size:
+        print(f"pose-level errors (mean over a ping's corners, against the covariance) within "
+              f"2 sigma: bearing {np.mean(z[:, 0] <= 2):.2f}, range {np.mean(z[:, 1] <= 2):.2f}; "
+              f"within 1 sigma: {np.mean(z[:, 0] <= 1):.2f}, {np.mean(z[:, 1] <= 1):.2f}")
 
 
 def main() -> None:
