@@ -753,7 +753,7 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
     cs = 0.5 * np.sum(st.resid_batch(qs) ** 2, axis=1)
     # refine from the best scanned pose and from the best one at another height
     order = np.argsort(cs)
-    tries = [int(order[0])]
+    tries = [int(order[0])] if float(cs[order[0]]) < res.cost else []
     other = [i for i in order[1:] if abs(qs[i, 2] - qs[order[0], 2]) > 0.2 * size_m]
     s2 = 2.0 * float(res.cost) / max(1, st.data.size - 8)
     # ... when that height is nearly as good (an elevation ambiguity, at long range)
