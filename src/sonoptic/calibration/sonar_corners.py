@@ -491,12 +491,14 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
                          sigma_scale: float = 1.0, n_candidates: int = 2) -> SonarCorners:
     """Find the phantom's sonar corners in a polar sonar frame by fitting its footprint.
 
-    The strongest plate-sized echoes of the frame give rough centres, bearing spreads
-    and the slope of range along bearing (the plate's rotation); a few seeds around
-    them (centre elevations, rotations) are scored on a coarse sampling, the best are
-    refined by least squares and the candidate gaining most over the background-only
-    model wins; its pose -- centre ``(x, y, z)`` in the level frame and rotation about
-    the vertical -- is then refined on cells of about 2 cm x half a beam width over the
+    The strongest plate-sized echoes of the frame give rough centres, bearing extents
+    and the slope of range along bearing (the plate's rotation); seeds around each
+    (distances, centre elevations, rotations, slides along the plate) are scored on a
+    coarse sampling in one vectorised call, strongest echo first until one is clearly
+    plate-like; the candidate whose best seed gains most over the background-only model
+    is refined by least squares (with scans of the centre's height); its pose --
+    centre ``(x, y, z)`` in the level frame and rotation about the vertical -- is then
+    refined on cells of about 2 cm x half a beam width over the
     plate's footprint. The echo levels of aluminium (frame and metal plates, at the
     phantom's relative backscatter), acrylic, a constant and the fan's median echo per
     range are solved, non-negative, for each pose. For every (range cell, beam) the
@@ -525,8 +527,8 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     sigma_scale : float
         Factor on the reported sigmas (the covariance scales by its square).
     n_candidates : int
-        Rough echo peaks (plate-sized, apart) tried; the one whose coarse fit gains most
-        over the background-only model (in noise variances) is refined.
+        Rough echo peaks (plate-sized, apart) at most tried; the one whose best seed
+        gains most over the background-only model (in noise variances) is refined.
 
     Returns
     -------
