@@ -121,9 +121,9 @@ def test_fully_automatic_calibration(small_dataset):
     res = calibrate_dataset(small_dataset)
     js = res.to_json()
     # measured (10 poses, 640x360) with the batched footprint fit: sonar found 100 %,
-    # 0.14 deg / 2.1 cm RMS; errors 5.5 / 4.9 cm, roll 0.004 / 0.03 deg, yaw 0.51 / 0.68 deg,
-    # pitch 2.5 / 2.3 deg (the solver takes the corners of one ping as independent; at
-    # 1080p on the 28 poses: 3.2 cm, yaw 0.34 / 0.30 deg, pitch 1.45 / 1.39 deg)
+    # 0.15 deg / 1.9 cm RMS; errors 3.5 / 2.3 cm, roll 0.006 / 0.02 deg, yaw 0.64 / 0.55 deg,
+    # pitch 2.1 / 1.9 deg (the solver takes the corners of one ping as independent; at
+    # 1080p on the 28 poses: 4.0 cm, yaw 0.38 / 0.26 deg, pitch 1.37 / 1.31 deg)
     assert js["sonar"]["found_fraction"] >= 0.9
     assert js["sonar"]["rms_bearing_deg"] < 0.4 and js["sonar"]["rms_range_m"] < 0.04
     for cam in ("camera1", "camera2"):
