@@ -2,10 +2,15 @@
 
 :class:`Engine` takes frame sets from a :class:`~sonoptic.app.source.RigSource`, renders
 the panes under the current :class:`~sonoptic.app.views.ViewSettings`, encodes each as
-JPEG once and hands it to the :class:`~sonoptic.app.hub.FrameHub`. A second thread
-computes the image-quality figures (UIQM, UCIQE of the camera panes, CNR of the sonar
-pane) at a low rate from the newest images, off the frame path. :meth:`Engine.command`
-validates and executes one control message (the same for the WebSocket and HTTP).
+JPEG once (shared by every client) and hands it to the :class:`~sonoptic.app.hub.FrameHub`.
+Only panes someone watches are rendered (all of them while nobody streams, for the HTTP
+API), each at the largest size a viewer shows it (the box its stream names), and a
+render always starts from the newest frame set, so nothing stale is queued. The render
+runs on its own thread (OpenCV releases the GIL), never on the server's event loop.
+A second thread computes the image-quality figures (UIQM, UCIQE of the camera panes,
+CNR of the sonar pane) at a low rate from the newest images, off the frame path.
+:meth:`Engine.command` validates and executes one control message (the same for the
+WebSocket and HTTP).
 """
 
 from __future__ import annotations
@@ -135,6 +140,9 @@ class Engine:
         self.capture_log: dict[int, int] = {}
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="sonoptic-jpeg")
         self.stereo = StereoPlaneFitter()
+        self._render_lock = threading.Lock()  # the loop's and a snapshot's render
+        self._timings: deque[dict[str, float]] = deque(maxlen=50)
+        self.watched: tuple[str, ...] = PANES
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -169,10 +177,28 @@ class Engine:
                 self.render_error = f"{type(exc).__name__}: {exc}"
                 time.sleep(0.05)
 
+    def _targets(self) -> tuple[tuple[str, ...], dict[str, tuple[int, int] | None]]:
+        """The panes to render and the box each is shown in (None: full size)."""
+        viewers = self.hub.viewers()
+        if not viewers:  # nobody streams: every pane at full size (HTTP API, tests)
+            return PANES, {}
+        display: dict[str, tuple[int, int] | None] = {}
+        for pane, boxes in viewers.items():
+            known = [b for b in boxes if b is not None]
+            display[pane] = (None if len(known) < len(boxes) else
+                             (max(b[0] for b in known), max(b[1] for b in known)))
+        return tuple(p for p in PANES if p in viewers), display
+
     def _render(self, fs: FrameSet) -> None:
         with self._settings_lock:
             s = self.settings
-        panes = render_panes(fs, s, fan_height=self.fan_height, stereo=self.stereo)
+        want, display = self._targets()
+        self.watched = want
+        t_start = time.perf_counter()
+        with self._render_lock:
+            panes = render_panes(fs, s, fan_height=self.fan_height, stereo=self.stereo,
+                                 panes=want, display=display)
+        t_render = time.perf_counter()
         params = [cv2.IMWRITE_JPEG_QUALITY, s.jpeg_quality]
         if self.stamp:
             self.capture_log[fs.seq] = fs.capture_wall_ns
@@ -190,10 +216,17 @@ class Engine:
         for name, rgb, jpeg in self._pool.map(encode, list(panes.images.items())):
             if jpeg is None:
                 continue
-            self._rgb[name] = rgb
+            # quality figures from the working-size camera image (not the display size)
+            self._rgb[name] = panes.work.get(name, rgb)
             self.hub.publish(name, EncodedFrame(fs.seq, jpeg, rgb, fs.capture_wall_ns,
                                                 fs.timestamp_ns))
             self._rates[name].add(time.monotonic(), (time.time_ns() - fs.capture_wall_ns) / 1e6)
+        t_end = time.perf_counter()
+        self._timings.append({**panes.timings, "render": (t_render - t_start) * 1e3,
+                              "encode": (t_end - t_render) * 1e3,
+                              "total": (t_end - t_start) * 1e3,
+                              "age_at_start": (time.time_ns() - fs.capture_wall_ns) / 1e6
+                              - (t_end - t_start) * 1e3})
         if self.stamp:
             if len(self.capture_log) > 5000:
                 for k in sorted(self.capture_log)[:1000]:
@@ -221,9 +254,14 @@ class Engine:
 
         while not self._stop.wait(self.metrics_period_s):
             out: dict[str, dict[str, float | None]] = {}
+            watched = self.watched
             for name in ("camera1", "camera2", "fused"):
                 img = self._rgb.get(name)
                 if img is None or self.hub.latest(name) is None:
+                    continue
+                if name not in watched:  # nobody looks: keep the last figures
+                    if name in self.metrics:
+                        out[name] = self.metrics[name]
                     continue
                 try:
                     with warnings.catch_warnings():
@@ -260,14 +298,29 @@ class Engine:
                         "height": None if fr is None else int(fr.rgb.shape[0]),
                         "seq": None if fr is None else fr.seq,
                         "error": self.pane_errors.get(p),
-                        "note": self.pane_notes.get(p)}
+                        "note": self.pane_notes.get(p),
+                        "watched": p in self.watched}
         with self._settings_lock:
             current = self.settings
         return {"type": "status", "time": datetime.now(UTC).isoformat(timespec="seconds"),
                 "panes": panes, "metrics": self.metrics, "devices": self.source.status(),
                 "settings": current.to_dict(), "enhancement": current.enhancement_summary(),
                 "presets": _PRESETS, "fan": self._fan, "render_error": self.render_error,
-                "sonar_max_range_m": self._sonar_max_m}
+                "sonar_max_range_m": self._sonar_max_m, "stage_ms": self.stage_ms()}
+
+    def stage_ms(self) -> dict[str, float]:
+        """Median milliseconds per render stage over the last 50 frame sets.
+
+        Keys: the :func:`~sonoptic.app.views.render_panes` stages (``camera_resize``,
+        ``camera_enhance``, ``sonar_prepare``, ``fan``, ``overlay``, ``fusion``,
+        ``display_resize``), ``render`` (all of them), ``encode`` (JPEG of the watched
+        panes and hand-off), ``total``, and ``age_at_start`` (how old the frame set was
+        when its render started: capture, synchronisation and waiting).
+        """
+        rows = list(self._timings)
+        if not rows:
+            return {}
+        return {k: round(float(np.median([r.get(k, 0.0) for r in rows])), 2) for k in rows[-1]}
 
     # ----------------------------------------------------------------- commands
     def command(self, msg: Any, *, client: str = "") -> dict[str, Any]:
@@ -388,12 +441,26 @@ class Engine:
             raise SecurityError(f"snapshot {name!r} exists already in the output folder")
         folder.mkdir()
         files = []
+        fs = self.source.latest()
+        full: dict[str, NDArray[np.uint8]] = {}
+        if fs is not None:  # every pane of the newest frame set at full size
+            with self._settings_lock:
+                s = self.settings
+            try:
+                with self._render_lock:
+                    full = render_panes(fs, s, fan_height=self.fan_height,
+                                        stereo=self.stereo).images
+            except Exception:  # the panes as last shown, then
+                full = {}
         for pane in PANES:
-            fr = self.hub.latest(pane)
-            if fr is None:
-                continue
+            img = full.get(pane)
+            if img is None:
+                fr = self.hub.latest(pane)
+                if fr is None:
+                    continue
+                img = fr.rgb
             path = folder / f"{pane}.png"
-            cv2.imwrite(str(path), cv2.cvtColor(fr.rgb, cv2.COLOR_RGB2BGR))
+            cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
             files.append(path.name)
         status = self.status()
         meta = {"time": status["time"], "metrics": self.metrics, "panes": status["panes"],

@@ -9,7 +9,11 @@ and neither the other clients nor the capture ever wait for it.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +42,42 @@ class FrameHub:
         self._latest: dict[str, EncodedFrame] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._events: dict[str, asyncio.Event] = {}
+        self._viewers: dict[int, tuple[str, tuple[int, int] | None]] = {}
+        self._ids = itertools.count()
+        self._touched: dict[str, float] = {}
+
+    #: Seconds a single-frame request (:meth:`touch`) keeps its pane watched.
+    TOUCH_S = 3.0
+
+    @contextmanager
+    def watch(self, pane: str, box: tuple[int, int] | None = None) -> Iterator[int]:
+        """Count one viewer of ``pane`` (shown in ``box`` = (w, h) device px, None:
+        unknown) while the ``with`` block runs."""
+        with self._lock:
+            key = next(self._ids)
+            self._viewers[key] = (pane, box)
+        try:
+            yield key
+        finally:
+            with self._lock:
+                self._viewers.pop(key, None)
+
+    def touch(self, pane: str) -> None:
+        """A single-frame request for ``pane``: watched (at full size) for a few seconds."""
+        with self._lock:
+            self._touched[pane] = time.monotonic()
+
+    def viewers(self) -> dict[str, list[tuple[int, int] | None]]:
+        """Watched panes: pane -> the boxes of its viewers (None: no size given)."""
+        now = time.monotonic()
+        out: dict[str, list[tuple[int, int] | None]] = {}
+        with self._lock:
+            for pane, box in self._viewers.values():
+                out.setdefault(pane, []).append(box)
+            for pane, t in self._touched.items():
+                if now - t <= self.TOUCH_S:
+                    out.setdefault(pane, []).append(None)
+        return out
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
         """Attach the server's event loop (wake-ups are scheduled on it)."""

@@ -4,7 +4,9 @@ Routes
 ------
 ``GET /``                 the page (needs the token; sets a same-site cookie for the rest)
 ``GET /static/...``       page assets (plain HTML/JS/CSS shipped in the package)
-``GET /stream/{pane}``    MJPEG (``multipart/x-mixed-replace``) of one pane
+``GET /stream/{pane}``    MJPEG (``multipart/x-mixed-replace``) of one pane; ``?w=&h=``:
+                          the box the pane is shown in (device px), so the server
+                          renders and sends it at that size
 ``GET /api/frame/{pane}`` the newest JPEG of one pane
 ``GET /api/status``       the telemetry message as JSON
 ``POST /api/command``     one control message (JSON), same as over the WebSocket
@@ -70,6 +72,23 @@ class ServerConfig:
     status_period_s: float = 0.5
 
 
+#: Largest display box a stream may ask for (pixels per side).
+MAX_BOX_PX = 8192
+
+
+def _box(w: str | None, h: str | None) -> tuple[int, int] | None | str:
+    """The ``w``/``h`` query of a stream as a box, None when absent, or the error text."""
+    if w is None and h is None:
+        return None
+    try:
+        bw, bh = int(w or ""), int(h or "")
+    except ValueError:
+        return f"'w' and 'h' must both be integers (pixels), got w={w!r}, h={h!r}"
+    if not (16 <= bw <= MAX_BOX_PX and 16 <= bh <= MAX_BOX_PX):
+        return f"'w' and 'h' must be within 16..{MAX_BOX_PX} pixels, got w={bw}, h={bh}"
+    return bw, bh
+
+
 def _static_dir() -> Path:
     return Path(str(resources.files("sonoptic.app") / "static"))
 
@@ -105,16 +124,22 @@ def create_app(engine: Engine, config: ServerConfig) -> Starlette:
         if pane not in PANES:
             return PlainTextResponse(f"404: no pane {pane!r}; panes: {list(PANES)}\n", 404)
 
+        box = _box(request.query_params.get("w"), request.query_params.get("h"))
+        if isinstance(box, str):
+            return PlainTextResponse(f"400: {box}\n", 400, headers=_HEADERS)
+
         async def parts() -> AsyncIterator[bytes]:
             last = 0
-            while True:
-                fr = await engine.hub.next(pane, last, timeout=1.0)
-                if fr is None:
-                    continue
-                last = fr.seq
-                head = (f"--{_BOUNDARY}\r\nContent-Type: image/jpeg\r\n"
-                        f"Content-Length: {len(fr.jpeg)}\r\nX-Frame-Seq: {fr.seq}\r\n\r\n")
-                yield head.encode("ascii") + fr.jpeg + b"\r\n"
+            with engine.hub.watch(pane, box):  # counted while the client reads
+                while True:
+                    fr = await engine.hub.next(pane, last, timeout=1.0)
+                    if fr is None:
+                        continue
+                    last = fr.seq
+                    head = (f"--{_BOUNDARY}\r\nContent-Type: image/jpeg\r\n"
+                            f"Content-Length: {len(fr.jpeg)}\r\nX-Frame-Seq: {fr.seq}"
+                            "\r\n\r\n")
+                    yield head.encode("ascii") + fr.jpeg + b"\r\n"
 
         return StreamingResponse(parts(), media_type=f"multipart/x-mixed-replace; "
                                                      f"boundary={_BOUNDARY}",
@@ -126,6 +151,7 @@ def create_app(engine: Engine, config: ServerConfig) -> Starlette:
         pane = request.path_params["pane"]
         if pane not in PANES:
             return PlainTextResponse(f"404: no pane {pane!r}; panes: {list(PANES)}\n", 404)
+        engine.hub.touch(pane)
         fr = engine.hub.latest(pane)
         if fr is None:
             return PlainTextResponse(f"503: no frame yet on pane {pane!r}\n", 503)

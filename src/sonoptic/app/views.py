@@ -36,7 +36,8 @@ from sonoptic.sonar.enhance import SONAR_PRESETS, SonarEnhanceParams, enhance_so
 from sonoptic.sonar.frame import SonarFrame
 
 __all__ = ["CAMERA_PRESET_CONTROLS", "PANES", "SONAR_PRESET_CONTROLS", "ControlError",
-           "PaneImages", "ViewSettings", "render_panes", "sonar_display_frame"]
+           "PaneImages", "ViewSettings", "fit_size", "render_panes", "shrink",
+           "sonar_display_frame"]
 
 #: The video panes, in page order.
 PANES: tuple[str, ...] = ("camera1", "camera2", "sonar", "fused")
@@ -262,13 +263,66 @@ def _camera_params(preset: str, values: tuple[tuple[str, Any], ...]) -> EnhanceP
 
 @dataclass
 class PaneImages:
-    """RGB images by pane name plus the fan geometry (for the measuring tool)."""
+    """RGB images by pane name plus the fan geometry (for the measuring tool).
+
+    ``images`` are at the size they are shown (see ``display`` of :func:`render_panes`);
+    ``work`` holds the camera panes at their working size (``camera_max_width``), before
+    the last shrink to the display, for size-independent quality figures. ``timings``:
+    milliseconds per stage of this render (see :func:`render_panes`).
+    """
 
     images: dict[str, NDArray[np.uint8]]
     fan_geometry: fanmod.FanGeometry | None
     sonar_polar: NDArray[Any] | None  # displayed polar intensity (for CNR)
     errors: dict[str, str] = dataclasses.field(default_factory=dict)  # pane -> why missing
     notes: dict[str, str] = dataclasses.field(default_factory=dict)  # pane -> shown caveat
+    work: dict[str, NDArray[np.uint8]] = dataclasses.field(default_factory=dict)
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+
+
+#: Display boxes are rounded up to this many pixels, so a window resized by a few pixels
+#: keeps the cached fan geometry and fusion maps.
+DISPLAY_STEP_PX = 32
+
+
+def fit_size(size: tuple[int, int], box: tuple[int, int] | None) -> tuple[int, int]:
+    """``size`` (w, h) scaled down to fit inside ``box`` (w, h), keeping its aspect.
+
+    Never scales up; ``box`` None (or a zero side) leaves that side free.
+    """
+    w, h = size
+    if box is None:
+        return w, h
+    bw, bh = box
+    f = min(1.0, bw / w if bw > 0 else 1.0, bh / h if bh > 0 else 1.0)
+    return max(1, round(w * f)), max(1, round(h * f))
+
+
+def shrink(img: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.uint8]:
+    """``img`` scaled down to ``size`` (w, h), anti-aliased and fast.
+
+    Halving steps with :func:`cv2.pyrDown` (Gaussian pre-filter) while the image is at
+    least twice the target, then bilinear for the rest (a ratio in (0.5, 1]); costs
+    ~1-2 ms for 1280x720 where ``INTER_AREA`` at a non-integer ratio takes ~12 ms.
+    Returns ``img`` itself when it is not larger than ``size``.
+    """
+    w, h = size
+    if img.shape[1] <= w and img.shape[0] <= h:
+        return img
+    out = img
+    while out.shape[1] >= 2 * w and out.shape[0] >= 2 * h:
+        out = np.asarray(cv2.pyrDown(out), dtype=np.uint8)
+    if out.shape[1] != w or out.shape[0] != h:
+        out = np.asarray(cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR),
+                         dtype=np.uint8)
+    return out
+
+
+def _snap(box: tuple[int, int] | None) -> tuple[int, int] | None:
+    if box is None:
+        return None
+    s = DISPLAY_STEP_PX
+    return tuple(max(s, -(-int(v) // s) * s) for v in box)  # type: ignore[return-value]
 
 
 #: Rings and labels: the fan is shown at about half its pixel size in a pane, so the
@@ -311,81 +365,162 @@ def sonar_display_frame(frame: SonarFrame, s: ViewSettings) -> SonarFrame:
 
 
 def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
-                 stereo: StereoPlaneFitter | None = None) -> PaneImages:
-    """Render every pane of frame set ``fs`` under settings ``s``.
+                 stereo: StereoPlaneFitter | None = None,
+                 panes: Any = None,
+                 display: dict[str, tuple[int, int] | None] | None = None) -> PaneImages:
+    """Render the panes of frame set ``fs`` under settings ``s``.
 
-    ``stereo`` fits the scene plane of the ``"stereo"`` fusion method; without it (or
-    while it has no plane) the fused pane uses the centre plane and says why in
-    ``notes``.
+    Parameters
+    ----------
+    fs : FrameSet
+        The sensor data.
+    s : ViewSettings
+        The display controls.
+    fan_height : int
+        Tallest fan image in pixels (also capped by ``s.fan_max_height``).
+    stereo : StereoPlaneFitter, optional
+        Fits the scene plane of the ``"stereo"`` fusion method; without it (or while it
+        has no plane) the fused pane uses the centre plane and says why in ``notes``.
+    panes : iterable of str, optional
+        The panes to deliver (default all); work only the others need is still done
+        (the fused pane needs its camera and the fan), nothing else.
+    display : dict of pane to (w, h) or None, optional
+        The box each pane is shown in, in device pixels (None or absent: no limit).
+        Camera panes are enhanced at their working size (``camera_max_width``) and then
+        shrunk to the box; the sonar and fused fans are drawn at the box size (rounded up
+        to :data:`DISPLAY_STEP_PX`), so what is sent is what the browser shows, at the
+        browser's own pixel count.
 
     Missing sensors give no image for their pane (the page shows "no signal").
+    ``timings`` of the result: ms of ``camera_resize``, ``camera_enhance``,
+    ``sonar_prepare`` (range cut, enhancement, gain), ``fan`` (warp, colormap, outside),
+    ``overlay``, ``fusion``, ``display_resize``.
     """
+    want = set(PANES if panes is None else panes)
+    display = display or {}
     images: dict[str, NDArray[np.uint8]] = {}
+    work: dict[str, NDArray[np.uint8]] = {}
     errors: dict[str, str] = {}
     notes: dict[str, str] = {}
+    tm = dict.fromkeys(("camera_resize", "camera_enhance", "sonar_prepare", "fan", "overlay",
+                        "fusion", "display_resize"), 0.0)
+    clock = time.perf_counter
+
+    def lap(key: str, t0: float) -> float:
+        t1 = clock()
+        tm[key] += (t1 - t0) * 1e3
+        return t1
+
     full_size: dict[str, tuple[int, int]] = {}
+    fan_wanted = bool(want & {"sonar", "fused"})
     for name in ("camera1", "camera2"):
         img = fs.images.get(name)
         if img is None:
             continue
         h0, w0 = img.shape[:2]
         full_size[name] = (w0, h0)
+        if name not in want and not (fan_wanted and "fused" in want
+                                     and name == s.fusion_camera):
+            continue
+        t0 = clock()
         if 0 < s.camera_max_width < w0:  # at pane resolution: less to enhance and encode
             size = (s.camera_max_width, max(1, round(h0 * s.camera_max_width / w0)))
-            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+            img = shrink(img, size)
+        t0 = lap("camera_resize", t0)
         if s.enhance_camera:
             img = enhance(img, s.camera_params())
-        images[name] = img
+        lap("camera_enhance", t0)
+        work[name] = img
+    for name in ("camera1", "camera2"):
+        if name in want and name in work:
+            t0 = clock()
+            img = work[name]
+            images[name] = shrink(img, fit_size((img.shape[1], img.shape[0]),
+                                                _snap(display.get(name))))
+            lap("display_resize", t0)
     geom = None
     polar = None
-    if fs.sonar is not None:
+    if fs.sonar is not None and fan_wanted:
+        t0 = clock()
         disp = sonar_display_frame(fs.sonar, s)
         polar = disp.intensity
+        t0 = lap("sonar_prepare", t0)
         height = min(fan_height, s.fan_max_height) if s.fan_max_height > 0 else fan_height
-        geom = fanmod.fan_geometry(disp.bearings_rad, disp.ranges_m, height=height)
+        boxes = [b for p in ("sonar", "fused") if p in want
+                 and (b := _snap(display.get(p))) is not None]
+        width = None
+        if boxes and len(boxes) == len(want & {"sonar", "fused"}):
+            height = min(height, max(b[1] for b in boxes))
+            width = max(b[0] for b in boxes)
+        geom = fanmod.fan_geometry(disp.bearings_rad, disp.ranges_m, height=height,
+                                   width=width)
         fan8 = geom.warp(polar)
         rgb = fanmod.colorize(fan8, s.colormap)
         geom.set_outside(rgb, (12, 16, 22))
-        base = rgb.copy() if s.rings or s.bearing_lines else rgb
+        base = rgb.copy() if (s.rings or s.bearing_lines) and "fused" in want else rgb
+        t0 = lap("fan", t0)
         if s.rings or s.bearing_lines:
             fanmod.draw_overlay(rgb, geom, rings=s.rings, bearing_lines=s.bearing_lines,
                                 **_OVERLAY_STYLE)
-        images["sonar"] = rgb
-        cam = images.get(s.fusion_camera)
-        if cam is not None and cam.shape[1::-1] != full_size[s.fusion_camera]:
-            # the fusion maps are for the calibrated (full) camera size
-            cam = np.asarray(cv2.resize(cam, full_size[s.fusion_camera],
-                                        interpolation=cv2.INTER_LINEAR), dtype=np.uint8)
-        calib = fs.calibration if fs.calibration is not None else fs.rig
-        if cam is None:
-            errors["fused"] = f"no image from {s.fusion_camera}"
-        elif calib is None:
-            errors["fused"] = "no calibration: give the rig a calibration file"
-        else:
-            try:
-                plane = None
-                method = s.fusion_method
-                if method == "stereo":  # raw frames: what the calibration is for
-                    try:
-                        if stereo is None:
-                            raise FusionError("no stereo fitter")
-                        plane = stereo.plane(fs.images, calib, now=time.monotonic())
-                        notes["fused"] = (f"stereo plane {plane.offset_m:.2f} m")
-                    except FusionError as exc:  # no plane (yet): the centre plane meanwhile
-                        method = "plane"
-                        notes["fused"] = f"centre plane ({exc})"
-                if s.fusion_view == "fan":
-                    fused = fuse_on_fan(cam, base, geom, calib, s.fusion_camera,
-                                        method=method, mode=s.fusion_mode,
-                                        opacity=s.opacity, plane=plane)
-                    if s.rings or s.bearing_lines:
-                        fanmod.draw_overlay(fused, geom, rings=s.rings,
-                                            bearing_lines=s.bearing_lines, **_OVERLAY_STYLE)
-                else:
-                    fused = fuse_on_camera(cam, disp, calib, s.fusion_camera,
-                                           colormap="turbo", method=method,
-                                           opacity=s.opacity, plane=plane)
-                images["fused"] = fused
-            except Exception as exc:  # one pane failing must not stop the others
-                errors["fused"] = f"fusion failed: {type(exc).__name__}: {exc}"
-    return PaneImages(images, geom, polar, errors, notes)
+        lap("overlay", t0)
+        if "sonar" in want:
+            images["sonar"] = rgb
+        if "fused" in want:
+            _render_fused(fs, s, geom, base, disp, work, full_size, images, errors, notes,
+                          stereo, tm, display)
+    return PaneImages(images, geom, polar, errors, notes, work, tm)
+
+
+def _render_fused(fs: Any, s: ViewSettings, geom: fanmod.FanGeometry,
+                  base: NDArray[np.uint8], disp: SonarFrame,
+                  work: dict[str, NDArray[np.uint8]], full_size: dict[str, tuple[int, int]],
+                  images: dict[str, NDArray[np.uint8]], errors: dict[str, str],
+                  notes: dict[str, str], stereo: StereoPlaneFitter | None,
+                  tm: dict[str, float], display: dict[str, tuple[int, int] | None]) -> None:
+    """The fused pane (into ``images["fused"]``, or why not into ``errors``)."""
+    t0 = time.perf_counter()
+    cam = work.get(s.fusion_camera)
+    if cam is not None and cam.shape[1::-1] != full_size[s.fusion_camera]:
+        # the fusion maps are for the calibrated (full) camera size
+        cam = np.asarray(cv2.resize(cam, full_size[s.fusion_camera],
+                                    interpolation=cv2.INTER_LINEAR), dtype=np.uint8)
+    calib = fs.calibration if fs.calibration is not None else fs.rig
+    if cam is None:
+        errors["fused"] = f"no image from {s.fusion_camera}"
+    elif calib is None:
+        errors["fused"] = "no calibration: give the rig a calibration file"
+    else:
+        try:
+            plane = None
+            method = s.fusion_method
+            if method == "stereo":  # raw frames: what the calibration is for
+                try:
+                    if stereo is None:
+                        raise FusionError("no stereo fitter")
+                    plane = stereo.plane(fs.images, calib, now=time.monotonic())
+                    notes["fused"] = (f"stereo plane {plane.offset_m:.2f} m")
+                except FusionError as exc:  # no plane (yet): the centre plane meanwhile
+                    method = "plane"
+                    notes["fused"] = f"centre plane ({exc})"
+            if s.fusion_view == "fan":
+                fused = fuse_on_fan(cam, base, geom, calib, s.fusion_camera,
+                                    method=method, mode=s.fusion_mode,
+                                    opacity=s.opacity, plane=plane)
+                if s.rings or s.bearing_lines:
+                    fanmod.draw_overlay(fused, geom, rings=s.rings,
+                                        bearing_lines=s.bearing_lines, **_OVERLAY_STYLE)
+            else:
+                fused = fuse_on_camera(cam, disp, calib, s.fusion_camera,
+                                       colormap="turbo", method=method,
+                                       opacity=s.opacity, plane=plane)
+                t1 = time.perf_counter()
+                tm["fusion"] += (t1 - t0) * 1e3
+                t0 = t1
+                fused = shrink(fused, fit_size((fused.shape[1], fused.shape[0]),
+                                               _snap(display.get("fused"))))
+                tm["display_resize"] += (time.perf_counter() - t0) * 1e3
+                t0 = time.perf_counter()
+            images["fused"] = fused
+        except Exception as exc:  # one pane failing must not stop the others
+            errors["fused"] = f"fusion failed: {type(exc).__name__}: {exc}"
+    tm["fusion"] += (time.perf_counter() - t0) * 1e3

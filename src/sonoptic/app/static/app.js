@@ -28,15 +28,54 @@ function banner(text) {
 }
 
 // ------------------------------------------------------------------ streams
-function streamUrl(pane) {
-  return `/stream/${pane}?token=${encodeURIComponent(TOKEN)}&t=${Date.now()}`;
+// Each visible pane streams at the size it is shown (device pixels, rounded up to 32 px so
+// small resizes keep the stream); a hidden pane (another one enlarged, or the tab hidden)
+// has no stream, so the server neither renders nor sends it.
+const BOX_STEP = 32;
+function paneBox(img) {
+  const view = img.closest(".view");
+  const r = view.getBoundingClientRect();
+  if (document.hidden || view.offsetParent === null || r.width < 8 || r.height < 8) return null;
+  const d = window.devicePixelRatio || 1;
+  const snap = (v) => Math.max(BOX_STEP, Math.ceil(v * d / BOX_STEP) * BOX_STEP);
+  return [snap(r.width), snap(r.height)];
+}
+function streamUrl(pane, box) {
+  return `/stream/${pane}?token=${encodeURIComponent(TOKEN)}&w=${box[0]}&h=${box[1]}&t=${Date.now()}`;
+}
+function refreshStreams() {
+  for (const img of $$("img[data-stream]")) {
+    const pane = img.dataset.stream;
+    const box = paneBox(img);
+    const key = box ? box.join("x") : "";
+    if (key === (img.dataset.want || "")) continue;
+    img.dataset.want = key;
+    if (box) img.src = streamUrl(pane, box);
+    else img.removeAttribute("src");  // ends the stream: nothing rendered or sent for it
+  }
+}
+let refreshTimer = null;
+function scheduleRefresh(ms = 250) {
+  clearTimeout(refreshTimer);
+  refreshTimer = setTimeout(refreshStreams, ms);
 }
 function startStreams() {
   for (const img of $$("img[data-stream]")) {
-    const pane = img.dataset.stream;
-    img.onerror = () => { setTimeout(() => { img.src = streamUrl(pane); }, 1000); };
-    img.src = streamUrl(pane);
+    img.onerror = () => {
+      if (!img.dataset.want) return;  // stopped on purpose
+      setTimeout(() => {
+        const box = paneBox(img);
+        if (box && img.dataset.want) { img.dataset.want = box.join("x"); img.src = streamUrl(img.dataset.stream, box); }
+      }, 1000);
+    };
   }
+  refreshStreams();
+  if (window.ResizeObserver) {
+    const ro = new ResizeObserver(() => scheduleRefresh());
+    for (const v of $$(".view")) ro.observe(v);
+  }
+  window.addEventListener("resize", () => scheduleRefresh());
+  document.addEventListener("visibilitychange", () => scheduleRefresh(document.hidden ? 0 : 50));
 }
 
 // ------------------------------------------------------------------ websocket
@@ -138,7 +177,7 @@ function onStatus(st) {
   for (const p of PANES) {
     const ps = st.panes[p];
     const fig = $(`.pane[data-pane="${p}"]`);
-    fig.classList.toggle("dead", !ps.live);
+    fig.classList.toggle("dead", !ps.live && ps.watched !== false);
     $(".nosignal", fig).textContent = ps.error && !ps.live ? ps.error : "NO SIGNAL";
     const m = st.metrics[p] || {};
     let figs = `${ps.fps.toFixed(1)} fps · ${ps.latency_ms == null ? "–" : ps.latency_ms.toFixed(0)} ms`;
@@ -284,8 +323,9 @@ function enlarge(pane) {
   const fig = pane && $(`.pane[data-pane="${pane}"]`);
   const already = fig && fig.classList.contains("big");
   for (const f of $$(".pane")) f.classList.remove("big");
-  if (!fig || already) { grid.classList.remove("single"); return; }
-  fig.classList.add("big"); grid.classList.add("single");
+  if (!fig || already) grid.classList.remove("single");
+  else { fig.classList.add("big"); grid.classList.add("single"); }
+  scheduleRefresh(0);  // hidden panes stop streaming, the big one streams larger
 }
 
 function bindActions() {
