@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -152,15 +153,18 @@ def run(source_kind: str, *, seconds: float, browsers: int, size: tuple[int, int
                 for pg in pages:
                     logs.append(pg.evaluate("window.__log"))
                     pg.evaluate("window.__log = []")
+                status = engine.status()  # while the browsers still watch
+                load = os.getloadavg()
                 for b in bs:
                     b.close()
-            status = engine.status()
             cap = dict(engine.capture_log)
         finally:
             server.should_exit = True
             th.join(timeout=15)
     res: dict[str, Any] = {"source": source_kind, "size": f"{size[0]}x{size[1]}",
-                           "browsers": browsers, "seconds": seconds, "panes": {}}
+                           "browsers": browsers, "seconds": seconds, "panes": {},
+                           "stage_ms": status.get("stage_ms", {}),
+                           "load_average": [round(v, 2) for v in load]}
     for p in PANES:
         fps_b, lat = [], []
         for log in logs:
@@ -198,6 +202,9 @@ def main() -> None:
             fb = "/".join(f"{f:.1f}" for f in v["fps_per_browser"])
             print(f"{kind:<6} {p:<8} {v['frame_px']:>10} {v['server_fps']:>10} {fb:>16} "
                   f"{v['latency_median_ms']!s:>10} {v['latency_p95_ms']!s:>8}")
+        print(f"{kind}: server stages, median ms per frame set: "
+              + ", ".join(f"{k} {v}" for k, v in r["stage_ms"].items()))
+        print(f"{kind}: load average at the end (1/5/15 min): {r['load_average']}")
 
 
 if __name__ == "__main__":

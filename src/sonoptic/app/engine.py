@@ -34,7 +34,13 @@ from sonoptic.app.fusion_view import StereoPlaneFitter
 from sonoptic.app.hub import EncodedFrame, FrameHub
 from sonoptic.app.security import RateLimiter, SecurityError, safe_child
 from sonoptic.app.source import TILT_LIMIT_DEG, FrameSet, RigSource, SourceError
-from sonoptic.app.views import PANES, ControlError, ViewSettings, render_panes
+from sonoptic.app.views import (
+    PANES,
+    ControlError,
+    ViewSettings,
+    camera_work_image,
+    render_panes,
+)
 
 __all__ = ["Engine", "stamp_code", "read_stamp"]
 
@@ -127,6 +133,8 @@ class Engine:
         self._threads: list[threading.Thread] = []
         self._rates = {p: _Rate() for p in PANES}
         self._rgb: dict[str, NDArray[np.uint8]] = {}
+        self._raw: dict[str, NDArray[np.uint8]] = {}
+        self._work: dict[str, NDArray[np.uint8]] = {}
         self._polar: NDArray[Any] | None = None
         self._polar_mask: NDArray[np.bool_] | None = None
         self._fan: dict[str, Any] | None = None
@@ -216,8 +224,8 @@ class Engine:
         for name, rgb, jpeg in self._pool.map(encode, list(panes.images.items())):
             if jpeg is None:
                 continue
-            # quality figures from the working-size camera image (not the display size)
-            self._rgb[name] = panes.work.get(name, rgb)
+            if name == "fused":  # the camera panes' figures: see _metrics_loop
+                self._rgb[name] = rgb
             self.hub.publish(name, EncodedFrame(fs.seq, jpeg, rgb, fs.capture_wall_ns,
                                                 fs.timestamp_ns))
             self._rates[name].add(time.monotonic(), (time.time_ns() - fs.capture_wall_ns) / 1e6)
@@ -231,11 +239,15 @@ class Engine:
             if len(self.capture_log) > 5000:
                 for k in sorted(self.capture_log)[:1000]:
                     del self.capture_log[k]
-        self._polar = panes.sonar_polar
+        self._raw = fs.images
+        self._work = panes.work
         self.pane_errors = panes.errors
         self.pane_notes = panes.notes
         if fs.sonar is not None:
             self._sonar_max_m = float(fs.sonar.range_max_m)
+        if panes.sonar_polar is None and fs.sonar is not None:
+            return  # the fan was not rendered (nobody watches it): keep the last one
+        self._polar = panes.sonar_polar
         mask = fs.sonar_mask
         if mask is not None and panes.sonar_polar is not None:
             mask = mask[: panes.sonar_polar.shape[0]]
@@ -255,13 +267,24 @@ class Engine:
         while not self._stop.wait(self.metrics_period_s):
             out: dict[str, dict[str, float | None]] = {}
             watched = self.watched
+            with self._settings_lock:
+                s = self.settings
             for name in ("camera1", "camera2", "fused"):
-                img = self._rgb.get(name)
-                if img is None or self.hub.latest(name) is None:
+                if self.hub.latest(name) is None:
                     continue
                 if name not in watched:  # nobody looks: keep the last figures
                     if name in self.metrics:
                         out[name] = self.metrics[name]
+                    continue
+                # a camera's figures come from its image at the working size, so they do
+                # not depend on how large a viewer shows the pane
+                img = self._work.get(name) if name != "fused" else self._rgb.get(name)
+                if img is None and name in self._raw:
+                    try:
+                        img = camera_work_image(self._raw[name], s)
+                    except Exception:
+                        img = None
+                if img is None:
                     continue
                 try:
                     with warnings.catch_warnings():

@@ -31,13 +31,14 @@ from sonoptic.errors import SonopticError
 from sonoptic.fusion import FusionError
 from sonoptic.optical import EnhanceParams, enhance
 from sonoptic.optical.pipeline import ENHANCE_PRESETS
+from sonoptic.sim.scene import Rig
 from sonoptic.sonar import fan as fanmod
 from sonoptic.sonar.enhance import SONAR_PRESETS, SonarEnhanceParams, enhance_sonar
 from sonoptic.sonar.frame import SonarFrame
 
 __all__ = ["CAMERA_PRESET_CONTROLS", "PANES", "SONAR_PRESET_CONTROLS", "ControlError",
-           "PaneImages", "ViewSettings", "fit_size", "render_panes", "shrink",
-           "sonar_display_frame"]
+           "PaneImages", "ViewSettings", "camera_work_image", "fit_size", "render_panes",
+           "shrink", "sonar_display_frame", "work_size"]
 
 #: The video panes, in page order.
 PANES: tuple[str, ...] = ("camera1", "camera2", "sonar", "fused")
@@ -118,6 +119,7 @@ _SPEC: dict[str, tuple[str, Any, Any]] = {
     "jpeg_quality": ("int", 30, 95),
     "camera_max_width": ("int", 0, 8192),
     "fan_max_height": ("int", 0, 8192),
+    "enhance_at_display": ("bool", None, None),
 }
 
 
@@ -171,6 +173,13 @@ class ViewSettings:
     #: i.e. the camera height). 540 px fills a grid pane; smaller fans are cheaper to
     #: warp, fuse, encode and decode.
     fan_max_height: int = 540
+    #: Enhance a camera pane at the size it is shown (when its viewers name it), with the
+    #: pixel-sized parameters (``unsharp_sigma``, ``denoise_sigma``) scaled by the size
+    #: ratio so they cover the same part of the scene as at ``camera_max_width``: the
+    #: picture in the pane looks the same (33-35 dB PSNR against enhancing at 960 px
+    #: and shrinking) at a quarter of the cost for a 480 px pane. Off: enhance at
+    #: ``camera_max_width``, then shrink.
+    enhance_at_display: bool = True
 
     def updated(self, values: dict[str, Any]) -> ViewSettings:
         """A copy with ``values`` applied; every key and value is checked first."""
@@ -301,9 +310,10 @@ def fit_size(size: tuple[int, int], box: tuple[int, int] | None) -> tuple[int, i
 def shrink(img: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.uint8]:
     """``img`` scaled down to ``size`` (w, h), anti-aliased and fast.
 
-    Halving steps with :func:`cv2.pyrDown` (Gaussian pre-filter) while the image is at
-    least twice the target, then bilinear for the rest (a ratio in (0.5, 1]); costs
-    ~1-2 ms for 1280x720 where ``INTER_AREA`` at a non-integer ratio takes ~12 ms.
+    Halving steps (2x2 box average, or :func:`cv2.pyrDown` for odd sizes) while the
+    image is at least twice the target, then bilinear for the rest (a ratio in
+    (0.5, 1]); ~0.3-1 ms for 1280x720 where ``INTER_AREA`` at a non-integer ratio takes
+    ~12 ms.
     Returns ``img`` itself when it is not larger than ``size``.
     """
     w, h = size
@@ -311,11 +321,43 @@ def shrink(img: NDArray[np.uint8], size: tuple[int, int]) -> NDArray[np.uint8]:
         return img
     out = img
     while out.shape[1] >= 2 * w and out.shape[0] >= 2 * h:
-        out = np.asarray(cv2.pyrDown(out), dtype=np.uint8)
+        hh, ww = out.shape[:2]
+        if hh % 2 == 0 and ww % 2 == 0:  # 2x2 box average: OpenCV's fast integer path
+            out = np.asarray(cv2.resize(out, (ww // 2, hh // 2), interpolation=cv2.INTER_AREA),
+                             dtype=np.uint8)
+        else:
+            out = np.asarray(cv2.pyrDown(out), dtype=np.uint8)
     if out.shape[1] != w or out.shape[0] != h:
         out = np.asarray(cv2.resize(out, (w, h), interpolation=cv2.INTER_LINEAR),
                          dtype=np.uint8)
     return out
+
+
+def work_size(size: tuple[int, int], s: ViewSettings) -> tuple[int, int]:
+    """The working size (w, h) of a camera image of ``size`` under ``camera_max_width``."""
+    w0, h0 = size
+    if 0 < s.camera_max_width < w0:
+        return s.camera_max_width, max(1, round(h0 * s.camera_max_width / w0))
+    return w0, h0
+
+
+def camera_work_image(img: NDArray[np.uint8], s: ViewSettings) -> NDArray[np.uint8]:
+    """A raw camera frame as its pane shows it at the working size (shrunk, enhanced)."""
+    out = shrink(img, work_size((img.shape[1], img.shape[0]), s))
+    return enhance(out, s.camera_params()) if s.enhance_camera else out
+
+
+def _scaled_params(s: ViewSettings, ratio: float) -> EnhanceParams:
+    """The camera enhancement for an image ``ratio`` times the working width."""
+    p = s.camera_params()
+    if ratio >= 1.0:
+        return p
+    return _camera_params_scaled(p, round(ratio, 4))
+
+
+@functools.lru_cache(maxsize=16)
+def _camera_params_scaled(p: EnhanceParams, ratio: float) -> EnhanceParams:
+    return p.replace(unsharp_sigma=p.unsharp_sigma * ratio, denoise_sigma=p.denoise_sigma * ratio)
 
 
 def _snap(box: tuple[int, int] | None) -> tuple[int, int] | None:
@@ -419,25 +461,31 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
             continue
         h0, w0 = img.shape[:2]
         full_size[name] = (w0, h0)
-        if name not in want and not (fan_wanted and "fused" in want
-                                     and name == s.fusion_camera):
+        for_fusion = "fused" in want and name == s.fusion_camera
+        if name not in want and not for_fusion:
             continue
+        wsize = work_size((w0, h0), s)
+        # the boxes this image is shown in (the camera pane, the fused pane's camera)
+        boxes = [display.get(p) for p in (name, "fused") if p in want
+                 and (p == name or for_fusion)]
+        size = wsize
+        if s.enhance_at_display and boxes and all(b is not None for b in boxes):
+            box = _snap((max(b[0] for b in boxes if b), max(b[1] for b in boxes if b)))
+            size = fit_size(wsize, box)
         t0 = clock()
-        if 0 < s.camera_max_width < w0:  # at pane resolution: less to enhance and encode
-            size = (s.camera_max_width, max(1, round(h0 * s.camera_max_width / w0)))
-            img = shrink(img, size)
+        img = shrink(img, size)
         t0 = lap("camera_resize", t0)
         if s.enhance_camera:
-            img = enhance(img, s.camera_params())
+            img = enhance(img, _scaled_params(s, size[0] / wsize[0]))
         lap("camera_enhance", t0)
-        work[name] = img
-    for name in ("camera1", "camera2"):
-        if name in want and name in work:
+        if size == wsize:
+            work[name] = img
+        if name in want:
             t0 = clock()
-            img = work[name]
             images[name] = shrink(img, fit_size((img.shape[1], img.shape[0]),
                                                 _snap(display.get(name))))
             lap("display_resize", t0)
+        work.setdefault("_fusion_" + name, img)
     geom = None
     polar = None
     if fs.sonar is not None and fan_wanted:
@@ -446,12 +494,12 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
         polar = disp.intensity
         t0 = lap("sonar_prepare", t0)
         height = min(fan_height, s.fan_max_height) if s.fan_max_height > 0 else fan_height
-        boxes = [b for p in ("sonar", "fused") if p in want
-                 and (b := _snap(display.get(p))) is not None]
+        fan_boxes = [b for p in ("sonar", "fused") if p in want
+                     and (b := _snap(display.get(p))) is not None]
         width = None
-        if boxes and len(boxes) == len(want & {"sonar", "fused"}):
-            height = min(height, max(b[1] for b in boxes))
-            width = max(b[0] for b in boxes)
+        if fan_boxes and len(fan_boxes) == len(want & {"sonar", "fused"}):
+            height = min(height, max(b[1] for b in fan_boxes))
+            width = max(b[0] for b in fan_boxes)
         geom = fanmod.fan_geometry(disp.bearings_rad, disp.ranges_m, height=height,
                                    width=width)
         fan8 = geom.warp(polar)
@@ -468,6 +516,8 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
         if "fused" in want:
             _render_fused(fs, s, geom, base, disp, work, full_size, images, errors, notes,
                           stereo, tm, display)
+    for k in [k for k in work if k.startswith("_fusion_")]:
+        del work[k]
     return PaneImages(images, geom, polar, errors, notes, work, tm)
 
 
@@ -479,12 +529,14 @@ def _render_fused(fs: Any, s: ViewSettings, geom: fanmod.FanGeometry,
                   tm: dict[str, float], display: dict[str, tuple[int, int] | None]) -> None:
     """The fused pane (into ``images["fused"]``, or why not into ``errors``)."""
     t0 = time.perf_counter()
-    cam = work.get(s.fusion_camera)
-    if cam is not None and cam.shape[1::-1] != full_size[s.fusion_camera]:
-        # the fusion maps are for the calibrated (full) camera size
+    cam = work.pop("_fusion_" + s.fusion_camera, None)
+    calib = fs.calibration if fs.calibration is not None else fs.rig
+    if (cam is not None and cam.shape[1::-1] != full_size[s.fusion_camera]
+            and not isinstance(calib, Rig)):
+        # a calibration file is for the calibrated (full) camera size; the simulated
+        # rig's exact calibration is made for any size (fusion_view.camera_calibration)
         cam = np.asarray(cv2.resize(cam, full_size[s.fusion_camera],
                                     interpolation=cv2.INTER_LINEAR), dtype=np.uint8)
-    calib = fs.calibration if fs.calibration is not None else fs.rig
     if cam is None:
         errors["fused"] = f"no image from {s.fusion_camera}"
     elif calib is None:
