@@ -133,6 +133,11 @@ def test_preset_selector_shows_its_sliders_and_changes_the_picture(
     _wait(lambda: gamma.is_visible() and not clahe.is_visible() and smooth.is_visible(),
           "default preset sliders")
     assert "ENH default" in page.locator('.pane[data-pane="camera1"] [data-figs]').inner_text()
+    # the sonar's own levels (auto gain "range" would divide the article's brightening
+    # out again), through the page's own control
+    page.locator('select[data-setting="sonar_auto_gain"]').select_option("off")
+    _wait(lambda: eng.settings.sonar_auto_gain == "off", "auto gain off on the server")
+    time.sleep(0.5)
     before = {p: _pane_rgb(page, p) for p in ("camera1", "sonar")}
     page.locator('select[data-setting="camera_preset"]').select_option("article")
     page.locator('select[data-setting="sonar_preset"]').select_option("article")
@@ -158,6 +163,8 @@ def test_preset_selector_shows_its_sliders_and_changes_the_picture(
     _wait(lambda: eng.settings.camera_params() == type(eng.settings.camera_params()).preset(
         "default") and eng.settings.sonar_preset == "default", "default preset again")
     _wait(lambda: gamma.is_visible() and not clahe.is_visible(), "default sliders again")
+    page.locator('select[data-setting="sonar_auto_gain"]').select_option("range")
+    _wait(lambda: eng.settings.sonar_auto_gain == "range", "auto gain back on")
 
 
 def test_tilt_slider_moves_the_servo_and_the_view(page: Any, gui_server: RunningServer) -> None:
@@ -217,8 +224,16 @@ def test_measuring_tool_reads_bearing_range_and_distance(page: Any) -> None:
     view = page.locator('.pane[data-pane="sonar"] .view')
     box = page.locator('img[data-stream="sonar"]').bounding_box()
     cx, bottom = box["x"] + box["width"] / 2, box["y"] + box["height"]
-    page.mouse.move(cx, bottom - box["height"] * 0.45)
-    text = view.locator(".readout").inner_text()
+    _wait(lambda: page.evaluate("state.fan !== undefined && document.querySelector("
+                                "'img[data-stream=sonar]').naturalWidth > 0"), "the fan")
+
+    def hover() -> str | None:  # (moves a pixel each time: a fresh mousemove event)
+        hover.dx = 1 - getattr(hover, "dx", 0)  # type: ignore[attr-defined]
+        page.mouse.move(cx + hover.dx, bottom - box["height"] * 0.45)  # type: ignore[attr-defined]
+        got = str(view.locator(".readout").inner_text())
+        return got if "bearing" in got else None
+
+    text = _wait(hover, "the hover readout", timeout=10)
     assert "bearing" in text and "range" in text and " m" in text
     page.mouse.click(cx - 30, bottom - box["height"] * 0.5)
     page.mouse.click(cx + 30, bottom - box["height"] * 0.5)

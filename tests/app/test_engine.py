@@ -178,6 +178,9 @@ def test_enhancement_presets_defaults_and_reset() -> None:
 
 
 def test_switching_the_preset_changes_the_panes_and_is_reported(engine: Engine) -> None:
+    # the sonar's own levels: the range-normalised display would divide gamma's
+    # brightening out again
+    _ok(engine, {"cmd": "settings", "values": {"sonar_auto_gain": "off"}})
     default = _fresh(engine, "camera1").astype(np.float32)
     sonar_default = _fresh(engine, "sonar").astype(np.float32)
     _ok(engine, {"cmd": "settings", "values": {"camera_preset": "article",
@@ -198,6 +201,7 @@ def test_switching_the_preset_changes_the_panes_and_is_reported(engine: Engine) 
     meta = json.loads((engine.output_dir / snap["file"] / "metrics.json").read_text())
     assert meta["enhancement"]["camera"]["preset"] == "article"
     assert meta["enhancement"]["sonar"]["preset"] == "article"
+    _ok(engine, {"cmd": "settings", "values": {"sonar_auto_gain": "range"}})
     _ok(engine, {"cmd": "settings", "values": {"camera_preset": "default",
                                                 "sonar_preset": "default"}})
 
@@ -363,7 +367,12 @@ def test_stereo_without_texture_falls_back_to_the_centre_plane(engine: Engine) -
     from sonoptic.app.fusion_view import StereoPlaneFitter
     from sonoptic.app.views import render_panes
 
-    fs = engine.source.wait_next(0, timeout=5)
+    def complete() -> object:  # a set with both cameras and the sonar (the source may
+        fs = engine.source.latest()  # hand out partial sets while a sensor restarts)
+        return fs if fs is not None and fs.sonar is not None and len(fs.images) == 2 else None
+
+    _wait(lambda: complete() is not None, "a complete frame set")
+    fs = complete()
     assert fs is not None
     flat = {n: np.full_like(img, 90) for n, img in fs.images.items()}  # nothing to match
     fs = dataclasses.replace(fs, images=flat)

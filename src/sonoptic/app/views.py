@@ -37,13 +37,16 @@ from sonoptic.sonar.enhance import SONAR_PRESETS, SonarEnhanceParams, enhance_so
 from sonoptic.sonar.frame import SonarFrame
 
 __all__ = ["CAMERA_PRESET_CONTROLS", "PANES", "SONAR_PRESET_CONTROLS", "ControlError",
-           "PaneImages", "ViewSettings", "camera_work_image", "fit_size", "render_panes",
-           "shrink", "sonar_display_frame", "work_size"]
+           "PaneImages", "ViewSettings", "camera_work_image", "fit_size", "range_normalize",
+           "render_panes", "shrink", "sonar_display_frame", "work_size"]
 
 #: The video panes, in page order.
 PANES: tuple[str, ...] = ("camera1", "camera2", "sonar", "fused")
 
 FUSION_VIEWS = ("fan", "camera")
+#: Display scaling of the sonar: ``"range"`` normalises every range to its background
+#: level (:func:`range_normalize`), ``"off"`` shows the sonar's own levels.
+SONAR_AUTO_GAIN = ("range", "off")
 FUSION_MODES = ("blend", "modulate")
 
 
@@ -106,6 +109,7 @@ _SPEC: dict[str, tuple[str, Any, Any]] = {
     "sonar_smooth_rows": ("oddint", 1, 31),
     "sonar_smooth_cols": ("oddint", 1, 31),
     "colormap": ("choice", None, tuple(sorted(fanmod.COLORMAPS))),
+    "sonar_auto_gain": ("choice", None, SONAR_AUTO_GAIN),
     "gain_db": ("float", -20.0, 20.0),
     "contrast": ("float", 0.2, 5.0),
     "range_m": ("float", 0.5, 200.0),
@@ -154,6 +158,11 @@ class ViewSettings:
     sonar_smooth_rows: int = SONAR_PRESETS["default"].smooth_rows
     sonar_smooth_cols: int = SONAR_PRESETS["default"].smooth_cols
     colormap: str = "inferno"
+    #: ``"range"``: each range bin divided by its background level (see
+    #: :func:`range_normalize`), what an operator of Oculus (Gain Assist) or ARIS
+    #: (auto gain) viewers expects; the far-range receiver noise that the TVG raises no
+    #: longer outshines the echoes. ``gain_db`` and ``contrast`` apply after it.
+    sonar_auto_gain: str = "range"
     gain_db: float = 0.0
     contrast: float = 1.0
     range_m: float = 200.0
@@ -388,8 +397,52 @@ def _gain_lut(gain_db: float, contrast: float) -> NDArray[np.uint8]:
     return lut
 
 
+#: :func:`range_normalize`: the background level shows at this fraction of the
+#: background (0.5: black), and echoes this many times the background are white.
+RANGE_NORM_BLACK = 0.5
+RANGE_NORM_WHITE = 5.0
+
+
+def range_normalize(data: NDArray[np.uint8], *, black: float = RANGE_NORM_BLACK,
+                    white: float = RANGE_NORM_WHITE) -> NDArray[np.uint8]:
+    """Polar uint8 sonar data ``(n_ranges, n_beams)`` normalised per range, for display.
+
+    The background level of each range is the median over the beams (every 8th beam,
+    every 2nd range, smoothed over 1/40 of the range bins, at least a quarter of the
+    median level so the empty water near the sonar stays dark); the display is
+    ``(I / level - black) / (white - black)`` clipped to [0, 1]. The time-varied gain
+    makes receiver noise grow with range until it fills the far half of the fan;
+    divided by its own level every range shows as the same dark background, and
+    echoes stand out by their ratio to it (a "gain assist" / range-normalised display,
+    as in Oculus ViewPoint and sidescan viewers). ~2.5 ms for 1500 x 768.
+
+    References
+    ----------
+    .. [1] Blueprint Subsea, "Oculus ViewPoint" manual (Gain Assist).
+    .. [2] P. Blondel, "The Handbook of Sidescan Sonar", Springer 2009 (range
+       normalisation of the displayed intensity).
+    """
+    if data.ndim != 2 or data.dtype != np.uint8:
+        raise ValueError(f"range_normalize needs 2-D uint8 polar data, got {data.dtype} "
+                         f"{data.shape}")
+    if not 0 <= black < white:
+        raise ValueError(f"need 0 <= black < white, got black={black!r}, white={white!r}")
+    sub = data[::2, ::8]
+    level = np.median(sub, axis=1).astype(np.float32).reshape(-1, 1)
+    k = max(3, sub.shape[0] // 40)
+    level = np.asarray(cv2.blur(level, (1, k)), dtype=np.float32).ravel()
+    level = np.repeat(level, 2)[: data.shape[0]]
+    level = np.maximum(level, max(1.0, 0.25 * float(np.median(level))))
+    scale = (255.0 / ((white - black) * level)).astype(np.float32)
+    out = data * scale[:, None]
+    out -= np.float32(black * 255.0 / (white - black))
+    np.maximum(out, 0, out=out)
+    return np.asarray(cv2.convertScaleAbs(out), dtype=np.uint8)
+
+
 def sonar_display_frame(frame: SonarFrame, s: ViewSettings) -> SonarFrame:
-    """The ping as displayed: cut to the range, enhanced if asked, in uint8 with gain."""
+    """The ping as displayed: cut to the range, enhanced if asked, in uint8, scaled per
+    range (``sonar_auto_gain``), with gain and contrast."""
     f = frame
     if s.range_m < f.range_max_m:
         n = int(np.searchsorted(f.ranges_m, s.range_m, side="right"))
@@ -401,6 +454,8 @@ def sonar_display_frame(frame: SonarFrame, s: ViewSettings) -> SonarFrame:
     if data.dtype != np.uint8:
         lo, hi = fanmod.display_range(data)
         data = fanmod.to_uint8(data, vmin=lo, vmax=hi)
+    if s.sonar_auto_gain == "range" and data.ndim == 2 and data.shape[0] >= 4:
+        data = range_normalize(np.ascontiguousarray(data))
     if s.gain_db != 0.0 or s.contrast != 1.0:
         data = cv2.LUT(np.ascontiguousarray(data), _gain_lut(s.gain_db, s.contrast))
     return f.replace(intensity=np.ascontiguousarray(data))

@@ -71,7 +71,9 @@ function startStreams() {
   }
   refreshStreams();
   if (window.ResizeObserver) {
-    const ro = new ResizeObserver(() => scheduleRefresh());
+    // a pane that has no stream yet starts at once; a resize restarts after it settles
+    const ro = new ResizeObserver(() => scheduleRefresh(
+      $$("img[data-stream]").some((i) => !i.dataset.want && paneBox(i)) ? 0 : 250));
     for (const v of $$(".view")) ro.observe(v);
   }
   window.addEventListener("resize", () => scheduleRefresh());
