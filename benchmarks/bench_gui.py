@@ -111,6 +111,34 @@ def _serve(source: Any, out_dir: Path, fan_height: int,
     return engine, server, th, port
 
 
+def _cpu_seconds() -> tuple[float, float]:
+    """CPU seconds used so far by this process (server, engine, simulator) and by its
+    child processes that are alive (the browsers), from /proc (Linux)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    me = os.getpid()
+    parent: dict[int, int] = {}
+    used: dict[int, float] = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        pid = int(d.name)
+        parent[pid] = int(fields[1])
+        used[pid] = (int(fields[11]) + int(fields[12])) / tick
+    own = used.get(me, 0.0)
+    children = 0.0
+    for pid in used:
+        q = parent.get(pid, 0)
+        while q > 1 and q != me:
+            q = parent.get(q, 0)
+        if q == me and pid != me:
+            children += used[pid]
+    return own, children
+
+
 def _percentile(values: list[float], q: float) -> float:
     s = sorted(values)
     k = min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))
@@ -149,7 +177,9 @@ def run(source_kind: str, *, seconds: float, browsers: int, size: tuple[int, int
                 for pg in pages:
                     pg.evaluate(PROBE_JS)
                 t0 = time.time()
+                cpu0 = _cpu_seconds()
                 time.sleep(seconds)
+                cpu1 = _cpu_seconds()
                 for pg in pages:
                     logs.append(pg.evaluate("window.__log"))
                     pg.evaluate("window.__log = []")
@@ -164,6 +194,8 @@ def run(source_kind: str, *, seconds: float, browsers: int, size: tuple[int, int
     res: dict[str, Any] = {"source": source_kind, "size": f"{size[0]}x{size[1]}",
                            "browsers": browsers, "seconds": seconds, "panes": {},
                            "stage_ms": status.get("stage_ms", {}),
+                           "cpu_cores": {"server": round((cpu1[0] - cpu0[0]) / seconds, 2),
+                                         "browsers": round((cpu1[1] - cpu0[1]) / seconds, 2)},
                            "load_average": [round(v, 2) for v in load]}
     for p in PANES:
         fps_b, lat = [], []
@@ -204,7 +236,9 @@ def main() -> None:
                   f"{v['latency_median_ms']!s:>10} {v['latency_p95_ms']!s:>8}")
         print(f"{kind}: server stages, median ms per frame set: "
               + ", ".join(f"{k} {v}" for k, v in r["stage_ms"].items()))
-        print(f"{kind}: load average at the end (1/5/15 min): {r['load_average']}")
+        print(f"{kind}: load average at the end (1/5/15 min): {r['load_average']}; CPU cores "
+              f"used during the run: server {r['cpu_cores']['server']}, browsers "
+              f"{r['cpu_cores']['browsers']}")
 
 
 if __name__ == "__main__":

@@ -376,10 +376,19 @@ def _snap(box: tuple[int, int] | None) -> tuple[int, int] | None:
     return tuple(max(s, -(-int(v) // s) * s) for v in box)  # type: ignore[return-value]
 
 
-#: Rings and labels: the fan is shown at about half its pixel size in a pane, so the
-#: labels are drawn 2.5 times the library's size, light blue over a black outline.
-_OVERLAY_STYLE: dict[str, Any] = {"color": (170, 220, 255), "label_scale": 2.5,
-                                  "label_outline": (0, 0, 0)}
+#: Rings and labels, light blue over a black outline.
+_OVERLAY_STYLE: dict[str, Any] = {"color": (170, 220, 255), "label_outline": (0, 0, 0)}
+#: OpenCV font scale of the ring and bearing labels in the fan image. The fans are drawn
+#: at the size they are shown, so this is also their size on screen (~13 px tall).
+LABEL_FONT_SCALE = 0.55
+
+
+def _overlay(image: NDArray[np.uint8], geom: fanmod.FanGeometry, s: ViewSettings) -> None:
+    """Rings and bearing lines with labels of :data:`LABEL_FONT_SCALE` at any fan size."""
+    # draw_overlay's font is max(0.35, h / 1800) * label_scale
+    scale = LABEL_FONT_SCALE / max(0.35, geom.shape[0] / 1800)
+    fanmod.draw_overlay(image, geom, rings=s.rings, bearing_lines=s.bearing_lines,
+                        label_scale=min(20.0, scale), **_OVERLAY_STYLE)
 
 _LUT_CACHE: dict[tuple[float, float], NDArray[np.uint8]] = {}
 
@@ -397,10 +406,11 @@ def _gain_lut(gain_db: float, contrast: float) -> NDArray[np.uint8]:
     return lut
 
 
-#: :func:`range_normalize`: the background level shows at this fraction of the
-#: background (0.5: black), and echoes this many times the background are white.
-RANGE_NORM_BLACK = 0.5
-RANGE_NORM_WHITE = 5.0
+#: :func:`range_normalize`: intensities this fraction of their range's background level
+#: are black, and echoes this many times the background are white (the background shows
+#: at ~1/4 of full scale: its texture visible, echoes 2-3x above it bright).
+RANGE_NORM_BLACK = 0.3
+RANGE_NORM_WHITE = 3.0
 
 
 def range_normalize(data: NDArray[np.uint8], *, black: float = RANGE_NORM_BLACK,
@@ -563,8 +573,7 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
         base = rgb.copy() if (s.rings or s.bearing_lines) and "fused" in want else rgb
         t0 = lap("fan", t0)
         if s.rings or s.bearing_lines:
-            fanmod.draw_overlay(rgb, geom, rings=s.rings, bearing_lines=s.bearing_lines,
-                                **_OVERLAY_STYLE)
+            _overlay(rgb, geom, s)
         lap("overlay", t0)
         if "sonar" in want:
             images["sonar"] = rgb
@@ -614,8 +623,7 @@ def _render_fused(fs: Any, s: ViewSettings, geom: fanmod.FanGeometry,
                                     method=method, mode=s.fusion_mode,
                                     opacity=s.opacity, plane=plane)
                 if s.rings or s.bearing_lines:
-                    fanmod.draw_overlay(fused, geom, rings=s.rings,
-                                        bearing_lines=s.bearing_lines, **_OVERLAY_STYLE)
+                    _overlay(fused, geom, s)
             else:
                 fused = fuse_on_camera(cam, disp, calib, s.fusion_camera,
                                        colormap="turbo", method=method,
