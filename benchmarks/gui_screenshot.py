@@ -22,7 +22,6 @@ sys.path.insert(0, str(REPO))
 
 def main() -> None:
     from playwright.sync_api import sync_playwright
-
     from tests.app.conftest import CHROMIUM_ARGS, start_server
 
     if len(sys.argv) != 2:
