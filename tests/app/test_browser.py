@@ -264,9 +264,22 @@ def test_bad_value_dropped_link_and_vanished_sensor_show_in_the_page(
         assert c.get("/api/status", params={"token": TOKEN}).status_code == 200
 
 
-def test_enlarge_a_pane(page: Any) -> None:
+def test_enlarge_a_pane(page: Any, gui_server: RunningServer) -> None:
+    hub = gui_server.engine.hub
+
+    def boxes() -> dict[str, list[Any]]:
+        return hub.viewers()
+
+    _wait(lambda: all(len(boxes().get(p, [])) == 1 for p in PANES), "every pane streamed")
+    small = boxes()["sonar"][0]
     page.keyboard.press("3")
     _wait(lambda: "single" in (page.locator("#panes").get_attribute("class") or ""), "single")
     assert page.locator('.pane[data-pane="camera1"]').is_hidden()
+    # hidden panes stop streaming (nothing rendered for them); the big one streams larger
+    _wait(lambda: set(boxes()) == {"sonar"}, "only the enlarged pane streamed")
+    big = boxes()["sonar"][0]
+    assert big[0] > small[0] and big[1] > small[1]
+    _wait(lambda: gui_server.engine.watched == ("sonar",), "the engine renders one pane")
     page.keyboard.press("Escape")
     _wait(lambda: page.locator('.pane[data-pane="camera1"]').is_visible(), "grid again")
+    _wait(lambda: all(len(boxes().get(p, [])) == 1 for p in PANES), "every pane again")
