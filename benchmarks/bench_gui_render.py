@@ -3,8 +3,11 @@
 One frame set of the simulated rig (``--size``, default 1280x720) rendered by
 ``sonoptic.app.views.render_panes`` under several settings: everything raw, the
 defaults (both enhancements on with the ``default`` presets, the stereo fusion method)
-at three ``camera_max_width`` values, and each enhancement alone. Reports the median
-render time and the JPEG time of each pane (quality 80).
+at three ``camera_max_width`` values, each enhancement alone, and the defaults with
+every pane shown in a 480x352 box (the 2x2 grid of a 1280x800 page: what the engine
+renders when browsers name their pane sizes), also with ``enhance_at_display`` off and
+with only the sonar watched. Reports the median render time, the JPEG time of each pane
+(quality 80) and the median stage times of the last case.
 
 ``python benchmarks/bench_gui_render.py [--size 1280x720] [--repeat 15]``
 """
@@ -15,6 +18,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -25,6 +29,9 @@ from sonoptic.app.fusion_view import StereoPlaneFitter  # noqa: E402
 from sonoptic.app.source import RigSource  # noqa: E402
 from sonoptic.app.views import ViewSettings, render_panes  # noqa: E402
 
+GRID_BOX = (480, 352)
+ALL = ("camera1", "camera2", "sonar", "fused")
+
 CASES: list[tuple[str, dict[str, object]]] = [
     ("all raw, centre plane", {"enhance_camera": False, "enhance_sonar": False,
                                "fusion_method": "plane"}),
@@ -34,6 +41,9 @@ CASES: list[tuple[str, dict[str, object]]] = [
     ("camera enhancement only, full size", {"enhance_sonar": False, "fusion_method": "plane",
                                             "camera_max_width": 0}),
     ("sonar enhancement only", {"enhance_camera": False, "fusion_method": "plane"}),
+    ("defaults, panes shown at 480x352", {"_display": ALL}),
+    ("  same, enhance_at_display off", {"_display": ALL, "enhance_at_display": False}),
+    ("  same, only the sonar watched", {"_display": ("sonar",)}),
 ]
 
 
@@ -57,21 +67,36 @@ def main() -> None:
     fitter = StereoPlaneFitter()
     rows: list[tuple[str, float, str]] = []
     try:
+        stages: dict[str, list[float]] = {}
         for label, values in CASES:
+            values = dict(values)
+            shown: Any = values.pop("_display", None)
+            kw: dict[str, object] = {} if shown is None else {
+                "panes": shown, "display": dict.fromkeys(shown, GRID_BOX)}
             s = ViewSettings().updated(values)
-            render_panes(fs, s, fan_height=h, stereo=fitter)
+            render_panes(fs, s, fan_height=h, stereo=fitter, **kw)  # type: ignore[arg-type]
             if s.fusion_method == "stereo":  # wait for the first plane (worker thread)
                 t_end = time.monotonic() + 30
                 while fitter.current is None and time.monotonic() < t_end:
                     time.sleep(0.1)
-            panes = render_panes(fs, s, fan_height=h, stereo=fitter)
-            ms = median_ms(lambda s=s: render_panes(fs, s, fan_height=h, stereo=fitter),
-                           repeat=args.repeat, warmup=1)
+            panes = render_panes(fs, s, fan_height=h, stereo=fitter, **kw)  # type: ignore[arg-type]
+            stages.clear()
+
+            def once(s: ViewSettings = s, kw: dict[str, object] = kw,
+                     stages: dict[str, list[float]] = stages) -> None:
+                out = render_panes(fs, s, fan_height=h, stereo=fitter, **kw)  # type: ignore[arg-type]
+                for k, v in out.timings.items():
+                    stages.setdefault(k, []).append(v)
+
+            ms = median_ms(once, repeat=args.repeat, warmup=1)
             jpeg = []
             for name, rgb in panes.images.items():
-                bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-                t = median_ms(lambda bgr=bgr: cv2.imencode(
-                    ".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 80]), repeat=10, warmup=1)
+                bgr: Any = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+
+                def encode(bgr: Any = bgr) -> None:
+                    cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 80])
+
+                t = median_ms(encode, repeat=10, warmup=1)
                 jpeg.append(f"{name} {rgb.shape[1]}x{rgb.shape[0]} {t:.1f}")
             note = "JPEG ms: " + ", ".join(jpeg)
             if panes.notes:
@@ -80,6 +105,8 @@ def main() -> None:
     finally:
         fitter.close()
     print_table(f"GUI render of one {w}x{h} frame set (4 panes)", rows)
+    print("stages of the last case, median ms: " + ", ".join(
+        f"{k} {float(np.median(v)):.2f}" for k, v in stages.items()))
     print(f"(numpy {np.__version__}, OpenCV {cv2.__version__})")
 
 
