@@ -276,7 +276,8 @@ def test_enlarge_a_pane(page: Any, gui_server: RunningServer) -> None:
     _wait(lambda: "single" in (page.locator("#panes").get_attribute("class") or ""), "single")
     assert page.locator('.pane[data-pane="camera1"]').is_hidden()
     # hidden panes stop streaming (nothing rendered for them); the big one streams larger
-    _wait(lambda: set(boxes()) == {"sonar"}, "only the enlarged pane streamed")
+    _wait(lambda: set(boxes()) == {"sonar"} and len(boxes()["sonar"]) == 1
+          and boxes()["sonar"][0] != small, "only the enlarged pane streamed")
     big = boxes()["sonar"][0]
     assert big[0] > small[0] and big[1] > small[1]
     _wait(lambda: gui_server.engine.watched == ("sonar",), "the engine renders one pane")

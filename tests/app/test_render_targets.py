@@ -75,12 +75,13 @@ def test_only_the_asked_panes_are_rendered(frame_set: FrameSet) -> None:
 
 def test_panes_come_at_the_size_they_are_shown(frame_set: FrameSet) -> None:
     s = ViewSettings().updated({"fusion_method": "plane"})
-    box = (300, 200)  # rounded up to (320, 224)
+    box = (300, 200)
     snapped = tuple(-(-v // DISPLAY_STEP_PX) * DISPLAY_STEP_PX for v in box)
     out = render_panes(frame_set, s, fan_height=360,
                        display=dict.fromkeys(("camera1", "camera2", "sonar", "fused"), box))
     cam = out.images["camera1"]
-    assert cam.shape[:2] == (180, 320)  # 640x360 fitted into 320x224
+    w, h = fit_size((640, 360), (snapped[0], snapped[1]))
+    assert cam.shape[:2] == (h, w) and w == snapped[0]  # 640x360 fitted into the box
     for p in ("sonar", "fused"):
         h, w = out.images[p].shape[:2]
         assert w <= snapped[0] and h <= snapped[1] and max(w - snapped[0], h - snapped[1]) > -3

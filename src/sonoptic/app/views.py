@@ -298,9 +298,11 @@ class PaneImages:
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
 
 
-#: Display boxes are rounded up to this many pixels, so a window resized by a few pixels
-#: keeps the cached fan geometry and fusion maps.
-DISPLAY_STEP_PX = 32
+#: Display boxes are rounded up to a multiple of this many pixels (1: used as given).
+#: The page sends the exact size in device pixels, so the browser draws every frame 1:1
+#: (no resampling: sharper, and cheaper for a software-rendering browser); a resize
+#: rebuilds the fan geometry and fusion maps once.
+DISPLAY_STEP_PX = 1
 
 
 def fit_size(size: tuple[int, int], box: tuple[int, int] | None) -> tuple[int, int]:

@@ -28,16 +28,16 @@ function banner(text) {
 }
 
 // ------------------------------------------------------------------ streams
-// Each visible pane streams at the size it is shown (device pixels, rounded up to 32 px so
-// small resizes keep the stream); a hidden pane (another one enlarged, or the tab hidden)
-// has no stream, so the server neither renders nor sends it.
-const BOX_STEP = 32;
+// Each visible pane streams at the size it is shown (device pixels: the browser draws
+// the frames 1:1); a hidden pane (another one enlarged, or the tab hidden) has no
+// stream, so the server neither renders nor sends it.
+const BOX_STEP = 1;
 function paneBox(img) {
   const view = img.closest(".view");
   const r = view.getBoundingClientRect();
   if (document.hidden || view.offsetParent === null || r.width < 8 || r.height < 8) return null;
   const d = window.devicePixelRatio || 1;
-  const snap = (v) => Math.max(BOX_STEP, Math.ceil(v * d / BOX_STEP) * BOX_STEP);
+  const snap = (v) => Math.max(16, Math.floor(v * d / BOX_STEP) * BOX_STEP);
   return [snap(r.width), snap(r.height)];
 }
 function streamUrl(pane, box) {
@@ -374,7 +374,8 @@ function fanPoint(view, ev) {
   const pane = view.closest(".pane").dataset.pane;
   if (pane === "fused" && state.settings.fusion_view !== "fan") return null;
   const r = img.getBoundingClientRect();
-  const scale = Math.min(r.width / img.naturalWidth, r.height / img.naturalHeight);
+  // object-fit: scale-down (frames come at the shown size and are drawn 1:1)
+  const scale = Math.min(1, r.width / img.naturalWidth, r.height / img.naturalHeight);
   const w = img.naturalWidth * scale, h = img.naturalHeight * scale;
   const ox = r.left + (r.width - w) / 2, oy = r.top + (r.height - h) / 2;
   const u = (ev.clientX - ox) / scale * (fan.width / img.naturalWidth);
