@@ -220,8 +220,12 @@ class Engine:
             ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params)
             return name, rgb, buf.tobytes() if ok else None
 
-        # JPEG once per pane and frame, two panes at a time (OpenCV releases the GIL)
-        for name, rgb, jpeg in self._pool.map(encode, list(panes.images.items())):
+        # JPEG once per pane and frame; large panes two at a time (OpenCV releases the
+        # GIL), small ones (< 0.5 MP each, ~0.5 ms) right here: handing them to a pool
+        # thread costs more than the encode on a busy machine
+        items = list(panes.images.items())
+        big = any(rgb.shape[0] * rgb.shape[1] > 500_000 for _, rgb in items)
+        for name, rgb, jpeg in (self._pool.map(encode, items) if big else map(encode, items)):
             if jpeg is None:
                 continue
             if name == "fused":  # the camera panes' figures: see _metrics_loop
