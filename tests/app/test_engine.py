@@ -349,7 +349,7 @@ def test_stereo_fusion_method_fits_a_plane_and_moves_the_colour(tmp_path: Path) 
         small = _fresh(eng, "fused").astype(np.float32)
         assert small.shape == stereo.shape and eng.pane_errors.get("fused") is None
         assert float(np.abs(small - stereo).mean()) < 10  # the same picture, a bit softer
-        assert _fresh(eng, "sonar").shape[0] == 360  # below the fan_max_height default
+        assert _fresh(eng, "sonar").shape[0] == 360  # the engine's fan height (no viewer)
         _ok(eng, {"cmd": "settings", "values": {"fan_max_height": 200}})
         time.sleep(0.3)
         assert _fresh(eng, "sonar").shape[0] == 200

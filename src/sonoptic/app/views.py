@@ -178,10 +178,11 @@ class ViewSettings:
     #: own size). The grid shows a pane ~500-900 px wide, so 960 loses nothing visible
     #: and makes the render of a 1280x720 frame set 1.2-1.7x cheaper (bench_gui_render).
     camera_max_width: int = 960
-    #: The sonar and fused fans are drawn at most this tall (0: the engine's fan height,
-    #: i.e. the camera height). 540 px fills a grid pane; smaller fans are cheaper to
-    #: warp, fuse, encode and decode.
-    fan_max_height: int = 540
+    #: The sonar and fused fans are drawn at most this tall (0: no cap). A fan is drawn
+    #: at the size its viewers show it (see ``display`` of :func:`render_panes`), so an
+    #: enlarged pane gets a large fan and a grid pane a small one; without a viewer's
+    #: size (HTTP API, snapshot) it is the engine's fan height (the camera height).
+    fan_max_height: int = 0
     #: Enhance a camera pane at the size it is shown (when its viewers name it), with the
     #: pixel-sized parameters (``unsharp_sigma``, ``denoise_sigma``) scaled by the size
     #: ratio so they cover the same part of the scene as at ``camera_max_width``: the
@@ -303,6 +304,10 @@ class PaneImages:
 #: (no resampling: sharper, and cheaper for a software-rendering browser); a resize
 #: rebuilds the fan geometry and fusion maps once.
 DISPLAY_STEP_PX = 1
+
+
+#: Largest side of a fan drawn for a viewer's box, in pixels.
+MAX_FAN_PX = 2160
 
 
 def fit_size(size: tuple[int, int], box: tuple[int, int] | None) -> tuple[int, int]:
@@ -560,13 +565,16 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
         disp = sonar_display_frame(fs.sonar, s)
         polar = disp.intensity
         t0 = lap("sonar_prepare", t0)
-        height = min(fan_height, s.fan_max_height) if s.fan_max_height > 0 else fan_height
+        height = fan_height
         fan_boxes = [b for p in ("sonar", "fused") if p in want
                      and (b := _snap(display.get(p))) is not None]
         width = None
         if fan_boxes and len(fan_boxes) == len(want & {"sonar", "fused"}):
-            height = min(height, max(b[1] for b in fan_boxes))
-            width = max(b[0] for b in fan_boxes)
+            # the size it is shown at (the polar data has ~1500 range bins to fill it)
+            height = min(MAX_FAN_PX, max(b[1] for b in fan_boxes))
+            width = min(MAX_FAN_PX, max(b[0] for b in fan_boxes))
+        if s.fan_max_height > 0:
+            height = min(height, s.fan_max_height)
         geom = fanmod.fan_geometry(disp.bearings_rad, disp.ranges_m, height=height,
                                    width=width)
         fan8 = geom.warp(polar)
