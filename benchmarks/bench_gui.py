@@ -146,7 +146,8 @@ def _percentile(values: list[float], q: float) -> float:
 
 
 def run(source_kind: str, *, seconds: float, browsers: int, size: tuple[int, int],
-        fps: float, settings: dict[str, Any] | None = None) -> dict[str, Any]:
+        fps: float, settings: dict[str, Any] | None = None,
+        probe: bool = True) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     from sonoptic.app.source import RigSource
@@ -175,7 +176,10 @@ def run(source_kind: str, *, seconds: float, browsers: int, size: tuple[int, int
                     pages.append(pg)
                 time.sleep(3.0)  # warm up
                 for pg in pages:
-                    pg.evaluate(PROBE_JS)
+                    if probe:
+                        pg.evaluate(PROBE_JS)
+                    else:  # the browsers' own cost, without the pixel probe
+                        pg.evaluate("() => { window.__log = []; }")
                 t0 = time.time()
                 cpu0 = _cpu_seconds()
                 time.sleep(seconds)
@@ -219,6 +223,9 @@ def main() -> None:
     ap.add_argument("--browsers", type=int, default=2)
     ap.add_argument("--size", default="1280x720")
     ap.add_argument("--fps", type=float, default=25.0)
+    ap.add_argument("--no-probe", action="store_true",
+                    help="do not read the frame numbers back in the browsers (no fps or "
+                         "latency then; shows the browsers' CPU without the probe's)")
     ap.add_argument("--settings", type=json.loads, default=None,
                     help='GUI settings as JSON, e.g. \'{"camera_max_width": 0}\'')
     args = ap.parse_args(sys.argv[1:] if __name__ == "__main__" else [])
@@ -229,7 +236,8 @@ def main() -> None:
           f"{'median ms':>10} {'p95 ms':>8}")
     for kind in kinds:
         r = run(kind, seconds=args.seconds, browsers=args.browsers,
-                size=(size[0], size[1]), fps=args.fps, settings=args.settings)
+                size=(size[0], size[1]), fps=args.fps, settings=args.settings,
+                probe=not args.no_probe)
         for p, v in r["panes"].items():
             fb = "/".join(f"{f:.1f}" for f in v["fps_per_browser"])
             print(f"{kind:<6} {p:<8} {v['frame_px']:>10} {v['server_fps']:>10} {fb:>16} "
