@@ -5,9 +5,10 @@ One frame set of the simulated rig (``--size``, default 1280x720) rendered by
 defaults (both enhancements on with the ``default`` presets, the stereo fusion method)
 at three ``camera_max_width`` values, each enhancement alone, and the defaults with
 every pane shown in a 480x352 box (the 2x2 grid of a 1280x800 page: what the engine
-renders when browsers name their pane sizes), also with ``enhance_at_display`` off and
-with only the sonar watched. Reports the median render time, the JPEG time of each pane
-(quality 80) and the median stage times of the last case.
+renders when browsers name their pane sizes), also with ``enhance_at_display`` off,
+with only the sonar watched, and with the cameras and the sonar on two threads (as the
+engine runs it). Reports the median render time, the JPEG time of each pane (quality
+80) and the median stage times of the last case.
 
 ``python benchmarks/bench_gui_render.py [--size 1280x720] [--repeat 15]``
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +46,7 @@ CASES: list[tuple[str, dict[str, object]]] = [
     ("defaults, panes shown at 480x352", {"_display": ALL}),
     ("  same, enhance_at_display off", {"_display": ALL, "enhance_at_display": False}),
     ("  same, only the sonar watched", {"_display": ("sonar",)}),
+    ("defaults, 480x352, cameras and sonar on 2 threads", {"_display": ALL, "_pool": True}),
 ]
 
 
@@ -65,6 +68,7 @@ def main() -> None:
     finally:
         src.close()
     fitter = StereoPlaneFitter()
+    pool = ThreadPoolExecutor(max_workers=2)
     rows: list[tuple[str, float, str]] = []
     try:
         stages: dict[str, list[float]] = {}
@@ -73,6 +77,8 @@ def main() -> None:
             shown: Any = values.pop("_display", None)
             kw: dict[str, object] = {} if shown is None else {
                 "panes": shown, "display": dict.fromkeys(shown, GRID_BOX)}
+            if values.pop("_pool", False):
+                kw["executor"] = pool
             s = ViewSettings().updated(values)
             render_panes(fs, s, fan_height=h, stereo=fitter, **kw)  # type: ignore[arg-type]
             if s.fusion_method == "stereo":  # wait for the first plane (worker thread)
@@ -104,6 +110,7 @@ def main() -> None:
             rows.append((label, ms, note))
     finally:
         fitter.close()
+        pool.shutdown()
     print_table(f"GUI render of one {w}x{h} frame set (4 panes)", rows)
     print("stages of the last case, median ms: " + ", ".join(
         f"{k} {float(np.median(v)):.2f}" for k, v in stages.items()))

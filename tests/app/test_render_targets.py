@@ -202,3 +202,16 @@ def test_streams_are_counted_and_name_their_size(gui_server: RunningServer) -> N
             assert (128, 96) in hub.viewers().get("camera2", [])
             _wait(lambda: hub.latest("camera2").rgb.shape[1] <= 128, "a small camera2 frame")  # type: ignore[union-attr]
     _wait(lambda: (128, 96) not in hub.viewers().get("camera2", []), "the viewer gone")
+
+
+def test_parallel_render_gives_the_same_panes(frame_set: FrameSet) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    s = ViewSettings().updated({"fusion_method": "plane"})
+    box = dict.fromkeys(("camera1", "camera2", "sonar", "fused"), (320, 240))
+    serial = render_panes(frame_set, s, fan_height=360, display=box)
+    with ThreadPoolExecutor(max_workers=2) as ex:
+        parallel = render_panes(frame_set, s, fan_height=360, display=box, executor=ex)
+    assert sorted(parallel.images) == sorted(serial.images)
+    for p, img in serial.images.items():
+        assert np.array_equal(parallel.images[p], img), p

@@ -204,6 +204,8 @@ class Engine:
         self.watched = want
         t_start = time.perf_counter()
         with self._render_lock:
+            # (no executor: the camera and sonar enhancements already split their rows
+            # over two threads; running the panes at once measured no faster)
             panes = render_panes(fs, s, fan_height=self.fan_height, stereo=self.stereo,
                                  panes=want, display=display)
         t_render = time.perf_counter()

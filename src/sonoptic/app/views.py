@@ -14,6 +14,7 @@ import dataclasses
 import functools
 import math
 import time
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
 
@@ -481,7 +482,8 @@ def sonar_display_frame(frame: SonarFrame, s: ViewSettings) -> SonarFrame:
 def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
                  stereo: StereoPlaneFitter | None = None,
                  panes: Any = None,
-                 display: dict[str, tuple[int, int] | None] | None = None) -> PaneImages:
+                 display: dict[str, tuple[int, int] | None] | None = None,
+                 executor: Executor | None = None) -> PaneImages:
     """Render the panes of frame set ``fs`` under settings ``s``.
 
     Parameters
@@ -504,11 +506,17 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
         shrunk to the box; the sonar and fused fans are drawn at the box size (rounded up
         to :data:`DISPLAY_STEP_PX`), so what is sent is what the browser shows, at the
         browser's own pixel count.
+    executor : concurrent.futures.Executor, optional
+        Runs the cameras and the sonar chain at once (2 workers are enough: the calling
+        thread takes one camera); without it, one after the other. On the 2-core
+        machine this measured no faster (19.7 vs 18.9 ms median for 467x347 panes): the
+        enhancements already split their rows over two threads.
 
     Missing sensors give no image for their pane (the page shows "no signal").
     ``timings`` of the result: ms of ``camera_resize``, ``camera_enhance``,
     ``sonar_prepare`` (range cut, enhancement, gain), ``fan`` (warp, colormap, outside),
-    ``overlay``, ``fusion``, ``display_resize``.
+    ``overlay``, ``fusion``, ``display_resize`` (summed over the threads: with an
+    ``executor`` they overlap).
     """
     want = set(PANES if panes is None else panes)
     display = display or {}
@@ -520,22 +528,19 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
                         "fusion", "display_resize"), 0.0)
     clock = time.perf_counter
 
-    def lap(key: str, t0: float) -> float:
+    def lap(t_m: dict[str, float], key: str, t0: float) -> float:
         t1 = clock()
-        tm[key] += (t1 - t0) * 1e3
+        t_m[key] = t_m.get(key, 0.0) + (t1 - t0) * 1e3
         return t1
 
     full_size: dict[str, tuple[int, int]] = {}
     fan_wanted = bool(want & {"sonar", "fused"})
-    for name in ("camera1", "camera2"):
-        img = fs.images.get(name)
-        if img is None:
-            continue
+
+    def camera_job(name: str, img: NDArray[np.uint8]) -> tuple[Any, ...]:
+        """(name, shown image or None, working-size image or None, for fusion, timings)"""
+        t_m: dict[str, float] = {}
         h0, w0 = img.shape[:2]
-        full_size[name] = (w0, h0)
         for_fusion = "fused" in want and name == s.fusion_camera
-        if name not in want and not for_fusion:
-            continue
         wsize = work_size((w0, h0), s)
         # the boxes this image is shown in (the camera pane, the fused pane's camera)
         boxes = [display.get(p) for p in (name, "fused") if p in want
@@ -546,25 +551,22 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
             size = fit_size(wsize, box)
         t0 = clock()
         img = shrink(img, size)
-        t0 = lap("camera_resize", t0)
+        t0 = lap(t_m, "camera_resize", t0)
         if s.enhance_camera:
             img = enhance(img, _scaled_params(s, size[0] / wsize[0]))
-        lap("camera_enhance", t0)
-        if size == wsize:
-            work[name] = img
+        t0 = lap(t_m, "camera_enhance", t0)
+        shown = None
         if name in want:
-            t0 = clock()
-            images[name] = shrink(img, fit_size((img.shape[1], img.shape[0]),
-                                                _snap(display.get(name))))
-            lap("display_resize", t0)
-        work.setdefault("_fusion_" + name, img)
-    geom = None
-    polar = None
-    if fs.sonar is not None and fan_wanted:
+            shown = shrink(img, fit_size((img.shape[1], img.shape[0]), _snap(display.get(name))))
+            lap(t_m, "display_resize", t0)
+        return name, shown, img if size == wsize else None, img, t_m
+
+    def sonar_job() -> tuple[Any, ...]:
+        """(display frame, fan geometry, fan RGB with overlay, fan RGB without, timings)"""
+        t_m: dict[str, float] = {}
         t0 = clock()
         disp = sonar_display_frame(fs.sonar, s)
-        polar = disp.intensity
-        t0 = lap("sonar_prepare", t0)
+        t0 = lap(t_m, "sonar_prepare", t0)
         height = fan_height
         fan_boxes = [b for p in ("sonar", "fused") if p in want
                      and (b := _snap(display.get(p))) is not None]
@@ -575,16 +577,50 @@ def render_panes(fs: Any, s: ViewSettings, *, fan_height: int,
             width = min(MAX_FAN_PX, max(b[0] for b in fan_boxes))
         if s.fan_max_height > 0:
             height = min(height, s.fan_max_height)
-        geom = fanmod.fan_geometry(disp.bearings_rad, disp.ranges_m, height=height,
-                                   width=width)
-        fan8 = geom.warp(polar)
-        rgb = fanmod.colorize(fan8, s.colormap)
-        geom.set_outside(rgb, (12, 16, 22))
+        g = fanmod.fan_geometry(disp.bearings_rad, disp.ranges_m, height=height, width=width)
+        rgb = fanmod.colorize(g.warp(disp.intensity), s.colormap)
+        g.set_outside(rgb, (12, 16, 22))
         base = rgb.copy() if (s.rings or s.bearing_lines) and "fused" in want else rgb
-        t0 = lap("fan", t0)
+        t0 = lap(t_m, "fan", t0)
         if s.rings or s.bearing_lines:
-            _overlay(rgb, geom, s)
-        lap("overlay", t0)
+            _overlay(rgb, g, s)
+        lap(t_m, "overlay", t0)
+        return disp, g, rgb, base, t_m
+
+    jobs: list[tuple[str, NDArray[np.uint8]]] = []
+    for name in ("camera1", "camera2"):
+        img = fs.images.get(name)
+        if img is None:
+            continue
+        full_size[name] = (img.shape[1], img.shape[0])
+        if name in want or ("fused" in want and name == s.fusion_camera):
+            jobs.append((name, img))
+    do_sonar = fs.sonar is not None and fan_wanted
+    if executor is not None and len(jobs) + do_sonar > 1:
+        # the cameras and the sonar on threads at once (OpenCV releases the GIL)
+        son_f = executor.submit(sonar_job) if do_sonar else None
+        cam_f = [executor.submit(camera_job, n, i) for n, i in jobs[1:]]
+        cam_r = [camera_job(*jobs[0])] if jobs else []
+        cam_r += [f.result() for f in cam_f]
+        son_r = None if son_f is None else son_f.result()
+    else:
+        cam_r = [camera_job(n, i) for n, i in jobs]
+        son_r = sonar_job() if do_sonar else None
+    for name, shown, at_work, for_fused, t_m in cam_r:
+        if shown is not None:
+            images[name] = shown
+        if at_work is not None:
+            work[name] = at_work
+        work["_fusion_" + name] = for_fused
+        for k, v in t_m.items():
+            tm[k] += v
+    geom = None
+    polar = None
+    if son_r is not None:
+        disp, geom, rgb, base, t_m = son_r
+        polar = disp.intensity
+        for k, v in t_m.items():
+            tm[k] += v
         if "sonar" in want:
             images["sonar"] = rgb
         if "fused" in want:
