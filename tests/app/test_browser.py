@@ -284,3 +284,10 @@ def test_enlarge_a_pane(page: Any, gui_server: RunningServer) -> None:
     page.keyboard.press("Escape")
     _wait(lambda: page.locator('.pane[data-pane="camera1"]').is_visible(), "grid again")
     _wait(lambda: all(len(boxes().get(p, [])) == 1 for p in PANES), "every pane again")
+    # a hidden tab closes all its streams, and opens them again when shown
+    hide = ("(h) => { Object.defineProperty(document, 'hidden', {value: h, configurable: true});"
+            " document.dispatchEvent(new Event('visibilitychange')); }")
+    page.evaluate(hide, True)
+    _wait(lambda: not boxes(), "no stream while hidden")
+    page.evaluate(hide, False)
+    _wait(lambda: all(len(boxes().get(p, [])) == 1 for p in PANES), "streams after showing")
