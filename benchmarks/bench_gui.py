@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import tempfile
@@ -110,6 +111,34 @@ def _serve(source: Any, out_dir: Path, fan_height: int,
     return engine, server, th, port
 
 
+def _cpu_seconds() -> tuple[float, float]:
+    """CPU seconds used so far by this process (server, engine, simulator) and by its
+    child processes that are alive (the browsers), from /proc (Linux)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    me = os.getpid()
+    parent: dict[int, int] = {}
+    used: dict[int, float] = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        pid = int(d.name)
+        parent[pid] = int(fields[1])
+        used[pid] = (int(fields[11]) + int(fields[12])) / tick
+    own = used.get(me, 0.0)
+    children = 0.0
+    for pid in used:
+        q = parent.get(pid, 0)
+        while q > 1 and q != me:
+            q = parent.get(q, 0)
+        if q == me and pid != me:
+            children += used[pid]
+    return own, children
+
+
 def _percentile(values: list[float], q: float) -> float:
     s = sorted(values)
     k = min(len(s) - 1, max(0, round(q / 100 * (len(s) - 1))))
@@ -117,7 +146,8 @@ def _percentile(values: list[float], q: float) -> float:
 
 
 def run(source_kind: str, *, seconds: float, browsers: int, size: tuple[int, int],
-        fps: float, settings: dict[str, Any] | None = None) -> dict[str, Any]:
+        fps: float, settings: dict[str, Any] | None = None,
+        probe: bool = True) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     from sonoptic.app.source import RigSource
@@ -146,21 +176,31 @@ def run(source_kind: str, *, seconds: float, browsers: int, size: tuple[int, int
                     pages.append(pg)
                 time.sleep(3.0)  # warm up
                 for pg in pages:
-                    pg.evaluate(PROBE_JS)
+                    if probe:
+                        pg.evaluate(PROBE_JS)
+                    else:  # the browsers' own cost, without the pixel probe
+                        pg.evaluate("() => { window.__log = []; }")
                 t0 = time.time()
+                cpu0 = _cpu_seconds()
                 time.sleep(seconds)
+                cpu1 = _cpu_seconds()
                 for pg in pages:
                     logs.append(pg.evaluate("window.__log"))
                     pg.evaluate("window.__log = []")
+                status = engine.status()  # while the browsers still watch
+                load = os.getloadavg()
                 for b in bs:
                     b.close()
-            status = engine.status()
             cap = dict(engine.capture_log)
         finally:
             server.should_exit = True
             th.join(timeout=15)
     res: dict[str, Any] = {"source": source_kind, "size": f"{size[0]}x{size[1]}",
-                           "browsers": browsers, "seconds": seconds, "panes": {}}
+                           "browsers": browsers, "seconds": seconds, "panes": {},
+                           "stage_ms": status.get("stage_ms", {}),
+                           "cpu_cores": {"server": round((cpu1[0] - cpu0[0]) / seconds, 2),
+                                         "browsers": round((cpu1[1] - cpu0[1]) / seconds, 2)},
+                           "load_average": [round(v, 2) for v in load]}
     for p in PANES:
         fps_b, lat = [], []
         for log in logs:
@@ -183,6 +223,9 @@ def main() -> None:
     ap.add_argument("--browsers", type=int, default=2)
     ap.add_argument("--size", default="1280x720")
     ap.add_argument("--fps", type=float, default=25.0)
+    ap.add_argument("--no-probe", action="store_true",
+                    help="do not read the frame numbers back in the browsers (no fps or "
+                         "latency then; shows the browsers' CPU without the probe's)")
     ap.add_argument("--settings", type=json.loads, default=None,
                     help='GUI settings as JSON, e.g. \'{"camera_max_width": 0}\'')
     args = ap.parse_args(sys.argv[1:] if __name__ == "__main__" else [])
@@ -193,11 +236,17 @@ def main() -> None:
           f"{'median ms':>10} {'p95 ms':>8}")
     for kind in kinds:
         r = run(kind, seconds=args.seconds, browsers=args.browsers,
-                size=(size[0], size[1]), fps=args.fps, settings=args.settings)
+                size=(size[0], size[1]), fps=args.fps, settings=args.settings,
+                probe=not args.no_probe)
         for p, v in r["panes"].items():
             fb = "/".join(f"{f:.1f}" for f in v["fps_per_browser"])
             print(f"{kind:<6} {p:<8} {v['frame_px']:>10} {v['server_fps']:>10} {fb:>16} "
                   f"{v['latency_median_ms']!s:>10} {v['latency_p95_ms']!s:>8}")
+        print(f"{kind}: server stages, median ms per frame set: "
+              + ", ".join(f"{k} {v}" for k, v in r["stage_ms"].items()))
+        print(f"{kind}: load average at the end (1/5/15 min): {r['load_average']}; CPU cores "
+              f"used during the run: server {r['cpu_cores']['server']}, browsers "
+              f"{r['cpu_cores']['browsers']}")
 
 
 if __name__ == "__main__":

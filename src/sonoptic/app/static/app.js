@@ -28,15 +28,56 @@ function banner(text) {
 }
 
 // ------------------------------------------------------------------ streams
-function streamUrl(pane) {
-  return `/stream/${pane}?token=${encodeURIComponent(TOKEN)}&t=${Date.now()}`;
+// Each visible pane streams at the size it is shown (device pixels: the browser draws
+// the frames 1:1); a hidden pane (another one enlarged, or the tab hidden) has no
+// stream, so the server neither renders nor sends it.
+const BOX_STEP = 1;
+function paneBox(img) {
+  const view = img.closest(".view");
+  const r = view.getBoundingClientRect();
+  if (document.hidden || view.offsetParent === null || r.width < 8 || r.height < 8) return null;
+  const d = window.devicePixelRatio || 1;
+  const snap = (v) => Math.max(16, Math.floor(v * d / BOX_STEP) * BOX_STEP);
+  return [snap(r.width), snap(r.height)];
+}
+function streamUrl(pane, box) {
+  return `/stream/${pane}?token=${encodeURIComponent(TOKEN)}&w=${box[0]}&h=${box[1]}&t=${Date.now()}`;
+}
+function refreshStreams() {
+  for (const img of $$("img[data-stream]")) {
+    const pane = img.dataset.stream;
+    const box = paneBox(img);
+    const key = box ? box.join("x") : "";
+    if (key === (img.dataset.want || "")) continue;
+    img.dataset.want = key;
+    if (box) img.src = streamUrl(pane, box);
+    else img.removeAttribute("src");  // ends the stream: nothing rendered or sent for it
+  }
+}
+let refreshTimer = null;
+function scheduleRefresh(ms = 250) {
+  clearTimeout(refreshTimer);
+  refreshTimer = setTimeout(refreshStreams, ms);
 }
 function startStreams() {
   for (const img of $$("img[data-stream]")) {
-    const pane = img.dataset.stream;
-    img.onerror = () => { setTimeout(() => { img.src = streamUrl(pane); }, 1000); };
-    img.src = streamUrl(pane);
+    img.onerror = () => {
+      if (!img.dataset.want) return;  // stopped on purpose
+      setTimeout(() => {
+        const box = paneBox(img);
+        if (box && img.dataset.want) { img.dataset.want = box.join("x"); img.src = streamUrl(img.dataset.stream, box); }
+      }, 1000);
+    };
   }
+  refreshStreams();
+  if (window.ResizeObserver) {
+    // a pane that has no stream yet starts at once; a resize restarts after it settles
+    const ro = new ResizeObserver(() => scheduleRefresh(
+      $$("img[data-stream]").some((i) => !i.dataset.want && paneBox(i)) ? 0 : 250));
+    for (const v of $$(".view")) ro.observe(v);
+  }
+  window.addEventListener("resize", () => scheduleRefresh());
+  document.addEventListener("visibilitychange", () => scheduleRefresh(document.hidden ? 0 : 50));
 }
 
 // ------------------------------------------------------------------ websocket
@@ -138,7 +179,7 @@ function onStatus(st) {
   for (const p of PANES) {
     const ps = st.panes[p];
     const fig = $(`.pane[data-pane="${p}"]`);
-    fig.classList.toggle("dead", !ps.live);
+    fig.classList.toggle("dead", !ps.live && ps.watched !== false);
     $(".nosignal", fig).textContent = ps.error && !ps.live ? ps.error : "NO SIGNAL";
     const m = st.metrics[p] || {};
     let figs = `${ps.fps.toFixed(1)} fps · ${ps.latency_ms == null ? "–" : ps.latency_ms.toFixed(0)} ms`;
@@ -284,8 +325,9 @@ function enlarge(pane) {
   const fig = pane && $(`.pane[data-pane="${pane}"]`);
   const already = fig && fig.classList.contains("big");
   for (const f of $$(".pane")) f.classList.remove("big");
-  if (!fig || already) { grid.classList.remove("single"); return; }
-  fig.classList.add("big"); grid.classList.add("single");
+  if (!fig || already) grid.classList.remove("single");
+  else { fig.classList.add("big"); grid.classList.add("single"); }
+  scheduleRefresh(0);  // hidden panes stop streaming, the big one streams larger
 }
 
 function bindActions() {
@@ -332,7 +374,8 @@ function fanPoint(view, ev) {
   const pane = view.closest(".pane").dataset.pane;
   if (pane === "fused" && state.settings.fusion_view !== "fan") return null;
   const r = img.getBoundingClientRect();
-  const scale = Math.min(r.width / img.naturalWidth, r.height / img.naturalHeight);
+  // object-fit: scale-down (frames come at the shown size and are drawn 1:1)
+  const scale = Math.min(1, r.width / img.naturalWidth, r.height / img.naturalHeight);
   const w = img.naturalWidth * scale, h = img.naturalHeight * scale;
   const ox = r.left + (r.width - w) / 2, oy = r.top + (r.height - h) / 2;
   const u = (ev.clientX - ox) / scale * (fan.width / img.naturalWidth);
