@@ -757,7 +757,8 @@ def calibrate_dataset(
     Parameters
     ----------
     path : path
-        Dataset folder (or its ``manifest.json``).
+        Dataset folder (or its ``manifest.json``), or a ROS 2 bag
+        (:func:`sonoptic.calibration.bag.calibrate_bag` with its default options).
     method : {"nonlinear", "article"}
     points : path, optional
         Hand-picked points (CSV/JSON, :mod:`sonoptic.calibration.points`); they replace
@@ -782,6 +783,11 @@ def calibrate_dataset(
 
     if method not in METHODS:
         raise CalibrationError(f"method: expected one of {list(METHODS)}, got {method!r}")
+    from sonoptic.calibration.bag import calibrate_bag, is_bag
+
+    if is_bag(path):  # a ROS 2 bag: topics, pairing and view selection in calibration.bag
+        return calibrate_bag(path, method=method, points=points, intrinsics=intrinsics,
+                             rig_name=rig_name, detect=detect, progress=progress)
     views, manifest, phantom, sizes = load_dataset_views(path, points=points, detect=detect,
                                                          progress=progress)
     intr_map: Mapping[str, CameraIntrinsics] | None

@@ -1,7 +1,11 @@
 """``sonoptic calibrate DATASET -o rig_calibration.yaml``: camera-sonar calibration.
 
 DATASET is a folder as ``sonoptic simulate`` writes it (``manifest.json`` with frames,
-camera images, ``sonar.npz``; layout in ``docs/calibration.md``). Corners are found
+camera images, ``sonar.npz``; layout in ``docs/calibration.md``) or a ROS 2 bag with camera
+and sonar topics as ``sonoptic record`` writes it: camera frames are paired with sonar pings
+by time and a view is taken each time the phantom stands still (``--select still``) or
+every k-th pair (``--select every --every K``); the target is the article's phantom or
+``--phantom FILE``. Corners are found
 automatically; ``--points`` gives hand-picked ones (CSV/JSON) instead for the frames
 and sensors it covers; ``--intrinsics`` uses given camera intrinsics (rig calibration,
 ROS camera_info or OpenCV YAML) instead of calibrating them from the views. Writes the
@@ -21,11 +25,16 @@ from typing import Any
 
 __all__ = ["register", "run"]
 
+# the same as sonoptic.calibration.bag's (a test checks), without importing it at start-up
+SELECTIONS = ("still", "every")
+DEFAULT_STILL_THRESHOLD = 4.0
+
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("calibrate", help="calibrate the cameras and the sonar from phantom views",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("dataset", metavar="DATASET", help="dataset folder (manifest.json)")
+    p.add_argument("dataset", metavar="DATASET",
+                   help="dataset folder (manifest.json) or ROS 2 bag (directory or .mcap/.db3)")
     p.add_argument("-o", "--output", metavar="YAML", default="rig_calibration.yaml",
                    help="rig calibration file to write (default rig_calibration.yaml)")
     p.add_argument("--method", choices=("article", "nonlinear"), default="nonlinear",
@@ -38,7 +47,54 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="use only --points, do not detect corners")
     p.add_argument("--rig-name", metavar="NAME", help="name of the rig recorded in the file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--reference", metavar="YAML",
+                   help="rig calibration to report errors against (bags; a simulated "
+                        "dataset folder carries its own ground truth)")
+    b = p.add_argument_group("ROS 2 bag input (docs/calibration.md, 'ROS 2 bags')")
+    b.add_argument("--phantom", metavar="FILE",
+                   help="target description (YAML/JSON of the phantom's fields; default the "
+                        "article's phantom)")
+    b.add_argument("--camera-topic", metavar="[NAME=]TOPIC", action="append",
+                   help="camera image topic (repeat per camera; default every Image / "
+                        "CompressedImage topic, raw preferred, named by its first component)")
+    b.add_argument("--sonar-topic", metavar="TOPIC",
+                   help="ProjectedSonarImage topic (default the only one)")
+    b.add_argument("--select", choices=SELECTIONS, default="still",
+                   help="views: each time the target is still (default) or every k-th pair")
+    b.add_argument("--every", metavar="K", type=int, default=10,
+                   help="with --select every: take every K-th camera-sonar pair (default 10)")
+    b.add_argument("--still-frames", metavar="N", type=int, default=3,
+                   help="shortest run of still pairs that makes a view (default 3)")
+    b.add_argument("--still-threshold", metavar="GREY", type=float,
+                   default=DEFAULT_STILL_THRESHOLD,
+                   help="difference to the first frame of a still segment below which a "
+                        "frame still belongs to it, grey levels "
+                        f"(default {DEFAULT_STILL_THRESHOLD:g})")
+    b.add_argument("--sync-tolerance", metavar="S", type=float, default=0.05,
+                   help="largest camera-sonar time difference of a pair, s (default 0.05)")
+    b.add_argument("--sonar-tilt-deg", metavar="DEG", type=float,
+                   help="sonar tilt for the sonar corner detector (default from /rig/tilt)")
     p.set_defaults(func=run)
+
+
+_BAG_OPTIONS = {"phantom": None, "camera_topic": None, "sonar_topic": None, "select": "still",
+                "every": 10, "still_frames": 3, "still_threshold": DEFAULT_STILL_THRESHOLD,
+                "sync_tolerance": 0.05, "sonar_tilt_deg": None, "reference": None}
+
+
+def _camera_topics(items: list[str] | None) -> dict[str, str] | list[str] | None:
+    if not items:
+        return None
+    if all("=" not in i for i in items):
+        return items
+    out: dict[str, str] = {}
+    for i in items:
+        name, sep, topic = i.partition("=")
+        if not sep or not name or not topic:
+            raise ValueError(f"--camera-topic: expected NAME=TOPIC (or all plain topics), "
+                             f"got {i!r}")
+        out[name] = topic
+    return out
 
 
 def _clean(obj: Any) -> Any:
@@ -52,14 +108,31 @@ def _clean(obj: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from sonoptic.calibration.bag import calibrate_bag, is_bag
     from sonoptic.calibration.io import save_camera_info, save_opencv_yaml, save_rig_calibration
     from sonoptic.calibration.pipeline import calibrate_dataset
 
     if args.no_detect and not args.points:
         raise ValueError("--no-detect needs --points FILE")
-    res = calibrate_dataset(args.dataset, method=args.method, points=args.points,
-                            intrinsics=args.intrinsics, rig_name=args.rig_name,
-                            detect=not args.no_detect, progress=True)
+    if is_bag(args.dataset):
+        res = calibrate_bag(
+            args.dataset, method=args.method, points=args.points, intrinsics=args.intrinsics,
+            rig_name=args.rig_name, detect=not args.no_detect, progress=True,
+            reference=args.reference, phantom=args.phantom,
+            camera_topics=_camera_topics(args.camera_topic), sonar_topic=args.sonar_topic,
+            select=args.select, every=args.every, still_frames=args.still_frames,
+            still_threshold=args.still_threshold, sync_tolerance_s=args.sync_tolerance,
+            sonar_tilt_deg=args.sonar_tilt_deg)
+    else:
+        given = [f"--{k.replace('_', '-')}" for k, d in _BAG_OPTIONS.items()
+                 if getattr(args, k, d) != d]
+        if given:
+            raise ValueError(f"{args.dataset}: {', '.join(given)} apply to ROS 2 bags only; "
+                             "a dataset folder's manifest.json describes its phantom, views "
+                             "and ground truth")
+        res = calibrate_dataset(args.dataset, method=args.method, points=args.points,
+                                intrinsics=args.intrinsics, rig_name=args.rig_name,
+                                detect=not args.no_detect, progress=True)
     out = save_rig_calibration(args.output, res.rig)
     base = Path(out).with_suffix("")
     for name, cam in res.rig.cameras.items():
