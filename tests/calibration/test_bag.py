@@ -112,9 +112,10 @@ def test_still_views_are_the_held_poses(bag) -> None:
         hold = seg[k * (HOLD + MOVE): k * (HOLD + MOVE) + HOLD]
         assert len(set(hold)) == 1 and seg.count(hold[0]) == HOLD, (k, seg)
     m = np.array(bv.motion["camera1"][1:HOLD])
-    assert np.all(m < 2.0)  # held frames differ by about the noise
+    assert np.all(m < DEFAULT_STILL_THRESHOLD)  # held frames differ by about the noise
     every = load_bag_views(path, detect=False, select="every", every=7)
     assert every.selected == list(range(0, n, 7))
+    assert not every.warnings  # the recorder wrote /rig/tilt
     # a tolerance below the sonar's 10 ms delay pairs nothing
     with pytest.raises(CalibrationError, match="no sonar ping has a camera frame"):
         load_bag_views(path, detect=False, sync_tolerance_s=0.005)
@@ -211,3 +212,32 @@ def test_cli_bag_options_refused_for_a_folder(tmp_path, capsys) -> None:
     rc = main(["calibrate", str(tmp_path), "--select", "every"])
     assert rc != 0
     assert "--select apply to ROS 2 bags only" in capsys.readouterr().err
+
+
+def test_simulate_bag_gives_the_folder_views(tmp_path) -> None:
+    """``sonoptic simulate --bag`` writes the same frames to the folder and to a bag (one
+    message per pose): ``--select every --every 1`` must give the folder path's views."""
+    from sonoptic.calibration.pipeline import load_dataset_views
+    from sonoptic.sim import write_dataset
+
+    poses = POSES[:3]
+    out = write_dataset(tmp_path / "ds", Scene(), poses, seed=2, camera_size=(640, 360),
+                        bag=True)
+    out = Path(out).parent if Path(out).is_file() else Path(out)
+    folder, _m, _ph, sizes = load_dataset_views(out)
+    tilt = Scene().rig.sonar.mount.tilt_deg  # the bag has no /rig/tilt, the NPZ keeps it
+    bv = load_bag_views(out / "bag", select="every", every=1, sync_tolerance_s=0.0,
+                        sonar_tilt_deg=tilt)
+    assert bv.selected == [0, 1, 2] and bv.image_sizes == sizes
+    assert not bv.warnings
+    for a, b in zip(folder, bv.views, strict=True):
+        for cam in ("camera1", "camera2"):
+            ca, cb = a.cameras[cam], b.cameras[cam]
+            assert ca.ids == cb.ids
+            np.testing.assert_array_equal(ca.uv, cb.uv)  # the same pixels, the same corners
+        assert (a.sonar is None) == (b.sonar is None)
+        if a.sonar is not None and b.sonar is not None:
+            assert a.sonar.ids == b.sonar.ids
+            # ranges pass through float32 in the message: equal to far below a range bin
+            np.testing.assert_allclose(a.sonar.range_m, b.sonar.range_m, atol=2e-3)
+            np.testing.assert_allclose(a.sonar.bearing_rad, b.sonar.bearing_rad, atol=2e-4)

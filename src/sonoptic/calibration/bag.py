@@ -82,7 +82,7 @@ DESCRIPTION_TOPIC = "/rig/description"
 SELECTIONS = ("still", "every")
 #: Motion score (grey levels, 99th percentile of the frame difference) below which a
 #: camera frame counts as still.
-DEFAULT_STILL_THRESHOLD = 4.0
+DEFAULT_STILL_THRESHOLD = 3.0
 
 
 @dataclass
@@ -110,6 +110,8 @@ class BagViews:
         still segment (``nan`` for the first frame of the bag).
     segments : dict
         ``{camera: [still segment per frame]}``.
+    warnings : list of str
+        E.g. no sonar tilt known (``/rig/tilt`` absent, no ``sonar_tilt_deg``).
     """
 
     views: list[View]
@@ -122,6 +124,7 @@ class BagViews:
     selected: list[int]
     motion: dict[str, list[float]] = field(default_factory=dict)
     segments: dict[str, list[int]] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
 
 def is_bag(path: str | os.PathLike[str]) -> bool:
@@ -210,11 +213,29 @@ def select_still(keys: Sequence[Hashable | None], *, min_run: int) -> list[int]:
     return out
 
 
-def _grey_small(img: NDArray[np.uint8]) -> NDArray[np.float32]:
+#: Motion is measured on grey images reduced by 1, 2, 4 or 8 (JPEG's fast reduced
+#: decodes) to about this many pixels on the longer side, or more.
+MOTION_SIDE_PX = 480
+_REDUCED = {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
+            4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8}
+
+
+def _reduction(size: tuple[int, int]) -> int:
+    f = 1
+    while f < 8 and max(size) / (2 * f) >= MOTION_SIDE_PX:
+        f *= 2
+    return f
+
+
+def _grey_small(img: NDArray[np.uint8], factor: int) -> NDArray[np.float32]:
     g = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     h, w = g.shape
-    if min(h, w) >= 64:
-        g = cv2.resize(g, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA)
+    if factor > 1:
+        g = cv2.resize(g, (-(-w // factor), -(-h // factor)), interpolation=cv2.INTER_AREA)
+    return _blur(g)
+
+
+def _blur(g: NDArray[Any]) -> NDArray[np.float32]:
     return np.asarray(cv2.GaussianBlur(g.astype(np.float32), (0, 0), 1.0), dtype=np.float32)
 
 
@@ -283,7 +304,7 @@ def _stamp(msg: Any, log_ns: int) -> int:
     return ns if ns > 0 else int(log_ns)
 
 
-def _decode_image(msg: Any, msgtype: str, where: str, *, reduced: bool = False
+def _decode_image(msg: Any, msgtype: str, where: str, *, reduced: int = 0
                   ) -> NDArray[np.uint8]:
     from sonoptic.io.optical import to_rgb8
     from sonoptic.io.rosbag import _decode_raw_image
@@ -294,7 +315,7 @@ def _decode_image(msg: Any, msgtype: str, where: str, *, reduced: bool = False
         except Exception as exc:  # OpticalFormatError and friends
             raise CalibrationError(str(exc)) from None
     buf = np.asarray(msg.data, dtype=np.uint8)
-    flag = cv2.IMREAD_REDUCED_GRAYSCALE_4 if reduced else cv2.IMREAD_COLOR
+    flag = _REDUCED[reduced] if reduced else cv2.IMREAD_COLOR
     img = cv2.imdecode(buf, flag) if buf.size else None
     if img is None:
         raise CalibrationError(f"{where}: cannot decode the {msg.format!r} image "
@@ -429,13 +450,12 @@ def load_bag_views(
                 if c not in sizes or conn.msgtype == IMAGE_TYPES[0]:
                     full = _decode_image(msg, conn.msgtype, where)
                     sizes.setdefault(c, (full.shape[1], full.shape[0]))
+                factor = _reduction(sizes[c])
                 if conn.msgtype == IMAGE_TYPES[0]:
                     assert full is not None
-                    small = _grey_small(full)
-                else:  # JPEG/PNG decoded at a quarter of the size directly (fast)
-                    small = np.asarray(cv2.GaussianBlur(
-                        _decode_image(msg, conn.msgtype, where, reduced=True)
-                        .astype(np.float32), (0, 0), 1.0), dtype=np.float32)
+                    small = _grey_small(full, factor)
+                else:  # JPEG/PNG decoded at the reduced size directly (fast)
+                    small = _blur(_decode_image(msg, conn.msgtype, where, reduced=factor))
                 score = _motion(anchor[c], small)
                 if not score < still_threshold:  # a new still segment starts here
                     anchor[c] = small
@@ -503,6 +523,10 @@ def load_bag_views(
                 need.setdefault((cams[c], j), []).append(k)
         views = {k: View(k, f"t{(son_stamps[k] - son_stamps[0]) / 1e9:.2f}s") for k in chosen}
         joint = _tilt_joint(description, sonar_name)
+        warn: list[str] = []
+        if detect and sonar_tilt_deg is None and not any(joint in st for _, st in tilts):
+            warn.append(f"{p}: no sonar tilt recorded ({TILT_TOPIC} joint {joint!r}); the sonar "
+                        "corner detector assumes a level sonar: give --sonar-tilt-deg")
         tilts.sort(key=lambda x: x[0])
         tilt_t = [ts for ts, _ in tilts]
         sonar_cal: SonarCalibration | None = None
@@ -581,7 +605,7 @@ def load_bag_views(
     return BagViews([views[k] for k in chosen], ph, sizes,
                     sonar_cal or SonarCalibration(name=sonar_name), str(name or "rig"),
                     {"cameras": dict(cams), "sonar": son_topic}, len(paired), list(chosen),
-                    motion, segments)
+                    motion, segments, warn)
 
 
 def calibrate_bag(
@@ -639,6 +663,12 @@ def calibrate_bag(
                                  rig_name=str(rig_name or bv.rig_name), truth=ref)
     res.summary["bag"] = {"path": str(path), "topics": bv.topics, "pairs": bv.pairs,
                           "views": bv.selected}
+    if bv.warnings:
+        import warnings
+
+        res.summary["warnings"] = [*bv.warnings, *res.summary.get("warnings", [])]
+        for w_ in bv.warnings:
+            warnings.warn(w_, UserWarning, stacklevel=2)
     return res
 
 

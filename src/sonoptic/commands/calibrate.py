@@ -27,7 +27,7 @@ __all__ = ["register", "run"]
 
 # the same as sonoptic.calibration.bag's (a test checks), without importing it at start-up
 SELECTIONS = ("still", "every")
-DEFAULT_STILL_THRESHOLD = 4.0
+DEFAULT_STILL_THRESHOLD = 3.0
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

@@ -1,0 +1,105 @@
+"""Automatic optical corners against ground truth on a simulated dataset folder.
+
+    python benchmarks/bench_optical_corners.py DATASET [--enhance] [--linearize G] [-v]
+
+Prints, per class of corner (interior plate nodes, nodes on the mosaic border, the frame's
+outer corners f0..f3), the fraction of the *visible* corners found, the RMS error against
+the truth, how many were more than 3 px off, how many were reported although not
+visible, and the median CPU time per frame (``time.process_time``: set
+``OMP_NUM_THREADS=1`` for one-thread figures). ``--enhance`` runs the detector on
+``sonoptic.optical.enhance(frame)``. Visible = the manifest's ``truth.corners[].cameras.
+<camera>.visible``; views where the phantom is visible = views with at least 4 visible
+corners.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent.parent / "src"))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sonoptic.calibration.optical_corners import detect_optical_corners  # noqa: E402
+from sonoptic.calibration.phantom import TargetModel  # noqa: E402
+from sonoptic.sim.config import from_mapping  # noqa: E402
+from sonoptic.sim.scene import Phantom  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("dataset")
+    ap.add_argument("--enhance", action="store_true")
+    ap.add_argument("--linearize", type=float, default=None)
+    ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    a = ap.parse_args()
+    root = Path(a.dataset)
+    m = json.loads((root / "manifest.json").read_text())
+    scene = m.get("scene", {})
+    ph = from_mapping(Phantom, scene["phantom"]) if "phantom" in scene else Phantom()
+    model = TargetModel(ph)
+    ni, nj = model.node_shape
+    cls = {}
+    for c, i, j in model.corner_nodes():
+        cls[c] = "frame" if c[0] == "f" else (
+            "border" if i in (1, ni - 2) or j in (1, nj - 2) else "interior")
+    err: dict[str, list[float]] = {k: [] for k in ("interior", "border", "frame")}
+    vis = dict.fromkeys(err, 0)
+    times, wrong, false_pos, views, views_found = [], 0, 0, 0, 0
+    for fr in m["frames"][:a.frames]:
+        for cam in fr["files"]:
+            if cam.endswith(("_mask", "_labels")) or cam.startswith("sonar"):
+                continue
+            img = cv2.imread(str(root / fr["files"][cam]))[..., ::-1].copy()
+            if a.enhance:
+                from sonoptic.optical import enhance
+
+                img = enhance(img)
+            lin = a.linearize if a.linearize is not None else 2.2
+            t = time.process_time()
+            res = detect_optical_corners(img, ph, linearize=lin)
+            times.append(time.process_time() - t)
+            truth = {c["id"]: c for c in fr["truth"]["corners"]}
+            got = res.as_dict()
+            false_pos += sum(1 for c in got if not truth[c]["cameras"][cam]["visible"])
+            here = []
+            nvis = 0
+            for c in truth.values():
+                if not (c["optical"] and c["cameras"][cam]["visible"]):
+                    continue
+                nvis += 1
+                vis[cls[c["id"]]] += 1
+                if c["id"] in got:
+                    e = float(np.linalg.norm(got[c["id"]] - np.asarray(c["cameras"][cam]["uv"])))
+                    err[cls[c["id"]]].append(e)
+                    here.append((c["id"], e))
+                    wrong += e > 3
+            if nvis >= 4:
+                views += 1
+                views_found += bool(res.ids)
+            if a.verbose:
+                worst = sorted(here, key=lambda x: -x[1])[:3]
+                print(fr["index"], fr["pose"]["name"], cam, f"visible {nvis} found {len(here)}",
+                      "worst", [(i, round(e, 2)) for i, e in worst],
+                      f"{times[-1] * 1e3:.0f} ms", flush=True)
+    for k, e_ in err.items():
+        e = np.asarray(e_)
+        rms = float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")
+        print(f"{k:9s} found {e.size}/{vis[k]} = {e.size / max(vis[k], 1):.3f}  rms {rms:.3f}"
+              f"  max {e.max() if e.size else float('nan'):.2f}")
+    alle = np.concatenate([np.asarray(v) for v in err.values()])
+    nv = sum(vis.values())
+    rms = float(np.sqrt(np.mean(alle ** 2))) if alle.size else float("nan")
+    print(f"ALL found {alle.size / max(nv, 1):.3f} rms {rms:.3f} wrong>3px {wrong} "
+          f"reported-but-invisible {false_pos} views with a detection {views_found}/{views} "
+          f"median CPU ms {np.median(times) * 1e3:.1f}")
+
+
+if __name__ == "__main__":
+    main()
