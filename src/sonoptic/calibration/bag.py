@@ -27,16 +27,22 @@ Every sonar ping is a candidate view; each camera contributes its frame nearest 
     triggered together, and a moving target would smear a ping). Each camera's frames
     are cut into still segments: a frame belongs to the current segment while its
     difference to the segment's first frame stays below ``still_threshold`` (the 99th
-    percentile of the absolute difference of grey images at a quarter of the resolution,
-    Gaussian blur of 1 px, in grey levels 0-255), so slow drift breaks a segment as soon
-    as it adds up, not only a jump between two frames. Consecutive pairs whose camera
-    frames lie in the same segments of every camera form a run; of every run of at least
-    ``still_frames`` pairs the middle one is taken.
+    percentile of the absolute difference of grey images reduced by 1, 2, 4 or 8 to
+    about 480 px, Gaussian blur of 1 px, in grey levels 0-255), so slow drift breaks a
+    segment as soon as it adds up, not only a jump between two frames. Consecutive pairs
+    whose camera frames lie in the same segments of every camera form a run; of every run
+    of at least ``still_frames`` pairs the middle one is taken.
 ``"every"``
     Every ``every``-th pair (a target that moves slowly, or a bag cut to the views).
 
 The view index is the sonar ping's index in the bag (0, 1, ...), which is the ``frame``
 of a hand-picked points file; pings a points file names are views too.
+
+References
+----------
+.. [1] ROS 2 ``rosbag2`` (``metadata.yaml``, MCAP and sqlite3 storage), read with the
+       ``rosbags`` package.
+.. [2] apl-ocean-engineering/marine_msgs, ``marine_acoustic_msgs/ProjectedSonarImage``.
 """
 
 from __future__ import annotations
@@ -513,8 +519,8 @@ def load_bag_views(
             raise CalibrationError(
                 f"{p}: no calibration view: {len(paired)} camera-sonar pairs, none in a run of "
                 f"{still_frames} still pairs (motion below {still_threshold:g} grey levels); "
-                "hold the target still for longer, raise still_threshold or select every k-th "
-                "pair (--select every)")
+                "hold the target still for longer, raise the threshold (--still-threshold) or "
+                "select every k-th pair (--select every)")
         # ---- pass 2: decode and detect the chosen frames only
         need: dict[tuple[str, int], list[int]] = {}
         for k in chosen:
