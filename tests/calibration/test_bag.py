@@ -241,3 +241,26 @@ def test_simulate_bag_gives_the_folder_views(tmp_path) -> None:
             # ranges pass through float32 in the message: equal to far below a range bin
             np.testing.assert_allclose(a.sonar.range_m, b.sonar.range_m, atol=2e-3)
             np.testing.assert_allclose(a.sonar.bearing_rad, b.sonar.bearing_rad, atol=2e-4)
+
+
+def test_damaged_bag_is_named(bag, tmp_path) -> None:
+    import shutil
+
+    from sonoptic.io.rosbag import RosbagSonarFile
+
+    src, _ = bag
+    with RosbagSonarFile(src) as son:
+        pings = [son[0], son[1]]
+    from sonoptic.io.rosbag import BagWriter
+
+    rgb = np.zeros((64, 96, 3), np.uint8)
+    with BagWriter(tmp_path / "small") as w:
+        for ping in pings:
+            w.add_image("/camera1/image_raw", rgb, timestamp_ns=ping.timestamp_ns)
+            w.add_sonar("/sonar/image", ping)
+    cut = tmp_path / "cut"
+    shutil.copytree(tmp_path / "small", cut)
+    f = next(cut.glob("*.mcap"))
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    with pytest.raises(CalibrationError, match=r"cut.*mcap"):
+        load_bag_views(cut, detect=False, select="every", every=1)

@@ -374,7 +374,8 @@ def load_bag_views(
     still_frames : int
         Shortest run of still pairs that makes a view (``select="still"``).
     still_threshold : float
-        Motion score (grey levels) below which a camera frame is still.
+        Difference (grey levels, see the module notes) to the first frame of a still
+        segment below which a frame still belongs to it.
     sync_tolerance_s : float
         Largest camera-sonar time difference of a pair.
     sonar_tilt_deg : float, optional
@@ -401,7 +402,7 @@ def load_bag_views(
     from sonoptic.calibration.points import read_points
     from sonoptic.calibration.sonar_corners import detect_sonar_corners
     from sonoptic.errors import SonarFormatError
-    from sonoptic.io.rosbag import _open_reader, message_to_frame
+    from sonoptic.io.rosbag import _messages, _open_reader, message_to_frame
 
     p = Path(path)
     if select not in SELECTIONS:
@@ -435,7 +436,8 @@ def load_bag_views(
         want = set(cams.values()) | {son_topic, TILT_TOPIC, DESCRIPTION_TOPIC}
         conns = [c for c in reader.connections if c.topic in want]
         counts = {t: 0 for t in want}
-        it: Any = reader.messages(connections=conns)
+        what = ", ".join(sorted({*cams.values(), son_topic}))
+        it: Any = _messages(reader, conns, p, what)
         if progress:
             from tqdm import tqdm
 
@@ -538,7 +540,7 @@ def load_bag_views(
         sonar_cal: SonarCalibration | None = None
         counts = {t: 0 for t in want}
         conns2 = [c for c in reader.connections if c.topic in cam_of or c.topic == son_topic]
-        it2: Any = reader.messages(connections=conns2)
+        it2: Any = _messages(reader, conns2, p, what)
         bar = None
         if progress:
             from tqdm import tqdm
@@ -605,6 +607,8 @@ def load_bag_views(
                 bar.update(1)
         if bar is not None:
             bar.close()
+    except SonarFormatError as exc:  # a damaged bag file, named with the topic and index
+        raise CalibrationError(str(exc)) from None
     finally:
         reader.close()
     name = description.get("name") if isinstance(description.get("name"), str) else None
