@@ -258,6 +258,14 @@ def test_damaged_bag_is_named(bag, tmp_path) -> None:
         for ping in pings:
             w.add_image("/camera1/image_raw", rgb, timestamp_ns=ping.timestamp_ns)
             w.add_sonar("/sonar/image", ping)
+    # a sqlite3 bag (ros2 bag's older storage) reads the same
+    with BagWriter(tmp_path / "lite", storage="sqlite3") as w:
+        for ping in pings:
+            w.add_image("/camera1/image_raw", rgb, timestamp_ns=ping.timestamp_ns)
+            w.add_sonar("/sonar/image", ping)
+    lite = load_bag_views(tmp_path / "lite", detect=False, select="every", every=1)
+    assert lite.selected == [0, 1] and lite.image_sizes == {"camera1": (96, 64)}
+    assert is_bag(next((tmp_path / "lite").glob("*.db3")))
     cut = tmp_path / "cut"
     shutil.copytree(tmp_path / "small", cut)
     f = next(cut.glob("*.mcap"))
