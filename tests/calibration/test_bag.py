@@ -225,6 +225,18 @@ def test_simulate_bag_gives_the_folder_views(tmp_path) -> None:
                         bag=True)
     out = Path(out).parent if Path(out).is_file() else Path(out)
     folder, _m, _ph, sizes = load_dataset_views(out)
+    from sonoptic.io.native import open_npz
+    from sonoptic.io.rosbag import RosbagSonarFile
+
+    with open_npz(out / "sonar.npz") as npz, RosbagSonarFile(out / "bag") as rb:
+        for k in range(len(poses)):
+            fa, fb = npz[k], rb[k]
+            np.testing.assert_array_equal(fa.intensity, fb.intensity)
+            np.testing.assert_array_equal(fa.bearings_rad, fb.bearings_rad)
+            np.testing.assert_allclose(fa.ranges_m, fb.ranges_m, atol=1e-6)  # float32
+        f0 = npz[0]
+    dr = float(np.median(np.diff(f0.ranges_m)))
+    db = float(np.median(np.abs(np.diff(f0.bearings_rad))))
     tilt = Scene().rig.sonar.mount.tilt_deg  # the bag has no /rig/tilt, the NPZ keeps it
     bv = load_bag_views(out / "bag", select="every", every=1, sync_tolerance_s=0.0,
                         sonar_tilt_deg=tilt)
@@ -238,9 +250,14 @@ def test_simulate_bag_gives_the_folder_views(tmp_path) -> None:
         assert (a.sonar is None) == (b.sonar is None)
         if a.sonar is not None and b.sonar is not None:
             assert a.sonar.ids == b.sonar.ids
-            # ranges pass through float32 in the message: equal to far below a range bin
-            np.testing.assert_allclose(a.sonar.range_m, b.sonar.range_m, atol=2e-3)
-            np.testing.assert_allclose(a.sonar.bearing_rad, b.sonar.bearing_rad, atol=2e-4)
+            # the pings are the same up to float32 rounding of the ranges (checked
+            # above), but the footprint fit is not smooth in its input (its seeds and
+            # scans are discrete): equal within the detector's own uncertainty
+            sr = np.hypot(a.sonar.sigma_range_m, b.sonar.sigma_range_m)
+            sb = np.hypot(a.sonar.sigma_bearing_rad, b.sonar.sigma_bearing_rad)
+            assert np.all(np.abs(a.sonar.range_m - b.sonar.range_m) <= 3 * sr + 0.5 * dr)
+            assert np.all(np.abs(a.sonar.bearing_rad - b.sonar.bearing_rad)
+                          <= 3 * sb + 0.5 * db)
 
 
 def test_damaged_bag_is_named(bag, tmp_path) -> None:
