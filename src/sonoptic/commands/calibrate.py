@@ -5,10 +5,10 @@ camera images, ``sonar.npz``; layout in ``docs/calibration.md``) or a ROS 2 bag 
 and sonar topics as ``sonoptic record`` writes it: camera frames are paired with sonar pings
 by time and a view is taken each time the phantom stands still (``--select still``) or
 every k-th pair (``--select every --every K``); the target is the article's phantom or
-``--phantom FILE``. Corners are found
-automatically; ``--points`` gives hand-picked ones (CSV/JSON) instead for the frames
-and sensors it covers; ``--intrinsics`` uses given camera intrinsics (rig calibration,
-ROS camera_info or OpenCV YAML) instead of calibrating them from the views. Writes the
+``--phantom FILE``. Corners are found automatically; ``--points`` gives hand-picked ones
+(CSV/JSON) instead for the frames and sensors it covers; ``--intrinsics`` uses given
+camera intrinsics (rig calibration, ROS camera_info or OpenCV YAML) instead of
+calibrating them from the views. Writes the
 rig calibration YAML and, beside it, ``<camera>.camera_info.yaml`` and
 ``<camera>.opencv.yaml`` per camera; prints a per-view table (or, with ``--json``, one
 JSON object).
