@@ -695,6 +695,7 @@ def record_phantom_bag(
     images: str = "raw",
     sonar_delay_s: float = 0.01,
     seed: int = 0,
+    n_elevation_samples: int | None = None,
 ) -> Any:
     """Record a simulated calibration session with the rig recorder (for tests and demos).
 
@@ -720,6 +721,9 @@ def record_phantom_bag(
         Camera storage (raw ``Image`` is lossless).
     sonar_delay_s : float
     seed : int
+    n_elevation_samples : int, optional
+        Sonar elevation rays per beam (default the sonar's own, 24: the live
+        simulator's fast 8 make the footprint coarser than the detector's model).
 
     Returns
     -------
@@ -761,7 +765,9 @@ def record_phantom_bag(
                            mix(a.rotation_deg, b.rotation_deg), mix(a.lateral_m, b.lateral_m),
                            mix(a.tilt_deg, b.tilt_deg), name=f"move{i}")
 
-    sim = LiveSimulator(scene, camera_size=camera_size, fps=fps, motion=motion, seed=seed)
+    sim = LiveSimulator(scene, camera_size=camera_size, fps=fps, motion=motion, seed=seed,
+                        n_elevation_samples=int(n_elevation_samples
+                                                or scene.rig.sonar.n_elevation_samples))
     son = scene.rig.sonar
     tilt_dev = f"tilt_{son.name}"
     rig_name = "simulated-phantom"
