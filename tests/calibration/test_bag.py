@@ -40,7 +40,7 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """6 poses held 4 frames each, 2 moving frames between, raw images, and the truth."""
     out = tmp_path_factory.mktemp("calbag")
     truth = record_phantom_bag(out / "session", POSES, camera_size=SIZE, hold_frames=HOLD,
-                               move_frames=MOVE, seed=1)
+                               move_frames=MOVE, seed=1, n_elevation_samples=8)  # fast
     ref = save_rig_calibration(out / "truth.yaml", truth)
     return out / "session", Path(ref)
 
