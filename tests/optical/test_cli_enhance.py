@@ -244,3 +244,14 @@ def test_sheet_with_and_without_reference(tmp_path: Path, shared_data: Path) -> 
     assert read_image(tmp_path / "s" / "three_pings_8bit.sheet.jpg").shape[0] == 222
     assert main(["enhance", str(src), "-o", str(out), "--sheet", "--reference",
                  str(tmp_path / "none"), "-q"]) != 0
+
+
+def test_sheet_name_keeps_dots_of_the_stem(tmp_path: Path) -> None:
+    """``0007_d5_z2.2_r+0.png`` (the simulator's names) gives ``0007_d5_z2.2_r+0.sheet.jpg``."""
+    src = tmp_path / "in"
+    src.mkdir()
+    write_image(src / "0007_d5_z2.2_r+0.png", _img(4))
+    out = tmp_path / "o"
+    assert main(["enhance", str(src), "-o", str(out), "--sheet", "-q"]) == 0
+    assert (out / "0007_d5_z2.2_r+0.sheet.jpg").exists()
+    assert not (out / "0007_d5_z2.sheet.jpg").exists()

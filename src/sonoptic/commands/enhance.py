@@ -260,7 +260,7 @@ def _write_sheet(job: _Job, refdir: Path | None) -> Path:
                     raise ValueError(f"{found[0]}: reference of shape {ref.shape}, the "
                                      f"input has {raw.shape}")
         panels = comparison_panels(raw, ref)
-    dst = job.dst.with_name(job.dst.name.split(".")[0] + ".sheet.jpg")
+    dst = job.dst.with_name(job.dst.stem + ".sheet.jpg")  # "0007_d5_z2.2.png" keeps its dots
     write_image(dst, side_by_side(panels, height=SHEET_HEIGHT), quality=80)
     return dst
 

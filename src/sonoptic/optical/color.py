@@ -24,6 +24,7 @@ __all__ = [
     "COMPENSATION_LIMITS",
     "GRAY_WORLD_GAIN_LIMITS",
     "STRETCH_GAIN_LIMITS",
+    "NO_INVERSION_QUANTILES",
     "STRETCH_PERCENT_LIMITS",
     "compensate_color",
     "gray_world",
@@ -254,6 +255,60 @@ def _channel_limits_u8(x8: NDArray[np.uint8], percent: float, max_gain: float
                       max_gain) for c in range(3)]
 
 
+#: Levels (shares of the pixels) at which :func:`stretch_channels` with
+#: ``no_inversion=True`` checks that it does not turn the image's tones past neutral.
+NO_INVERSION_QUANTILES: tuple[float, ...] = (0.25, 0.5, 0.75)
+
+
+def _stretch_maps(hists: list[NDArray[Any]], percent: float, max_gain: float,
+                  no_inversion: bool) -> tuple[list[float], list[float]]:
+    """Per-channel ``(scale, offset)`` in 0-255 units of the stretch (``v -> s v + o``).
+
+    With ``no_inversion`` the per-channel maps are blended with the shared map of the
+    joint range ``[min lo_c, max hi_c]`` (which keeps every hue) by the largest weight
+    ``lam`` in [0, 1] for which, at each level of :data:`NO_INVERSION_QUANTILES`, the
+    colour made of the three channels' quantiles keeps a non-negative component along
+    its own cast: the stretch may bring the image's tones to neutral, never past it.
+    """
+    lims = [_cap_gain(*stretch_limits(h, percent), max_gain) for h in hists]
+    scale, offset = [1.0, 1.0, 1.0], [0.0, 0.0, 0.0]
+    for c, (lo, hi) in enumerate(lims):
+        if hi > lo:
+            scale[c] = 255.0 / (hi - lo)
+            offset[c] = -lo * scale[c]
+    if not no_inversion:
+        return scale, offset
+    lo_s = min(lo for lo, hi in lims if hi > lo) if any(hi > lo for lo, hi in lims) else 0.0
+    hi_s = max(hi for lo, hi in lims if hi > lo) if any(hi > lo for lo, hi in lims) else 255.0
+    if hi_s <= lo_s:
+        return scale, offset
+    s_sh = 255.0 / (hi_s - lo_s)
+    cdfs = [np.cumsum(np.asarray(h, np.float64)) for h in hists]
+    n = float(cdfs[0][-1])
+    lam = 1.0
+    for q in NO_INVERSION_QUANTILES:
+        c0 = np.array([float(np.searchsorted(cdf, q * n)) for cdf in cdfs])
+        d0 = c0 - c0.mean()
+        if not np.any(np.abs(d0) > 0.5):
+            continue  # neutral at this level: nothing to invert
+        own = np.array([scale[c] * c0[c] + offset[c] for c in range(3)])
+        shared = s_sh * (c0 - lo_s)
+        b = float((own - own.mean()) @ d0)  # the channel stretch's cast along d0
+        a = float((shared - shared.mean()) @ d0)  # > 0: the shared map keeps the cast
+        if b < 0.0:
+            lam = min(lam, a / (a - b) if a > 0.0 else 0.0)
+    if lam < 1.0:
+        for c in range(3):
+            scale[c] = (1.0 - lam) * s_sh + lam * scale[c]
+            offset[c] = (1.0 - lam) * (-lo_s * s_sh) + lam * offset[c]
+    return scale, offset
+
+
+def _affine_lut(scale: float, offset: float) -> NDArray[np.uint8]:
+    """The 8-bit table of ``scale v + offset``, rounded and clipped."""
+    return np.clip(np.rint(np.arange(256.0) * scale + offset), 0, 255).astype(np.uint8)
+
+
 def _stretch_lut(lo: float, hi: float) -> NDArray[np.uint8]:
     """The 8-bit table of ``255 (v - lo) / (hi - lo)``, rounded and clipped (identity if
     ``hi <= lo``)."""
@@ -263,34 +318,35 @@ def _stretch_lut(lo: float, hi: float) -> NDArray[np.uint8]:
     return np.clip(np.rint((v - lo) * (255.0 / (hi - lo))), 0, 255).astype(np.uint8)
 
 
+def _hists_u8(x8: NDArray[np.uint8]) -> list[NDArray[Any]]:
+    return [cv2.calcHist([x8], [c], None, [256], [0, 256]).ravel() for c in range(3)]
+
+
 def _stretch_channels_u8(x8: NDArray[np.uint8], percent: float, max_gain: float = 6.0,
-                         dst: NDArray[np.uint8] | None = None) -> NDArray[Any]:
+                         dst: NDArray[np.uint8] | None = None, no_inversion: bool = False
+                         ) -> NDArray[Any]:
     """:func:`stretch_channels` of a uint8 image by one lookup per channel (into ``dst``)."""
-    lut = np.stack([_stretch_lut(lo, hi)
-                    for lo, hi in _channel_limits_u8(x8, percent, max_gain)], axis=1)
+    scale, offset = _stretch_maps(_hists_u8(x8), percent, max_gain, no_inversion)
+    lut = np.stack([_affine_lut(scale[c], offset[c]) for c in range(3)], axis=1)
     return cv2.LUT(x8, lut.reshape(256, 1, 3), dst=dst)
 
 
-def _stretch_channels(x: NDArray[np.float32], percent: float, max_gain: float = 6.0
-                      ) -> NDArray[np.float32]:
+def _stretch_channels(x: NDArray[np.float32], percent: float, max_gain: float = 6.0,
+                      no_inversion: bool = False) -> NDArray[np.float32]:
     """:func:`stretch_channels` in place on a validated float32 image.
 
     The limits come from the histogram of the image rounded to 8 bits, as in the 8-bit
     path; the map itself is applied to the float values.
     """
     x8: NDArray[Any] = cv2.convertScaleAbs(x, alpha=255.0)
-    scale, offset = [1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]
-    for c, (lo, hi) in enumerate(_channel_limits_u8(x8, percent, max_gain)):
-        if hi > lo:
-            scale[c] = 255.0 / (hi - lo)
-            offset[c] = -lo / (hi - lo)
-    cv2.multiply(x, tuple(scale), dst=x)
-    cv2.add(x, tuple(offset), dst=x)
+    scale, offset = _stretch_maps(_hists_u8(x8), percent, max_gain, no_inversion)
+    cv2.multiply(x, (*scale, 1.0), dst=x)
+    cv2.add(x, (*(o / 255.0 for o in offset), 0.0), dst=x)
     return clip01(x)
 
 
-def stretch_channels(image: NDArray[Any], *, percent: float = 0.5, max_gain: float = 6.0
-                     ) -> NDArray[np.float32]:
+def stretch_channels(image: NDArray[Any], *, percent: float = 0.5, max_gain: float = 6.0,
+                     no_inversion: bool = False) -> NDArray[np.float32]:
     """Per-channel percentile stretch ("simple colour balance").
 
     Each channel is mapped linearly so that its level ``lo`` goes to 0 and ``hi`` to 1,
@@ -312,6 +368,14 @@ def stretch_channels(image: NDArray[Any], *, percent: float = 0.5, max_gain: flo
     max_gain : float, optional
         Largest gain, in [1, 255]; default 6 (the 30 sample photos need at most 5.7
         after Eq. 2 at alpha 1).
+    no_inversion : bool, optional
+        Cap the correction by the image's own evidence: the per-channel maps are
+        blended with the one shared map of the joint range (which keeps every hue) as
+        far as needed for the colour of the channels' quartiles and median
+        (:data:`NO_INVERSION_QUANTILES`) not to be pushed past neutral, i.e. a green
+        veil may become grey but not magenta. A channel with almost no signal of its
+        own (red in green water) otherwise gets the largest gain and overshoots.
+        Default False (the plain per-channel stretch).
 
     Returns
     -------
@@ -327,13 +391,15 @@ def stretch_channels(image: NDArray[Any], *, percent: float = 0.5, max_gain: flo
     """
     pct = check_float_param("percent", percent, *STRETCH_PERCENT_LIMITS)
     g = check_float_param("max_gain", max_gain, *STRETCH_GAIN_LIMITS)
+    if not isinstance(no_inversion, bool | np.bool_):
+        raise ValueError(f"no_inversion must be true or false, got {no_inversion!r}")
     x = as_float_rgb(image, copy=True)
-    return run_tiled(_stretch_channels, x, pct, g)
+    return run_tiled(_stretch_channels, x, pct, g, bool(no_inversion))
 
 
 def _balance_lut_u8(x8: NDArray[np.uint8], stretch_percent: float, gray_world: bool,
-                    max_gain: float, strength: float, stretch_max_gain: float = 6.0
-                    ) -> NDArray[np.uint8] | None:
+                    max_gain: float, strength: float, stretch_max_gain: float = 6.0,
+                    no_inversion: bool = False) -> NDArray[np.uint8] | None:
     """One (256, 3) table doing :func:`stretch_channels` then :func:`gray_world`.
 
     Exactly the two lookups of ``_stretch_channels_u8`` and ``_gray_world_u8`` one after
@@ -343,11 +409,12 @@ def _balance_lut_u8(x8: NDArray[np.uint8], stretch_percent: float, gray_world: b
     """
     if stretch_percent <= 0.0 and not gray_world:
         return None
-    hists = [cv2.calcHist([x8], [c], None, [256], [0, 256]).ravel() for c in range(3)]
+    hists = _hists_u8(x8)
     lut = np.empty((256, 3), np.uint8)
+    scale, offset = _stretch_maps(hists, stretch_percent, stretch_max_gain,
+                                  no_inversion and stretch_percent > 0.0)
     for c in range(3):
-        lo, hi = stretch_limits(hists[c], stretch_percent)
-        lut[:, c] = _stretch_lut(*_cap_gain(lo, hi, stretch_max_gain))
+        lut[:, c] = _affine_lut(scale[c], offset[c])
     if gray_world:
         n = float(hists[0].sum())
         means = tuple(float(np.dot(hists[c], lut[:, c])) / n for c in range(3))

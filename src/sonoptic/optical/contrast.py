@@ -24,6 +24,7 @@ from sonoptic.optical._image import (
 __all__ = [
     "CLIP_LIMIT_LIMITS",
     "CONTRAST_GAMMA_LIMITS",
+    "DETAIL_NORMALIZATIONS",
     "FAR_BLUR_PYRAMID_MIN_SIGMA",
     "SIGMA_LIMITS",
     "TILE_GRID_LIMITS",
@@ -321,9 +322,30 @@ def _blur_near(x: NDArray[Any], sigma: float) -> NDArray[Any]:
     return cv2.GaussianBlur(x, (k, k), sigma, borderType=cv2.BORDER_REFLECT_101)
 
 
+def _detail_map(lo: float, hi: float, normalization: str, unit: float
+                ) -> tuple[float, float] | None:
+    """``(a, b)`` with ``0.5 N{d} = a d + b`` (``unit`` = 1 for [0, 1], 255 for 8 bits)
+    for a detail channel spanning ``[lo, hi]``; None for a flat channel (``N = 0.5``).
+
+    ``"minmax"`` stretches ``[lo, hi]`` to [0, 1] (Ancuti's N); ``"symmetric"`` maps
+    ``d = 0`` to 0.5 and the largest ``|d|`` to 0 or 1, so that where there is no detail
+    the three channels get the same 0.5 and flat regions get no tint.
+    """
+    if normalization == "minmax":
+        if hi - lo <= 0.0:
+            return None
+        a = 0.5 * unit / (hi - lo)
+        return a, -lo * a
+    m = max(abs(lo), abs(hi))
+    if m <= 0.0:
+        return None
+    return 0.25 * unit / m, 0.25 * unit
+
+
 def _normalized_unsharp(
     x: NDArray[np.float32], sigma: float, out: NDArray[np.float32] | None = None,
     denoise_sigma: float = 0.0, *, far_at_half: bool = False,
+    normalization: str = "minmax",
 ) -> NDArray[np.float32]:
     """Ancuti's normalized unsharp mask of a validated float32 image into ``out``.
 
@@ -349,8 +371,9 @@ def _normalized_unsharp(
     for c in range(3):
         lo, hi, _, _ = cv2.minMaxLoc(cv2.extractChannel(hp, c))
         if hi - lo > 1e-5:  # else flat: only float rounding noise, not detail
-            scale[c] = 0.5 / (hi - lo)
-            offset[c] = -lo * scale[c]
+            ab = _detail_map(lo, hi, normalization, 1.0)
+            if ab is not None:
+                scale[c], offset[c] = ab
     # S = (I + N{I - G*I}) / 2 with N the linear stretch of each channel to [0, 1]
     cv2.multiply(hp, tuple(scale), dst=hp)
     cv2.add(hp, tuple(offset), dst=hp)
@@ -358,8 +381,8 @@ def _normalized_unsharp(
     return clip01(hp)
 
 
-def _normalized_unsharp_u8(x8: NDArray[np.uint8], sigma: float, denoise_sigma: float
-                           ) -> NDArray[Any]:
+def _normalized_unsharp_u8(x8: NDArray[np.uint8], sigma: float, denoise_sigma: float,
+                           normalization: str = "minmax") -> NDArray[Any]:
     """:func:`_normalized_unsharp` of a uint8 image, rounded to uint8 (a new array).
 
     The two blurs are OpenCV's 8-bit ones (:func:`_blur_near`, :func:`_blur_far`: the
@@ -387,9 +410,10 @@ def _normalized_unsharp_u8(x8: NDArray[np.uint8], sigma: float, denoise_sigma: f
         lo = min(p[0][c] for p in parts)
         hi = max(p[1][c] for p in parts)
         if hi > lo:
-            # 0.5 N in 0-255 units: 0.5 * 255 (d - lo) / (hi - lo)
-            a[c] = 127.5 / (hi - lo)
-            b[c] = -lo * a[c]
+            # 0.5 N in 0-255 units, e.g. 0.5 * 255 (d - lo) / (hi - lo) for "minmax"
+            ab = _detail_map(float(lo), float(hi), normalization, 255.0)
+            if ab is not None:
+                a[c], b[c] = ab
     out = np.empty_like(x8)
     run_rows(partial(_kernels.detail_u8, x8, near, far, a, b, out), h, parallel=par)
     return out
@@ -412,8 +436,13 @@ def _gamma_float(x: NDArray[np.float32], gamma: float, out: NDArray[np.float32] 
     return clip01(res)
 
 
+#: Values of ``normalization`` of :func:`normalized_unsharp_mask`.
+DETAIL_NORMALIZATIONS: tuple[str, ...] = ("minmax", "symmetric")
+
+
 def normalized_unsharp_mask(
-    image: NDArray[Any], *, sigma: float = 3.0, denoise_sigma: float = 0.0
+    image: NDArray[Any], *, sigma: float = 3.0, denoise_sigma: float = 0.0,
+    normalization: str = "minmax",
 ) -> NDArray[np.float32]:
     """Ancuti et al.'s normalized unsharp mask: ``S = (I + N{I - G_sigma * I}) / 2``.
 
@@ -433,6 +462,12 @@ def normalized_unsharp_mask(
         standard deviation (pixels, in [0, 100]): the finest scale, where sensor noise,
         JPEG blocks and backscatter specks live, is smoothed before it is amplified
         (denoising before sharpening). 0 (default) is Ancuti's form.
+    normalization : {"minmax", "symmetric"}, optional
+        ``"minmax"`` (default, Ancuti's) stretches each channel's detail from its
+        minimum to its maximum, so a region without detail gets ``N = -min / (max -
+        min)``, which differs between channels when the detail is lopsided (a bright
+        rim, the water surface) and tints flat water. ``"symmetric"`` maps zero detail
+        to ``N = 0.5`` in every channel and the largest ``|detail|`` to 0 or 1.
 
     Returns
     -------
@@ -446,5 +481,8 @@ def normalized_unsharp_mask(
     """
     s = check_float_param("sigma", sigma, *SIGMA_LIMITS)
     d = check_float_param("denoise_sigma", denoise_sigma, *SIGMA_LIMITS)
+    if normalization not in DETAIL_NORMALIZATIONS:
+        raise ValueError(f"normalization must be one of {list(DETAIL_NORMALIZATIONS)}, "
+                         f"got {normalization!r}")
     x = as_float_rgb(image)
-    return run_tiled(_normalized_unsharp, x, s, None, d)
+    return run_tiled(partial(_normalized_unsharp, normalization=normalization), x, s, None, d)

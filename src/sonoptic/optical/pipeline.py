@@ -39,6 +39,7 @@ from sonoptic.optical.color import (
 from sonoptic.optical.contrast import (
     CLIP_LIMIT_LIMITS,
     CONTRAST_GAMMA_LIMITS,
+    DETAIL_NORMALIZATIONS,
     SIGMA_LIMITS,
     UNSHARP_GAMMA_LIMITS,
     _clahe_luminance,
@@ -225,9 +226,10 @@ class EnhanceParams:
     beta: float = 0.0
     gray_world: bool = True
     gray_world_max_gain: float = 4.0
-    gray_world_strength: float = 0.15
+    gray_world_strength: float = 0.3
     stretch_percent: float = 0.5
     stretch_max_gain: float = 6.0
+    stretch_no_inversion: bool = True
     contrast: Literal["gamma", "clahe"] = "gamma"
     contrast_gamma: float = 1.2
     clahe_clip_limit: float = 20.0
@@ -236,6 +238,7 @@ class EnhanceParams:
     unsharp_gamma: float = 3.0
     unsharp_sigma: float = 5.0
     denoise_sigma: float = 1.0
+    detail_normalization: Literal["symmetric", "minmax"] = "symmetric"
     saliency: bool = False
     weight_regularization: float = 0.1
     fusion: Literal["multiscale", "naive"] = "multiscale"
@@ -247,6 +250,11 @@ class EnhanceParams:
         setf(self, "alpha", check_float_param("alpha", self.alpha, *COMPENSATION_LIMITS))
         setf(self, "beta", check_float_param("beta", self.beta, *COMPENSATION_LIMITS))
         setf(self, "gray_world", _check_bool("gray_world", self.gray_world))
+        setf(self, "stretch_no_inversion",
+             _check_bool("stretch_no_inversion", self.stretch_no_inversion))
+        setf(self, "detail_normalization",
+             _check_choice("detail_normalization", self.detail_normalization,
+                           DETAIL_NORMALIZATIONS))
         setf(
             self,
             "gray_world_max_gain",
@@ -356,7 +364,8 @@ ENHANCE_PRESETS: dict[str, EnhanceParams] = {
     "default": EnhanceParams(),
     "article": EnhanceParams(
         alpha=1.8, beta=1.3, gray_world=False, gray_world_strength=1.0,
-        stretch_percent=0.0, contrast="clahe", clahe_clip_limit=20.0,
+        stretch_percent=0.0, stretch_no_inversion=False, contrast="clahe",
+        clahe_clip_limit=20.0, detail_normalization="minmax",
         clahe_tile_grid=(2, 2), sharpen="eq4", unsharp_gamma=3.0, unsharp_sigma=3.0,
         denoise_sigma=0.0, pyramid_levels=6, output_stretch_percent=0.0,
     ),
@@ -417,7 +426,7 @@ def _run(x: NDArray[np.float32], p: EnhanceParams, stages: dict[str, Any] | None
     if stages is not None:
         stages["compensated"] = x.copy()
     if p.stretch_percent > 0.0:
-        _stretch_channels(x, p.stretch_percent, p.stretch_max_gain)
+        _stretch_channels(x, p.stretch_percent, p.stretch_max_gain, p.stretch_no_inversion)
     if p.gray_world:
         _gray_world(x, p.gray_world_max_gain, p.gray_world_strength)
     if stages is not None:
@@ -430,7 +439,7 @@ def _run(x: NDArray[np.float32], p: EnhanceParams, stages: dict[str, Any] | None
         i2 = _unsharp(x, p.unsharp_gamma, p.unsharp_sigma, out=b2, denoise_sigma=p.denoise_sigma)
     else:
         i2 = _normalized_unsharp(x, p.unsharp_sigma, out=b2, denoise_sigma=p.denoise_sigma,
-                                 far_at_half=True)
+                                 far_at_half=True, normalization=p.detail_normalization)
     scratch = x  # WB is no longer needed
     w1, w2 = _normalize_weights(
         [_aggregate_weight(i1, p.saliency, scratch), _aggregate_weight(i2, p.saliency, scratch)],
@@ -460,7 +469,8 @@ def _run_float(x: NDArray[np.float32], p: EnhanceParams) -> NDArray[np.float32]:
 def _second_input_u8(wb: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
     """The sharpened input of the 8-bit pipeline."""
     if p.sharpen == "normalized":
-        return _normalized_unsharp_u8(wb, p.unsharp_sigma, p.denoise_sigma)
+        return _normalized_unsharp_u8(wb, p.unsharp_sigma, p.denoise_sigma,
+                                      p.detail_normalization)
     if p.denoise_sigma == 0.0:
         return _unsharp_u8(wb, p.unsharp_gamma, p.unsharp_sigma)
     wbf: NDArray[Any] = cv2.multiply(wb, 1.0, scale=1.0 / 255.0, dtype=cv2.CV_32F)
@@ -478,7 +488,8 @@ def _run_u8(x8: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
     wb = _compensate_u8(x8, p.alpha, p.beta)
     # stretch, gray world (and the gamma input) as lookups of the compensated image
     lut = _balance_lut_u8(wb, p.stretch_percent, p.gray_world, p.gray_world_max_gain,
-                          p.gray_world_strength, p.stretch_max_gain)
+                          p.gray_world_strength, p.stretch_max_gain,
+                          p.stretch_no_inversion)
     comp = wb
     if lut is not None:
         wb = cv2.LUT(comp, lut.reshape(256, 1, 3), dst=scratch("wb.bal", comp.shape, np.uint8))
