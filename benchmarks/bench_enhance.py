@@ -36,7 +36,7 @@ from sonoptic.optical.fusion import (  # noqa: E402
     _normalized_weight_u8,
     _saliency_weight,
 )
-from sonoptic.optical.pipeline import _output_limits  # noqa: E402
+from sonoptic.optical.pipeline import _output_limits, _output_tails  # noqa: E402
 from sonoptic.sonar.enhance import enhance_sonar  # noqa: E402
 
 _PEAK_SCRIPT = r"""
@@ -93,11 +93,12 @@ def optical_rows(w: int, h: int) -> list[tuple[str, float, str]]:
     # default steps
     wd = _compensate_u8(img, p.alpha, p.beta).copy()
     lut = _balance_lut_u8(wd, p.stretch_percent, p.gray_world, p.gray_world_max_gain,
-                          p.gray_world_strength)
+                          p.gray_world_strength, p.stretch_max_gain, p.stretch_no_inversion,
+                          p.gray_world_contrast_percent if p.gray_world_auto else None)
     assert lut is not None
     wb = cv2.LUT(wd, lut.reshape(256, 1, 3))
     d1 = cv2.LUT(wd, _gamma_lut(p.contrast_gamma)[lut].reshape(256, 1, 3))
-    d2 = _normalized_unsharp_u8(wb, p.unsharp_sigma, p.denoise_sigma)
+    d2 = _normalized_unsharp_u8(wb, p.unsharp_sigma, p.denoise_sigma, p.detail_normalization)
     dy1, dy2 = luma_u8(d1, "b.y1").copy(), luma_u8(d2, "b.y2").copy()
     dw = _normalized_weight_u8(d1, dy1, d2, dy2, p.weight_regularization).copy()
     fused = _fuse_two_multiscale_u8(d1, d2, dw, p.pyramid_levels)
@@ -115,14 +116,17 @@ def optical_rows(w: int, h: int) -> list[tuple[str, float, str]]:
         (f"  default: compensate Eq.2 {tag}",
          median_ms(lambda: _compensate_u8(img, p.alpha, p.beta)), "alpha 1, no blue"),
         (f"  default: stretch+gray world table {tag}",
-         median_ms(lambda: _balance_lut_u8(wd, p.stretch_percent, p.gray_world,
-                                           p.gray_world_max_gain, p.gray_world_strength)),
-         "3 histograms"),
+         median_ms(lambda: _balance_lut_u8(
+             wd, p.stretch_percent, p.gray_world, p.gray_world_max_gain,
+             p.gray_world_strength, p.stretch_max_gain, p.stretch_no_inversion,
+             p.gray_world_contrast_percent if p.gray_world_auto else None)),
+         "3 histograms; no-inversion cap, gray world 1 - contrast"),
         (f"  default: 2 lookups (balanced, gamma) {tag}",
          median_ms(lambda: (cv2.LUT(wd, lut.reshape(256, 1, 3)),
                             cv2.LUT(wd, lut.reshape(256, 1, 3)))), ""),
         (f"  default: normalized detail input {tag}",
-         median_ms(lambda: _normalized_unsharp_u8(wb, p.unsharp_sigma, p.denoise_sigma)),
+         median_ms(lambda: _normalized_unsharp_u8(wb, p.unsharp_sigma, p.denoise_sigma,
+                                                  p.detail_normalization)),
          "blur 1 px, blur 5 px at half res, 2 compiled passes"),
         (f"  default: weights {tag}",
          median_ms(lambda: _normalized_weight_u8(d1, dy1, d2, dy2, p.weight_regularization)),
@@ -133,6 +137,10 @@ def optical_rows(w: int, h: int) -> list[tuple[str, float, str]]:
         (f"  default: output stretch {tag}",
          median_ms(lambda: cv2.LUT(fused, _stretch_lut(*_output_limits(
              luma_u8(fused, "b.o"), p.output_stretch_percent)))), "luma histogram + lookup"),
+        (f"  default: output tails {tag}",
+         median_ms(lambda: _output_tails(fused.copy(), luma_u8(fused, "b.o"),
+                                         p.output_tail_percent)),
+         "luma, histogram, the 4 % of pixels in the tails (incl. a copy)"),
         (f"  article: compensate Eq.2-3 {tag}",
          median_ms(lambda: _compensate_u8(img, art.alpha, art.beta)), "uint8"),
         (f"  article: CLAHE luma {tag}",

@@ -26,6 +26,7 @@ __all__ = [
     "STRETCH_GAIN_LIMITS",
     "NO_INVERSION_QUANTILES",
     "STRETCH_PERCENT_LIMITS",
+    "auto_gray_world_strength",
     "compensate_color",
     "gray_world",
     "stretch_channels",
@@ -397,15 +398,35 @@ def stretch_channels(image: NDArray[Any], *, percent: float = 0.5, max_gain: flo
     return run_tiled(_stretch_channels, x, pct, g, bool(no_inversion))
 
 
+def auto_gray_world_strength(hists: list[NDArray[Any]], percent: float = 1.0) -> float:
+    """The gray-world strength an image's own contrast calls for: ``1 - c``.
+
+    ``c`` is the mean over the three channels of the range between the levels below
+    and above which ``percent`` % of the pixels lie (:func:`stretch_limits`), over 255,
+    computed on the 8-bit histograms ``hists`` of the (compensated) image. A murky,
+    veiled image (small range: the veil's colour is most of every pixel's colour) gets
+    nearly the full gray world; a clear, contrasted one (objects lit across the range)
+    keeps most of its colours. In [0, 1].
+    """
+    ranges = []
+    for h in hists:
+        lo, hi = stretch_limits(h, percent)
+        ranges.append(max(hi - lo, 0))
+    return float(np.clip(1.0 - float(np.mean(ranges)) / 255.0, 0.0, 1.0))
+
+
 def _balance_lut_u8(x8: NDArray[np.uint8], stretch_percent: float, gray_world: bool,
                     max_gain: float, strength: float, stretch_max_gain: float = 6.0,
-                    no_inversion: bool = False) -> NDArray[np.uint8] | None:
+                    no_inversion: bool = False, auto_percent: float | None = None
+                    ) -> NDArray[np.uint8] | None:
     """One (256, 3) table doing :func:`stretch_channels` then :func:`gray_world`.
 
     Exactly the two lookups of ``_stretch_channels_u8`` and ``_gray_world_u8`` one after
     the other: the gray-world means of the stretched image come from the histograms
     of ``x8`` through the stretch table, and the gains are applied to the table's
-    (rounded) values. None if both steps are off.
+    (rounded) values. With ``auto_percent`` the gray-world strength is
+    :func:`auto_gray_world_strength` of ``x8`` (``strength`` is then unused). None if
+    both steps are off.
     """
     if stretch_percent <= 0.0 and not gray_world:
         return None
@@ -416,6 +437,8 @@ def _balance_lut_u8(x8: NDArray[np.uint8], stretch_percent: float, gray_world: b
     for c in range(3):
         lut[:, c] = _affine_lut(scale[c], offset[c])
     if gray_world:
+        if auto_percent is not None:
+            strength = auto_gray_world_strength(hists, auto_percent)
         n = float(hists[0].sum())
         means = tuple(float(np.dot(hists[c], lut[:, c])) / n for c in range(3))
         gains = _gray_world_gains(means, max_gain, strength)

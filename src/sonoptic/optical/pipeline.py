@@ -34,6 +34,7 @@ from sonoptic.optical.color import (
     _gray_world,
     _stretch_channels,
     _stretch_lut,
+    auto_gray_world_strength,
     stretch_limits,
 )
 from sonoptic.optical.contrast import (
@@ -227,6 +228,8 @@ class EnhanceParams:
     gray_world: bool = True
     gray_world_max_gain: float = 4.0
     gray_world_strength: float = 0.3
+    gray_world_auto: bool = True
+    gray_world_contrast_percent: float = 1.0
     stretch_percent: float = 0.5
     stretch_max_gain: float = 6.0
     stretch_no_inversion: bool = True
@@ -244,12 +247,14 @@ class EnhanceParams:
     fusion: Literal["multiscale", "naive"] = "multiscale"
     pyramid_levels: int = 3
     output_stretch_percent: float = 0.1
+    output_tail_percent: float = 1.0
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
         setf(self, "alpha", check_float_param("alpha", self.alpha, *COMPENSATION_LIMITS))
         setf(self, "beta", check_float_param("beta", self.beta, *COMPENSATION_LIMITS))
         setf(self, "gray_world", _check_bool("gray_world", self.gray_world))
+        setf(self, "gray_world_auto", _check_bool("gray_world_auto", self.gray_world_auto))
         setf(self, "stretch_no_inversion",
              _check_bool("stretch_no_inversion", self.stretch_no_inversion))
         setf(self, "detail_normalization",
@@ -263,7 +268,8 @@ class EnhanceParams:
         )
         setf(self, "gray_world_strength",
              check_float_param("gray_world_strength", self.gray_world_strength, 0.0, 1.0))
-        for name in ("stretch_percent", "output_stretch_percent"):
+        for name in ("stretch_percent", "output_stretch_percent", "output_tail_percent",
+                     "gray_world_contrast_percent"):
             setf(self, name, check_float_param(name, getattr(self, name),
                                                *STRETCH_PERCENT_LIMITS))
         setf(self, "stretch_max_gain",
@@ -364,6 +370,7 @@ ENHANCE_PRESETS: dict[str, EnhanceParams] = {
     "default": EnhanceParams(),
     "article": EnhanceParams(
         alpha=1.8, beta=1.3, gray_world=False, gray_world_strength=1.0,
+        gray_world_auto=False, output_tail_percent=0.0,
         stretch_percent=0.0, stretch_no_inversion=False, contrast="clahe",
         clahe_clip_limit=20.0, detail_normalization="minmax",
         clahe_tile_grid=(2, 2), sharpen="eq4", unsharp_gamma=3.0, unsharp_sigma=3.0,
@@ -398,6 +405,51 @@ def _output_limits(y8: NDArray[np.uint8], percent: float) -> tuple[int, int]:
     return stretch_limits(cv2.calcHist([y8], [0], None, [256], [0, 256]), percent)
 
 
+def _tail_maps(y8: NDArray[np.uint8], percent: float
+               ) -> tuple[int, int, NDArray[np.float32], NDArray[np.float32]] | None:
+    """Per-luma-level ``(A, B)`` of the tail step ``v -> A(Y) v + B(Y)`` (0-255 units).
+
+    With ``a1``/``b1`` the luma levels below/above which ``percent`` % of the pixels
+    lie and ``a2``/``b2`` those for twice that share: a pixel whose luma is at most
+    ``a1`` becomes black and one at least ``b1`` white; in between the scale to black
+    (``a1 .. a2``) and the blend to white (``b2 .. b1``) ramp linearly, and pixels with
+    luma in ``[a2, b2]`` are unchanged. Returns ``(a2, b2, A, B)``, or None when the
+    histogram is too narrow to have tails.
+    """
+    hist = cv2.calcHist([y8], [0], None, [256], [0, 256])
+    a1, b1 = stretch_limits(hist, percent)
+    a2, b2 = stretch_limits(hist, 2.0 * percent)
+    if not (a1 < a2 <= b2 < b1):
+        return None
+    v = np.arange(256.0)
+    dark = np.clip((v - a1) / (a2 - a1), 0.0, 1.0)
+    white = np.clip((v - b2) / (b1 - b2), 0.0, 1.0)
+    return a2, b2, (dark * (1.0 - white)).astype(np.float32), (255.0 * white).astype(np.float32)
+
+
+def _output_tails(x: NDArray[Any], y8: NDArray[np.uint8], percent: float) -> None:
+    """:func:`_tail_maps` applied in place to the pixels in the tails of ``x`` (uint8
+    0-255 or float32 0-1, (H, W, 3)) with 8-bit luma ``y8``; the others are untouched."""
+    maps = _tail_maps(y8, percent)
+    if maps is None:
+        return
+    a2, b2, ta, tb = maps
+    yv = y8.reshape(-1)
+    idx = np.flatnonzero((yv < a2) | (yv > b2))
+    if idx.size == 0:
+        return
+    flat = x.reshape(-1, 3)  # a view of a C-contiguous image (else written back below)
+    yi = yv[idx]
+    unit = 255.0 if x.dtype == np.uint8 else 1.0
+    vals = flat[idx].astype(np.float32) * ta[yi, None] + (tb[yi, None] * (unit / 255.0))
+    if x.dtype == np.uint8:
+        flat[idx] = np.clip(np.rint(vals), 0, 255).astype(np.uint8)
+    else:
+        flat[idx] = np.clip(vals, 0.0, 1.0)
+    if not np.shares_memory(flat, x):
+        x[...] = flat.reshape(x.shape)
+
+
 def _output_stretch(x: NDArray[np.float32], percent: float) -> NDArray[np.float32]:
     """The final auto-levels in place on a float32 image (limits from its 8-bit luma)."""
     lo, hi = _output_limits(luma_u8_of_float(x), percent)
@@ -425,10 +477,16 @@ def _run(x: NDArray[np.float32], p: EnhanceParams, stages: dict[str, Any] | None
     _compensate(x, p.alpha, p.beta, scratch=(b1, b2))
     if stages is not None:
         stages["compensated"] = x.copy()
+    strength = p.gray_world_strength
+    if p.gray_world and p.gray_world_auto:
+        x8: NDArray[Any] = cv2.convertScaleAbs(x, alpha=255.0)
+        strength = auto_gray_world_strength(
+            [cv2.calcHist([x8], [c], None, [256], [0, 256]).ravel() for c in range(3)],
+            p.gray_world_contrast_percent)
     if p.stretch_percent > 0.0:
         _stretch_channels(x, p.stretch_percent, p.stretch_max_gain, p.stretch_no_inversion)
     if p.gray_world:
-        _gray_world(x, p.gray_world_max_gain, p.gray_world_strength)
+        _gray_world(x, p.gray_world_max_gain, strength)
     if stages is not None:
         stages["balanced"] = x.copy()
     if p.contrast == "clahe":
@@ -459,6 +517,8 @@ def _finish(x: NDArray[np.float32], p: EnhanceParams) -> NDArray[np.float32]:
     x = clip01(x)
     if p.output_stretch_percent > 0.0:
         x = _output_stretch(x, p.output_stretch_percent)
+    if p.output_tail_percent > 0.0:
+        _output_tails(x, luma_u8_of_float(x), p.output_tail_percent)
     return x
 
 
@@ -489,7 +549,8 @@ def _run_u8(x8: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
     # stretch, gray world (and the gamma input) as lookups of the compensated image
     lut = _balance_lut_u8(wb, p.stretch_percent, p.gray_world, p.gray_world_max_gain,
                           p.gray_world_strength, p.stretch_max_gain,
-                          p.stretch_no_inversion)
+                          p.stretch_no_inversion,
+                          p.gray_world_contrast_percent if p.gray_world_auto else None)
     comp = wb
     if lut is not None:
         wb = cv2.LUT(comp, lut.reshape(256, 1, 3), dst=scratch("wb.bal", comp.shape, np.uint8))
@@ -514,10 +575,17 @@ def _run_u8(x8: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
         out = _fuse_two_naive_u8(i1, i2, w1)
     else:
         out = _fuse_two_multiscale_u8(i1, i2, w1, p.pyramid_levels)
-    if p.output_stretch_percent > 0.0:
-        lo, hi = _output_limits(luma_u8(out, "out.y"), p.output_stretch_percent)
-        if hi > lo:
-            cv2.LUT(out, _stretch_lut(lo, hi), dst=out)
+    if p.output_stretch_percent > 0.0 or p.output_tail_percent > 0.0:
+        y = luma_u8(out, "out.y")
+        if p.output_stretch_percent > 0.0:
+            lo, hi = _output_limits(y, p.output_stretch_percent)
+            if hi > lo:
+                table = _stretch_lut(lo, hi)
+                cv2.LUT(out, table, dst=out)
+                if p.output_tail_percent > 0.0:
+                    y = luma_u8(out, "out.y")
+        if p.output_tail_percent > 0.0:
+            _output_tails(out, y, p.output_tail_percent)
     return out
 
 
