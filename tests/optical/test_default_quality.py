@@ -6,10 +6,11 @@ and mean CIEDE2000 <= 11.9 (a public Ancuti-2018 implementation: 21.12 / 0.850 /
 UIQM >= 2.08 and UCIQE >= 0.377 (sonoptic conventions) with UCIQE rising on >= 25; and
 the half the values were not chosen on says the same as the half they were.
 
-Measured (``benchmarks/enhance_quality.py``): 21.90 / 0.859 / 11.84, UIQM 2.130,
-UCIQE 0.415, UCIQE raised on 23 of 30 -- below the 25 asked for. The tests assert what
-is reached; the UCIQE count and the test half's CIEDE2000 (12.8, above 11.9) are the
-shortfalls, explained in ``docs/enhancement.md``.
+Measured (``benchmarks/enhance_quality.py``): all 24 pairs 22.19 / 0.857 / 10.60; the
+half the values were chosen on (``tune``) 23.15 / 0.859 / 10.09, the other half
+(``test``) 21.22 / 0.854 / 11.10, so both halves meet the three targets; UIQM 2.122,
+UCIQE 0.417, UCIQE raised on 24 of 30 -- one short of the 25 asked for (the shortfall
+and its evidence are in ``docs/enhancement.md``).
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ def test_no_reference_targets_on_the_30_photos(scores) -> None:
     assert _mean(d, "uiqm") >= 2.08
     assert _mean(d, "uciqe") >= 0.377
     raised = sum(d[n]["uciqe"] > raw[n]["uciqe"] for n in d)
-    assert raised >= 23  # the issue asks 25: see the module docstring
+    assert raised >= 24  # the issue asks 25: see the module docstring
     assert sum(d[n]["uiqm"] > raw[n]["uiqm"] for n in d) >= 28
 
 
@@ -80,12 +81,16 @@ def test_both_halves_say_the_same(scores) -> None:
     test = [n for n in d if n not in TUNE]
     assert len(test) == 15
     for half in (TUNE, test):
-        assert _mean(d, "psnr", half) >= 20.9 and _mean(d, "ssim", half) >= 0.85
-        assert _mean(d, "ciede2000", half) <= 12.9
+        # each half on its own meets the targets asked of all 24 pairs
+        assert _mean(d, "psnr", half) >= 21.2 and _mean(d, "ssim", half) >= 0.85
+        assert _mean(d, "ciede2000", half) <= 11.9
         assert _mean(d, "psnr", half) > _mean(raw, "psnr", half) + 5.0
         assert _mean(d, "ciede2000", half) < _mean(raw, "ciede2000", half) - 8.0
         assert _mean(d, "uiqm", half) >= 2.08 and _mean(d, "uciqe", half) >= 0.40
-        assert sum(d[n]["uciqe"] > raw[n]["uciqe"] for n in half) >= 10
+        assert sum(d[n]["uciqe"] > raw[n]["uciqe"] for n in half) >= 11
+    # and against the peer (issue 14: 21.12 / 0.850 / 11.95 on all 24)
+    for half in (TUNE, test):
+        assert _mean(d, "psnr", half) > 21.12 and _mean(d, "ciede2000", half) < 11.95
 
 
 def test_article_preset_keeps_todays_scores(scores) -> None:

@@ -21,7 +21,8 @@ from sonoptic.sim.dataset import simulate_pose
 
 #: The default before the fix (issue 14, second session): what the tests must catch.
 OLD_DEFAULT = {"stretch_no_inversion": False, "detail_normalization": "minmax",
-               "gray_world_strength": 0.15}
+               "gray_world_auto": False, "gray_world_strength": 0.15,
+               "output_tail_percent": 0.0}
 
 
 def _past_neutral(raw: np.ndarray, out: np.ndarray, region: np.ndarray) -> tuple[float, float]:
@@ -96,3 +97,68 @@ def test_symmetric_detail_normalization_gives_flat_regions_no_tint() -> None:
     assert np.ptp(n_mm) > 0.05  # Ancuti's min-max N: a different offset per channel
     with pytest.raises(ValueError, match="normalization"):
         normalized_unsharp_mask(img, normalization="abs")
+
+
+def test_gray_world_strength_follows_the_image_contrast() -> None:
+    from sonoptic.optical.color import auto_gray_world_strength
+
+    flat = [np.bincount(np.full(100, v), minlength=256).astype(float) for v in (40, 90, 80)]
+    assert auto_gray_world_strength(flat) == 1.0  # a pure veil: full gray world
+    full = [np.ones(256) for _ in range(3)]
+    assert auto_gray_world_strength(full) < 0.03  # every level used: keep the colours
+    half = [np.r_[np.zeros(64), np.ones(128), np.zeros(64)] for _ in range(3)]
+    assert auto_gray_world_strength(half) == pytest.approx(1 - 127 / 255, abs=0.02)
+    # the pipeline uses it unless told not to; a fixed strength is still available
+    rng = np.random.default_rng(1)
+    img = np.clip(rng.normal((40, 120, 100), 10, (64, 64, 3)), 0, 255).astype(np.uint8)
+    auto = enhance(img)
+    assert not np.array_equal(auto, enhance(img, gray_world_auto=False))
+    s = auto_gray_world_strength([np.bincount(c.ravel(), minlength=256).astype(float)
+                                  for c in np.moveaxis(_compensated(img), -1, 0)])
+    np.testing.assert_array_equal(
+        auto, enhance(img, gray_world_auto=False, gray_world_strength=s))
+
+
+def _compensated(img: np.ndarray) -> np.ndarray:
+    from sonoptic.optical.color import _compensate_u8
+
+    return _compensate_u8(img, 1.0, 0.0).copy()
+
+
+def test_output_tails_reach_black_and_white_and_leave_the_middle() -> None:
+    from sonoptic.metrics import uciqe
+
+    rng = np.random.default_rng(2)
+    img = np.clip(rng.normal((90, 140, 120), 30, (120, 160, 3)), 0, 255).astype(np.uint8)
+    with_tails = enhance(img)
+    without = enhance(img, output_tail_percent=0.0)
+    assert uciqe(with_tails).con_l > 0.99 > uciqe(without).con_l
+    y = cv2_luma(without)
+    lo, hi = np.percentile(y, [3, 97])
+    middle = (y > lo) & (y < hi)
+    np.testing.assert_array_equal(with_tails[middle], without[middle])
+    # the float path does the same
+    f = enhance(img.astype(np.float32) / 255)
+    assert uciqe((f * 255 + 0.5).astype(np.uint8)).con_l > 0.99
+
+
+def cv2_luma(img: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+
+
+def test_new_fields_are_validated() -> None:
+    from sonoptic.optical import EnhanceParams
+
+    with pytest.raises(ValueError, match="gray_world_auto"):
+        EnhanceParams(gray_world_auto=1)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="output_tail_percent"):
+        EnhanceParams(output_tail_percent=30.0)
+    with pytest.raises(ValueError, match="detail_normalization"):
+        EnhanceParams(detail_normalization="abs")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="stretch_no_inversion"):
+        EnhanceParams(stretch_no_inversion="no")  # type: ignore[arg-type]
+    art = EnhanceParams.preset("article")
+    assert not art.gray_world_auto and art.output_tail_percent == 0.0
+    assert not art.stretch_no_inversion and art.detail_normalization == "minmax"
