@@ -284,11 +284,8 @@ def _stretch_maps(hists: list[NDArray[Any]], percent: float, max_gain: float,
     if hi_s <= lo_s:
         return scale, offset
     s_sh = 255.0 / (hi_s - lo_s)
-    cdfs = [np.cumsum(np.asarray(h, np.float64)) for h in hists]
-    n = float(cdfs[0][-1])
     lam = 1.0
-    for q in NO_INVERSION_QUANTILES:
-        c0 = np.array([float(np.searchsorted(cdf, q * n)) for cdf in cdfs])
+    for c0 in _quartile_colours(hists):
         d0 = c0 - c0.mean()
         if not np.any(np.abs(d0) > 0.5):
             continue  # neutral at this level: nothing to invert
@@ -303,6 +300,14 @@ def _stretch_maps(hists: list[NDArray[Any]], percent: float, max_gain: float,
             scale[c] = (1.0 - lam) * s_sh + lam * scale[c]
             offset[c] = (1.0 - lam) * (-lo_s * s_sh) + lam * offset[c]
     return scale, offset
+
+
+def _quartile_colours(hists: list[NDArray[Any]]) -> list[NDArray[np.float64]]:
+    """The colours made of the three channels' levels at :data:`NO_INVERSION_QUANTILES`."""
+    cdfs = [np.cumsum(np.asarray(h, np.float64)) for h in hists]
+    n = float(cdfs[0][-1])
+    return [np.array([float(np.searchsorted(cdf, q * n)) for cdf in cdfs])
+            for q in NO_INVERSION_QUANTILES]
 
 
 def _affine_lut(scale: float, offset: float) -> NDArray[np.uint8]:
@@ -419,23 +424,37 @@ def _balance_lut_u8(x8: NDArray[np.uint8], stretch_percent: float, gray_world: b
                     max_gain: float, strength: float, stretch_max_gain: float = 6.0,
                     no_inversion: bool = False, auto_percent: float | None = None
                     ) -> NDArray[np.uint8] | None:
-    """One (256, 3) table doing :func:`stretch_channels` then :func:`gray_world`.
+    return _balance(_hists_u8(x8), stretch_percent, gray_world, max_gain, strength,
+                    stretch_max_gain, no_inversion, auto_percent)[0]
 
-    Exactly the two lookups of ``_stretch_channels_u8`` and ``_gray_world_u8`` one after
-    the other: the gray-world means of the stretched image come from the histograms
-    of ``x8`` through the stretch table, and the gains are applied to the table's
-    (rounded) values. With ``auto_percent`` the gray-world strength is
-    :func:`auto_gray_world_strength` of ``x8`` (``strength`` is then unused). None if
-    both steps are off.
+
+def _balance(hists: list[NDArray[Any]], stretch_percent: float, gray_world: bool,
+             max_gain: float, strength: float, stretch_max_gain: float = 6.0,
+             no_inversion: bool = False, auto_percent: float | None = None
+             ) -> tuple[NDArray[np.uint8] | None, list[float], list[float],
+                        NDArray[np.float64] | None]:
+    """The stretch and gray world of a compensated image from its 8-bit histograms.
+
+    Returns ``(lut, scale, offset, gains)``: the (256, 3) table doing
+    :func:`stretch_channels` then :func:`gray_world` (exactly the two lookups of
+    ``_stretch_channels_u8`` and ``_gray_world_u8`` one after the other: the gray-world
+    means of the stretched image come from the histograms through the stretch table,
+    and the gains are applied to the table's rounded values), the stretch's per-channel
+    ``scale v + offset`` (0-255 units) and the gray-world gains (None: none). With
+    ``auto_percent`` the gray-world strength is :func:`auto_gray_world_strength`
+    (``strength`` is then unused); with ``no_inversion`` the stretch is capped
+    (:func:`_stretch_maps`; the gray-world gains are not: capping them too cost 0.4
+    CIEDE2000 on the ``tune`` photos, whose murkiest want the full gray world).
+    ``lut`` is None if both steps are off.
     """
     if stretch_percent <= 0.0 and not gray_world:
-        return None
-    hists = _hists_u8(x8)
+        return None, [1.0] * 3, [0.0] * 3, None
     lut = np.empty((256, 3), np.uint8)
     scale, offset = _stretch_maps(hists, stretch_percent, stretch_max_gain,
                                   no_inversion and stretch_percent > 0.0)
     for c in range(3):
         lut[:, c] = _affine_lut(scale[c], offset[c])
+    gains = None
     if gray_world:
         if auto_percent is not None:
             strength = auto_gray_world_strength(hists, auto_percent)
@@ -444,4 +463,4 @@ def _balance_lut_u8(x8: NDArray[np.uint8], stretch_percent: float, gray_world: b
         gains = _gray_world_gains(means, max_gain, strength)
         if gains is not None:
             lut = np.clip(np.rint(lut * gains[None, :]), 0, 255).astype(np.uint8)
-    return lut
+    return lut, scale, offset, gains

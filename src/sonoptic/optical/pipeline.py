@@ -28,13 +28,13 @@ from sonoptic.optical.color import (
     GRAY_WORLD_GAIN_LIMITS,
     STRETCH_GAIN_LIMITS,
     STRETCH_PERCENT_LIMITS,
+    _balance,
     _balance_lut_u8,
     _compensate,
     _compensate_u8,
     _gray_world,
     _stretch_channels,
     _stretch_lut,
-    auto_gray_world_strength,
     stretch_limits,
 )
 from sonoptic.optical.contrast import (
@@ -477,16 +477,26 @@ def _run(x: NDArray[np.float32], p: EnhanceParams, stages: dict[str, Any] | None
     _compensate(x, p.alpha, p.beta, scratch=(b1, b2))
     if stages is not None:
         stages["compensated"] = x.copy()
-    strength = p.gray_world_strength
-    if p.gray_world and p.gray_world_auto:
+    if p.stretch_no_inversion or (p.gray_world and p.gray_world_auto):
+        # the 8-bit path's decisions (limits, caps, gains from the rounded image's
+        # histograms), applied to the float values
         x8: NDArray[Any] = cv2.convertScaleAbs(x, alpha=255.0)
-        strength = auto_gray_world_strength(
+        _, scale, offset, gains = _balance(
             [cv2.calcHist([x8], [c], None, [256], [0, 256]).ravel() for c in range(3)],
-            p.gray_world_contrast_percent)
-    if p.stretch_percent > 0.0:
-        _stretch_channels(x, p.stretch_percent, p.stretch_max_gain, p.stretch_no_inversion)
-    if p.gray_world:
-        _gray_world(x, p.gray_world_max_gain, strength)
+            p.stretch_percent, p.gray_world, p.gray_world_max_gain, p.gray_world_strength,
+            p.stretch_max_gain, p.stretch_no_inversion,
+            p.gray_world_contrast_percent if p.gray_world_auto else None)
+        cv2.multiply(x, (*scale, 1.0), dst=x)
+        cv2.add(x, (*(o / 255.0 for o in offset), 0.0), dst=x)
+        x = clip01(x)
+        if gains is not None:
+            cv2.multiply(x, (*(float(g) for g in gains), 1.0), dst=x)
+            x = clip01(x)
+    else:
+        if p.stretch_percent > 0.0:
+            _stretch_channels(x, p.stretch_percent, p.stretch_max_gain)
+        if p.gray_world:
+            _gray_world(x, p.gray_world_max_gain, p.gray_world_strength)
     if stages is not None:
         stages["balanced"] = x.copy()
     if p.contrast == "clahe":
