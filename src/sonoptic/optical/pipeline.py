@@ -429,25 +429,30 @@ def _tail_maps(y8: NDArray[np.uint8], percent: float
 
 def _output_tails(x: NDArray[Any], y8: NDArray[np.uint8], percent: float) -> None:
     """:func:`_tail_maps` applied in place to the pixels in the tails of ``x`` (uint8
-    0-255 or float32 0-1, (H, W, 3)) with 8-bit luma ``y8``; the others are untouched."""
+    0-255 or float32 0-1, (H, W, 3), C-contiguous) with 8-bit luma ``y8``; the other
+    pixels are untouched. Only the pixels in the tails (about ``4 percent`` %) are
+    read and written; for 8-bit images through one (256, 256) table of
+    ``round(A(Y) v + B(Y))``.
+    """
     maps = _tail_maps(y8, percent)
     if maps is None:
         return
     a2, b2, ta, tb = maps
-    yv = y8.reshape(-1)
-    idx = np.flatnonzero((yv < a2) | (yv > b2))
+    inside = cv2.inRange(y8, int(a2), int(b2))  # 255 where the pixel is left alone
+    idx = np.flatnonzero(inside.reshape(-1) == 0)
     if idx.size == 0:
         return
-    flat = x.reshape(-1, 3)  # a view of a C-contiguous image (else written back below)
-    yi = yv[idx]
-    unit = 255.0 if x.dtype == np.uint8 else 1.0
-    vals = flat[idx].astype(np.float32) * ta[yi, None] + (tb[yi, None] * (unit / 255.0))
+    if not x.flags.c_contiguous:
+        raise ValueError("_output_tails needs a C-contiguous image")
+    flat = x.reshape(-1, 3)  # a view
+    yi = np.take(y8.reshape(-1), idx)
+    px = np.take(flat, idx, axis=0)
     if x.dtype == np.uint8:
-        flat[idx] = np.clip(np.rint(vals), 0, 255).astype(np.uint8)
+        table = np.clip(np.rint(ta[:, None] * np.arange(256.0, dtype=np.float32)[None, :]
+                                + tb[:, None]), 0, 255).astype(np.uint8)
+        flat[idx] = table[yi[:, None], px]
     else:
-        flat[idx] = np.clip(vals, 0.0, 1.0)
-    if not np.shares_memory(flat, x):
-        x[...] = flat.reshape(x.shape)
+        flat[idx] = np.clip(px * ta[yi, None] + tb[yi, None] / 255.0, 0.0, 1.0)
 
 
 def _output_stretch(x: NDArray[np.float32], percent: float) -> NDArray[np.float32]:
