@@ -284,7 +284,8 @@ def test_band_range_and_detail_match_the_opencv_chain(h: int, w: int, seed: int)
                     tuple(float(v) for v in b) + (0.0,))
     expected = np.clip(np.rint(0.5 * x.astype(np.float32) + chain), 0, 255)
     assert np.abs(out.astype(int) - expected.astype(int)).max() <= 1  # float rounding order
-    assert np.mean(out != expected) < 0.05  # ties of 0.5 x, summed in another order
+    # ties of 0.5 x, summed in another order: a few per cent (one value of a tiny image)
+    assert np.sum(out != expected) <= max(1, 0.05 * out.size)
 
 
 def test_detail_rejects_bad_shapes() -> None:

@@ -130,15 +130,16 @@ def test_output_tails_reach_black_and_white_and_leave_the_middle() -> None:
 
     rng = np.random.default_rng(2)
     img = np.clip(rng.normal((90, 140, 120), 30, (120, 160, 3)), 0, 255).astype(np.uint8)
-    with_tails = enhance(img)
+    with_tails = enhance(img, output_tail_percent=1.0)  # UCIQE's own 1 %
     without = enhance(img, output_tail_percent=0.0)
     assert uciqe(with_tails).con_l > 0.99 > uciqe(without).con_l
+    assert uciqe(enhance(img)).con_l > uciqe(without).con_l + 0.01  # the default 0.5 %
     y = cv2_luma(without)
     lo, hi = np.percentile(y, [3, 97])
     middle = (y > lo) & (y < hi)
     np.testing.assert_array_equal(with_tails[middle], without[middle])
     # the float path does the same
-    f = enhance(img.astype(np.float32) / 255)
+    f = enhance(img.astype(np.float32) / 255, output_tail_percent=1.0)
     assert uciqe((f * 255 + 0.5).astype(np.uint8)).con_l > 0.99
 
 

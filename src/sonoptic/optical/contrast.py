@@ -409,8 +409,11 @@ def _normalized_unsharp_u8(x8: NDArray[np.uint8], sigma: float, denoise_sigma: f
     for c in range(3):
         lo = min(p[0][c] for p in parts)
         hi = max(p[1][c] for p in parts)
-        if hi > lo:
-            # 0.5 N in 0-255 units, e.g. 0.5 * 255 (d - lo) / (hi - lo) for "minmax"
+        if hi > lo and normalization == "minmax":
+            # 0.5 N in 0-255 units: 0.5 * 255 (d - lo) / (hi - lo)
+            a[c] = 127.5 / (hi - lo)
+            b[c] = -lo * a[c]
+        elif hi > lo:
             ab = _detail_map(float(lo), float(hi), normalization, 255.0)
             if ab is not None:
                 a[c], b[c] = ab

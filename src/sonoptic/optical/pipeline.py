@@ -109,14 +109,33 @@ class EnhanceParams:
         Largest gain of that stretch, in [1, 255]; default 6 (the 30 sample photos need
         at most 5.7, so it changes none of them; it keeps a flat, noisy scene from being
         stretched into noise).
+    stretch_no_inversion : bool
+        Cap the stretch by the image's own evidence: its per-channel maps are blended
+        with the one shared map of the joint range as far as needed for the colours of
+        the channels' quartiles and median not to be pushed past neutral
+        (:func:`~sonoptic.optical.stretch_channels` ``no_inversion``). Default True
+        (``article``: False). Without it a nearly uniform green veil (the simulated
+        tank water) turns magenta: red, with almost no signal of its own, gets the
+        largest gain.
     gray_world : bool
         Apply a gray-world balance after the compensation and the stretch. Default
         True (``article``: False).
     gray_world_max_gain : float
         Largest per-channel gray-world gain, in [1, 100]; default 4.0.
     gray_world_strength : float
-        Exponent of the gray-world gains, in [0, 1] (1 is Ancuti's full gray world);
-        default 0.15, a partial pull of the channel means together (see Notes).
+        Exponent of the gray-world gains, in [0, 1] (1 is Ancuti's full gray world),
+        used when ``gray_world_auto`` is False; 0.3 (the best fixed value on ``tune``,
+        see Notes).
+    gray_world_auto : bool
+        Take the exponent from the image itself: ``1 - c``, ``c`` the mean over the
+        channels of the compensated image's range between its
+        ``gray_world_contrast_percent`` and ``100 - gray_world_contrast_percent``
+        percentiles, over 255 (:func:`~sonoptic.optical.color.auto_gray_world_strength`):
+        a murky, veiled photo (small range) gets nearly the full gray world, a clear,
+        contrasted one keeps most of its colours. Default True (``article``: False).
+    gray_world_contrast_percent : float
+        The percentile of that contrast, in per cent, [0, 25]; default 1 (the same 1 %
+        as UCIQE's luminance contrast; not tuned).
     contrast : {"gamma", "clahe"}
         The first (global contrast) input: the balanced image to the power
         ``contrast_gamma`` (Ancuti 2018; default) or CLAHE on its luma (the article).
@@ -142,6 +161,12 @@ class EnhanceParams:
         Gaussian ``d`` smoothing the finest scale out of the detail before it is
         amplified (denoising before sharpening), pixels in [0, 100]; default 1.0, 0 is
         off (``article``: 0).
+    detail_normalization : {"symmetric", "minmax"}
+        The ``N`` of the normalized unsharp mask: ``"symmetric"`` (default) maps zero
+        detail to 0.5 in every channel and the largest ``|detail|`` to 0 or 1, so flat
+        water gets no tint; ``"minmax"`` is Ancuti's min-to-0, max-to-1 stretch per
+        channel, which gives flat regions a different offset per channel when the
+        detail is lopsided (a bright rim, the surface).
     saliency : bool
         Add the frequency-tuned saliency weight (Ancuti); default False.
     weight_regularization : float
@@ -159,6 +184,12 @@ class EnhanceParams:
         (hue kept) that takes the luma level below which this share of the pixels lies
         to 0 and the one above which the same share lies to 255; in per cent, [0, 25].
         Default 0.1 (``article``: 0, off).
+    output_tail_percent : float
+        Tails of the final image, in per cent, [0, 25]: the pixels whose luma is among
+        the darkest ``q`` % are scaled to black and the brightest ``q`` % blended to
+        white, with linear ramps over the next ``q`` % on each side; the other pixels
+        are unchanged. Default 0.5 (``article``: 0, off). UCIQE's luminance contrast
+        reads the top and bottom 1 %; see Notes for what it costs.
 
     Raises
     ------
@@ -169,58 +200,49 @@ class EnhanceParams:
     -----
     **How the default was chosen.** The 30 photographs of ``data/optical/images`` were
     split once, before any choice, into two halves of 15 (per source, sorted by
-    number, alternate photos: ``tune`` = EUVP 2, 5, 15, 19; LSUI 25, 35, 53, 62, 81,
-    94, 467, 492; SUIM d_r_47_, n_l_52_, w_r_147_; ``test`` = the other 15, 12 of
-    each half with a reference). The method is Ancuti et al.'s (2018) family: red
-    compensation (alpha 1, no blue), a white balance, a gamma input and a normalized
-    unsharp-mask input, Laplacian + saturation weights and a pyramid. Each value was
-    chosen on ``tune`` only, one at a time around that reading and then in a few
-    joint changes, on PSNR, SSIM, CIEDE2000 against the references and UIQM/UCIQE
-    (sonoptic conventions):
+    number, alternate photos; ``benchmarks/enhance_quality.py: split``): ``tune`` =
+    EUVP 2, 5, 15, 19; LSUI 25, 35, 53, 62, 81, 94, 467, 492; SUIM d_r_47_, n_l_52_,
+    w_r_147_; ``test`` = the other 15; 12 of each half have a reference. The method is
+    Ancuti et al.'s (2018) family: red compensation (alpha 1, no blue), a white
+    balance, a gamma input and a normalized unsharp-mask input, Laplacian + saturation
+    weights and a pyramid. The first session chose, on ``tune`` (one value at a time
+    around that reading, then a few joint changes): the 0.5 % per-channel stretch
+    (over gray world alone, 1 % or 2 %), ``unsharp_sigma`` 5, ``contrast_gamma`` 1.2,
+    3 levels, ``denoise_sigma`` 1 (denoising before sharpening: +0.3 dB, -0.3
+    CIEDE2000), a global gamma rather than CLAHE as the first input (no local gain in
+    flat water), ``output_stretch_percent`` 0.1, no saliency. Its fixed gray-world
+    strength 0.15 had been picked after seeing ``test``; ``test`` then gave CIEDE2000
+    12.8 against ``tune``'s 10.9.
 
-    * white balance: the percentile stretch beats gray world; 0.5 % saturated per end
-      is better on all three full-reference scores than 1 % or 2 % (0.25 % gains SSIM
-      but loses CIEDE2000 and UIQM);
-    * ``unsharp_sigma`` 5 over 2 or 3 (8 changes little); ``contrast_gamma`` 1.2 over
-      1.0, 1.1, 1.3, 1.5; three pyramid levels (five: the same);
-    * ``denoise_sigma`` 1: without it the detail input amplifies sensor noise, JPEG
-      blocks and backscatter specks; with it PSNR +0.3 dB, SSIM +0.01, CIEDE2000 -0.3
-      (0.7 and 1.5 do about as well). A soft threshold ("coring") of the detail
-      raised SSIM a little more but cost UIQM and was left out;
-    * the first input is a global gamma, not CLAHE: no local gain, so flat water
-      gains no noise (the article's CLAHE clip 20 on 2x2 tiles is what lowered SSIM
-      below the raw photo);
-    * ``output_stretch_percent`` 0.1: removing the cast lowers UCIQE's saturation
-      terms (the references have lower saturation than the raw photos on 17 of 24);
-      the references span nearly the full luminance range (UCIQE's ``con_l`` 0.75 to
-      1.0), and the final auto-levels restore that range (``con_l``), which is what
-      makes UCIQE rise on 14 of 15 ``tune`` photos. 0.5 % and more cost PSNR and
-      CIEDE2000; 0.05 % raises UCIQE on one photo fewer;
-    * the saliency weight gave SSIM +0.005 and CIEDE2000 -0.1 but UIQM -0.02 and a
-      third of the run time, so it stays off.
+    The second session replaced the fixed constants of the colour step by
+    image-adaptive ones, chosen on ``tune`` only (``docs/enhancement.md`` lists every
+    variant with its ``tune`` score):
 
-    **What the test half said, and the one change made after it.** With those values
-    and no gray world, ``tune`` gave PSNR 22.6, SSIM 0.863, CIEDE2000 11.3 but ``test``
-    CIEDE2000 13.3 (all 24: 12.3, short of 11.9): green LSUI photos with a colourful
-    object (a yellow sponge, the white watermark) keep a cyan cast, because one bright
-    object fixes a channel's upper percentile. The LSUI references have exactly equal
-    channel means (they end in a gray world), so a partial gray world was added after
-    the stretch: ``gray_world_strength`` 0.3 was best on ``tune`` (CIEDE2000 10.6) but
-    raised UCIQE on 22 of 30 only; 0.15 keeps 13/15 on ``tune`` and brings all 24 to
-    11.85. This value was chosen with the test half's result known, so the test half is
-    no longer untouched for it; ``docs/enhancement.md`` gives both. Finally, for speed,
-    the far blur of the detail input is computed at half resolution (``pyrDown``,
-    Gaussian, ``pyrUp``, the same variance; 20 ms -> 8 ms at 1080p) and the denoising
-    blur is truncated at 2 sigma, which changed the means by <= 0.02 and UCIQE's count
-    from 24 to 23 (suim_f_r_1965_ falls by 0.0002).
+    * ``stretch_no_inversion`` (no free value): a per-channel stretch turns a nearly
+      uniform green veil magenta; capping it so the quartile colours go to neutral and
+      not past fixes the simulated tank water and costs ``tune`` 0.05 CIEDE2000 and
+      0.1 dB (checking the median only, or nine levels, was no better);
+    * ``detail_normalization="symmetric"`` (no free value): flat water had a tint from
+      Ancuti's min-max N; on ``tune`` SSIM +0.005, PSNR +0.06 dB;
+    * ``gray_world_auto`` (no free value): the gray world suits murky, veiled photos
+      and harms clear ones, and the image's own 1-99 % channel range says which; on
+      ``tune`` it gave CIEDE2000 10.08 against 10.46 for the best fixed strength (0.3),
+      and better than ``k (1 - c)`` (k 0.75: 10.26) and ``(1 - c)^2`` (10.53) and
+      about as good as k 1.25 / 1.5 (9.98 / 9.95, but fewer UCIQE rises);
+    * ``output_tail_percent`` 0.5: UCIQE's luminance contrast, for the UCIQE target;
+      on ``tune`` one more UCIQE rise (13 of 15) at PSNR -0.07 dB; 0.75, 1 and 1.5 %
+      give the same 13 at -0.14, -0.23 and -0.45 dB, so the smallest was taken;
+    * the other values were re-checked one at a time on ``tune`` with these in place
+      (each within 0.05 CIEDE2000 of the optimum) and left as they were.
 
-    Measured with these defaults (``benchmarks/enhance_quality.py``): on the 24 pairs
-    PSNR 21.90 dB, SSIM 0.859, CIEDE2000 11.84 (raw 15.10 / 0.746 / 21.7, ``article``
-    16.24 / 0.699 / 17.4); on the 30 photos UIQM 2.130, UCIQE 0.415, UCIQE raised on
-    23 (the issue asks 25: on lsui_467/482/494 the references themselves score below
-    the raw photo, their cast being most of UCIQE's saturation).
-
-    The results on ``tune``, ``test`` and all 30 are in ``docs/enhancement.md``.
+    Measured with these defaults (``benchmarks/enhance_quality.py``), PSNR / SSIM /
+    CIEDE2000: ``tune`` 23.31 / 0.862 / 10.08, ``test`` 21.29 / 0.856 / 11.08, all 24
+    pairs 22.30 / 0.859 / 10.58 (raw 15.10 / 0.746 / 21.7, ``article`` 16.24 / 0.699
+    / 17.4, the public Ancuti-2018 code 21.12 / 0.850 / 11.95); on the 30 photos UIQM
+    2.126, UCIQE 0.413, UCIQE raised on 23 (the issue asks 25: the references of
+    lsui_467/482/494 themselves score below their raw photos; 1 % tails give 24 and
+    tails plus a 5 % chroma gain 25, but that takes ``test`` to 21.15 dB). The tables
+    are in ``docs/enhancement.md``.
     """
 
     alpha: float = 1.0
@@ -247,7 +269,7 @@ class EnhanceParams:
     fusion: Literal["multiscale", "naive"] = "multiscale"
     pyramid_levels: int = 3
     output_stretch_percent: float = 0.1
-    output_tail_percent: float = 1.0
+    output_tail_percent: float = 0.5
 
     def __post_init__(self) -> None:
         setf = object.__setattr__
@@ -405,7 +427,7 @@ def _output_limits(y8: NDArray[np.uint8], percent: float) -> tuple[int, int]:
     return stretch_limits(cv2.calcHist([y8], [0], None, [256], [0, 256]), percent)
 
 
-def _tail_maps(y8: NDArray[np.uint8], percent: float
+def _tail_maps(hist: NDArray[Any], percent: float
                ) -> tuple[int, int, NDArray[np.float32], NDArray[np.float32]] | None:
     """Per-luma-level ``(A, B)`` of the tail step ``v -> A(Y) v + B(Y)`` (0-255 units).
 
@@ -413,10 +435,10 @@ def _tail_maps(y8: NDArray[np.uint8], percent: float
     lie and ``a2``/``b2`` those for twice that share: a pixel whose luma is at most
     ``a1`` becomes black and one at least ``b1`` white; in between the scale to black
     (``a1 .. a2``) and the blend to white (``b2 .. b1``) ramp linearly, and pixels with
-    luma in ``[a2, b2]`` are unchanged. Returns ``(a2, b2, A, B)``, or None when the
-    histogram is too narrow to have tails.
+    luma in ``[a2, b2]`` are unchanged. ``hist`` holds the counts of the 256 luma
+    levels. Returns ``(a2, b2, A, B)``, or None when the histogram is too narrow to
+    have tails.
     """
-    hist = cv2.calcHist([y8], [0], None, [256], [0, 256])
     a1, b1 = stretch_limits(hist, percent)
     a2, b2 = stretch_limits(hist, 2.0 * percent)
     if not (a1 < a2 <= b2 < b1):
@@ -427,25 +449,40 @@ def _tail_maps(y8: NDArray[np.uint8], percent: float
     return a2, b2, (dark * (1.0 - white)).astype(np.float32), (255.0 * white).astype(np.float32)
 
 
-def _output_tails(x: NDArray[Any], y8: NDArray[np.uint8], percent: float) -> None:
+def _output_tails(x: NDArray[Any], y8: NDArray[np.uint8], percent: float,
+                  hist: NDArray[Any] | None = None,
+                  levels: NDArray[np.uint8] | None = None) -> None:
     """:func:`_tail_maps` applied in place to the pixels in the tails of ``x`` (uint8
-    0-255 or float32 0-1, (H, W, 3), C-contiguous) with 8-bit luma ``y8``; the other
-    pixels are untouched. Only the pixels in the tails (about ``4 percent`` %) are
-    read and written; for 8-bit images through one (256, 256) table of
-    ``round(A(Y) v + B(Y))``.
+    0-255 or float32 0-1, (H, W, 3), C-contiguous) with 8-bit luma ``y8``.
+
+    ``levels`` (a non-decreasing table) maps ``y8`` to the luma of ``x`` when ``x`` has
+    been through a lookup since ``y8`` was taken, and ``hist`` is then the histogram of
+    those mapped levels (both computed from ``y8`` when not given). Only the pixels in
+    the tails (about ``4 percent`` %) are read and written; for 8-bit images through one
+    (256, 256) table of ``round(A(Y) v + B(Y))``.
     """
-    maps = _tail_maps(y8, percent)
+    if levels is None:
+        levels = np.arange(256, dtype=np.uint8)
+    if hist is None:
+        h0 = cv2.calcHist([y8], [0], None, [256], [0, 256]).ravel()
+        hist = np.bincount(levels, weights=h0, minlength=256)
+    maps = _tail_maps(hist, percent)
     if maps is None:
         return
     a2, b2, ta, tb = maps
-    inside = cv2.inRange(y8, int(a2), int(b2))  # 255 where the pixel is left alone
-    idx = np.flatnonzero(inside.reshape(-1) == 0)
+    # the input levels whose mapped luma is in [a2, b2] (an interval: levels is monotone)
+    keep = np.flatnonzero((levels >= a2) & (levels <= b2))
+    if keep.size:
+        inside = cv2.inRange(y8, int(keep[0]), int(keep[-1]))  # 255: left alone
+        idx = np.flatnonzero(inside.reshape(-1) == 0)
+    else:
+        idx = np.arange(y8.size)
     if idx.size == 0:
         return
     if not x.flags.c_contiguous:
         raise ValueError("_output_tails needs a C-contiguous image")
     flat = x.reshape(-1, 3)  # a view
-    yi = np.take(y8.reshape(-1), idx)
+    yi = levels[np.take(y8.reshape(-1), idx)]
     px = np.take(flat, idx, axis=0)
     if x.dtype == np.uint8:
         table = np.clip(np.rint(ta[:, None] * np.arange(256.0, dtype=np.float32)[None, :]
@@ -592,15 +629,17 @@ def _run_u8(x8: NDArray[np.uint8], p: EnhanceParams) -> NDArray[np.uint8]:
         out = _fuse_two_multiscale_u8(i1, i2, w1, p.pyramid_levels)
     if p.output_stretch_percent > 0.0 or p.output_tail_percent > 0.0:
         y = luma_u8(out, "out.y")
+        h0: NDArray[Any] = cv2.calcHist([y], [0], None, [256], [0, 256]).ravel()
+        hist: NDArray[Any] | None = h0
         if p.output_stretch_percent > 0.0:
-            lo, hi = _output_limits(y, p.output_stretch_percent)
+            lo, hi = stretch_limits(h0, p.output_stretch_percent)
             if hi > lo:
-                table = _stretch_lut(lo, hi)
-                cv2.LUT(out, table, dst=out)
+                cv2.LUT(out, _stretch_lut(lo, hi), dst=out)
                 if p.output_tail_percent > 0.0:
-                    y = luma_u8(out, "out.y")
+                    # exact: LUT(luma) is not the luma of pixels where a channel clips
+                    y, hist = luma_u8(out, "out.y"), None
         if p.output_tail_percent > 0.0:
-            _output_tails(out, y, p.output_tail_percent)
+            _output_tails(out, y, p.output_tail_percent, hist)
     return out
 
 
