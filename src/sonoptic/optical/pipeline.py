@@ -655,15 +655,23 @@ def enhance(
     Steps (article Sec. 2.2, after Ancuti et al. 2018):
 
     1. colour compensation of red and blue from green (Eq. 2-3,
-       :func:`~sonoptic.optical.compensate_color`), then optionally a gray-world
-       balance (:func:`~sonoptic.optical.gray_world`), giving ``WB``;
+       :func:`~sonoptic.optical.compensate_color`), then optionally the per-channel
+       stretch (:func:`~sonoptic.optical.stretch_channels`; by default capped so the
+       image's quartile colours go to neutral, not past it) and a gray-world balance
+       (:func:`~sonoptic.optical.gray_world`; by default as strong as the image is
+       murky: ``1 -`` its 1-99 % contrast), giving ``WB``;
     2. two inputs: ``CLAHE{WB}`` on the luminance
        (:func:`~sonoptic.optical.clahe_luminance`) and the unsharp-masked ``UMP{WB}``
        (Eq. 4, :func:`~sonoptic.optical.unsharp_mask`, or the normalized form);
     3. weights from Laplacian contrast and saturation (optionally saliency),
        normalized to sum to 1 (:func:`~sonoptic.optical.fusion_weights`);
     4. fusion, Eq. 5: multi-scale (Laplacian pyramid of the inputs, Gaussian pyramid
-       of the weights) by default, or per pixel.
+       of the weights) by default, or per pixel;
+    5. optionally auto-levels of the luma and the tails of the luma to black and white
+       (``output_stretch_percent``, ``output_tail_percent``).
+
+    The ``article`` preset is the literal reading of Eq. 2-5; the default and how it was
+    chosen are described in :class:`EnhanceParams`.
 
     Parameters
     ----------
