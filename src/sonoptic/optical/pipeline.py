@@ -470,15 +470,13 @@ def _output_tails(x: NDArray[Any], y8: NDArray[np.uint8], percent: float,
     if maps is None:
         return
     a2, b2, ta, tb = maps
-    # the input levels whose mapped luma is in [a2, b2] (an interval: levels is monotone)
-    keep = np.flatnonzero((levels >= a2) & (levels <= b2))
-    if keep.size:
-        inside = cv2.inRange(y8, int(keep[0]), int(keep[-1]))  # 255: left alone
-        idx = np.flatnonzero(inside.reshape(-1) == 0)
-    else:
-        idx = np.arange(y8.size)
-    if idx.size == 0:
+    # 255 at the pixels in the tails (mapped luma outside [a2, b2]), found by OpenCV
+    tail = np.where((levels < a2) | (levels > b2), 255, 0).astype(np.uint8)
+    pts = cv2.findNonZero(cv2.LUT(y8, tail))
+    if pts is None:
         return
+    pts = pts.reshape(-1, 2)
+    idx = pts[:, 1].astype(np.intp) * y8.shape[1] + pts[:, 0]
     if not x.flags.c_contiguous:
         raise ValueError("_output_tails needs a C-contiguous image")
     flat = x.reshape(-1, 3)  # a view
