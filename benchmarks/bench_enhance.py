@@ -142,7 +142,7 @@ def optical_rows(w: int, h: int) -> list[tuple[str, float, str]]:
              luma_u8(fused, "b.o"), p.output_stretch_percent)))), "luma histogram + lookup"),
         (f"  default: output tails {tag}",
          median_ms(lambda: _output_tails(tailed, fused_y, p.output_tail_percent)),
-         "histogram; reads and writes the ~4 % of pixels in the tails"),
+         "histogram; reads and writes the ~2 % of pixels in the tails"),
         (f"  article: compensate Eq.2-3 {tag}",
          median_ms(lambda: _compensate_u8(img, art.alpha, art.beta)), "uint8"),
         (f"  article: CLAHE luma {tag}",
