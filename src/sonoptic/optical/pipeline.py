@@ -232,8 +232,9 @@ class EnhanceParams:
     * ``output_tail_percent`` 0.5: UCIQE's luminance contrast, for the UCIQE target;
       on ``tune`` one more UCIQE rise (13 of 15) at PSNR -0.07 dB; 0.75, 1 and 1.5 %
       give the same 13 at -0.14, -0.23 and -0.45 dB, so the smallest was taken;
-    * the other values were re-checked one at a time on ``tune`` with these in place
-      (each within 0.05 CIEDE2000 of the optimum) and left as they were.
+    * the other values were re-checked one at a time on ``tune`` with the cap and the
+      symmetric detail in place (each within 0.05 CIEDE2000 of the optimum) and left
+      as they were.
 
     Measured with these defaults (``benchmarks/enhance_quality.py``), PSNR / SSIM /
     CIEDE2000: ``tune`` 23.31 / 0.862 / 10.08, ``test`` 21.29 / 0.856 / 11.08, all 24
