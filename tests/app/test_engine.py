@@ -167,6 +167,12 @@ def test_enhancement_presets_defaults_and_reset() -> None:
     assert "clahe_clip_limit" not in presets["camera"]["default"]["controls"]
     assert presets["camera"]["default"]["values"]["contrast_gamma"] == 1.2
     assert "sonar_smooth_rows" in presets["sonar"]["default"]["controls"]
+    # the default preset's gray world follows the image unless "auto" is switched off
+    assert s.gray_world_auto and "gray_world_auto" in presets["camera"]["default"]["controls"]
+    fixed = s.updated({"gray_world_auto": False, "gray_world_strength": 0.8})
+    assert fixed.camera_params() == EnhanceParams.preset("default").replace(
+        gray_world_auto=False, gray_world_strength=0.8)
+    assert not s.updated({"camera_preset": "article"}).gray_world_auto
     for bad, match in (({"camera_preset": "fancy"}, "camera_preset.*one of"),
                        ({"sonar_preset": 2}, "sonar_preset"),
                        ({"contrast_gamma": 0.0}, "contrast_gamma.*0.1..10"),

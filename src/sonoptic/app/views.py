@@ -58,12 +58,14 @@ class ControlError(SonopticError, ValueError):
 #: Camera enhancement: the GUI setting names (= :class:`~sonoptic.optical.EnhanceParams`
 #: fields) of each preset's main parameters, the sliders the page shows for it.
 CAMERA_PRESET_CONTROLS: dict[str, tuple[str, ...]] = {
-    "default": ("alpha", "stretch_percent", "gray_world_strength", "contrast_gamma",
+    "default": ("alpha", "stretch_percent", "gray_world_auto", "gray_world_strength",
+                "contrast_gamma",
                 "unsharp_sigma", "denoise_sigma", "output_stretch_percent"),
     "article": ("alpha", "beta", "clahe_clip_limit", "unsharp_gamma", "unsharp_sigma"),
 }
 #: Every camera setting that is an :class:`~sonoptic.optical.EnhanceParams` field.
-_CAMERA_FIELDS: tuple[str, ...] = ("alpha", "beta", "stretch_percent", "gray_world_strength",
+_CAMERA_FIELDS: tuple[str, ...] = ("alpha", "beta", "stretch_percent", "gray_world_auto",
+                                   "gray_world_strength",
                                    "contrast_gamma", "clahe_clip_limit", "unsharp_gamma",
                                    "unsharp_sigma", "denoise_sigma", "output_stretch_percent")
 
@@ -96,6 +98,7 @@ _SPEC: dict[str, tuple[str, Any, Any]] = {
     "alpha": ("float", 0.0, 5.0),
     "beta": ("float", 0.0, 5.0),
     "stretch_percent": ("float", 0.0, 25.0),
+    "gray_world_auto": ("bool", None, None),
     "gray_world_strength": ("float", 0.0, 1.0),
     "contrast_gamma": ("float", 0.1, 10.0),
     "clahe_clip_limit": ("float", 0.0, 100.0),
@@ -145,6 +148,9 @@ class ViewSettings:
     alpha: float = ENHANCE_PRESETS["default"].alpha
     beta: float = ENHANCE_PRESETS["default"].beta
     stretch_percent: float = ENHANCE_PRESETS["default"].stretch_percent
+    #: The gray-world strength taken from the image's own contrast (the default preset);
+    #: off: ``gray_world_strength`` is used.
+    gray_world_auto: bool = ENHANCE_PRESETS["default"].gray_world_auto
     gray_world_strength: float = ENHANCE_PRESETS["default"].gray_world_strength
     contrast_gamma: float = ENHANCE_PRESETS["default"].contrast_gamma
     clahe_clip_limit: float = ENHANCE_PRESETS["default"].clahe_clip_limit

@@ -266,6 +266,10 @@ function syncSettings(s) {
       for (const row of $$(`[data-group="${grp}"]`))
         row.hidden = !pr || !pr.controls.includes(row.dataset.control);
     }
+    // the fixed gray-world strength is used only when "auto" is off
+    const gw = $('[data-control="gray_world_strength"]');
+    if (gw && s.gray_world_auto && gw.dataset.group === "camera" && presets.camera[s.camera_preset]
+        && presets.camera[s.camera_preset].controls.includes("gray_world_auto")) gw.hidden = true;
   }
   for (const el of $$("[data-setting]")) {
     const k = el.dataset.setting;
