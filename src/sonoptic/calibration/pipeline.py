@@ -91,11 +91,42 @@ class CameraView:
 
 @dataclass
 class SonarView:
+    """Corners of one view in the sonar.
+
+    ``covariance`` (optional, ``(2n, 2n)``, order ``[bearing_0..bearing_{n-1},
+    range_0..range_{n-1}]`` in rad and m) is the full covariance of the view's corners
+    (a detector's fit makes them correlated); without it the corners are taken as
+    independent with the given sigmas. ``in_aperture``: the corners are known to lie
+    inside the elevation aperture (hand-picked: they were seen), so the one-sided
+    aperture constraint applies; a model-fit detector extrapolates its fitted plate and
+    sets it False.
+    """
+
     ids: list[str]
     bearing_rad: F64
     range_m: F64
     sigma_bearing_rad: F64
     sigma_range_m: F64
+    covariance: F64 | None = None
+    in_aperture: bool = True
+
+    @classmethod
+    def from_detection(cls, det: Any) -> SonarView:
+        """A view from :class:`~sonoptic.calibration.sonar_corners.SonarCorners` (its
+        ``covariance`` when it has one; not constrained to the aperture)."""
+        return cls(list(det.ids), np.asarray(det.bearing_rad, np.float64),
+                   np.asarray(det.range_m, np.float64),
+                   np.asarray(det.sigma_bearing_rad, np.float64),
+                   np.asarray(det.sigma_range_m, np.float64),
+                   covariance=getattr(det, "covariance", None), in_aperture=False)
+
+    def base_covariance(self) -> F64:
+        """``covariance`` or, without one, ``diag(sigma_bearing², sigma_range²)``."""
+        if self.covariance is not None:
+            c = np.asarray(self.covariance, np.float64)
+            return 0.5 * (c + c.T)
+        return np.diag(np.r_[np.square(self.sigma_bearing_rad),
+                             np.square(self.sigma_range_m)])
 
 
 @dataclass
@@ -226,8 +257,7 @@ def load_dataset_views(
         elif sonar_src is not None and k < len(sonar_src):
             sres = detect_sonar_corners(sonar_src[k], phantom=phantom)
             if sres.found:
-                v.sonar = SonarView(sres.ids, sres.bearing_rad, sres.range_m,
-                                    sres.sigma_bearing_rad, sres.sigma_range_m)
+                v.sonar = SonarView.from_detection(sres)
         views.append(v)
     if sonar_src is not None:
         sonar_src.close()
@@ -344,8 +374,106 @@ def _intr_from(k0: CameraIntrinsics, p: F64) -> tuple[F64, F64]:
     return km, dist
 
 
+#: Elevation-aperture constraint: the excess of ``|elevation|`` over half the aperture is
+#: a residual over this scale (only for corners known to lie in the aperture).
+APERTURE_SCALE_RAD = math.radians(0.1)
+#: Outlier threshold (standardised, conditional on the rest of the view's corners).
+OUTLIER_SIGMA = 5.0
+
+
+def _pose_effect_jacobian(ps: F64) -> F64:
+    """d(bearing, range)/d(omega, tau) of points ``ps`` (n, 3) under a small rigid motion
+    ``p -> p + omega x (p - c) + tau`` about their centroid ``c``: ``(2n, 6)``, rows
+    ``[bearings..., ranges...]``."""
+    x, y = ps[:, 0], ps[:, 1]
+    rho2 = np.maximum(x * x + y * y, 1e-12)
+    g_th = np.c_[y / rho2, -x / rho2, np.zeros_like(x)]
+    g_r = ps / np.maximum(np.linalg.norm(ps, axis=1), 1e-12)[:, None]
+    d = ps - ps.mean(axis=0)
+    return np.r_[np.c_[np.cross(d, g_th), g_th], np.c_[np.cross(d, g_r), g_r]]
+
+
+def _whitener(cov: F64) -> F64:
+    """``L⁻¹`` with ``L Lᵀ = cov`` (a tiny ridge when ``cov`` is numerically singular)."""
+    c = 0.5 * (cov + cov.T)
+    ridge = 0.0
+    for _ in range(8):
+        try:
+            chol = np.linalg.cholesky(c + ridge * np.eye(c.shape[0]))
+            return np.asarray(np.linalg.inv(chol), np.float64)
+        except np.linalg.LinAlgError:
+            ridge = max(ridge * 100.0, 1e-12 * float(np.trace(c)) / max(1, c.shape[0]) + 1e-18)
+    raise CalibrationError("sonar corner covariance is not positive definite")
+
+
+@dataclass
+class _PoseEffect:
+    """Sonar error model of the views: ``Σ_k = scale · C_k + G_k diag(var) G_kᵀ``.
+
+    ``C_k`` is the view's own covariance (:meth:`SonarView.base_covariance`), ``G_k``
+    :func:`_pose_effect_jacobian` -- a random rigid error of the whole plate as the sonar
+    reports it, common to all corners of a view (how a detector that fits the plate errs,
+    and how a per-pose plate-pose error acts) -- with per-component variances ``var``
+    (rotation about x, y, z [rad²], translation [m²]) estimated from the residuals by
+    maximum likelihood.
+    """
+
+    scale: float = 1.0
+    var: F64 = field(default_factory=lambda: np.zeros(6))
+
+    def covariance(self, base: F64, g: F64) -> F64:
+        return self.scale * base + (g * self.var) @ g.T
+
+
+def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int) -> _PoseEffect:
+    """Maximum-likelihood :class:`_PoseEffect` from per-view ``(residual, C, G)``."""
+    from scipy.optimize import minimize
+
+    if not blocks:
+        return _PoseEffect()
+
+    def nll(theta: F64) -> float:
+        s, v = math.exp(theta[0]), np.exp(theta[1:])
+        tot = 0.0
+        for r, c, g in blocks:
+            cov = s * c + (g * v) @ g.T
+            try:
+                chol = np.linalg.cholesky(cov)
+            except np.linalg.LinAlgError:
+                return 1e30
+            z = np.linalg.solve(chol, r)
+            tot += 2.0 * float(np.sum(np.log(np.diag(chol)))) + float(z @ z)
+        return tot
+
+    lo, hi = math.log(1e-12), math.log(1.0)
+    x0 = np.r_[0.0, np.full(6, math.log(1e-7))]
+    bounds = [(math.log(1e-2), math.log(1e2))] + [(lo, hi)] * 6
+    best = minimize(nll, x0, method="L-BFGS-B", bounds=bounds)
+    theta = best.x if best.fun <= nll(x0) else x0
+    var = np.exp(theta[1:])
+    var = np.where(theta[1:] <= lo + 1e-6, 0.0, var)
+    # the common transform absorbs the mean of the pose errors: (N-1) degrees of freedom
+    var = var * n_views / max(1, n_views - 1)
+    return _PoseEffect(math.exp(theta[0]), var)
+
+
+def _rodrigues_many(rv: F64) -> F64:
+    """Rotation matrices (n, 3, 3) of rotation vectors (n, 3)."""
+    th = np.linalg.norm(rv, axis=1)
+    k = rv / np.where(th > 1e-12, th, 1.0)[:, None]
+    kx = np.zeros((rv.shape[0], 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(th)[:, None, None], (1.0 - np.cos(th))[:, None, None]
+    return np.eye(3)[None] + s * kx + c * (kx @ kx)
+
+
 @dataclass
 class _Problem:
+    """The joint problem; residual rows per view: each camera's ``2n`` reprojection
+    errors, then the sonar's ``2n`` whitened ``(Δbearing, Δrange)`` and ``n`` aperture
+    excesses; last the principal-point priors."""
+
     cams: list[str]
     intr: dict[str, CameraIntrinsics]
     views: list[View]
@@ -354,6 +482,8 @@ class _Problem:
     frozen: frozenset[str] = frozenset()
     cam_mask: dict[tuple[int, str], NDArray[np.bool_]] = field(default_factory=dict)
     son_mask: dict[int, NDArray[np.bool_]] = field(default_factory=dict)
+    cam_scale: dict[str, float] = field(default_factory=dict)
+    effect: _PoseEffect = field(default_factory=_PoseEffect)
 
     def sparsity(self, n_params: int) -> Any:
         """Jacobian sparsity: a view's residuals depend on its pose and its camera only."""
@@ -382,66 +512,216 @@ class _Problem:
         return m
 
     def prepare(self) -> None:
-        """Plane coordinates of every observation, computed once."""
+        """Plane coordinates of every observation, the row layout and the base weights."""
         self._obj: dict[tuple[int, str], F64] = {}
+        self._base: dict[int, F64] = {}
+        self._white: dict[int, tuple[NDArray[np.intp], F64]] = {}
+        self._g: dict[int, F64] = {}
+        self._view_rows: dict[tuple[int, str], slice] = {}
+        cam_parts: dict[str, list[tuple[int, F64, F64, F64, slice]]] = {c: [] for c in self.cams}
+        son_parts: list[tuple[int, F64, slice]] = []
+        r0 = 0
         for k, v in enumerate(self.views):
             for c in self.cams:
                 cv_ = v.cameras.get(c)
                 if cv_ is not None and len(cv_.ids):
                     uvm = self.model.corner_uv(cv_.ids)
                     self._obj[(k, c)] = np.array([[*uvm[i], 0.0] for i in cv_.ids])
-            if v.sonar is not None:
+                    n = len(cv_.ids)
+                    self._view_rows[(k, c)] = slice(r0, r0 + 2 * n)
+                    cam_parts[c].append((k, self._obj[(k, c)], cv_.uv, cv_.sigma_px,
+                                         self._view_rows[(k, c)]))
+                    r0 += 2 * n
+            if v.sonar is not None and len(v.sonar.ids):
                 uvm = self.model.corner_uv(v.sonar.ids)
                 self._obj[(k, "")] = np.array([[*uvm[i], 0.0] for i in v.sonar.ids])
+                self._base[k] = v.sonar.base_covariance()
+                n = len(v.sonar.ids)
+                self._view_rows[(k, "")] = slice(r0, r0 + 3 * n)
+                son_parts.append((k, self._obj[(k, "")], self._view_rows[(k, "")]))
+                r0 += 3 * n
+        self._n_rows = r0 + 2 * sum(1 for c in self.cams if c not in self.frozen)
+        # concatenated per camera / for the sonar, for one vectorised pass
+        self._cam_cat = {}
+        for c, parts in cam_parts.items():
+            if not parts:
+                continue
+            self._cam_cat[c] = (
+                np.concatenate([np.full(len(o), k) for k, o, _u, _s, _r in parts]),
+                np.concatenate([o for _k, o, _u, _s, _r in parts]),
+                np.concatenate([u for _k, _o, u, _s, _r in parts]),
+                np.concatenate([s for _k, _o, _u, s, _r in parts]),
+                np.concatenate([np.arange(r.start, r.stop) for _k, _o, _u, _s, r in parts]))
+        self._son_k = np.concatenate([np.full(len(o), k) for k, o, _r in son_parts]) \
+            if son_parts else np.zeros(0, int)
+        self._son_obj = np.concatenate([o for _k, o, _r in son_parts]) if son_parts \
+            else np.zeros((0, 3))
+        meas = []
+        self._son_b = np.concatenate([self.views[k].sonar.bearing_rad  # type: ignore[union-attr]
+                                      for k, _o, _r in son_parts]) if son_parts else np.zeros(0)
+        self._son_r = np.concatenate([self.views[k].sonar.range_m  # type: ignore[union-attr]
+                                      for k, _o, _r in son_parts]) if son_parts else np.zeros(0)
+        # sonar rows: per view [bearings (n), ranges (n)] whitened, then n aperture rows
+        b_rows, r_rows, a_rows, a_on = [], [], [], []
+        for k, o, r in son_parts:
+            n = len(o)
+            b_rows.append(np.arange(r.start, r.start + n))
+            r_rows.append(np.arange(r.start + n, r.start + 2 * n))
+            a_rows.append(np.arange(r.start + 2 * n, r.start + 3 * n))
+            a_on.append(np.full(n, bool(self.views[k].sonar.in_aperture)))  # type: ignore[union-attr]
+            meas.append(np.r_[b_rows[-1], r_rows[-1]])
+        self._son_meas_rows = np.concatenate(meas) if meas else np.zeros(0, int)
+        self._aperture_rows = np.concatenate(a_rows) if a_rows else np.zeros(0, int)
+        self._aperture_on = np.concatenate(a_on) if a_on else np.zeros(0, bool)
+        # position of each view's [bearings, ranges] inside the concatenated raw vector
+        self._son_slices: dict[int, NDArray[np.intp]] = {}
+        off = 0
+        n_tot = self._son_b.size
+        for k, o, _r in son_parts:
+            n = len(o)
+            self._son_slices[k] = np.r_[np.arange(off, off + n), n_tot + np.arange(off, off + n)]
+            off += n
+        self._son_rows_of = {k: np.r_[b, r] for (k, _o, _r), b, r in zip(son_parts, b_rows,
+                                                                         r_rows, strict=True)}
+        self.update_weights()
+
+    def update_weights(self) -> None:
+        """Whitening of every sonar view (block-diagonal, from its inliers and the current
+        error model) and the concatenated camera masks."""
+        from scipy.sparse import coo_matrix
+
+        rows, cols, vals = [], [], []
+        for k, base in self._base.items():
+            m = self.son_mask.get(k)
+            n = base.shape[0] // 2
+            keep = np.ones(n, bool) if m is None else m
+            sel = np.r_[np.flatnonzero(keep), n + np.flatnonzero(keep)].astype(np.intp)
+            g = self._g.get(k, np.zeros((2 * n, 6)))
+            cov = self.effect.covariance(base, g)[np.ix_(sel, sel)]
+            w = _whitener(cov) if sel.size else np.zeros((0, 0))
+            self._white[k] = (sel, w)
+            out_rows = self._son_rows_of[k][:sel.size]
+            in_cols = self._son_slices[k][sel]
+            rr, cc = np.meshgrid(out_rows, in_cols, indexing="ij")
+            rows.append(rr.ravel())
+            cols.append(cc.ravel())
+            vals.append(w.ravel())
+        n_raw = 2 * self._son_b.size
+        self._son_w = coo_matrix(
+            (np.concatenate(vals) if vals else np.zeros(0),
+             (np.concatenate(rows) if rows else np.zeros(0, int),
+              np.concatenate(cols) if cols else np.zeros(0, int))),
+            shape=(self._n_rows, n_raw)).tocsr()
+        self._cam_m = {c: np.concatenate([self.cam_mask[(k, c)] for k in np.unique(cat[0])])
+                       for c, cat in self._cam_cat.items()}
+
+    def _view_poses(self, x: F64) -> tuple[F64, F64]:
+        nc = len(self.cams)
+        q = x[_NP * nc:].reshape(-1, 6)
+        return _rodrigues_many(q[:, :3]), q[:, 3:]
+
+    def sonar_points(self, x: F64) -> dict[int, F64]:
+        rs, ts = self._view_poses(x)
+        return {k: self._obj[(k, "")] @ rs[k].T + ts[k] for k in self._base}
+
+    def sonar_raw(self, k: int, ps: F64) -> F64:
+        """``[Δbearing..., Δrange...]`` (rad, m) of view ``k`` for its points ``ps``."""
+        s = self.views[k].sonar
+        assert s is not None
+        th, rg, _ = _polar(ps)
+        return np.r_[np.angle(np.exp(1j * (th - s.bearing_rad))), rg - s.range_m]
+
+    def refit_effect(self, x: F64) -> None:
+        """Estimate the sonar error model from the residuals at ``x`` and re-weight."""
+        blocks = []
+        for k, ps in self.sonar_points(x).items():
+            self._g[k] = _pose_effect_jacobian(ps)
+            m = self.son_mask[k]
+            if m.sum() < 3:
+                continue
+            n = m.size
+            sel = np.r_[np.flatnonzero(m), n + np.flatnonzero(m)]
+            blocks.append((self.sonar_raw(k, ps)[sel], self._base[k][np.ix_(sel, sel)],
+                           self._g[k][sel]))
+        self.effect = _fit_pose_effect(blocks, len(blocks))
+        self.update_weights()
+
+    def refit_camera_scale(self, x: F64) -> None:
+        """Per camera, the reduced chi-square of its reprojection residuals."""
+        r = self.residuals(x)
+        for c, cat in self._cam_cat.items():
+            rows = cat[4]
+            n_obs = 2 * int(self._cam_m[c].sum())
+            n_views = int(np.unique(cat[0]).size)
+            dof = max(1.0, n_obs - 3.0 * n_views - (0 if c in self.frozen else _NP))
+            self.cam_scale[c] = self.cam_scale.get(c, 1.0) * math.sqrt(
+                max(float(np.sum(r[rows] ** 2)) / dof, 1e-6))
+
+    def mark_outliers(self, x: F64) -> None:
+        """Camera corners beyond :data:`OUTLIER_SIGMA` (scaled) and sonar corners beyond
+        it conditionally on the view's other corners (the error model's covariance)."""
+        r_all = self.residuals(x)
+        for key, rows in self._view_rows.items():
+            if key[1]:
+                d = r_all[rows].reshape(-1, 2)
+                self.cam_mask[key] = np.hypot(d[:, 0], d[:, 1]) < OUTLIER_SIGMA
+        for k, ps in self.sonar_points(x).items():
+            raw = self.sonar_raw(k, ps)
+            n = raw.size // 2
+            cov = self.effect.covariance(self._base[k], self._g.get(k, np.zeros((2 * n, 6))))
+            w = _whitener(cov)
+            prec = w.T @ w
+            u = prec @ raw
+            stat = np.empty(n)
+            for i in range(n):
+                ii = [i, n + i]
+                stat[i] = math.sqrt(max(0.0, float(u[ii] @ np.linalg.solve(
+                    prec[np.ix_(ii, ii)], u[ii]))))
+            self.son_mask[k] = stat < OUTLIER_SIGMA
+        self.update_weights()
+
+    def covariance_rows(self, n_rows: int) -> NDArray[np.bool_]:
+        """Rows that are measurements or priors (not the one-sided aperture constraint)."""
+        keep = np.ones(n_rows, bool)
+        keep[self._aperture_rows] = False
+        return keep
 
     def residuals(self, x: F64) -> F64:
         nc = len(self.cams)
-        inv = []
-        kd = []
-        for i in range(nc):
+        out = np.zeros(self._n_rows)
+        rs, ts = self._view_poses(x)
+        for i, c in enumerate(self.cams):
+            if c not in self._cam_cat:
+                continue
+            vk, obj, uv, sig, rows = self._cam_cat[c]
             p = x[_NP * i:_NP * i + _NP]
             r = euler_to_matrix(float(p[0]), float(p[1]), float(p[2])) @ CAMERA_FROM_BODY
-            inv.append((r.T, -r.T @ p[3:6]))
-            k0 = self.intr[self.cams[i]]
-            if self.cams[i] in self.frozen:
-                kd.append((k0.camera_matrix, k0.dist_coeffs))
-                continue
-            kd.append(_intr_from(k0, p))
-        out = []
-        for k, v in enumerate(self.views):
-            q = x[_NP * nc + 6 * k: _NP * nc + 6 * k + 6]
-            rp, tp = _rodrigues(q[:3]), q[3:]
-            for i, c in enumerate(self.cams):
-                obj = self._obj.get((k, c))
-                if obj is None:
-                    continue
-                cv_ = v.cameras[c]
-                m = self.cam_mask[(k, c)]
-                ri, ti = inv[i]
-                pc = (obj @ rp.T + tp) @ ri.T + ti
-                pc[:, 2] = np.maximum(pc[:, 2], 1e-3)
-                img, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3),
-                                           kd[i][0], kd[i][1])
-                d = (np.asarray(img).reshape(-1, 2) - cv_.uv) / cv_.sigma_px[:, None]
-                out.append(np.where(m[:, None], d, 0.0).reshape(-1))
-            obj = self._obj.get((k, ""))
-            if obj is not None and v.sonar is not None:
-                m = self.son_mask[k]
-                ps = obj @ rp.T + tp
-                th, rg, el = _polar(ps)
-                db = np.angle(np.exp(1j * (th - v.sonar.bearing_rad))) / v.sonar.sigma_bearing_rad
-                dr = (rg - v.sonar.range_m) / v.sonar.sigma_range_m
-                ex = np.clip(np.abs(el) - self.half_aperture, 0.0, None) / math.radians(0.1)
-                out.append(np.where(m, db, 0.0))
-                out.append(np.where(m, dr, 0.0))
-                out.append(ex)
+            k0 = self.intr[c]
+            km, dist = ((k0.camera_matrix, k0.dist_coeffs) if c in self.frozen
+                        else _intr_from(k0, p))
+            ps = np.einsum("nij,nj->ni", rs[vk], obj) + ts[vk]
+            pc = (ps - p[3:6]) @ r  # r.T @ (ps - t)
+            pc[:, 2] = np.maximum(pc[:, 2], 1e-3)
+            img, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), km, dist)
+            d = (np.asarray(img).reshape(-1, 2) - uv) / (sig[:, None] * self.cam_scale.get(c, 1.0))
+            out[rows] = np.where(self._cam_m[c][:, None], d, 0.0).reshape(-1)
+        if self._son_b.size:
+            ps = np.einsum("nij,nj->ni", rs[self._son_k], self._son_obj) + ts[self._son_k]
+            th, rg, el = _polar(ps)
+            raw = np.r_[np.angle(np.exp(1j * (th - self._son_b))), rg - self._son_r]
+            out += self._son_w @ raw
+            ex = np.clip(np.abs(el) - self.half_aperture, 0.0, None) / APERTURE_SCALE_RAD
+            out[self._aperture_rows] = np.where(self._aperture_on, ex, 0.0)
+        r0 = self._n_rows - 2 * sum(1 for c in self.cams if c not in self.frozen)
         for i, c in enumerate(self.cams):
             if c not in self.frozen:
                 w, h = self.intr[c].image_size
                 p = x[_NP * i:_NP * i + _NP]
-                out.append(np.array([(p[8] - (w - 1) / 2) / (PRINCIPAL_POINT_PRIOR * w),
-                                     (p[9] - (h - 1) / 2) / (PRINCIPAL_POINT_PRIOR * h)]))
-        return np.concatenate(out) if out else np.zeros(0)
+                out[r0:r0 + 2] = [(p[8] - (w - 1) / 2) / (PRINCIPAL_POINT_PRIOR * w),
+                                  (p[9] - (h - 1) / 2) / (PRINCIPAL_POINT_PRIOR * h)]
+                r0 += 2
+        _ = nc
+        return out
 
 
 def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: list[View],
@@ -478,34 +758,27 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     res = least_squares(prob.residuals, x, loss="soft_l1", f_scale=3.0, x_scale="jac",
                         method="trf", max_nfev=60, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
-    # outliers: observations beyond 5 sigma of the robust solution
-    r_all = prob.residuals(x)
-    pos = 0
-    for k, v in enumerate(use):
-        for c in cams:
-            cv_ = v.cameras.get(c)
-            if cv_ is None or not len(cv_.ids):
-                continue
-            n = len(cv_.ids)
-            d = r_all[pos:pos + 2 * n].reshape(n, 2)
-            prob.cam_mask[(k, c)] = np.hypot(d[:, 0], d[:, 1]) < 5.0
-            pos += 2 * n
-        if v.sonar is not None:
-            n = len(v.sonar.ids)
-            db, dr = r_all[pos:pos + n], r_all[pos + n:pos + 2 * n]
-            prob.son_mask[k] = np.hypot(db, dr) < 5.0
-            pos += 3 * n
+    # error model of the sonar corners (a rigid plate error common to a view's corners),
+    # then outliers conditional on it, the model again from the inliers, and the solve
+    prob.refit_effect(x)
+    prob.mark_outliers(x)
+    prob.refit_effect(x)
+    prob.refit_camera_scale(x)
     res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
                         max_nfev=40, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
+    prob.refit_effect(x)
+    prob.refit_camera_scale(x)
+    res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
+                        max_nfev=20, jac_sparsity=sp, tr_options=tr_opt)
+    x = res.x
     j = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
-    n_obs = int(sum(m.sum() * 2 for m in prob.cam_mask.values())
-                + sum(m.sum() * 2 for m in prob.son_mask.values()))
-    n_obs += 2 * sum(1 for c in cams if c not in frozen)
-    dof = max(1, n_obs - x.size)
-    s2 = float(2 * res.cost) / dof
+    # every residual is whitened by its error model (scales estimated from the data), so
+    # the covariance is (JᵀJ)⁻¹ over the measurements and priors -- without the one-sided
+    # aperture constraint, which bounds the solution but is no measurement
+    j = j[prob.covariance_rows(j.shape[0])]
     try:
-        cov_all = np.linalg.pinv(j.T @ j) * max(s2, 1e-12)
+        cov_all = np.linalg.pinv(j.T @ j)
     except np.linalg.LinAlgError:
         cov_all = None
     out = {}
