@@ -425,8 +425,32 @@ class _PoseEffect:
         return self.scale * base + (g * self.var) @ g.T
 
 
-def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int) -> _PoseEffect:
-    """Maximum-likelihood :class:`_PoseEffect` from per-view ``(residual, C, G)``."""
+@dataclass
+class _Fixed:
+    """The rest of the linearised problem for REML: ``A = J_cᵀ J_c``, ``b = J_cᵀ r_c``,
+    ``q = r_cᵀ r_c`` of the non-sonar rows, the columns in play, and per sonar block the
+    parameter columns its raw residuals depend on and their Jacobian."""
+
+    a: F64
+    b: F64
+    q: float
+    active: NDArray[np.intp]
+    cols: list[NDArray[np.intp]]
+    jacs: list[F64]
+
+
+def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
+                     fixed: _Fixed | None = None) -> _PoseEffect:
+    """:class:`_PoseEffect` from per-view ``(residual, C, G)`` by maximum likelihood or,
+    with ``fixed`` (the linearised rest of the problem), by restricted maximum likelihood:
+    the likelihood of the residuals after the fitted parameters -- plate poses and
+    transforms absorb part of each view's error, which plain ML would not see [1]_.
+
+    References
+    ----------
+    .. [1] D. A. Harville, "Maximum likelihood approaches to variance component
+       estimation and to related problems", JASA 72, 1977.
+    """
     from scipy.optimize import minimize
 
     if not blocks:
@@ -435,7 +459,10 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int) -> _P
     def nll(theta: F64) -> float:
         s, v = math.exp(theta[0]), np.exp(theta[1:])
         tot = 0.0
-        for r, c, g in blocks:
+        if fixed is not None:
+            a, bb = fixed.a.copy(), fixed.b.copy()
+            tot += fixed.q
+        for i, (r, c, g) in enumerate(blocks):
             cov = s * c + (g * v) @ g.T
             try:
                 chol = np.linalg.cholesky(cov)
@@ -443,6 +470,19 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int) -> _P
                 return 1e30
             z = np.linalg.solve(chol, r)
             tot += 2.0 * float(np.sum(np.log(np.diag(chol)))) + float(z @ z)
+            if fixed is not None:
+                jw = np.linalg.solve(chol, fixed.jacs[i])
+                cc = fixed.cols[i]
+                a[np.ix_(cc, cc)] += jw.T @ jw
+                bb[cc] += jw.T @ z
+        if fixed is not None:
+            act = fixed.active
+            try:
+                ca = np.linalg.cholesky(a[np.ix_(act, act)])
+            except np.linalg.LinAlgError:
+                return 1e30
+            w = np.linalg.solve(ca, bb[act])
+            tot += 2.0 * float(np.sum(np.log(np.diag(ca)))) - float(w @ w)
         return tot
 
     lo, hi = math.log(1e-12), math.log(1.0)
@@ -450,10 +490,9 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int) -> _P
     bounds = [(math.log(1e-2), math.log(1e2))] + [(lo, hi)] * 6
     best = minimize(nll, x0, method="L-BFGS-B", bounds=bounds)
     theta = best.x if best.fun <= nll(x0) else x0
-    var = np.exp(theta[1:])
-    var = np.where(theta[1:] <= lo + 1e-6, 0.0, var)
-    # the common transform absorbs the mean of the pose errors: (N-1) degrees of freedom
-    var = var * n_views / max(1, n_views - 1)
+    var = np.where(theta[1:] <= lo + 1e-6, 0.0, np.exp(theta[1:]))
+    if fixed is None:  # the common transform absorbs the mean of the pose errors
+        var = var * n_views / max(1, n_views - 1)
     return _PoseEffect(math.exp(theta[0]), var)
 
 
@@ -631,9 +670,12 @@ class _Problem:
         th, rg, _ = _polar(ps)
         return np.r_[np.angle(np.exp(1j * (th - s.bearing_rad))), rg - s.range_m]
 
-    def refit_effect(self, x: F64) -> None:
-        """Estimate the sonar error model from the residuals at ``x`` and re-weight."""
+    def refit_effect(self, x: F64, jac: Any = None) -> None:
+        """Estimate the sonar error model from the residuals at ``x`` and re-weight; with
+        ``jac`` (the problem's Jacobian at ``x``) by REML (see :func:`_fit_pose_effect`)."""
         blocks = []
+        nc = len(self.cams)
+        cols, jacs = [], []
         for k, ps in self.sonar_points(x).items():
             self._g[k] = _pose_effect_jacobian(ps)
             m = self.son_mask[k]
@@ -641,9 +683,37 @@ class _Problem:
                 continue
             n = m.size
             sel = np.r_[np.flatnonzero(m), n + np.flatnonzero(m)]
-            blocks.append((self.sonar_raw(k, ps)[sel], self._base[k][np.ix_(sel, sel)],
-                           self._g[k][sel]))
-        self.effect = _fit_pose_effect(blocks, len(blocks))
+            raw = self.sonar_raw(k, ps)
+            blocks.append((raw[sel], self._base[k][np.ix_(sel, sel)], self._g[k][sel]))
+            if jac is not None:  # d raw / d (this view's pose), central differences
+                c0 = _NP * nc + 6 * k
+                jk = np.empty((sel.size, 6))
+                for j in range(6):
+                    h = 1e-6 if j < 3 else 1e-6 * max(1.0, float(np.abs(x[c0 + 3:c0 + 6]).max()))
+                    xp, xm = x.copy(), x.copy()
+                    xp[c0 + j] += h
+                    xm[c0 + j] -= h
+                    pp = self.sonar_points(xp)[k]
+                    pm = self.sonar_points(xm)[k]
+                    jk[:, j] = (self.sonar_raw(k, pp) - self.sonar_raw(k, pm))[sel] / (2 * h)
+                cols.append(np.arange(c0, c0 + 6))
+                jacs.append(jk)
+        fixed = None
+        if jac is not None:
+            from scipy.sparse import csr_matrix
+
+            jm = csr_matrix(jac)
+            r = self.residuals(x)
+            other = np.ones(jm.shape[0], bool)
+            other[self._son_meas_rows] = False
+            other[self._aperture_rows] = False
+            jc = jm[np.flatnonzero(other)]
+            a = np.asarray((jc.T @ jc).toarray(), np.float64)
+            active = np.flatnonzero((np.diag(a) > 0) | np.isin(np.arange(a.shape[0]),
+                                                               np.concatenate(cols)))
+            fixed = _Fixed(a, np.asarray(jc.T @ r[other], np.float64).ravel(),
+                           float(r[other] @ r[other]), active, cols, jacs)
+        self.effect = _fit_pose_effect(blocks, len(blocks), fixed)
         self.update_weights()
 
     def refit_camera_scale(self, x: F64) -> None:
@@ -767,8 +837,8 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
                         max_nfev=40, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
-    prob.refit_effect(x)
     prob.refit_camera_scale(x)
+    prob.refit_effect(x, res.jac)
     res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
                         max_nfev=20, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
@@ -847,6 +917,14 @@ def calibrate_observations(
         if v.sonar is not None and not (np.all(np.isfinite(v.sonar.bearing_rad))
                                         and np.all(np.isfinite(v.sonar.range_m))):
             raise CalibrationError(f"view {v.index} ({v.name}): sonar: NaN bearing or range")
+        if v.sonar is not None and v.sonar.covariance is not None:
+            cs = np.shape(v.sonar.covariance)
+            n2 = 2 * len(v.sonar.ids)
+            if cs != (n2, n2) or not np.all(np.isfinite(v.sonar.covariance)):
+                raise CalibrationError(
+                    f"view {v.index} ({v.name}): sonar covariance: expected a finite "
+                    f"({n2}, {n2}) matrix (bearings then ranges of its {n2 // 2} corners), "
+                    f"got shape {cs}")
     intr: dict[str, CameraIntrinsics] = {}
     per_view_rms: dict[str, dict[int, float]] = {}
     for c in cams:

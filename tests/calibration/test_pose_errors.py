@@ -1,0 +1,153 @@
+"""Honest sigmas when a view's sonar corners share one error (a slightly wrong plate pose).
+
+Observations are built from the simulator's exact corners (no detection): camera corners
+plus independent noise; sonar corners of the true plate moved by a random rigid error per
+pose (as a plate-fitting detector errs) plus a little independent noise. The sonar views
+state only the independent sigma, or -- as a detector with a full covariance does -- the
+covariance of the per-pose error too. Either way the reported sigma must cover the error.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sonoptic.calibration.model import CalibrationError, SonarCalibration
+from sonoptic.calibration.pipeline import (
+    CameraView,
+    SonarView,
+    View,
+    _pose_effect_jacobian,
+    calibrate_observations,
+)
+from sonoptic.calibration.truth import rig_calibration_from_truth
+from sonoptic.sim import ARTICLE_POSES, Phantom, Scene
+from sonoptic.sim.config import to_mapping
+from sonoptic.sim.dataset import ground_truth
+from sonoptic.sim.geometry import place_phantom
+
+#: per-pose rigid error of the sonar's plate: rotation about x, y, z [deg], translation [m]
+POSE_SIGMA = np.r_[np.radians([0.2, 0.3, 0.6]), 0.02, 0.015, 0.06]
+NOISE_BEARING_RAD = math.radians(0.03)
+NOISE_RANGE_M = 0.002
+PARAMS = ("roll", "pitch", "yaw", "tx", "ty", "tz")
+
+
+@pytest.fixture(scope="module")
+def article_truth() -> dict:
+    """A manifest of the 28 article poses with ground truth only (nothing rendered)."""
+    scene = Scene()
+    frames = [{"index": i, "pose": to_mapping(p),
+               "truth": ground_truth(scene, place_phantom(scene.phantom, p, scene.rig))}
+              for i, p in enumerate(ARTICLE_POSES)]
+    return {"scene": {"rig": to_mapping(scene.rig), "phantom": to_mapping(scene.phantom)},
+            "frames": frames}
+
+
+def _polar(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.arctan2(p[:, 0], p[:, 1]), np.linalg.norm(p, axis=1)
+
+
+def _rot(w: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return np.asarray(cv2.Rodrigues(np.asarray(w, float))[0])
+
+
+def pose_error_views(manifest: dict, seed: int, *, with_covariance: bool = False,
+                     sigma_px: float = 0.3) -> list[View]:
+    """Views whose sonar corners carry a per-pose rigid plate error (see module notes)."""
+    rng = np.random.default_rng(seed)
+    views = []
+    for fr in manifest["frames"]:
+        v = View(fr["index"], fr["pose"]["name"], truth=fr["truth"])
+        corners = fr["truth"]["corners"]
+        for cam in ("camera1", "camera2"):
+            sel = [c for c in corners if c["optical"] and c["cameras"][cam]["visible"]]
+            uv = np.array([c["cameras"][cam]["uv"] for c in sel], float)
+            v.cameras[cam] = CameraView([c["id"] for c in sel],
+                                        uv + rng.normal(0.0, sigma_px, uv.shape),
+                                        np.full(len(sel), sigma_px), len(sel))
+        ss = [c for c in corners if c["sonar"] and c["sonar_polar"]["visible"]]
+        sp = [c["sonar_polar"] for c in ss]
+        b, r, e = (np.array([q[k] for q in sp]) for k in ("bearing_rad", "range_m",
+                                                          "elevation_rad"))
+        p = np.c_[r * np.cos(e) * np.sin(b), r * np.cos(e) * np.cos(b), r * np.sin(e)]
+        d = rng.normal(0.0, POSE_SIGMA)
+        c0 = p.mean(axis=0)
+        moved = (p - c0) @ _rot(d[:3]).T + c0 + d[3:]
+        bb, rr = _polar(moved)
+        n = len(ss)
+        cov = None
+        if with_covariance:  # what a detector's fit covariance would say
+            g = _pose_effect_jacobian(p)
+            cov = (g * POSE_SIGMA ** 2) @ g.T + np.diag(
+                np.r_[np.full(n, NOISE_BEARING_RAD ** 2), np.full(n, NOISE_RANGE_M ** 2)])
+        v.sonar = SonarView([c["id"] for c in ss],
+                            bb + rng.normal(0.0, NOISE_BEARING_RAD, n),
+                            rr + rng.normal(0.0, NOISE_RANGE_M, n),
+                            np.full(n, NOISE_BEARING_RAD), np.full(n, NOISE_RANGE_M),
+                            covariance=cov, in_aperture=False)
+        views.append(v)
+    return views
+
+
+def _z_scores(manifest: dict, views: list[View]) -> np.ndarray:
+    truth = rig_calibration_from_truth(manifest)
+    sonar = SonarCalibration(vertical_aperture_rad=math.radians(
+        manifest["scene"]["rig"]["sonar"]["vertical_aperture_deg"]))
+    intr = {c: truth.cameras[c].intrinsics for c in truth.cameras}
+    sizes = {c: intr[c].image_size for c in intr}
+    res = calibrate_observations(views, Phantom(), sizes, intrinsics=intr, sonar=sonar,
+                                 truth=truth)
+    z = []
+    for cam, e in res.rig.cameras.items():
+        t = truth.cameras[cam].camera_to_sonar
+        a, ta = e.camera_to_sonar.rotation_deg(), t.rotation_deg()
+        err = np.r_[[math.radians(a[k] - ta[k]) for k in ("roll", "pitch", "yaw")],
+                    e.camera_to_sonar.translation_m - t.translation_m]
+        cov = e.camera_to_sonar.covariance
+        assert cov is not None
+        z.append(np.abs(err) / np.sqrt(np.diag(cov)))
+    return np.array(z)
+
+
+def test_pose_error_model_jacobian_is_a_rigid_motion():
+    p = np.array([[0.3, 5.0, 0.2], [-0.4, 5.2, -0.3], [0.1, 4.9, 0.5]])
+    g = _pose_effect_jacobian(p)
+    d = np.r_[1e-4, -2e-4, 3e-4, 1e-3, -2e-3, 5e-4]
+    moved = (p - p.mean(axis=0)) @ _rot(d[:3]).T + p.mean(axis=0) + d[3:]
+    b0, r0 = _polar(p)
+    b1, r1 = _polar(moved)
+    np.testing.assert_allclose(g @ d, np.r_[b1 - b0, r1 - r0], atol=2e-7)
+
+
+def test_bad_sonar_covariance_is_refused(article_truth):
+    manifest = article_truth
+    views = pose_error_views(manifest, 0)
+    s = views[2].sonar
+    assert s is not None
+    s.covariance = np.eye(3)
+    with pytest.raises(CalibrationError, match=r"view 2 .*covariance.*\(3, 3\)"):
+        _z_scores(manifest, views)
+
+
+def test_one_pose_error_set_with_covariance_is_covered(article_truth):
+    z = _z_scores(article_truth, pose_error_views(article_truth, 5, with_covariance=True))
+    assert np.all(z < 3.0), z
+
+
+@pytest.mark.slow
+def test_sigma_covers_per_pose_errors_over_seeds(article_truth):
+    """Without a covariance the per-pose error is estimated from the residual scatter;
+    2-sigma coverage >= 90 % over seeds x cameras x parameters (the solver that took the
+    corners as independent covered about a third, see docs/calibration.md)."""
+    z = np.concatenate([_z_scores(article_truth, pose_error_views(article_truth, seed))
+                        for seed in range(8)])
+    within2 = (z <= 2.0).mean(axis=0)
+    assert within2.mean() >= 0.9, dict(zip(PARAMS, within2.round(2), strict=True))
+    assert within2.min() >= 0.75, dict(zip(PARAMS, within2.round(2), strict=True))
+    # and the sigmas are not inflated out of all proportion
+    assert (z <= 1.0).mean() >= 0.45
