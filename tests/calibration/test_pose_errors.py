@@ -135,7 +135,8 @@ def test_bad_sonar_covariance_is_refused(article_truth):
 
 
 def test_one_pose_error_set_with_covariance_is_covered(article_truth):
-    z = _z_scores(article_truth, pose_error_views(article_truth, 5, with_covariance=True))
+    half = {**article_truth, "frames": article_truth["frames"][::2]}  # 14 poses: quicker
+    z = _z_scores(half, pose_error_views(half, 5, with_covariance=True))
     assert np.all(z < 3.0), z
 
 

@@ -486,10 +486,16 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
         return tot
 
     lo, hi = math.log(1e-12), math.log(1.0)
-    x0 = np.r_[0.0, np.full(6, math.log(1e-7))]
     bounds = [(math.log(1e-2), math.log(1e2))] + [(lo, hi)] * 6
-    best = minimize(nll, x0, method="L-BFGS-B", bounds=bounds)
-    theta = best.x if best.fun <= nll(x0) else x0
+    starts = [np.r_[0.0, np.full(6, math.log(1e-7))]]
+    if fixed is not None:  # also from the plain ML estimate (REML is flat near v = 0)
+        ml = _fit_pose_effect(blocks, n_views)
+        starts.append(np.r_[math.log(ml.scale), np.log(np.maximum(ml.var, 1e-11))])
+    theta, f_best = starts[0], nll(starts[0])
+    for x0 in starts:
+        got = minimize(nll, x0, method="L-BFGS-B", bounds=bounds)
+        if got.fun < f_best:
+            theta, f_best = got.x, float(got.fun)
     var = np.where(theta[1:] <= lo + 1e-6, 0.0, np.exp(theta[1:]))
     if fixed is None:  # the common transform absorbs the mean of the pose errors
         var = var * n_views / max(1, n_views - 1)
@@ -826,7 +832,7 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     # that no covariance explains -- solve the inner problem tightly instead
     tr_opt = {"regularize": False, "atol": 1e-12, "btol": 1e-12}
     res = least_squares(prob.residuals, x, loss="soft_l1", f_scale=3.0, x_scale="jac",
-                        method="trf", max_nfev=60, jac_sparsity=sp, tr_options=tr_opt)
+                        method="trf", max_nfev=40, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
     # error model of the sonar corners (a rigid plate error common to a view's corners),
     # then outliers conditional on it, the model again from the inliers, and the solve
@@ -835,12 +841,12 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     prob.refit_effect(x)
     prob.refit_camera_scale(x)
     res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
-                        max_nfev=40, jac_sparsity=sp, tr_options=tr_opt)
+                        max_nfev=30, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
     prob.refit_camera_scale(x)
     prob.refit_effect(x, res.jac)
     res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
-                        max_nfev=20, jac_sparsity=sp, tr_options=tr_opt)
+                        max_nfev=15, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
     j = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
     # every residual is whitened by its error model (scales estimated from the data), so
