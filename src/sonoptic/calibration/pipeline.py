@@ -456,33 +456,49 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
     if not blocks:
         return _PoseEffect()
 
+    # all views at once: blocks padded to one size with an identity (exact: the padded
+    # part adds nothing to the log-determinant or the quadratic form)
+    nb, dim = len(blocks), max(r.size for r, _c, _g in blocks)
+    rr = np.zeros((nb, dim, 1))
+    cc = np.zeros((nb, dim, dim))
+    pad = np.zeros((nb, dim, dim))
+    gg = np.zeros((nb, dim, 6))
+    jj = np.zeros((nb, dim, 6))
+    for i, (r, c, g) in enumerate(blocks):
+        n = r.size
+        rr[i, :n, 0], cc[i, :n, :n], gg[i, :n] = r, c, g
+        pad[i, range(n, dim), range(n, dim)] = 1.0
+        if fixed is not None:
+            jj[i, :n] = fixed.jacs[i]
+    if fixed is not None:
+        act = fixed.active
+        pos = np.full(fixed.a.shape[0], -1)
+        pos[act] = np.arange(act.size)
+        ci = np.array([pos[c] for c in fixed.cols])  # (nb, 6) columns among the active
+        a0, b0 = fixed.a[np.ix_(act, act)], fixed.b[act]
+
     def nll(theta: F64) -> float:
         s, v = math.exp(theta[0]), np.exp(theta[1:])
-        tot = 0.0
+        cov = s * cc + (gg * v) @ gg.transpose(0, 2, 1) + pad
+        try:
+            chol = np.linalg.cholesky(cov)
+        except np.linalg.LinAlgError:
+            return 1e30
+        z = np.linalg.solve(chol, rr)
+        tot = 2.0 * float(np.sum(np.log(np.diagonal(chol, axis1=1, axis2=2)))) + float(
+            np.sum(z * z))
         if fixed is not None:
-            a, bb = fixed.a.copy(), fixed.b.copy()
-            tot += fixed.q
-        for i, (r, c, g) in enumerate(blocks):
-            cov = s * c + (g * v) @ g.T
+            jw = np.linalg.solve(chol, jj)
+            a = a0.copy()
+            bb = b0.copy()
+            a[ci[:, :, None], ci[:, None, :]] += jw.transpose(0, 2, 1) @ jw
+            bb[ci] += (jw.transpose(0, 2, 1) @ z)[:, :, 0]
             try:
-                chol = np.linalg.cholesky(cov)
+                ca = np.linalg.cholesky(a)
             except np.linalg.LinAlgError:
                 return 1e30
-            z = np.linalg.solve(chol, r)
-            tot += 2.0 * float(np.sum(np.log(np.diag(chol)))) + float(z @ z)
-            if fixed is not None:
-                jw = np.linalg.solve(chol, fixed.jacs[i])
-                cc = fixed.cols[i]
-                a[np.ix_(cc, cc)] += jw.T @ jw
-                bb[cc] += jw.T @ z
-        if fixed is not None:
-            act = fixed.active
-            try:
-                ca = np.linalg.cholesky(a[np.ix_(act, act)])
-            except np.linalg.LinAlgError:
-                return 1e30
-            w = np.linalg.solve(ca, bb[act])
-            tot += 2.0 * float(np.sum(np.log(np.diag(ca)))) - float(w @ w)
+            w = np.linalg.solve(ca, bb)
+            tot += fixed.q + 2.0 * float(np.sum(np.log(np.diag(ca)))) - float(w @ w)
         return tot
 
     lo, hi = math.log(1e-12), math.log(1.0)
@@ -493,7 +509,7 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
         starts.append(np.r_[math.log(ml.scale), np.log(np.maximum(ml.var, 1e-11))])
     theta, f_best = starts[0], nll(starts[0])
     for x0 in starts:
-        got = minimize(nll, x0, method="L-BFGS-B", bounds=bounds)
+        got = minimize(nll, x0, method="L-BFGS-B", bounds=bounds, options={"maxiter": 80})
         if got.fun < f_best:
             theta, f_best = got.x, float(got.fun)
     var = np.where(theta[1:] <= lo + 1e-6, 0.0, np.exp(theta[1:]))
