@@ -97,9 +97,10 @@ class SonarView:
     range_0..range_{n-1}]`` in rad and m) is the full covariance of the view's corners
     (a detector's fit makes them correlated); without it the corners are taken as
     independent with the given sigmas. ``in_aperture``: the corners are known to lie
-    inside the elevation aperture (hand-picked: they were seen), so the one-sided
-    aperture constraint applies; a model-fit detector extrapolates its fitted plate and
-    sets it False.
+    inside the elevation aperture (hand-picked corners were seen there), so the one-sided
+    aperture constraint applies; off by default, since a model-fit detector reports the
+    extrapolated corners of its fitted plate, some of which lie outside the aperture when
+    the fitted height is off (the constraint then biases pitch).
     """
 
     ids: list[str]
@@ -108,7 +109,7 @@ class SonarView:
     sigma_bearing_rad: F64
     sigma_range_m: F64
     covariance: F64 | None = None
-    in_aperture: bool = True
+    in_aperture: bool = False
 
     @classmethod
     def from_detection(cls, det: Any) -> SonarView:
@@ -253,7 +254,8 @@ def load_dataset_views(
                                 np.radians([float(p.bearing_deg or 0.0) for p in mine_s]),
                                 np.array([p.range_m for p in mine_s], float),
                                 np.radians([p.sigma_bearing_deg or 0.2 for p in mine_s]),
-                                np.array([p.sigma_range_m or 0.01 for p in mine_s]))
+                                np.array([p.sigma_range_m or 0.01 for p in mine_s]),
+                                in_aperture=True)  # picked: seen, so inside the aperture
         elif sonar_src is not None and k < len(sonar_src):
             sres = detect_sonar_corners(sonar_src[k], phantom=phantom)
             if sres.found:
