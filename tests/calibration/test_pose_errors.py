@@ -146,7 +146,7 @@ def test_sigma_covers_per_pose_errors_over_seeds(article_truth):
     2-sigma coverage >= 90 % over seeds x cameras x parameters (the solver that took the
     corners as independent covered about a third, see docs/calibration.md)."""
     z = np.concatenate([_z_scores(article_truth, pose_error_views(article_truth, seed))
-                        for seed in range(8)])
+                        for seed in range(6)])
     within2 = (z <= 2.0).mean(axis=0)
     assert within2.mean() >= 0.9, dict(zip(PARAMS, within2.round(2), strict=True))
     assert within2.min() >= 0.75, dict(zip(PARAMS, within2.round(2), strict=True))

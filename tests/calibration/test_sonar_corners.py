@@ -78,11 +78,13 @@ def test_fully_automatic_calibration(small_dataset):
     # measured (10 poses, 640x360): sonar found 100 %, 0.12 deg / 1.9 cm RMS; errors
     # 4.6 / 4.1 cm, roll 0.45 / 0.47 deg, yaw 0.07 / 0.32 deg, pitch 1.6 / 1.8 deg with the
     # first optical detector; with the whole-grid-line optical refinement yaw 0.45 / 0.89 deg
-    # at this size (at 1080p on the 28 poses: 4.0 cm, yaw 0.35 / 0.29 deg, pitch 1.4 / 1.3 deg)
+    # at this size (at 1080p on the 28 poses: 4.0 cm, yaw 0.35 / 0.29 deg, pitch 1.4 / 1.3 deg).
+    # With the per-pose sonar error model (calsolve): 5.1 / 3.8 cm (sigma ~4 cm), roll
+    # 0.04 / 0.05 deg, pitch 0.84 / 0.68 deg, yaw 0.45 / 0.75 deg (the optical intrinsics)
     assert js["sonar"]["found_fraction"] >= 0.9
     assert js["sonar"]["rms_bearing_deg"] < 0.4 and js["sonar"]["rms_range_m"] < 0.04
     for cam in ("camera1", "camera2"):
         err = js["camera_to_sonar"][cam]["error"]
         assert err["translation_m"] < 0.08
-        assert err["rotation_deg"]["roll"] < 0.8 and err["rotation_deg"]["yaw"] < 1.2
+        assert err["rotation_deg"]["roll"] < 0.3 and err["rotation_deg"]["yaw"] < 1.2
         assert err["rotation_deg"]["pitch"] < 3.0
