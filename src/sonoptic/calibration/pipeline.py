@@ -9,17 +9,26 @@ observations already in memory.
 Nonlinear method
 ----------------
 Unknowns: per camera the camera -> sonar transform ``(roll, pitch, yaw, tx, ty, tz)``
-(angles as :meth:`~sonoptic.calibration.model.Extrinsics.rotation_deg`), per view the
-phantom's pose in the sonar frame (rotation vector, translation). Residuals: every
-camera corner's reprojection error over its sigma, every sonar corner's
-``(Δbearing/σ_θ, Δrange/σ_r)`` and, as the elevation-aperture constraint, the excess of
-``|elevation|`` over half the aperture (over 0.1°). Solved jointly over all views and
-cameras with :func:`scipy.optimize.least_squares` (``soft_l1`` loss), then
-observations beyond 5 sigma are dropped as outliers and the problem is solved again
-with a plain quadratic loss; the covariance is ``s² (JᵀJ)⁻¹`` with ``s²`` the reduced
-chi-square (so the sigmas follow the actual scatter). Initial values need no user
-guess: the phantom poses come from ``solvePnP`` and the transforms from the article's
-planar reading (sonar points at zero elevation, Kabsch).
+(angles as :meth:`~sonoptic.calibration.model.Extrinsics.rotation_deg`) and its
+intrinsics, per view the phantom's pose in the sonar frame (rotation vector,
+translation). Residuals: every camera corner's reprojection error over its sigma (times a
+per-camera scale estimated from the data), every view's sonar corners
+``(Δbearing, Δrange)`` whitened by that view's error covariance, and, as the
+elevation-aperture constraint for corners known to lie in the aperture
+(:attr:`SonarView.in_aperture`), the excess of ``|elevation|`` over half the aperture.
+The sonar error covariance of view ``k`` is ``s C_k + G_k V G_kᵀ``: ``C_k`` the view's
+own (:attr:`SonarView.covariance`, e.g. a detector's, or its sigmas), ``G_k`` the
+derivative of the corners' bearings and ranges with respect to a small rigid motion of
+the plate, ``V`` the (diagonal) covariance of such a per-view plate error -- a detector
+that fits the plate errs that way, all corners of a view together -- with ``s`` and ``V``
+estimated by restricted maximum likelihood [4]_. Solved jointly over all views and
+cameras with :func:`scipy.optimize.least_squares` (``soft_l1``), then the error model is
+estimated, outliers (beyond 5 sigma, sonar ones conditionally on the rest of their view)
+are dropped and the problem is solved again with a plain quadratic loss, the error model
+refitted and solved once more; the covariance is ``(JᵀJ)⁻¹`` of the whitened problem
+without the one-sided aperture rows (a bound, not a measurement). Initial values need no
+user guess: the phantom poses come from ``solvePnP`` and the transforms from the
+article's planar reading (sonar points at zero elevation, Kabsch).
 
 Article method
 --------------
@@ -34,6 +43,8 @@ References
 .. [1] "Underwater Optical-Sonar Image Fusion Systems", Sensors 22, 2022, Eq. 7-8.
 .. [2] Z. Zhang, "A flexible new technique for camera calibration", IEEE TPAMI 22, 2000.
 .. [3] W. Kabsch, "A solution for the best rotation to relate two sets of vectors", 1976.
+.. [4] D. A. Harville, "Maximum likelihood approaches to variance component estimation and
+   to related problems", JASA 72, 1977.
 """
 
 from __future__ import annotations
