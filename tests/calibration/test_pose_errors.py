@@ -94,7 +94,7 @@ def pose_error_views(manifest: dict, seed: int, *, with_covariance: bool = False
     return views
 
 
-def _z_scores(manifest: dict, views: list[View]) -> np.ndarray:
+def _z_scores(manifest: dict, views: list[View], summary: dict | None = None) -> np.ndarray:
     truth = rig_calibration_from_truth(manifest)
     sonar = SonarCalibration(vertical_aperture_rad=math.radians(
         manifest["scene"]["rig"]["sonar"]["vertical_aperture_deg"]))
@@ -102,6 +102,8 @@ def _z_scores(manifest: dict, views: list[View]) -> np.ndarray:
     sizes = {c: intr[c].image_size for c in intr}
     res = calibrate_observations(views, Phantom(), sizes, intrinsics=intr, sonar=sonar,
                                  truth=truth)
+    if summary is not None:
+        summary.update(res.to_json())
     z = []
     for cam, e in res.rig.cameras.items():
         t = truth.cameras[cam].camera_to_sonar
@@ -136,8 +138,13 @@ def test_bad_sonar_covariance_is_refused(article_truth):
 
 def test_one_pose_error_set_with_covariance_is_covered(article_truth):
     half = {**article_truth, "frames": article_truth["frames"][::2]}  # 14 poses: quicker
-    z = _z_scores(half, pose_error_views(half, 5, with_covariance=True))
+    js: dict = {}
+    z = _z_scores(half, pose_error_views(half, 5, with_covariance=True), js)
     assert np.all(z < 3.0), z
+    # the given covariance is honest: no extra per-pose error is found beside it
+    pe = js["sonar"]["pose_error"]
+    assert max(pe["translation_m"]) < 0.01 and max(pe["rotation_deg"]) < 0.3, pe
+    assert 0.5 < pe["covariance_scale"] < 2.0, pe
 
 
 @pytest.mark.slow

@@ -1116,6 +1116,12 @@ def calibrate_observations(
         summary["outliers"] = {
             "camera": int(sum((~m).sum() for m in prob.cam_mask.values())),
             "sonar": int(sum((~m).sum() for m in prob.son_mask.values()))}
+        sd = np.sqrt(prob.effect.var)
+        # the estimated per-view plate error of the sonar corners (and the scale of their
+        # own covariance): what the covariance of the transforms accounts for
+        summary["sonar"]["pose_error"] = {
+            "rotation_deg": np.degrees(sd[:3]).tolist(), "translation_m": sd[3:].tolist(),
+            "covariance_scale": float(prob.effect.scale)}
     from sonoptic import __version__
 
     rig = RigCalibration(
