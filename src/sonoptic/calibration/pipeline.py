@@ -589,6 +589,7 @@ class _Problem:
         """Plane coordinates of every observation, the row layout and the base weights."""
         self._obj: dict[tuple[int, str], F64] = {}
         self._base: dict[int, F64] = {}
+        self._diag: dict[int, F64] = {}
         self._white: dict[int, tuple[NDArray[np.intp], F64]] = {}
         self._g: dict[int, F64] = {}
         self._view_rows: dict[tuple[int, str], slice] = {}
@@ -610,6 +611,8 @@ class _Problem:
                 uvm = self.model.corner_uv(v.sonar.ids)
                 self._obj[(k, "")] = np.array([[*uvm[i], 0.0] for i in v.sonar.ids])
                 self._base[k] = v.sonar.base_covariance()
+                self._diag[k] = np.diag(np.r_[np.square(v.sonar.sigma_bearing_rad),
+                                              np.square(v.sonar.sigma_range_m)])
                 n = len(v.sonar.ids)
                 self._view_rows[(k, "")] = slice(r0, r0 + 3 * n)
                 son_parts.append((k, self._obj[(k, "")], self._view_rows[(k, "")]))
@@ -705,9 +708,12 @@ class _Problem:
         th, rg, _ = _polar(ps)
         return np.r_[np.angle(np.exp(1j * (th - s.bearing_rad))), rg - s.range_m]
 
-    def refit_effect(self, x: F64, jac: Any = None) -> None:
+    def refit_effect(self, x: F64, jac: Any = None, *, own_sigmas: bool = False) -> _PoseEffect:
         """Estimate the sonar error model from the residuals at ``x`` and re-weight; with
-        ``jac`` (the problem's Jacobian at ``x``) by REML (see :func:`_fit_pose_effect`)."""
+        ``jac`` (the problem's Jacobian at ``x``) by REML (see :func:`_fit_pose_effect`).
+        ``own_sigmas``: with the views' sigmas as ``C`` instead of their covariances, and
+        only return the model (no re-weighting)."""
+        bases = self._diag if own_sigmas else self._base
         blocks = []
         nc = len(self.cams)
         cols, jacs = [], []
@@ -719,7 +725,7 @@ class _Problem:
             n = m.size
             sel = np.r_[np.flatnonzero(m), n + np.flatnonzero(m)]
             raw = self.sonar_raw(k, ps)
-            blocks.append((raw[sel], self._base[k][np.ix_(sel, sel)], self._g[k][sel]))
+            blocks.append((raw[sel], bases[k][np.ix_(sel, sel)], self._g[k][sel]))
             if jac is not None:  # d raw / d (this view's pose), central differences
                 c0 = _NP * nc + 6 * k
                 jk = np.empty((sel.size, 6))
@@ -748,8 +754,26 @@ class _Problem:
                                                                np.concatenate(cols)))
             fixed = _Fixed(a, np.asarray(jc.T @ r[other], np.float64).ravel(),
                            float(r[other] @ r[other]), active, cols, jacs)
-        self.effect = _fit_pose_effect(blocks, len(blocks), fixed)
-        self.update_weights()
+        effect = _fit_pose_effect(blocks, len(blocks), fixed)
+        if not own_sigmas:
+            self.effect = effect
+            self.update_weights()
+        return effect
+
+    def rewhiten(self, jac: F64, effect: _PoseEffect) -> F64:
+        """``jac`` (dense, whitened by the current model) with the sonar rows whitened by
+        ``effect`` over the views' own sigmas instead."""
+        out = jac.copy()
+        for k in self._base:
+            sel, w_now = self._white[k]
+            if not sel.size:
+                continue
+            rows = self._son_rows_of[k][:sel.size]
+            raw = np.linalg.solve(w_now, jac[rows])
+            n = self._diag[k].shape[0] // 2
+            g = self._g.get(k, np.zeros((2 * n, 6)))
+            out[rows] = _whitener(effect.covariance(self._diag[k], g)[np.ix_(sel, sel)]) @ raw
+        return out
 
     def refit_camera_scale(self, x: F64) -> None:
         """Per camera, the reduced chi-square of its reprojection residuals."""
@@ -881,9 +905,17 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     # every residual is whitened by its error model (scales estimated from the data), so
     # the covariance is (JᵀJ)⁻¹ over the measurements and priors -- without the one-sided
     # aperture constraint, which bounds the solution but is no measurement
-    j = j[prob.covariance_rows(j.shape[0])]
+    keep = prob.covariance_rows(j.shape[0])
     try:
-        cov_all = np.linalg.pinv(j.T @ j)
+        cov_all = np.linalg.pinv(j[keep].T @ j[keep])
+        if any(v.sonar is not None and v.sonar.covariance is not None for v in use):
+            # a given covariance can claim more than the corners hold (a detector's model
+            # fixes what it assumes): never report less than the views' own sigmas plus
+            # the per-view error estimated from the data would give
+            alt = prob.refit_effect(x, res.jac, own_sigmas=True)
+            jb = prob.rewhiten(j, alt)[keep]
+            var_b = np.diag(np.linalg.pinv(jb.T @ jb))
+            cov_all = cov_all + np.diag(np.clip(var_b - np.diag(cov_all), 0.0, None))
     except np.linalg.LinAlgError:
         cov_all = None
     out = {}
