@@ -816,7 +816,6 @@ class _Problem:
         return keep
 
     def residuals(self, x: F64) -> F64:
-        nc = len(self.cams)
         out = np.zeros(self._n_rows)
         rs, ts = self._view_poses(x)
         for i, c in enumerate(self.cams):
@@ -849,7 +848,6 @@ class _Problem:
                 out[r0:r0 + 2] = [(p[8] - (w - 1) / 2) / (PRINCIPAL_POINT_PRIOR * w),
                                   (p[9] - (h - 1) / 2) / (PRINCIPAL_POINT_PRIOR * h)]
                 r0 += 2
-        _ = nc
         return out
 
 
