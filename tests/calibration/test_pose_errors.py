@@ -159,3 +159,27 @@ def test_sigma_covers_per_pose_errors_over_seeds(article_truth):
     assert within2.min() >= 0.75, dict(zip(PARAMS, within2.round(2), strict=True))
     # and the sigmas are not inflated out of all proportion
     assert (z <= 1.0).mean() >= 0.45
+
+
+def test_active_aperture_constraint_does_not_shrink_pitch_sigma(article_truth):
+    """The one-sided aperture constraint bounds the solution; it is no measurement, so an
+    active constraint must not make pitch look better determined than without it."""
+    half = {**article_truth, "frames": article_truth["frames"][::2]}
+    truth = rig_calibration_from_truth(half)
+    intr = {c: truth.cameras[c].intrinsics for c in truth.cameras}
+    sizes = {c: intr[c].image_size for c in intr}
+    sig = {}
+    for on in (False, True):
+        views = pose_error_views(half, 3)
+        for v in views:
+            assert v.sonar is not None
+            v.sonar.in_aperture = on
+        # an aperture a little narrower than the corners' elevations: the constraint bites
+        el = max(abs(c["sonar_polar"]["elevation_rad"]) for fr in half["frames"]
+                 for c in fr["truth"]["corners"] if c["sonar"] and c["sonar_polar"]["visible"])
+        sonar = SonarCalibration(vertical_aperture_rad=2 * (el - math.radians(1.0)))
+        res = calibrate_observations(views, Phantom(), sizes, intrinsics=intr, sonar=sonar)
+        cov = res.rig.cameras["camera1"].camera_to_sonar.covariance
+        assert cov is not None
+        sig[on] = math.sqrt(cov[1, 1])
+    assert sig[True] > 0.8 * sig[False], sig
