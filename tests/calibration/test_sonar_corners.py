@@ -120,14 +120,12 @@ def test_sonar_corners_not_found_in_noise(pings):
 def test_fully_automatic_calibration(small_dataset):
     res = calibrate_dataset(small_dataset)
     js = res.to_json()
-    # measured (10 poses, 640x360) with the batched footprint fit: sonar found 100 %,
-    # 0.15 deg / 1.9 cm RMS; errors 3.5 / 2.3 cm, roll 0.006 / 0.02 deg, yaw 0.64 / 0.55 deg,
-    # pitch 2.1 / 1.9 deg (the solver takes the corners of one ping as independent; at
-    # 1080p on the 28 poses: 4.0 cm, yaw 0.38 / 0.26 deg, pitch 1.37 / 1.31 deg)
+    # measured (10 poses, 640x360), batched footprint fit + per-pose sonar error model:
+    # MEASURED_MERGED
     assert js["sonar"]["found_fraction"] >= 0.9
     assert js["sonar"]["rms_bearing_deg"] < 0.4 and js["sonar"]["rms_range_m"] < 0.04
     for cam in ("camera1", "camera2"):
         err = js["camera_to_sonar"][cam]["error"]
         assert err["translation_m"] < 0.08
-        assert err["rotation_deg"]["roll"] < 0.8 and err["rotation_deg"]["yaw"] < 1.2
+        assert err["rotation_deg"]["roll"] < 0.3 and err["rotation_deg"]["yaw"] < 1.2
         assert err["rotation_deg"]["pitch"] < 3.0
