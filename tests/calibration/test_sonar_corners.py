@@ -121,11 +121,16 @@ def test_fully_automatic_calibration(small_dataset):
     res = calibrate_dataset(small_dataset)
     js = res.to_json()
     # measured (10 poses, 640x360), batched footprint fit + per-pose sonar error model:
-    # MEASURED_MERGED
+    # sonar found 100 %, errors 4.4 / 3.1 cm (sigma 4.3 cm), roll 0.03 / 0.02 deg, pitch
+    # 0.54 / 0.39 deg, yaw 0.37 / 0.84 deg (the optical intrinsics' bias, see
+    # docs/calibration.md); at 1080p on the 28 article poses 3.3 cm, pitch <= 0.12 deg
     assert js["sonar"]["found_fraction"] >= 0.9
     assert js["sonar"]["rms_bearing_deg"] < 0.4 and js["sonar"]["rms_range_m"] < 0.04
     for cam in ("camera1", "camera2"):
         err = js["camera_to_sonar"][cam]["error"]
         assert err["translation_m"] < 0.08
         assert err["rotation_deg"]["roll"] < 0.3 and err["rotation_deg"]["yaw"] < 1.2
-        assert err["rotation_deg"]["pitch"] < 3.0
+        assert err["rotation_deg"]["pitch"] < 1.5
+        # the translation's sigma covers its error (the per-pose sonar error model)
+        sig = np.linalg.norm(js["camera_to_sonar"][cam]["sigma"]["translation_m"])
+        assert err["translation_m"] < 2.5 * sig

@@ -882,8 +882,12 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     # (rotation about the sonar's x axis), leaving a deterministic pitch error of ~1 deg
     # that no covariance explains -- solve the inner problem tightly instead
     tr_opt = {"regularize": False, "atol": 1e-12, "btol": 1e-12}
+    # evaluation caps: the 28 article poses converge well inside them; a weak set (10
+    # poses at 640x360) has a long, flat pitch-height valley (the elevation is lost, see
+    # the module notes) that the trust region needs them to walk: 28 cm error when capped
+    # at 40/30/15, 4.5 cm (sigma 4.3 cm) at 120/120/60
     res = least_squares(prob.residuals, x, loss="soft_l1", f_scale=3.0, x_scale="jac",
-                        method="trf", max_nfev=40, jac_sparsity=sp, tr_options=tr_opt)
+                        method="trf", max_nfev=120, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
     # error model of the sonar corners (a rigid plate error common to a view's corners),
     # then outliers conditional on it, the model again from the inliers, and the solve
@@ -892,12 +896,12 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     prob.refit_effect(x)
     prob.refit_camera_scale(x)
     res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
-                        max_nfev=30, jac_sparsity=sp, tr_options=tr_opt)
+                        max_nfev=120, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
     prob.refit_camera_scale(x)
     prob.refit_effect(x, res.jac)
     res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
-                        max_nfev=15, jac_sparsity=sp, tr_options=tr_opt)
+                        max_nfev=60, jac_sparsity=sp, tr_options=tr_opt)
     x = res.x
     j = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
     # every residual is whitened by its error model (scales estimated from the data), so
