@@ -35,6 +35,7 @@ References
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -46,6 +47,7 @@ from numpy.typing import NDArray
 
 from sonoptic.sim.geometry import (
     PhantomPlacement,
+    Pose,
     beam_widths_rad,
     bearing_table_rad,
     mount_pose,
@@ -212,93 +214,49 @@ def render_sonar(
     timestamp_ns : int
         Stamp of the frame.
     fast : bool
-        Live mode: speckle and noise come from fixed, pre-beamformed complex fields
-        (made once per sonar, twice the frame size) read at a random offset each ping,
-        multiplying the expected amplitude; same statistics and correlation, much less
-        work per ping (neighbouring pings share speckle patterns shifted in place).
+        Live mode (same physics, not the same random draws as the dataset path): the
+        rays, tank-box hits and the beamformed, pulse-smoothed expected intensity of the
+        empty tank are cached per sonar pose; each ping rasterises only the phantom's
+        rays (its echo minus the tank echo it hides) in a small window, beamforms and
+        smooths that window and adds it (the chain is linear, so the noise-free result
+        equals the full render to float32 rounding). Speckle and noise come from fixed,
+        pre-beamformed fields (made once per sonar, twice the frame size) read at a
+        random offset each ping, multiplying the expected amplitude; same statistics
+        and correlation, much less work per ping (neighbouring pings share speckle
+        patterns shifted in place).
 
     Returns
     -------
     SonarRender
     """
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    if fast:
+        return _render_sonar_live(sonar, rig, tank, water, placement, gen=gen,
+                                  speckle=speckle, noise=noise, quantize=quantize, tvg=tvg,
+                                  n_el=int(n_elevation_samples or sonar.n_elevation_samples),
+                                  timestamp_ns=timestamp_ns)
     pose = mount_pose(rig, sonar.mount)
     bearings = bearing_table_rad(sonar)
     ranges = range_table_m(sonar)
     r0, dr = float(ranges[0]), float(ranges[1] - ranges[0])
     n_el = int(n_elevation_samples or sonar.n_elevation_samples)
-    phi, vweight = _elevations(sonar, n_el)
-    dphi = float(phi[1] - phi[0])
-    cphi, sphi = np.cos(phi)[:, None], np.sin(phi)[:, None]
-    dirs_s = np.stack(np.broadcast_arrays(cphi * np.sin(bearings)[None, :],
-                                          cphi * np.cos(bearings)[None, :], sphi), axis=-1)
-    dirs = (dirs_s @ pose.rotation.T).astype(np.float32)  # unit vectors (n_el, n_beams, 3)
+    dirs, vw = _sonar_rays(sonar, pose, n_el)
     o = pose.translation
     alpha = water.absorption_db_per_m
 
     def gain(r: NDArray[np.floating]) -> NDArray[np.float64]:
-        loss = r.astype(np.float64) ** -2.0 * 10 ** (-2 * alpha * r / 10)
-        if tvg:
-            loss = loss * r.astype(np.float64) ** sonar.tvg_exponent * 10 ** (2 * alpha * r / 10)
-        return loss
+        return _gain(r, alpha, tvg, sonar.tvg_exponent)
 
-    vw = (vweight * dphi)[:, None]
     nb = ranges.size
     acc = np.zeros((nb + 1, bearings.size), dtype=np.float32)
     geo = np.zeros((nb + 1, bearings.size), dtype=np.int32)
 
     # --- tank box
-    hw = tank.width_m / 2
-    lo = np.array([-hw, 0.0, -tank.depth_m])
-    hi = np.array([hw, tank.length_m, 0.0])
-    t_box = np.full(dirs.shape[:2], np.inf)
-    normal_box = np.zeros(dirs.shape, dtype=np.float32)
-    sig_box = np.zeros(dirs.shape[:2])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for axis in range(3):
-            d = dirs[..., axis].astype(np.float64)
-            t = np.where(d > 0, (hi[axis] - o[axis]) / d, (lo[axis] - o[axis]) / d)
-            t = np.where(np.isfinite(t) & (t > 0), t, np.inf)
-            better = t < t_box
-            t_box = np.where(better, t, t_box)
-            nvec = np.zeros(3, dtype=np.float32)
-            nvec[axis] = 1.0
-            normal_box = np.where(better[..., None], nvec, normal_box)
-            surf = (tank.walls if axis < 2 else None)
-            if axis == 2:
-                sig = np.where(d > 0, tank.surface.backscatter, tank.floor.backscatter)
-            else:
-                sig = np.full(d.shape, surf.backscatter if surf else 0.0)
-            sig_box = np.where(better, sig, sig_box)
-    cos_box = np.abs(np.sum(dirs * normal_box, axis=-1)).astype(np.float64)
+    t_box, sig_box, cos_box = _tank_hits(dirs, o, tank)
 
     cov = np.zeros(dirs.shape[:2], dtype=np.float32)
     if placement is not None:
-        n = placement.n
-        denom = dirs @ n.astype(np.float32)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_hit = ((placement.centre - o) @ n) / denom
-        ok = np.isfinite(t_hit) & (t_hit > 0) & (t_hit < t_box)
-        t_p = np.where(ok, t_hit, 1e6).astype(np.float32)
-        p = o.astype(np.float32) + dirs * t_p[..., None]
-        rel = p - placement.centre.astype(np.float32)
-        pu = rel @ placement.u.astype(np.float32)
-        pv = rel @ placement.v.astype(np.float32)
-        gu_e, gu_b = np.gradient(pu)
-        gv_e, gv_b = np.gradient(pv)
-        hu = 0.5 * (np.abs(gu_b) + np.abs(gu_e))
-        hv = 0.5 * (np.abs(gv_b) + np.abs(gv_e))
-        cu = box_coverage(pu, hu, placement.breaks_u)
-        cv = box_coverage(pv, hv, placement.breaks_v)
-        cu[:, ~ok] = 0
-        cos_inc = np.abs(denom).astype(np.float64)
-        sig_t, exp_t = _acoustic_tables(placement)
-        sig_ph = np.zeros(dirs.shape[:2])
-        for i in range(sig_t.shape[0]):
-            for j in range(sig_t.shape[1]):
-                sig_ph += cv[i] * cu[j] * (sig_t[i, j] * cos_inc ** exp_t[i, j])
-        cov = cv.sum(0) * cu.sum(0)
-        e_ph = sig_ph * vw * gain(np.where(ok, t_p, 1.0)) / dr
+        t_p, ok, cov, e_ph = _phantom_rays(dirs, o, placement, t_box, vw, gain, dr)
         _layer(acc, t_p, e_ph.astype(np.float32), ok, r0, dr)
         on = ok & (cov >= 0.5)
         _layer(geo, t_p, on.astype(np.int32), on, r0, dr)
@@ -329,19 +287,7 @@ def render_sonar(
     expected = (pow_m @ energy.T).T
     if sig_bins > 0:
         expected = _smooth_range(expected, sig_bins, power=True)
-    if speckle and fast:
-        tile_s, tile_n = _speckle_tiles(sonar)
-        i0 = int(gen.integers(0, tile_s.shape[0] - nb + 1))
-        j0 = int(gen.integers(0, tile_s.shape[1] - bearings.size + 1))
-        amp_c = np.sqrt(np.maximum(expected, 0)).astype(np.float32) * tile_s[
-            i0:i0 + nb, j0:j0 + bearings.size]
-        if noise and sonar.noise_level > 0:
-            i1 = int(gen.integers(0, tile_n.shape[0] - nb + 1))
-            j1 = int(gen.integers(0, tile_n.shape[1] - bearings.size + 1))
-            amp_c = amp_c + noise_amp * tile_n[i1:i1 + nb, j1:j1 + bearings.size]
-        re, im = amp_c.real, amp_c.imag
-        noise = False
-    elif speckle:
+    if speckle:
         z = np.sqrt(energy / 2)
         re = z * gen.standard_normal(z.shape, dtype=np.float32)
         im = z * gen.standard_normal(z.shape, dtype=np.float32)
@@ -378,6 +324,92 @@ def render_sonar(
                   "tilt_deg": sonar.mount.tilt_deg, "gain_db": sonar.gain_db},
     )
     return SonarRender(frame, mask, np.asarray(expected, dtype=np.float32) * g * g)
+
+
+def _sonar_rays(sonar: Sonar, pose: Pose, n_el: int) -> tuple[F32, NDArray[np.float64]]:
+    """Unit ray directions (n_el, n_beams, 3) in the world and the elevation weights
+    ``V(phi) dphi`` (n_el, 1)."""
+    bearings = bearing_table_rad(sonar)
+    phi, vweight = _elevations(sonar, n_el)
+    dphi = float(phi[1] - phi[0])
+    cphi, sphi = np.cos(phi)[:, None], np.sin(phi)[:, None]
+    dirs_s = np.stack(np.broadcast_arrays(cphi * np.sin(bearings)[None, :],
+                                          cphi * np.cos(bearings)[None, :], sphi), axis=-1)
+    dirs = (dirs_s @ pose.rotation.T).astype(np.float32)  # unit vectors (n_el, n_beams, 3)
+    return dirs, (vweight * dphi)[:, None]
+
+
+def _gain(r: NDArray[np.floating], alpha: float, tvg: bool, tvg_exponent: float
+          ) -> NDArray[np.float64]:
+    """Two-way spreading and absorption, times the time-varied gain when ``tvg``."""
+    loss = r.astype(np.float64) ** -2.0 * 10 ** (-2 * alpha * r / 10)
+    if tvg:
+        loss = loss * r.astype(np.float64) ** tvg_exponent * 10 ** (2 * alpha * r / 10)
+    return loss
+
+
+def _phantom_rays(dirs: F32, o: NDArray[np.float64], placement: PhantomPlacement,
+                  t_box: NDArray[np.float64], vw: NDArray[np.float64],
+                  gain: Callable[[NDArray[np.floating]], NDArray[np.float64]], dr: float
+                  ) -> tuple[F32, NDArray[np.bool_], F32, NDArray[np.float64]]:
+    """Per ray: range to the phantom (1e6 where missed), hit flag, footprint coverage
+    and echo energy per range bin."""
+    n = placement.n
+    denom = dirs @ n.astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_hit = ((placement.centre - o) @ n) / denom
+    ok = np.isfinite(t_hit) & (t_hit > 0) & (t_hit < t_box)
+    t_p = np.where(ok, t_hit, 1e6).astype(np.float32)
+    p = o.astype(np.float32) + dirs * t_p[..., None]
+    rel = p - placement.centre.astype(np.float32)
+    pu = rel @ placement.u.astype(np.float32)
+    pv = rel @ placement.v.astype(np.float32)
+    gu_e, gu_b = np.gradient(pu)
+    gv_e, gv_b = np.gradient(pv)
+    hu = 0.5 * (np.abs(gu_b) + np.abs(gu_e))
+    hv = 0.5 * (np.abs(gv_b) + np.abs(gv_e))
+    cu = box_coverage(pu, hu, placement.breaks_u)
+    cv = box_coverage(pv, hv, placement.breaks_v)
+    cu[:, ~ok] = 0
+    cos_inc = np.abs(denom).astype(np.float64)
+    sig_t, exp_t = _acoustic_tables(placement)
+    sig_ph = np.zeros(dirs.shape[:2])
+    for i in range(sig_t.shape[0]):
+        for j in range(sig_t.shape[1]):
+            sig_ph += cv[i] * cu[j] * (sig_t[i, j] * cos_inc ** exp_t[i, j])
+    cov = cv.sum(0) * cu.sum(0)
+    e_ph = sig_ph * vw * gain(np.where(ok, t_p, 1.0)) / dr
+    return t_p, ok, cov, e_ph
+
+
+def _tank_hits(dirs: F32, o: NDArray[np.float64], tank: Tank
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Range to the tank box along each ray, the backscatter and the incidence cosine
+    of the face hit (``inf`` / 0 where none)."""
+    hw = tank.width_m / 2
+    lo = np.array([-hw, 0.0, -tank.depth_m])
+    hi = np.array([hw, tank.length_m, 0.0])
+    t_box = np.full(dirs.shape[:2], np.inf)
+    normal_box = np.zeros(dirs.shape, dtype=np.float32)
+    sig_box = np.zeros(dirs.shape[:2])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis in range(3):
+            d = dirs[..., axis].astype(np.float64)
+            t = np.where(d > 0, (hi[axis] - o[axis]) / d, (lo[axis] - o[axis]) / d)
+            t = np.where(np.isfinite(t) & (t > 0), t, np.inf)
+            better = t < t_box
+            t_box = np.where(better, t, t_box)
+            nvec = np.zeros(3, dtype=np.float32)
+            nvec[axis] = 1.0
+            normal_box = np.where(better[..., None], nvec, normal_box)
+            surf = (tank.walls if axis < 2 else None)
+            if axis == 2:
+                sig = np.where(d > 0, tank.surface.backscatter, tank.floor.backscatter)
+            else:
+                sig = np.full(d.shape, surf.backscatter if surf else 0.0)
+            sig_box = np.where(better, sig, sig_box)
+    cos_box = np.abs(np.sum(dirs * normal_box, axis=-1)).astype(np.float64)
+    return t_box, sig_box, cos_box
 
 
 @lru_cache(maxsize=16)
@@ -444,3 +476,220 @@ def _acoustic_tables(placement: PhantomPlacement) -> tuple[NDArray[np.float64],
             m = ph.material(ch)
             sig[i, j], ex[i, j] = m.backscatter, m.incidence_exponent
     return sig, ex
+
+
+# ---------------------------------------------------------------------------- live mode
+#
+# Everything of a ping that does not depend on the phantom (rays, tank-box hits, the
+# beamformed, pulse-smoothed expected intensity of the empty tank, the TVG noise level)
+# is cached per sonar pose; a ping then rasterises only the phantom's rays (its echo
+# minus the box echo it hides) into a small window, beamforms and smooths that window
+# (the chain is linear) and adds it to the cached empty-tank intensity. Speckle and
+# noise are fixed fields read at random offsets.
+
+
+@dataclass(frozen=True)
+class _LiveStatic:
+    dirs: F32                      # (n_el, n_beams, 3) world ray directions
+    origin: NDArray[np.float64]    # sonar position in the world
+    vw: NDArray[np.float64]        # (n_el, 1) elevation weights
+    t_box: NDArray[np.float64]     # (n_el, n_beams) range to the tank box (inf: none)
+    t_box32: F32                   # same, 1e6 where none (as rasterised)
+    box_ok: NDArray[np.bool_]
+    e_box: NDArray[np.float64]     # (n_el, n_beams) box echo energy per bin, unoccluded
+    expected: F32                  # (n_ranges, n_beams) empty-tank expected intensity
+    sqrt_expected: F32             # its square root (amplitude)
+    pow_band: int                  # half bandwidth (beams) of the power beam matrix
+
+
+_LIVE_CACHE: dict[tuple[Any, ...], _LiveStatic] = {}
+_LIVE_CACHE_SIZE = 4
+
+
+def _live_static(sonar: Sonar, rig: Rig, tank: Tank, water: Water, n_el: int,
+                 tvg: bool) -> _LiveStatic:
+    """The phantom-independent part of a live ping (cached per sonar pose)."""
+    pose = mount_pose(rig, sonar.mount)
+    key = (sonar, tank, water, n_el, tvg, pose.rotation.tobytes(), pose.translation.tobytes())
+    hit = _LIVE_CACHE.get(key)
+    if hit is not None:
+        return hit
+    dirs, vw = _sonar_rays(sonar, pose, n_el)
+    o = pose.translation
+    t_box, sig_box, cos_box = _tank_hits(dirs, o, tank)
+    box_ok = np.isfinite(t_box)
+    ranges = range_table_m(sonar)
+    dr = float(ranges[1] - ranges[0])
+    e_box = sig_box * cos_box ** 2 * vw * _gain(np.where(box_ok, t_box, 1.0),
+                                                water.absorption_db_per_m, tvg,
+                                                sonar.tvg_exponent) / dr
+    empty = render_sonar(sonar, rig, tank, water, None, speckle=False, noise=False,
+                         quantize=False, tvg=tvg, n_elevation_samples=n_el)
+    g2 = np.float32(SONAR_UNIT_LEVEL * 10 ** (sonar.gain_db / 20)) ** 2
+    expected = np.maximum(empty.energy / g2, 0).astype(np.float32)
+    _, pow_m = _beam_matrix(sonar)
+    coo = pow_m.tocoo()
+    band = int(np.max(np.abs(coo.row - coo.col))) if coo.nnz else 0
+    st = _LiveStatic(dirs, o, vw, t_box, np.where(box_ok, t_box, 1e6).astype(np.float32),
+                     box_ok, e_box, expected, np.sqrt(expected), band)
+    for a in (st.dirs, st.t_box, st.t_box32, st.box_ok, st.e_box, st.expected,
+              st.sqrt_expected):
+        a.setflags(write=False)
+    if len(_LIVE_CACHE) >= _LIVE_CACHE_SIZE:
+        _LIVE_CACHE.pop(next(iter(_LIVE_CACHE)))
+    _LIVE_CACHE[key] = st
+    return st
+
+
+def _segments(r: F32, e: NDArray[np.floating], valid: NDArray[np.bool_]
+              ) -> tuple[F32, F32, NDArray[np.float64], NDArray[np.intp]]:
+    """The segments of one surface layer (as :func:`_layer`): ranges, energy, beam."""
+    n_el, n_beams = r.shape
+    beam = np.broadcast_to(np.arange(n_beams), (n_el - 1, n_beams))
+    seg_ok = valid[:-1] & valid[1:]
+    w = 0.5 * (e[:-1] + e[1:])
+    seg_ok &= w != 0
+    return r[:-1][seg_ok], r[1:][seg_ok], w[seg_ok].astype(np.float64), beam[seg_ok]
+
+
+def _spread_window(r_a: F32, r_b: F32, w: NDArray[np.float64], beam: NDArray[np.intp],
+                   r0: float, dr: float, nb: int, *, count: bool = False
+                   ) -> tuple[int, int, NDArray[np.float64]] | None:
+    """:func:`_spread_segments` + the range cumulative sum, on the smallest window:
+    ``(row0, col0, block)`` with ``block`` the per-bin values of rows ``row0..`` and
+    beams ``col0..`` (None when nothing lands)."""
+    ia = np.floor((np.minimum(r_a, r_b) - r0) / dr + 0.5)
+    ib = np.floor((np.maximum(r_a, r_b) - r0) / dr + 0.5)
+    keep = (ib >= 0) & (ia <= nb - 1) & np.isfinite(ia) & np.isfinite(ib)
+    if not count:
+        keep &= w != 0
+    if not np.any(keep):
+        return None
+    ia, ib, w, beam = ia[keep], ib[keep], w[keep], beam[keep]
+    ia_c = np.clip(ia, 0, nb - 1).astype(np.intp)
+    ib_c = np.clip(ib, 0, nb - 1).astype(np.intp)
+    dens = w if count else w / (ib - ia + 1)
+    row0, row1 = int(ia_c.min()), int(ib_c.max()) + 1
+    col0, col1 = int(beam.min()), int(beam.max()) + 1
+    acc = np.zeros((row1 - row0 + 1, col1 - col0), dtype=np.float64)
+    np.add.at(acc, (ia_c - row0, beam - col0), dens)
+    np.add.at(acc, (ib_c + 1 - row0, beam - col0), -dens)
+    return row0, col0, np.cumsum(acc[:-1], axis=0)
+
+
+def _live_tiles(sonar: Sonar, alpha_db_per_m: float, tvg: bool
+                ) -> tuple[F32, F32, F32, F32]:
+    """Speckle (real, imaginary; twice the frame size) and receiver noise already
+    scaled by the TVG noise level (real, imaginary; two frames stacked in range, so
+    it is read at a range offset of 0 or ``n_ranges``) as contiguous float32 planes."""
+    return _live_tiles_cached(sonar, float(alpha_db_per_m), bool(tvg))
+
+
+@lru_cache(maxsize=4)
+def _live_tiles_cached(sonar: Sonar, alpha: float, tvg: bool) -> tuple[F32, F32, F32, F32]:
+    speck, noise = _speckle_tiles(sonar)
+    na = np.float32(sonar.noise_level) * _tvg_amplitude(sonar, alpha, tvg)
+    na2 = np.concatenate([na, na])[:, None]
+    out = (np.ascontiguousarray(speck.real), np.ascontiguousarray(speck.imag),
+           np.ascontiguousarray(noise.real * na2, dtype=np.float32),
+           np.ascontiguousarray(noise.imag * na2, dtype=np.float32))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _render_sonar_live(sonar: Sonar, rig: Rig, tank: Tank, water: Water,
+                       placement: PhantomPlacement | None, *, gen: np.random.Generator,
+                       speckle: bool, noise: bool, quantize: bool, tvg: bool, n_el: int,
+                       timestamp_ns: int) -> SonarRender:
+    """``render_sonar(..., fast=True)``: the live ping (see the section comment)."""
+    st = _live_static(sonar, rig, tank, water, n_el, tvg)
+    bearings = bearing_table_rad(sonar)
+    ranges = range_table_m(sonar)
+    r0, dr = float(ranges[0]), float(ranges[1] - ranges[0])
+    nb, nbeam = ranges.size, bearings.size
+    g = np.float32(SONAR_UNIT_LEVEL * 10 ** (sonar.gain_db / 20))
+    sq = st.sqrt_expected
+    energy = st.expected
+    mask = np.zeros((nb, nbeam), dtype=bool)
+    if placement is not None:
+        alpha = water.absorption_db_per_m
+
+        def gain(r: NDArray[np.floating]) -> NDArray[np.float64]:
+            return _gain(r, alpha, tvg, sonar.tvg_exponent)
+
+        t_p, ok, cov, e_ph = _phantom_rays(st.dirs, st.origin, placement, st.t_box, st.vw,
+                                           gain, dr)
+        # the phantom's echo, minus the tank echo it hides (linear in the energy)
+        sa, sb, sw, sj = _segments(t_p, e_ph, ok)
+        ba, bb, bw, bj = _segments(st.t_box32, -(cov * st.e_box), st.box_ok)
+        win = _spread_window(np.concatenate([sa, ba]), np.concatenate([sb, bb]),
+                             np.concatenate([sw, bw]), np.concatenate([sj, bj]), r0, dr, nb)
+        if win is not None:
+            row0, col0, block = win
+            _, pow_m = _beam_matrix(sonar)
+            c0 = max(0, col0 - st.pow_band)
+            c1 = min(nbeam, col0 + block.shape[1] + st.pow_band)
+            # a sparse product: a dense one goes through BLAS, whose threads spin for
+            # tens of ms on a loaded machine
+            sub = pow_m[c0:c1, col0:col0 + block.shape[1]]
+            delta = np.ascontiguousarray((sub @ block.T.astype(np.float32)).T,
+                                         dtype=np.float32)
+            sig_bins = sonar.range_resolution_bins
+            if sig_bins > 0:
+                half = max(1, int(math.ceil(3 * sig_bins)))
+                top, bot = min(half, row0), min(half, nb - row0 - delta.shape[0])
+                delta = np.pad(delta, ((top, bot), (0, 0)))
+                row0 -= top
+                delta = _smooth_range(delta, sig_bins, power=True)
+            rows = slice(row0, row0 + delta.shape[0])
+            e_win = np.maximum(st.expected[rows, c0:c1] + delta, 0)
+            energy = st.expected.copy()
+            energy[rows, c0:c1] = e_win
+            sq = st.sqrt_expected.copy()
+            sq[rows, c0:c1] = np.sqrt(e_win)
+        on = ok & (cov >= 0.5)
+        ga, gb, gw, gj = _segments(t_p, on.astype(np.float64), on)
+        # single rays (segments of one) so isolated hits still mark their bin
+        one = t_p[on]
+        gwin = _spread_window(np.concatenate([ga, one]), np.concatenate([gb, one]),
+                              np.ones(ga.size + one.size),
+                              np.concatenate([gj, np.broadcast_to(np.arange(nbeam),
+                                                                  on.shape)[on]]),
+                              r0, dr, nb, count=True)
+        if gwin is not None:
+            grow, gcol, gblock = gwin
+            mask[grow:grow + gblock.shape[0], gcol:gcol + gblock.shape[1]] = gblock > 0.5
+    sr, si, nr, ni = _live_tiles(sonar, water.absorption_db_per_m, tvg)
+    if speckle:
+        i0 = int(gen.integers(0, sr.shape[0] - nb + 1))
+        j0 = int(gen.integers(0, sr.shape[1] - nbeam + 1))
+        re = cv2.multiply(sq, sr[i0:i0 + nb, j0:j0 + nbeam])
+        im = cv2.multiply(sq, si[i0:i0 + nb, j0:j0 + nbeam])
+    else:
+        re, im = sq.copy(), np.zeros_like(sq)
+    if noise and sonar.noise_level > 0:
+        i1 = nb * int(gen.integers(0, 2))
+        j1 = int(gen.integers(0, nr.shape[1] - nbeam + 1))
+        cv2.add(re, nr[i1:i1 + nb, j1:j1 + nbeam], dst=re)
+        cv2.add(im, ni[i1:i1 + nb, j1:j1 + nbeam], dst=im)
+    amp = cv2.magnitude(re, im)
+    data: NDArray[np.uint8] | F32
+    if quantize:
+        data = np.asarray(cv2.convertScaleAbs(amp, alpha=float(g)), dtype=np.uint8)
+    else:
+        data = np.asarray(amp * g, dtype=np.float32)
+    frame = SonarFrame(
+        intensity=data,
+        bearings_rad=bearings,
+        ranges_m=ranges,
+        timestamp_ns=int(timestamp_ns),
+        sound_speed_mps=water.sound_speed_mps,
+        frequency_hz=sonar.frequency_hz,
+        beam_widths_rad=beam_widths_rad(sonar),
+        vertical_aperture_rad=math.radians(sonar.vertical_aperture_deg),
+        metadata={"source": "sonoptic.sim", "sensor": sonar.name,
+                  "model": "BlueView-M900-2250-like (simulated)",
+                  "tilt_deg": sonar.mount.tilt_deg, "gain_db": sonar.gain_db},
+    )
+    return SonarRender(frame, mask, energy * (g * g))
