@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 from sonoptic.sim.dataset import simulate_pose
 from sonoptic.sim.geometry import place_phantom
 from sonoptic.sim.live import LiveSimulator
+from sonoptic.sim.optical import render_camera
 from sonoptic.sim.scene import ARTICLE_POSES, Scene
 from sonoptic.sim.sonar import render_sonar
 
@@ -92,3 +93,24 @@ def test_live_frames_differ_and_mark_the_phantom() -> None:
     assert f1.sonar.intensity.shape == f2.sonar.intensity.shape
     assert f1.sonar_mask.any() and f2.sonar_mask.any()
     assert not np.array_equal(f1.sonar.intensity, f2.sonar.intensity)
+
+
+@pytest.mark.parametrize("pose", [0, 7, 20])
+def test_live_camera_noise_free_agrees_with_full_render(pose: int) -> None:
+    sc = Scene()
+    pl = place_phantom(sc.phantom, ARTICLE_POSES[pose], sc.rig)
+    cam = sc.rig.cameras[0].scaled(640, 360)
+    full = render_camera(cam, sc.rig, sc.tank, sc.water, pl, noise=False)
+    live = render_camera(cam, sc.rig, sc.tank, sc.water, pl, noise=False, fast=True)
+    d = np.abs(full.image.astype(np.int16) - live.image.astype(np.int16))
+    assert full.mask.sum() > 2000
+    assert float(d[full.mask].mean()) < 2.0      # the phantom: same shading and colours
+    assert float(np.percentile(d, 99)) <= 8      # edges at half resolution
+    assert float(d.mean()) < 0.4
+    assert float(np.mean(full.mask != live.mask)) < 0.005
+    assert float(np.mean(full.labels != live.labels)) < 0.01
+    lit = sc.rig.with_lights(on=True, intensity=1.0)
+    dark = sc.rig.with_lights(on=False)
+    bright = render_camera(cam, lit, sc.tank, sc.water, pl, noise=False, fast=True)
+    dim = render_camera(cam, dark, sc.tank, sc.water, pl, noise=False, fast=True)
+    assert float(bright.image[bright.mask].mean()) > float(dim.image[dim.mask].mean()) + 5

@@ -395,6 +395,9 @@ def render_camera(
     CameraRender
     """
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    if fast:
+        return _render_camera_live(camera, rig, tank, water, placement, gen=gen, noise=noise,
+                                   blur=blur, background_scale=int(background_scale))
     pose = camera_pose(rig, camera)
     h, w = camera.height, camera.width
     bwater = water if blur else _no_blur(water)
@@ -602,3 +605,139 @@ def _phantom_box(camera: Camera, pose: Pose, placement: PhantomPlacement, water:
     if c1 - c0 < 2 or r1 - r0 < 2:
         return None
     return r0, r1, c0, c1
+
+
+# ---------------------------------------------------------------------------- live mode
+
+#: Live mode: the phantom's box is shaded at 1/2 resolution (coverage, materials,
+#: edges) and its smooth terms (irradiance, attenuation, backscatter, vignetting) at 1/8.
+_LIVE_STEP = 2
+_LIVE_SMOOTH_STEP = 8
+
+
+@lru_cache(maxsize=8)
+def _background_ev(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
+                   ) -> tuple[F32, F32]:
+    """The background's direct and backscattered radiance times exposure and vignetting
+    (what the live mode composes the phantom over)."""
+    d, b, _ = _background(cam, rig, tank, water, scale)
+    ev = np.float32(cam.exposure) * vignetting(cam)
+    out = (np.ascontiguousarray(d * ev, dtype=np.float32),
+           np.ascontiguousarray(b * ev, dtype=np.float32))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _render_camera_live(camera: Camera, rig: Rig, tank: Tank, water: Water,
+                        placement: PhantomPlacement | None, *, gen: np.random.Generator,
+                        noise: bool, blur: bool, background_scale: int) -> CameraRender:
+    """``render_camera(..., fast=True)`` (see its ``fast`` parameter)."""
+    pose = camera_pose(rig, camera)
+    h, w = camera.height, camera.width
+    bwater = water if blur else _no_blur(water)
+    scale = int(background_scale)
+    _, _, bg_dist = _background(camera, rig, tank, bwater, scale)
+    image = _background_u8(camera, rig, tank, bwater, scale).copy()
+    mask = np.zeros((h, w), dtype=bool)
+    labels = np.full((h, w), -1, dtype=np.int8)
+    box = None if placement is None else _phantom_box(camera, pose, placement, water, blur)
+    if placement is not None and box is not None:
+        r0, r1, c0, c1 = box
+        st = _LIVE_STEP
+        win = (slice(r0, r1, st), slice(c0, c1, st))
+        rot = pose.rotation.T.astype(np.float32)
+        o = pose.translation.astype(np.float32)
+        n = placement.n.astype(np.float32)
+        c = placement.centre.astype(np.float32)
+        k_plane = np.float32((c - o) @ n)
+        # sharp terms at 1/2 resolution: the plane coordinates and the cell coverage
+        dirs = camera_rays(camera)[win] @ rot
+        denom = dirs @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = k_plane / denom
+        ok = np.isfinite(t) & (t > 0)
+        t = np.where(ok, t, np.float32(1e6)).astype(np.float32)
+        pu = np.float32((o - c) @ placement.u) + t * (dirs @ placement.u.astype(np.float32))
+        pv = np.float32((o - c) @ placement.v) + t * (dirs @ placement.v.astype(np.float32))
+        gu_r, gu_c = np.gradient(pu)
+        gv_r, gv_c = np.gradient(pv)
+        hu = 0.5 * (np.abs(gu_c) + np.abs(gu_r))
+        hv = 0.5 * (np.abs(gv_c) + np.abs(gv_r))
+        alb_t, tr_t, lab_t = _material_tables(placement)
+        pair_u = _two_cells(pu, hu, placement.breaks_u)
+        pair_v = _two_cells(pv, hv, placement.breaks_v)
+        if pair_u is not None and pair_v is not None:
+            iu0, iu1, wu0, wu1 = pair_u
+            iv0, iv1, wv0, wv1 = pair_v
+            wu0, wu1 = np.where(ok, wu0, 0.0), np.where(ok, wu1, 0.0)
+            cov = (wv0 + wv1) * (wu0 + wu1)
+            albedo = np.zeros((*pu.shape, 3), dtype=np.float32)
+            trans = np.zeros(pu.shape, dtype=np.float32)
+            for iv, wv in ((iv0, wv0), (iv1, wv1)):
+                for iu, wu in ((iu0, wu0), (iu1, wu1)):
+                    wgt = wv * wu
+                    albedo += wgt[..., None] * alb_t[iv, iu]
+                    trans += wgt * tr_t[iv, iu]
+        else:  # a pixel wider than a cell: exact coverage over every cell
+            cu = box_coverage(pu, hu, placement.breaks_u)
+            cv = box_coverage(pv, hv, placement.breaks_v)
+            cu[:, ~ok] = 0
+            cov = cv.sum(0) * cu.sum(0)
+            albedo = np.stack([_bilinear_mix(cv, cu, alb_t[..., ch]) for ch in range(3)],
+                              axis=-1)
+            trans = _bilinear_mix(cv, cu, tr_t)
+        hs, ws = pu.shape
+        # smooth terms at 1/8 resolution, upsampled to the 1/2-resolution grid
+        sw = (slice(r0, r1, _LIVE_SMOOTH_STEP), slice(c0, c1, _LIVE_SMOOTH_STEP))
+        dirs_s = camera_rays(camera)[sw] @ rot
+        den_s = dirs_s @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_s = k_plane / den_s
+        t_s = np.where(np.isfinite(t_s) & (t_s > 0), t_s, np.float32(1e6)).astype(np.float32)
+        p_s = o + dirs_s * t_s[..., None]
+        normal = np.where((den_s < 0)[..., None], n, -n).astype(np.float32)
+        d_s = (t_s * _norm(dirs_s)).astype(np.float32)
+        att = np.asarray(water.attenuation_per_m_rgb, dtype=np.float32)
+        bsc = np.asarray(water.backscatter_per_m_rgb, dtype=np.float32)
+        veil = np.asarray(water.veiling_light_rgb, dtype=np.float32)
+        ev = np.float32(camera.exposure) * vignetting(camera)[sw]
+        shade = (_irradiance(p_s.astype(np.float32), normal, rig, water)
+                 * np.exp(-att * d_s[..., None]) * ev)
+        ph_back = (_veil(veil, dirs_s, water) * (1 - np.exp(-bsc * d_s[..., None]))
+                   + _light_backscatter(dirs_s, d_s, rig, water, pose)) * ev
+
+        def up(a: F32) -> F32:
+            # cv2 stubs: resize() is typed MatLike; it keeps the float32 dtype
+            return np.asarray(cv2.resize(np.ascontiguousarray(a, dtype=np.float32), (ws, hs),
+                                         interpolation=cv2.INTER_LINEAR), dtype=np.float32)
+
+        bgd, bgb = _background_ev(camera, rig, tank, bwater, scale)
+        see = (1 - cov + trans)[..., None]
+        sub_dir = albedo * up(shade) + see * bgd[win]
+        on = cov >= 0.5
+        if blur and water.forward_scatter_mrad_per_m > 0 and on.any():
+            # one blur at the phantom's median width (its distance from the 1/8 grid)
+            d_med = float(np.median(d_s[d_s < 1e5])) if np.any(d_s < 1e5) else 0.0
+            sg = camera.fx * water.forward_scatter_mrad_per_m * 1e-3 * d_med / st
+            if sg >= 0.3:
+                sub_dir = cv2.GaussianBlur(sub_dir, (0, 0), sg, borderType=cv2.BORDER_REFLECT)
+        lin = sub_dir + (1 - see) * up(ph_back) + see * bgb[win]
+        enc = _encode(lin, camera.gamma)
+        size = (c1 - c0, r1 - r0)
+        # cv2 stubs: resize() is typed MatLike; it keeps the uint8 / int8 dtypes
+        image[r0:r1, c0:c1] = np.asarray(cv2.resize(enc, size, interpolation=cv2.INTER_LINEAR),
+                                         dtype=np.uint8)
+        mask[r0:r1, c0:c1] = cv2.resize(on.astype(np.uint8), size,
+                                        interpolation=cv2.INTER_NEAREST) > 0
+        iv_l = np.clip(np.searchsorted(placement.breaks_v, pv, side="right") - 1, 0,
+                       lab_t.shape[0] - 1)
+        iu_l = np.clip(np.searchsorted(placement.breaks_u, pu, side="right") - 1, 0,
+                       lab_t.shape[1] - 1)
+        lab = np.where(on, lab_t[iv_l, iu_l], -1).astype(np.int8)
+        labels[r0:r1, c0:c1] = np.asarray(cv2.resize(lab, size,
+                                                     interpolation=cv2.INTER_NEAREST),
+                                          dtype=np.int8)
+    if noise:
+        _add_noise_tile(image, camera, rig, tank, bwater, scale, gen)
+    return CameraRender(image, mask, labels, bg_dist, None)
