@@ -525,8 +525,8 @@ def render_camera(
 @lru_cache(maxsize=8)
 def _background_u8(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
                    ) -> NDArray[np.uint8]:
-    d, b, _ = _background(cam, rig, tank, water, scale)
-    out = _encode((d + b) * np.float32(cam.exposure) * vignetting(cam), cam.gamma)
+    d_ev, b_ev = _background_ev(cam, rig, tank, water, scale)
+    out = _encode(d_ev + b_ev, cam.gamma)
     out.setflags(write=False)
     return out
 
@@ -535,12 +535,26 @@ def _background_u8(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
 def _noise_tiles(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
                  ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
     d, b, _ = _background(cam, rig, tank, water, scale)
-    lin = float(np.mean((d + b) * cam.exposure))
+    lin = (float(np.mean(d)) + float(np.mean(b))) * cam.exposure
     sigma_lin = math.sqrt(cam.shot_noise * lin + cam.read_noise**2)
     slope = 255.0 / cam.gamma * max(lin, 1e-3) ** (1.0 / cam.gamma - 1.0)
+    # the level in 8-bit steps, rounded to 1/64 step: a light or servo change that
+    # hardly moves the mean level re-uses the tiles
+    return _noise_tiles_of(cam.height, cam.width, round(slope * sigma_lin * 64) / 64)
+
+
+@lru_cache(maxsize=4)
+def _unit_noise(height: int, width: int) -> F32:
     gen = np.random.default_rng(0xCA)
-    n = gen.standard_normal((cam.height + 64, cam.width + 64, 3), dtype=np.float32)
-    n = np.rint(n * np.float32(slope * sigma_lin))
+    n = gen.standard_normal((height + 64, width + 64, 3), dtype=np.float32)
+    n.setflags(write=False)
+    return n
+
+
+@lru_cache(maxsize=8)
+def _noise_tiles_of(height: int, width: int, sigma_u8: float
+                    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+    n = np.rint(_unit_noise(height, width) * np.float32(sigma_u8))
     pos = np.clip(n, 0, 255).astype(np.uint8)
     neg = np.clip(-n, 0, 255).astype(np.uint8)
     return pos, neg

@@ -34,6 +34,7 @@ References
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -54,7 +55,7 @@ from sonoptic.sim.geometry import (
     range_table_m,
 )
 from sonoptic.sim.optical import box_coverage
-from sonoptic.sim.scene import Rig, Sonar, Tank, Water
+from sonoptic.sim.scene import Mount, Rig, Sonar, Tank, Water
 from sonoptic.sonar.frame import SonarFrame
 
 __all__ = ["SONAR_UNIT_LEVEL", "SonarRender", "beam_pattern", "render_sonar"]
@@ -79,9 +80,22 @@ def beam_pattern(offset_rad: NDArray[np.floating], width_rad: float | NDArray[np
     return np.where(np.abs(x) <= 4.0, out, 0.0)
 
 
-@lru_cache(maxsize=8)
+_NO_MOUNT = Mount((0.0, 0.0, 0.0))
+
+
+def _unmounted(sonar: Sonar) -> Sonar:
+    """The sonar without its mount: the cache key of what does not depend on the pose
+    (beam matrices, speckle fields), so a servo move does not rebuild them."""
+    return sonar if sonar.mount == _NO_MOUNT else dataclasses.replace(sonar, mount=_NO_MOUNT)
+
+
 def _beam_matrix(sonar: Sonar) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     """Amplitude (sqrt power) and power beamforming matrices (n_beams x n_beams)."""
+    return _beam_matrix_cached(_unmounted(sonar))
+
+
+@lru_cache(maxsize=8)
+def _beam_matrix_cached(sonar: Sonar) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     b = bearing_table_rad(sonar)
     widths = beam_widths_rad(sonar)
     dtheta = np.gradient(b)
@@ -421,10 +435,15 @@ def _tvg_amplitude(sonar: Sonar, alpha_db_per_m: float, tvg: bool) -> F32:
     return np.sqrt(r**sonar.tvg_exponent * 10 ** (2 * alpha_db_per_m * r / 10)).astype(np.float32)
 
 
-@lru_cache(maxsize=4)
 def _speckle_tiles(sonar: Sonar) -> tuple[NDArray[np.complex64], NDArray[np.complex64]]:
     """Unit-power complex speckle (beamformed, pulse-smoothed) and receiver-noise fields
     of twice the frame size, for :func:`render_sonar` ``fast=True``."""
+    return _speckle_tiles_cached(_unmounted(sonar))
+
+
+@lru_cache(maxsize=4)
+def _speckle_tiles_cached(sonar: Sonar) -> tuple[NDArray[np.complex64],
+                                                 NDArray[np.complex64]]:
     gen = np.random.default_rng(0x50A)
     nb, nbeam = 2 * sonar.n_ranges, sonar.n_beams
     amp_m, _ = _beam_matrix(sonar)
@@ -582,7 +601,7 @@ def _live_tiles(sonar: Sonar, alpha_db_per_m: float, tvg: bool
     """Speckle (real, imaginary; twice the frame size) and receiver noise already
     scaled by the TVG noise level (real, imaginary; two frames stacked in range, so
     it is read at a range offset of 0 or ``n_ranges``) as contiguous float32 planes."""
-    return _live_tiles_cached(sonar, float(alpha_db_per_m), bool(tvg))
+    return _live_tiles_cached(_unmounted(sonar), float(alpha_db_per_m), bool(tvg))
 
 
 @lru_cache(maxsize=4)
