@@ -2,12 +2,18 @@
 
 :class:`LiveSimulator` produces time-stamped :class:`LiveFrame` objects (both camera
 images, a sonar ping, ground-truth masks and the phantom pose) at a requested rate, for
-live views and recording code to run on without hardware. It uses the renderers' fast
-paths: cached rays and backgrounds, only the phantom's box re-shaded, 8 elevation rays
-per beam (``n_elevation_samples``), and speckle / noise read from pre-computed fields at
-random offsets (see :func:`~sonoptic.sim.optical.render_camera` and
-:func:`~sonoptic.sim.sonar.render_sonar`, ``fast=True``). The two cameras and the sonar
-render in parallel threads (NumPy and OpenCV release the GIL).
+live views and recording code to run on without hardware. It uses the renderers' live
+mode (``fast=True`` of :func:`~sonoptic.sim.optical.render_camera` and
+:func:`~sonoptic.sim.sonar.render_sonar`): the same physics as the dataset renders
+(``sonoptic simulate``, which stay bit-for-bit as they were), but everything that
+depends only on the rig pose, tilt, lights and water is cached (rays, tank-box hits,
+the encoded background, the empty tank's beamformed sonar echo), only the phantom is
+re-rendered (camera: its box, sharp terms at 1/2 and smooth terms at 1/8 resolution;
+sonar: its window of range bins and beams, 8 elevation rays per beam), and speckle /
+noise are pre-computed fields read at random offsets. A 1280x720 frame set takes
+~25-40 ms on the shared 2-core machine (``benchmarks/bench_sim_live.py``); the first
+frame after a servo or light change rebuilds the caches (~0.4 s at 1280x720). With
+``workers`` > 1 the two cameras and the sonar render in parallel threads.
 
 Motion (default :func:`default_motion`): the phantom sweeps between 4.5 and 6 m and
 turns between -45 and +45 deg with periods of 40 s and 17 s, at 2.1 m depth. Controls
@@ -79,8 +85,8 @@ class LiveSimulator:
     n_elevation_samples : int
         Sonar elevation rays per beam (8 by default for speed).
     workers : int
-        Render threads (cameras and sonar in parallel); 1 (default) renders serially,
-        which measured as fast on the 2-core machine (small NumPy steps hold the GIL).
+        Render threads (cameras and sonar in parallel); 1 (default) renders serially
+        (3 measured ~10 % faster on the loaded 2-core machine, 26 vs 29 ms).
 
     Examples
     --------

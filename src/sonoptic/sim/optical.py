@@ -387,8 +387,12 @@ def render_camera(
         Live mode: the encoded background is cached per camera, lights and water, only
         the phantom's box is shaded and encoded, and the sensor noise is a fixed 8-bit
         pattern (its standard deviation from the image's mean level) read at a random
-        offset; the phantom's box is shaded at half resolution and upsampled;
-        ``distance_m`` is then the background's.
+        offset; the phantom's box is shaded at half resolution (plate coverage and
+        materials) with its smooth terms (irradiance, attenuation, backscatter,
+        vignetting) at 1/8 resolution, and upsampled; ``distance_m`` is then the
+        background's. Same physics as the full render (noise-free images agree to a
+        level or two on the phantom); the full render (``fast=False``, the datasets)
+        is unchanged by it.
 
     Returns
     -------
