@@ -30,6 +30,7 @@ import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -38,7 +39,7 @@ from numpy.typing import NDArray
 from sonoptic.sim.dataset import BASE_TIMESTAMP_NS
 from sonoptic.sim.geometry import check_pose_in_tank, place_phantom
 from sonoptic.sim.optical import render_camera
-from sonoptic.sim.scene import PhantomPose, Rig, Scene
+from sonoptic.sim.scene import Camera, PhantomPose, Rig, Scene
 from sonoptic.sim.sonar import render_sonar
 from sonoptic.sonar.frame import SonarFrame
 
@@ -65,6 +66,11 @@ class LiveFrame:
     sonar: SonarFrame
     sonar_mask: NDArray[np.bool_]
     rig: Rig
+
+
+@lru_cache(maxsize=8)
+def _scaled_cameras(cameras: tuple[Camera, ...], size: tuple[int, int]) -> tuple[Camera, ...]:
+    return tuple(c.scaled(*size) for c in cameras)
 
 
 class LiveSimulator:
@@ -162,7 +168,7 @@ class LiveSimulator:
         placement = place_phantom(scene.phantom, pose, scene.rig)
         check_pose_in_tank(placement, scene.tank, key="motion")
         stamp = BASE_TIMESTAMP_NS + int(round(t_s * 1e9))
-        cams = [c.scaled(*self.camera_size) for c in scene.rig.cameras]
+        cams = _scaled_cameras(scene.rig.cameras, self.camera_size)
 
         def cam_job(k: int) -> Any:
             return render_camera(cams[k], scene.rig, scene.tank, scene.water, placement,

@@ -518,6 +518,7 @@ class _LiveStatic:
     e_box: NDArray[np.float64]     # (n_el, n_beams) box echo energy per bin, unoccluded
     expected: F32                  # (n_ranges, n_beams) empty-tank expected intensity
     sqrt_expected: F32             # its square root (amplitude)
+    energy: F32                    # expected * g**2 (SonarRender.energy of the empty tank)
     pow_band: int                  # half bandwidth (beams) of the power beam matrix
 
 
@@ -550,9 +551,9 @@ def _live_static(sonar: Sonar, rig: Rig, tank: Tank, water: Water, n_el: int,
     coo = pow_m.tocoo()
     band = int(np.max(np.abs(coo.row - coo.col))) if coo.nnz else 0
     st = _LiveStatic(dirs, o, vw, t_box, np.where(box_ok, t_box, 1e6).astype(np.float32),
-                     box_ok, e_box, expected, np.sqrt(expected), band)
+                     box_ok, e_box, expected, np.sqrt(expected), expected * g2, band)
     for a in (st.dirs, st.t_box, st.t_box32, st.box_ok, st.e_box, st.expected,
-              st.sqrt_expected):
+              st.sqrt_expected, st.energy):
         a.setflags(write=False)
     if len(_LIVE_CACHE) >= _LIVE_CACHE_SIZE:
         _LIVE_CACHE.pop(next(iter(_LIVE_CACHE)))
@@ -629,7 +630,7 @@ def _render_sonar_live(sonar: Sonar, rig: Rig, tank: Tank, water: Water,
     nb, nbeam = ranges.size, bearings.size
     g = np.float32(SONAR_UNIT_LEVEL * 10 ** (sonar.gain_db / 20))
     sq = st.sqrt_expected
-    energy = st.expected
+    energy = st.energy
     mask = np.zeros((nb, nbeam), dtype=bool)
     if placement is not None:
         alpha = water.absorption_db_per_m
@@ -663,8 +664,8 @@ def _render_sonar_live(sonar: Sonar, rig: Rig, tank: Tank, water: Water,
                 delta = _smooth_range(delta, sig_bins, power=True)
             rows = slice(row0, row0 + delta.shape[0])
             e_win = np.maximum(st.expected[rows, c0:c1] + delta, 0)
-            energy = st.expected.copy()
-            energy[rows, c0:c1] = e_win
+            energy = st.energy.copy()
+            energy[rows, c0:c1] = e_win * (g * g)
             sq = st.sqrt_expected.copy()
             sq[rows, c0:c1] = np.sqrt(e_win)
         on = ok & (cov >= 0.5)
@@ -711,4 +712,4 @@ def _render_sonar_live(sonar: Sonar, rig: Rig, tank: Tank, water: Water,
                   "model": "BlueView-M900-2250-like (simulated)",
                   "tilt_deg": sonar.mount.tilt_deg, "gain_db": sonar.gain_db},
     )
-    return SonarRender(frame, mask, energy * (g * g))
+    return SonarRender(frame, mask, energy)
