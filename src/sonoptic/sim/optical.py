@@ -33,6 +33,7 @@ References
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -48,7 +49,7 @@ from sonoptic.sim.geometry import (
     light_pose,
     project_camera,
 )
-from sonoptic.sim.scene import Camera, Rig, Tank, Water
+from sonoptic.sim.scene import Camera, Rig, Sonar, Tank, Water
 
 __all__ = ["CameraRender", "box_coverage", "camera_rays", "render_camera"]
 
@@ -530,7 +531,7 @@ def render_camera(
 def _background_u8(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
                    ) -> NDArray[np.uint8]:
     d_ev, b_ev = _background_ev(cam, rig, tank, water, scale)
-    out = _encode(d_ev + b_ev, cam.gamma)
+    out = _encode_live(d_ev + b_ev, cam.gamma)
     out.setflags(write=False)
     return out
 
@@ -627,10 +628,37 @@ def _phantom_box(camera: Camera, pose: Pose, placement: PhantomPlacement, water:
 
 # ---------------------------------------------------------------------------- live mode
 
+_KEY_SONAR = Sonar(name="live-camera-cache-key")
+
 #: Live mode: the phantom's box is shaded at 1/2 resolution (coverage, materials,
 #: edges) and its smooth terms (irradiance, attenuation, backscatter, vignetting) at 1/8.
 _LIVE_STEP = 2
 _LIVE_SMOOTH_STEP = 8
+
+
+def _vignette3(cam: Camera) -> F32:
+    """:func:`vignetting` repeated over the three channels (H, W, 3), for cv2 (cached
+    per camera model, not per mount)."""
+    key = (float(cam.width), float(cam.height), cam.fx, cam.fy, cam.cx, cam.cy,
+           *cam.distortion)
+    return _vignette3_cached(key, float(cam.vignetting))
+
+
+@lru_cache(maxsize=8)
+def _vignette3_cached(key: tuple[float, ...], exponent: float) -> F32:
+    out = np.ascontiguousarray(np.repeat(_vignette_cached(key, exponent), 3, axis=2))
+    out.setflags(write=False)
+    return out
+
+
+def _encode_live(linear: F32, gamma: float) -> NDArray[np.uint8]:
+    """Gamma encoding ``255 * clip(linear, 0, 1) ** (1 / gamma)`` rounded to uint8, with
+    OpenCV (multithreaded, no 4096-level table: the live mode's encoder)."""
+    # (np.clip: cv2.min/max with a number act on the first channel only)
+    x = np.ascontiguousarray(np.clip(linear, 0.0, 1.0), dtype=np.float32)
+    # cv2 stubs type these as MatLike; float32 stays float32, convertScaleAbs gives uint8
+    x = np.asarray(cv2.pow(x, 1.0 / float(gamma)), dtype=np.float32)
+    return np.asarray(cv2.convertScaleAbs(x, alpha=255.0), dtype=np.uint8)
 
 
 @lru_cache(maxsize=8)
@@ -639,9 +667,10 @@ def _background_ev(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
     """The background's direct and backscattered radiance times exposure and vignetting
     (what the live mode composes the phantom over)."""
     d, b, _ = _background(cam, rig, tank, water, scale)
-    ev = np.float32(cam.exposure) * vignetting(cam)
-    out = (np.ascontiguousarray(d * ev, dtype=np.float32),
-           np.ascontiguousarray(b * ev, dtype=np.float32))
+    v3 = _vignette3(cam)
+    # cv2 stubs: multiply() is typed MatLike; float32 in, float32 out
+    out = (np.asarray(cv2.multiply(d, v3, scale=float(cam.exposure)), dtype=np.float32),
+           np.asarray(cv2.multiply(b, v3, scale=float(cam.exposure)), dtype=np.float32))
     for a in out:
         a.setflags(write=False)
     return out
@@ -651,6 +680,9 @@ def _render_camera_live(camera: Camera, rig: Rig, tank: Tank, water: Water,
                         placement: PhantomPlacement | None, *, gen: np.random.Generator,
                         noise: bool, blur: bool, background_scale: int) -> CameraRender:
     """``render_camera(..., fast=True)`` (see its ``fast`` parameter)."""
+    # the caches below are keyed by the rig: keep only what this camera's image depends
+    # on (rig pose, lights), so tilting another sensor does not rebuild them
+    rig = dataclasses.replace(rig, cameras=(camera,), sonar=_KEY_SONAR)
     pose = camera_pose(rig, camera)
     h, w = camera.height, camera.width
     bwater = water if blur else _no_blur(water)
@@ -741,7 +773,7 @@ def _render_camera_live(camera: Camera, rig: Rig, tank: Tank, water: Water,
             if sg >= 0.3:
                 sub_dir = cv2.GaussianBlur(sub_dir, (0, 0), sg, borderType=cv2.BORDER_REFLECT)
         lin = sub_dir + (1 - see) * up(ph_back) + see * bgb[win]
-        enc = _encode(lin, camera.gamma)
+        enc = _encode_live(lin, camera.gamma)
         size = (c1 - c0, r1 - r0)
         # cv2 stubs: resize() is typed MatLike; it keeps the uint8 / int8 dtypes
         image[r0:r1, c0:c1] = np.asarray(cv2.resize(enc, size, interpolation=cv2.INTER_LINEAR),
