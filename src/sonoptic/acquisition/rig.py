@@ -127,6 +127,9 @@ class Rig(SourceSet):
         self.recorder: Recorder | None = None
         self._states: dict[str, DeviceState] = {}
         self._state_lock = threading.Lock()
+        # one read-back-and-apply at a time: the poll thread's read must not be applied
+        # after a newer control (it would drive the simulator back to the old state)
+        self._apply_lock = threading.RLock()
         self._poll_stop = threading.Event()
         self._poller: threading.Thread | None = None
         self._started = False
@@ -316,16 +319,17 @@ class Rig(SourceSet):
     def refresh_devices(self) -> dict[str, DeviceState]:
         """Read every device back now (errors are kept in the state's ``error``)."""
         states = {}
-        for n, d in self.devices.items():
-            try:
-                states[n] = d.state()
-            except DeviceError as exc:
-                old = self._states.get(n)
-                states[n] = DeviceState(n, d.kind, old.value if old else float("nan"),
-                                        old.target if old else float("nan"),
-                                        old.on if old else False,
-                                        old.pulse_us if old else float("nan"), str(exc))
-        self._update_states(states)
+        with self._apply_lock:
+            for n, d in self.devices.items():
+                try:
+                    states[n] = d.state()
+                except DeviceError as exc:
+                    old = self._states.get(n)
+                    states[n] = DeviceState(n, d.kind, old.value if old else float("nan"),
+                                            old.target if old else float("nan"),
+                                            old.on if old else False,
+                                            old.pulse_us if old else float("nan"), str(exc))
+            self._update_states(states)
         return states
 
     def device_states(self) -> dict[str, DeviceState]:
@@ -334,11 +338,12 @@ class Rig(SourceSet):
             return dict(self._states)
 
     def _update_states(self, states: Mapping[str, DeviceState]) -> None:
-        with self._state_lock:
-            self._states.update(states)
-            allst = dict(self._states)
-        if self.hub is not None:
-            self._drive_simulator(allst)
+        with self._apply_lock:
+            with self._state_lock:
+                self._states.update(states)
+                allst = dict(self._states)
+            if self.hub is not None:
+                self._drive_simulator(allst)
 
     def _drive_simulator(self, states: Mapping[str, DeviceState]) -> None:
         """The simulator follows the simulated devices' read-back outputs."""
