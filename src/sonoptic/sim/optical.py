@@ -33,6 +33,7 @@ References
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -48,7 +49,7 @@ from sonoptic.sim.geometry import (
     light_pose,
     project_camera,
 )
-from sonoptic.sim.scene import Camera, Rig, Tank, Water
+from sonoptic.sim.scene import Camera, Rig, Sonar, Tank, Water
 
 __all__ = ["CameraRender", "box_coverage", "camera_rays", "render_camera"]
 
@@ -387,14 +388,21 @@ def render_camera(
         Live mode: the encoded background is cached per camera, lights and water, only
         the phantom's box is shaded and encoded, and the sensor noise is a fixed 8-bit
         pattern (its standard deviation from the image's mean level) read at a random
-        offset; the phantom's box is shaded at half resolution and upsampled;
-        ``distance_m`` is then the background's.
+        offset; the phantom's box is shaded at half resolution (plate coverage and
+        materials) with its smooth terms (irradiance, attenuation, backscatter,
+        vignetting) at 1/8 resolution, and upsampled; ``distance_m`` is then the
+        background's. Same physics as the full render (noise-free images agree to a
+        level or two on the phantom); the full render (``fast=False``, the datasets)
+        is unchanged by it.
 
     Returns
     -------
     CameraRender
     """
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    if fast:
+        return _render_camera_live(camera, rig, tank, water, placement, gen=gen, noise=noise,
+                                   blur=blur, background_scale=int(background_scale))
     pose = camera_pose(rig, camera)
     h, w = camera.height, camera.width
     bwater = water if blur else _no_blur(water)
@@ -522,8 +530,8 @@ def render_camera(
 @lru_cache(maxsize=8)
 def _background_u8(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
                    ) -> NDArray[np.uint8]:
-    d, b, _ = _background(cam, rig, tank, water, scale)
-    out = _encode((d + b) * np.float32(cam.exposure) * vignetting(cam), cam.gamma)
+    d_ev, b_ev = _background_ev(cam, rig, tank, water, scale)
+    out = _encode_live(d_ev + b_ev, cam.gamma)
     out.setflags(write=False)
     return out
 
@@ -532,12 +540,26 @@ def _background_u8(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
 def _noise_tiles(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
                  ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
     d, b, _ = _background(cam, rig, tank, water, scale)
-    lin = float(np.mean((d + b) * cam.exposure))
+    lin = (float(np.mean(d)) + float(np.mean(b))) * cam.exposure
     sigma_lin = math.sqrt(cam.shot_noise * lin + cam.read_noise**2)
     slope = 255.0 / cam.gamma * max(lin, 1e-3) ** (1.0 / cam.gamma - 1.0)
+    # the level in 8-bit steps, rounded to 1/64 step: a light or servo change that
+    # hardly moves the mean level re-uses the tiles
+    return _noise_tiles_of(cam.height, cam.width, round(slope * sigma_lin * 64) / 64)
+
+
+@lru_cache(maxsize=4)
+def _unit_noise(height: int, width: int) -> F32:
     gen = np.random.default_rng(0xCA)
-    n = gen.standard_normal((cam.height + 64, cam.width + 64, 3), dtype=np.float32)
-    n = np.rint(n * np.float32(slope * sigma_lin))
+    n = gen.standard_normal((height + 64, width + 64, 3), dtype=np.float32)
+    n.setflags(write=False)
+    return n
+
+
+@lru_cache(maxsize=8)
+def _noise_tiles_of(height: int, width: int, sigma_u8: float
+                    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+    n = np.rint(_unit_noise(height, width) * np.float32(sigma_u8))
     pos = np.clip(n, 0, 255).astype(np.uint8)
     neg = np.clip(-n, 0, 255).astype(np.uint8)
     return pos, neg
@@ -602,3 +624,170 @@ def _phantom_box(camera: Camera, pose: Pose, placement: PhantomPlacement, water:
     if c1 - c0 < 2 or r1 - r0 < 2:
         return None
     return r0, r1, c0, c1
+
+
+# ---------------------------------------------------------------------------- live mode
+
+_KEY_SONAR = Sonar(name="live-camera-cache-key")
+
+#: Live mode: the phantom's box is shaded at 1/2 resolution (coverage, materials,
+#: edges) and its smooth terms (irradiance, attenuation, backscatter, vignetting) at 1/8.
+_LIVE_STEP = 2
+_LIVE_SMOOTH_STEP = 8
+
+
+def _vignette3(cam: Camera) -> F32:
+    """:func:`vignetting` repeated over the three channels (H, W, 3), for cv2 (cached
+    per camera model, not per mount)."""
+    key = (float(cam.width), float(cam.height), cam.fx, cam.fy, cam.cx, cam.cy,
+           *cam.distortion)
+    return _vignette3_cached(key, float(cam.vignetting))
+
+
+@lru_cache(maxsize=8)
+def _vignette3_cached(key: tuple[float, ...], exponent: float) -> F32:
+    out = np.ascontiguousarray(np.repeat(_vignette_cached(key, exponent), 3, axis=2))
+    out.setflags(write=False)
+    return out
+
+
+def _encode_live(linear: F32, gamma: float) -> NDArray[np.uint8]:
+    """Gamma encoding ``255 * clip(linear, 0, 1) ** (1 / gamma)`` rounded to uint8, with
+    OpenCV (multithreaded, no 4096-level table: the live mode's encoder)."""
+    # (np.clip: cv2.min/max with a number act on the first channel only)
+    x = np.ascontiguousarray(np.clip(linear, 0.0, 1.0), dtype=np.float32)
+    # cv2 stubs type these as MatLike; float32 stays float32, convertScaleAbs gives uint8
+    x = np.asarray(cv2.pow(x, 1.0 / float(gamma)), dtype=np.float32)
+    return np.asarray(cv2.convertScaleAbs(x, alpha=255.0), dtype=np.uint8)
+
+
+@lru_cache(maxsize=8)
+def _background_ev(cam: Camera, rig: Rig, tank: Tank, water: Water, scale: int
+                   ) -> tuple[F32, F32]:
+    """The background's direct and backscattered radiance times exposure and vignetting
+    (what the live mode composes the phantom over)."""
+    d, b, _ = _background(cam, rig, tank, water, scale)
+    v3 = _vignette3(cam)
+    # cv2 stubs: multiply() is typed MatLike; float32 in, float32 out
+    out = (np.asarray(cv2.multiply(d, v3, scale=float(cam.exposure)), dtype=np.float32),
+           np.asarray(cv2.multiply(b, v3, scale=float(cam.exposure)), dtype=np.float32))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _render_camera_live(camera: Camera, rig: Rig, tank: Tank, water: Water,
+                        placement: PhantomPlacement | None, *, gen: np.random.Generator,
+                        noise: bool, blur: bool, background_scale: int) -> CameraRender:
+    """``render_camera(..., fast=True)`` (see its ``fast`` parameter)."""
+    # the caches below are keyed by the rig: keep only what this camera's image depends
+    # on (rig pose, lights), so tilting another sensor does not rebuild them
+    rig = dataclasses.replace(rig, cameras=(camera,), sonar=_KEY_SONAR)
+    pose = camera_pose(rig, camera)
+    h, w = camera.height, camera.width
+    bwater = water if blur else _no_blur(water)
+    scale = int(background_scale)
+    _, _, bg_dist = _background(camera, rig, tank, bwater, scale)
+    image = _background_u8(camera, rig, tank, bwater, scale).copy()
+    mask = np.zeros((h, w), dtype=bool)
+    labels = np.full((h, w), -1, dtype=np.int8)
+    box = None if placement is None else _phantom_box(camera, pose, placement, water, blur)
+    if placement is not None and box is not None:
+        r0, r1, c0, c1 = box
+        st = _LIVE_STEP
+        win = (slice(r0, r1, st), slice(c0, c1, st))
+        rot = pose.rotation.T.astype(np.float32)
+        o = pose.translation.astype(np.float32)
+        n = placement.n.astype(np.float32)
+        c = placement.centre.astype(np.float32)
+        k_plane = np.float32((c - o) @ n)
+        # sharp terms at 1/2 resolution: the plane coordinates and the cell coverage
+        dirs = camera_rays(camera)[win] @ rot
+        denom = dirs @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = k_plane / denom
+        ok = np.isfinite(t) & (t > 0)
+        t = np.where(ok, t, np.float32(1e6)).astype(np.float32)
+        pu = np.float32((o - c) @ placement.u) + t * (dirs @ placement.u.astype(np.float32))
+        pv = np.float32((o - c) @ placement.v) + t * (dirs @ placement.v.astype(np.float32))
+        gu_r, gu_c = np.gradient(pu)
+        gv_r, gv_c = np.gradient(pv)
+        hu = 0.5 * (np.abs(gu_c) + np.abs(gu_r))
+        hv = 0.5 * (np.abs(gv_c) + np.abs(gv_r))
+        alb_t, tr_t, lab_t = _material_tables(placement)
+        pair_u = _two_cells(pu, hu, placement.breaks_u)
+        pair_v = _two_cells(pv, hv, placement.breaks_v)
+        if pair_u is not None and pair_v is not None:
+            iu0, iu1, wu0, wu1 = pair_u
+            iv0, iv1, wv0, wv1 = pair_v
+            wu0, wu1 = np.where(ok, wu0, 0.0), np.where(ok, wu1, 0.0)
+            cov = (wv0 + wv1) * (wu0 + wu1)
+            albedo = np.zeros((*pu.shape, 3), dtype=np.float32)
+            trans = np.zeros(pu.shape, dtype=np.float32)
+            for iv, wv in ((iv0, wv0), (iv1, wv1)):
+                for iu, wu in ((iu0, wu0), (iu1, wu1)):
+                    wgt = wv * wu
+                    albedo += wgt[..., None] * alb_t[iv, iu]
+                    trans += wgt * tr_t[iv, iu]
+        else:  # a pixel wider than a cell: exact coverage over every cell
+            cu = box_coverage(pu, hu, placement.breaks_u)
+            cv = box_coverage(pv, hv, placement.breaks_v)
+            cu[:, ~ok] = 0
+            cov = cv.sum(0) * cu.sum(0)
+            albedo = np.stack([_bilinear_mix(cv, cu, alb_t[..., ch]) for ch in range(3)],
+                              axis=-1)
+            trans = _bilinear_mix(cv, cu, tr_t)
+        hs, ws = pu.shape
+        # smooth terms at 1/8 resolution, upsampled to the 1/2-resolution grid
+        sw = (slice(r0, r1, _LIVE_SMOOTH_STEP), slice(c0, c1, _LIVE_SMOOTH_STEP))
+        dirs_s = camera_rays(camera)[sw] @ rot
+        den_s = dirs_s @ n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_s = k_plane / den_s
+        t_s = np.where(np.isfinite(t_s) & (t_s > 0), t_s, np.float32(1e6)).astype(np.float32)
+        p_s = o + dirs_s * t_s[..., None]
+        normal = np.where((den_s < 0)[..., None], n, -n).astype(np.float32)
+        d_s = (t_s * _norm(dirs_s)).astype(np.float32)
+        att = np.asarray(water.attenuation_per_m_rgb, dtype=np.float32)
+        bsc = np.asarray(water.backscatter_per_m_rgb, dtype=np.float32)
+        veil = np.asarray(water.veiling_light_rgb, dtype=np.float32)
+        ev = np.float32(camera.exposure) * vignetting(camera)[sw]
+        shade = (_irradiance(p_s.astype(np.float32), normal, rig, water)
+                 * np.exp(-att * d_s[..., None]) * ev)
+        ph_back = (_veil(veil, dirs_s, water) * (1 - np.exp(-bsc * d_s[..., None]))
+                   + _light_backscatter(dirs_s, d_s, rig, water, pose)) * ev
+
+        def up(a: F32) -> F32:
+            # cv2 stubs: resize() is typed MatLike; it keeps the float32 dtype
+            return np.asarray(cv2.resize(np.ascontiguousarray(a, dtype=np.float32), (ws, hs),
+                                         interpolation=cv2.INTER_LINEAR), dtype=np.float32)
+
+        bgd, bgb = _background_ev(camera, rig, tank, bwater, scale)
+        see = (1 - cov + trans)[..., None]
+        sub_dir = albedo * up(shade) + see * bgd[win]
+        on = cov >= 0.5
+        if blur and water.forward_scatter_mrad_per_m > 0 and on.any():
+            # one blur at the phantom's median width (its distance from the 1/8 grid)
+            d_med = float(np.median(d_s[d_s < 1e5])) if np.any(d_s < 1e5) else 0.0
+            sg = camera.fx * water.forward_scatter_mrad_per_m * 1e-3 * d_med / st
+            if sg >= 0.3:
+                sub_dir = cv2.GaussianBlur(sub_dir, (0, 0), sg, borderType=cv2.BORDER_REFLECT)
+        lin = sub_dir + (1 - see) * up(ph_back) + see * bgb[win]
+        enc = _encode_live(lin, camera.gamma)
+        size = (c1 - c0, r1 - r0)
+        # cv2 stubs: resize() is typed MatLike; it keeps the uint8 / int8 dtypes
+        image[r0:r1, c0:c1] = np.asarray(cv2.resize(enc, size, interpolation=cv2.INTER_LINEAR),
+                                         dtype=np.uint8)
+        mask[r0:r1, c0:c1] = cv2.resize(on.astype(np.uint8), size,
+                                        interpolation=cv2.INTER_NEAREST) > 0
+        iv_l = np.clip(np.searchsorted(placement.breaks_v, pv, side="right") - 1, 0,
+                       lab_t.shape[0] - 1)
+        iu_l = np.clip(np.searchsorted(placement.breaks_u, pu, side="right") - 1, 0,
+                       lab_t.shape[1] - 1)
+        lab = np.where(on, lab_t[iv_l, iu_l], -1).astype(np.int8)
+        labels[r0:r1, c0:c1] = np.asarray(cv2.resize(lab, size,
+                                                     interpolation=cv2.INTER_NEAREST),
+                                          dtype=np.int8)
+    if noise:
+        _add_noise_tile(image, camera, rig, tank, bwater, scale, gen)
+    return CameraRender(image, mask, labels, bg_dist, None)
