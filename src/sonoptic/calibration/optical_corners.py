@@ -23,9 +23,11 @@ Method
    backscatter veil that forward scattering does not blur) by variable-projection
    Gauss-Newton. A profile crossing the thin frame band holds both of its edges
    (mosaic border and outer edge, 7-15 px apart), with the blur fixed at the one the
-   image's single edges show. Robust, weighted line fits through all the edge points of
-   a grid line give the line (with its covariance); every corner is the intersection of
-   its two lines, so border and frame corners inherit the accuracy of the whole edges.
+   image's single edges show. Robust, weighted parabola fits through all the edge points
+   of a grid line give the line (with its covariance) -- a parabola, because lens
+   distortion curves the lines (straight-line fits pulled the corners inwards, a -0.06 %
+   scale); every corner is the intersection of its two curves, so border and frame
+   corners inherit the accuracy of the whole edges.
 5. A corner is *found* only when both of its lines carry at least two confirmed edge
    profiles within a third of a plate of it (contrast above ``min_snr`` times the fit's
    noise) and it lies where the homography through all found corners expects it; every
@@ -70,7 +72,9 @@ class OpticalCorners:
     uv : ndarray (N, 2)
         Pixel positions (column, row; pixel centres at integers).
     sigma_px : ndarray (N,)
-        One-sigma position uncertainty of each corner (pixels, isotropic equivalent).
+        One-sigma position uncertainty of each corner (pixels, per image coordinate),
+        propagated from the edge-profile fits and scaled to the measured scatter
+        against ground truth (about 95 % of corners within 2 sigma per coordinate).
     missing : list of str
         Corners of the layout inside the image that were not found.
     outside : list of str
@@ -592,6 +596,10 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
 
 _PER_PLATE = 6
 _PASSES = 1
+# Measured scatter / propagated sigma of the corners (pulls against the simulator's
+# ground truth over the 28 article poses x 2 cameras at 1080p: per-axis pull SD 1.03-1.04,
+# 93.7 % within 2 sigma; x 1.1 gives 95.7 % -- see docs/calibration.md).
+_SIGMA_SCALE = 1.1
 
 
 def _grid_runs(model: TargetModel) -> list[tuple[int, int, list[tuple[int, int]]]]:
@@ -740,8 +748,9 @@ class _Curve:
                 math.sqrt(max(float(pw @ self.cov @ pw), 0.0)))
 
 
-def _fit_curve(pts: F64, se: F64, d: F64, *, quadratic: bool) -> _Curve | None:
-    """Robust weighted least-squares line (or parabola) through edge points along d."""
+def _fit_curve(pts: F64, se: F64, d: F64, *, degree: int) -> _Curve | None:
+    """Robust weighted least-squares polynomial ``y(x)`` (degree ``degree``, lowered when
+    the points are few) through edge points, ``x`` along ``d``."""
     if pts.shape[0] < 3:
         return None
     origin = pts.mean(axis=0)
@@ -749,8 +758,10 @@ def _fit_curve(pts: F64, se: F64, d: F64, *, quadratic: bool) -> _Curve | None:
     x = (pts - origin) @ d
     y = (pts - origin) @ nrm
     wt = 1.0 / (se * se + 0.03 ** 2)
-    deg = 2 if quadratic and pts.shape[0] >= 10 else 1
-    design = np.stack([x ** k for k in range(deg + 1)], axis=1)
+    deg = int(min(degree, max(1, (pts.shape[0] - 4) // 4)))
+    scale = max(float(np.abs(x).max()), 1.0)
+    xs = x / scale
+    design = np.stack([xs ** k for k in range(deg + 1)], axis=1)
     keep = np.ones(x.size, bool)
     coef = np.zeros(deg + 1)
     for _ in range(5):
@@ -769,7 +780,9 @@ def _fit_curve(pts: F64, se: F64, d: F64, *, quadratic: bool) -> _Curve | None:
     s2 = max(float(res @ res) / dof, 1.0)
     xw = design[keep] * wt[keep][:, None]
     cov = s2 * np.linalg.pinv(xw.T @ design[keep])
-    return _Curve(origin, d, nrm, coef, cov, int(keep.sum()))
+    # back to unscaled x: coefficient k multiplies x**k / scale**k
+    sc = scale ** -np.arange(deg + 1, dtype=np.float64)
+    return _Curve(origin, d, nrm, coef * sc, cov * np.outer(sc, sc), int(keep.sum()))
 
 
 def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
@@ -788,7 +801,7 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
         brk = model.breaks_u if axis == 0 else model.breaks_v_top_down
         a, b = _apply_h(hom, _line_plane(model, axis, idx, np.array([brk[0], brk[-1]])))
         d = (b - a) / max(float(np.linalg.norm(b - a)), 1e-12)
-        cv_ = _fit_curve(pts[sel], prof.se[sel], d, quadratic=quadratic)
+        cv_ = _fit_curve(pts[sel], prof.se[sel], d, degree=2 if quadratic else 1)
         if cv_ is None:
             continue
         curves[(axis, idx)] = cv_
@@ -817,7 +830,7 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
             sin_t = abs(det)
             p = q1 + np.linalg.solve(a_m, q2 - q1)[0] * t1
         else:
-            sig = math.sqrt((s1 * s1 + s2 * s2) / 2) / sin_t + 0.02
+            sig = (math.sqrt((s1 * s1 + s2 * s2) / 2) / sin_t + 0.02) * _SIGMA_SCALE
             out[cid] = _Fit(p, sig, ch.n + cvv.n, 0.0)
     return out
 
@@ -835,10 +848,10 @@ def detect_optical_corners(
     *,
     linearize: float = 2.2,
     max_line_rms_px: float = 1.5,
-    max_sigma_px: float = 0.35,
+    max_sigma_px: float = 0.6,
     max_offset_px: float = 3.0,
     min_snr: float = 6.0,
-    quadratic: bool = False,
+    quadratic: bool = True,
 ) -> OpticalCorners:
     """Find the phantom and its labelled corners in one camera frame.
 
@@ -863,7 +876,11 @@ def detect_optical_corners(
         Smallest edge contrast, in units of the profile fit's noise, of an edge profile
         that counts as evidence.
     quadratic : bool
-        Fit each grid line as a parabola (lens distortion) instead of a straight line.
+        Fit each grid line as a parabola (default) instead of a straight line. Lens
+        distortion curves the grid lines; straight lines fitted over the whole phantom
+        pull the corners towards the image centre (about -0.6 px per 1000 px of radius,
+        a scale error of -0.06 %, with the simulator's k1 = 0.1 at 1080p), which biases
+        the principal point of a calibration by several pixels.
 
     Returns
     -------
