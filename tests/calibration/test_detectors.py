@@ -71,7 +71,37 @@ def test_optical_corners_raw_frames(frames, k):
                ["cameras"]["camera1"]["visible"] for i in res.ids)
     assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
     assert not set(res.missing) & set(res.ids)
-    assert np.all(res.sigma_px > 0) and np.all(res.sigma_px <= 0.35)
+    assert np.all(res.sigma_px > 0) and np.all(res.sigma_px <= 0.6)
+
+
+def _radial_scale_and_pulls(frames, **kw):
+    """Least-squares scale ``k`` of (detected - truth) = k (truth - principal point) and
+    the per-coordinate pulls (detected - truth) / sigma_px, over the fixture's frames."""
+    xs, ys, pulls = [], [], []
+    for fr in frames:
+        res = detect_optical_corners(fr.images["camera1"], **kw)
+        t = {c["id"]: np.asarray(c["cameras"]["camera1"]["uv"]) for c in fr.truth["corners"]}
+        k_mat = np.asarray(fr.truth["sensors"]["camera1"]["K"])
+        pp = k_mat[:2, 2]
+        for cid, uv, sg in zip(res.ids, res.uv, res.sigma_px, strict=True):
+            xs.append(t[cid] - pp)
+            ys.append(uv - t[cid])
+            pulls.append((uv - t[cid]) / sg)
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    return float(x @ y / (x @ x)), np.concatenate(pulls)
+
+
+def test_optical_corners_no_radial_bias_and_honest_sigma(frames):
+    """Lens distortion curves the grid lines: straight lines fitted over the whole
+    phantom pulled the corners towards the image centre (scale -0.06 %, which moved the
+    calibrated principal point by 7-9 px). Parabolas remove it, and ``sigma_px`` matches
+    the scatter against ground truth."""
+    k, pulls = _radial_scale_and_pulls(frames)
+    assert abs(k) < 3e-4
+    assert np.mean(np.abs(pulls) < 2) >= 0.9
+    assert np.mean(np.abs(pulls) < 1) <= 0.9  # not grossly inflated either (0.84 measured)
+    k_line, _ = _radial_scale_and_pulls(frames, quadratic=False)
+    assert k_line < -4e-4  # the straight-line fit shows the bias this test guards against
 
 
 def test_optical_corner_hidden_locally_is_missing_not_predicted(frames):
