@@ -23,10 +23,12 @@ Method
    backscatter veil that forward scattering does not blur) by variable-projection
    Gauss-Newton. A profile crossing the thin frame band holds both of its edges
    (mosaic border and outer edge, 7-15 px apart), with the blur fixed at the one the
-   image's single edges show. Robust, weighted parabola fits through all the edge points
-   of a grid line give the line (with its covariance) -- a parabola, because lens
-   distortion curves the lines (straight-line fits pulled the corners inwards, a -0.06 %
-   scale); every corner is the intersection of its two curves, so border and frame
+   image's single edges show. Lens distortion curves the grid lines (straight lines fitted
+   in the distorted image pulled the corners inwards, a -0.06 % scale), so the edge
+   points are undistorted with the one-parameter division model (about the image
+   centre) that makes all grid lines straightest. Robust, weighted line fits through all
+   the edge points of a grid line give the line (with its covariance); every corner is
+   the intersection of its two lines, mapped back into the image, so border and frame
    corners inherit the accuracy of the whole edges.
 5. A corner is *found* only when both of its lines carry at least two confirmed edge
    profiles within a third of a plate of it (contrast above ``min_snr`` times the fit's
@@ -37,6 +39,8 @@ Method
 References
 ----------
 .. [1] R. Hartley, A. Zisserman, *Multiple View Geometry*, 2nd ed., 2003 (homographies).
+.. [3] A. W. Fitzgibbon, "Simultaneous linear estimation of multiple view geometry and
+   lens distortion", CVPR 2001 (division model).
 .. [2] "Underwater Optical-Sonar Image Fusion Systems", Sensors 22, 2022, section 2.3.
 """
 
@@ -597,8 +601,8 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
 _PER_PLATE = 6
 _PASSES = 1
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
-# ground truth over the 28 article poses x 2 cameras at 1080p: per-axis pull SD 1.03-1.04,
-# 93.7 % within 2 sigma; x 1.1 gives 95.7 % -- see docs/calibration.md).
+# ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
+# pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
 _SIGMA_SCALE = 1.1
 
 
@@ -785,23 +789,82 @@ def _fit_curve(pts: F64, se: F64, d: F64, *, degree: int) -> _Curve | None:
     return _Curve(origin, d, nrm, coef * sc, cov * np.outer(sc, sc), int(keep.sum()))
 
 
+def _undistort(p: F64, centre: F64, radius: float, lam: float) -> F64:
+    """One-parameter division model: ``c + (p - c) / (1 + lam |(p - c) / radius|^2)``."""
+    q = (p - centre) / radius
+    return centre + radius * q / (1.0 + lam * np.sum(q * q, axis=-1, keepdims=True))
+
+
+def _redistort(p: F64, centre: F64, radius: float, lam: float) -> F64:
+    """Inverse of :func:`_undistort`."""
+    q = (p - centre) / radius
+    ru = float(np.linalg.norm(q))
+    if abs(lam) < 1e-12 or ru < 1e-12:
+        return p
+    rd = (1.0 - math.sqrt(max(1.0 - 4.0 * lam * ru * ru, 0.0))) / (2.0 * lam * ru)
+    return centre + radius * q * (rd / ru)
+
+
+def _straightest(pts: F64, w: F64, line: NDArray[np.int64], dirs: F64, centre: F64,
+                 radius: float) -> float:
+    """Division-model parameter that makes the grid lines straightest (robust weighted
+    sum of squared residuals of per-line straight fits, bounded 1-D search)."""
+    from scipy.optimize import minimize_scalar
+
+    n_l = int(line.max()) + 1 if line.size else 0
+    d = dirs[line]
+    nrm = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    sw = np.bincount(line, w, n_l)
+
+    def cost(lam: float) -> float:
+        q = _undistort(pts, centre, radius, lam)
+        o = (np.bincount(line, w * q[:, 0], n_l) / sw)[line], (
+            np.bincount(line, w * q[:, 1], n_l) / sw)[line]
+        rel = q - np.stack(o, axis=1)
+        x = np.einsum("ij,ij->i", rel, d)
+        y = np.einsum("ij,ij->i", rel, nrm)
+        sxx = np.bincount(line, w * x * x, n_l)
+        sxy = np.bincount(line, w * x * y, n_l)
+        b = (sxy / np.maximum(sxx, 1e-12))[line]
+        r2 = w * (y - b * x) ** 2
+        return float(np.sum(np.minimum(r2, 9.0)))
+
+    res = minimize_scalar(cost, bounds=(-0.3, 0.3), method="bounded",
+                          options={"xatol": 1e-5})
+    return float(res.x)
+
+
 def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
-                  min_snr: float, quadratic: bool, min_support: int = 2) -> dict[str, _Fit]:
-    """Every corner as the intersection of its two whole grid lines (see the module notes)."""
+                  min_snr: float, quadratic: bool, min_support: int = 2,
+                  centre: F64 | None = None, radius: float = 1.0) -> dict[str, _Fit]:
+    """Every corner as the intersection of its two whole grid lines (see the module notes).
+
+    With ``centre`` (the image centre in crop coordinates), the edge points are first
+    undistorted with the one-parameter division model that makes the grid lines
+    straightest, the lines are fitted and intersected there and the corners mapped back.
+    """
     lines = _grid_runs(model)
     prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin)
     ok = np.isfinite(prof.offset) & (prof.snr >= min_snr) & (prof.se < 1.0)
     pts = prof.centre + np.nan_to_num(prof.offset)[:, None] * prof.normal
     curves: dict[tuple[int, int], _Curve] = {}
     support: dict[tuple[int, int], tuple[F64, NDArray[np.int64]]] = {}
+    dirs = np.zeros((len(lines), 2))
+    for li, (axis, idx, _runs) in enumerate(lines):
+        brk = model.breaks_u if axis == 0 else model.breaks_v_top_down
+        a, b = _apply_h(hom, _line_plane(model, axis, idx, np.array([brk[0], brk[-1]])))
+        dirs[li] = (b - a) / max(float(np.linalg.norm(b - a)), 1e-12)
+    lam = 0.0
+    if centre is not None and ok.sum() >= 20:
+        lam = _straightest(pts[ok], 1.0 / (prof.se[ok] ** 2 + 0.03 ** 2), prof.line[ok], dirs,
+                           centre, radius)
+    fit_pts = pts if centre is None else _undistort(pts, centre, radius, lam)
     for li, (axis, idx, _runs) in enumerate(lines):
         sel = ok & (prof.line == li)
         if sel.sum() < 3:
             continue
-        brk = model.breaks_u if axis == 0 else model.breaks_v_top_down
-        a, b = _apply_h(hom, _line_plane(model, axis, idx, np.array([brk[0], brk[-1]])))
-        d = (b - a) / max(float(np.linalg.norm(b - a)), 1e-12)
-        cv_ = _fit_curve(pts[sel], prof.se[sel], d, degree=2 if quadratic else 1)
+        d = dirs[li]
+        cv_ = _fit_curve(fit_pts[sel], prof.se[sel], d, degree=2 if quadratic else 1)
         if cv_ is None:
             continue
         curves[(axis, idx)] = cv_
@@ -818,6 +881,8 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
         if min(int((np.linalg.norm(support[(0, i)][0] - p, axis=1) < near).sum()),
                int((np.linalg.norm(support[(1, j)][0] - p, axis=1) < near).sum())) < min_support:
             continue
+        if centre is not None:
+            p = _undistort(p[None], centre, radius, lam)[0]
         s1 = s2 = 0.0
         sin_t = 1.0
         for _ in range(4):
@@ -831,6 +896,8 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
             p = q1 + np.linalg.solve(a_m, q2 - q1)[0] * t1
         else:
             sig = (math.sqrt((s1 * s1 + s2 * s2) / 2) / sin_t + 0.02) * _SIGMA_SCALE
+            if centre is not None:
+                p = _redistort(p, centre, radius, lam)
             out[cid] = _Fit(p, sig, ch.n + cvv.n, 0.0)
     return out
 
@@ -851,7 +918,8 @@ def detect_optical_corners(
     max_sigma_px: float = 0.6,
     max_offset_px: float = 3.0,
     min_snr: float = 6.0,
-    quadratic: bool = True,
+    quadratic: bool = False,
+    undistort: bool = True,
 ) -> OpticalCorners:
     """Find the phantom and its labelled corners in one camera frame.
 
@@ -876,12 +944,16 @@ def detect_optical_corners(
         Smallest edge contrast, in units of the profile fit's noise, of an edge profile
         that counts as evidence.
     quadratic : bool
-        Fit each grid line as a parabola (default) instead of a straight line. Lens
-        distortion curves the grid lines; straight lines fitted over the whole phantom
-        pull the corners towards the image centre (about -0.6 px per 1000 px of radius,
-        a scale error of -0.06 %, with the simulator's k1 = 0.1 at 1080p), which biases
-        the principal point of a calibration by several pixels.
-
+        Fit each grid line as a parabola instead of a straight line (after the
+        undistortion, if any).
+    undistort : bool
+        Estimate one radial distortion parameter (division model about the image centre)
+        from the straightness of the grid lines and fit the lines in undistorted
+        coordinates (default). Lens distortion curves the grid lines; straight lines
+        fitted in the distorted image pull the corners towards the image centre (about
+        -0.6 px per 1000 px of radius, a scale error of -0.06 %, with the simulator's
+        k1 = 0.1 at 1080p), which biased the principal point of a calibration by 7-9 px.
+        ``undistort=False, quadratic=True`` also removes the bias, with more noise.
     Returns
     -------
     OpticalCorners
@@ -943,7 +1015,9 @@ def detect_optical_corners(
         cap = float(np.clip(0.12 * plate_px, 4.0, 12.0))
         margin = float(np.clip(0.08 * plate_px, 3.0, 9.0))
         fits = _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
-                             quadratic=quadratic)
+                             quadratic=quadratic,
+                             centre=np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0])
+                             if undistort else None, radius=0.5 * math.hypot(w, h))
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
     if len(good) >= 4:
         src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
