@@ -41,7 +41,8 @@ def main() -> None:
     ap.add_argument("--straight-lines", action="store_true",
                     help="straight grid lines in the distorted image (the old, radially "
                          "biased fit)")
-    ap.add_argument("--quadratic", action="store_true", help="parabolic grid lines")
+    ap.add_argument("--no-quadratic", action="store_true",
+                    help="straight grid lines after the undistortion")
     ap.add_argument("--max-offset-px", type=float, default=3.0)
     a = ap.parse_args()
     root = Path(a.dataset)
@@ -68,7 +69,8 @@ def main() -> None:
                 img = enhance(img)
             lin = a.linearize if a.linearize is not None else 2.2
             t = time.process_time()
-            res = detect_optical_corners(img, ph, linearize=lin, quadratic=a.quadratic,
+            res = detect_optical_corners(img, ph, linearize=lin,
+                                         quadratic=not (a.no_quadratic or a.straight_lines),
                                          undistort=not a.straight_lines,
                                          max_offset_px=a.max_offset_px)
             times.append(time.process_time() - t)

@@ -94,17 +94,18 @@ def _radial_scale_and_pulls(frames, **kw):
 def test_optical_corners_no_radial_bias_and_honest_sigma(frames):
     """Lens distortion curves the grid lines: straight lines fitted over the whole
     phantom pulled the corners towards the image centre (scale -0.06 %, which moved the
-    calibrated principal point by 7-9 px). Fitting them in coordinates undistorted by
-    the straightest-lines division model removes it (so do parabolas), and ``sigma_px``
+    calibrated principal point by 7-9 px). Parabolas in coordinates undistorted by the
+    straightest-lines division model remove it (so does either alone), and ``sigma_px``
     matches the scatter against ground truth."""
     k, pulls = _radial_scale_and_pulls(frames)
     assert abs(k) < 3e-4
     assert np.mean(np.abs(pulls) < 2) >= 0.9
     assert np.mean(np.abs(pulls) < 1) <= 0.9  # not grossly inflated either (0.84 measured)
-    k_line, _ = _radial_scale_and_pulls(frames, undistort=False)
+    k_line, _ = _radial_scale_and_pulls(frames, undistort=False, quadratic=False)
     assert k_line < -4e-4  # the straight-line fit shows the bias this test guards against
-    k_par, _ = _radial_scale_and_pulls(frames, undistort=False, quadratic=True)
-    assert abs(k_par) < 3e-4
+    for kw in ({"undistort": False}, {"quadratic": False}):
+        k_alt, _ = _radial_scale_and_pulls(frames, **kw)
+        assert abs(k_alt) < 3e-4
 
 
 def test_optical_corner_hidden_locally_is_missing_not_predicted(frames):

@@ -26,10 +26,11 @@ Method
    image's single edges show. Lens distortion curves the grid lines (straight lines fitted
    in the distorted image pulled the corners inwards, a -0.06 % scale), so the edge
    points are undistorted with the one-parameter division model (about the image
-   centre) that makes all grid lines straightest. Robust, weighted line fits through all
-   the edge points of a grid line give the line (with its covariance); every corner is
-   the intersection of its two lines, mapped back into the image, so border and frame
-   corners inherit the accuracy of the whole edges.
+   centre) that makes all grid lines straightest. Robust, weighted parabola fits through
+   all the edge points of a grid line give the line (with its covariance; the parabola
+   takes up what the one-parameter model leaves); every corner is the intersection of
+   its two curves, mapped back into the image, so border and frame corners inherit the
+   accuracy of the whole edges.
 5. A corner is *found* only when both of its lines carry at least two confirmed edge
    profiles within a third of a plate of it (contrast above ``min_snr`` times the fit's
    noise) and it lies where the homography through all found corners expects it; every
@@ -918,7 +919,7 @@ def detect_optical_corners(
     max_sigma_px: float = 0.6,
     max_offset_px: float = 3.0,
     min_snr: float = 6.0,
-    quadratic: bool = False,
+    quadratic: bool = True,
     undistort: bool = True,
 ) -> OpticalCorners:
     """Find the phantom and its labelled corners in one camera frame.
@@ -944,16 +945,19 @@ def detect_optical_corners(
         Smallest edge contrast, in units of the profile fit's noise, of an edge profile
         that counts as evidence.
     quadratic : bool
-        Fit each grid line as a parabola instead of a straight line (after the
-        undistortion, if any).
+        Fit each grid line as a parabola (default) instead of a straight line, after the
+        undistortion if any: it takes up the distortion the one-parameter model leaves
+        (k2, tangential terms, its per-frame noise).
     undistort : bool
         Estimate one radial distortion parameter (division model about the image centre)
         from the straightness of the grid lines and fit the lines in undistorted
         coordinates (default). Lens distortion curves the grid lines; straight lines
-        fitted in the distorted image pull the corners towards the image centre (about
-        -0.6 px per 1000 px of radius, a scale error of -0.06 %, with the simulator's
-        k1 = 0.1 at 1080p), which biased the principal point of a calibration by 7-9 px.
-        ``undistort=False, quadratic=True`` also removes the bias, with more noise.
+        fitted in the distorted image (``undistort=False, quadratic=False``) pull the
+        corners towards the image centre (about -0.6 px per 1000 px of radius, a scale
+        error of -0.06 %, with the simulator's k1 = 0.1 at 1080p), which biased the
+        principal point of a calibration by 7-9 px. Straight lines after the
+        undistortion alone (``quadratic=False``) give the lowest corner RMS but, through
+        the per-frame error of the one parameter, principal points 2-3 sigma off.
     Returns
     -------
     OpticalCorners
