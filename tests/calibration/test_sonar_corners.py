@@ -121,9 +121,9 @@ def test_fully_automatic_calibration(small_dataset):
     res = calibrate_dataset(small_dataset)
     js = res.to_json()
     # measured (10 poses, 640x360), batched footprint fit + per-pose sonar error model:
-    # sonar found 100 %, errors 4.4 / 3.1 cm (sigma 4.3 cm), roll 0.03 / 0.02 deg, pitch
-    # 0.54 / 0.39 deg, yaw 0.37 / 0.84 deg (the optical intrinsics' bias, see
-    # docs/calibration.md); at 1080p on the 28 article poses 3.3 cm, pitch <= 0.12 deg
+    # sonar found 100 %, errors 3.5 / 2.5 cm (sigma 4.4 cm), roll 0.03 / 0.01 deg, pitch
+    # 0.51 / 0.36 deg, yaw 0.22 / 0.51 deg; at 1080p on the 28 article poses 3.1 cm
+    # (sigma 2.6 cm), pitch <= 0.14 deg, yaw <= 0.02 deg
     assert js["sonar"]["found_fraction"] >= 0.9
     assert js["sonar"]["rms_bearing_deg"] < 0.4 and js["sonar"]["rms_range_m"] < 0.04
     for cam in ("camera1", "camera2"):
