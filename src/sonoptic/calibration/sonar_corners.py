@@ -33,6 +33,7 @@ References
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,6 +41,7 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import ThreadpoolController
 
 from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.phantom import TargetModel
@@ -550,6 +552,21 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     """
     if not isinstance(frame, SonarFrame):
         raise CalibrationError(f"frame: expected a SonarFrame, got {type(frame).__name__}")
+    # the fit's matrix products are small (~100 x 200): BLAS threads only spin on them
+    # (110 -> 93 ms median per ping on 2 cores, benchmarks/bench_calibration.py --sonar-only)
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        return _detect(frame, phantom, tilt_deg=tilt_deg, cell_m=cell_m, max_nfev=max_nfev,
+                       sigma_scale=sigma_scale, n_candidates=n_candidates)
+
+
+@functools.cache
+def _blas_controller() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
+def _detect(frame: SonarFrame, phantom: Phantom | TargetModel | None, *,
+            tilt_deg: float | None, cell_m: float | None, max_nfev: int,
+            sigma_scale: float, n_candidates: int) -> SonarCorners:
     model = _as_model(phantom)
     all_ids = [c for c, _i, _j in model.corner_nodes(sonar=True)]
     none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False,
