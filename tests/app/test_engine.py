@@ -242,6 +242,13 @@ def test_record_start_stop_writes_a_bag_rosbags_reads(engine: Engine) -> None:
     assert not again["ok"] and "exists" in again["error"]
 
 
+def test_the_simulated_sonar_pane_has_its_cnr(engine: Engine) -> None:
+    # the frame set carries the simulator's phantom footprint of that very ping (also when
+    # the simulator has rendered the next frame meanwhile), so the CNR is a number
+    _wait(lambda: (engine.metrics.get("sonar") or {}).get("cnr") is not None, "sonar CNR")
+    assert engine.source.latest().sonar_mask is not None
+
+
 def test_snapshot_writes_every_pane_and_the_metrics(engine: Engine) -> None:
     _wait(lambda: "sonar" in engine.metrics, "metrics")
     reply = _ok(engine, {"cmd": "snapshot", "name": "snap_a"})

@@ -11,6 +11,7 @@ with the read-back state of its (simulated) devices.
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from typing import Any
@@ -47,6 +48,10 @@ class SimulatorHub:
         self.fps = float(fps)
         self._cond = threading.Condition()
         self._frame: LiveFrame | None = None
+        #: the last few frames by stamp: a consumer that assembles a frame set from the
+        #: sources' samples finds the ground truth of the frame a sample came from, even
+        #: when the simulator has rendered the next one meanwhile
+        self._recent: collections.deque[tuple[int, LiveFrame]] = collections.deque(maxlen=8)
         self._stamp_ns = 0
         self._users = 0
         self._thread: threading.Thread | None = None
@@ -89,6 +94,11 @@ class SimulatorHub:
                 t.join(5.0)
             self._thread = None
 
+    def frame_by_stamp(self, stamp_ns: int) -> LiveFrame | None:
+        """The frame stamped ``stamp_ns`` if it is one of the last few (else ``None``)."""
+        with self._cond:
+            return next((f for s, f in reversed(self._recent) if s == stamp_ns), None)
+
     def wait_frame(self, after_stamp_ns: int, timeout: float) -> tuple[int, LiveFrame] | None:
         """The first frame stamped after ``after_stamp_ns`` (``None`` on timeout/stop)."""
         with self._cond:
@@ -112,6 +122,7 @@ class SimulatorHub:
                 continue
             with self._cond:
                 self._frame, self._stamp_ns = frame, max(stamp, self._stamp_ns + 1)
+                self._recent.append((self._stamp_ns, frame))
                 self._cond.notify_all()
             next_t += period
             delay = next_t - time.monotonic()

@@ -326,9 +326,9 @@ class RigSource:
         elif hub is not None:  # the simulated rig: ground truth and the rig's geometry
             geo = hub.simulator.rig
             if son is not None:
-                got = hub.wait_frame(son.timestamp_ns - 1, 0.0)
-                if got is not None and got[0] == son.timestamp_ns:
-                    mask, geo = got[1].sonar_mask, got[1].rig
+                live = hub.frame_by_stamp(son.timestamp_ns)
+                if live is not None:
+                    mask, geo = live.sonar_mask, live.rig
         wall = time.time_ns() if self._replay is not None else min(
             s.timestamp_ns for s in samples.values())
         return FrameSet(seq, ref.timestamp_ns, wall, images, None if son is None else son.data,
