@@ -100,6 +100,42 @@ def camera_rays(camera: Camera) -> F32:
     return _rays_cached(key)
 
 
+def _plate_materials(pu: F32, pv: F32, ok: NDArray[np.bool_], placement: PhantomPlacement
+                     ) -> tuple[F32, F32, F32, NDArray[np.int8]]:
+    """Coverage, albedo, transmission and the label table of the phantom's cells seen by
+    each pixel, from the pixel's plate coordinates ``pu``, ``pv`` (their footprint from
+    the coordinates' gradients; pixels not hitting the plate plane, ``~ok``, cover nothing).
+    """
+    gu_r, gu_c = np.gradient(pu)
+    gv_r, gv_c = np.gradient(pv)
+    hu = 0.5 * (np.abs(gu_c) + np.abs(gu_r))
+    hv = 0.5 * (np.abs(gv_c) + np.abs(gv_r))
+    alb_t, tr_t, lab_t = _material_tables(placement)
+    pair_u = _two_cells(pu, hu, placement.breaks_u)
+    pair_v = _two_cells(pv, hv, placement.breaks_v)
+    if pair_u is not None and pair_v is not None:
+        iu0, iu1, wu0, wu1 = pair_u
+        iv0, iv1, wv0, wv1 = pair_v
+        wu0, wu1 = np.where(ok, wu0, 0.0), np.where(ok, wu1, 0.0)
+        cov = (wv0 + wv1) * (wu0 + wu1)
+        albedo = np.zeros((*pu.shape, 3), dtype=np.float32)
+        trans = np.zeros(pu.shape, dtype=np.float32)
+        for iv, wv in ((iv0, wv0), (iv1, wv1)):
+            for iu, wu in ((iu0, wu0), (iu1, wu1)):
+                wgt = wv * wu
+                albedo += wgt[..., None] * alb_t[iv, iu]
+                trans += wgt * tr_t[iv, iu]
+    else:  # a pixel wider than a cell: exact coverage over every cell
+        cu = box_coverage(pu, hu, placement.breaks_u)
+        cv = box_coverage(pv, hv, placement.breaks_v)
+        cu[:, ~ok] = 0
+        cov = cv.sum(0) * cu.sum(0)
+        albedo = np.stack([_bilinear_mix(cv, cu, alb_t[..., ch]) for ch in range(3)],
+                          axis=-1)
+        trans = _bilinear_mix(cv, cu, tr_t)
+    return cov, albedo, trans, lab_t
+
+
 def _two_cells(centre: F32, half: F32, breaks: NDArray[np.floating]
                ) -> tuple[NDArray[np.intp], NDArray[np.intp], F32, F32] | None:
     """Coverage of ``[centre - half, centre + half]`` as at most two neighbouring cells:
@@ -434,33 +470,7 @@ def render_camera(
         rel = p - c
         pu = rel @ placement.u.astype(np.float32)
         pv = rel @ placement.v.astype(np.float32)
-        gu_r, gu_c = np.gradient(pu)
-        gv_r, gv_c = np.gradient(pv)
-        hu = 0.5 * (np.abs(gu_c) + np.abs(gu_r))
-        hv = 0.5 * (np.abs(gv_c) + np.abs(gv_r))
-        alb_t, tr_t, lab_t = _material_tables(placement)
-        pair_u = _two_cells(pu, hu, placement.breaks_u)
-        pair_v = _two_cells(pv, hv, placement.breaks_v)
-        if pair_u is not None and pair_v is not None:
-            iu0, iu1, wu0, wu1 = pair_u
-            iv0, iv1, wv0, wv1 = pair_v
-            wu0, wu1 = np.where(ok, wu0, 0.0), np.where(ok, wu1, 0.0)
-            cov = (wv0 + wv1) * (wu0 + wu1)
-            albedo = np.zeros((*pu.shape, 3), dtype=np.float32)
-            trans = np.zeros(pu.shape, dtype=np.float32)
-            for iv, wv in ((iv0, wv0), (iv1, wv1)):
-                for iu, wu in ((iu0, wu0), (iu1, wu1)):
-                    wgt = wv * wu
-                    albedo += wgt[..., None] * alb_t[iv, iu]
-                    trans += wgt * tr_t[iv, iu]
-        else:  # a pixel wider than a cell: exact coverage over every cell
-            cu = box_coverage(pu, hu, placement.breaks_u)
-            cv = box_coverage(pv, hv, placement.breaks_v)
-            cu[:, ~ok] = 0
-            cov = cv.sum(0) * cu.sum(0)
-            albedo = np.stack([_bilinear_mix(cv, cu, alb_t[..., ch]) for ch in range(3)],
-                              axis=-1)
-            trans = _bilinear_mix(cv, cu, tr_t)
+        cov, albedo, trans, lab_t = _plate_materials(pu, pv, ok, placement)
         normal = np.where((denom < 0)[..., None], n, -n).astype(np.float32)
         e = _irradiance(p.astype(np.float32), normal, rig, water)
         d_ph = (t * _norm(dirs)).astype(np.float32)
@@ -710,33 +720,7 @@ def _render_camera_live(camera: Camera, rig: Rig, tank: Tank, water: Water,
         t = np.where(ok, t, np.float32(1e6)).astype(np.float32)
         pu = np.float32((o - c) @ placement.u) + t * (dirs @ placement.u.astype(np.float32))
         pv = np.float32((o - c) @ placement.v) + t * (dirs @ placement.v.astype(np.float32))
-        gu_r, gu_c = np.gradient(pu)
-        gv_r, gv_c = np.gradient(pv)
-        hu = 0.5 * (np.abs(gu_c) + np.abs(gu_r))
-        hv = 0.5 * (np.abs(gv_c) + np.abs(gv_r))
-        alb_t, tr_t, lab_t = _material_tables(placement)
-        pair_u = _two_cells(pu, hu, placement.breaks_u)
-        pair_v = _two_cells(pv, hv, placement.breaks_v)
-        if pair_u is not None and pair_v is not None:
-            iu0, iu1, wu0, wu1 = pair_u
-            iv0, iv1, wv0, wv1 = pair_v
-            wu0, wu1 = np.where(ok, wu0, 0.0), np.where(ok, wu1, 0.0)
-            cov = (wv0 + wv1) * (wu0 + wu1)
-            albedo = np.zeros((*pu.shape, 3), dtype=np.float32)
-            trans = np.zeros(pu.shape, dtype=np.float32)
-            for iv, wv in ((iv0, wv0), (iv1, wv1)):
-                for iu, wu in ((iu0, wu0), (iu1, wu1)):
-                    wgt = wv * wu
-                    albedo += wgt[..., None] * alb_t[iv, iu]
-                    trans += wgt * tr_t[iv, iu]
-        else:  # a pixel wider than a cell: exact coverage over every cell
-            cu = box_coverage(pu, hu, placement.breaks_u)
-            cv = box_coverage(pv, hv, placement.breaks_v)
-            cu[:, ~ok] = 0
-            cov = cv.sum(0) * cu.sum(0)
-            albedo = np.stack([_bilinear_mix(cv, cu, alb_t[..., ch]) for ch in range(3)],
-                              axis=-1)
-            trans = _bilinear_mix(cv, cu, tr_t)
+        cov, albedo, trans, lab_t = _plate_materials(pu, pv, ok, placement)
         hs, ws = pu.shape
         # smooth terms at 1/8 resolution, upsampled to the 1/2-resolution grid
         sw = (slice(r0, r1, _LIVE_SMOOTH_STEP), slice(c0, c1, _LIVE_SMOOTH_STEP))

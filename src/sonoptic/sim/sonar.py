@@ -66,6 +66,25 @@ SONAR_UNIT_LEVEL = 64.0
 F32 = NDArray[np.float32]
 
 
+def _sim_frame(data: NDArray[np.uint8] | F32, bearings: NDArray[np.float64],
+               ranges: NDArray[np.float64], timestamp_ns: int,
+               water: Water, sonar: Sonar) -> SonarFrame:
+    """The simulated ping as a :class:`SonarFrame` with the sonar's true tables."""
+    return SonarFrame(
+        intensity=data,
+        bearings_rad=bearings,
+        ranges_m=ranges,
+        timestamp_ns=int(timestamp_ns),
+        sound_speed_mps=water.sound_speed_mps,
+        frequency_hz=sonar.frequency_hz,
+        beam_widths_rad=beam_widths_rad(sonar),
+        vertical_aperture_rad=math.radians(sonar.vertical_aperture_deg),
+        metadata={"source": "sonoptic.sim", "sensor": sonar.name,
+                  "model": "BlueView-M900-2250-like (simulated)",
+                  "tilt_deg": sonar.mount.tilt_deg, "gain_db": sonar.gain_db},
+    )
+
+
 def beam_pattern(offset_rad: NDArray[np.floating], width_rad: float | NDArray[np.floating],
                  *, sidelobe_db: float = -25.0) -> NDArray[np.float64]:
     """Horizontal power beam pattern (1 on axis, 0.5 at ``+-width/2``).
@@ -324,19 +343,7 @@ def render_sonar(
         data = np.clip(np.rint(amp), 0, 255).astype(np.uint8)
     else:
         data = amp.astype(np.float32)
-    frame = SonarFrame(
-        intensity=data,
-        bearings_rad=bearings,
-        ranges_m=ranges,
-        timestamp_ns=int(timestamp_ns),
-        sound_speed_mps=water.sound_speed_mps,
-        frequency_hz=sonar.frequency_hz,
-        beam_widths_rad=beam_widths_rad(sonar),
-        vertical_aperture_rad=math.radians(sonar.vertical_aperture_deg),
-        metadata={"source": "sonoptic.sim", "sensor": sonar.name,
-                  "model": "BlueView-M900-2250-like (simulated)",
-                  "tilt_deg": sonar.mount.tilt_deg, "gain_db": sonar.gain_db},
-    )
+    frame = _sim_frame(data, bearings, ranges, timestamp_ns, water, sonar)
     return SonarRender(frame, mask, np.asarray(expected, dtype=np.float32) * g * g)
 
 
@@ -699,17 +706,5 @@ def _render_sonar_live(sonar: Sonar, rig: Rig, tank: Tank, water: Water,
         data = np.asarray(cv2.convertScaleAbs(amp, alpha=float(g)), dtype=np.uint8)
     else:
         data = np.asarray(amp * g, dtype=np.float32)
-    frame = SonarFrame(
-        intensity=data,
-        bearings_rad=bearings,
-        ranges_m=ranges,
-        timestamp_ns=int(timestamp_ns),
-        sound_speed_mps=water.sound_speed_mps,
-        frequency_hz=sonar.frequency_hz,
-        beam_widths_rad=beam_widths_rad(sonar),
-        vertical_aperture_rad=math.radians(sonar.vertical_aperture_deg),
-        metadata={"source": "sonoptic.sim", "sensor": sonar.name,
-                  "model": "BlueView-M900-2250-like (simulated)",
-                  "tilt_deg": sonar.mount.tilt_deg, "gain_db": sonar.gain_db},
-    )
+    frame = _sim_frame(data, bearings, ranges, timestamp_ns, water, sonar)
     return SonarRender(frame, mask, energy)
