@@ -116,6 +116,14 @@ class TargetModel:
         want = ids if ids is not None else [c for c, _, _ in self.corner_nodes(sonar=sonar)]
         return {cid: self.node_uv(*nodes[cid]) for cid in want}
 
+    def corner_xyz(self, ids: list[str]) -> F64:
+        """Corners by id as 3-D points of the target's frame, ``(n, 3)`` (plane z = 0)."""
+        uv = self.corner_uv(ids)
+        out = np.zeros((len(ids), 3))
+        for k, cid in enumerate(ids):
+            out[k, :2] = uv[cid]
+        return out
+
     def all_nodes(self) -> list[tuple[str, int, int]]:
         """``(id, i, j)`` of every plate-grid node and outer corner, corner or not."""
         ni, nj = self.node_shape

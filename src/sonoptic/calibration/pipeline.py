@@ -285,8 +285,7 @@ def _intrinsics(name: str, views: Sequence[View], model: TargetModel,
         cv_ = v.cameras.get(name)
         if cv_ is None or len(cv_.ids) < 6:
             continue
-        uv = model.corner_uv(cv_.ids)
-        o = np.array([[*uv[c], 0.0] for c in cv_.ids], np.float32)
+        o = model.corner_xyz(cv_.ids).astype(np.float32)
         if np.linalg.matrix_rank(o[:, :2] - o[:, :2].mean(axis=0), tol=1e-6) < 2:
             continue
         obj.append(o)
@@ -341,8 +340,7 @@ def _camera_poses(name: str, intr: CameraIntrinsics, views: Sequence[View],
         cv_ = v.cameras.get(name)
         if cv_ is None or len(cv_.ids) < 4:
             continue
-        uvm = model.corner_uv(cv_.ids)
-        o = np.array([[*uvm[c], 0.0] for c in cv_.ids], np.float64)
+        o = model.corner_xyz(cv_.ids)
         ok, rv, tv = cv2.solvePnP(o, cv_.uv.astype(np.float64), intr.camera_matrix,
                                   intr.dist_coeffs, flags=cv2.SOLVEPNP_IPPE)
         if ok:
@@ -354,15 +352,14 @@ def _camera_poses(name: str, intr: CameraIntrinsics, views: Sequence[View],
 def _planar_init(name: str, poses: Mapping[int, tuple[F64, F64]], views: Sequence[View],
                  model: TargetModel) -> Extrinsics | None:
     """The article's planar reading: sonar points at zero elevation, Kabsch fit."""
-    a, b = [], []
+    a: list[F64] = []
+    b: list[list[float]] = []
     for v in views:
         if v.sonar is None or v.index not in poses:
             continue
         r, t = poses[v.index]
-        uvm = model.corner_uv(v.sonar.ids)
-        for k, c in enumerate(v.sonar.ids):
-            a.append(r @ np.array([*uvm[c], 0.0]) + t)
-            th, rg = v.sonar.bearing_rad[k], v.sonar.range_m[k]
+        a.extend(model.corner_xyz(v.sonar.ids) @ r.T + t)
+        for th, rg in zip(v.sonar.bearing_rad, v.sonar.range_m, strict=True):
             b.append([rg * math.sin(th), rg * math.cos(th), 0.0])
     if len(a) < 3:
         return None
@@ -600,16 +597,14 @@ class _Problem:
             for c in self.cams:
                 cv_ = v.cameras.get(c)
                 if cv_ is not None and len(cv_.ids):
-                    uvm = self.model.corner_uv(cv_.ids)
-                    self._obj[(k, c)] = np.array([[*uvm[i], 0.0] for i in cv_.ids])
+                    self._obj[(k, c)] = self.model.corner_xyz(cv_.ids)
                     n = len(cv_.ids)
                     self._view_rows[(k, c)] = slice(r0, r0 + 2 * n)
                     cam_parts[c].append((k, self._obj[(k, c)], cv_.uv, cv_.sigma_px,
                                          self._view_rows[(k, c)]))
                     r0 += 2 * n
             if v.sonar is not None and len(v.sonar.ids):
-                uvm = self.model.corner_uv(v.sonar.ids)
-                self._obj[(k, "")] = np.array([[*uvm[i], 0.0] for i in v.sonar.ids])
+                self._obj[(k, "")] = self.model.corner_xyz(v.sonar.ids)
                 self._base[k] = v.sonar.base_covariance()
                 self._diag[k] = np.diag(np.r_[np.square(v.sonar.sigma_bearing_rad),
                                               np.square(v.sonar.sigma_range_m)])
@@ -701,6 +696,11 @@ class _Problem:
         rs, ts = self._view_poses(x)
         return {k: self._obj[(k, "")] @ rs[k].T + ts[k] for k in self._base}
 
+    def view_sonar_points(self, x: F64, k: int) -> F64:
+        """View ``k``'s sonar corners in the sonar frame for parameters ``x``."""
+        q = x[_NP * len(self.cams) + 6 * k:][:6]
+        return self._obj[(k, "")] @ _rodrigues_many(q[None, :3])[0].T + q[3:]
+
     def sonar_raw(self, k: int, ps: F64) -> F64:
         """``[Δbearing..., Δrange...]`` (rad, m) of view ``k`` for its points ``ps``."""
         s = self.views[k].sonar
@@ -734,8 +734,8 @@ class _Problem:
                     xp, xm = x.copy(), x.copy()
                     xp[c0 + j] += h
                     xm[c0 + j] -= h
-                    pp = self.sonar_points(xp)[k]
-                    pm = self.sonar_points(xm)[k]
+                    pp = self.view_sonar_points(xp, k)
+                    pm = self.view_sonar_points(xm, k)
                     jk[:, j] = (self.sonar_raw(k, pp) - self.sonar_raw(k, pm))[sel] / (2 * h)
                 cols.append(np.arange(c0, c0 + 6))
                 jacs.append(jk)
@@ -1076,8 +1076,7 @@ def calibrate_observations(
             view_rms = math.nan
             if cvo is not None and n and v.index in ph_poses:
                 rp, tp = ph_poses[v.index]
-                uvm = model.corner_uv(cvo.ids)
-                ps = np.array([rp @ np.array([*uvm[i], 0.0]) + tp for i in cvo.ids])
+                ps = model.corner_xyz(cvo.ids) @ rp.T + tp
                 uv, _ = CameraCalibration(c, intr[c], exts[c]).sonar_to_pixels(ps)
                 e = np.linalg.norm(uv - cvo.uv, axis=1)
                 e = e[np.isfinite(e)]
@@ -1090,8 +1089,7 @@ def calibrate_observations(
         if ns and v.index in ph_poses:
             assert v.sonar is not None
             rp, tp = ph_poses[v.index]
-            uvm = model.corner_uv(v.sonar.ids)
-            ps = np.array([rp @ np.array([*uvm[i], 0.0]) + tp for i in v.sonar.ids])
+            ps = model.corner_xyz(v.sonar.ids) @ rp.T + tp
             if method == "article":
                 ps[:, 2] = 0.0
             th, rg, _ = _polar(ps)
