@@ -49,6 +49,7 @@ from sonoptic.io.rosbag import (
     IMAGE_MSGTYPE,
     _decode_raw_image,
     _open_reader,
+    header_stamp_ns,
     message_to_frame,
 )
 
@@ -300,7 +301,7 @@ class BagReplay(SourceSet):
         if name is None:
             return None
         where = f"{self.path}: {topic} at {ts}"
-        stamp = int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
+        stamp = header_stamp_ns(msg.header)
         if conn.msgtype == COMPRESSED_IMAGE_MSGTYPE:
             buf = np.asarray(msg.data, dtype=np.uint8)
             bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR) if buf.size else None

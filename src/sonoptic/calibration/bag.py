@@ -75,6 +75,7 @@ from sonoptic.calibration.pipeline import (
     View,
     calibrate_observations,
 )
+from sonoptic.io.rosbag import header_stamp_ns
 from sonoptic.sim.scene import Phantom
 
 __all__ = ["BagViews", "calibrate_bag", "is_bag", "load_bag_views", "load_phantom",
@@ -306,7 +307,7 @@ def _stamp(msg: Any, log_ns: int) -> int:
     hdr = getattr(msg, "header", None)
     if hdr is None:
         return int(log_ns)
-    ns = int(hdr.stamp.sec) * 10**9 + int(hdr.stamp.nanosec)
+    ns = header_stamp_ns(hdr)
     return ns if ns > 0 else int(log_ns)
 
 
@@ -601,8 +602,7 @@ def load_bag_views(
                         tilt = tilts[i][1].get(joint)
                     sres = detect_sonar_corners(frame, phantom=ph, tilt_deg=tilt)
                     if sres.found:
-                        views[k].sonar = SonarView(sres.ids, sres.bearing_rad, sres.range_m,
-                                                   sres.sigma_bearing_rad, sres.sigma_range_m)
+                        views[k].sonar = SonarView.from_detection(sres)
             if bar is not None:
                 bar.update(1)
         if bar is not None:

@@ -98,6 +98,7 @@ __all__ = [
     "RosbagSonarFile",
     "bag_topics",
     "frame_to_message",
+    "header_stamp_ns",
     "message_to_frame",
     "open_rosbag",
     "read_images",
@@ -208,7 +209,8 @@ def _header(store: Any, timestamp_ns: int, frame_id: str) -> Any:
                                                frame_id=str(frame_id))
 
 
-def _stamp_ns(header: Any) -> int:
+def header_stamp_ns(header: Any) -> int:
+    """A ``std_msgs/Header``'s stamp in nanoseconds."""
     return int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
 
 
@@ -445,7 +447,7 @@ def message_to_frame(
         header, ping, dirs, ranges_in, image = (msg.header, msg.ping_info,
                                                 msg.beam_directions, msg.ranges, msg.image)
         frame_id = str(header.frame_id)
-        timestamp_ns = _stamp_ns(header)
+        timestamp_ns = header_stamp_ns(header)
         frequency, sound_speed = float(ping.frequency), float(ping.sound_speed)
         tx = np.asarray(ping.tx_beamwidths, dtype=np.float64)
         rx = np.asarray(ping.rx_beamwidths, dtype=np.float64)
@@ -1043,6 +1045,6 @@ def _iter_images(reader: AnyReader, p: Path, topic: str
                         f"{source}: OpenCV cannot decode the {msg.format!r} image "
                         f"({buf.size} bytes)")
                 rgb = to_rgb8(decoded, source=source)
-            yield _stamp_ns(msg.header), rgb
+            yield header_stamp_ns(msg.header), rgb
     finally:
         reader.close()
