@@ -643,7 +643,7 @@ _KEY_SONAR = Sonar(name="live-camera-cache-key")
 #: Live mode: the phantom's box is shaded at 1/2 resolution (coverage, materials,
 #: edges) and its smooth terms (irradiance, attenuation, backscatter, vignetting) at 1/8.
 _LIVE_STEP = 2
-_LIVE_SMOOTH_STEP = 8
+_LIVE_SMOOTH_STEP = 8  # a multiple of _LIVE_STEP
 
 
 def _vignette3(cam: Camera) -> F32:
@@ -723,12 +723,10 @@ def _render_camera_live(camera: Camera, rig: Rig, tank: Tank, water: Water,
         cov, albedo, trans, lab_t = _plate_materials(pu, pv, ok, placement)
         hs, ws = pu.shape
         # smooth terms at 1/8 resolution, upsampled to the 1/2-resolution grid
+        # (the 1/8 grid starts where the 1/2 grid does: its rays are every 4th of those)
         sw = (slice(r0, r1, _LIVE_SMOOTH_STEP), slice(c0, c1, _LIVE_SMOOTH_STEP))
-        dirs_s = camera_rays(camera)[sw] @ rot
-        den_s = dirs_s @ n
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_s = k_plane / den_s
-        t_s = np.where(np.isfinite(t_s) & (t_s > 0), t_s, np.float32(1e6)).astype(np.float32)
+        sub = (slice(None, None, _LIVE_SMOOTH_STEP // st),) * 2
+        dirs_s, den_s, t_s = dirs[sub], denom[sub], t[sub]
         p_s = o + dirs_s * t_s[..., None]
         normal = np.where((den_s < 0)[..., None], n, -n).astype(np.float32)
         d_s = (t_s * _norm(dirs_s)).astype(np.float32)
