@@ -29,8 +29,10 @@ def _small_rig(**changes):
 
 
 def _next(rig, name):
+    # a frame made after a change: the source's newest sample, the hub's newest frame not
+    # yet taken by the source and the one being rendered can all predate it
     s = rig.latest(name)
-    return rig.sources[name].wait_latest(after_seq=s.seq + 1, timeout=10)
+    return rig.sources[name].wait_latest(after_seq=s.seq + 2, timeout=10)
 
 
 @pytest.fixture(scope="module")
