@@ -358,8 +358,9 @@ def _planar_init(name: str, poses: Mapping[int, tuple[F64, F64]], views: Sequenc
         if v.sonar is None or v.index not in poses:
             continue
         r, t = poses[v.index]
-        a.extend(model.corner_xyz(v.sonar.ids) @ r.T + t)
-        for th, rg in zip(v.sonar.bearing_rad, v.sonar.range_m, strict=True):
+        for k, p in enumerate(model.corner_xyz(v.sonar.ids)):
+            a.append(r @ p + t)
+            th, rg = v.sonar.bearing_rad[k], v.sonar.range_m[k]
             b.append([rg * math.sin(th), rg * math.cos(th), 0.0])
     if len(a) < 3:
         return None
