@@ -62,6 +62,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from sonoptic.calibration._threads import one_blas_thread
 from sonoptic.calibration.io import to_plain
 from sonoptic.calibration.model import (
     CAMERA_FROM_BODY,
@@ -450,23 +451,10 @@ class _Fixed:
     jacs: list[F64]
 
 
-def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
-                     fixed: _Fixed | None = None) -> _PoseEffect:
-    """:class:`_PoseEffect` from per-view ``(residual, C, G)`` by maximum likelihood or,
-    with ``fixed`` (the linearised rest of the problem), by restricted maximum likelihood:
-    the likelihood of the residuals after the fitted parameters -- plate poses and
-    transforms absorb part of each view's error, which plain ML would not see [1]_.
-
-    References
-    ----------
-    .. [1] D. A. Harville, "Maximum likelihood approaches to variance component
-       estimation and to related problems", JASA 72, 1977.
-    """
-    from scipy.optimize import minimize
-
-    if not blocks:
-        return _PoseEffect()
-
+def _reml_objective(blocks: Sequence[tuple[F64, F64, F64]], fixed: _Fixed | None
+                    ) -> Callable[[F64], tuple[float, F64]]:
+    """The negative (restricted, with ``fixed``) log-likelihood of :func:`_fit_pose_effect`
+    as a function of ``θ = [log scale, log var_0..5]``, with its exact gradient."""
     # all views at once: blocks padded to one size with an identity (exact: the padded
     # part adds nothing to the log-determinant or the quadratic form)
     nb, dim = len(blocks), max(r.size for r, _c, _g in blocks)
@@ -488,18 +476,26 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
         ci = np.array([pos[c] for c in fixed.cols])  # (nb, 6) columns among the active
         a0, b0 = fixed.a[np.ix_(act, act)], fixed.b[act]
 
-    def nll(theta: F64) -> float:
+    def nll(theta: F64) -> tuple[float, F64]:
+        """The (restricted) negative log-likelihood and its exact gradient: with
+        ``M_k = Σ_k⁻¹ - e_k e_kᵀ - Σ_k⁻¹ J_k P_k J_kᵀ Σ_k⁻¹`` (``e_k`` the whitened residual
+        after the fitted parameters, ``P_k`` their covariance block), d/dθ =
+        ``Σ_k tr(M_k dΣ_k/dθ)`` (from d log det Σ = tr(Σ⁻¹ dΣ) and dΣ⁻¹ = -Σ⁻¹ dΣ Σ⁻¹)."""
         s, v = math.exp(theta[0]), np.exp(theta[1:])
         cov = s * cc + (gg * v) @ gg.transpose(0, 2, 1) + pad
         try:
             chol = np.linalg.cholesky(cov)
         except np.linalg.LinAlgError:
-            return 1e30
+            return 1e30, np.zeros_like(theta)
         z = np.linalg.solve(chol, rr)
         tot = 2.0 * float(np.sum(np.log(np.diagonal(chol, axis1=1, axis2=2)))) + float(
             np.sum(z * z))
+        li = np.linalg.inv(chol)                                   # L⁻¹ per block
+        s_inv = li.transpose(0, 2, 1) @ li                         # Σ⁻¹
+        e = s_inv @ rr                                             # Σ⁻¹ r  (nb, dim, 1)
+        m = s_inv
         if fixed is not None:
-            jw = np.linalg.solve(chol, jj)
+            jw = li @ jj
             a = a0.copy()
             bb = b0.copy()
             a[ci[:, :, None], ci[:, None, :]] += jw.transpose(0, 2, 1) @ jw
@@ -507,20 +503,52 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
             try:
                 ca = np.linalg.cholesky(a)
             except np.linalg.LinAlgError:
-                return 1e30
+                return 1e30, np.zeros_like(theta)
             w = np.linalg.solve(ca, bb)
             tot += fixed.q + 2.0 * float(np.sum(np.log(np.diag(ca)))) - float(w @ w)
-        return tot
+            a_inv = np.linalg.inv(a)
+            beta = a_inv @ bb                                      # the fitted parameters
+            sj = s_inv @ jj                                        # Σ⁻¹ J  (nb, dim, 6)
+            e = e - sj @ beta[ci][:, :, None]
+            p_k = a_inv[ci[:, :, None], ci[:, None, :]]            # (nb, 6, 6)
+            m = m - sj @ p_k @ sj.transpose(0, 2, 1)
+        m = m - e @ e.transpose(0, 2, 1)
+        grad = np.empty_like(theta)
+        grad[0] = s * float(np.sum(m * cc))                        # tr(M C), C symmetric
+        grad[1:] = v * np.einsum("kdi,kde,kei->i", gg, m, gg)      # g_iᵀ M g_i
+        return tot, grad
 
+    return nll
+
+
+def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
+                     fixed: _Fixed | None = None) -> _PoseEffect:
+    """:class:`_PoseEffect` from per-view ``(residual, C, G)`` by maximum likelihood or,
+    with ``fixed`` (the linearised rest of the problem), by restricted maximum likelihood:
+    the likelihood of the residuals after the fitted parameters -- plate poses and
+    transforms absorb part of each view's error, which plain ML would not see [1]_.
+
+    References
+    ----------
+    .. [1] D. A. Harville, "Maximum likelihood approaches to variance component
+       estimation and to related problems", JASA 72, 1977.
+    """
+    from scipy.optimize import minimize
+
+    if not blocks:
+        return _PoseEffect()
+
+    nll = _reml_objective(blocks, fixed)
     lo, hi = math.log(1e-12), math.log(1.0)
     bounds = [(math.log(1e-2), math.log(1e2))] + [(lo, hi)] * 6
     starts = [np.r_[0.0, np.full(6, math.log(1e-7))]]
     if fixed is not None:  # also from the plain ML estimate (REML is flat near v = 0)
         ml = _fit_pose_effect(blocks, n_views)
         starts.append(np.r_[math.log(ml.scale), np.log(np.maximum(ml.var, 1e-11))])
-    theta, f_best = starts[0], nll(starts[0])
+    theta, f_best = starts[0], nll(starts[0])[0]
     for x0 in starts:
-        got = minimize(nll, x0, method="L-BFGS-B", bounds=bounds, options={"maxiter": 80})
+        got = minimize(nll, x0, jac=True, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": 80})
         if got.fun < f_best:
             theta, f_best = got.x, float(got.fun)
     var = np.where(theta[1:] <= lo + 1e-6, 0.0, np.exp(theta[1:]))
@@ -1043,8 +1071,9 @@ def calibrate_observations(
                 homs[c][f"{v.index:04d}_{v.name}"] = h_son @ np.linalg.inv(h_cam)
     if method == "nonlinear":
         frozen = frozenset(c for c in cams if intrinsics is not None and c in intrinsics)
-        exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits, poses,
-                                                frozen)
+        with one_blas_thread():  # small products: threads only spin (see _threads)
+            exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits,
+                                                    poses, frozen)
     else:
         exts = inits
         ph_poses = {}

@@ -33,7 +33,6 @@ References
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -41,8 +40,8 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from threadpoolctl import ThreadpoolController
 
+from sonoptic.calibration._threads import one_blas_thread
 from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
@@ -554,14 +553,9 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
         raise CalibrationError(f"frame: expected a SonarFrame, got {type(frame).__name__}")
     # the fit's matrix products are small (~100 x 200): BLAS threads only spin on them
     # (110 -> 93 ms median per ping on 2 cores, benchmarks/bench_calibration.py --sonar-only)
-    with _blas_controller().limit(limits=1, user_api="blas"):
+    with one_blas_thread():
         return _detect(frame, phantom, tilt_deg=tilt_deg, cell_m=cell_m, max_nfev=max_nfev,
                        sigma_scale=sigma_scale, n_candidates=n_candidates)
-
-
-@functools.cache
-def _blas_controller() -> ThreadpoolController:
-    return ThreadpoolController()
 
 
 def _detect(frame: SonarFrame, phantom: Phantom | TargetModel | None, *,
