@@ -35,6 +35,12 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("dataset")
     ap.add_argument("--enhance", action="store_true")
+    ap.add_argument("--enhance-set", action="append", default=[], metavar="NAME=VALUE",
+                    help="with --enhance: an EnhanceParams field (repeatable), e.g. "
+                         "pyramid_levels=1 or fusion=naive")
+    ap.add_argument("--gain", type=float, default=None,
+                    help="multiply the 8-bit frame by this and clip at 255 (an "
+                         "overexposure: affine in linear light but for the clipping)")
     ap.add_argument("--linearize", type=float, default=None)
     ap.add_argument("--frames", type=int, default=None, help="only the first N frames")
     ap.add_argument("-v", "--verbose", action="store_true")
@@ -47,6 +53,13 @@ def main() -> None:
     a = ap.parse_args()
     root = Path(a.dataset)
     m = json.loads((root / "manifest.json").read_text())
+    overrides: dict[str, object] = {}
+    for kv in a.enhance_set:
+        name, _, value = kv.partition("=")
+        try:
+            overrides[name] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[name] = value  # a mode name such as naive
     scene = m.get("scene", {})
     ph = from_mapping(Phantom, scene["phantom"]) if "phantom" in scene else Phantom()
     model = TargetModel(ph)
@@ -63,10 +76,12 @@ def main() -> None:
             if cam.endswith(("_mask", "_labels")) or cam.startswith("sonar"):
                 continue
             img = cv2.imread(str(root / fr["files"][cam]))[..., ::-1].copy()
+            if a.gain is not None:
+                img = np.clip(np.rint(img * a.gain), 0, 255).astype(np.uint8)
             if a.enhance:
                 from sonoptic.optical import enhance
 
-                img = enhance(img)
+                img = enhance(img, **overrides)
             lin = a.linearize if a.linearize is not None else 2.2
             t = time.process_time()
             res = detect_optical_corners(img, ph, linearize=lin,

@@ -128,11 +128,34 @@ def test_optical_corners_enhanced_frame(frames):
     from sonoptic.optical import enhance
 
     fr = frames[0]
-    res = detect_optical_corners(enhance(fr.images["camera1"]), linearize=1.0)
-    _vis, inner, err = _score(fr, res)
-    # enhanced frames (noise amplified, local tone mapping): fewer corners, less accurate
-    assert sum(c["id"] in err for c in inner) >= 0.75 * len(inner)
-    assert max(err.values()) < 3.0
+    res = detect_optical_corners(enhance(fr.images["camera1"]))
+    vis, inner, err = _score(fr, res)
+    # the default enhancement clips bright plates and the frame band (output stretch
+    # and tails; docs/calibration.md "Enhanced frames"): all corners but about one are
+    # found, interior ones all, but at 0.5-0.8 px RMS (0.74 here) against 0.09 px raw
+    assert all(c["id"] in err for c in inner)
+    assert len(err) >= 0.9 * len(vis)
+    e = np.array(list(err.values()))
+    assert np.sqrt(np.mean(e ** 2)) < 1.0
+    assert e.max() < 3.0
+
+
+def test_enhancement_without_its_output_tone_stages_keeps_the_edges(frames):
+    """What moves the edges in enhanced frames is the final auto-levels and tails (one
+    luma-driven change for all channels, which clips a bright plate's own channel):
+    without them the rest of the enhancement
+    (colour balance, gamma and unsharp inputs, pyramid fusion) leaves the corners
+    within about 0.3 px RMS (0.32 here; 0.74 with them)."""
+    from sonoptic.optical import enhance
+
+    fr = frames[0]
+    img = enhance(fr.images["camera1"], output_stretch_percent=0.0, output_tail_percent=0.0)
+    res = detect_optical_corners(img)
+    vis, _inner, err = _score(fr, res)
+    assert len(err) >= 0.9 * len(vis)
+    e = np.array(list(err.values()))
+    assert np.sqrt(np.mean(e ** 2)) <= 0.45
+    assert e.max() < 1.0
 
 
 def test_optical_corners_clear_water_and_other_layout():
