@@ -42,6 +42,7 @@ VARIANTS: dict[str, dict[str, Any] | None] = {
     "no_output_stretch": {"output_stretch_percent": 0.0},
     "no_tails_no_output_stretch": {"output_tail_percent": 0.0, "output_stretch_percent": 0.0},
     "naive_fusion": {"fusion": "naive"},
+    "near_uniform_weights": {"weight_regularization": 10.0},
     "gamma_input_1": {"contrast_gamma": 1.0},
     "no_denoise": {"denoise_sigma": 0.0},
     "no_colour_balance": {"alpha": 0.0, "stretch_percent": 0.0, "gray_world": False},
