@@ -5,7 +5,8 @@
 Prints, per class of corner (interior plate nodes, nodes on the mosaic border, the frame's
 outer corners f0..f3), the fraction of the *visible* corners found, the RMS error against
 the truth, how many were more than 3 px off, how many were reported although not
-visible, and the median CPU time per frame (``time.process_time``: set
+visible, the share of the coordinates within 1 and 2 ``sigma_px`` of the truth, and the
+median CPU time per frame (``time.process_time``: set
 ``OMP_NUM_THREADS=1`` for one-thread figures). ``--enhance`` runs the detector on
 ``sonoptic.optical.enhance(frame)``. Visible = the manifest's ``truth.corners[].cameras.
 <camera>.visible``; views where the phantom is visible = views with at least 4 visible
@@ -50,6 +51,8 @@ def main() -> None:
     ap.add_argument("--no-quadratic", action="store_true",
                     help="straight grid lines after the undistortion")
     ap.add_argument("--max-offset-px", type=float, default=3.0)
+    ap.add_argument("--min-snr", type=float, default=None,
+                    help="detect_optical_corners' min_snr (default: its own)")
     a = ap.parse_args()
     root = Path(a.dataset)
     m = json.loads((root / "manifest.json").read_text())
@@ -71,6 +74,7 @@ def main() -> None:
     err: dict[str, list[float]] = {k: [] for k in ("interior", "border", "frame")}
     vis = dict.fromkeys(err, 0)
     times, wrong, false_pos, views, views_found = [], 0, 0, 0, 0
+    pulls: list[float] = []
     for fr in m["frames"][:a.frames]:
         for cam in fr["files"]:
             if cam.endswith(("_mask", "_labels")) or cam.startswith("sonar"):
@@ -87,10 +91,13 @@ def main() -> None:
             res = detect_optical_corners(img, ph, linearize=lin,
                                          quadratic=not (a.no_quadratic or a.straight_lines),
                                          undistort=not a.straight_lines,
-                                         max_offset_px=a.max_offset_px)
+                                         max_offset_px=a.max_offset_px,
+                                         **({} if a.min_snr is None else
+                                            {"min_snr": a.min_snr}))
             times.append(time.process_time() - t)
             truth = {c["id"]: c for c in fr["truth"]["corners"]}
             got = res.as_dict()
+            sig_of = dict(zip(res.ids, res.sigma_px, strict=True))
             false_pos += sum(1 for c in got if not truth[c]["cameras"][cam]["visible"])
             here = []
             nvis = 0
@@ -102,6 +109,8 @@ def main() -> None:
                 if c["id"] in got:
                     e = float(np.linalg.norm(got[c["id"]] - np.asarray(c["cameras"][cam]["uv"])))
                     err[cls[c["id"]]].append(e)
+                    d_uv = np.abs(got[c["id"]] - np.asarray(c["cameras"][cam]["uv"]))
+                    pulls.extend((d_uv / sig_of[c["id"]]).tolist())
                     here.append((c["id"], e))
                     wrong += e > 3
             if nvis >= 4:
@@ -123,6 +132,8 @@ def main() -> None:
     print(f"ALL found {alle.size / max(nv, 1):.3f} rms {rms:.3f} wrong>3px {wrong} "
           f"reported-but-invisible {false_pos} views with a detection {views_found}/{views} "
           f"median CPU ms {np.median(times) * 1e3:.1f}")
+    pl = np.asarray(pulls)
+    print(f"coordinates within 1/2 sigma_px: {np.mean(pl <= 1):.3f} / {np.mean(pl <= 2):.3f}")
 
 
 if __name__ == "__main__":

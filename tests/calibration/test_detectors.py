@@ -124,19 +124,24 @@ def test_optical_corner_hidden_locally_is_missing_not_predicted(frames):
     assert len(res.ids) >= 20
 
 
-def test_optical_corners_enhanced_frame(frames):
+def test_optical_corners_enhanced_frames(frames):
+    """Enhanced frames: the corners are found (all but one of the fixture's 168 with
+    ``min_snr=3``; the old 6 rejected the weaker edges of the noisier enhanced image and
+    found 164) but at 0.5 px RMS against 0.18 px raw: the default enhancement's output
+    auto-levels and tails move the edges (docs/calibration.md "Enhanced frames")."""
     from sonoptic.optical import enhance
 
-    fr = frames[0]
-    res = detect_optical_corners(enhance(fr.images["camera1"]))
-    vis, inner, err = _score(fr, res)
-    # the default enhancement clips bright plates and the frame band (output stretch
-    # and tails; docs/calibration.md "Enhanced frames"): all corners but about one are
-    # found, interior ones all, but at 0.5-0.8 px RMS (0.74 here) against 0.09 px raw
-    assert all(c["id"] in err for c in inner)
-    assert len(err) >= 0.9 * len(vis)
-    e = np.array(list(err.values()))
-    assert np.sqrt(np.mean(e ** 2)) < 1.0
+    n_vis, errs = 0, []
+    for fr in frames:
+        for cam in ("camera1", "camera2"):
+            res = detect_optical_corners(enhance(fr.images[cam]))
+            vis, inner, err = _score(fr, res, cam)
+            assert all(c["id"] in err for c in inner)
+            n_vis += len(vis)
+            errs += list(err.values())
+    e = np.array(errs)
+    assert len(e) >= 0.985 * n_vis  # 167 of 168
+    assert np.sqrt(np.mean(e ** 2)) < 0.8  # 0.53
     assert e.max() < 3.0
 
 

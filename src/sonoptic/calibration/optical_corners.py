@@ -918,7 +918,7 @@ def detect_optical_corners(
     max_line_rms_px: float = 1.5,
     max_sigma_px: float = 0.6,
     max_offset_px: float = 3.0,
-    min_snr: float = 6.0,
+    min_snr: float = 3.0,
     quadratic: bool = True,
     undistort: bool = True,
 ) -> OpticalCorners:
@@ -943,7 +943,14 @@ def detect_optical_corners(
         true corners up to ~1 px off a homography).
     min_snr : float
         Smallest edge contrast, in units of the profile fit's noise, of an edge profile
-        that counts as evidence.
+        that counts as evidence. Default 3 (was 6): on the 28 article poses x 2 cameras
+        at 1080p it finds 99.5 % of the visible corners instead of 98.5 % (another noise
+        seed: 99.6 % instead of 98.6 %) at the same RMS (0.220 px) and ``sigma_px``
+        coverage (95.8 % within 2 sigma), none wrong or reported where not visible, and
+        in turbid water still nothing; on enhanced frames 96.4 % instead of 92.2 %.
+        The weakest edges (acrylic against a dim plate near the mosaic border, noisier
+        after an enhancement) had kept border corners from their two confirmed samples;
+        2 gives 99.7 %.
     quadratic : bool
         Fit each grid line as a parabola (default) instead of a straight line, after the
         undistortion if any: it takes up the distortion the one-parameter model leaves
