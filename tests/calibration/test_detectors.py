@@ -124,15 +124,43 @@ def test_optical_corner_hidden_locally_is_missing_not_predicted(frames):
     assert len(res.ids) >= 20
 
 
-def test_optical_corners_enhanced_frame(frames):
+def test_optical_corners_enhanced_frames(frames):
+    """Enhanced frames: the corners are found (all but one of the fixture's 168 with
+    ``min_snr=3``; the old 6 rejected the weaker edges of the noisier enhanced image and
+    found 164) but at 0.5 px RMS against 0.18 px raw: the default enhancement's output
+    auto-levels and tails move the edges (docs/calibration.md "Enhanced frames")."""
+    from sonoptic.optical import enhance
+
+    n_vis, errs = 0, []
+    for fr in frames:
+        for cam in ("camera1", "camera2"):
+            res = detect_optical_corners(enhance(fr.images[cam]))
+            vis, inner, err = _score(fr, res, cam)
+            assert all(c["id"] in err for c in inner)
+            n_vis += len(vis)
+            errs += list(err.values())
+    e = np.array(errs)
+    assert len(e) >= 0.985 * n_vis  # 167 of 168
+    assert np.sqrt(np.mean(e ** 2)) < 0.8  # 0.53
+    assert e.max() < 3.0
+
+
+def test_enhancement_without_its_output_tone_stages_keeps_the_edges(frames):
+    """What moves the edges in enhanced frames is the final auto-levels and tails (one
+    luma-driven change for all channels, which clips a bright plate's own channel):
+    without them the rest of the enhancement
+    (colour balance, gamma and unsharp inputs, pyramid fusion) leaves the corners
+    within about 0.3 px RMS (0.32 here; 0.74 with them)."""
     from sonoptic.optical import enhance
 
     fr = frames[0]
-    res = detect_optical_corners(enhance(fr.images["camera1"]), linearize=1.0)
-    _vis, inner, err = _score(fr, res)
-    # enhanced frames (noise amplified, local tone mapping): fewer corners, less accurate
-    assert sum(c["id"] in err for c in inner) >= 0.75 * len(inner)
-    assert max(err.values()) < 3.0
+    img = enhance(fr.images["camera1"], output_stretch_percent=0.0, output_tail_percent=0.0)
+    res = detect_optical_corners(img)
+    vis, _inner, err = _score(fr, res)
+    assert len(err) >= 0.9 * len(vis)
+    e = np.array(list(err.values()))
+    assert np.sqrt(np.mean(e ** 2)) <= 0.45
+    assert e.max() < 1.0
 
 
 def test_optical_corners_clear_water_and_other_layout():
