@@ -487,11 +487,12 @@ class _Profiles:
     offset: F64                   # (N,) fitted edge offset along ``normal`` (NaN: rejected)
     se: F64                       # (N,) standard error of ``offset``
     snr: F64                      # (N,) edge contrast over the fit's noise
+    blur: float | None = None     # the image's edge blur (px), from its single edges
 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
-               *, sigma: float | None = None, step: float = 1.0, iters: int = 5
-               ) -> tuple[F64, F64, F64, F64]:
+               *, sigma: float | None = None, sigma_init: float = 1.5, step: float = 1.0,
+               iters: int = 5) -> tuple[F64, F64, F64, F64]:
     """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
 
     ``init`` (N, K) holds the starting edge offsets (the first one is the edge sought,
@@ -499,7 +500,8 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     the offsets and the common blur ``sigma`` are shared by the channels, the levels
     ``a``, ``b_k`` are per channel. Levenberg-Marquardt, vectorized over the profiles.
     Returns the first offset, its standard error, the contrast-to-noise ratio of the
-    first edge and the blur (all (N,)); ``sigma`` fixes the blur (else it is fitted).
+    first edge and the blur (all (N,)); ``sigma`` fixes the blur (else it is fitted,
+    from ``sigma_init``).
     """
     from scipy.special import ndtr
 
@@ -536,7 +538,7 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         r = col - x @ lin
         return np.asarray(((r * r).sum(axis=2) * w).sum(axis=1), dtype=np.float64)
 
-    theta = np.concatenate([init, np.full((n, 1), math.log(sigma or 1.5))], axis=1)
+    theta = np.concatenate([init, np.full((n, 1), math.log(sigma or sigma_init))], axis=1)
     x, dens, z, dens0 = design(theta)
     lin = linear(x)
     cur = cost(x, lin)
@@ -573,7 +575,7 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         d_th[:, :k_e] = np.clip(d_th[:, :k_e], -1.0, 1.0)
         d_th[:, -1] = 0.0 if sigma else np.clip(d_th[:, -1], -0.5, 0.5)
         th_new = theta + d_th
-        th_new[:, -1] = np.clip(th_new[:, -1], math.log(0.7), math.log(8.0))
+        th_new[:, -1] = np.clip(th_new[:, -1], math.log(0.7), math.log(_MAX_BLUR_PX))
         x_new, dens_new, z_new, dens0_new = design(th_new)
         lin_new = linear(x_new)
         c_new = cost(x_new, lin_new)
@@ -601,6 +603,12 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
 
 _PER_PLATE = 6
 _PASSES = 1
+#: Largest edge blur (sigma, px) the profile model fits.
+_MAX_BLUR_PX = 40.0
+#: Profile windows and the gap they keep from a corner, in units of the image's edge
+#: blur: a blurred step needs about +-3 sigma to show both of its levels, and a profile
+#: closer than ~2.5 sigma to a corner already sees the crossing edge.
+_CAP_BLURS, _MARGIN_BLURS = 3.0, 2.5
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -647,7 +655,8 @@ def _line_plane(model: TargetModel, axis: int, idx: int, t: F64) -> F64:
 
 
 def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
-        tuple[int, int, list[tuple[int, int]]]], *, cap: float, margin: float) -> _Profiles:
+        tuple[int, int, list[tuple[int, int]]]], *, cap: float, margin: float,
+        blur_init: float | None = None) -> _Profiles:
     """Sample and fit edge profiles along every run of every grid line."""
     h, w = img.shape[:2]
     bu, bv = model.breaks_u, model.breaks_v_top_down
@@ -724,12 +733,14 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             sel = np.flatnonzero(k_of == k)
             start = np.array([rec["init"][i] for i in sel], dtype=np.float64)
             o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel], start,
-                                      sigma=blur if k > 1 else None)
+                                      sigma=blur if k > 1 else None,
+                                      sigma_init=blur_init or 1.5)
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
                 blur = float(np.median(sig[good])) if good.sum() >= 5 else None
-        return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr, off, se, snr)
+        return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr, off, se, snr,
+                         blur)
     return _Profiles(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), off, se, snr)
 
 
@@ -837,15 +848,17 @@ def _straightest(pts: F64, w: F64, line: NDArray[np.int64], dirs: F64, centre: F
 
 def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
                   min_snr: float, quadratic: bool, min_support: int = 2,
-                  centre: F64 | None = None, radius: float = 1.0) -> dict[str, _Fit]:
-    """Every corner as the intersection of its two whole grid lines (see the module notes).
+                  centre: F64 | None = None, radius: float = 1.0,
+                  blur_init: float | None = None) -> tuple[dict[str, _Fit], float | None]:
+    """Every corner as the intersection of its two whole grid lines (see the module notes),
+    and the image's edge blur (px; None when too few single edges showed it).
 
     With ``centre`` (the image centre in crop coordinates), the edge points are first
     undistorted with the one-parameter division model that makes the grid lines
     straightest, the lines are fitted and intersected there and the corners mapped back.
     """
     lines = _grid_runs(model)
-    prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin)
+    prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin, blur_init=blur_init)
     ok = np.isfinite(prof.offset) & (prof.snr >= min_snr) & (prof.se < 1.0)
     pts = prof.centre + np.nan_to_num(prof.offset)[:, None] * prof.normal
     curves: dict[tuple[int, int], _Curve] = {}
@@ -900,7 +913,7 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
             if centre is not None:
                 p = _redistort(p, centre, radius, lam)
             out[cid] = _Fit(p, sig, ch.n + cvv.n, 0.0)
-    return out
+    return out, prof.blur
 
 
 def _plate_px(model: TargetModel, hom: F64) -> float:
@@ -1018,10 +1031,22 @@ def detect_optical_corners(
         plate_px = _plate_px(model, hom)
         cap = float(np.clip(0.12 * plate_px, 4.0, 12.0))
         margin = float(np.clip(0.08 * plate_px, 3.0, 9.0))
-        fits = _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
-                             quadratic=quadratic,
-                             centre=np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0])
-                             if undistort else None, radius=0.5 * math.hypot(w, h))
+        centre = np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0]) if undistort else None
+
+        def grid(cap: float, margin: float, blur: float | None = None, hom: F64 = hom,
+                 centre: F64 | None = centre) -> tuple[dict[str, _Fit], float | None]:
+            return _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
+                                 quadratic=quadratic, centre=centre,
+                                 radius=0.5 * math.hypot(w, h), blur_init=blur)
+
+        fits, blur = grid(cap, margin)
+        if blur is not None and (_CAP_BLURS * blur > cap or _MARGIN_BLURS * blur > margin):
+            # hazy water blurs the edges more than the windows sized for a plate allow
+            # (forward scattering grows with distance): widen them to the blur, within
+            # what the plates leave, and fit again
+            cap = float(min(max(cap, _CAP_BLURS * blur), 0.4 * plate_px))
+            margin = float(min(max(margin, _MARGIN_BLURS * blur), 0.3 * plate_px))
+            fits, _ = grid(cap, margin, blur)
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
     if len(good) >= 4:
         src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
