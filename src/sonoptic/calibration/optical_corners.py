@@ -256,7 +256,7 @@ def _label(model: TargetModel, img: F32, quad: F64) -> tuple[F64, float]:
 
 # --------------------------------------------------------------------------- refinement
 #: Edge blur widths (pixels) the step model tries.
-_STEP_SIGMAS = (0.8, 1.8, 3.5)
+_STEP_SIGMAS = (0.8, 1.8, 3.5, 7.0)
 _LAST_SIGMA: list[F64] = [np.zeros(0)]
 
 
@@ -488,6 +488,7 @@ class _Profiles:
     se: F64                       # (N,) standard error of ``offset``
     snr: F64                      # (N,) edge contrast over the fit's noise
     blur: float | None = None     # the image's edge blur (px), from its single edges
+    widen: bool = False           # the blur asks for wider windows: only single edges fitted
 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
@@ -601,7 +602,95 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     return off, se, snr, np.exp(theta[:, -1])
 
 
+def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
+              sigma: float, step: float = 1.0) -> tuple[F64, F64, F64]:
+    """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
+    profile: ``a + sum_k [b_k Phi((s - u - d_k) / sigma) + c_k Phi((s - u - d_k) / 0.5)]``
+    with ``d = (0, sep)`` and the blur fixed; only the offset ``u`` of the first edge is
+    free.
+
+    Under a blur comparable to the band's width its two edges merge into one bump whose
+    centre is well determined but whose width is not: with both offsets free their
+    difference takes up the noise (0.4-1.3 px standard errors in hazy water). The width
+    comes from the phantom description through the homography. ``u`` is found by a
+    coarse then a fine scan (levels linear, per channel), the minimum located by a
+    parabola; its standard error from the curvature of the residual. Returns the offset
+    (NaN when rejected), its standard error and the first edge's contrast-to-noise ratio.
+    """
+    from scipy.special import ndtr
+
+    n = centre.shape[0]
+    s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
+    w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
+    tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
+    col = np.zeros((n, s.size, 3))
+    for a in (-2.0, -1.0, 0.0, 1.0, 2.0):
+        pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
+        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
+    col /= 5.0
+    sharp = 0.5
+    yy = np.einsum("ns,nsc,nsc->n", w, col, col)
+
+    def scan(u: F64) -> tuple[F64, F64]:
+        """SSE (N, G) and linear levels (N, G, 5, 3) at offsets ``u`` (N, G)."""
+        d1 = s[None, None, :] - u[:, :, None]                          # (N, G, S)
+        d2 = d1 - sep[:, None, None]
+        x = np.stack([np.ones_like(d1), ndtr(d1 / sigma), ndtr(d2 / sigma), ndtr(d1 / sharp),
+                      ndtr(d2 / sharp)], axis=-1)                      # (N, G, S, 5)
+        xw = np.swapaxes(x * w[:, None, :, None], 2, 3)                # (N, G, 5, S)
+        xtx = xw @ x + 1e-7 * np.eye(5)
+        xty = xw @ col[:, None]                                        # (N, G, 5, 3)
+        lin = np.linalg.solve(xtx, xty)
+        sse = yy[:, None] - (lin * xty).sum(axis=(2, 3))
+        return sse, lin
+
+    # the first edge's offset, scanned where both edges stay inside the window
+    u_lo = lo + 0.5 - np.minimum(sep, 0.0)
+    u_hi = hi - 0.5 - np.maximum(sep, 0.0)
+    rows = np.arange(n)
+    # coarse to fine: offsets across the window, then about the best so far
+    du = (u_hi - u_lo) / (_BAND_SCAN[0] - 1)
+    uf = u_lo[:, None] + np.linspace(0.0, 1.0, _BAND_SCAN[0])[None, :] * (u_hi - u_lo)[:, None]
+    sse, lin = scan(uf)
+    for n_g in _BAND_SCAN[1:]:
+        fine = np.linspace(-1.0, 1.0, n_g)
+        uf = uf[rows, np.argmin(sse, axis=1)][:, None] + fine[None, :] * du[:, None]
+        du = du * (fine[1] - fine[0])
+        sse, lin = scan(uf)
+    h_u: F64 | float = du
+    k = np.ones(n, int)
+    for _ in range(2):
+        # a parabola through the best three, then through three 0.1 px apart about its
+        # minimum (the offset and the curvature, whence the standard error)
+        k = np.clip(np.argmin(sse, axis=1), 1, sse.shape[1] - 2)
+        y0, y1, y2 = sse[rows, k - 1], sse[rows, k], sse[rows, k + 1]
+        den = y0 - 2 * y1 + y2
+        good = den > 0
+        shift = np.clip(np.where(good, 0.5 * (y0 - y2) / np.where(good, den, 1.0), 0.0), -1, 1)
+        off = uf[rows, k] + shift * h_u
+        if isinstance(h_u, float):
+            break
+        h_u = 0.1
+        uf = off[:, None] + np.array([-0.1, 0.0, 0.1])[None, :]
+        sse, lin = scan(uf)
+    sse0 = y1 - 0.25 * (y0 - y2) * shift
+    dof = np.maximum(3 * w.sum(axis=1) - 16, 1.0)
+    var = np.maximum(sse0, 1e-12) / dof
+    curv = np.where(good, den / np.maximum(h_u * h_u, 1e-12), np.nan)   # d2 SSE / du2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        se = np.sqrt(2.0 * var / curv)
+    lk = lin[rows, k]                                                   # (N, 5, 3)
+    contrast = np.linalg.norm(lk[:, 1, :] + lk[:, 3, :], axis=1)
+    snr = contrast / np.sqrt(var)
+    bad = ~good | (off < u_lo) | (off > u_hi) | ~np.isfinite(off)
+    off[bad] = np.nan
+    se[bad] = np.nan
+    return off, se, snr
+
+
 _PER_PLATE = 6
+_BAND_TIED = True
+_BAND_SCAN = (25, 9)
 _PASSES = 1
 #: Largest edge blur (sigma, px) the profile model fits.
 _MAX_BLUR_PX = 40.0
@@ -613,6 +702,11 @@ _CAP_BLURS, _MARGIN_BLURS = 3.0, 2.5
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
 _SIGMA_SCALE = 1.1
+
+
+def _widen(blur: float | None, cap: float, margin: float) -> bool:
+    """Whether an edge blur ``blur`` (px) needs wider profile windows or corner gaps."""
+    return blur is not None and (_CAP_BLURS * blur > cap or _MARGIN_BLURS * blur > margin)
 
 
 def _grid_runs(model: TargetModel) -> list[tuple[int, int, list[tuple[int, int]]]]:
@@ -656,8 +750,13 @@ def _line_plane(model: TargetModel, axis: int, idx: int, t: F64) -> F64:
 
 def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         tuple[int, int, list[tuple[int, int]]]], *, cap: float, margin: float,
-        blur_init: float | None = None) -> _Profiles:
-    """Sample and fit edge profiles along every run of every grid line."""
+        blur_init: float | None = None, probe: bool = False) -> _Profiles:
+    """Sample and fit edge profiles along every run of every grid line.
+
+    With ``probe``, the fit stops after the single edges when their blur asks for wider
+    windows than ``cap`` and ``margin`` (see :func:`_widen`), for the caller to sample
+    again.
+    """
     h, w = img.shape[:2]
     bu, bv = model.breaks_u, model.breaks_v_top_down
     edge_sets: dict[tuple[int, int], set[int]] = {}
@@ -732,13 +831,22 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         for k in np.unique(k_of):
             sel = np.flatnonzero(k_of == k)
             start = np.array([rec["init"][i] for i in sel], dtype=np.float64)
-            o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel], start,
-                                      sigma=blur if k > 1 else None,
-                                      sigma_init=blur_init or 1.5)
+            if k == 2 and blur is not None and _BAND_TIED:
+                # the frame band: its width is known, only its position is fitted
+                o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
+                                    start[:, 1] - start[:, 0], sigma=blur)
+                sig = np.full(sel.size, blur)
+            else:
+                o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
+                                          start, sigma=blur if k > 1 else None,
+                                          sigma_init=blur_init or 1.5)
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
                 blur = float(np.median(sig[good])) if good.sum() >= 5 else None
+                if probe and _widen(blur, cap, margin):
+                    return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr,
+                                     off, se, snr, blur, widen=True)
         return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr, off, se, snr,
                          blur)
     return _Profiles(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), off, se, snr)
@@ -849,7 +957,8 @@ def _straightest(pts: F64, w: F64, line: NDArray[np.int64], dirs: F64, centre: F
 def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
                   min_snr: float, quadratic: bool, min_support: int = 2,
                   centre: F64 | None = None, radius: float = 1.0,
-                  blur_init: float | None = None) -> tuple[dict[str, _Fit], float | None]:
+                  blur_init: float | None = None, probe: bool = False
+                  ) -> tuple[dict[str, _Fit], float | None]:
     """Every corner as the intersection of its two whole grid lines (see the module notes),
     and the image's edge blur (px; None when too few single edges showed it).
 
@@ -858,7 +967,10 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
     straightest, the lines are fitted and intersected there and the corners mapped back.
     """
     lines = _grid_runs(model)
-    prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin, blur_init=blur_init)
+    prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin, blur_init=blur_init,
+                          probe=probe)
+    if prof.widen:
+        return {}, prof.blur
     ok = np.isfinite(prof.offset) & (prof.snr >= min_snr) & (prof.se < 1.0)
     pts = prof.centre + np.nan_to_num(prof.offset)[:, None] * prof.normal
     curves: dict[tuple[int, int], _Curve] = {}
@@ -1034,13 +1146,14 @@ def detect_optical_corners(
         centre = np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0]) if undistort else None
 
         def grid(cap: float, margin: float, blur: float | None = None, hom: F64 = hom,
-                 centre: F64 | None = centre) -> tuple[dict[str, _Fit], float | None]:
+                 centre: F64 | None = centre, probe: bool = False
+                 ) -> tuple[dict[str, _Fit], float | None]:
             return _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
                                  quadratic=quadratic, centre=centre,
-                                 radius=0.5 * math.hypot(w, h), blur_init=blur)
+                                 radius=0.5 * math.hypot(w, h), blur_init=blur, probe=probe)
 
-        fits, blur = grid(cap, margin)
-        if blur is not None and (_CAP_BLURS * blur > cap or _MARGIN_BLURS * blur > margin):
+        fits, blur = grid(cap, margin, probe=True)
+        if blur is not None and _widen(blur, cap, margin):
             # hazy water blurs the edges more than the windows sized for a plate allow
             # (forward scattering grows with distance): widen them to the blur, within
             # what the plates leave, and fit again
