@@ -488,12 +488,24 @@ class _Profiles:
     se: F64                       # (N,) standard error of ``offset``
     snr: F64                      # (N,) edge contrast over the fit's noise
     blur: float | None = None     # the image's edge blur (px), from its single edges
-    widen: bool = False           # the blur asks for wider windows: only single edges fitted
+    widen: bool = False           # a probe for the blur: only single edges fitted
+
+
+def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> F64:
+    """Colours (N, S, 3) at offsets ``s`` along ``normal`` from every centre, averaged
+    over the ``2 * along + 1`` lines 1 px apart along the edge."""
+    n = centre.shape[0]
+    tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
+    col = np.zeros((n, s.size, 3))
+    for a in range(-along, along + 1):
+        pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
+        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
+    return col / (2 * along + 1)
 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
                *, sigma: float | None = None, sigma_init: float = 1.5, step: float = 1.0,
-               iters: int = 5) -> tuple[F64, F64, F64, F64]:
+               iters: int = 5, along: int = 2) -> tuple[F64, F64, F64, F64]:
     """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
 
     ``init`` (N, K) holds the starting edge offsets (the first one is the edge sought,
@@ -509,12 +521,7 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     n, k_e = init.shape
     s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
     w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
-    tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
-    col = np.zeros((n, s.size, 3))
-    for a in (-2.0, -1.0, 0.0, 1.0, 2.0):
-        pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
-        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
-    col /= 5.0
+    col = _profile_colours(img, centre, normal, s, along)
     n_lin = 1 + 2 * k_e
     n_par = 3 * n_lin + k_e + 1
     sharp = 0.5  # the unblurred part of an edge (backscatter veil, pixel footprint)
@@ -603,7 +610,7 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
 
 
 def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
-              sigma: float, step: float = 1.0) -> tuple[F64, F64, F64]:
+              sigma: float, step: float = 1.0, along: int = 2) -> tuple[F64, F64, F64]:
     """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
     profile: ``a + sum_k [b_k Phi((s - u - d_k) / sigma) + c_k Phi((s - u - d_k) / 0.5)]``
     with ``d = (0, sep)`` and the blur fixed; only the offset ``u`` of the first edge is
@@ -622,12 +629,7 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     n = centre.shape[0]
     s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
     w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
-    tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
-    col = np.zeros((n, s.size, 3))
-    for a in (-2.0, -1.0, 0.0, 1.0, 2.0):
-        pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
-        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
-    col /= 5.0
+    col = _profile_colours(img, centre, normal, s, along)
     sharp = 0.5
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
 
@@ -690,8 +692,12 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
 
 _PER_PLATE = 6
 _BAND_TIED = True
+_ALONG_MAX = 50
 _BAND_SCAN = (25, 9)
-_PASSES = 1
+_PASSES = 3
+#: A grid pass is repeated when the homography through its corners moves the predicted
+#: nodes by more than this fraction of the profile half-window.
+_REPASS_CAPS = 0.2
 #: Largest edge blur (sigma, px) the profile model fits.
 _MAX_BLUR_PX = 40.0
 #: Profile windows and the gap they keep from a corner, in units of the image's edge
@@ -753,9 +759,7 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         blur_init: float | None = None, probe: bool = False) -> _Profiles:
     """Sample and fit edge profiles along every run of every grid line.
 
-    With ``probe``, the fit stops after the single edges when their blur asks for wider
-    windows than ``cap`` and ``margin`` (see :func:`_widen`), for the caller to sample
-    again.
+    With ``probe``, only the single edges are fitted (for the image's blur).
     """
     h, w = img.shape[:2]
     bu, bv = model.breaks_u, model.breaks_v_top_down
@@ -764,6 +768,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         edge_sets[(axis, idx)] = {g for a, b in runs for g in range(a, b + 1)}
     rec: dict[str, list[Any]] = {k: [] for k in ("line", "c", "n", "lo", "hi", "init")}
     spacing = max(4.0, _plate_px(model, hom) / _PER_PLATE)
+    # every profile averages the lines along the edge up to its neighbours' (all pixels)
+    along = int(min(max(2, round(0.5 * spacing - 0.5)), _ALONG_MAX))
     for li, (axis, idx, runs) in enumerate(lines):
         brk = bu if axis == 0 else bv
         other = bv if axis == 0 else bu
@@ -834,17 +840,17 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             if k == 2 and blur is not None and _BAND_TIED:
                 # the frame band: its width is known, only its position is fitted
                 o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
-                                    start[:, 1] - start[:, 0], sigma=blur)
+                                    start[:, 1] - start[:, 0], sigma=blur, along=along)
                 sig = np.full(sel.size, blur)
             else:
                 o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
                                           start, sigma=blur if k > 1 else None,
-                                          sigma_init=blur_init or 1.5)
+                                          sigma_init=blur_init or 1.5, along=along)
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
                 blur = float(np.median(sig[good])) if good.sum() >= 5 else None
-                if probe and _widen(blur, cap, margin):
+                if probe:
                     return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr,
                                      off, se, snr, blur, widen=True)
         return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr, off, se, snr,
@@ -1141,34 +1147,50 @@ def detect_optical_corners(
     fits = {c: f for c, f in _refine(model, img, hom, interior or nodes, half_cap=25.0).items()
             if f.rms <= max_line_rms_px}
     good: dict[str, _Fit] = {}
-    for _ in range(_PASSES):
+    blur: float | None = None
+    centre = np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0]) if undistort else None
+    uv_nodes = np.array([model.node_uv(i, j) for _c, i, j in nodes])
+    cap = 4.0
+    for it in range(_PASSES):
         if len(fits) >= 4:
             src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
             dst_p = np.array([fits[c].uv for c, _, _ in nodes if c in fits])
             h1, _ = cv2.findHomography(src_p, dst_p, cv2.RANSAC if len(fits) > 6 else 0, 2.0)
             if h1 is not None:
-                hom = np.asarray(h1, dtype=np.float64)
+                h1 = np.asarray(h1, dtype=np.float64)
+                # the grid corners moved the homography less than the windows tolerate:
+                # the grid lines were sampled where they are
+                if it and float(np.abs(_apply_h(h1, uv_nodes) - _apply_h(hom, uv_nodes)
+                                       ).max()) < _REPASS_CAPS * cap:
+                    break
+                hom = h1
+        elif it:
+            break
         plate_px = _plate_px(model, hom)
-        cap = float(np.clip(0.12 * plate_px, 4.0, 12.0))
-        margin = float(np.clip(0.08 * plate_px, 3.0, 9.0))
-        centre = np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0]) if undistort else None
+        cap0 = float(np.clip(0.12 * plate_px, 4.0, 12.0))
+        margin0 = float(np.clip(0.08 * plate_px, 3.0, 9.0))
+        cap, margin = cap0, margin0
 
         def grid(cap: float, margin: float, blur: float | None = None, hom: F64 = hom,
-                 centre: F64 | None = centre, probe: bool = False
-                 ) -> tuple[dict[str, _Fit], float | None]:
+                 probe: bool = False) -> tuple[dict[str, _Fit], float | None]:
             return _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
                                  quadratic=quadratic, centre=centre,
                                  radius=0.5 * math.hypot(w, h), blur_init=blur, probe=probe)
 
-        fits, blur = grid(cap, margin, probe=True)
-        if blur is not None and _widen(blur, cap, margin):
-            # hazy water blurs the edges more than the windows sized for a plate allow
-            # (forward scattering grows with distance): widen them to the blur, within
-            # what the plates leave, and fit again
-            cap = float(min(max(cap, _CAP_BLURS * blur), 0.4 * plate_px))
-            margin = float(min(max(margin, _MARGIN_BLURS * blur), 0.3 * plate_px))
-            fits, _ = grid(cap, margin, blur)
+        if blur is None:
+            # the image's edge blur, from single edges in windows as wide as the plates
+            # allow: hazy water blurs them more than windows sized for a plate hold
+            # (forward scattering grows with distance; a blur measured in too narrow a
+            # window comes out too small)
+            _, blur = grid(0.4 * plate_px, 0.3 * plate_px, probe=True)
+        if _widen(blur, cap, margin):
+            assert blur is not None
+            cap = float(min(max(cap0, _CAP_BLURS * blur), 0.4 * plate_px))
+            margin = float(min(max(margin0, _MARGIN_BLURS * blur), 0.3 * plate_px))
+        fits, b = grid(cap, margin, blur)
+        blur = b or blur
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
+        fits = good
     if len(good) >= 4:
         src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
         dst_p = np.array([good[c].uv for c, _, _ in nodes if c in good])
