@@ -1155,9 +1155,9 @@ def detect_optical_corners(
         if len(fits) >= 4:
             src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
             dst_p = np.array([fits[c].uv for c, _, _ in nodes if c in fits])
-            h1, _ = cv2.findHomography(src_p, dst_p, cv2.RANSAC if len(fits) > 6 else 0, 2.0)
-            if h1 is not None:
-                h1 = np.asarray(h1, dtype=np.float64)
+            h_raw, _ = cv2.findHomography(src_p, dst_p, cv2.RANSAC if len(fits) > 6 else 0, 2.0)
+            if h_raw is not None:
+                h1 = np.asarray(h_raw, dtype=np.float64)
                 # the grid corners moved the homography less than the windows tolerate:
                 # the grid lines were sampled where they are
                 if it and float(np.abs(_apply_h(h1, uv_nodes) - _apply_h(hom, uv_nodes)
