@@ -1156,8 +1156,16 @@ def detect_optical_corners(
             src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
             dst_p = np.array([fits[c].uv for c, _, _ in nodes if c in fits])
             h_raw, _ = cv2.findHomography(src_p, dst_p, cv2.RANSAC if len(fits) > 6 else 0, 2.0)
-            if h_raw is not None:
-                h1 = np.asarray(h_raw, dtype=np.float64)
+            h1: F64 | None = (np.asarray(h_raw, dtype=np.float64) if h_raw is not None
+                              else None)
+            # a few wrong corners can give a degenerate fit: it must keep the target's
+            # shape where the homography so far put it (within half a plate)
+            if h1 is not None and not (
+                    np.all(np.isfinite(_apply_h(h1, uv_nodes)))
+                    and float(np.abs(_apply_h(h1, uv_nodes) - _apply_h(hom, uv_nodes)).max())
+                    < 0.5 * _plate_px(model, hom) and _plate_px(model, h1) > 4.0):
+                h1 = None
+            if h1 is not None:
                 # the grid corners moved the homography less than the windows tolerate:
                 # the grid lines were sampled where they are
                 if it and float(np.abs(_apply_h(h1, uv_nodes) - _apply_h(hom, uv_nodes)
