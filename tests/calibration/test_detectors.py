@@ -12,7 +12,7 @@ from sonoptic.calibration.phantom import TargetModel
 from sonoptic.calibration.points import read_points
 from sonoptic.calibration.sonar_corners import detect_sonar_corners
 from sonoptic.sim import Phantom, PhantomPose, Scene, corner_table, place_phantom, simulate_pose
-from sonoptic.sim.scene import WATER_PRESETS, Rig
+from sonoptic.sim.scene import WATER_PRESETS, Rig, Water
 
 SIZE = (1280, 720)
 
@@ -148,6 +148,39 @@ def test_optical_corners_clear_water_and_other_layout():
     assert e.max() < 1.5  # labelled from the new layout, not the default one
     assert np.sqrt(np.mean(e ** 2)) <= 0.3
     assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids(ph)
+
+
+#: A harbour water (the rigs benchmark's): green, low contrast, forward scattering
+#: 1 mrad/m -- an edge blur of 3-4 px at 5-5.5 m in a 960 x 540 frame, the frame band
+#: (5 px) merged into one bump.
+HARBOUR = Water(attenuation_per_m_rgb=(0.70, 0.20, 0.30),
+                backscatter_per_m_rgb=(0.40, 0.22, 0.28),
+                veiling_light_rgb=(0.03, 0.32, 0.24), downwelling_per_m_rgb=(0.6, 0.15, 0.25),
+                forward_scatter_mrad_per_m=1.0, volume_backscatter=0.004,
+                sound_speed_mps=1505.0)
+
+
+def test_optical_corners_hazy_harbour_water():
+    """Forward-scatter blur comparable to the frame band and the corner gaps: the band's
+    known width, blur-sized windows and the grid's own homography keep the corners (the
+    plate-sized windows found 70 % of them, some 4 px off)."""
+    scene = Scene(water=HARBOUR)
+    poses = [PhantomPose(depth_m=1.9, distance_m=5.0, rotation_deg=30.0),
+             PhantomPose(depth_m=1.9, distance_m=5.5, rotation_deg=45.0)]
+    errs, n_vis = [], 0
+    for k, pose in enumerate(poses):
+        fr = simulate_pose(scene, pose, index=k, seed=3, camera_size=(960, 540),
+                           n_elevation_samples=8)
+        for cam in ("camera1", "camera2"):
+            res = detect_optical_corners(fr.images[cam])
+            vis, _inner, err = _score(fr, res, cam)
+            n_vis += len(vis)
+            errs += list(err.values())
+            assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
+    e = np.asarray(errs)
+    assert e.size >= 0.95 * n_vis
+    assert e.max() < 1.5  # no corner reported where it is not
+    assert np.sqrt(np.mean(e ** 2)) <= 0.4
 
 
 def test_optical_corners_cut_by_the_image_edge(frames):

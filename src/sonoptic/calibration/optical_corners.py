@@ -1159,11 +1159,11 @@ def detect_optical_corners(
             h1: F64 | None = (np.asarray(h_raw, dtype=np.float64) if h_raw is not None
                               else None)
             # a few wrong corners can give a degenerate fit: it must keep the target's
-            # shape where the homography so far put it (within half a plate)
+            # size (within a factor 2) and orientation
             if h1 is not None and not (
                     np.all(np.isfinite(_apply_h(h1, uv_nodes)))
-                    and float(np.abs(_apply_h(h1, uv_nodes) - _apply_h(hom, uv_nodes)).max())
-                    < 0.5 * _plate_px(model, hom) and _plate_px(model, h1) > 4.0):
+                    and 0.5 < _plate_px(model, h1) / max(_plate_px(model, hom), 1e-9) < 2.0
+                    and np.linalg.det(h1[:2, :2]) * np.linalg.det(hom[:2, :2]) > 0):
                 h1 = None
             if h1 is not None:
                 # the grid corners moved the homography less than the windows tolerate:
