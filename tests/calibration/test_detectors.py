@@ -163,12 +163,13 @@ HARBOUR = Water(attenuation_per_m_rgb=(0.70, 0.20, 0.30),
 def test_optical_corners_hazy_harbour_water():
     """Forward-scatter blur comparable to the frame band and the corner gaps: the band's
     known width, blur-sized windows and the grid's own homography keep the corners (the
-    plate-sized windows found 70 % of them, some 4 px off)."""
+    plate-sized windows found 73 % of them, one 4.1 px off)."""
     scene = Scene(water=HARBOUR)
-    poses = [PhantomPose(depth_m=1.9, distance_m=5.0, rotation_deg=30.0),
-             PhantomPose(depth_m=1.9, distance_m=5.5, rotation_deg=45.0)]
+    poses = {1: PhantomPose(depth_m=1.9, distance_m=5.0, rotation_deg=30.0),
+             2: PhantomPose(depth_m=1.9, distance_m=5.5, rotation_deg=45.0),
+             4: PhantomPose(depth_m=1.9, distance_m=5.0, rotation_deg=-30.0)}
     errs, n_vis = [], 0
-    for k, pose in enumerate(poses):
+    for k, pose in poses.items():
         fr = simulate_pose(scene, pose, index=k, seed=3, camera_size=(960, 540),
                            n_elevation_samples=8)
         for cam in ("camera1", "camera2"):
@@ -180,7 +181,7 @@ def test_optical_corners_hazy_harbour_water():
     e = np.asarray(errs)
     assert e.size >= 0.95 * n_vis
     assert e.max() < 1.5  # no corner reported where it is not
-    assert np.sqrt(np.mean(e ** 2)) <= 0.4
+    assert np.sqrt(np.mean(e ** 2)) <= 0.35
 
 
 def test_optical_corners_cut_by_the_image_edge(frames):
