@@ -697,7 +697,7 @@ _BAND_SCAN = (25, 9)
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.
-_REPASS_CAPS = 0.2
+_REPASS_CAPS = 0.1
 #: Largest edge blur (sigma, px) the profile model fits.
 _MAX_BLUR_PX = 40.0
 #: Profile windows and the gap they keep from a corner, in units of the image's edge
