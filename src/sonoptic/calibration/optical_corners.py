@@ -1002,24 +1002,18 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
         curves[(axis, idx)] = cv_
         support[(axis, idx)] = (pts[sel], np.flatnonzero(sel))
     plate_px = _plate_px(model, hom)
-    ni, nj = model.node_shape
     out: dict[str, _Fit] = {}
     for cid, i, j in model.corner_nodes():
         ch, cvv = curves.get((0, i)), curves.get((1, j))
         if ch is None or cvv is None:
             continue
         p = _apply_h(hom, model.node_uv(i, j)[None])[0]
-        # local evidence: confirmed edge samples near the node on both lines, within a
-        # third of the plates next to it (perspective: their own size, not the target's
-        # smallest) beyond the gap the profiles keep from the corner
-        n_near = []
-        for axis, key in ((0, (0, i)), (1, (1, j))):
-            nb = [(i, j + d) if axis == 0 else (i + d, j) for d in (-1, 1)]
-            sides = [float(np.linalg.norm(_apply_h(hom, model.node_uv(a, b)[None])[0] - p))
-                     for a, b in nb if 0 <= a < ni and 0 <= b < nj]
-            near = 0.3 * max(sides + [plate_px]) + margin + 2.0
-            n_near.append(int((np.linalg.norm(support[key][0] - p, axis=1) < near).sum()))
-        if min(n_near) < min_support:
+        # local evidence: confirmed edge samples near the node on both lines (beyond the
+        # gap the profiles keep from it, the first two samples: they are at most a sixth
+        # of a plate apart)
+        near = 0.25 * plate_px + margin + 2.0
+        if min(int((np.linalg.norm(support[(0, i)][0] - p, axis=1) < near).sum()),
+               int((np.linalg.norm(support[(1, j)][0] - p, axis=1) < near).sum())) < min_support:
             continue
         if centre is not None:
             p = _undistort(p[None], centre, radius, lam)[0]
