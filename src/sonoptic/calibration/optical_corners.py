@@ -16,14 +16,18 @@ Method
    through them predicts every grid line of the target.
 4. *Whole-grid refinement*: along every grid line of the target (each plate edge, the
    mosaic border and the frame's outer edge), wherever two different cells flank it,
-   edge-normal colour profiles are sampled (averaged over five lines along the edge, in
-   linear intensity). Each profile is fitted by a model of blurred steps
+   edge-normal colour profiles are sampled (averaged over every line along the edge up to
+   the next profile, in linear intensity; windows and corner gaps sized to the image's
+   edge blur). Each profile is fitted by a model of blurred steps
    ``a + sum_k [b_k Phi((s - s_k) / sigma) + c_k Phi((s - s_k) / 0.5)]`` per colour
    channel (levels per channel, positions shared; the unblurred part models the
    backscatter veil that forward scattering does not blur) by variable-projection
    Gauss-Newton. A profile crossing the thin frame band holds both of its edges
    (mosaic border and outer edge, 7-15 px apart), with the blur fixed at the one the
-   image's single edges show. Lens distortion curves the grid lines (straight lines fitted
+   image's single edges show and their distance at the band's width through the
+   homography (:func:`_fit_band`). The grid pass is repeated through the homography of
+   its own corners while that moves the target's nodes by more than a tenth of a window.
+   Lens distortion curves the grid lines (straight lines fitted
    in the distorted image pulled the corners inwards, a -0.06 % scale), so the edge
    points are undistorted with the one-parameter division model (about the image
    centre) that makes all grid lines straightest. Robust, weighted parabola fits through
@@ -32,10 +36,11 @@ Method
    its two curves, mapped back into the image, so border and frame corners inherit the
    accuracy of the whole edges.
 5. A corner is *found* only when both of its lines carry at least two confirmed edge
-   profiles within a third of a plate of it (contrast above ``min_snr`` times the fit's
-   noise) and it lies where the homography through all found corners expects it; every
-   other corner the layout defines is reported in ``missing`` (or ``outside`` when it
-   falls outside the image) -- never guessed.
+   profiles within a quarter of a plate beyond the gap the profiles keep from it
+   (contrast above ``min_snr`` times the fit's noise) and it lies where the homography
+   through all found corners expects it; every other corner the layout defines is
+   reported in ``missing`` (or ``outside`` when it falls outside the image) -- never
+   guessed.
 
 References
 ----------
@@ -691,8 +696,11 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
 
 
 _PER_PLATE = 6
+#: Fit the frame band with its known width (False: both of its edges free).
 _BAND_TIED = True
+#: Most lines (each side) a profile averages along its edge.
 _ALONG_MAX = 50
+#: Offsets scanned by the band fit: across the window, then about the best.
 _BAND_SCAN = (25, 9)
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
