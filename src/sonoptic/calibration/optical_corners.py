@@ -16,14 +16,18 @@ Method
    through them predicts every grid line of the target.
 4. *Whole-grid refinement*: along every grid line of the target (each plate edge, the
    mosaic border and the frame's outer edge), wherever two different cells flank it,
-   edge-normal colour profiles are sampled (averaged over five lines along the edge, in
-   linear intensity). Each profile is fitted by a model of blurred steps
+   edge-normal colour profiles are sampled (averaged over every line along the edge up to
+   the next profile, in linear intensity; windows and corner gaps sized to the image's
+   edge blur). Each profile is fitted by a model of blurred steps
    ``a + sum_k [b_k Phi((s - s_k) / sigma) + c_k Phi((s - s_k) / 0.5)]`` per colour
    channel (levels per channel, positions shared; the unblurred part models the
    backscatter veil that forward scattering does not blur) by variable-projection
    Gauss-Newton. A profile crossing the thin frame band holds both of its edges
    (mosaic border and outer edge, 7-15 px apart), with the blur fixed at the one the
-   image's single edges show. Lens distortion curves the grid lines (straight lines fitted
+   image's single edges show and their distance at the band's width through the
+   homography (:func:`_fit_band`). The grid pass is repeated through the homography of
+   its own corners while that moves the target's nodes by more than a tenth of a window.
+   Lens distortion curves the grid lines (straight lines fitted
    in the distorted image pulled the corners inwards, a -0.06 % scale), so the edge
    points are undistorted with the one-parameter division model (about the image
    centre) that makes all grid lines straightest. Robust, weighted parabola fits through
@@ -32,10 +36,11 @@ Method
    its two curves, mapped back into the image, so border and frame corners inherit the
    accuracy of the whole edges.
 5. A corner is *found* only when both of its lines carry at least two confirmed edge
-   profiles within a third of a plate of it (contrast above ``min_snr`` times the fit's
-   noise) and it lies where the homography through all found corners expects it; every
-   other corner the layout defines is reported in ``missing`` (or ``outside`` when it
-   falls outside the image) -- never guessed.
+   profiles within a quarter of a plate beyond the gap the profiles keep from it
+   (contrast above ``min_snr`` times the fit's noise) and it lies where the homography
+   through all found corners expects it; every other corner the layout defines is
+   reported in ``missing`` (or ``outside`` when it falls outside the image) -- never
+   guessed.
 
 References
 ----------
@@ -256,7 +261,7 @@ def _label(model: TargetModel, img: F32, quad: F64) -> tuple[F64, float]:
 
 # --------------------------------------------------------------------------- refinement
 #: Edge blur widths (pixels) the step model tries.
-_STEP_SIGMAS = (0.8, 1.8, 3.5)
+_STEP_SIGMAS = (0.8, 1.8, 3.5, 7.0)
 _LAST_SIGMA: list[F64] = [np.zeros(0)]
 
 
@@ -487,11 +492,25 @@ class _Profiles:
     offset: F64                   # (N,) fitted edge offset along ``normal`` (NaN: rejected)
     se: F64                       # (N,) standard error of ``offset``
     snr: F64                      # (N,) edge contrast over the fit's noise
+    blur: float | None = None     # the image's edge blur (px), from its single edges
+    widen: bool = False           # a probe for the blur: only single edges fitted
+
+
+def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> F64:
+    """Colours (N, S, 3) at offsets ``s`` along ``normal`` from every centre, averaged
+    over the ``2 * along + 1`` lines 1 px apart along the edge."""
+    n = centre.shape[0]
+    tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
+    col = np.zeros((n, s.size, 3))
+    for a in range(-along, along + 1):
+        pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
+        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
+    return col / (2 * along + 1)
 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
-               *, sigma: float | None = None, step: float = 1.0, iters: int = 5
-               ) -> tuple[F64, F64, F64, F64]:
+               *, sigma: float | None = None, sigma_init: float = 1.5, step: float = 1.0,
+               iters: int = 5, along: int = 2) -> tuple[F64, F64, F64, F64]:
     """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
 
     ``init`` (N, K) holds the starting edge offsets (the first one is the edge sought,
@@ -499,19 +518,15 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     the offsets and the common blur ``sigma`` are shared by the channels, the levels
     ``a``, ``b_k`` are per channel. Levenberg-Marquardt, vectorized over the profiles.
     Returns the first offset, its standard error, the contrast-to-noise ratio of the
-    first edge and the blur (all (N,)); ``sigma`` fixes the blur (else it is fitted).
+    first edge and the blur (all (N,)); ``sigma`` fixes the blur (else it is fitted,
+    from ``sigma_init``).
     """
     from scipy.special import ndtr
 
     n, k_e = init.shape
     s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
     w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
-    tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
-    col = np.zeros((n, s.size, 3))
-    for a in (-2.0, -1.0, 0.0, 1.0, 2.0):
-        pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
-        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
-    col /= 5.0
+    col = _profile_colours(img, centre, normal, s, along)
     n_lin = 1 + 2 * k_e
     n_par = 3 * n_lin + k_e + 1
     sharp = 0.5  # the unblurred part of an edge (backscatter veil, pixel footprint)
@@ -536,7 +551,7 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         r = col - x @ lin
         return np.asarray(((r * r).sum(axis=2) * w).sum(axis=1), dtype=np.float64)
 
-    theta = np.concatenate([init, np.full((n, 1), math.log(sigma or 1.5))], axis=1)
+    theta = np.concatenate([init, np.full((n, 1), math.log(sigma or sigma_init))], axis=1)
     x, dens, z, dens0 = design(theta)
     lin = linear(x)
     cur = cost(x, lin)
@@ -573,7 +588,7 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         d_th[:, :k_e] = np.clip(d_th[:, :k_e], -1.0, 1.0)
         d_th[:, -1] = 0.0 if sigma else np.clip(d_th[:, -1], -0.5, 0.5)
         th_new = theta + d_th
-        th_new[:, -1] = np.clip(th_new[:, -1], math.log(0.7), math.log(8.0))
+        th_new[:, -1] = np.clip(th_new[:, -1], math.log(0.7), math.log(_MAX_BLUR_PX))
         x_new, dens_new, z_new, dens0_new = design(th_new)
         lin_new = linear(x_new)
         c_new = cost(x_new, lin_new)
@@ -599,12 +614,113 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     return off, se, snr, np.exp(theta[:, -1])
 
 
+def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
+              sigma: float, step: float = 1.0, along: int = 2) -> tuple[F64, F64, F64]:
+    """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
+    profile: ``a + sum_k [b_k Phi((s - u - d_k) / sigma) + c_k Phi((s - u - d_k) / 0.5)]``
+    with ``d = (0, sep)`` and the blur fixed; only the offset ``u`` of the first edge is
+    free.
+
+    Under a blur comparable to the band's width its two edges merge into one bump whose
+    centre is well determined but whose width is not: with both offsets free their
+    difference takes up the noise (0.4-1.3 px standard errors in hazy water). The width
+    comes from the phantom description through the homography. ``u`` is found by a
+    coarse then a fine scan (levels linear, per channel), the minimum located by a
+    parabola; its standard error from the curvature of the residual. Returns the offset
+    (NaN when rejected), its standard error and the first edge's contrast-to-noise ratio.
+    """
+    from scipy.special import ndtr
+
+    n = centre.shape[0]
+    s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
+    w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
+    col = _profile_colours(img, centre, normal, s, along)
+    sharp = 0.5
+    yy = np.einsum("ns,nsc,nsc->n", w, col, col)
+
+    def scan(u: F64) -> tuple[F64, F64]:
+        """SSE (N, G) and linear levels (N, G, 5, 3) at offsets ``u`` (N, G)."""
+        d1 = s[None, None, :] - u[:, :, None]                          # (N, G, S)
+        d2 = d1 - sep[:, None, None]
+        x = np.stack([np.ones_like(d1), ndtr(d1 / sigma), ndtr(d2 / sigma), ndtr(d1 / sharp),
+                      ndtr(d2 / sharp)], axis=-1)                      # (N, G, S, 5)
+        xw = np.swapaxes(x * w[:, None, :, None], 2, 3)                # (N, G, 5, S)
+        xtx = xw @ x + 1e-7 * np.eye(5)
+        xty = xw @ col[:, None]                                        # (N, G, 5, 3)
+        lin = np.linalg.solve(xtx, xty)
+        sse = yy[:, None] - (lin * xty).sum(axis=(2, 3))
+        return sse, lin
+
+    # the first edge's offset, scanned where both edges stay inside the window
+    u_lo = lo + 0.5 - np.minimum(sep, 0.0)
+    u_hi = hi - 0.5 - np.maximum(sep, 0.0)
+    rows = np.arange(n)
+    # coarse to fine: offsets across the window, then about the best so far
+    du = (u_hi - u_lo) / (_BAND_SCAN[0] - 1)
+    uf = u_lo[:, None] + np.linspace(0.0, 1.0, _BAND_SCAN[0])[None, :] * (u_hi - u_lo)[:, None]
+    sse, lin = scan(uf)
+    for n_g in _BAND_SCAN[1:]:
+        fine = np.linspace(-1.0, 1.0, n_g)
+        uf = uf[rows, np.argmin(sse, axis=1)][:, None] + fine[None, :] * du[:, None]
+        du = du * (fine[1] - fine[0])
+        sse, lin = scan(uf)
+    h_u: F64 | float = du
+    k = np.ones(n, int)
+    for _ in range(2):
+        # a parabola through the best three, then through three 0.1 px apart about its
+        # minimum (the offset and the curvature, whence the standard error)
+        k = np.clip(np.argmin(sse, axis=1), 1, sse.shape[1] - 2)
+        y0, y1, y2 = sse[rows, k - 1], sse[rows, k], sse[rows, k + 1]
+        den = y0 - 2 * y1 + y2
+        good = den > 0
+        shift = np.clip(np.where(good, 0.5 * (y0 - y2) / np.where(good, den, 1.0), 0.0), -1, 1)
+        off = uf[rows, k] + shift * h_u
+        if isinstance(h_u, float):
+            break
+        h_u = 0.1
+        uf = off[:, None] + np.array([-0.1, 0.0, 0.1])[None, :]
+        sse, lin = scan(uf)
+    sse0 = y1 - 0.25 * (y0 - y2) * shift
+    dof = np.maximum(3 * w.sum(axis=1) - 16, 1.0)
+    var = np.maximum(sse0, 1e-12) / dof
+    curv = np.where(good, den / np.maximum(h_u * h_u, 1e-12), np.nan)   # d2 SSE / du2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        se = np.sqrt(2.0 * var / curv)
+    lk = lin[rows, k]                                                   # (N, 5, 3)
+    contrast = np.linalg.norm(lk[:, 1, :] + lk[:, 3, :], axis=1)
+    snr = contrast / np.sqrt(var)
+    bad = ~good | (off < u_lo) | (off > u_hi) | ~np.isfinite(off)
+    off[bad] = np.nan
+    se[bad] = np.nan
+    return off, se, snr
+
+
 _PER_PLATE = 6
-_PASSES = 1
+#: Fit the frame band with its known width (False: both of its edges free).
+_BAND_TIED = True
+#: Most lines (each side) a profile averages along its edge.
+_ALONG_MAX = 50
+#: Offsets scanned by the band fit: across the window, then about the best.
+_BAND_SCAN = (25, 9)
+_PASSES = 3
+#: A grid pass is repeated when the homography through its corners moves the predicted
+#: nodes by more than this fraction of the profile half-window.
+_REPASS_CAPS = 0.1
+#: Largest edge blur (sigma, px) the profile model fits.
+_MAX_BLUR_PX = 40.0
+#: Profile windows and the gap they keep from a corner, in units of the image's edge
+#: blur: a blurred step needs about +-3 sigma to show both of its levels, and a profile
+#: closer than ~2.5 sigma to a corner already sees the crossing edge.
+_CAP_BLURS, _MARGIN_BLURS = 3.0, 2.5
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
 _SIGMA_SCALE = 1.1
+
+
+def _widen(blur: float | None, cap: float, margin: float) -> bool:
+    """Whether an edge blur ``blur`` (px) needs wider profile windows or corner gaps."""
+    return blur is not None and (_CAP_BLURS * blur > cap or _MARGIN_BLURS * blur > margin)
 
 
 def _grid_runs(model: TargetModel) -> list[tuple[int, int, list[tuple[int, int]]]]:
@@ -647,8 +763,12 @@ def _line_plane(model: TargetModel, axis: int, idx: int, t: F64) -> F64:
 
 
 def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
-        tuple[int, int, list[tuple[int, int]]]], *, cap: float, margin: float) -> _Profiles:
-    """Sample and fit edge profiles along every run of every grid line."""
+        tuple[int, int, list[tuple[int, int]]]], *, cap: float, margin: float,
+        blur_init: float | None = None, probe: bool = False) -> _Profiles:
+    """Sample and fit edge profiles along every run of every grid line.
+
+    With ``probe``, only the single edges are fitted (for the image's blur).
+    """
     h, w = img.shape[:2]
     bu, bv = model.breaks_u, model.breaks_v_top_down
     edge_sets: dict[tuple[int, int], set[int]] = {}
@@ -656,6 +776,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         edge_sets[(axis, idx)] = {g for a, b in runs for g in range(a, b + 1)}
     rec: dict[str, list[Any]] = {k: [] for k in ("line", "c", "n", "lo", "hi", "init")}
     spacing = max(4.0, _plate_px(model, hom) / _PER_PLATE)
+    # every profile averages the lines along the edge up to its neighbours' (all pixels)
+    along = int(min(max(2, round(0.5 * spacing - 0.5)), _ALONG_MAX))
     for li, (axis, idx, runs) in enumerate(lines):
         brk = bu if axis == 0 else bv
         other = bv if axis == 0 else bu
@@ -665,7 +787,7 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             length = float(np.linalg.norm(p1 - p0))
             if length <= 2 * margin + 1:
                 continue
-            n_t = int(max(2, (length - 2 * margin) / spacing))
+            n_t = int(max(2, math.ceil((length - 2 * margin) / spacing) + 1))
             frac = np.linspace(margin / length, 1 - margin / length, n_t)
             tt = t0 + frac * (t1 - t0)
             asc = brk[-1] > brk[0]
@@ -723,13 +845,24 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         for k in np.unique(k_of):
             sel = np.flatnonzero(k_of == k)
             start = np.array([rec["init"][i] for i in sel], dtype=np.float64)
-            o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel], start,
-                                      sigma=blur if k > 1 else None)
+            if k == 2 and blur is not None and _BAND_TIED:
+                # the frame band: its width is known, only its position is fitted
+                o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
+                                    start[:, 1] - start[:, 0], sigma=blur, along=along)
+                sig = np.full(sel.size, blur)
+            else:
+                o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
+                                          start, sigma=blur if k > 1 else None,
+                                          sigma_init=blur_init or 1.5, along=along)
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
                 blur = float(np.median(sig[good])) if good.sum() >= 5 else None
-        return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr, off, se, snr)
+                if probe:
+                    return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr,
+                                     off, se, snr, blur, widen=True)
+        return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr, off, se, snr,
+                         blur)
     return _Profiles(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), off, se, snr)
 
 
@@ -837,15 +970,21 @@ def _straightest(pts: F64, w: F64, line: NDArray[np.int64], dirs: F64, centre: F
 
 def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
                   min_snr: float, quadratic: bool, min_support: int = 2,
-                  centre: F64 | None = None, radius: float = 1.0) -> dict[str, _Fit]:
-    """Every corner as the intersection of its two whole grid lines (see the module notes).
+                  centre: F64 | None = None, radius: float = 1.0,
+                  blur_init: float | None = None, probe: bool = False
+                  ) -> tuple[dict[str, _Fit], float | None]:
+    """Every corner as the intersection of its two whole grid lines (see the module notes),
+    and the image's edge blur (px; None when too few single edges showed it).
 
     With ``centre`` (the image centre in crop coordinates), the edge points are first
     undistorted with the one-parameter division model that makes the grid lines
     straightest, the lines are fitted and intersected there and the corners mapped back.
     """
     lines = _grid_runs(model)
-    prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin)
+    prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin, blur_init=blur_init,
+                          probe=probe)
+    if prof.widen:
+        return {}, prof.blur
     ok = np.isfinite(prof.offset) & (prof.snr >= min_snr) & (prof.se < 1.0)
     pts = prof.centre + np.nan_to_num(prof.offset)[:, None] * prof.normal
     curves: dict[tuple[int, int], _Curve] = {}
@@ -877,8 +1016,10 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
         if ch is None or cvv is None:
             continue
         p = _apply_h(hom, model.node_uv(i, j)[None])[0]
-        # local evidence: confirmed edge samples near the node on both lines
-        near = 0.3 * plate_px + margin + 2.0
+        # local evidence: confirmed edge samples near the node on both lines (beyond the
+        # gap the profiles keep from it, the first two samples: they are at most a sixth
+        # of a plate apart)
+        near = 0.25 * plate_px + margin + 2.0
         if min(int((np.linalg.norm(support[(0, i)][0] - p, axis=1) < near).sum()),
                int((np.linalg.norm(support[(1, j)][0] - p, axis=1) < near).sum())) < min_support:
             continue
@@ -900,7 +1041,7 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
             if centre is not None:
                 p = _redistort(p, centre, radius, lam)
             out[cid] = _Fit(p, sig, ch.n + cvv.n, 0.0)
-    return out
+    return out, prof.blur
 
 
 def _plate_px(model: TargetModel, hom: F64) -> float:
@@ -1015,21 +1156,58 @@ def detect_optical_corners(
     fits = {c: f for c, f in _refine(model, img, hom, interior or nodes, half_cap=25.0).items()
             if f.rms <= max_line_rms_px}
     good: dict[str, _Fit] = {}
-    for _ in range(_PASSES):
+    blur: float | None = None
+    centre = np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0]) if undistort else None
+    uv_nodes = np.array([model.node_uv(i, j) for _c, i, j in nodes])
+    cap = 4.0
+    for it in range(_PASSES):
         if len(fits) >= 4:
             src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
             dst_p = np.array([fits[c].uv for c, _, _ in nodes if c in fits])
-            h1, _ = cv2.findHomography(src_p, dst_p, cv2.RANSAC if len(fits) > 6 else 0, 2.0)
+            h_raw, _ = cv2.findHomography(src_p, dst_p, cv2.RANSAC if len(fits) > 6 else 0, 2.0)
+            h1: F64 | None = (np.asarray(h_raw, dtype=np.float64) if h_raw is not None
+                              else None)
+            # a few wrong corners can give a degenerate fit: it must keep the target's
+            # size (within a factor 2) and orientation
+            if h1 is not None and not (
+                    np.all(np.isfinite(_apply_h(h1, uv_nodes)))
+                    and 0.5 < _plate_px(model, h1) / max(_plate_px(model, hom), 1e-9) < 2.0
+                    and np.linalg.det(h1[:2, :2]) * np.linalg.det(hom[:2, :2]) > 0):
+                h1 = None
             if h1 is not None:
-                hom = np.asarray(h1, dtype=np.float64)
+                # the grid corners moved the homography less than the windows tolerate:
+                # the grid lines were sampled where they are
+                if it and float(np.abs(_apply_h(h1, uv_nodes) - _apply_h(hom, uv_nodes)
+                                       ).max()) < _REPASS_CAPS * cap:
+                    break
+                hom = h1
+        elif it:
+            break
         plate_px = _plate_px(model, hom)
-        cap = float(np.clip(0.12 * plate_px, 4.0, 12.0))
-        margin = float(np.clip(0.08 * plate_px, 3.0, 9.0))
-        fits = _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
-                             quadratic=quadratic,
-                             centre=np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0])
-                             if undistort else None, radius=0.5 * math.hypot(w, h))
+        cap0 = float(np.clip(0.12 * plate_px, 4.0, 12.0))
+        margin0 = float(np.clip(0.08 * plate_px, 3.0, 9.0))
+        cap, margin = cap0, margin0
+
+        def grid(cap: float, margin: float, blur: float | None = None, hom: F64 = hom,
+                 probe: bool = False) -> tuple[dict[str, _Fit], float | None]:
+            return _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
+                                 quadratic=quadratic, centre=centre,
+                                 radius=0.5 * math.hypot(w, h), blur_init=blur, probe=probe)
+
+        if blur is None:
+            # the image's edge blur, from single edges in windows as wide as the plates
+            # allow: hazy water blurs them more than windows sized for a plate hold
+            # (forward scattering grows with distance; a blur measured in too narrow a
+            # window comes out too small)
+            _, blur = grid(0.4 * plate_px, 0.3 * plate_px, probe=True)
+        if _widen(blur, cap, margin):
+            assert blur is not None
+            cap = float(min(max(cap0, _CAP_BLURS * blur), 0.4 * plate_px))
+            margin = float(min(max(margin0, _MARGIN_BLURS * blur), 0.3 * plate_px))
+        fits, b = grid(cap, margin, blur)
+        blur = b or blur
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
+        fits = good
     if len(good) >= 4:
         src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
         dst_p = np.array([good[c].uv for c, _, _ in nodes if c in good])
