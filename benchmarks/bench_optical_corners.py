@@ -10,6 +10,15 @@ visible, and the median CPU time per frame (``time.process_time``: set
 ``sonoptic.optical.enhance(frame)``. Visible = the manifest's ``truth.corners[].cameras.
 <camera>.visible``; views where the phantom is visible = views with at least 4 visible
 corners.
+
+Visibility in the water: the geometric flag says nothing about whether the water lets one
+see a corner, so every corner is also scored by
+``sonoptic.calibration.optical_lowcontrast.corner_visibility`` (the integrated
+contrast-to-noise ratio of its two edges within half a plate, measured in the frame at
+the true corner positions; Rose's criterion: visible when >= 5, ``--min-visibility``).
+The summary gives the found fraction over the corners visible in that sense and over all
+geometric ones, per pose distance, and the fraction of coordinates within 2 sigma_px.
+``--no-low-contrast`` disables the turbid-water fallback of ``detect_optical_corners``.
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sonoptic.calibration.optical_corners import detect_optical_corners  # noqa: E402
+from sonoptic.calibration.optical_lowcontrast import ROSE_K, corner_visibility  # noqa: E402
 from sonoptic.calibration.phantom import TargetModel  # noqa: E402
 from sonoptic.sim.config import from_mapping  # noqa: E402
 from sonoptic.sim.scene import Phantom  # noqa: E402
@@ -44,6 +54,10 @@ def main() -> None:
     ap.add_argument("--no-quadratic", action="store_true",
                     help="straight grid lines after the undistortion")
     ap.add_argument("--max-offset-px", type=float, default=3.0)
+    ap.add_argument("--min-visibility", type=float, default=ROSE_K,
+                    help="edge CNR a corner needs to count as visible in the water")
+    ap.add_argument("--no-low-contrast", action="store_true",
+                    help="no photometric fallback for low-contrast (turbid) frames")
     a = ap.parse_args()
     root = Path(a.dataset)
     m = json.loads((root / "manifest.json").read_text())
@@ -58,6 +72,11 @@ def main() -> None:
     err: dict[str, list[float]] = {k: [] for k in ("interior", "border", "frame")}
     vis = dict.fromkeys(err, 0)
     times, wrong, false_pos, views, views_found = [], 0, 0, 0, 0
+    by_dist: dict[float, list[int]] = {}  # distance -> [found, visible-in-water, geometric]
+    err_wv: list[float] = []
+    by_dist_err: dict[float, list[float]] = {}
+    pulls: list[float] = []
+    not_wv_reported = 0
     for fr in m["frames"][:a.frames]:
         for cam in fr["files"]:
             if cam.endswith(("_mask", "_labels")) or cam.startswith("sonar"):
@@ -72,10 +91,31 @@ def main() -> None:
             res = detect_optical_corners(img, ph, linearize=lin,
                                          quadratic=not (a.no_quadratic or a.straight_lines),
                                          undistort=not a.straight_lines,
-                                         max_offset_px=a.max_offset_px)
+                                         max_offset_px=a.max_offset_px,
+                                         low_contrast=not a.no_low_contrast)
             times.append(time.process_time() - t)
             truth = {c["id"]: c for c in fr["truth"]["corners"]}
             got = res.as_dict()
+            sig = dict(zip(res.ids, res.sigma_px, strict=True))
+            wvis = corner_visibility(img, {c["id"]: c["cameras"][cam]["uv"]
+                                           for c in truth.values() if c["optical"]}, ph)
+            dist = float(fr["pose"].get("distance_m", float("nan")))
+            row = by_dist.setdefault(dist, [0, 0, 0])
+            for c in truth.values():
+                if not (c["optical"] and c["cameras"][cam]["visible"]):
+                    continue
+                row[2] += 1
+                in_water = wvis.get(c["id"], 0.0) >= a.min_visibility
+                row[1] += in_water
+                if c["id"] in got:
+                    d = got[c["id"]] - np.asarray(c["cameras"][cam]["uv"])
+                    pulls.extend(np.abs(d) / max(sig[c["id"]], 1e-9))
+                    if in_water:
+                        row[0] += 1
+                        err_wv.append(float(np.linalg.norm(d)))
+                        by_dist_err.setdefault(dist, []).append(float(np.linalg.norm(d)))
+                    else:
+                        not_wv_reported += 1
             false_pos += sum(1 for c in got if not truth[c]["cameras"][cam]["visible"])
             here = []
             nvis = 0
@@ -108,6 +148,22 @@ def main() -> None:
     print(f"ALL found {alle.size / max(nv, 1):.3f} rms {rms:.3f} wrong>3px {wrong} "
           f"reported-but-invisible {false_pos} views with a detection {views_found}/{views} "
           f"median CPU ms {np.median(times) * 1e3:.1f}")
+    fw = sum(r[0] for r in by_dist.values())
+    nw = sum(r[1] for r in by_dist.values())
+    ng = sum(r[2] for r in by_dist.values())
+    ew = np.asarray(err_wv)
+    print(f"VISIBLE-IN-WATER (edge CNR >= {a.min_visibility:g}): {nw}/{ng} geometric corners; "
+          f"found {fw}/{nw} = {fw / max(nw, 1):.3f} (of all geometric {fw / max(ng, 1):.3f}) "
+          f"rms {float(np.sqrt(np.mean(ew ** 2))) if ew.size else float('nan'):.3f}; "
+          f"reported although not visible in the water {not_wv_reported}; "
+          f"coordinates within 2 sigma_px "
+          f"{np.mean(np.asarray(pulls) < 2) if pulls else float('nan'):.3f}")
+    for dist in sorted(by_dist):
+        r = by_dist[dist]
+        e = np.asarray(by_dist_err.get(dist, []))
+        print(f"  distance {dist:g} m: found {r[0]}/{r[1]} visible-in-water "
+              f"({r[0] / max(r[1], 1):.3f}), {r[1]}/{r[2]} geometric visible in the water, rms "
+              f"{float(np.sqrt(np.mean(e ** 2))) if e.size else float('nan'):.3f}")
 
 
 if __name__ == "__main__":

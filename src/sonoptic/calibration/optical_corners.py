@@ -921,6 +921,7 @@ def detect_optical_corners(
     min_snr: float = 6.0,
     quadratic: bool = True,
     undistort: bool = True,
+    low_contrast: bool = True,
 ) -> OpticalCorners:
     """Find the phantom and its labelled corners in one camera frame.
 
@@ -958,6 +959,13 @@ def detect_optical_corners(
         principal point of a calibration by 7-9 px. Straight lines after the
         undistortion alone (``quadratic=False``) give the lowest corner RMS but, through
         the per-frame error of the one parameter, principal points 2-3 sigma off.
+    low_contrast : bool
+        When the edge profiles find fewer than a quarter of the corners inside the image
+        (turbid water: contrast of a few grey levels against as much noise), fall back to
+        :func:`sonoptic.calibration.optical_lowcontrast.detect_lowcontrast_corners`, a
+        photometric fit of the whole layout (slower: seconds per 1080p frame), and keep
+        its result when it finds more.
+
     Returns
     -------
     OpticalCorners
@@ -968,6 +976,28 @@ def detect_optical_corners(
     CalibrationError
         The image is not an RGB image.
     """
+    res = _detect(image, phantom, linearize=linearize, max_line_rms_px=max_line_rms_px,
+                  max_sigma_px=max_sigma_px, max_offset_px=max_offset_px, min_snr=min_snr,
+                  quadratic=quadratic, undistort=undistort)
+    if low_contrast and len(res.ids) < _LOW_CONTRAST_BELOW * max(
+            1, len(res.ids) + len(res.missing)):
+        # too little found (turbid water): the whole-layout photometric fit
+        from sonoptic.calibration.optical_lowcontrast import detect_lowcontrast_corners
+
+        alt = detect_lowcontrast_corners(image, phantom, linearize=linearize)
+        if len(alt.ids) > len(res.ids):
+            return alt  # type: ignore[no-any-return]
+    return res
+
+
+#: The low-contrast fallback runs when fewer than this fraction of the in-image corners
+#: were found by the edge profiles.
+_LOW_CONTRAST_BELOW = 0.25
+
+
+def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
+            max_line_rms_px: float, max_sigma_px: float, max_offset_px: float,
+            min_snr: float, quadratic: bool, undistort: bool) -> OpticalCorners:
     model = TargetModel(phantom or Phantom())
     raw = np.asarray(image)
     if raw.ndim not in (2, 3):
