@@ -136,7 +136,7 @@ def test_optical_corners_enhanced_frame(frames):
 
 
 def test_optical_corners_clear_water_and_other_layout():
-    # (turbid water is not handled yet: see docs/calibration.md)
+    # (turbid water: the low-contrast fallback, tests below and docs/calibration.md)
     ph = Phantom(layout=("GARB", "AAGR", "RBAA", "BGRA"))
     scene = Scene(water=WATER_PRESETS["clear"], phantom=ph)
     fr = simulate_pose(scene, PhantomPose(depth_m=2.0, distance_m=4.5, rotation_deg=-30.0),
@@ -239,3 +239,63 @@ def test_points_bad_json_entry(tmp_path):
     p.write_text('[{"frame": 0,\n "sensor": }]')
     with pytest.raises(CalibrationError, match="line 2"):
         read_points(p)
+
+
+# --------------------------------------------------------------------------- turbid water
+def _truth_uv(fr, cam="camera1"):
+    return {c["id"]: np.asarray(c["cameras"][cam]["uv"]) for c in fr.truth["corners"]
+            if c["optical"]}
+
+
+def test_corner_visibility_clear_turbid_and_hidden():
+    """The water's visibility of corners: all in clear water, fewer in turbid water at the
+    same pose, and none where the corner's neighbourhood is flattened."""
+    from sonoptic.calibration.optical_lowcontrast import ROSE_K, corner_visibility
+
+    pose = PhantomPose(depth_m=2.0, distance_m=4.5, rotation_deg=15.0)
+    out = {}
+    for name in ("clear", "turbid"):
+        fr = simulate_pose(Scene(water=WATER_PRESETS[name]), pose, seed=3,
+                           camera_size=(640, 360), n_elevation_samples=4)
+        img = fr.images["camera1"]
+        t = _truth_uv(fr)
+        out[name] = corner_visibility(img, t)
+        assert set(out[name]) == set(t)
+    clear = np.array(list(out["clear"].values()))
+    turbid = np.array([out["turbid"][c] for c in out["clear"]])
+    assert np.mean(clear >= ROSE_K) >= 0.95
+    assert np.median(turbid) < 0.5 * np.median(clear)
+    assert np.mean(turbid >= ROSE_K) < np.mean(clear >= ROSE_K)
+    # flatten the neighbourhood of one corner: it is no longer visible, the others are
+    fr = simulate_pose(Scene(water=WATER_PRESETS["clear"]), pose, seed=3,
+                       camera_size=(640, 360), n_elevation_samples=4)
+    img = fr.images["camera1"].copy()
+    t = _truth_uv(fr)
+    plate_px = float(np.linalg.norm(t["n12"] - t["n11"]))
+    rr, cc = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    disc = (cc - t["n11"][0]) ** 2 + (rr - t["n11"][1]) ** 2 < (0.7 * plate_px) ** 2
+    img[disc] = np.median(img[disc], axis=0).astype(np.uint8)
+    vis = corner_visibility(img, t)
+    assert vis["n11"] < ROSE_K <= vis["n33"]
+    with pytest.raises(CalibrationError, match="at least 4"):
+        corner_visibility(img, {"n11": t["n11"]})
+
+
+@pytest.mark.slow
+def test_optical_corners_turbid_water_low_contrast_fallback():
+    """Turbid water at 3.5 m, 1080p: plate contrast of a few grey levels, edges blurred over
+    ~16 px; the edge profiles find nothing, the whole-layout photometric fit finds corners
+    to a fraction of a pixel, with honest sigmas, and reports no wrong one."""
+    scene = Scene(water=WATER_PRESETS["turbid"])
+    fr = simulate_pose(scene, PhantomPose(depth_m=2.0, distance_m=3.5, rotation_deg=-30.0),
+                       seed=0, n_elevation_samples=4)
+    img = fr.images["camera1"]
+    t = _truth_uv(fr)
+    assert not detect_optical_corners(img, low_contrast=False).ids  # the edge path alone
+    res = detect_optical_corners(img)
+    assert res.found and len(res.ids) >= 8
+    e = np.array([np.linalg.norm(res.as_dict()[c] - t[c]) for c in res.ids])
+    assert e.max() < 1.0
+    assert np.sqrt(np.mean(e ** 2)) <= 0.5
+    assert np.all(res.sigma_px > 0) and np.all(res.sigma_px <= 1.5)
+    assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()

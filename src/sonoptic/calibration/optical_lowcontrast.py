@@ -8,13 +8,17 @@ there, spread over every pixel of the phantom; this module uses all of it at onc
 
 Method
 ------
-1. *Working scale*: the image is linearised (gamma) and reduced by area averaging to
-   about 480 px (a quarter of 1080p; the forward-scatter blur, 3-5 px at that scale,
-   keeps it well sampled, and the averaging lowers the noise 4x).
-2. *Coarse outline*: a robust quadratic background per channel (the backscatter veil) is
-   removed, the squared residual in noise units is smoothed, thresholded and the largest
-   blob's convex hull gives a first quadrilateral (if the blob touches the image border,
-   a second start extends it to a square outline).
+1. *Working scales*: the image is linearised (gamma) and reduced by area averaging: to
+   120 px for the search, and for the final fit to the scale at which the fitted
+   forward-scatter blur is about 2 px (at most 480 px; a 1080p turbid frame ends near
+   200 px) -- the blur keeps it well sampled, the averaging lowers the noise.
+2. *Coarse outline*: the squared band-passed image (differences of Gaussians at about
+   the plates' scale, in noise units) is smoothed and thresholded; the largest blob's
+   convex-hull quadrilateral, its bounding box and that box completed to the target's
+   aspect ratio (a faint phantom's blob often covers only its better-lit part; anchored
+   at the top, middle and bottom, for three foreshortenings) are the start outlines. The
+   four with the lowest initial residual are fitted (step 3, without distortion) on one
+   region holding them all; the best is refined at the fine scale.
 3. *Photometric fit*: the image over the phantom's neighbourhood is modelled as
    ``I(x) = sum_k c_k (G_s * m_k)(x) + P(x)``: ``m_k`` the coverage of layout cell ``k``
    (every plate and the four frame sides) rendered through the plane -> pixel mapping
@@ -24,15 +28,23 @@ Method
    channel. The colours and the veil are solved linearly for every mapping (variable
    projection); the 8 corner coordinates, the blur and the distortion by
    ``scipy.optimize.least_squares`` over all pixels, in noise units, coarse to fine.
+   The backscatter in front of a plate is not blurred by forward scattering and the
+   lights make each plate brighter on one side, so each cell also has an unblurred
+   colour and a linear illumination gradient (``G * (m x) = x (G * m) + s^2 d(G * m)/dx``
+   makes that exact without another blur); the Jacobian is analytic.
 4. *Labelling*: the grid alone is four-fold symmetric, so the fitted cell colours are
    matched to the phantom description's albedos for the four orientations (as in the
    edge path); the best must explain the colours and beat the runner-up clearly.
 5. *Corners* are the fitted mapping of the layout's nodes; their covariance is the fit's
    (``s^2 (J^T J)^-1`` of the reduced problem, ``s^2`` the residual variance, never less
-   than 1), so low contrast gives a larger ``sigma_px``. A corner is reported only when
-   both of its grid lines are visible in the fitted image near it (the Rose criterion of
-   :func:`corner_visibility`) and the residuals around it are those of the whole fit
-   (nothing locally hides it); a view whose fit is not confident reports nothing.
+   than 1), so low contrast gives a larger ``sigma_px``, times a factor 2 measured
+   against ground truth for the model's correlated misfit. A fit whose residual variance
+   exceeds 1.4 noise variances (a wrong outline leaves structure) reports nothing. A
+   corner is reported only when both of its grid lines are visible in the fitted image
+   near it (the Rose criterion of :func:`corner_visibility`) and the residuals around it
+   are those of the whole fit (nothing locally hides it); a view whose fit is not
+   confident (colours that do not match the layout in one orientation clearly better
+   than in the others, a fit that left the search's outline) reports nothing.
 
 References
 ----------
@@ -62,6 +74,13 @@ __all__ = ["ROSE_K", "corner_visibility", "detect_lowcontrast_corners", "image_n
 
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]
+
+#: The fit's propagated corner sigma times this factor is reported: the residuals left by
+#: the model's simplifications (one division-model distortion parameter, linear
+#: illumination per plate) are correlated over many pixels, which ``s^2 (J^T J)^-1``
+#: does not see. Measured against the simulator's truth (41 corners of 3 turbid 1080p
+#: views at 3.5 m): 73 % of the coordinates within 2 of the unscaled sigmas.
+_SIGMA_SCALE = 2.0
 
 #: Rose's detectability threshold: an observer sees a patch whose contrast-to-noise
 #: ratio, integrated over its area, reaches about 5.
@@ -852,7 +871,8 @@ def detect_lowcontrast_corners(
         t2[k] += step
         jp[:, k] = (_from_work(fit_f.to_pixels(t2, uv_plane), kf) - p0).ravel() / step
     cov_p = jp @ cov_t @ jp.T
-    sig_c = np.sqrt(np.maximum(0.5 * (np.diag(cov_p)[0::2] + np.diag(cov_p)[1::2]), 0.0))
+    sig_c = _SIGMA_SCALE * np.sqrt(np.maximum(0.5 * (np.diag(cov_p)[0::2]
+                                                    + np.diag(cov_p)[1::2]), 0.0))
     # visibility on the fitted (noise-free) model, local residuals
     model_img = fit_f.y - res / fit_f.w
     x0, y0, x1, y1 = fr_f.rect
