@@ -18,7 +18,10 @@ Method
    aspect ratio (a faint phantom's blob often covers only its better-lit part; anchored
    at the top, middle and bottom, for three foreshortenings) are the start outlines. The
    four with the lowest initial residual are fitted (step 3, without distortion) on one
-   region holding them all; the best is refined at the fine scale.
+   region holding them all. The grid is periodic, so a fit can settle a plate off: the
+   outlines one plate shifted, larger or smaller along either axis (through the fitted
+   mapping) are tried too, the two most promising refitted, while that lowers the
+   residual (at most three rounds); the best is refined at the fine scale.
 3. *Photometric fit*: the image over the phantom's neighbourhood is modelled as
    ``I(x) = sum_k c_k (G_s * m_k)(x) + P(x)``: ``m_k`` the coverage of layout cell ``k``
    (every plate and the four frame sides) rendered through the plane -> pixel mapping
@@ -820,6 +823,29 @@ def detect_lowcontrast_corners(
                              nfev=25)
         refined.append((rss, th))
     rss_s, th_s = min(refined, key=lambda x: x[0])
+    # the grid is periodic: a fit can settle a plate off. Try the outlines one plate
+    # shifted or one plate larger/smaller along each axis through the fitted mapping
+    ps = model.phantom.plate_size_m
+    outer = fit_s.outer
+    for _round in range(3):
+        h_s = fit_s.hom(th_s)
+        alts = []
+        for du, dv, su, sv in ((1, 0, 0, 0), (-1, 0, 0, 0), (0, 1, 0, 0), (0, -1, 0, 0),
+                               (0, 0, 1, 0), (0, 0, -1, 0), (0, 0, 0, 1), (0, 0, 0, -1)):
+            half_u = float(outer[:, 0].max()) + 0.5 * su * ps
+            half_v = float(outer[:, 1].max()) + 0.5 * sv * ps
+            o2 = np.sign(outer) * [half_u, half_v] + [du * ps, dv * ps]
+            q = _apply(h_s, o2)
+            alts.append((rss_of(q), q))
+        alts.sort(key=lambda x: x[0])
+        improved = False
+        for _r0, q in alts[:2]:
+            th, rss, _sol = _run(fit_s, np.r_[q.ravel(), lb0], free_lam=False, max_blur=4.0,
+                                 nfev=25)
+            if rss < rss_s - 1.0:
+                rss_s, th_s, improved = rss, th, True
+        if not improved:
+            break
     if bg_s - rss_s < 100.0:
         return empty
     # 2. fine fit at a scale where the blur is about 2 px
