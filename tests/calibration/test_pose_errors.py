@@ -183,3 +183,62 @@ def test_active_aperture_constraint_does_not_shrink_pitch_sigma(article_truth):
         assert cov is not None
         sig[on] = math.sqrt(cov[1, 1])
     assert sig[True] > 0.8 * sig[False], sig
+
+
+def _wrong_height(views: list[View], which: list[int], dz_m: float) -> None:
+    """Move the sonar corners of views ``which`` as a plate fitted ``dz_m`` too high: the
+    corners' bearings stay, their ranges are those of the plate lifted by ``dz_m``."""
+    for k in which:
+        s = views[k].sonar
+        assert s is not None
+        truth = views[k].truth
+        assert truth is not None
+        sp = {c["id"]: c["sonar_polar"] for c in truth["corners"]}
+        e = np.array([sp[i]["elevation_rad"] for i in s.ids])
+        hor = s.range_m * np.cos(e)
+        s.range_m = np.hypot(hor, s.range_m * np.sin(e) + dz_m)
+
+
+def test_t_weights_single_out_a_wrong_height_view():
+    """The E-step weight of the plate error: ~1 for a typical view, small for a view whose
+    error is several sigmas along one component."""
+    from sonoptic.calibration.pipeline import _PoseEffect, _t_weights
+
+    p = np.array([[-0.5, 5.0, -0.2], [0.5, 5.0, -0.2], [0.5, 5.0, -1.0], [-0.5, 5.0, -1.0]])
+    g = _pose_effect_jacobian(p)
+    var = np.r_[np.zeros(5), 0.05 ** 2]
+    c = np.diag(np.r_[np.full(4, 1e-6), np.full(4, 1e-6)])
+    eff = _PoseEffect(1.0, var, 0.0, 5.0)
+    blocks = [(g @ np.r_[np.zeros(5), dz], c, g) for dz in (0.03, 0.30)]
+    lam = _t_weights(blocks, eff, np.array([5.0, 5.0]), np.ones((2, 6)), 4.0)
+    assert 0.9 < lam[0, 5] < 1.3, lam
+    assert lam[1, 5] < 0.3, lam
+    np.testing.assert_allclose(lam[:, :5], 1.0)
+
+
+@pytest.mark.slow
+def test_wrong_height_views_do_not_pull_tz(article_truth, monkeypatch):
+    """Two of 14 views fitted 40 cm too high (the detector's wrong-height fits at far or
+    rotated poses; the others' plate errors 6 cm in height): with the Student-t plate
+    error their weight drops and tz stays closer to the truth than under the Gaussian
+    model (nu = inf), which they pull; the sigma still covers the error."""
+    from sonoptic.calibration import pipeline
+
+    half = {**article_truth, "frames": article_truth["frames"][::2]}
+    truth = rig_calibration_from_truth(half)
+    err = {}
+    nu_t = pipeline.PLATE_ERROR_NU
+    for nu in (nu_t, math.inf):
+        monkeypatch.setattr(pipeline, "PLATE_ERROR_NU", nu)
+        views = pose_error_views(half, 11)
+        _wrong_height(views, [3, 10], 0.40)
+        js: dict = {}
+        z = _z_scores(half, views, js)
+        tz = [abs(js["camera_to_sonar"][c]["translation_m"][2]
+                  - truth.cameras[c].camera_to_sonar.translation_m[2])
+              for c in ("camera1", "camera2")]
+        err[nu] = (max(tz), float(z[:, 5].max()))
+    robust, gauss = err[nu_t], err[math.inf]
+    # measured: 4.5 cm against 6.7 cm (sigma-z 1.3 and 1.5)
+    assert robust[0] < 0.75 * gauss[0], err
+    assert robust[1] < 2.5, err

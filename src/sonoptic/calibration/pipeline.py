@@ -419,21 +419,43 @@ def _whitener(cov: F64) -> F64:
 
 @dataclass
 class _PoseEffect:
-    """Sonar error model of the views: ``Σ_k = scale · C_k + G_k diag(var) G_kᵀ``.
+    """Sonar error model of the views: ``Σ_k = scale · C_k + G_k diag(var · f_k) G_kᵀ``.
 
     ``C_k`` is the view's own covariance (:meth:`SonarView.base_covariance`), ``G_k``
     :func:`_pose_effect_jacobian` -- a random rigid error of the whole plate as the sonar
     reports it, common to all corners of a view (how a detector that fits the plate errs,
     and how a per-pose plate-pose error acts) -- with per-component variances ``var``
     (rotation about x, y, z [rad²], translation [m²]) estimated from the residuals by
-    maximum likelihood.
+    (restricted) maximum likelihood. ``f_k = (r_k / r_ref)^gamma / λ_k`` (:meth:`factor`):
+    the plate error grows with the view's range ``r_k`` (``gamma`` estimated with
+    ``var``), and ``λ_k`` (6 per view, :attr:`weights`) are the view's Student-t weights:
+    each component of the plate error is a scale mixture of Gaussians with ``nu`` degrees
+    of freedom, so a view whose plate is off far beyond the others (a wrong-height fit)
+    gets a large variance along that component instead of pulling the transform [1]_.
+
+    References
+    ----------
+    .. [1] J. C. Pinheiro, C. Liu, Y. N. Wu, "Efficient algorithms for robust estimation
+       in linear mixed-effects models using the multivariate t distribution", Journal of
+       Computational and Graphical Statistics 10, 2001.
     """
 
     scale: float = 1.0
     var: F64 = field(default_factory=lambda: np.zeros(6))
+    gamma: float = 0.0
+    r_ref: float = 1.0
+    weights: dict[int, F64] = field(default_factory=dict)
+    nu: float = math.inf
 
-    def covariance(self, base: F64, g: F64) -> F64:
-        return self.scale * base + (g * self.var) @ g.T
+    def factor(self, k: int, range_m: float) -> F64:
+        """``f_k`` of view ``k`` at mean range ``range_m`` (6 components)."""
+        lam = self.weights.get(k)
+        f = np.full(6, (max(range_m, 1e-6) / self.r_ref) ** self.gamma)
+        return f if lam is None else f / lam
+
+    def covariance(self, base: F64, g: F64, factor: F64 | None = None) -> F64:
+        v = self.var if factor is None else self.var * factor
+        return self.scale * base + (g * v) @ g.T
 
 
 @dataclass
@@ -450,12 +472,31 @@ class _Fixed:
     jacs: list[F64]
 
 
+#: Degrees of freedom of the Student-t plate error of the sonar views (each component a
+#: scale mixture of Gaussians). Measured: the fitted-minus-true plate heights of the
+#: footprint-fit detector over 221 simulated poses (8 sets) are best described by a t
+#: with 3.3 degrees of freedom (log-likelihood -857 at 3-4, -876 at 30, near Gaussian).
+PLATE_ERROR_NU = 4.0
+#: EM iterations of the Student-t weights (each a warm-started REML fit of the variances).
+_EM_ITERATIONS = 4
+#: Bounds of the range exponent ``gamma`` of the plate error (:class:`_PoseEffect`).
+_GAMMA_BOUNDS = (-2.0, 6.0)
+
+
 def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
-                     fixed: _Fixed | None = None) -> _PoseEffect:
+                     fixed: _Fixed | None = None, *, ranges: F64 | None = None,
+                     weights: F64 | None = None,
+                     start: _PoseEffect | None = None) -> _PoseEffect:
     """:class:`_PoseEffect` from per-view ``(residual, C, G)`` by maximum likelihood or,
     with ``fixed`` (the linearised rest of the problem), by restricted maximum likelihood:
     the likelihood of the residuals after the fitted parameters -- plate poses and
     transforms absorb part of each view's error, which plain ML would not see [1]_.
+
+    ``ranges`` (per block, m): the plate error's variances scale as
+    ``(range / r_ref)^gamma`` with ``gamma`` estimated too (when the ranges differ by
+    more than 10 %); ``weights`` ``(n_blocks, 6)``: the views' Student-t weights ``λ``
+    (held fixed here, see :meth:`_Problem.refit_effect`); ``start``: a previous estimate
+    to start from (one local search instead of several).
 
     References
     ----------
@@ -487,10 +528,21 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
         pos[act] = np.arange(act.size)
         ci = np.array([pos[c] for c in fixed.cols])  # (nb, 6) columns among the active
         a0, b0 = fixed.a[np.ix_(act, act)], fixed.b[act]
+    lam = np.ones((nb, 6)) if weights is None else np.asarray(weights, np.float64)
+    r_ref = 1.0
+    lrel = np.zeros(nb)
+    fit_gamma = False
+    if ranges is not None and nb >= 3:
+        rg = np.maximum(np.asarray(ranges, np.float64), 1e-6)
+        r_ref = float(np.exp(np.mean(np.log(rg))))
+        lrel = np.log(rg / r_ref)
+        fit_gamma = bool(rg.max() > 1.1 * rg.min())
 
     def nll(theta: F64) -> float:
-        s, v = math.exp(theta[0]), np.exp(theta[1:])
-        cov = s * cc + (gg * v) @ gg.transpose(0, 2, 1) + pad
+        s, v = math.exp(theta[0]), np.exp(theta[1:7])
+        gam = float(theta[7]) if fit_gamma else 0.0
+        vk = v[None, :] * np.exp(gam * lrel)[:, None] / lam  # (nb, 6)
+        cov = s * cc + (gg * vk[:, None, :]) @ gg.transpose(0, 2, 1) + pad
         try:
             chol = np.linalg.cholesky(cov)
         except np.linalg.LinAlgError:
@@ -514,19 +566,53 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
 
     lo, hi = math.log(1e-12), math.log(1.0)
     bounds = [(math.log(1e-2), math.log(1e2))] + [(lo, hi)] * 6
-    starts = [np.r_[0.0, np.full(6, math.log(1e-7))]]
-    if fixed is not None:  # also from the plain ML estimate (REML is flat near v = 0)
-        ml = _fit_pose_effect(blocks, n_views)
-        starts.append(np.r_[math.log(ml.scale), np.log(np.maximum(ml.var, 1e-11))])
+    if fit_gamma:
+        bounds.append(_GAMMA_BOUNDS)
+    g0 = [0.0] if fit_gamma else []
+    if start is not None:
+        starts = [np.r_[math.log(start.scale), np.log(np.maximum(start.var, 1e-11)),
+                        np.clip([start.gamma], *_GAMMA_BOUNDS) if fit_gamma else []]]
+    else:
+        starts = [np.r_[0.0, np.full(6, math.log(1e-7)), g0]]
+        if fixed is not None:  # also from the plain ML estimate (REML is flat near v = 0)
+            ml = _fit_pose_effect(blocks, n_views, ranges=ranges, weights=weights)
+            starts.append(np.r_[math.log(ml.scale), np.log(np.maximum(ml.var, 1e-11)),
+                                [ml.gamma] if fit_gamma else []])
     theta, f_best = starts[0], nll(starts[0])
     for x0 in starts:
-        got = minimize(nll, x0, method="L-BFGS-B", bounds=bounds, options={"maxiter": 80})
+        got = minimize(nll, x0, method="L-BFGS-B", bounds=bounds,
+                       options={"maxiter": 80 if start is None else 30})
         if got.fun < f_best:
             theta, f_best = got.x, float(got.fun)
-    var = np.where(theta[1:] <= lo + 1e-6, 0.0, np.exp(theta[1:]))
+    var = np.where(theta[1:7] <= lo + 1e-6, 0.0, np.exp(theta[1:7]))
     if fixed is None:  # the common transform absorbs the mean of the pose errors
         var = var * n_views / max(1, n_views - 1)
-    return _PoseEffect(math.exp(theta[0]), var)
+    return _PoseEffect(math.exp(theta[0]), var, float(theta[7]) if fit_gamma else 0.0, r_ref)
+
+
+def _t_weights(blocks: Sequence[tuple[F64, F64, F64]], effect: _PoseEffect, ranges: F64,
+               weights: F64, nu: float) -> F64:
+    """E-step of the Student-t plate error: per view and component ``j`` with
+    ``var_j > 0``, ``λ_j = (nu + 1) / (nu + E[u_j² | r] / (var_j ρ))`` where ``u`` is the
+    view's plate error (posterior given its residual ``r`` under the current weights) and
+    ``ρ = (range / r_ref)^gamma``."""
+    out = np.ones((len(blocks), 6))
+    on = effect.var > 0
+    for i, (r, c, g) in enumerate(blocks):
+        rho = (max(float(ranges[i]), 1e-6) / effect.r_ref) ** effect.gamma
+        d = effect.var * rho / weights[i]
+        cov = effect.scale * c + (g * d) @ g.T
+        try:
+            chol = np.linalg.cholesky(0.5 * (cov + cov.T))
+        except np.linalg.LinAlgError:
+            continue
+        gw = np.linalg.solve(chol, g)  # L⁻¹ G
+        zw = np.linalg.solve(chol, r)
+        m = d * (gw.T @ zw)  # posterior mean of u
+        p_diag = d - d * d * np.einsum("ij,ij->j", gw, gw)  # posterior variances
+        delta = (m * m + np.clip(p_diag, 0.0, None)) / np.where(on, effect.var * rho, 1.0)
+        out[i] = np.where(on, (nu + 1.0) / (nu + delta), 1.0)
+    return out
 
 
 def _rodrigues_many(rv: F64) -> F64:
@@ -556,6 +642,8 @@ class _Problem:
     son_mask: dict[int, NDArray[np.bool_]] = field(default_factory=dict)
     cam_scale: dict[str, float] = field(default_factory=dict)
     effect: _PoseEffect = field(default_factory=_PoseEffect)
+    #: Student-t degrees of freedom of the per-view plate error (``inf``: Gaussian).
+    nu: float = PLATE_ERROR_NU
 
     def sparsity(self, n_params: int) -> Any:
         """Jacobian sparsity: a view's residuals depend on its pose and its camera only."""
@@ -587,6 +675,7 @@ class _Problem:
         """Plane coordinates of every observation, the row layout and the base weights."""
         self._obj: dict[tuple[int, str], F64] = {}
         self._base: dict[int, F64] = {}
+        self._range: dict[int, float] = {}
         self._diag: dict[int, F64] = {}
         self._white: dict[int, tuple[NDArray[np.intp], F64]] = {}
         self._g: dict[int, F64] = {}
@@ -607,6 +696,7 @@ class _Problem:
             if v.sonar is not None and len(v.sonar.ids):
                 self._obj[(k, "")] = self.model.corner_xyz(v.sonar.ids)
                 self._base[k] = v.sonar.base_covariance()
+                self._range[k] = float(np.mean(v.sonar.range_m))
                 self._diag[k] = np.diag(np.r_[np.square(v.sonar.sigma_bearing_rad),
                                               np.square(v.sonar.sigma_range_m)])
                 n = len(v.sonar.ids)
@@ -670,7 +760,7 @@ class _Problem:
             keep = np.ones(n, bool) if m is None else m
             sel = np.r_[np.flatnonzero(keep), n + np.flatnonzero(keep)].astype(np.intp)
             g = self._g.get(k, np.zeros((2 * n, 6)))
-            cov = self.effect.covariance(base, g)[np.ix_(sel, sel)]
+            cov = self.view_covariance(k, self.effect, base, g)[np.ix_(sel, sel)]
             w = _whitener(cov) if sel.size else np.zeros((0, 0))
             self._white[k] = (sel, w)
             out_rows = self._son_rows_of[k][:sel.size]
@@ -687,6 +777,11 @@ class _Problem:
             shape=(self._n_rows, n_raw)).tocsr()
         self._cam_m = {c: np.concatenate([self.cam_mask[(k, c)] for k in np.unique(cat[0])])
                        for c, cat in self._cam_cat.items()}
+
+    def view_covariance(self, k: int, effect: _PoseEffect, base: F64, g: F64) -> F64:
+        """View ``k``'s sonar error covariance under ``effect`` (its range scaling and
+        Student-t weights)."""
+        return effect.covariance(base, g, effect.factor(k, self._range[k]))
 
     def _view_poses(self, x: F64) -> tuple[F64, F64]:
         nc = len(self.cams)
@@ -716,6 +811,7 @@ class _Problem:
         only return the model (no re-weighting)."""
         bases = self._diag if own_sigmas else self._base
         blocks = []
+        ks: list[int] = []
         nc = len(self.cams)
         cols, jacs = [], []
         for k, ps in self.sonar_points(x).items():
@@ -727,6 +823,7 @@ class _Problem:
             sel = np.r_[np.flatnonzero(m), n + np.flatnonzero(m)]
             raw = self.sonar_raw(k, ps)
             blocks.append((raw[sel], bases[k][np.ix_(sel, sel)], self._g[k][sel]))
+            ks.append(k)
             if jac is not None:  # d raw / d (this view's pose), central differences
                 c0 = _NP * nc + 6 * k
                 jk = np.empty((sel.size, 6))
@@ -755,7 +852,22 @@ class _Problem:
                                                                np.concatenate(cols)))
             fixed = _Fixed(a, np.asarray(jc.T @ r[other], np.float64).ravel(),
                            float(r[other] @ r[other]), active, cols, jacs)
-        effect = _fit_pose_effect(blocks, len(blocks), fixed)
+        rk = np.array([self._range[k] for k in ks])
+        effect = _fit_pose_effect(blocks, len(blocks), fixed, ranges=rk)
+        if fixed is not None and math.isfinite(self.nu) and np.any(effect.var > 0):
+            # Student-t plate errors by EM: the views' weights from their plate errors'
+            # posteriors, the variances again with the weights held, until they settle
+            lam = np.ones((len(blocks), 6))
+            for _ in range(_EM_ITERATIONS):
+                new = _t_weights(blocks, effect, rk, lam, self.nu)
+                done = float(np.max(np.abs(np.log(new / lam)))) < 0.02
+                lam = new
+                effect = _fit_pose_effect(blocks, len(blocks), fixed, ranges=rk,
+                                          weights=lam, start=effect)
+                if done:
+                    break
+            effect.weights = {k: lam[i] for i, k in enumerate(ks)}
+            effect.nu = self.nu
         if not own_sigmas:
             self.effect = effect
             self.update_weights()
@@ -773,7 +885,8 @@ class _Problem:
             raw = np.linalg.solve(w_now, jac[rows])
             n = self._diag[k].shape[0] // 2
             g = self._g.get(k, np.zeros((2 * n, 6)))
-            out[rows] = _whitener(effect.covariance(self._diag[k], g)[np.ix_(sel, sel)]) @ raw
+            out[rows] = _whitener(self.view_covariance(k, effect, self._diag[k], g)[
+                np.ix_(sel, sel)]) @ raw
         return out
 
     def refit_camera_scale(self, x: F64) -> None:
@@ -798,7 +911,8 @@ class _Problem:
         for k, ps in self.sonar_points(x).items():
             raw = self.sonar_raw(k, ps)
             n = raw.size // 2
-            cov = self.effect.covariance(self._base[k], self._g.get(k, np.zeros((2 * n, 6))))
+            cov = self.view_covariance(k, self.effect, self._base[k],
+                                       self._g.get(k, np.zeros((2 * n, 6))))
             w = _whitener(cov)
             prec = w.T @ w
             u = prec @ raw
@@ -860,7 +974,8 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     from scipy.optimize import least_squares
 
     use = [v for v in views if any(v.index in poses[c] for c in cams)]
-    prob = _Problem(cams, intr, use, model, sonar.vertical_aperture_rad / 2, frozen)
+    prob = _Problem(cams, intr, use, model, sonar.vertical_aperture_rad / 2, frozen,
+                    nu=PLATE_ERROR_NU)
     x0 = [np.r_[_euler_of(inits[c]), [intr[c].camera_matrix[a, b] for _n, a, b in _INTR],
                 [intr[c].dist_coeffs[k] for _n, k in _DIST]] for c in cams]
     for k, v in enumerate(use):
@@ -1154,7 +1269,12 @@ def calibrate_observations(
         # own covariance): what the covariance of the transforms accounts for
         summary["sonar"]["pose_error"] = {
             "rotation_deg": np.degrees(sd[:3]).tolist(), "translation_m": sd[3:].tolist(),
-            "covariance_scale": float(prob.effect.scale)}
+            "covariance_scale": float(prob.effect.scale),
+            "range_exponent": float(prob.effect.gamma),
+            "reference_range_m": float(prob.effect.r_ref),
+            "student_t_nu": float(prob.effect.nu) if math.isfinite(prob.effect.nu) else None,
+            "min_weight": float(min((float(w.min()) for w in prob.effect.weights.values()),
+                                    default=1.0))}
     from sonoptic import __version__
 
     rig = RigCalibration(
