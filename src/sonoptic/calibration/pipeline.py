@@ -804,11 +804,13 @@ class _Problem:
         th, rg, _ = _polar(ps)
         return np.r_[np.angle(np.exp(1j * (th - s.bearing_rad))), rg - s.range_m]
 
-    def refit_effect(self, x: F64, jac: Any = None, *, own_sigmas: bool = False) -> _PoseEffect:
+    def refit_effect(self, x: F64, jac: Any = None, *, own_sigmas: bool = False,
+                     gaussian: bool = False) -> _PoseEffect:
         """Estimate the sonar error model from the residuals at ``x`` and re-weight; with
         ``jac`` (the problem's Jacobian at ``x``) by REML (see :func:`_fit_pose_effect`).
         ``own_sigmas``: with the views' sigmas as ``C`` instead of their covariances, and
-        only return the model (no re-weighting)."""
+        only return the model (no re-weighting); ``gaussian``: the plain Gaussian model
+        (no range growth, no Student-t weights), only returned too."""
         bases = self._diag if own_sigmas else self._base
         blocks = []
         ks: list[int] = []
@@ -853,7 +855,10 @@ class _Problem:
             fixed = _Fixed(a, np.asarray(jc.T @ r[other], np.float64).ravel(),
                            float(r[other] @ r[other]), active, cols, jacs)
         rk = np.array([self._range[k] for k in ks])
-        effect = _fit_pose_effect(blocks, len(blocks), fixed, ranges=rk)
+        effect = _fit_pose_effect(blocks, len(blocks), fixed,
+                                  ranges=None if gaussian else rk)
+        if gaussian:
+            return effect
         if fixed is not None and math.isfinite(self.nu) and np.any(effect.var > 0):
             # Student-t plate errors by EM: the views' weights from their plate errors'
             # posteriors, the variances again with the weights held, until they settle
@@ -887,6 +892,24 @@ class _Problem:
             g = self._g.get(k, np.zeros((2 * n, 6)))
             out[rows] = _whitener(self.view_covariance(k, effect, self._diag[k], g)[
                 np.ix_(sel, sel)]) @ raw
+        return out
+
+    def sandwich_jac(self, jac: F64, effect: _PoseEffect) -> F64:
+        """``jac`` (dense, whitened by the current model ``W``) with each sonar view's rows
+        ``W J`` replaced by ``(W L)ᵀ W J``, ``L Lᵀ`` the view's covariance under
+        ``effect``: the middle of the sandwich ``H⁻¹ (J_Sᵀ J_S) H⁻¹`` -- the covariance
+        of the weighted estimate when ``effect`` is the true error model."""
+        out = jac.copy()
+        for k in self._base:
+            sel, w_now = self._white[k]
+            if not sel.size:
+                continue
+            rows = self._son_rows_of[k][:sel.size]
+            n = self._base[k].shape[0] // 2
+            g = self._g.get(k, np.zeros((2 * n, 6)))
+            cov = effect.covariance(self._base[k], g)[np.ix_(sel, sel)]
+            lc = np.linalg.inv(_whitener(cov))  # L with L Lᵀ = cov
+            out[rows] = (w_now @ lc).T @ jac[rows]
         return out
 
     def refit_camera_scale(self, x: F64) -> None:
@@ -1034,6 +1057,18 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
             jb = prob.rewhiten(j, alt)[keep]
             var_b = np.diag(np.linalg.pinv(jb.T @ jb))
             cov_all = cov_all + np.diag(np.clip(var_b - np.diag(cov_all), 0.0, None))
+        if prob.effect.weights or prob.effect.gamma != 0.0:
+            # the range growth and the Student-t weights are a model too: never report
+            # less than the sandwich covariance of this weighted estimate would be if the
+            # plate errors were plain Gaussian (their REML estimate, one variance for all
+            # views) -- measured on 4 automatic seeds, the t model's own sigma of tz was
+            # about half the error's scatter (a common part of the plate-height errors,
+            # +2 cm over 221 poses, that no per-view weighting removes)
+            gauss = prob.refit_effect(x, res.jac, gaussian=True)
+            hinv = np.linalg.pinv(j[keep].T @ j[keep])
+            js = prob.sandwich_jac(j, gauss)[keep]
+            var_s = np.diag(hinv @ (js.T @ js) @ hinv)
+            cov_all = cov_all + np.diag(np.clip(var_s - np.diag(cov_all), 0.0, None))
     except np.linalg.LinAlgError:
         cov_all = None
     out = {}
