@@ -477,6 +477,9 @@ class _Fixed:
 #: footprint-fit detector over 221 simulated poses (8 sets) are best described by a t
 #: with 3.3 degrees of freedom (log-likelihood -857 at 3-4, -876 at 30, near Gaussian).
 PLATE_ERROR_NU = 4.0
+#: Fewest sonar views for the range growth and the Student-t weights of the plate error
+#: (8 more parameters of the error model; with fewer views the plain Gaussian model).
+MIN_VIEWS_ROBUST = 12
 #: EM iterations of the Student-t weights (each a warm-started REML fit of the variances).
 _EM_ITERATIONS = 4
 #: Bounds of the range exponent ``gamma`` of the plate error (:class:`_PoseEffect`).
@@ -855,10 +858,11 @@ class _Problem:
             fixed = _Fixed(a, np.asarray(jc.T @ r[other], np.float64).ravel(),
                            float(r[other] @ r[other]), active, cols, jacs)
         rk = np.array([self._range[k] for k in ks])
-        effect = _fit_pose_effect(blocks, len(blocks), fixed,
-                                  ranges=None if gaussian else rk)
-        if gaussian:
-            return effect
+        # the range growth and the Student-t weights need views enough to be estimated
+        rich = not gaussian and len(blocks) >= MIN_VIEWS_ROBUST
+        effect = _fit_pose_effect(blocks, len(blocks), fixed, ranges=rk if rich else None)
+        if not rich:
+            return effect if gaussian else self._set_effect(effect, own_sigmas)
         if fixed is not None and math.isfinite(self.nu) and np.any(effect.var > 0):
             # Student-t plate errors by EM: the views' weights from their plate errors'
             # posteriors, the variances again with the weights held, until they settle
@@ -873,6 +877,9 @@ class _Problem:
                     break
             effect.weights = {k: lam[i] for i, k in enumerate(ks)}
             effect.nu = self.nu
+        return self._set_effect(effect, own_sigmas)
+
+    def _set_effect(self, effect: _PoseEffect, own_sigmas: bool) -> _PoseEffect:
         if not own_sigmas:
             self.effect = effect
             self.update_weights()
