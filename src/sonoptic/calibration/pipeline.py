@@ -480,8 +480,10 @@ PLATE_ERROR_NU = 4.0
 #: Fewest sonar views for the range growth and the Student-t weights of the plate error
 #: (8 more parameters of the error model; with fewer views the plain Gaussian model).
 MIN_VIEWS_ROBUST = 12
-#: EM iterations of the Student-t weights (each a warm-started REML fit of the variances).
-_EM_ITERATIONS = 4
+#: EM iterations of the Student-t weights (each a warm-started REML fit of the variances;
+#: 2 gave the same estimates as 4 on the article poses to 0.03 cm, 4 pushed the 28-pose
+#: calibration with detection over 30 s).
+_EM_ITERATIONS = 2
 #: Bounds of the range exponent ``gamma`` of the plate error (:class:`_PoseEffect`).
 _GAMMA_BOUNDS = (-2.0, 6.0)
 
