@@ -30,14 +30,21 @@ def _problem(seed: int, with_fixed: bool):
     return blocks, fixed
 
 
+@pytest.mark.parametrize("robust", [False, True], ids=["gaussian", "range-t"])
 @pytest.mark.parametrize("with_fixed", [False, True], ids=["ml", "reml"])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_the_gradient_is_the_likelihoods_derivative(seed, with_fixed):
+def test_the_gradient_is_the_likelihoods_derivative(seed, with_fixed, robust):
     blocks, fixed = _problem(seed, with_fixed)
-    f = _reml_objective(blocks, fixed)
     rng = np.random.default_rng(seed + 10)
+    kw = {}
+    if robust:  # Student-t weights per view and component, variances growing with range
+        kw = {"lam": rng.uniform(0.2, 1.5, (len(blocks), 6)),
+              "lrel": np.log(rng.uniform(4.5, 6.0, len(blocks)) / 5.2), "fit_gamma": True}
+    f = _reml_objective(blocks, fixed, **kw)
     for _ in range(3):
         theta = np.r_[rng.normal(0.0, 0.3), rng.normal(-1.0, 1.0, 6)]
+        if robust:
+            theta = np.r_[theta, rng.normal(2.0, 1.5)]
         val, grad = f(theta)
         h = 1e-6
         num = np.array([(f(theta + h * e)[0] - f(theta - h * e)[0]) / (2 * h)
