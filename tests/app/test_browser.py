@@ -184,6 +184,23 @@ def test_tilt_slider_moves_the_servo_and_the_view(page: Any, gui_server: Running
     page.evaluate("send({cmd: 'tilt', sensor: 'camera1', deg: -17})")
 
 
+def test_quick_tilt_presses_add_up(page: Any, gui_server: RunningServer) -> None:
+    """Two presses before the status reports the first step go two steps (each counts from
+    the last commanded tilt, not the last reported one, which lags under load)."""
+    src = gui_server.engine.source
+    _wait(lambda: page.locator('.tilt[data-sensor="camera1"]').count() == 1, "tilt rows")
+    page.locator('.tilt[data-sensor="camera1"] .name').click()
+    page.keyboard.press("c")
+    _wait(lambda: _tilt(src) == pytest.approx(0.0, abs=0.05), "centred")
+    time.sleep(0.5)  # the page has seen the centred servo
+    page.keyboard.press("ArrowUp")
+    page.keyboard.press("ArrowUp")
+    _wait(lambda: _tilt(src) == pytest.approx(10.0, abs=0.05), "two steps up")
+    page.keyboard.press("c")
+    _wait(lambda: _tilt(src) == pytest.approx(0.0, abs=0.05), "centred again")
+    page.evaluate("send({cmd: 'tilt', sensor: 'camera1', deg: -17})")
+
+
 def test_record_button_produces_a_bag_rosbags_reads(page: Any,
                                                     gui_server: RunningServer) -> None:
     from rosbags.highlevel import AnyReader

@@ -8,7 +8,7 @@ const PANES = ["camera1", "camera2", "sonar", "fused"];
 const $ = (sel, el = document) => el.querySelector(sel);
 const $$ = (sel, el = document) => Array.from(el.querySelectorAll(sel));
 
-const state = { ws: null, status: null, settings: {}, tiltSensor: null, tilts: {},
+const state = { ws: null, status: null, settings: {}, tiltSensor: null, tilts: {}, tiltTargets: {},
   lightsOn: true, lightLevel: 0.7, recording: false, measure: {}, reqId: 0, retry: 0 };
 
 function log(text, cls = "") {
@@ -236,8 +236,8 @@ function buildTilts(tilts) {
       $(".name", row).textContent = n;
       const input = $("input", row);
       input.addEventListener("input", () => { $(".val", row).textContent = fmtDeg(Number(input.value)); });
-      input.addEventListener("change", () => { selectTilt(n); send({ cmd: "tilt", sensor: n, deg: Number(input.value) }); });
-      $("button", row).addEventListener("click", () => { selectTilt(n); send({ cmd: "tilt", sensor: n, deg: 0 }); });
+      input.addEventListener("change", () => { selectTilt(n); tiltTo(n, Number(input.value)); });
+      $("button", row).addEventListener("click", () => { selectTilt(n); tiltTo(n, 0); });
       row.addEventListener("click", () => selectTilt(n));
       return row;
     }));
@@ -245,6 +245,8 @@ function buildTilts(tilts) {
   for (const row of $$(".tilt", box)) {
     const n = row.dataset.sensor, input = $("input", row);
     state.tilts[n] = tilts[n];
+    // a commanded tilt the servo has reached is no longer needed as the reference
+    if (n in state.tiltTargets && Math.abs(tilts[n] - state.tiltTargets[n]) < 0.5) delete state.tiltTargets[n];
     row.classList.toggle("selected", n === state.tiltSensor);
     if (document.activeElement !== input) {
       input.value = tilts[n];
@@ -309,10 +311,16 @@ function lights(on, level) {
   if (level !== undefined) cmd.intensity = Math.max(0, Math.min(1, Math.round(level * 100) / 100));
   send(cmd);
 }
+// steps count from the last commanded tilt while the servo (or the status) has not caught
+// up with it: two quick presses go two steps, a press after a slider move starts from it
+function tiltTo(n, deg) {
+  state.tiltTargets[n] = deg;
+  send({ cmd: "tilt", sensor: n, deg });
+}
 function tiltBy(delta) {
   const n = state.tiltSensor; if (!n) return;
-  const deg = Math.max(-45, Math.min(45, Math.round((state.tilts[n] || 0) + delta)));
-  send({ cmd: "tilt", sensor: n, deg });
+  const from = n in state.tiltTargets ? state.tiltTargets[n] : (state.tilts[n] || 0);
+  tiltTo(n, Math.max(-45, Math.min(45, Math.round(from + delta))));
 }
 function record() {
   if (state.recording) send({ cmd: "record", action: "stop" });
@@ -358,7 +366,7 @@ function bindActions() {
       l: () => lights(!state.lightsOn), L: () => lights(!state.lightsOn),
       "[": () => lights(undefined, state.lightLevel - 0.1), "]": () => lights(undefined, state.lightLevel + 0.1),
       ArrowUp: () => tiltBy(5), ArrowDown: () => tiltBy(-5),
-      c: () => state.tiltSensor && send({ cmd: "tilt", sensor: state.tiltSensor, deg: 0 }),
+      c: () => state.tiltSensor && tiltTo(state.tiltSensor, 0),
       t: () => { const n = Object.keys(state.tilts); selectTilt(n[(n.indexOf(state.tiltSensor) + 1) % n.length]); },
       r: record, p: () => send({ cmd: "snapshot" }), m: () => marker(),
       e: () => send({ cmd: "settings", values: { enhance_camera: !state.settings.enhance_camera } }),
