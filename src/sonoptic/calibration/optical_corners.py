@@ -139,6 +139,19 @@ def _order_quad(quad: F64) -> F64:
     return quad[np.argsort(ang)]
 
 
+def _hull_quad(hull: NDArray[Any]) -> F64 | None:
+    """The quadrilateral a convex hull simplifies to (Douglas-Peucker at growing
+    tolerances, 2-10 % of its perimeter), or None when it does not become one."""
+    peri = cv2.arcLength(hull, True)
+    for eps in (0.02, 0.04, 0.06, 0.08, 0.1):
+        ap = cv2.approxPolyDP(hull, eps * peri, True)
+        if len(ap) == 4:
+            return np.asarray(ap.reshape(4, 2), dtype=np.float64)
+        if len(ap) < 4:
+            return None
+    return None
+
+
 def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
     """Quadrilateral outlines (full-resolution pixels) of phantom-like blobs."""
     h, w = img.shape[:2]
@@ -173,15 +186,7 @@ def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
             area = cv2.contourArea(hull)
             if area < 200:
                 continue
-            peri = cv2.arcLength(hull, True)
-            quad = None
-            for eps in (0.02, 0.04, 0.06, 0.08, 0.1):
-                ap = cv2.approxPolyDP(hull, eps * peri, True)
-                if len(ap) == 4:
-                    quad = ap.reshape(4, 2).astype(np.float64)
-                    break
-                if len(ap) < 4:
-                    break
+            quad = _hull_quad(hull)
             if quad is None or not cv2.isContourConvex(quad.astype(np.float32)):
                 continue
             qa = cv2.contourArea(quad.astype(np.float32))

@@ -70,6 +70,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sonoptic.calibration.model import CalibrationError
+from sonoptic.calibration.optical_corners import _hull_quad
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
 
@@ -601,15 +602,7 @@ def _start_quads(img: F64, sigma: F64) -> list[F64]:
         cnts, _ = cv2.findContours((lab == lbl).astype(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_NONE)
         hull = cv2.convexHull(max(cnts, key=cv2.contourArea))
-        peri = cv2.arcLength(hull, True)
-        quad = None
-        for eps in (0.02, 0.04, 0.06, 0.08, 0.1):
-            ap = cv2.approxPolyDP(hull, eps * peri, True)
-            if len(ap) == 4:
-                quad = ap.reshape(4, 2).astype(np.float64)
-                break
-            if len(ap) < 4:
-                break
+        quad = _hull_quad(hull)
         if quad is None:
             quad = np.asarray(cv2.boxPoints(cv2.minAreaRect(hull)), dtype=np.float64)
         quad = _clockwise(quad)
