@@ -128,7 +128,10 @@ def _as_float_rgb(image: ArrayLike, linearize: float) -> F32:
 
 def _apply_h(h: F64, pts: F64) -> F64:
     p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
-    q = np.c_[p, np.ones(len(p))] @ h.T
+    ph = np.empty((p.shape[0], 3))  # homogeneous coordinates (np.c_ is slow on a hot path)
+    ph[:, :2] = p
+    ph[:, 2] = 1.0
+    q = ph @ h.T
     return q[:, :2] / q[:, 2:3]
 
 
@@ -762,9 +765,10 @@ def _grid_runs(model: TargetModel) -> list[tuple[int, int, list[tuple[int, int]]
 def _line_plane(model: TargetModel, axis: int, idx: int, t: F64) -> F64:
     """Plane points of grid line (axis, idx) at running coordinate(s) ``t``."""
     t = np.asarray(t, dtype=np.float64)
-    if axis == 0:
-        return np.stack([t, np.full_like(t, model.breaks_v_top_down[idx])], axis=-1)
-    return np.stack([np.full_like(t, model.breaks_u[idx]), t], axis=-1)
+    out = np.empty(t.shape + (2,))
+    out[..., 1 - axis] = model.breaks_v_top_down[idx] if axis == 0 else model.breaks_u[idx]
+    out[..., axis] = t
+    return out
 
 
 def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
@@ -776,9 +780,13 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
     """
     h, w = img.shape[:2]
     bu, bv = model.breaks_u, model.breaks_v_top_down
-    edge_sets: dict[tuple[int, int], set[int]] = {}
+    edge_sets: dict[tuple[int, int], NDArray[np.bool_]] = {}  # segments carrying an edge
+    n_seg_max = max(bu.size, bv.size)
     for axis, idx, runs in lines:
-        edge_sets[(axis, idx)] = {g for a, b in runs for g in range(a, b + 1)}
+        on = np.zeros(n_seg_max, bool)
+        for a, b in runs:
+            on[a:b + 1] = True
+        edge_sets[(axis, idx)] = on
     rec: dict[str, list[Any]] = {k: [] for k in ("line", "c", "n", "lo", "hi", "init")}
     spacing = max(4.0, _plate_px(model, hom) / _PER_PLATE)
     # every profile averages the lines along the edge up to its neighbours' (all pixels)
@@ -804,12 +812,12 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             # signed distances to the other edge-carrying parallel lines at each sample
             dmat = np.full((other.size, tt.size), np.nan)
             for jdx in range(other.size):
-                es = edge_sets.get((axis, jdx), set())
-                if jdx == idx or not es:
+                es = edge_sets.get((axis, jdx))
+                if jdx == idx or es is None or not es.any():
                     continue
                 q = _apply_h(hom, _line_plane(model, axis, jdx, tt))
                 dd_j = np.einsum("ij,ij->i", q - cc, nvs)
-                dmat[jdx] = np.where(np.isin(segs, list(es)), dd_j, np.nan)
+                dmat[jdx] = np.where(es[segs], dd_j, np.nan)
             for q_i in range(tt.size):
                 c, nv = cc[q_i], nvs[q_i]
                 dd = dmat[:, q_i]
