@@ -53,7 +53,7 @@ import datetime as _dt
 import math
 import os
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -921,20 +921,27 @@ class _Problem:
             self.update_weights()
         return effect
 
-    def rewhiten(self, jac: F64, effect: _PoseEffect) -> F64:
-        """``jac`` (dense, whitened by the current model) with the sonar rows whitened by
-        ``effect`` over the views' own sigmas instead."""
-        out = jac.copy()
+    def _sonar_row_blocks(self) -> Iterator[tuple[int, NDArray[np.intp], F64, NDArray[np.intp],
+                                                  F64]]:
+        """Per sonar view in play: ``(k, sel, W, rows, G)`` -- its kept measurement indices,
+        its current whitener, its rows in the residual vector and its plate-effect
+        Jacobian on all of its measurements."""
         for k in self._base:
             sel, w_now = self._white[k]
             if not sel.size:
                 continue
-            rows = self._son_rows_of[k][:sel.size]
+            n = self._base[k].shape[0] // 2
+            yield (k, sel, w_now, self._son_rows_of[k][:sel.size],
+                   self._g.get(k, np.zeros((2 * n, 6))))
+
+    def rewhiten(self, jac: F64, effect: _PoseEffect) -> F64:
+        """``jac`` (dense, whitened by the current model) with the sonar rows whitened by
+        ``effect`` over the views' own sigmas instead."""
+        out = jac.copy()
+        for k, sel, w_now, rows, g in self._sonar_row_blocks():
             raw = np.linalg.solve(w_now, jac[rows])
-            n = self._diag[k].shape[0] // 2
-            g = self._g.get(k, np.zeros((2 * n, 6)))
-            out[rows] = _whitener(self.view_covariance(k, effect, self._diag[k], g)[
-                np.ix_(sel, sel)]) @ raw
+            cov = self.view_covariance(k, effect, self._diag[k], g)[np.ix_(sel, sel)]
+            out[rows] = _whitener(cov) @ raw
         return out
 
     def sandwich_jac(self, jac: F64, effect: _PoseEffect) -> F64:
@@ -943,13 +950,7 @@ class _Problem:
         ``effect``: the middle of the sandwich ``H⁻¹ (J_Sᵀ J_S) H⁻¹`` -- the covariance
         of the weighted estimate when ``effect`` is the true error model."""
         out = jac.copy()
-        for k in self._base:
-            sel, w_now = self._white[k]
-            if not sel.size:
-                continue
-            rows = self._son_rows_of[k][:sel.size]
-            n = self._base[k].shape[0] // 2
-            g = self._g.get(k, np.zeros((2 * n, 6)))
+        for k, sel, w_now, rows, g in self._sonar_row_blocks():
             cov = effect.covariance(self._base[k], g)[np.ix_(sel, sel)]
             lc = np.linalg.inv(_whitener(cov))  # L with L Lᵀ = cov
             out[rows] = (w_now @ lc).T @ jac[rows]
