@@ -117,13 +117,41 @@ def test_sonar_corners_not_found_in_noise(pings):
 
 
 @pytest.mark.slow
-def test_fully_automatic_calibration(small_dataset):
+def test_fully_automatic_calibration(small_dataset, monkeypatch):
+    import scipy.optimize
+
+    from sonoptic.calibration import pipeline
+
+    loaded: list = []
+    load = pipeline.load_dataset_views
+
+    def load_once(*a, **k):  # detect once, solve twice
+        if not loaded:
+            loaded.append(load(*a, **k))
+        return loaded[0]
+
+    monkeypatch.setattr(pipeline, "load_dataset_views", load_once)
     res = calibrate_dataset(small_dataset)
     js = res.to_json()
-    # measured (10 poses, 640x360), batched footprint fit + per-pose sonar error model:
-    # sonar found 100 %, errors 3.5 / 2.5 cm (sigma 4.4 cm), roll 0.03 / 0.01 deg, pitch
-    # 0.51 / 0.36 deg, yaw 0.22 / 0.51 deg; at 1080p on the 28 article poses 3.1 cm
-    # (sigma 2.6 cm), pitch <= 0.14 deg, yaw <= 0.02 deg
+    # a weak set (10 poses, 640x360: the pitch/height valley is long and flat) must reach
+    # its minimum within the solve's evaluation caps: eight times as many change nothing
+    # (the sparse inner solve stopped at the caps there: 6.1 cm at 1x, 3.7 cm at 10x)
+    plain = scipy.optimize.least_squares
+
+    def longer(*a, **k):
+        k["max_nfev"] = 8 * k["max_nfev"]
+        return plain(*a, **k)
+
+    monkeypatch.setattr(scipy.optimize, "least_squares", longer)
+    js8 = calibrate_dataset(small_dataset).to_json()
+    for cam in ("camera1", "camera2"):
+        a, b = js["camera_to_sonar"][cam], js8["camera_to_sonar"][cam]
+        assert np.allclose(a["translation_m"], b["translation_m"], atol=1e-3), (a, b)
+        assert all(abs(a["rotation_deg"][k] - b["rotation_deg"][k]) < 0.01
+                   for k in ("roll", "pitch", "yaw")), (a, b)
+    # measured (10 poses, 640x360), converged: sonar found 100 %, errors 3.9 / 3.9 cm
+    # (sigma 4.5 cm), roll 0.02 / 0.01 deg, pitch 0.03 / 0.15 deg, yaw 0.24 / 0.37 deg;
+    # at 1080p on the 28 article poses 1.8-3.9 cm, pitch <= 0.15 deg, yaw <= 0.13 deg
     assert js["sonar"]["found_fraction"] >= 0.9
     assert js["sonar"]["rms_bearing_deg"] < 0.4 and js["sonar"]["rms_range_m"] < 0.04
     for cam in ("camera1", "camera2"):

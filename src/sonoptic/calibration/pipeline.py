@@ -84,6 +84,8 @@ F64 = NDArray[np.float64]
 METHODS = ("nonlinear", "article")
 #: Parameters per camera in the joint problem: 6 extrinsic, then fx, fy, cx, cy, k1, k2, p1, p2.
 _NP = 14
+#: Relative forward-difference step of the solve's Jacobian (scipy's ``2-point``).
+_FD_STEP = float(np.finfo(np.float64).eps) ** 0.5
 #: One-sigma prior of the principal point about the image centre, as a fraction of the
 #: image size (planar views that turn about one axis only observe it weakly).
 PRINCIPAL_POINT_PRIOR = 0.005
@@ -710,6 +712,47 @@ class _Problem:
             r0 += n
         return m
 
+    def jacobian(self, x: F64) -> F64:
+        """Dense forward-difference Jacobian of :meth:`residuals` (scipy's ``2-point``
+        steps), the columns whose rows do not overlap perturbed together: every camera
+        parameter alone, each of the six pose parameters of all views at once -- about
+        ``2 * 14 + 6`` residual evaluations instead of one per parameter.
+
+        Dense, because the trust-region steps are solved exactly (SVD, ``tr_solver=
+        "exact"``): see :func:`_solve_nonlinear`.
+        """
+        groups = self._groups
+        f0 = self.residuals(x)
+        out = np.zeros((f0.size, x.size))
+        sign = np.where(x >= 0, 1.0, -1.0)
+        h = _FD_STEP * sign * np.maximum(1.0, np.abs(x))
+        for cols, rows in groups:
+            xp = x.copy()
+            xp[cols] += h[cols]
+            dx = xp[cols] - x[cols]  # the step actually taken (rounding)
+            df = self.residuals(xp) - f0
+            for c, r, d in zip(cols, rows, dx, strict=True):
+                out[r, c] = df[r] / d
+        return out
+
+    def set_groups(self, sparsity: Any) -> None:
+        """Column groups of :meth:`jacobian` from the Jacobian's sparsity pattern: greedy,
+        a column joins the first group none of whose columns shares a row with it."""
+        csc = sparsity.tocsc()
+        groups: list[tuple[list[int], list[NDArray[np.intp]], set[int]]] = []
+        for c in range(csc.shape[1]):
+            rows = csc.indices[csc.indptr[c]:csc.indptr[c + 1]].astype(np.intp)
+            rs = set(rows.tolist())
+            for cols, rlist, used in groups:
+                if used.isdisjoint(rs):
+                    cols.append(c)
+                    rlist.append(rows)
+                    used |= rs
+                    break
+            else:
+                groups.append(([c], [rows], set(rs)))
+        self._groups = [(np.array(c, np.intp), r) for c, r, _u in groups]
+
     def prepare(self) -> None:
         """Plane coordinates of every observation, the row layout and the base weights."""
         self._obj: dict[tuple[int, str], F64] = {}
@@ -1059,18 +1102,19 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
         x0.append(np.r_[np.asarray(cv2.Rodrigues(rs)[0]).reshape(3), ts])
     x = np.concatenate(x0)
     prob.prepare()
-    sp = prob.sparsity(x.size)
-    # the trust-region steps are solved by LSMR on the sparse Jacobian; its default
-    # (regularised, 1e-8) inner solve stalls along the weakly observable pitch direction
-    # (rotation about the sonar's x axis), leaving a deterministic pitch error of ~1 deg
-    # that no covariance explains -- solve the inner problem tightly instead
-    tr_opt = {"regularize": False, "atol": 1e-12, "btol": 1e-12}
-    # evaluation caps: the 28 article poses converge well inside them; a weak set (10
-    # poses at 640x360) has a long, flat pitch-height valley (the elevation is lost, see
-    # the module notes) that the trust region needs them to walk: 28 cm error when capped
-    # at 40/30/15, 4.5 cm (sigma 4.3 cm) at 120/120/60
-    res = least_squares(prob.residuals, x, loss="soft_l1", f_scale=3.0, x_scale="jac",
-                        method="trf", max_nfev=120, jac_sparsity=sp, tr_options=tr_opt)
+    prob.set_groups(prob.sparsity(x.size))
+    # the trust-region steps are solved exactly (dense SVD of the Jacobian: a few hundred
+    # parameters at most). The sparse LSMR inner solve stalls along the weakly observable
+    # pitch/height direction (rotation about the sonar's x axis, the elevation being
+    # lost): with scipy's default regularised LSMR it left a deterministic pitch error of
+    # ~1 deg; unregularised and tight, the 28 article poses converged (in ~60 evaluations
+    # of each pass), but a weak set (10 poses at 640x360) hit every evaluation cap
+    # (120/120/60, and 1200/1200/600) with a translation error of 6.1 cm against 3.9 cm at
+    # convergence. Exact steps: 40-80 evaluations for the soft-L1 pass, 4-10 for the
+    # others, on both, and the 28 poses' results unchanged (seeds 0-4, <= 0.03 cm).
+    opts: dict[str, Any] = {"jac": prob.jacobian, "x_scale": "jac", "method": "trf",
+                            "tr_solver": "exact"}
+    res = least_squares(prob.residuals, x, loss="soft_l1", f_scale=3.0, max_nfev=200, **opts)
     x = res.x
     # error model of the sonar corners (a rigid plate error common to a view's corners),
     # then outliers conditional on it, the model again from the inliers, and the solve
@@ -1078,13 +1122,11 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     prob.mark_outliers(x)
     prob.refit_effect(x)
     prob.refit_camera_scale(x)
-    res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
-                        max_nfev=120, jac_sparsity=sp, tr_options=tr_opt)
+    res = least_squares(prob.residuals, x, loss="linear", max_nfev=100, **opts)
     x = res.x
     prob.refit_camera_scale(x)
     prob.refit_effect(x, res.jac)
-    res = least_squares(prob.residuals, x, loss="linear", x_scale="jac", method="trf",
-                        max_nfev=60, jac_sparsity=sp, tr_options=tr_opt)
+    res = least_squares(prob.residuals, x, loss="linear", max_nfev=100, **opts)
     x = res.x
     j = res.jac.toarray() if hasattr(res.jac, "toarray") else np.asarray(res.jac)
     # every residual is whitened by its error model (scales estimated from the data), so
