@@ -505,14 +505,16 @@ class _Profiles:
 
 
 def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> F64:
-    """Colours (N, S, 3) at offsets ``s`` along ``normal`` from every centre, averaged
-    over the ``2 * along + 1`` lines 1 px apart along the edge."""
+    """Colours (N, S, 3) at offsets ``s`` ((S,), or (N, S) per profile) along ``normal``
+    from every centre, averaged over the ``2 * along + 1`` lines 1 px apart along the
+    edge."""
     n = centre.shape[0]
+    s2 = s[None, :, None] if s.ndim == 1 else s[:, :, None]
     tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
-    col = np.zeros((n, s.size, 3))
+    col = np.zeros((n, s2.shape[1], 3))
     for a in range(-along, along + 1):
-        pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
-        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
+        pts = (centre + a * tang)[:, None, :] + s2 * normal[:, None, :]
+        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s2.shape[1], 3)
     return col / (2 * along + 1)
 
 
@@ -640,20 +642,28 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     from scipy.special import ndtr
 
     n = centre.shape[0]
-    s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
-    w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
+    # every profile sampled on its own window (the sample grid multiples of ``step``)
+    k0 = np.floor(lo / step)
+    n_s = int((np.ceil(hi / step) - k0).max()) + 1 if n else 1
+    s = (k0[:, None] + np.arange(n_s, dtype=np.float64)[None, :]) * step    # (N, S)
+    w = ((s >= lo[:, None]) & (s <= hi[:, None])).astype(np.float64)
     col = _profile_colours(img, centre, normal, s, along)
     sharp = 0.5
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
+    eye5 = 1e-7 * np.eye(5)
 
     def scan(u: F64) -> tuple[F64, F64]:
         """SSE (N, G) and linear levels (N, G, 5, 3) at offsets ``u`` (N, G)."""
-        d1 = s[None, None, :] - u[:, :, None]                          # (N, G, S)
-        d2 = d1 - sep[:, None, None]
-        x = np.stack([np.ones_like(d1), ndtr(d1 / sigma), ndtr(d2 / sigma), ndtr(d1 / sharp),
-                      ndtr(d2 / sharp)], axis=-1)                      # (N, G, S, 5)
-        xw = np.swapaxes(x * w[:, None, :, None], 2, 3)                # (N, G, 5, S)
-        xtx = xw @ x + 1e-7 * np.eye(5)
+        d1 = s[:, None, :] - u[:, :, None]                             # (N, G, S)
+        x = np.empty(d1.shape[:2] + (5, n_s))                          # (N, G, 5, S)
+        x[:, :, 0] = 1.0
+        ndtr(d1 / sigma, out=x[:, :, 1])
+        ndtr(d1 / sharp, out=x[:, :, 3])
+        d1 -= sep[:, None, None]
+        ndtr(d1 / sigma, out=x[:, :, 2])
+        ndtr(d1 / sharp, out=x[:, :, 4])
+        xw = x * w[:, None, None, :]
+        xtx = xw @ np.swapaxes(x, 2, 3) + eye5
         xty = xw @ col[:, None]                                        # (N, G, 5, 3)
         lin = np.linalg.solve(xtx, xty)
         sse = yy[:, None] - (lin * xty).sum(axis=(2, 3))
@@ -794,6 +804,9 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
     for li, (axis, idx, runs) in enumerate(lines):
         brk = bu if axis == 0 else bv
         other = bv if axis == 0 else bu
+        # the other edge-carrying lines parallel to this one
+        par = [jdx for jdx in range(other.size) if jdx != idx
+               and (axis, jdx) in edge_sets and edge_sets[(axis, jdx)].any()]
         for a, b in runs:
             t0, t1 = float(brk[a]), float(brk[b + 1])
             p0, p1 = _apply_h(hom, _line_plane(model, axis, idx, np.array([t0, t1])))
@@ -809,55 +822,57 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             c2s = _apply_h(hom, _line_plane(model, axis, idx, tt + 1e-3 * np.sign(t1 - t0)))
             dv = (c2s - cc) / np.maximum(np.linalg.norm(c2s - cc, axis=1), 1e-12)[:, None]
             nvs = np.stack([-dv[:, 1], dv[:, 0]], axis=1)
-            # signed distances to the other edge-carrying parallel lines at each sample
-            dmat = np.full((other.size, tt.size), np.nan)
-            for jdx in range(other.size):
-                es = edge_sets.get((axis, jdx))
-                if jdx == idx or es is None or not es.any():
-                    continue
-                q = _apply_h(hom, _line_plane(model, axis, jdx, tt))
-                dd_j = np.einsum("ij,ij->i", q - cc, nvs)
-                dmat[jdx] = np.where(es[segs], dd_j, np.nan)
-            for q_i in range(tt.size):
-                c, nv = cc[q_i], nvs[q_i]
-                dd = dmat[:, q_i]
-                dd = dd[np.isfinite(dd)]
-                init = [0.0]
-                lims = []
-                for sgn in (1.0, -1.0):
-                    side = np.sort(dd[dd * sgn > 0] * sgn)
-                    d1 = float(side[0]) if side.size else math.inf
-                    if d1 > 2.2 * cap:
-                        lims.append(min(cap, 0.45 * d1))
-                    else:
-                        d2 = float(side[1]) if side.size > 1 else math.inf
-                        init.append(sgn * d1)
-                        lims.append(d1 + min(cap, 0.45 * (d2 - d1)))
-                hi_, lo_ = lims[0], -lims[1]
-                ends = np.array([c + lo_ * nv, c + hi_ * nv])
-                if (ends.min() < 1 or ends[:, 0].max() > w - 2 or ends[:, 1].max() > h - 2
-                        or lims[0] < 1.5 or lims[1] < 1.5):
-                    continue
-                rec["line"].append(li)
-                rec["c"].append(c)
-                rec["n"].append(nv)
-                rec["lo"].append(lo_)
-                rec["hi"].append(hi_)
-                rec["init"].append(init)
-    n = len(rec["line"])
+            # signed distances (along the normal) to the parallel lines at each sample,
+            # where those carry an edge; the nearest two on either side
+            near = np.full((2, max(2, len(par)), tt.size), np.inf)      # (side, rank, T)
+            if par:
+                pl = np.empty((len(par), tt.size, 2))
+                pl[..., axis] = tt
+                pl[..., 1 - axis] = other[par][:, None]
+                q = _apply_h(hom, pl.reshape(-1, 2)).reshape(len(par), tt.size, 2) - cc
+                dd = q[..., 0] * nvs[:, 0] + q[..., 1] * nvs[:, 1]
+                carry = np.array([edge_sets[(axis, jdx)][segs] for jdx in par])
+                near[0, :len(par)] = np.where(carry & (dd > 0), dd, np.inf)
+                near[1, :len(par)] = np.where(carry & (dd < 0), -dd, np.inf)
+                near.sort(axis=1)
+            d1, d2 = near[:, 0], near[:, 1]                                # (2, T)
+            close = d1 <= 2.2 * cap
+            with np.errstate(invalid="ignore"):
+                lims = np.where(close, d1 + np.minimum(cap, 0.45 * (d2 - d1)),
+                                np.minimum(cap, 0.45 * d1))
+            init = np.full((tt.size, 3), np.nan)
+            init[:, 0] = 0.0
+            init[:, 1] = np.where(close[0], d1[0], np.where(close[1], -d1[1], np.nan))
+            init[:, 2] = np.where(close[0] & close[1], -d1[1], np.nan)
+            hi_, lo_ = lims[0], -lims[1]
+            e_lo = cc + lo_[:, None] * nvs
+            e_hi = cc + hi_[:, None] * nvs
+            keep = ~((np.minimum(e_lo.min(axis=1), e_hi.min(axis=1)) < 1)
+                     | (np.maximum(e_lo[:, 0], e_hi[:, 0]) > w - 2)
+                     | (np.maximum(e_lo[:, 1], e_hi[:, 1]) > h - 2)
+                     | (lims[0] < 1.5) | (lims[1] < 1.5))
+            rec["line"].append(np.full(int(keep.sum()), li))
+            rec["c"].append(cc[keep])
+            rec["n"].append(nvs[keep])
+            rec["lo"].append(lo_[keep])
+            rec["hi"].append(hi_[keep])
+            rec["init"].append(init[keep])
+    n = int(sum(x.size for x in rec["line"]))
     off = np.full(n, np.nan)
     se = np.full(n, np.nan)
     snr = np.zeros(n)
     if n:
-        c_arr, n_arr = np.asarray(rec["c"]), np.asarray(rec["n"])
-        lo_a, hi_a = np.asarray(rec["lo"]), np.asarray(rec["hi"])
-        k_of = np.array([len(i) for i in rec["init"]])
+        line_a = np.concatenate(rec["line"]).astype(np.int64)
+        c_arr, n_arr = np.concatenate(rec["c"]), np.concatenate(rec["n"])
+        lo_a, hi_a = np.concatenate(rec["lo"]), np.concatenate(rec["hi"])
+        init_a = np.concatenate(rec["init"])
+        k_of = 1 + np.isfinite(init_a[:, 1:]).sum(axis=1)
         # single edges first, free blur; the image's blur then fixes the blur of the
         # profiles holding two close edges (a narrow frame band is otherwise ambiguous)
         blur: float | None = None
         for k in np.unique(k_of):
             sel = np.flatnonzero(k_of == k)
-            start = np.array([rec["init"][i] for i in sel], dtype=np.float64)
+            start = init_a[sel, :k]
             if k == 2 and blur is not None and _BAND_TIED:
                 # the frame band: its width is known, only its position is fitted
                 o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
@@ -872,10 +887,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
                 blur = float(np.median(sig[good])) if good.sum() >= 5 else None
                 if probe:
-                    return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr,
-                                     off, se, snr, blur, widen=True)
-        return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr, off, se, snr,
-                         blur)
+                    return _Profiles(line_a, c_arr, n_arr, off, se, snr, blur, widen=True)
+        return _Profiles(line_a, c_arr, n_arr, off, se, snr, blur)
     return _Profiles(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), off, se, snr)
 
 
