@@ -667,7 +667,7 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         xty = xw @ col[:, None]                                        # (N, G, 5, 3)
         lin = np.linalg.solve(xtx, xty)
         sse = yy[:, None] - (lin * xty).sum(axis=(2, 3))
-        return sse, lin
+        return sse, np.asarray(lin, dtype=np.float64)
 
     # the first edge's offset, scanned where both edges stay inside the window
     u_lo = lo + 0.5 - np.minimum(sep, 0.0)
