@@ -398,6 +398,20 @@ def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
     return c, d, rms, int(keep.sum())
 
 
+def _node_arms(model: TargetModel) -> dict[tuple[int, int], list[tuple[int, int, int, int]]]:
+    """:meth:`TargetModel.arms` of every node (computed once per layout)."""
+    key = tuple(model.phantom.layout)  # the arms follow the cells' codes only
+    arms = _ARMS_CACHE.get(key)
+    if arms is None:
+        ni, nj = model.node_shape
+        arms = {(i, j): model.arms(i, j) for i in range(ni) for j in range(nj)}
+        _ARMS_CACHE[key] = arms
+    return arms
+
+
+_ARMS_CACHE: dict[Any, dict[tuple[int, int], list[tuple[int, int, int, int]]]] = {}
+
+
 def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, int]],
             *, half_cap: float, min_samples: int = 4, min_window_sigmas: float = 0.0
             ) -> dict[str, _Fit]:
@@ -406,26 +420,25 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
     h, w = img.shape[:2]
     centres: list[F64] = []
     normals: list[F64] = []
-    halves: list[float] = []
-    owner: list[tuple[int, int]] = []  # (node index, axis: 0 horizontal line, 1 vertical)
-    pred = {}
-    for k, (cid, i, j) in enumerate(nodes):
-        p0 = _apply_h(hom, model.node_uv(i, j)[None])[0]
-        pred[cid] = p0
-        arms = model.arms(i, j)
+    halves: list[F64] = []
+    owner: list[F64] = []  # (node index, axis: 0 horizontal line, 1 vertical)
+    # every node's predicted pixel position, once
+    grid_uv = np.empty((ni, nj, 2))
+    grid_uv[..., 0] = model.breaks_u[None, :]
+    grid_uv[..., 1] = model.breaks_v_top_down[:, None]
+    node_px = _apply_h(hom, grid_uv.reshape(-1, 2)).reshape(ni, nj, 2)
+    arms_of = _node_arms(model)
+    for k, (_cid, i, j) in enumerate(nodes):
+        p0 = node_px[i, j]
+        arms = arms_of[(i, j)]
         if not arms:
             continue
         # perpendicular arm lengths (pixels) bound the profile half-length
-
-        def plen(di: int, dj: int, i: int = i, j: int = j, p0: F64 = p0) -> float:
-            ii, jj = i + di, j + dj
-            if not (0 <= ii < ni and 0 <= jj < nj):
-                return math.inf
-            return float(np.linalg.norm(_apply_h(hom, model.node_uv(ii, jj)[None])[0] - p0))
-
-        lens = {(di, dj): plen(di, dj) for di, dj in ((0, 1), (0, -1), (1, 0), (-1, 0))}
+        lens = {(di, dj): (float(np.linalg.norm(node_px[i + di, j + dj] - p0))
+                           if 0 <= i + di < ni and 0 <= j + dj < nj else math.inf)
+                for di, dj in ((0, 1), (0, -1), (1, 0), (-1, 0))}
         for di, _dj, ie, je in arms:
-            end = _apply_h(hom, model.node_uv(ie, je)[None])[0]
+            end = node_px[ie, je]
             arm_len = float(np.linalg.norm(end - p0))
             other = min(lens[(1, 0)], lens[(-1, 0)]) if di == 0 else min(lens[(0, 1)],
                                                                           lens[(0, -1)])
@@ -439,20 +452,19 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
             n_t = int(min(10, max(3, (t1 - t0) / 2.0)))
             dvec = (end - p0) / max(arm_len, 1e-9)
             nvec = np.array([-dvec[1], dvec[0]])
-            for t in np.linspace(t0, t1, n_t):
-                c = p0 + t * dvec
-                if not (half <= c[0] <= w - 1 - half and half <= c[1] <= h - 1 - half):
-                    continue
-                centres.append(c)
-                normals.append(nvec)
-                halves.append(half)
-                owner.append((k, 0 if di == 0 else 1))
+            c = p0 + np.linspace(t0, t1, n_t)[:, None] * dvec
+            c = c[(half <= c[:, 0]) & (c[:, 0] <= w - 1 - half)
+                  & (half <= c[:, 1]) & (c[:, 1] <= h - 1 - half)]
+            centres.append(c)
+            normals.append(np.broadcast_to(nvec, c.shape))
+            halves.append(np.full(c.shape[0], half))
+            owner.append(np.broadcast_to(np.array([k, 0 if di == 0 else 1]), c.shape))
     out: dict[str, _Fit] = {}
-    if not centres:
+    if not centres or not sum(c.shape[0] for c in centres):
         return out
-    c_arr = np.asarray(centres)
-    n_arr = np.asarray(normals)
-    h_arr = np.asarray(halves)
+    c_arr = np.concatenate(centres)
+    n_arr = np.concatenate(normals)
+    h_arr = np.concatenate(halves)
     off = np.zeros(len(c_arr))
     for _ in range(2):  # re-centre the profiles on the edge found so far
         o, _contrast = _edge_offsets(img, c_arr + np.nan_to_num(off)[:, None] * n_arr, n_arr,
@@ -464,7 +476,7 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
     if min_window_sigmas > 0:
         off[~(h_arr >= min_window_sigmas * np.nan_to_num(blur, nan=np.inf))] = np.nan
     edge_pts = c_arr + off[:, None] * n_arr
-    own = np.asarray(owner)
+    own = np.concatenate(owner)
     for k, (cid, _i, _j) in enumerate(nodes):
         lines = []
         for axis in (0, 1):
