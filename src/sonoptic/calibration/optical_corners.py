@@ -636,6 +636,73 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     return off, se, snr, np.exp(theta[:, -1])
 
 
+def _lsq_residual(ata: list[list[F64]], atb: list[F64], yy: F64) -> F64:
+    """``yy - sum_c atb_c^T ata^-1 atb_c``: the residual of linear least squares from its
+    normal equations, for stacks of small systems (``ata[i][j]``, i >= j, the lower
+    triangle, each (...); ``atb[i]`` (..., C)), by a Cholesky factorization written
+    out over the stack (``numpy.linalg.solve`` calls LAPACK once per system)."""
+    m = len(atb)
+    low: list[list[F64]] = [[] for _ in range(m)]
+    for j in range(m):
+        v = ata[j][j].copy()
+        for k in range(j):
+            v -= low[j][k] * low[j][k]
+        d = np.sqrt(np.maximum(v, 1e-300))
+        for i in range(j + 1, m):
+            x = ata[i][j].copy()
+            for k in range(j):
+                x -= low[i][k] * low[j][k]
+            low[i].append(x / d)
+        low[j].append(d)
+    out = yy - np.zeros(ata[0][0].shape)
+    z: list[F64] = []
+    for i in range(m):
+        x = atb[i].copy()
+        for k in range(i):
+            x -= low[i][k][..., None] * z[k]
+        z.append(x / low[i][i][..., None])
+        out -= (z[i] * z[i]).sum(axis=-1)
+    return out
+
+
+def _band_lattice(s: F64, w: F64, col: F64, yy: F64, u0: F64, n_g: int, sep: F64,
+                  sigma: float, sharp: float, step: float) -> F64:
+    """Residual (N, n_g) of the band model at the offsets ``u0 + g * step`` (a whole
+    sample step apart), on profiles sampled at ``s`` (N, S) one step apart.
+
+    At such offsets every design column is one per-profile sequence shifted by one
+    sample per offset: the blurred steps are evaluated once per profile, the normal
+    matrices come from running sums over each profile's window (``w``: one contiguous
+    run of samples) and the right-hand sides are sliding dot products.
+    """
+    from scipy.special import ndtr
+
+    n, n_s = s.shape
+    # design column value of sample j at offset g: tab[..., j - g + n_g - 1]
+    d = (s[:, :1] - u0[:, None]) + np.arange(-(n_g - 1), n_s, dtype=np.float64) * step
+    tab = np.empty((n, 5, d.shape[1]))
+    tab[:, 0] = 1.0
+    ndtr(d / sigma, out=tab[:, 1])
+    ndtr(d / sharp, out=tab[:, 3])
+    d -= sep[:, None]
+    ndtr(d / sigma, out=tab[:, 2])
+    ndtr(d / sharp, out=tab[:, 4])
+    ia, ib = np.triu_indices(5)
+    cum = np.zeros((n, ia.size, d.shape[1] + 1))
+    np.cumsum(tab[:, ia] * tab[:, ib], axis=2, out=cum[..., 1:])
+    j_lo = np.argmax(w > 0, axis=1)
+    j_hi = j_lo + (w > 0).sum(axis=1)                        # one past the window
+    g = np.arange(n_g)
+    i_lo = (j_lo[:, None] - g[None, :] + n_g - 1)[:, None, :]
+    i_hi = (j_hi[:, None] - g[None, :] + n_g - 1)[:, None, :]
+    sums = np.take_along_axis(cum, i_hi, axis=2) - np.take_along_axis(cum, i_lo, axis=2)
+    ata = [[sums[:, int(np.flatnonzero((ia == min(i, j)) & (ib == max(i, j)))[0])]
+            + (1e-7 if i == j else 0.0) for j in range(i + 1)] for i in range(5)]
+    win = np.lib.stride_tricks.sliding_window_view(tab, n_s, axis=2)   # (N, 5, G, S)
+    xty = (win @ (w[:, :, None] * col)[:, None])[:, :, ::-1]         # (N, 5, G, 3)
+    return _lsq_residual(ata, [xty[:, i] for i in range(5)], yy[:, None])
+
+
 def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
               sigma: float, step: float = 1.0, along: int = 2) -> tuple[F64, F64, F64]:
     """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
@@ -688,7 +755,22 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     # coarse to fine: offsets across the window, then about the best so far
     du = (u_hi - u_lo) / (_BAND_SCAN[0] - 1)
     uf = u_lo[:, None] + np.linspace(0.0, 1.0, _BAND_SCAN[0])[None, :] * (u_hi - u_lo)[:, None]
-    sse, lin = scan(uf)
+    if _BAND_PRESELECT:
+        # the residual on offsets a whole sample apart costs a fraction of the scan's;
+        # interpolated at the scan's offsets it names the few worth evaluating exactly
+        g_n = int(np.ceil(float(np.max(u_hi - u_lo, initial=0.0)) / step)) + 2
+        lat = _band_lattice(s, w, col, yy, u_lo - step, g_n, sep, sigma, sharp, step)
+        pos = np.clip((uf - u_lo[:, None]) / step + 1.0, 0.0, g_n - 1.0)
+        i0 = np.minimum(np.floor(pos).astype(np.int64), g_n - 2)
+        fr = pos - i0
+        approx = ((1.0 - fr) * np.take_along_axis(lat, i0, axis=1)
+                  + fr * np.take_along_axis(lat, i0 + 1, axis=1))
+        pick = np.argsort(approx, axis=1)[:, :_BAND_PRESELECT]
+        sse_p, _ = scan(np.take_along_axis(uf, pick, axis=1))
+        sse = np.full(uf.shape, np.inf, dtype=np.float64).reshape(n, -1)
+        np.put_along_axis(sse, pick, sse_p, axis=1)
+    else:
+        sse, lin = scan(uf)
     for n_g in _BAND_SCAN[1:]:
         fine = np.linspace(-1.0, 1.0, n_g)
         uf = uf[rows, np.argmin(sse, axis=1)][:, None] + fine[None, :] * du[:, None]
@@ -732,6 +814,9 @@ _BAND_TIED = True
 _ALONG_MAX = 50
 #: Offsets scanned by the band fit: across the window, then about the best.
 _BAND_SCAN = (25, 9)
+#: Of the band fit's coarse offsets, evaluate only this many (those with the lowest
+#: residual interpolated from whole-sample offsets); 0: all.
+_BAND_PRESELECT = 4
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.
