@@ -594,15 +594,14 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         xw = x * w[:, :, None]
         xtx = np.transpose(xw, (0, 2, 1)) @ x + 1e-7 * np.eye(n_lin)
         r = col - x @ lin                                              # (N, S, 3)
-        hess = np.zeros((n, n_th, n_th))
-        grad = np.zeros((n, n_th))
-        for c in range(3):
-            jc = jt[:, :, :, c]                                        # (N, S, T)
-            coef = np.linalg.solve(xtx, np.transpose(xw, (0, 2, 1)) @ jc)
-            jp = jc - x @ coef
-            jpw = jp * w[:, :, None]
-            hess += np.transpose(jpw, (0, 2, 1)) @ jp
-            grad += np.einsum("nst,ns->nt", jpw, r[:, :, c])
+        # all three channels' Jacobians at once: (N, S, T * 3)
+        jc = jt.reshape(n, s.size, -1)
+        coef = np.linalg.solve(xtx, np.transpose(xw, (0, 2, 1)) @ jc)
+        jp = np.transpose((jc - x @ coef).reshape(jt.shape), (0, 2, 1, 3)).reshape(
+            n, jt.shape[2], -1)                                        # (N, T, S * 3)
+        jpw = jp * np.repeat(w, 3, axis=1)[:, None, :]
+        hess = jpw @ np.transpose(jp, (0, 2, 1))
+        grad = (jpw @ r.reshape(n, -1, 1))[:, :, 0]
         damp = hess + (lam[:, None, None] * np.maximum(
             np.einsum("npp->np", hess), 1e-12)[:, :, None] * np.eye(n_th))
         d_th = np.zeros_like(theta)
@@ -731,19 +730,32 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
     eye5 = 1e-7 * np.eye(5)
 
-    def scan(u: F64) -> tuple[F64, F64]:
-        """SSE (N, G) and linear levels (N, G, 5, 3) at offsets ``u`` (N, G)."""
+    # the unblurred steps differ from 0 / 1 (by < 1e-23) only within 10 sharp sigmas
+    near = np.arange(-math.ceil(10 * sharp / step) - 1, math.ceil(10 * sharp / step) + 2)
+
+    def sharp_steps(d: F64, out: F64) -> None:
+        """``ndtr(d / sharp)`` into ``out`` (N, G, S), ``d`` offsets one step apart."""
+        np.greater(d, 0.0, out=out)
+        j = np.clip(np.rint(-d[:, :, :1] / step).astype(np.int64) + near, 0, n_s - 1)
+        np.put_along_axis(out, j, ndtr(np.take_along_axis(d, j, axis=2) / sharp), axis=2)
+
+    def scan(u: F64, levels: bool = True) -> tuple[F64, F64]:
+        """SSE (N, G) and linear levels (N, G, 5, 3; empty unless ``levels``) at
+        offsets ``u`` (N, G)."""
         d1 = s[:, None, :] - u[:, :, None]                             # (N, G, S)
         x = np.empty(d1.shape[:2] + (5, n_s))                          # (N, G, 5, S)
         x[:, :, 0] = 1.0
         ndtr(d1 / sigma, out=x[:, :, 1])
-        ndtr(d1 / sharp, out=x[:, :, 3])
+        sharp_steps(d1, x[:, :, 3])
         d1 -= sep[:, None, None]
         ndtr(d1 / sigma, out=x[:, :, 2])
-        ndtr(d1 / sharp, out=x[:, :, 4])
+        sharp_steps(d1, x[:, :, 4])
         xw = x * w[:, None, None, :]
         xtx = xw @ np.swapaxes(x, 2, 3) + eye5
         xty = xw @ col[:, None]                                        # (N, G, 5, 3)
+        if not levels:
+            return _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(5)],
+                                 [xty[..., i, :] for i in range(5)], yy[:, None]), xty[:0]
         lin = np.linalg.solve(xtx, xty)
         sse = yy[:, None] - (lin * xty).sum(axis=(2, 3))
         return sse, np.asarray(lin, dtype=np.float64)
@@ -766,16 +778,16 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         approx = ((1.0 - fr) * np.take_along_axis(lat, i0, axis=1)
                   + fr * np.take_along_axis(lat, i0 + 1, axis=1))
         pick = np.argsort(approx, axis=1)[:, :_BAND_PRESELECT]
-        sse_p, _ = scan(np.take_along_axis(uf, pick, axis=1))
+        sse_p, _ = scan(np.take_along_axis(uf, pick, axis=1), levels=False)
         sse = np.full(uf.shape, np.inf, dtype=np.float64).reshape(n, -1)
         np.put_along_axis(sse, pick, sse_p, axis=1)
     else:
-        sse, lin = scan(uf)
+        sse, lin = scan(uf, levels=False)
     for n_g in _BAND_SCAN[1:]:
         fine = np.linspace(-1.0, 1.0, n_g)
         uf = uf[rows, np.argmin(sse, axis=1)][:, None] + fine[None, :] * du[:, None]
         du = du * (fine[1] - fine[0])
-        sse, lin = scan(uf)
+        sse, lin = scan(uf, levels=False)
     h_u: F64 | float = du
     k = np.ones(n, int)
     for _ in range(2):
