@@ -906,75 +906,101 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         for a, b in runs:
             on[a:b + 1] = True
         edge_sets[(axis, idx)] = on
-    rec: dict[str, list[Any]] = {k: [] for k in ("line", "c", "n", "lo", "hi", "init")}
     spacing = max(4.0, _plate_px(model, hom) / _PER_PLATE)
     # every profile averages the lines along the edge up to its neighbours' (all pixels)
     along = int(min(max(2, round(0.5 * spacing - 0.5)), _ALONG_MAX))
+    # one row per run of a grid line: its line, axis, the line's fixed plane coordinate,
+    # its running-coordinate span and first/last segment; per run the parallel lines
+    # that carry an edge (their fixed coordinate and, per segment, whether they do)
+    run_rows = []
+    par_of: list[list[int]] = []
     for li, (axis, idx, runs) in enumerate(lines):
         brk = bu if axis == 0 else bv
         other = bv if axis == 0 else bu
-        # the other edge-carrying lines parallel to this one
         par = [jdx for jdx in range(other.size) if jdx != idx
                and (axis, jdx) in edge_sets and edge_sets[(axis, jdx)].any()]
         for a, b in runs:
-            t0, t1 = float(brk[a]), float(brk[b + 1])
-            p0, p1 = _apply_h(hom, _line_plane(model, axis, idx, np.array([t0, t1])))
-            length = float(np.linalg.norm(p1 - p0))
-            if length <= 2 * margin + 1:
-                continue
-            n_t = int(max(2, math.ceil((length - 2 * margin) / spacing) + 1))
-            frac = np.linspace(margin / length, 1 - margin / length, n_t)
-            tt = t0 + frac * (t1 - t0)
-            asc = brk[-1] > brk[0]
-            segs = np.clip(np.searchsorted(brk if asc else -brk, tt if asc else -tt) - 1, a, b)
-            cc = _apply_h(hom, _line_plane(model, axis, idx, tt))
-            c2s = _apply_h(hom, _line_plane(model, axis, idx, tt + 1e-3 * np.sign(t1 - t0)))
-            dv = (c2s - cc) / np.maximum(np.linalg.norm(c2s - cc, axis=1), 1e-12)[:, None]
-            nvs = np.stack([-dv[:, 1], dv[:, 0]], axis=1)
-            # signed distances (along the normal) to the parallel lines at each sample,
-            # where those carry an edge; the nearest two on either side
-            near = np.full((2, max(2, len(par)), tt.size), np.inf)      # (side, rank, T)
-            if par:
-                pl = np.empty((len(par), tt.size, 2))
-                pl[..., axis] = tt
-                pl[..., 1 - axis] = other[par][:, None]
-                q = _apply_h(hom, pl.reshape(-1, 2)).reshape(len(par), tt.size, 2) - cc
-                dd = q[..., 0] * nvs[:, 0] + q[..., 1] * nvs[:, 1]
-                carry = np.array([edge_sets[(axis, jdx)][segs] for jdx in par])
-                near[0, :len(par)] = np.where(carry & (dd > 0), dd, np.inf)
-                near[1, :len(par)] = np.where(carry & (dd < 0), -dd, np.inf)
-                near.sort(axis=1)
-            d1, d2 = near[:, 0], near[:, 1]                                # (2, T)
-            close = d1 <= 2.2 * cap
-            with np.errstate(invalid="ignore"):
-                lims = np.where(close, d1 + np.minimum(cap, 0.45 * (d2 - d1)),
-                                np.minimum(cap, 0.45 * d1))
-            init = np.full((tt.size, 3), np.nan)
-            init[:, 0] = 0.0
-            init[:, 1] = np.where(close[0], d1[0], np.where(close[1], -d1[1], np.nan))
-            init[:, 2] = np.where(close[0] & close[1], -d1[1], np.nan)
-            hi_, lo_ = lims[0], -lims[1]
-            e_lo = cc + lo_[:, None] * nvs
-            e_hi = cc + hi_[:, None] * nvs
-            keep = ~((np.minimum(e_lo.min(axis=1), e_hi.min(axis=1)) < 1)
-                     | (np.maximum(e_lo[:, 0], e_hi[:, 0]) > w - 2)
-                     | (np.maximum(e_lo[:, 1], e_hi[:, 1]) > h - 2)
-                     | (lims[0] < 1.5) | (lims[1] < 1.5))
-            rec["line"].append(np.full(int(keep.sum()), li))
-            rec["c"].append(cc[keep])
-            rec["n"].append(nvs[keep])
-            rec["lo"].append(lo_[keep])
-            rec["hi"].append(hi_[keep])
-            rec["init"].append(init[keep])
-    n = int(sum(x.size for x in rec["line"]))
+            run_rows.append((li, axis, float(other[idx]), float(brk[a]), float(brk[b + 1]),
+                             a, b))
+            par_of.append(par)
+    n_par = max(2, max((len(q) for q in par_of), default=0))
+    n_r = len(run_rows)
+    r_line = np.array([r[0] for r in run_rows], dtype=np.int64)
+    r_axis = np.array([r[1] for r in run_rows], dtype=np.int64)
+    r_fix = np.array([r[2] for r in run_rows])
+    r_t0 = np.array([r[3] for r in run_rows])
+    r_t1 = np.array([r[4] for r in run_rows])
+    r_a = np.array([r[5] for r in run_rows], dtype=np.int64)
+    r_b = np.array([r[6] for r in run_rows], dtype=np.int64)
+    par_fix = np.zeros((n_r, n_par))
+    par_on = np.zeros((n_r, n_par, n_seg_max), bool)
+    for ri, (row, par) in enumerate(zip(run_rows, par_of, strict=True)):
+        other = bv if row[1] == 0 else bu
+        for qi, jdx in enumerate(par):
+            par_fix[ri, qi] = other[jdx]
+            par_on[ri, qi] = edge_sets[(row[1], jdx)]
+
+    def plane(axis: NDArray[np.int64], fix: F64, tt: F64) -> F64:
+        out = np.empty(np.broadcast_shapes(axis.shape, tt.shape) + (2,))
+        ax0 = np.broadcast_to(axis == 0, out.shape[:-1])
+        out[..., 0] = np.where(ax0, tt, fix)
+        out[..., 1] = np.where(ax0, fix, tt)
+        return out
+
+    ends = _apply_h(hom, plane(r_axis[:, None], r_fix[:, None],
+                               np.stack([r_t0, r_t1], axis=1)).reshape(-1, 2)).reshape(-1, 2, 2)
+    length = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
+    ok_r = length > 2 * margin + 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n_t = np.where(ok_r, np.maximum(2, np.ceil((length - 2 * margin) / spacing) + 1), 0
+                       ).astype(np.int64)
+    # every sample: its run and its place along the run
+    rr = np.repeat(np.arange(n_r), n_t)
+    kk = np.arange(rr.size) - np.repeat(np.cumsum(n_t) - n_t, n_t)
+    f_lo, f_hi = margin / length[rr], 1 - margin / length[rr]
+    frac = f_lo + kk * ((f_hi - f_lo) / (n_t[rr] - 1))
+    frac = np.where(kk == n_t[rr] - 1, f_hi, frac)
+    tt = r_t0[rr] + frac * (r_t1[rr] - r_t0[rr])
+    ax = r_axis[rr]
+    # the segment of each sample (breaks ascend along u, descend along v)
+    segs = np.where(ax == 0, np.searchsorted(bu, tt) - 1, np.searchsorted(-bv, -tt) - 1)
+    segs = np.clip(segs, r_a[rr], r_b[rr])
+    cc = _apply_h(hom, plane(ax, r_fix[rr], tt))
+    c2s = _apply_h(hom, plane(ax, r_fix[rr], tt + 1e-3 * np.sign(r_t1[rr] - r_t0[rr])))
+    dv = (c2s - cc) / np.maximum(np.linalg.norm(c2s - cc, axis=1), 1e-12)[:, None]
+    nvs = np.stack([-dv[:, 1], dv[:, 0]], axis=1)
+    # signed distances (along the normal) to the parallel lines at each sample, where
+    # those carry an edge; the nearest two on either side
+    q = _apply_h(hom, plane(ax[:, None], par_fix[rr], np.broadcast_to(tt[:, None], (
+        tt.size, n_par))).reshape(-1, 2)).reshape(tt.size, n_par, 2) - cc[:, None, :]
+    dd = q[..., 0] * nvs[:, None, 0] + q[..., 1] * nvs[:, None, 1]        # (T, P)
+    carry = par_on[rr, :, segs]                                         # (T, P)
+    near = np.empty((2, n_par, tt.size))                                # (side, rank, T)
+    near[0] = np.where(carry & (dd > 0), dd, np.inf).T
+    near[1] = np.where(carry & (dd < 0), -dd, np.inf).T
+    near.sort(axis=1)
+    d1, d2 = near[:, 0], near[:, 1]                                     # (2, T)
+    close = d1 <= 2.2 * cap
+    with np.errstate(invalid="ignore"):
+        lims = np.where(close, d1 + np.minimum(cap, 0.45 * (d2 - d1)), np.minimum(cap, 0.45 * d1))
+    init_a = np.full((tt.size, 3), np.nan)
+    init_a[:, 0] = 0.0
+    init_a[:, 1] = np.where(close[0], d1[0], np.where(close[1], -d1[1], np.nan))
+    init_a[:, 2] = np.where(close[0] & close[1], -d1[1], np.nan)
+    hi_a, lo_a = lims[0], -lims[1]
+    e_lo = cc + lo_a[:, None] * nvs
+    e_hi = cc + hi_a[:, None] * nvs
+    keep = ~((np.minimum(e_lo.min(axis=1), e_hi.min(axis=1)) < 1)
+             | (np.maximum(e_lo[:, 0], e_hi[:, 0]) > w - 2)
+             | (np.maximum(e_lo[:, 1], e_hi[:, 1]) > h - 2)
+             | (lims[0] < 1.5) | (lims[1] < 1.5))
+    line_a = r_line[rr][keep]
+    c_arr, n_arr, lo_a, hi_a, init_a = cc[keep], nvs[keep], lo_a[keep], hi_a[keep], init_a[keep]
+    n = int(keep.sum())
     off = np.full(n, np.nan)
     se = np.full(n, np.nan)
     snr = np.zeros(n)
     if n:
-        line_a = np.concatenate(rec["line"]).astype(np.int64)
-        c_arr, n_arr = np.concatenate(rec["c"]), np.concatenate(rec["n"])
-        lo_a, hi_a = np.concatenate(rec["lo"]), np.concatenate(rec["hi"])
-        init_a = np.concatenate(rec["init"])
         k_of = 1 + np.isfinite(init_a[:, 1:]).sum(axis=1)
         # single edges first, free blur; the image's blur then fixes the blur of the
         # profiles holding two close edges (a narrow frame band is otherwise ambiguous)
