@@ -333,9 +333,12 @@ def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float =
     best_off = np.full(n, np.nan)
     best_sig = np.full(n, np.nan)
     ds0 = float(s0_grid[1] - s0_grid[0])
+    # the windows' sums of the templates, once per distinct window
+    h_u, h_inv = np.unique(half, return_inverse=True)
+    w_u = (np.abs(s)[None, :] <= h_u[:, None] + 1e-9).astype(np.float64)
     for x, sig_b in zip(x_tab, _STEP_SIGMAS, strict=True):  # one (G, S) table per sigma
-        sx = w_in @ x.T
-        sxx = w_in @ (x * x).T
+        sx = (w_u @ x.T)[h_inv]
+        sxx = (w_u @ (x * x).T)[h_inv]
         sxy = wp @ x.T
         det = sw * sxx - sx * sx
         det = np.where(np.abs(det) < 1e-12, 1e-12, det)
@@ -523,11 +526,11 @@ def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> 
     n = centre.shape[0]
     s2 = s[None, :, None] if s.ndim == 1 else s[:, :, None]
     tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
-    col = np.zeros((n, s2.shape[1], 3))
-    for a in range(-along, along + 1):
-        pts = (centre + a * tang)[:, None, :] + s2 * normal[:, None, :]
-        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s2.shape[1], 3)
-    return col / (2 * along + 1)
+    a = np.arange(-along, along + 1, dtype=np.float64)[:, None, None]
+    # every line's points in one sampling call
+    pts = (centre[None] + a * tang[None])[:, :, None, :] + (s2 * normal[:, None, :])[None]
+    col = _sample(img, pts.reshape(-1, 2)).reshape(a.shape[0], n, s2.shape[1], 3)
+    return np.asarray(col.sum(axis=0, dtype=np.float64) / (2 * along + 1), dtype=np.float64)
 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
