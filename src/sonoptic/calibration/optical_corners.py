@@ -1041,12 +1041,13 @@ class _Curve:
 
     def at(self, x: float) -> tuple[F64, F64, float]:
         """Point, tangent and 1-sigma normal offset at running coordinate ``x``."""
-        pw = np.array([x ** k for k in range(self.coef.size)])
-        dpw = np.array([k * x ** (k - 1) if k else 0.0 for k in range(self.coef.size)])
+        pw = x ** np.arange(self.coef.size, dtype=np.float64)
+        dpw = np.zeros(self.coef.size)
+        dpw[1:] = np.arange(1, self.coef.size) * pw[:-1]
         y = float(self.coef @ pw)
         dy = float(self.coef @ dpw)
         tan = self.d + dy * self.nrm
-        return (self.origin + x * self.d + y * self.nrm, tan / np.linalg.norm(tan),
+        return (self.origin + x * self.d + y * self.nrm, tan / math.hypot(tan[0], tan[1]),
                 math.sqrt(max(float(pw @ self.cov @ pw), 0.0)))
 
 
@@ -1194,12 +1195,13 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
         for _ in range(4):
             q1, t1, s1 = ch.at(float((p - ch.origin) @ ch.d))
             q2, t2, s2 = cvv.at(float((p - cvv.origin) @ cvv.d))
-            a_m = np.array([t1, -t2]).T
-            det = float(np.linalg.det(a_m))
+            # q1 + a t1 = q2 + b t2 (Cramer's rule on the 2 x 2 system [t1, -t2])
+            det = float(t2[0] * t1[1] - t1[0] * t2[1])
             if abs(det) < 0.2:
                 break
             sin_t = abs(det)
-            p = q1 + np.linalg.solve(a_m, q2 - q1)[0] * t1
+            dq = q2 - q1
+            p = q1 + float(t2[0] * dq[1] - dq[0] * t2[1]) / det * t1
         else:
             sig = (math.sqrt((s1 * s1 + s2 * s2) / 2) / sin_t + 0.02) * _SIGMA_SCALE
             if centre is not None:
