@@ -198,7 +198,7 @@ def test_optical_corners_hazy_harbour_water():
     poses = {1: PhantomPose(depth_m=1.9, distance_m=5.0, rotation_deg=30.0),
              2: PhantomPose(depth_m=1.9, distance_m=5.5, rotation_deg=45.0),
              4: PhantomPose(depth_m=1.9, distance_m=5.0, rotation_deg=-30.0)}
-    errs, n_vis = [], 0
+    errs, n_vis, pulls = [], 0, []
     for k, pose in poses.items():
         fr = simulate_pose(scene, pose, index=k, seed=3, camera_size=(960, 540),
                            n_elevation_samples=8)
@@ -208,10 +208,17 @@ def test_optical_corners_hazy_harbour_water():
             n_vis += len(vis)
             errs += list(err.values())
             assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
+            truth = {c["id"]: np.asarray(c["cameras"][cam]["uv"]) for c in vis}
+            pulls += [np.abs(uv - truth[cid]) / s
+                      for cid, uv, s in zip(res.ids, res.uv, res.sigma_px, strict=True)
+                      if cid in truth]
     e = np.asarray(errs)
     assert e.size >= 0.95 * n_vis
     assert e.max() < 2.0  # no corner reported where it is not (the old windows: 4.1 px)
     assert np.sqrt(np.mean(e ** 2)) <= 0.35
+    # sigma_px honest in the haze too: the blur, a tenth of a plate here, adds scatter
+    # the fits do not propagate (330 coordinates: 98.5 % within 2 sigma, unscaled 91.5 %)
+    assert np.mean(np.concatenate(pulls) <= 2.0) >= 0.94
 
 
 def test_optical_corners_cut_by_the_image_edge(frames):

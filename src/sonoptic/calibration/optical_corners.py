@@ -846,6 +846,22 @@ _CAP_BLURS, _MARGIN_BLURS = 3.0, 2.5
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
 _SIGMA_SCALE = 1.1
+#: Where the image's edge blur exceeds this fraction of a plate (hazy water: forward
+#: scattering), the corners scatter more than their fits propagate: the reported
+#: ``sigma_px`` is multiplied by ``1 + _BLUR_SIGMA_GAIN * (blur / plate - _BLUR_SIGMA_FROM)``.
+#: Measured against the simulator's truth (per-coordinate pulls): blur / plate 0.03-0.08
+#: (median 0.04-0.05) on the tank sets and the harbour rig without forward scattering,
+#: 95.7-97.4 % within 2 sigma unscaled; 0.06-0.15 (median 0.08-0.09) in harbour water at
+#: 1080p and 640x360, 90.4-92.6 % unscaled, 96.1-96.9 % scaled (docs/calibration.md).
+_BLUR_SIGMA_FROM, _BLUR_SIGMA_GAIN = 0.05, 10.0
+
+
+def _blur_sigma_scale(blur: float | None, plate_px: float) -> float:
+    """Factor on the reported ``sigma_px`` for an edge blur ``blur`` (px) at a plate size
+    of ``plate_px`` (see ``_BLUR_SIGMA_FROM``)."""
+    if blur is None or not plate_px > 0 or not math.isfinite(blur):
+        return 1.0
+    return 1.0 + _BLUR_SIGMA_GAIN * max(0.0, blur / plate_px - _BLUR_SIGMA_FROM)
 
 
 def _widen(blur: float | None, cap: float, margin: float) -> bool:
@@ -1406,6 +1422,8 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
         blur = b or blur
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
         fits = good
+    # the fits propagate the noise, not what a blur comparable to the plates adds
+    haze = _blur_sigma_scale(blur, _plate_px(model, hom))
     if len(good) >= 4:
         src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
         dst_p = np.array([good[c].uv for c, _, _ in nodes if c in good])
@@ -1428,7 +1446,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             continue
         ids.append(c)
         uv.append(f.uv)
-        sig.append(f.sigma)
+        sig.append(f.sigma * haze)
     return OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
                           np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
                           float(score))
