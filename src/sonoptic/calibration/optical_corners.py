@@ -373,6 +373,13 @@ class _Fit:
     rms: float
 
 
+def _median(a: F64) -> float:
+    """``numpy.median`` of a non-empty 1-D array, without its per-call overhead."""
+    n = a.size
+    part = np.partition(a, [(n - 1) // 2, n // 2])
+    return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2)
+
+
 def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
     """Robust TLS line: (point, direction, residual rms, inliers)."""
     if points.shape[0] < 3:
@@ -387,7 +394,7 @@ def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
         d = vt[0]
         nrm = np.array([-d[1], d[0]])
         res = (points - c) @ nrm
-        mad = float(np.median(np.abs(res[keep]))) * 1.4826 + 0.05
+        mad = _median(np.abs(res[keep])) * 1.4826 + 0.05
         new = np.abs(res) <= 3.0 * mad
         if np.array_equal(new, keep):
             break
@@ -1089,7 +1096,7 @@ def _fit_curve(pts: F64, se: F64, d: F64, *, degree: int) -> _Curve | None:
         sw = np.sqrt(wt[keep])
         coef = np.linalg.lstsq(design[keep] * sw[:, None], y[keep] * sw, rcond=None)[0]
         res = (y - design @ coef) * np.sqrt(wt)
-        mad = 1.4826 * float(np.median(np.abs(res[keep]))) + 1e-6
+        mad = 1.4826 * _median(np.abs(res[keep])) + 1e-6
         new = np.abs(res) <= 3.5 * max(mad, 1.0)
         if np.array_equal(new, keep):
             break
