@@ -84,7 +84,9 @@ class OpticalCorners:
     sigma_px : ndarray (N,)
         One-sigma position uncertainty of each corner (pixels, per image coordinate),
         propagated from the edge-profile fits and scaled to the measured scatter
-        against ground truth (about 95 % of corners within 2 sigma per coordinate).
+        against ground truth (about 95 % of corners within 2 sigma per coordinate),
+        where the image's edge blur exceeds 5 % of a plate (hazy water) by
+        ``1 + 10 (blur / plate - 0.05)``.
     missing : list of str
         Corners of the layout inside the image that were not found.
     outside : list of str
@@ -724,7 +726,9 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     difference takes up the noise (0.4-1.3 px standard errors in hazy water). The width
     comes from the phantom description through the homography. ``u`` is found by a
     coarse then a fine scan (levels linear, per channel), the minimum located by a
-    parabola; its standard error from the curvature of the residual. Returns the offset
+    parabola; its standard error from the curvature of the residual. Of the coarse
+    offsets only the few that the residual at whole-sample offsets (a fraction of the
+    cost: :func:`_band_lattice`) ranks best are evaluated exactly. Returns the offset
     (NaN when rejected), its standard error and the first edge's contrast-to-noise ratio.
     """
     from scipy.special import ndtr
