@@ -301,12 +301,7 @@ def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float =
     n = centres.shape[0]
     n_s = int(np.ceil(float(half.max()) / step)) if n else 1
     s = np.arange(-n_s, n_s + 1, dtype=np.float64) * step  # (S,)
-    tang = np.stack([normals[:, 1], -normals[:, 0]], axis=1)
-    col = np.zeros((n, s.size, 3))
-    for a in (-1.0, 0.0, 1.0):
-        pts = (centres + a * tang)[:, None, :] + s[None, :, None] * normals[:, None, :]
-        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
-    col /= 3.0
+    col = _profile_colours(img, centres, normals, s, 1)
     rows = np.arange(n)
     q = np.clip(np.round(half / step).astype(int), 2, n_s)
     lo_idx = n_s - q
