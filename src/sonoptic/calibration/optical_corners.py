@@ -748,25 +748,28 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         j = np.clip(np.rint(-d[:, :, :1] / step).astype(np.int64) + near, 0, n_s - 1)
         np.put_along_axis(out, j, ndtr(np.take_along_axis(d, j, axis=2) / sharp), axis=2)
 
-    def scan(u: F64, levels: bool = True) -> tuple[F64, F64]:
+    def scan(u: F64, levels: bool = True, rows: NDArray[np.bool_] | None = None
+             ) -> tuple[F64, F64]:
         """SSE (N, G) and linear levels (N, G, 5, 3; empty unless ``levels``) at
-        offsets ``u`` (N, G)."""
-        d1 = s[:, None, :] - u[:, :, None]                             # (N, G, S)
+        offsets ``u`` (N, G); with ``rows``, of those profiles only."""
+        s_, w_, col_, yy_, sep_ = ((s, w, col, yy, sep) if rows is None else
+                                   (s[rows], w[rows], col[rows], yy[rows], sep[rows]))
+        d1 = s_[:, None, :] - u[:, :, None]                            # (N, G, S)
         x = np.empty(d1.shape[:2] + (5, n_s))                          # (N, G, 5, S)
         x[:, :, 0] = 1.0
         ndtr(d1 / sigma, out=x[:, :, 1])
         sharp_steps(d1, x[:, :, 3])
-        d1 -= sep[:, None, None]
+        d1 -= sep_[:, None, None]
         ndtr(d1 / sigma, out=x[:, :, 2])
         sharp_steps(d1, x[:, :, 4])
-        xw = x * w[:, None, None, :]
+        xw = x * w_[:, None, None, :]
         xtx = xw @ np.swapaxes(x, 2, 3) + eye5
-        xty = xw @ col[:, None]                                        # (N, G, 5, 3)
+        xty = xw @ col_[:, None]                                        # (N, G, 5, 3)
         if not levels:
             return _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(5)],
-                                 [xty[..., i, :] for i in range(5)], yy[:, None]), xty[:0]
+                                 [xty[..., i, :] for i in range(5)], yy_[:, None]), xty[:0]
         lin = np.linalg.solve(xtx, xty)
-        sse = yy[:, None] - (lin * xty).sum(axis=(2, 3))
+        sse = yy_[:, None] - (lin * xty).sum(axis=(2, 3))
         return sse, np.asarray(lin, dtype=np.float64)
 
     # the first edge's offset, scanned where both edges stay inside the window
@@ -786,10 +789,23 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         fr = pos - i0
         approx = ((1.0 - fr) * np.take_along_axis(lat, i0, axis=1)
                   + fr * np.take_along_axis(lat, i0 + 1, axis=1))
-        pick = np.argsort(approx, axis=1)[:, :_BAND_PRESELECT]
-        sse_p, _ = scan(np.take_along_axis(uf, pick, axis=1), levels=False)
+        order = np.argsort(approx, axis=1)
         sse = np.full(uf.shape, np.inf, dtype=np.float64).reshape(n, -1)
-        np.put_along_axis(sse, pick, sse_p, axis=1)
+        # where the scan's offsets are closer than a sample step the interpolation ranks
+        # them less well: as many more as they are closer; in windows so small that
+        # they are closer than 3/4 of a step (low resolutions) all of them
+        for grp in (du >= step, (du < step) & (du >= 0.75 * step), du < 0.75 * step):
+            if not grp.any():
+                continue
+            k_g = int(min(uf.shape[1], max(_BAND_PRESELECT, math.ceil(
+                _BAND_PRESELECT * step / float(du[grp].min())))))
+            if float(du[grp].min()) < 0.75 * step:
+                k_g = uf.shape[1]
+            pick = order[grp, :k_g]
+            part = np.full((int(grp.sum()), uf.shape[1]), np.inf)
+            np.put_along_axis(part, pick, scan(np.take_along_axis(uf[grp], pick, axis=1),
+                                               levels=False, rows=grp)[0], axis=1)
+            sse[grp] = part
     else:
         sse, lin = scan(uf, levels=False)
     for n_g in _BAND_SCAN[1:]:
