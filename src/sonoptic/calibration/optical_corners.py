@@ -852,7 +852,8 @@ _ALONG_MAX = 50
 #: Offsets scanned by the band fit: across the window, then about the best.
 _BAND_SCAN = (25, 9)
 #: Of the band fit's coarse offsets, evaluate only this many (those with the lowest
-#: residual interpolated from whole-sample offsets); 0: all.
+#: residual interpolated from whole-sample offsets; proportionally more where they are
+#: closer than a sample step, all below 3/4 of a step); 0: all.
 _BAND_PRESELECT = 4
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
