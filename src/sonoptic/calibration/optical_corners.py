@@ -84,7 +84,9 @@ class OpticalCorners:
     sigma_px : ndarray (N,)
         One-sigma position uncertainty of each corner (pixels, per image coordinate),
         propagated from the edge-profile fits and scaled to the measured scatter
-        against ground truth (about 95 % of corners within 2 sigma per coordinate).
+        against ground truth (about 95 % of corners within 2 sigma per coordinate),
+        where the image's edge blur exceeds 5 % of a plate (hazy water) by
+        ``1 + 10 (blur / plate - 0.05)``.
     missing : list of str
         Corners of the layout inside the image that were not found.
     outside : list of str
@@ -299,12 +301,7 @@ def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float =
     n = centres.shape[0]
     n_s = int(np.ceil(float(half.max()) / step)) if n else 1
     s = np.arange(-n_s, n_s + 1, dtype=np.float64) * step  # (S,)
-    tang = np.stack([normals[:, 1], -normals[:, 0]], axis=1)
-    col = np.zeros((n, s.size, 3))
-    for a in (-1.0, 0.0, 1.0):
-        pts = (centres + a * tang)[:, None, :] + s[None, :, None] * normals[:, None, :]
-        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
-    col /= 3.0
+    col = _profile_colours(img, centres, normals, s, 1)
     rows = np.arange(n)
     q = np.clip(np.round(half / step).astype(int), 2, n_s)
     lo_idx = n_s - q
@@ -333,9 +330,12 @@ def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float =
     best_off = np.full(n, np.nan)
     best_sig = np.full(n, np.nan)
     ds0 = float(s0_grid[1] - s0_grid[0])
+    # the windows' sums of the templates, once per distinct window
+    h_u, h_inv = np.unique(half, return_inverse=True)
+    w_u = (np.abs(s)[None, :] <= h_u[:, None] + 1e-9).astype(np.float64)
     for x, sig_b in zip(x_tab, _STEP_SIGMAS, strict=True):  # one (G, S) table per sigma
-        sx = w_in @ x.T
-        sxx = w_in @ (x * x).T
+        sx = (w_u @ x.T)[h_inv]
+        sxx = (w_u @ (x * x).T)[h_inv]
         sxy = wp @ x.T
         det = sw * sxx - sx * sx
         det = np.where(np.abs(det) < 1e-12, 1e-12, det)
@@ -370,6 +370,13 @@ class _Fit:
     rms: float
 
 
+def _median(a: F64) -> float:
+    """``numpy.median`` of a non-empty 1-D array, without its per-call overhead."""
+    n = a.size
+    part = np.partition(a, [(n - 1) // 2, n // 2])
+    return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2)
+
+
 def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
     """Robust TLS line: (point, direction, residual rms, inliers)."""
     if points.shape[0] < 3:
@@ -384,7 +391,7 @@ def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
         d = vt[0]
         nrm = np.array([-d[1], d[0]])
         res = (points - c) @ nrm
-        mad = float(np.median(np.abs(res[keep]))) * 1.4826 + 0.05
+        mad = _median(np.abs(res[keep])) * 1.4826 + 0.05
         new = np.abs(res) <= 3.0 * mad
         if np.array_equal(new, keep):
             break
@@ -398,6 +405,20 @@ def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
     return c, d, rms, int(keep.sum())
 
 
+def _node_arms(model: TargetModel) -> dict[tuple[int, int], list[tuple[int, int, int, int]]]:
+    """:meth:`TargetModel.arms` of every node (computed once per layout)."""
+    key = tuple(model.phantom.layout)  # the arms follow the cells' codes only
+    arms = _ARMS_CACHE.get(key)
+    if arms is None:
+        ni, nj = model.node_shape
+        arms = {(i, j): model.arms(i, j) for i in range(ni) for j in range(nj)}
+        _ARMS_CACHE[key] = arms
+    return arms
+
+
+_ARMS_CACHE: dict[Any, dict[tuple[int, int], list[tuple[int, int, int, int]]]] = {}
+
+
 def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, int]],
             *, half_cap: float, min_samples: int = 4, min_window_sigmas: float = 0.0
             ) -> dict[str, _Fit]:
@@ -406,26 +427,25 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
     h, w = img.shape[:2]
     centres: list[F64] = []
     normals: list[F64] = []
-    halves: list[float] = []
-    owner: list[tuple[int, int]] = []  # (node index, axis: 0 horizontal line, 1 vertical)
-    pred = {}
-    for k, (cid, i, j) in enumerate(nodes):
-        p0 = _apply_h(hom, model.node_uv(i, j)[None])[0]
-        pred[cid] = p0
-        arms = model.arms(i, j)
+    halves: list[F64] = []
+    owner: list[F64] = []  # (node index, axis: 0 horizontal line, 1 vertical)
+    # every node's predicted pixel position, once
+    grid_uv = np.empty((ni, nj, 2))
+    grid_uv[..., 0] = model.breaks_u[None, :]
+    grid_uv[..., 1] = model.breaks_v_top_down[:, None]
+    node_px = _apply_h(hom, grid_uv.reshape(-1, 2)).reshape(ni, nj, 2)
+    arms_of = _node_arms(model)
+    for k, (_cid, i, j) in enumerate(nodes):
+        p0 = node_px[i, j]
+        arms = arms_of[(i, j)]
         if not arms:
             continue
         # perpendicular arm lengths (pixels) bound the profile half-length
-
-        def plen(di: int, dj: int, i: int = i, j: int = j, p0: F64 = p0) -> float:
-            ii, jj = i + di, j + dj
-            if not (0 <= ii < ni and 0 <= jj < nj):
-                return math.inf
-            return float(np.linalg.norm(_apply_h(hom, model.node_uv(ii, jj)[None])[0] - p0))
-
-        lens = {(di, dj): plen(di, dj) for di, dj in ((0, 1), (0, -1), (1, 0), (-1, 0))}
+        lens = {(di, dj): (float(np.linalg.norm(node_px[i + di, j + dj] - p0))
+                           if 0 <= i + di < ni and 0 <= j + dj < nj else math.inf)
+                for di, dj in ((0, 1), (0, -1), (1, 0), (-1, 0))}
         for di, _dj, ie, je in arms:
-            end = _apply_h(hom, model.node_uv(ie, je)[None])[0]
+            end = node_px[ie, je]
             arm_len = float(np.linalg.norm(end - p0))
             other = min(lens[(1, 0)], lens[(-1, 0)]) if di == 0 else min(lens[(0, 1)],
                                                                           lens[(0, -1)])
@@ -439,20 +459,19 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
             n_t = int(min(10, max(3, (t1 - t0) / 2.0)))
             dvec = (end - p0) / max(arm_len, 1e-9)
             nvec = np.array([-dvec[1], dvec[0]])
-            for t in np.linspace(t0, t1, n_t):
-                c = p0 + t * dvec
-                if not (half <= c[0] <= w - 1 - half and half <= c[1] <= h - 1 - half):
-                    continue
-                centres.append(c)
-                normals.append(nvec)
-                halves.append(half)
-                owner.append((k, 0 if di == 0 else 1))
+            c = p0 + np.linspace(t0, t1, n_t)[:, None] * dvec
+            c = c[(half <= c[:, 0]) & (c[:, 0] <= w - 1 - half)
+                  & (half <= c[:, 1]) & (c[:, 1] <= h - 1 - half)]
+            centres.append(c)
+            normals.append(np.broadcast_to(nvec, c.shape))
+            halves.append(np.full(c.shape[0], half))
+            owner.append(np.broadcast_to(np.array([k, 0 if di == 0 else 1]), c.shape))
     out: dict[str, _Fit] = {}
-    if not centres:
+    if not centres or not sum(c.shape[0] for c in centres):
         return out
-    c_arr = np.asarray(centres)
-    n_arr = np.asarray(normals)
-    h_arr = np.asarray(halves)
+    c_arr = np.concatenate(centres)
+    n_arr = np.concatenate(normals)
+    h_arr = np.concatenate(halves)
     off = np.zeros(len(c_arr))
     for _ in range(2):  # re-centre the profiles on the edge found so far
         o, _contrast = _edge_offsets(img, c_arr + np.nan_to_num(off)[:, None] * n_arr, n_arr,
@@ -464,7 +483,7 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
     if min_window_sigmas > 0:
         off[~(h_arr >= min_window_sigmas * np.nan_to_num(blur, nan=np.inf))] = np.nan
     edge_pts = c_arr + off[:, None] * n_arr
-    own = np.asarray(owner)
+    own = np.concatenate(owner)
     for k, (cid, _i, _j) in enumerate(nodes):
         lines = []
         for axis in (0, 1):
@@ -505,15 +524,17 @@ class _Profiles:
 
 
 def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> F64:
-    """Colours (N, S, 3) at offsets ``s`` along ``normal`` from every centre, averaged
-    over the ``2 * along + 1`` lines 1 px apart along the edge."""
+    """Colours (N, S, 3) at offsets ``s`` ((S,), or (N, S) per profile) along ``normal``
+    from every centre, averaged over the ``2 * along + 1`` lines 1 px apart along the
+    edge."""
     n = centre.shape[0]
+    s2 = s[None, :, None] if s.ndim == 1 else s[:, :, None]
     tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
-    col = np.zeros((n, s.size, 3))
-    for a in range(-along, along + 1):
-        pts = (centre + a * tang)[:, None, :] + s[None, :, None] * normal[:, None, :]
-        col += _sample(img, pts.reshape(-1, 2)).reshape(n, s.size, 3)
-    return col / (2 * along + 1)
+    a = np.arange(-along, along + 1, dtype=np.float64)[:, None, None]
+    # every line's points in one sampling call
+    pts = (centre[None] + a * tang[None])[:, :, None, :] + (s2 * normal[:, None, :])[None]
+    col = _sample(img, pts.reshape(-1, 2)).reshape(a.shape[0], n, s2.shape[1], 3)
+    return np.asarray(col.sum(axis=0, dtype=np.float64) / (2 * along + 1), dtype=np.float64)
 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
@@ -580,15 +601,14 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         xw = x * w[:, :, None]
         xtx = np.transpose(xw, (0, 2, 1)) @ x + 1e-7 * np.eye(n_lin)
         r = col - x @ lin                                              # (N, S, 3)
-        hess = np.zeros((n, n_th, n_th))
-        grad = np.zeros((n, n_th))
-        for c in range(3):
-            jc = jt[:, :, :, c]                                        # (N, S, T)
-            coef = np.linalg.solve(xtx, np.transpose(xw, (0, 2, 1)) @ jc)
-            jp = jc - x @ coef
-            jpw = jp * w[:, :, None]
-            hess += np.transpose(jpw, (0, 2, 1)) @ jp
-            grad += np.einsum("nst,ns->nt", jpw, r[:, :, c])
+        # all three channels' Jacobians at once: (N, S, T * 3)
+        jc = jt.reshape(n, s.size, -1)
+        coef = np.linalg.solve(xtx, np.transpose(xw, (0, 2, 1)) @ jc)
+        jp = np.transpose((jc - x @ coef).reshape(jt.shape), (0, 2, 1, 3)).reshape(
+            n, jt.shape[2], -1)                                        # (N, T, S * 3)
+        jpw = jp * np.repeat(w, 3, axis=1)[:, None, :]
+        hess = jpw @ np.transpose(jp, (0, 2, 1))
+        grad = (jpw @ r.reshape(n, -1, 1))[:, :, 0]
         damp = hess + (lam[:, None, None] * np.maximum(
             np.einsum("npp->np", hess), 1e-12)[:, :, None] * np.eye(n_th))
         d_th = np.zeros_like(theta)
@@ -622,6 +642,73 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     return off, se, snr, np.exp(theta[:, -1])
 
 
+def _lsq_residual(ata: list[list[F64]], atb: list[F64], yy: F64) -> F64:
+    """``yy - sum_c atb_c^T ata^-1 atb_c``: the residual of linear least squares from its
+    normal equations, for stacks of small systems (``ata[i][j]``, i >= j, the lower
+    triangle, each (...); ``atb[i]`` (..., C)), by a Cholesky factorization written
+    out over the stack (``numpy.linalg.solve`` calls LAPACK once per system)."""
+    m = len(atb)
+    low: list[list[F64]] = [[] for _ in range(m)]
+    for j in range(m):
+        v = ata[j][j].copy()
+        for k in range(j):
+            v -= low[j][k] * low[j][k]
+        d = np.sqrt(np.maximum(v, 1e-300))
+        for i in range(j + 1, m):
+            x = ata[i][j].copy()
+            for k in range(j):
+                x -= low[i][k] * low[j][k]
+            low[i].append(x / d)
+        low[j].append(d)
+    out = yy - np.zeros(ata[0][0].shape)
+    z: list[F64] = []
+    for i in range(m):
+        x = atb[i].copy()
+        for k in range(i):
+            x -= low[i][k][..., None] * z[k]
+        z.append(x / low[i][i][..., None])
+        out -= (z[i] * z[i]).sum(axis=-1)
+    return out
+
+
+def _band_lattice(s: F64, w: F64, col: F64, yy: F64, u0: F64, n_g: int, sep: F64,
+                  sigma: float, sharp: float, step: float) -> F64:
+    """Residual (N, n_g) of the band model at the offsets ``u0 + g * step`` (a whole
+    sample step apart), on profiles sampled at ``s`` (N, S) one step apart.
+
+    At such offsets every design column is one per-profile sequence shifted by one
+    sample per offset: the blurred steps are evaluated once per profile, the normal
+    matrices come from running sums over each profile's window (``w``: one contiguous
+    run of samples) and the right-hand sides are sliding dot products.
+    """
+    from scipy.special import ndtr
+
+    n, n_s = s.shape
+    # design column value of sample j at offset g: tab[..., j - g + n_g - 1]
+    d = (s[:, :1] - u0[:, None]) + np.arange(-(n_g - 1), n_s, dtype=np.float64) * step
+    tab = np.empty((n, 5, d.shape[1]))
+    tab[:, 0] = 1.0
+    ndtr(d / sigma, out=tab[:, 1])
+    ndtr(d / sharp, out=tab[:, 3])
+    d -= sep[:, None]
+    ndtr(d / sigma, out=tab[:, 2])
+    ndtr(d / sharp, out=tab[:, 4])
+    ia, ib = np.triu_indices(5)
+    cum = np.zeros((n, ia.size, d.shape[1] + 1))
+    np.cumsum(tab[:, ia] * tab[:, ib], axis=2, out=cum[..., 1:])
+    j_lo = np.argmax(w > 0, axis=1)
+    j_hi = j_lo + (w > 0).sum(axis=1)                        # one past the window
+    g = np.arange(n_g)
+    i_lo = (j_lo[:, None] - g[None, :] + n_g - 1)[:, None, :]
+    i_hi = (j_hi[:, None] - g[None, :] + n_g - 1)[:, None, :]
+    sums = np.take_along_axis(cum, i_hi, axis=2) - np.take_along_axis(cum, i_lo, axis=2)
+    ata = [[sums[:, int(np.flatnonzero((ia == min(i, j)) & (ib == max(i, j)))[0])]
+            + (1e-7 if i == j else 0.0) for j in range(i + 1)] for i in range(5)]
+    win = np.lib.stride_tricks.sliding_window_view(tab, n_s, axis=2)   # (N, 5, G, S)
+    xty = (win @ (w[:, :, None] * col)[:, None])[:, :, ::-1]         # (N, 5, G, 3)
+    return _lsq_residual(ata, [xty[:, i] for i in range(5)], yy[:, None])
+
+
 def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
               sigma: float, step: float = 1.0, along: int = 2) -> tuple[F64, F64, F64]:
     """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
@@ -634,30 +721,56 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     difference takes up the noise (0.4-1.3 px standard errors in hazy water). The width
     comes from the phantom description through the homography. ``u`` is found by a
     coarse then a fine scan (levels linear, per channel), the minimum located by a
-    parabola; its standard error from the curvature of the residual. Returns the offset
+    parabola; its standard error from the curvature of the residual. Of the coarse
+    offsets only the few that the residual at whole-sample offsets (a fraction of the
+    cost: :func:`_band_lattice`) ranks best are evaluated exactly. Returns the offset
     (NaN when rejected), its standard error and the first edge's contrast-to-noise ratio.
     """
     from scipy.special import ndtr
 
     n = centre.shape[0]
-    s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
-    w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
+    # every profile sampled on its own window (the sample grid multiples of ``step``)
+    k0 = np.floor(lo / step)
+    n_s = int((np.ceil(hi / step) - k0).max()) + 1 if n else 1
+    s = (k0[:, None] + np.arange(n_s, dtype=np.float64)[None, :]) * step    # (N, S)
+    w = ((s >= lo[:, None]) & (s <= hi[:, None])).astype(np.float64)
     col = _profile_colours(img, centre, normal, s, along)
     sharp = 0.5
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
+    eye5 = 1e-7 * np.eye(5)
 
-    def scan(u: F64) -> tuple[F64, F64]:
-        """SSE (N, G) and linear levels (N, G, 5, 3) at offsets ``u`` (N, G)."""
-        d1 = s[None, None, :] - u[:, :, None]                          # (N, G, S)
-        d2 = d1 - sep[:, None, None]
-        x = np.stack([np.ones_like(d1), ndtr(d1 / sigma), ndtr(d2 / sigma), ndtr(d1 / sharp),
-                      ndtr(d2 / sharp)], axis=-1)                      # (N, G, S, 5)
-        xw = np.swapaxes(x * w[:, None, :, None], 2, 3)                # (N, G, 5, S)
-        xtx = xw @ x + 1e-7 * np.eye(5)
-        xty = xw @ col[:, None]                                        # (N, G, 5, 3)
+    # the unblurred steps differ from 0 / 1 (by < 1e-23) only within 10 sharp sigmas
+    near = np.arange(-math.ceil(10 * sharp / step) - 1, math.ceil(10 * sharp / step) + 2)
+
+    def sharp_steps(d: F64, out: F64) -> None:
+        """``ndtr(d / sharp)`` into ``out`` (N, G, S), ``d`` offsets one step apart."""
+        np.greater(d, 0.0, out=out)
+        j = np.clip(np.rint(-d[:, :, :1] / step).astype(np.int64) + near, 0, n_s - 1)
+        np.put_along_axis(out, j, ndtr(np.take_along_axis(d, j, axis=2) / sharp), axis=2)
+
+    def scan(u: F64, levels: bool = True, rows: NDArray[np.bool_] | None = None
+             ) -> tuple[F64, F64]:
+        """SSE (N, G) and linear levels (N, G, 5, 3; empty unless ``levels``) at
+        offsets ``u`` (N, G); with ``rows``, of those profiles only."""
+        s_, w_, col_, yy_, sep_ = ((s, w, col, yy, sep) if rows is None else
+                                   (s[rows], w[rows], col[rows], yy[rows], sep[rows]))
+        d1 = s_[:, None, :] - u[:, :, None]                            # (N, G, S)
+        x = np.empty(d1.shape[:2] + (5, n_s))                          # (N, G, 5, S)
+        x[:, :, 0] = 1.0
+        ndtr(d1 / sigma, out=x[:, :, 1])
+        sharp_steps(d1, x[:, :, 3])
+        d1 -= sep_[:, None, None]
+        ndtr(d1 / sigma, out=x[:, :, 2])
+        sharp_steps(d1, x[:, :, 4])
+        xw = x * w_[:, None, None, :]
+        xtx = xw @ np.swapaxes(x, 2, 3) + eye5
+        xty = xw @ col_[:, None]                                        # (N, G, 5, 3)
+        if not levels:
+            return _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(5)],
+                                 [xty[..., i, :] for i in range(5)], yy_[:, None]), xty[:0]
         lin = np.linalg.solve(xtx, xty)
-        sse = yy[:, None] - (lin * xty).sum(axis=(2, 3))
-        return sse, lin
+        sse = yy_[:, None] - (lin * xty).sum(axis=(2, 3))
+        return sse, np.asarray(lin, dtype=np.float64)
 
     # the first edge's offset, scanned where both edges stay inside the window
     u_lo = lo + 0.5 - np.minimum(sep, 0.0)
@@ -666,12 +779,40 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     # coarse to fine: offsets across the window, then about the best so far
     du = (u_hi - u_lo) / (_BAND_SCAN[0] - 1)
     uf = u_lo[:, None] + np.linspace(0.0, 1.0, _BAND_SCAN[0])[None, :] * (u_hi - u_lo)[:, None]
-    sse, lin = scan(uf)
+    if _BAND_PRESELECT:
+        # the residual on offsets a whole sample apart costs a fraction of the scan's;
+        # interpolated at the scan's offsets it names the few worth evaluating exactly
+        g_n = int(np.ceil(float(np.max(u_hi - u_lo, initial=0.0)) / step)) + 2
+        lat = _band_lattice(s, w, col, yy, u_lo - step, g_n, sep, sigma, sharp, step)
+        pos = np.clip((uf - u_lo[:, None]) / step + 1.0, 0.0, g_n - 1.0)
+        i0 = np.minimum(np.floor(pos).astype(np.int64), g_n - 2)
+        fr = pos - i0
+        approx = ((1.0 - fr) * np.take_along_axis(lat, i0, axis=1)
+                  + fr * np.take_along_axis(lat, i0 + 1, axis=1))
+        order = np.argsort(approx, axis=1)
+        sse = np.full(uf.shape, np.inf, dtype=np.float64).reshape(n, -1)
+        # where the scan's offsets are closer than a sample step the interpolation ranks
+        # them less well: as many more as they are closer; in windows so small that
+        # they are closer than 3/4 of a step (low resolutions) all of them
+        for grp in (du >= step, (du < step) & (du >= 0.75 * step), du < 0.75 * step):
+            if not grp.any():
+                continue
+            k_g = int(min(uf.shape[1], max(_BAND_PRESELECT, math.ceil(
+                _BAND_PRESELECT * step / float(du[grp].min())))))
+            if float(du[grp].min()) < 0.75 * step:
+                k_g = uf.shape[1]
+            pick = order[grp, :k_g]
+            part = np.full((int(grp.sum()), uf.shape[1]), np.inf)
+            np.put_along_axis(part, pick, scan(np.take_along_axis(uf[grp], pick, axis=1),
+                                               levels=False, rows=grp)[0], axis=1)
+            sse[grp] = part
+    else:
+        sse, lin = scan(uf, levels=False)
     for n_g in _BAND_SCAN[1:]:
         fine = np.linspace(-1.0, 1.0, n_g)
         uf = uf[rows, np.argmin(sse, axis=1)][:, None] + fine[None, :] * du[:, None]
         du = du * (fine[1] - fine[0])
-        sse, lin = scan(uf)
+        sse, lin = scan(uf, levels=False)
     h_u: F64 | float = du
     k = np.ones(n, int)
     for _ in range(2):
@@ -710,6 +851,10 @@ _BAND_TIED = True
 _ALONG_MAX = 50
 #: Offsets scanned by the band fit: across the window, then about the best.
 _BAND_SCAN = (25, 9)
+#: Of the band fit's coarse offsets, evaluate only this many (those with the lowest
+#: residual interpolated from whole-sample offsets; proportionally more where they are
+#: closer than a sample step, all below 3/4 of a step); 0: all.
+_BAND_PRESELECT = 4
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.
@@ -724,6 +869,22 @@ _CAP_BLURS, _MARGIN_BLURS = 3.0, 2.5
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
 _SIGMA_SCALE = 1.1
+#: Where the image's edge blur exceeds this fraction of a plate (hazy water: forward
+#: scattering), the corners scatter more than their fits propagate: the reported
+#: ``sigma_px`` is multiplied by ``1 + _BLUR_SIGMA_GAIN * (blur / plate - _BLUR_SIGMA_FROM)``.
+#: Measured against the simulator's truth (per-coordinate pulls): blur / plate 0.03-0.08
+#: (median 0.04-0.05) on the tank sets and the harbour rig without forward scattering,
+#: 95.7-97.4 % within 2 sigma unscaled; 0.06-0.15 (median 0.08-0.09) in harbour water at
+#: 1080p and 640x360, 90.4-92.6 % unscaled, 96.1-96.9 % scaled (docs/calibration.md).
+_BLUR_SIGMA_FROM, _BLUR_SIGMA_GAIN = 0.05, 10.0
+
+
+def _blur_sigma_scale(blur: float | None, plate_px: float) -> float:
+    """Factor on the reported ``sigma_px`` for an edge blur ``blur`` (px) at a plate size
+    of ``plate_px`` (see ``_BLUR_SIGMA_FROM``)."""
+    if blur is None or not plate_px > 0 or not math.isfinite(blur):
+        return 1.0
+    return 1.0 + _BLUR_SIGMA_GAIN * max(0.0, blur / plate_px - _BLUR_SIGMA_FROM)
 
 
 def _widen(blur: float | None, cap: float, margin: float) -> bool:
@@ -787,77 +948,108 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         for a, b in runs:
             on[a:b + 1] = True
         edge_sets[(axis, idx)] = on
-    rec: dict[str, list[Any]] = {k: [] for k in ("line", "c", "n", "lo", "hi", "init")}
     spacing = max(4.0, _plate_px(model, hom) / _PER_PLATE)
     # every profile averages the lines along the edge up to its neighbours' (all pixels)
     along = int(min(max(2, round(0.5 * spacing - 0.5)), _ALONG_MAX))
+    # one row per run of a grid line: its line, axis, the line's fixed plane coordinate,
+    # its running-coordinate span and first/last segment; per run the parallel lines
+    # that carry an edge (their fixed coordinate and, per segment, whether they do)
+    run_rows = []
+    par_of: list[list[int]] = []
     for li, (axis, idx, runs) in enumerate(lines):
         brk = bu if axis == 0 else bv
         other = bv if axis == 0 else bu
+        par = [jdx for jdx in range(other.size) if jdx != idx
+               and (axis, jdx) in edge_sets and edge_sets[(axis, jdx)].any()]
         for a, b in runs:
-            t0, t1 = float(brk[a]), float(brk[b + 1])
-            p0, p1 = _apply_h(hom, _line_plane(model, axis, idx, np.array([t0, t1])))
-            length = float(np.linalg.norm(p1 - p0))
-            if length <= 2 * margin + 1:
-                continue
-            n_t = int(max(2, math.ceil((length - 2 * margin) / spacing) + 1))
-            frac = np.linspace(margin / length, 1 - margin / length, n_t)
-            tt = t0 + frac * (t1 - t0)
-            asc = brk[-1] > brk[0]
-            segs = np.clip(np.searchsorted(brk if asc else -brk, tt if asc else -tt) - 1, a, b)
-            cc = _apply_h(hom, _line_plane(model, axis, idx, tt))
-            c2s = _apply_h(hom, _line_plane(model, axis, idx, tt + 1e-3 * np.sign(t1 - t0)))
-            dv = (c2s - cc) / np.maximum(np.linalg.norm(c2s - cc, axis=1), 1e-12)[:, None]
-            nvs = np.stack([-dv[:, 1], dv[:, 0]], axis=1)
-            # signed distances to the other edge-carrying parallel lines at each sample
-            dmat = np.full((other.size, tt.size), np.nan)
-            for jdx in range(other.size):
-                es = edge_sets.get((axis, jdx))
-                if jdx == idx or es is None or not es.any():
-                    continue
-                q = _apply_h(hom, _line_plane(model, axis, jdx, tt))
-                dd_j = np.einsum("ij,ij->i", q - cc, nvs)
-                dmat[jdx] = np.where(es[segs], dd_j, np.nan)
-            for q_i in range(tt.size):
-                c, nv = cc[q_i], nvs[q_i]
-                dd = dmat[:, q_i]
-                dd = dd[np.isfinite(dd)]
-                init = [0.0]
-                lims = []
-                for sgn in (1.0, -1.0):
-                    side = np.sort(dd[dd * sgn > 0] * sgn)
-                    d1 = float(side[0]) if side.size else math.inf
-                    if d1 > 2.2 * cap:
-                        lims.append(min(cap, 0.45 * d1))
-                    else:
-                        d2 = float(side[1]) if side.size > 1 else math.inf
-                        init.append(sgn * d1)
-                        lims.append(d1 + min(cap, 0.45 * (d2 - d1)))
-                hi_, lo_ = lims[0], -lims[1]
-                ends = np.array([c + lo_ * nv, c + hi_ * nv])
-                if (ends.min() < 1 or ends[:, 0].max() > w - 2 or ends[:, 1].max() > h - 2
-                        or lims[0] < 1.5 or lims[1] < 1.5):
-                    continue
-                rec["line"].append(li)
-                rec["c"].append(c)
-                rec["n"].append(nv)
-                rec["lo"].append(lo_)
-                rec["hi"].append(hi_)
-                rec["init"].append(init)
-    n = len(rec["line"])
+            run_rows.append((li, axis, float(other[idx]), float(brk[a]), float(brk[b + 1]),
+                             a, b))
+            par_of.append(par)
+    n_par = max(2, max((len(q) for q in par_of), default=0))
+    n_r = len(run_rows)
+    r_line = np.array([r[0] for r in run_rows], dtype=np.int64)
+    r_axis = np.array([r[1] for r in run_rows], dtype=np.int64)
+    r_fix = np.array([r[2] for r in run_rows])
+    r_t0 = np.array([r[3] for r in run_rows])
+    r_t1 = np.array([r[4] for r in run_rows])
+    r_a = np.array([r[5] for r in run_rows], dtype=np.int64)
+    r_b = np.array([r[6] for r in run_rows], dtype=np.int64)
+    par_fix = np.zeros((n_r, n_par))
+    par_on = np.zeros((n_r, n_par, n_seg_max), bool)
+    for ri, (row, par) in enumerate(zip(run_rows, par_of, strict=True)):
+        other = bv if row[1] == 0 else bu
+        for qi, jdx in enumerate(par):
+            par_fix[ri, qi] = other[jdx]
+            par_on[ri, qi] = edge_sets[(row[1], jdx)]
+
+    def plane(axis: NDArray[np.int64], fix: F64, tt: F64) -> F64:
+        out = np.empty(np.broadcast_shapes(axis.shape, tt.shape) + (2,))
+        ax0 = np.broadcast_to(axis == 0, out.shape[:-1])
+        out[..., 0] = np.where(ax0, tt, fix)
+        out[..., 1] = np.where(ax0, fix, tt)
+        return out
+
+    ends = _apply_h(hom, plane(r_axis[:, None], r_fix[:, None],
+                               np.stack([r_t0, r_t1], axis=1)).reshape(-1, 2)).reshape(-1, 2, 2)
+    length = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
+    ok_r = length > 2 * margin + 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n_t = np.where(ok_r, np.maximum(2, np.ceil((length - 2 * margin) / spacing) + 1), 0
+                       ).astype(np.int64)
+    # every sample: its run and its place along the run
+    rr = np.repeat(np.arange(n_r), n_t)
+    kk = np.arange(rr.size) - np.repeat(np.cumsum(n_t) - n_t, n_t)
+    f_lo, f_hi = margin / length[rr], 1 - margin / length[rr]
+    frac = f_lo + kk * ((f_hi - f_lo) / (n_t[rr] - 1))
+    frac = np.where(kk == n_t[rr] - 1, f_hi, frac)
+    tt = r_t0[rr] + frac * (r_t1[rr] - r_t0[rr])
+    ax = r_axis[rr]
+    # the segment of each sample (breaks ascend along u, descend along v)
+    segs = np.where(ax == 0, np.searchsorted(bu, tt) - 1, np.searchsorted(-bv, -tt) - 1)
+    segs = np.clip(segs, r_a[rr], r_b[rr])
+    cc = _apply_h(hom, plane(ax, r_fix[rr], tt))
+    c2s = _apply_h(hom, plane(ax, r_fix[rr], tt + 1e-3 * np.sign(r_t1[rr] - r_t0[rr])))
+    dv = (c2s - cc) / np.maximum(np.linalg.norm(c2s - cc, axis=1), 1e-12)[:, None]
+    nvs = np.stack([-dv[:, 1], dv[:, 0]], axis=1)
+    # signed distances (along the normal) to the parallel lines at each sample, where
+    # those carry an edge; the nearest two on either side
+    q = _apply_h(hom, plane(ax[:, None], par_fix[rr], np.broadcast_to(tt[:, None], (
+        tt.size, n_par))).reshape(-1, 2)).reshape(tt.size, n_par, 2) - cc[:, None, :]
+    dd = q[..., 0] * nvs[:, None, 0] + q[..., 1] * nvs[:, None, 1]        # (T, P)
+    carry = par_on[rr, :, segs]                                         # (T, P)
+    near = np.empty((2, n_par, tt.size))                                # (side, rank, T)
+    near[0] = np.where(carry & (dd > 0), dd, np.inf).T
+    near[1] = np.where(carry & (dd < 0), -dd, np.inf).T
+    near.sort(axis=1)
+    d1, d2 = near[:, 0], near[:, 1]                                     # (2, T)
+    close = d1 <= 2.2 * cap
+    with np.errstate(invalid="ignore"):
+        lims = np.where(close, d1 + np.minimum(cap, 0.45 * (d2 - d1)), np.minimum(cap, 0.45 * d1))
+    init_a = np.full((tt.size, 3), np.nan)
+    init_a[:, 0] = 0.0
+    init_a[:, 1] = np.where(close[0], d1[0], np.where(close[1], -d1[1], np.nan))
+    init_a[:, 2] = np.where(close[0] & close[1], -d1[1], np.nan)
+    hi_a, lo_a = lims[0], -lims[1]
+    e_lo = cc + lo_a[:, None] * nvs
+    e_hi = cc + hi_a[:, None] * nvs
+    keep = ~((np.minimum(e_lo.min(axis=1), e_hi.min(axis=1)) < 1)
+             | (np.maximum(e_lo[:, 0], e_hi[:, 0]) > w - 2)
+             | (np.maximum(e_lo[:, 1], e_hi[:, 1]) > h - 2)
+             | (lims[0] < 1.5) | (lims[1] < 1.5))
+    line_a = r_line[rr][keep]
+    c_arr, n_arr, lo_a, hi_a, init_a = cc[keep], nvs[keep], lo_a[keep], hi_a[keep], init_a[keep]
+    n = int(keep.sum())
     off = np.full(n, np.nan)
     se = np.full(n, np.nan)
     snr = np.zeros(n)
     if n:
-        c_arr, n_arr = np.asarray(rec["c"]), np.asarray(rec["n"])
-        lo_a, hi_a = np.asarray(rec["lo"]), np.asarray(rec["hi"])
-        k_of = np.array([len(i) for i in rec["init"]])
+        k_of = 1 + np.isfinite(init_a[:, 1:]).sum(axis=1)
         # single edges first, free blur; the image's blur then fixes the blur of the
         # profiles holding two close edges (a narrow frame band is otherwise ambiguous)
         blur: float | None = None
         for k in np.unique(k_of):
             sel = np.flatnonzero(k_of == k)
-            start = np.array([rec["init"][i] for i in sel], dtype=np.float64)
+            start = init_a[sel, :k]
             if k == 2 and blur is not None and _BAND_TIED:
                 # the frame band: its width is known, only its position is fitted
                 o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
@@ -872,10 +1064,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
                 blur = float(np.median(sig[good])) if good.sum() >= 5 else None
                 if probe:
-                    return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr,
-                                     off, se, snr, blur, widen=True)
-        return _Profiles(np.asarray(rec["line"], dtype=np.int64), c_arr, n_arr, off, se, snr,
-                         blur)
+                    return _Profiles(line_a, c_arr, n_arr, off, se, snr, blur, widen=True)
+        return _Profiles(line_a, c_arr, n_arr, off, se, snr, blur)
     return _Profiles(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), off, se, snr)
 
 
@@ -890,12 +1080,13 @@ class _Curve:
 
     def at(self, x: float) -> tuple[F64, F64, float]:
         """Point, tangent and 1-sigma normal offset at running coordinate ``x``."""
-        pw = np.array([x ** k for k in range(self.coef.size)])
-        dpw = np.array([k * x ** (k - 1) if k else 0.0 for k in range(self.coef.size)])
+        pw = x ** np.arange(self.coef.size, dtype=np.float64)
+        dpw = np.zeros(self.coef.size)
+        dpw[1:] = np.arange(1, self.coef.size) * pw[:-1]
         y = float(self.coef @ pw)
         dy = float(self.coef @ dpw)
         tan = self.d + dy * self.nrm
-        return (self.origin + x * self.d + y * self.nrm, tan / np.linalg.norm(tan),
+        return (self.origin + x * self.d + y * self.nrm, tan / math.hypot(tan[0], tan[1]),
                 math.sqrt(max(float(pw @ self.cov @ pw), 0.0)))
 
 
@@ -921,7 +1112,7 @@ def _fit_curve(pts: F64, se: F64, d: F64, *, degree: int) -> _Curve | None:
         sw = np.sqrt(wt[keep])
         coef = np.linalg.lstsq(design[keep] * sw[:, None], y[keep] * sw, rcond=None)[0]
         res = (y - design @ coef) * np.sqrt(wt)
-        mad = 1.4826 * float(np.median(np.abs(res[keep]))) + 1e-6
+        mad = 1.4826 * _median(np.abs(res[keep])) + 1e-6
         new = np.abs(res) <= 3.5 * max(mad, 1.0)
         if np.array_equal(new, keep):
             break
@@ -1043,12 +1234,13 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
         for _ in range(4):
             q1, t1, s1 = ch.at(float((p - ch.origin) @ ch.d))
             q2, t2, s2 = cvv.at(float((p - cvv.origin) @ cvv.d))
-            a_m = np.array([t1, -t2]).T
-            det = float(np.linalg.det(a_m))
+            # q1 + a t1 = q2 + b t2 (Cramer's rule on the 2 x 2 system [t1, -t2])
+            det = float(t2[0] * t1[1] - t1[0] * t2[1])
             if abs(det) < 0.2:
                 break
             sin_t = abs(det)
-            p = q1 + np.linalg.solve(a_m, q2 - q1)[0] * t1
+            dq = q2 - q1
+            p = q1 + float(t2[0] * dq[1] - dq[0] * t2[1]) / det * t1
         else:
             sig = (math.sqrt((s1 * s1 + s2 * s2) / 2) / sin_t + 0.02) * _SIGMA_SCALE
             if centre is not None:
@@ -1253,6 +1445,8 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
         blur = b or blur
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
         fits = good
+    # the fits propagate the noise, not what a blur comparable to the plates adds
+    haze = _blur_sigma_scale(blur, _plate_px(model, hom))
     if len(good) >= 4:
         src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
         dst_p = np.array([good[c].uv for c, _, _ in nodes if c in good])
@@ -1275,7 +1469,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             continue
         ids.append(c)
         uv.append(f.uv)
-        sig.append(f.sigma)
+        sig.append(f.sigma * haze)
     return OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
                           np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
                           float(score))
