@@ -130,7 +130,7 @@ def _coverage_table(title: str, results: list[dict], truth_of: list) -> None:
               f"{worst[p]:>8.3f} {unit}")
 
 
-def auto_coverage(n_seeds: int, cache: Path) -> None:
+def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True) -> None:
     """Coverage of the fully automatic path over simulated seeds (detections cached)."""
     import pickle
 
@@ -147,17 +147,30 @@ def auto_coverage(n_seeds: int, cache: Path) -> None:
         else:
             t0 = time.perf_counter()
             views, _m, phantom, sizes = load_dataset_views(ds, detect=True)
+            for v in views:  # the raw pings are re-read from the dataset, not cached
+                if v.sonar is not None:
+                    v.sonar.frame = None
             det.write_bytes(pickle.dumps((views, sizes, phantom)))
             print(f"seed {seed}: corners detected in {time.perf_counter() - t0:.0f} s "
                   f"(cached in {det})", flush=True)
         manifest, _ = load_manifest(ds)
+        if footprint:
+            # the raw pings for the camera-informed footprint refinement (not pickled)
+            from sonoptic.io.native import open_npz
+
+            src = open_npz(ds / manifest["sonar_file"])
+            for k, v in enumerate(views):
+                if v.sonar is not None and k < len(src):
+                    v.sonar.frame = src[k]
+            src.close()
         truth = rig_calibration_from_truth(manifest)
         s = manifest["scene"]["rig"]["sonar"]
         sonar = SonarCalibration(name=s["name"],
                                  vertical_aperture_rad=math.radians(s["vertical_aperture_deg"]),
                                  n_beams=s["n_beams"], fov_rad=math.radians(s["fov_deg"]))
         t0 = time.perf_counter()
-        res = calibrate_observations(views, phantom, sizes, sonar=sonar, truth=truth).to_json()
+        res = calibrate_observations(views, phantom, sizes, sonar=sonar, truth=truth,
+                                     footprint_refine=footprint).to_json()
         dt = time.perf_counter() - t0
         results.append(res)
         truths.append(truth)
@@ -177,13 +190,16 @@ def main() -> None:
     ap.add_argument("--skip-detect", action="store_true")
     ap.add_argument("--sonar-only", action="store_true",
                     help="time the sonar corner detector on every ping and stop")
+    ap.add_argument("--no-footprint", action="store_true",
+                    help="--auto-seeds without the camera-informed footprint refinement of "
+                         "the translation (the corners-only solve)")
     ap.add_argument("--auto-seeds", type=int, default=0,
                     help="coverage of the automatic path over this many simulated seeds")
     ap.add_argument("--cache", default="/tmp/sonoptic-bench-calibration",
                     help="folder for the --auto-seeds datasets and their cached detections")
     args = ap.parse_args()
     if args.auto_seeds:
-        auto_coverage(args.auto_seeds, Path(args.cache))
+        auto_coverage(args.auto_seeds, Path(args.cache), footprint=not args.no_footprint)
         return
     tmp = None
     if args.dataset:

@@ -602,7 +602,7 @@ def load_bag_views(
                         tilt = tilts[i][1].get(joint)
                     sres = detect_sonar_corners(frame, phantom=ph, tilt_deg=tilt)
                     if sres.found:
-                        views[k].sonar = SonarView.from_detection(sres)
+                        views[k].sonar = SonarView.from_detection(sres, frame=frame)
             if bar is not None:
                 bar.update(1)
         if bar is not None:

@@ -122,16 +122,20 @@ class SonarView:
     sigma_range_m: F64
     covariance: F64 | None = None
     in_aperture: bool = False
+    frame: Any = None  # the raw ping (SonarFrame) the corners were detected in, if kept
 
     @classmethod
-    def from_detection(cls, det: Any) -> SonarView:
+    def from_detection(cls, det: Any, frame: Any = None) -> SonarView:
         """A view from :class:`~sonoptic.calibration.sonar_corners.SonarCorners` (its
-        ``covariance`` when it has one; not constrained to the aperture)."""
+        ``covariance`` when it has one; not constrained to the aperture). ``frame``: the
+        ping it was detected in, for the camera-informed footprint refinement
+        (:func:`calibrate_observations`, ``footprint_refine``)."""
         return cls(list(det.ids), np.asarray(det.bearing_rad, np.float64),
                    np.asarray(det.range_m, np.float64),
                    np.asarray(det.sigma_bearing_rad, np.float64),
                    np.asarray(det.sigma_range_m, np.float64),
-                   covariance=getattr(det, "covariance", None), in_aperture=False)
+                   covariance=getattr(det, "covariance", None), in_aperture=False,
+                   frame=frame)
 
     def base_covariance(self) -> F64:
         """``covariance`` or, without one, ``diag(sigma_bearing², sigma_range²)``."""
@@ -269,9 +273,10 @@ def load_dataset_views(
                                 np.array([p.sigma_range_m or 0.01 for p in mine_s]),
                                 in_aperture=True)  # picked: seen, so inside the aperture
         elif sonar_src is not None and k < len(sonar_src):
-            sres = detect_sonar_corners(sonar_src[k], phantom=phantom)
+            ping = sonar_src[k]
+            sres = detect_sonar_corners(ping, phantom=phantom)
             if sres.found:
-                v.sonar = SonarView.from_detection(sres)
+                v.sonar = SonarView.from_detection(sres, frame=ping)
         views.append(v)
     if sonar_src is not None:
         sonar_src.close()
@@ -1139,6 +1144,102 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     return out, ph, prob
 
 
+#: Largest footprint correction accepted (translation m, rotation rad): beyond it the
+#: first solve is kept (a correction that large means the pings were fitted off the plate).
+MAX_FOOTPRINT_SHIFT_M = 0.15
+MAX_FOOTPRINT_ROTATION_RAD = math.radians(1.0)
+
+
+def _rotvec_jacobian(ext: Extrinsics) -> F64:
+    """``d(rotation vector, sonar frame) / d(roll, pitch, yaw)`` at ``ext``."""
+    p = _euler_of(ext)
+    r0 = ext.rotation
+    j = np.zeros((3, 3))
+    for i in range(3):
+        q = p.copy()
+        q[i] += 1e-6
+        sk = Extrinsics.from_camera_euler(float(q[0]), float(q[1]), float(q[2]),
+                                          q[3:]).rotation @ r0.T
+        j[:, i] = 0.5 * np.array([sk[2, 1] - sk[1, 2], sk[0, 2] - sk[2, 0],
+                                  sk[1, 0] - sk[0, 1]]) / 1e-6
+    return j
+
+
+def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]],
+                      views: Sequence[View], phantom: Phantom
+                      ) -> tuple[dict[str, Extrinsics], dict[int, tuple[F64, F64]],
+                                 dict[str, Any]] | None:
+    """The camera -> sonar transforms corrected by the raw pings' footprints
+    (:func:`~sonoptic.calibration.sonar_direct.fit_footprint_correction`: a rigid
+    correction of the solve's sonar-frame plate poses -- cameras + transform -- fitted to
+    all pings at once): ``(extrinsics, plate poses, summary entry)``, or None when fewer
+    than :data:`MIN_VIEWS_ROBUST` views keep their ping or the fit fails or runs away.
+
+    Covariance: the fitted parameters' (speckle-correlated sandwich, x2 for the model's
+    mismatch) plus the held rotation components' error from the solve, propagated
+    through their lever on the fitted ones; the held components keep the solve's
+    variances. Rotation vector and translation are mapped to the Euler angles and the
+    camera's position (its lever ``t_c`` on a rotation error)."""
+    from sonoptic.calibration.sonar_direct import fit_footprint_correction
+
+    use = [v for v in views if v.sonar is not None and getattr(v.sonar, "frame", None)
+           is not None and v.index in ph]
+    if len(use) < MIN_VIEWS_ROBUST:
+        return None
+    try:
+        corr = fit_footprint_correction([v.sonar.frame for v in use if v.sonar is not None],
+                                        [ph[v.index] for v in use], phantom=phantom)
+    except (CalibrationError, np.linalg.LinAlgError, ValueError) as err:
+        import warnings
+
+        warnings.warn(f"footprint refinement skipped: {err}", UserWarning, stacklevel=3)
+        return None
+    d = corr.params
+    fr = corr.free
+    if (not np.all(np.isfinite(d)) or not fr[3:].all()
+            or np.linalg.norm(d[3:]) > MAX_FOOTPRINT_SHIFT_M
+            or np.linalg.norm(d[:3]) > MAX_FOOTPRINT_ROTATION_RAD
+            or corr.cost > corr.cost_start):
+        return None
+    q_rot, tau = corr.rotation, corr.translation_m
+    held = np.nonzero(~fr)[0]  # rotation components only (the translation is free)
+    free = np.nonzero(fr)[0]
+    out: dict[str, Extrinsics] = {}
+    for c, e in exts.items():
+        new = Extrinsics(q_rot @ e.rotation, q_rot @ e.translation_m + tau)
+        p = _euler_of(new)
+        cov = None
+        if e.covariance is not None:
+            j_old = _rotvec_jacobian(e)
+            c_ww = j_old @ np.asarray(e.covariance, np.float64)[:3, :3] @ j_old.T
+            c_h = c_ww[np.ix_(held, held)]
+            lev = corr.lever
+            cu = np.zeros((6, 6))  # errors of (rotation vector, plate-pose translation)
+            cu[np.ix_(held, held)] = c_h
+            cu[np.ix_(free, free)] = corr.covariance + lev @ c_h @ lev.T
+            cu[np.ix_(free, held)] = lev @ c_h
+            cu[np.ix_(held, free)] = (lev @ c_h).T
+            t_c = new.translation_m
+            m = np.zeros((6, 6))
+            m[:3, :3] = np.linalg.inv(_rotvec_jacobian(new))
+            m[3:, :3] = -np.array([[0.0, -t_c[2], t_c[1]], [t_c[2], 0.0, -t_c[0]],
+                                   [-t_c[1], t_c[0], 0.0]])
+            m[3:, 3:] = np.eye(3)
+            cov = m @ cu @ m.T
+            cov = 0.5 * (cov + cov.T)
+        out[c] = Extrinsics.from_camera_euler(float(p[0]), float(p[1]), float(p[2]), p[3:],
+                                              cov)
+    ph2 = {k: (q_rot @ r, q_rot @ t + tau) for k, (r, t) in ph.items()}
+    sd = np.sqrt(np.clip(np.diag(corr.covariance), 0.0, None))
+    names = ("rx", "ry", "rz", "tx", "ty", "tz")
+    info = {"rotation_deg": np.degrees(d[:3]).tolist(), "translation_m": d[3:].tolist(),
+            "free": [names[i] for i in free], "n_pings": corr.n_pings,
+            "sigma": {names[i]: float(math.degrees(sd[k]) if i < 3 else sd[k])
+                      for k, i in enumerate(free)},
+            "cost_start": corr.cost_start, "cost": corr.cost, "converged": corr.converged}
+    return out, ph2, info
+
+
 # --------------------------------------------------------------------------- summary
 def _error_vs_truth(ext: Extrinsics, truth: Extrinsics) -> dict[str, Any]:
     a, b = ext.rotation_deg(), truth.rotation_deg()
@@ -1157,8 +1258,16 @@ def calibrate_observations(
     sonar: SonarCalibration | None = None,
     rig_name: str = "rig",
     truth: RigCalibration | None = None,
+    footprint_refine: bool = True,
 ) -> CalibrationResult:
     """Calibrate from observations (see the module notes for both methods).
+
+    ``footprint_refine``: after the nonlinear solve, when at least
+    :data:`MIN_VIEWS_ROBUST` sonar views keep their raw ping (``SonarView.frame``, as
+    :func:`load_dataset_views` does for detected corners), refit the camera -> sonar
+    translation to all pings' footprints with the plate poses the cameras give
+    (:func:`~sonoptic.calibration.sonar_direct.fit_footprint_correction`; summary key
+    ``sonar.footprint_refinement``).
 
     Raises
     ------
@@ -1168,6 +1277,7 @@ def calibrate_observations(
     """
     if method not in METHODS:
         raise CalibrationError(f"method: expected one of {list(METHODS)}, got {method!r}")
+    footprint_info: dict[str, Any] | None = None
     model = TargetModel(phantom)
     sonar = sonar or SonarCalibration()
     cams = sorted(image_sizes)
@@ -1240,6 +1350,10 @@ def calibrate_observations(
         with one_blas_thread():  # small products: threads only spin (see _threads)
             exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits,
                                                     poses, frozen)
+            if footprint_refine:
+                refined = _footprint_refine(exts, ph_poses, views, phantom)
+                if refined is not None:
+                    exts, ph_poses, footprint_info = refined
     else:
         exts = inits
         ph_poses = {}
@@ -1335,6 +1449,8 @@ def calibrate_observations(
         if n_son_obs and n_son_out > 0.2 * n_son_obs:
             warn.append(f"{n_son_out} of {n_son_obs} sonar corners rejected as outliers: the "
                         "sonar corners are unreliable")
+    if footprint_info is not None:
+        summary["sonar"]["footprint_refinement"] = footprint_info
     summary["warnings"] = warn
     for w_ in warn:
         import warnings

@@ -1,0 +1,336 @@
+"""Camera-informed refinement of the camera -> sonar transform from the raw sonar pings.
+
+The sonar corner detector (:mod:`~sonoptic.calibration.sonar_corners`) fits each ping
+alone: the plate's centre and its rotation about the vertical are free, and its height
+-- which the sonar, losing elevation, sees only through the footprint's shape -- comes
+out with a per-ping error of 6-22 cm (far and rotated poses worst, heavy-tailed). After
+a first solve, the cameras know every view's plate pose up to the camera -> sonar
+transform. :func:`fit_footprint_correction` fits a small rigid correction ``(Q, tau)``
+of that transform (``p' = Q p + tau`` in the sonar frame) to *all* pings' footprints at
+once, each ping's plate taken with the full orientation and position the cameras and
+the current transform give it, through the detector's own footprint model (echo levels
+still solved per ping). The plate heights are then tied together by the rig: a pose's
+footprint cannot take a height of its own, and a ping's wrong-height basin does not
+matter. Cramer-Rao-type bound on the 28 simulated article poses (speckle-correlated
+sandwich at the true poses): the translation's vertical sigma is 0.9 cm with all six
+parameters free, against about 5 cm for the heights of single pings averaged
+(``docs/calibration.md``, Methods).
+
+References
+----------
+.. [1] W. K. Newey, K. D. West, "A simple, positive semi-definite, heteroskedasticity and
+   autocorrelation consistent covariance matrix", Econometrica 55, 1987.
+.. [2] J. Nocedal, S. J. Wright, *Numerical Optimization*, 2nd ed., 2006, ch. 10.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sonoptic.calibration import sonar_corners as _sc
+from sonoptic.calibration._threads import one_blas_thread
+from sonoptic.calibration.model import CalibrationError
+from sonoptic.calibration.phantom import TargetModel
+from sonoptic.sim.scene import Phantom
+from sonoptic.sonar.frame import SonarFrame
+
+__all__ = ["FootprintCorrection", "fit_footprint_correction", "DEFAULT_FREE"]
+
+F64 = NDArray[np.float64]
+
+#: Parameters of the correction fitted by default: ``(rx, ry, rz, tx, ty, tz)`` (rotation
+#: vector and translation in the sonar frame): the translation. The rotation is taken
+#: from the first solve (its uncertainty is propagated, see ``lever``). Measured on
+#: fresh renders of the 28 article poses with the true plate poses (5 noise seeds, the
+#: simulator at 200 elevation samples): the translation alone has tz errors of
+#: 0.0-0.8 cm and tx, ty <= 0.4 cm; fitting the rotation about the sonar's z axis too
+#: biased it by +0.04 deg (noise-free) to +0.07-0.12 deg, and tx by +0.7 cm; the one about
+#: x (pitch, which moves the far plates' heights through a 5-6 m lever) gave 0.3 deg
+#: errors.
+DEFAULT_FREE = (False, False, False, True, True, True)
+
+#: Factor on the footprint fit's standard deviations: the detector's measured factor for
+#: the footprint model's mismatch to the data (``sonar_corners._POSE_INFLATION``).
+INFLATION = _sc._POSE_INFLATION
+
+_STEPS = np.array([2e-5, 2e-5, 2e-5, 1e-4, 1e-4, 1e-4])
+
+
+class _PoseStage(_sc._Stage):
+    """A footprint stage whose plate axes are given directly (sonar frame): ``rows``
+    ``(k, 4, 3)`` = centre, u axis, v axis, normal of each of the ``k`` poses evaluated
+    next (the pose argument of the stage's methods then only gives the row count)."""
+
+    rows: F64
+
+    def _axes_batch(self, p: F64) -> tuple[F64, F64, F64, F64]:
+        r = self.rows
+        if r.shape[0] != p.shape[0]:
+            raise CalibrationError(f"internal: {p.shape[0]} poses for {r.shape[0]} rows")
+        return r[:, 0], r[:, 1], r[:, 2], r[:, 3]
+
+    def resid_rows(self, rows: F64) -> F64:
+        self.rows = np.asarray(rows, np.float64).reshape(-1, 4, 3)
+        return self.resid_batch(np.zeros((self.rows.shape[0], 4)))
+
+
+@dataclass
+class FootprintCorrection:
+    """A rigid correction ``p' = Q p + tau`` of the sonar-frame plate poses (and so of
+    every camera -> sonar transform) fitted to the pings' footprints.
+
+    ``params`` ``(6,)``: rotation vector of ``Q`` (rad) and ``tau`` (m), sonar frame;
+    ``free`` which of them were fitted (the others are 0). ``covariance``: the free
+    parameters' sandwich covariance (speckle-correlated residuals, times
+    :data:`INFLATION` squared); ``lever`` ``(n_free, n_held)``: how the fitted parameters
+    move per unit error of the held ones (``-H⁻¹ Jᵀ J_held``), to propagate the first
+    solve's uncertainty of those. ``cost_start``, ``cost``: the noise-normalised cost
+    before and after; ``n_pings`` used; ``n_eval`` footprint evaluations of all pings;
+    ``converged``: the solve stopped on its tolerances, not on ``max_nfev``.
+    """
+
+    params: F64
+    free: NDArray[np.bool_]
+    covariance: F64
+    lever: F64
+    n_pings: int
+    cost_start: float
+    cost: float
+    n_eval: int
+    converged: bool = True
+
+    @property
+    def rotation(self) -> F64:
+        from scipy.spatial.transform import Rotation
+
+        return np.asarray(Rotation.from_rotvec(self.params[:3]).as_matrix(), np.float64)
+
+    @property
+    def translation_m(self) -> F64:
+        return np.asarray(self.params[3:], np.float64)
+
+
+def _rows(rot: F64, t: F64, deltas: F64) -> F64:
+    """Centre and axes ``(m, 4, 3)`` of one plate pose ``(rot, t)`` under corrections
+    ``deltas (m, 6)``."""
+    from scipy.spatial.transform import Rotation
+
+    out = np.empty((deltas.shape[0], 4, 3))
+    # (scipy, not cv2.Rodrigues: that returns the identity below ~1e-5 rad)
+    qs = Rotation.from_rotvec(np.asarray(deltas[:, :3], np.float64)).as_matrix()
+    for i, d in enumerate(deltas):
+        q = qs[i]
+        rq = q @ rot
+        out[i, 0] = q @ t + d[3:]
+        out[i, 1:] = rq.T  # u, v, n: the columns of the rotated plate
+    return out
+
+
+def _pose_stage(frame: SonarFrame, model: TargetModel, rot: F64, t: F64,
+                tilt_deg: float | None, size_m: float) -> _PoseStage | None:
+    """The detector's fine stage (cells of ~2 cm x half a beam over the predicted
+    footprint plus margins) for a plate at ``(rot, t)``, or None when it is not in the
+    fan."""
+    ping = _sc._prepare(frame, tilt_deg)
+    if ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16:
+        return None
+    _blobs, bg = _sc._rough_blobs(ping, size_m, 1)
+    th0 = math.atan2(float(t[0]), float(t[1]))
+    r0 = float(np.linalg.norm(t))
+    extent = 0.5 * math.hypot(model.breaks_u[-1] - model.breaks_u[0],
+                              model.breaks_v_top_down[0] - model.breaks_v_top_down[-1])
+    half_b = 1.2 * extent / max(r0, 0.5)
+    j0, j1 = _sc._window(ping.bs, th0 - half_b, th0 + half_b)
+    i0, i1 = _sc._window(ping.rs, r0 - extent, r0 + extent)
+    step_r = max(1, int(round(0.05 / ping.dr)))
+    step_b = max(1, int(round(ping.bw / ping.db)))
+    if (j1 - j0) < 8 * step_b or (i1 - i0) < 8 * step_r:
+        return None
+    coarse = _sc._stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.03, 1)
+    coarse.__class__ = _PoseStage
+    assert isinstance(coarse, _PoseStage)
+    coarse.rows = _rows(rot, t, np.zeros((1, 6)))
+    box = coarse.footprint_box(np.zeros(4))
+    if box is None:
+        return None
+    margin_r = max(1, int(round(0.12 / ping.dr)))
+    margin_b = max(1, int(round(2.5 * ping.bw / ping.db)))
+    i0f = max(0, i0 + box[0] * step_r - margin_r)
+    i1f = min(ping.pw.shape[0], i0 + box[1] * step_r + margin_r)
+    j0f = max(0, j0 + box[2] * step_b - margin_b)
+    j1f = min(ping.pw.shape[1], j0 + box[3] * step_b + margin_b)
+    sr = max(1, int(round(0.02 / ping.dr)))
+    sb = max(1, int(round(0.5 * ping.bw / ping.db)))
+    if (i1f - i0f) < 8 * sr or (j1f - j0f) < 8 * sb:
+        return None
+    st = _sc._stage(ping, model, bg, (i0f, i1f, j0f, j1f), sr, sb, 0.01, 2)
+    st.__class__ = _PoseStage
+    assert isinstance(st, _PoseStage)
+    return st
+
+
+def fit_footprint_correction(
+    frames: Sequence[SonarFrame],
+    poses: Sequence[tuple[F64, F64]],
+    *,
+    phantom: Phantom | TargetModel | None = None,
+    tilt_deg: float | None = None,
+    free: Sequence[bool] = DEFAULT_FREE,
+    max_nfev: int = 40,
+    scan_m: float = 0.08,
+    speckle_weights: bool = True,
+) -> FootprintCorrection:
+    """Fit a rigid correction of the sonar-frame plate poses to the pings' footprints.
+
+    Parameters
+    ----------
+    frames : sequence of SonarFrame
+        One raw ping per view.
+    poses : sequence of (rotation (3, 3), translation (3,))
+        Each view's plate pose in the sonar frame (target -> sonar, the target's plane
+        ``z = 0`` with its centre at the origin), as the cameras and the current camera
+        -> sonar transform give it.
+    phantom : Phantom or TargetModel, optional
+        The target (default: the simulator's default phantom).
+    tilt_deg : float, optional
+        Sonar tilt, as for :func:`~sonoptic.calibration.sonar_corners.detect_sonar_corners`
+        (only the echo windows depend on it here: the plate's orientation is given).
+    free : sequence of 6 bool
+        Which of ``(rx, ry, rz, tx, ty, tz)`` to fit (default :data:`DEFAULT_FREE`).
+    max_nfev : int
+        Iterations of the least-squares solve.
+    scan_m : float
+        Half-width of the initial scan of ``tz`` (steps of 2 cm).
+    speckle_weights : bool
+        Weight each ping's residuals (already over its noise level) down by its speckle
+        correlation's inflation of the translation's variance (mean over tx, ty, tz of
+        the speckle-correlated over the independent-noise variance, at least 1), so that
+        pings count by their effective information; otherwise by their noise level only.
+
+    Returns
+    -------
+    FootprintCorrection
+
+    Raises
+    ------
+    CalibrationError
+        Different numbers of frames and poses, a malformed pose, no free parameter, or
+        fewer than 3 pings whose predicted plate lies in the fan.
+
+    References
+    ----------
+    .. [1] W. K. Newey, K. D. West, Econometrica 55, 1987.
+    """
+    from scipy.optimize import least_squares
+
+    if len(frames) != len(poses):
+        raise CalibrationError(f"frames and poses: expected the same number, got "
+                               f"{len(frames)} and {len(poses)}")
+    fr = np.asarray(free, bool).reshape(-1)
+    if fr.size != 6 or not fr.any():
+        raise CalibrationError(f"free: expected 6 flags with at least one set, got {free!r}")
+    model = _sc._as_model(phantom)
+    size_m = float(model.breaks_u[-1] - model.breaks_u[0])
+    with one_blas_thread():
+        stages: list[tuple[_PoseStage, F64, F64, float]] = []
+        for k, (frame, pose) in enumerate(zip(frames, poses, strict=True)):
+            if not isinstance(frame, SonarFrame):
+                raise CalibrationError(f"frames[{k}]: expected a SonarFrame, got "
+                                       f"{type(frame).__name__}")
+            rot = np.asarray(pose[0], np.float64)
+            t = np.asarray(pose[1], np.float64).reshape(-1)
+            if rot.shape != (3, 3) or t.shape != (3,) or not (
+                    np.all(np.isfinite(rot)) and np.all(np.isfinite(t))):
+                raise CalibrationError(f"poses[{k}]: expected a finite (3, 3) rotation and "
+                                       f"a (3,) translation, got shapes {rot.shape}, {t.shape}")
+            st = _pose_stage(frame, model, rot, t, tilt_deg, size_m)
+            if st is None:
+                continue
+            e = st.resid_rows(_rows(rot, t, np.zeros((1, 6))))[0]
+            s2 = float(e @ e) / max(1, e.size - 8)
+            if s2 <= 0:
+                continue
+            w = 1.0 / math.sqrt(s2)
+            if speckle_weights:
+                # the ping's speckle correlation: how much its residuals' correlation
+                # inflates the variance of the translation against independent noise
+                dd = np.zeros((4, 6))
+                dd[1 + np.arange(3), 3 + np.arange(3)] = _STEPS[3:]
+                r4 = st.resid_rows(_rows(rot, t, dd))
+                jk = ((r4[1:] - r4[0][None]) / _STEPS[3:, None]).T
+                hk = np.diag(jk.T @ jk) * s2
+                mk = np.diag(_sc._hac(jk, r4[0], (st.nr, st.nb), (2, 3)))
+                ok = hk > 0
+                if ok.any():
+                    w /= math.sqrt(max(1.0, float(np.mean(mk[ok] / hk[ok]))))
+            stages.append((st, rot, t, w))
+        if len(stages) < 3:
+            raise CalibrationError(f"footprint correction: only {len(stages)} of "
+                                   f"{len(frames)} pings have the predicted plate in the fan "
+                                   "(need 3)")
+        n_eval = 0
+
+        def many(deltas: F64) -> list[F64]:
+            """Weighted residuals ``(m, N_k)`` of every ping for corrections (m, 6)."""
+            nonlocal n_eval
+            n_eval += deltas.shape[0]
+            return [w * st.resid_rows(_rows(rot, t, deltas)) for st, rot, t, w in stages]
+
+        def full(theta: F64) -> F64:
+            d = np.zeros(6)
+            d[fr] = theta
+            return d
+
+        # initial scan of tz (all pings at once, one batch per ping)
+        deltas = np.zeros((int(round(2 * scan_m / 0.02)) + 1, 6))
+        deltas[:, 5] = np.linspace(-scan_m, scan_m, deltas.shape[0])
+        costs = sum(np.sum(r ** 2, axis=1) for r in many(deltas))
+        cost0 = 0.5 * float(costs[deltas.shape[0] // 2])
+        theta0 = np.zeros(int(fr.sum()))
+        if fr[5]:
+            theta0[int(fr[:5].sum())] = float(deltas[int(np.argmin(costs)), 5])
+        cache: dict[bytes, tuple[F64, F64]] = {}
+
+        def fj(theta: F64) -> tuple[F64, F64]:
+            key = np.asarray(theta, np.float64).tobytes()
+            hit = cache.get(key)
+            if hit is not None:
+                return hit
+            base = full(np.asarray(theta, np.float64))
+            idx = np.nonzero(fr)[0]
+            dd = np.repeat(base[None], 1 + idx.size, axis=0)
+            dd[1 + np.arange(idx.size), idx] += _STEPS[idx]
+            res = many(dd)
+            f = np.concatenate([r[0] for r in res])
+            jac = np.concatenate([((r[1:] - r[0][None]) / _STEPS[idx][:, None]).T for r in res])
+            cache.clear()
+            cache[key] = (f, jac)
+            return f, jac
+
+        sol = least_squares(lambda th: fj(th)[0], theta0, lambda th: fj(th)[1], method="trf",
+                            x_scale=np.where(fr[np.nonzero(fr)[0]] & (np.nonzero(fr)[0] < 3),
+                                             1e-3, 1e-2),
+                            max_nfev=max_nfev, ftol=1e-8, xtol=1e-6)
+        theta = np.asarray(sol.x, np.float64)
+        d_hat = full(theta)
+        # sandwich at the solution, all six columns (held ones for the lever)
+        dd = np.repeat(d_hat[None], 7, axis=0)
+        dd[1 + np.arange(6), np.arange(6)] += _STEPS
+        res = many(dd)
+        hm = np.zeros((6, 6))
+        mid = np.zeros((int(fr.sum()), int(fr.sum())))
+        for (st, _r, _t, _w), r in zip(stages, res, strict=True):
+            jk = ((r[1:] - r[0][None]) / _STEPS[:, None]).T
+            hm += jk.T @ jk
+            mid += _sc._hac(jk[:, fr], r[0], (st.nr, st.nb), (2, 3))
+        cost = 0.5 * float(sum(float(r[0] @ r[0]) for r in res))
+    hi = np.linalg.pinv(hm[np.ix_(fr, fr)])
+    cov = hi @ mid @ hi * INFLATION ** 2
+    lever = -hi @ hm[np.ix_(fr, ~fr)]
+    return FootprintCorrection(d_hat, fr, 0.5 * (cov + cov.T), lever, len(stages), cost0, cost,
+                               n_eval, bool(sol.status > 0))
