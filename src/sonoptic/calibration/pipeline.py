@@ -1148,6 +1148,10 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
 #: first solve is kept (a correction that large means the pings were fitted off the plate).
 MAX_FOOTPRINT_SHIFT_M = 0.15
 MAX_FOOTPRINT_ROTATION_RAD = math.radians(1.0)
+#: The footprint refinement also fits the rotation about the sonar's z axis when the
+#: solve's sigma of it exceeds this many times the footprints' (their yaw carries a
+#: model bias of +0.04-0.1 deg on simulated pings, so only a weak solve gains).
+YAW_REFIT_RATIO = 2.5
 
 
 def _rotvec_jacobian(ext: Extrinsics) -> F64:
@@ -1187,8 +1191,20 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
     if len(use) < MIN_VIEWS_ROBUST:
         return None
     try:
-        corr = fit_footprint_correction([v.sonar.frame for v in use if v.sonar is not None],
-                                        [ph[v.index] for v in use], phantom=phantom)
+        frames = [v.sonar.frame for v in use if v.sonar is not None]
+        plates = [ph[v.index] for v in use]
+        corr = fit_footprint_correction(frames, plates, phantom=phantom)
+        # a weak solve's rotation about the sonar's vertical (its yaw) moves the plates
+        # sideways through a 5 m lever: when the footprints hold it clearly better,
+        # fit it too
+        with_rz = np.array([False, False, True, True, True, True])
+        sd_rz = math.sqrt(max(float(corr.sandwich(with_rz)[0, 0]), 0.0))
+        sd_solve = max((math.sqrt(max(float((_rotvec_jacobian(e) @ e.covariance[:3, :3]
+                                             @ _rotvec_jacobian(e).T)[2, 2]), 0.0))
+                        for e in exts.values() if e.covariance is not None), default=0.0)
+        if sd_solve > YAW_REFIT_RATIO * sd_rz:
+            corr = fit_footprint_correction(frames, plates, phantom=phantom,
+                                            free=tuple(bool(f) for f in with_rz))
     except (CalibrationError, np.linalg.LinAlgError, ValueError) as err:
         import warnings
 

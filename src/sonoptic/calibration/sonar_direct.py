@@ -91,7 +91,9 @@ class FootprintCorrection:
     move per unit error of the held ones (``-H⁻¹ Jᵀ J_held``), to propagate the first
     solve's uncertainty of those. ``cost_start``, ``cost``: the noise-normalised cost
     before and after; ``n_pings`` used; ``n_eval`` footprint evaluations of all pings;
-    ``converged``: the solve stopped on its tolerances, not on ``max_nfev``.
+    ``converged``: the solve stopped on its tolerances, not on ``max_nfev``;
+    ``hessian``, ``meat``: the sandwich's terms over all six parameters at the solution
+    (:meth:`sandwich` gives any subset's covariance).
     """
 
     params: F64
@@ -103,6 +105,20 @@ class FootprintCorrection:
     cost: float
     n_eval: int
     converged: bool = True
+    hessian: F64 | None = None  # (6, 6) Gauss-Newton JᵀJ of all six parameters
+    meat: F64 | None = None  # (6, 6) speckle-correlated middle of the sandwich
+
+    def sandwich(self, free: Sequence[bool]) -> F64:
+        """Covariance (times :data:`INFLATION` squared) the parameters ``free`` would
+        have if fitted together at this solution (from ``hessian`` and ``meat``)."""
+        if self.hessian is None or self.meat is None:
+            raise CalibrationError("sandwich: this correction has no stored Jacobian terms")
+        m = np.asarray(free, bool).reshape(-1)
+        if m.size != 6 or not m.any():
+            raise CalibrationError(f"free: expected 6 flags with at least one set, got {free!r}")
+        hi = np.linalg.pinv(self.hessian[np.ix_(m, m)])
+        c = hi @ self.meat[np.ix_(m, m)] @ hi * INFLATION ** 2
+        return np.asarray(0.5 * (c + c.T), np.float64)
 
     @property
     def rotation(self) -> F64:
@@ -323,14 +339,14 @@ def fit_footprint_correction(
         dd[1 + np.arange(6), np.arange(6)] += _STEPS
         res = many(dd)
         hm = np.zeros((6, 6))
-        mid = np.zeros((int(fr.sum()), int(fr.sum())))
+        mid = np.zeros((6, 6))
         for (st, _r, _t, _w), r in zip(stages, res, strict=True):
             jk = ((r[1:] - r[0][None]) / _STEPS[:, None]).T
             hm += jk.T @ jk
-            mid += _sc._hac(jk[:, fr], r[0], (st.nr, st.nb), (2, 3))
+            mid += _sc._hac(jk, r[0], (st.nr, st.nb), (2, 3))
         cost = 0.5 * float(sum(float(r[0] @ r[0]) for r in res))
     hi = np.linalg.pinv(hm[np.ix_(fr, fr)])
-    cov = hi @ mid @ hi * INFLATION ** 2
+    cov = hi @ mid[np.ix_(fr, fr)] @ hi * INFLATION ** 2
     lever = -hi @ hm[np.ix_(fr, ~fr)]
     return FootprintCorrection(d_hat, fr, 0.5 * (cov + cov.T), lever, len(stages), cost0, cost,
-                               n_eval, bool(sol.status > 0))
+                               n_eval, bool(sol.status > 0), hm, mid)
