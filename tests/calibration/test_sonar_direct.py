@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -70,12 +71,9 @@ def test_footprint_correction_checks_its_input(pings):
         fit_footprint_correction(frames, far)
 
 
-def test_pipeline_footprint_refine_corrects_the_translation():
-    """The calibration's second pass: a first solve 4 cm off in tz (plate poses and
-    transform alike) is brought back by the pings; its covariance holds the held
-    rotation's share (through the lever), and too few pings leave it alone."""
-    from sonoptic.calibration.model import Extrinsics
-    from sonoptic.calibration.pipeline import MIN_VIEWS_ROBUST, SonarView, View, _footprint_refine
+@pytest.fixture(scope="module")
+def twelve():
+    from sonoptic.calibration.pipeline import MIN_VIEWS_ROBUST, SonarView, View
 
     scene = Scene()
     poses = [PhantomPose(depth_m=2.0 + 0.2 * (i % 2), distance_m=4.5 + 0.5 * (i // 4),
@@ -83,15 +81,25 @@ def test_pipeline_footprint_refine_corrects_the_translation():
              for i in range(MIN_VIEWS_ROBUST)]
     sims = [simulate_pose(scene, p, index=i, seed=9, camera_size=(160, 90),
                           n_elevation_samples=24) for i, p in enumerate(poses)]
-    shift = np.array([0.0, 0.0, 0.04])
-    views, ph = [], {}
+    views = []
     for i, fr in enumerate(sims):
         v = View(i, f"p{i}")
         v.sonar = SonarView([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0),
                             frame=fr.sonar)
         views.append(v)
-        r, t = _truth_pose(fr)
-        ph[i] = (r, t + shift)
+    return views, [_truth_pose(fr) for fr in sims]
+
+
+def test_pipeline_footprint_refine_corrects_the_translation(twelve):
+    """The calibration's second pass: a first solve 4 cm off in tz (plate poses and
+    transform alike) is brought back by the pings; its covariance holds the held
+    rotation's share (through the lever), and too few pings leave it alone."""
+    from sonoptic.calibration.model import Extrinsics
+    from sonoptic.calibration.pipeline import MIN_VIEWS_ROBUST, _footprint_refine
+
+    views, truth = twelve
+    shift = np.array([0.0, 0.0, 0.04])
+    ph = {i: (r, t + shift) for i, (r, t) in enumerate(truth)}
     t_true = np.array([0.3, 0.1, -0.05])
     cov = np.diag(np.r_[np.radians([0.1, 0.25, 0.2]) ** 2, np.full(3, 0.02 ** 2)])
     ext = Extrinsics.from_camera_euler(0.0, 0.0, 0.0, t_true + shift, cov)
@@ -114,3 +122,30 @@ def test_pipeline_footprint_refine_corrects_the_translation():
     assert info["free"] == ["tx", "ty", "tz"] and info["n_pings"] == MIN_VIEWS_ROBUST
     # fewer pings than MIN_VIEWS_ROBUST: the first solve stays
     assert _footprint_refine({"cam": ext}, ph, views[:-1], Phantom()) is None
+
+
+def test_pipeline_footprint_refine_fits_a_weak_yaw(twelve):
+    """A first solve whose yaw is weak (sigma 1 deg) and 0.4 deg off: the footprints
+    hold the rotation about the sonar's vertical better, so it is fitted too."""
+    from sonoptic.calibration.model import Extrinsics
+    from sonoptic.calibration.pipeline import _footprint_refine
+
+    views, truth = twelve
+    q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, np.radians(0.4)]))[0])
+    ph = {i: (q @ r, q @ t) for i, (r, t) in enumerate(truth)}
+    t_true = np.array([0.3, 0.1, -0.05])
+    r_true = Extrinsics.from_camera_euler(0.0, 0.0, 0.0, t_true).rotation
+    cov = np.diag(np.r_[np.radians([1.0, 1.0, 1.0]) ** 2, np.full(3, 0.02 ** 2)])
+    ext = Extrinsics(q @ r_true, q @ t_true, cov)
+    out = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    assert out is not None
+    exts, ph2, info = out
+    assert info["free"] == ["rz", "tx", "ty", "tz"]
+    e = exts["cam"]
+    rv = np.asarray(cv2.Rodrigues(e.rotation @ r_true.T)[0]).reshape(3)
+    sd_rz = info["sigma"]["rz"]
+    assert abs(np.degrees(rv[2])) < 0.3 and abs(np.degrees(rv[2])) < 3 * sd_rz, (info, rv)
+    sd = np.sqrt(np.diag(e.covariance))
+    err = e.translation_m - t_true
+    assert np.all(np.abs(err) < 3 * sd[3:]), (err, sd)
+    assert np.degrees(sd[:3]).min() < 0.5  # the fitted yaw's sigma, not the solve's 1 deg
