@@ -1193,18 +1193,14 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
     try:
         frames = [v.sonar.frame for v in use if v.sonar is not None]
         plates = [ph[v.index] for v in use]
-        corr = fit_footprint_correction(frames, plates, phantom=phantom)
         # a weak solve's rotation about the sonar's vertical (its yaw) moves the plates
-        # sideways through a 5 m lever: when the footprints hold it clearly better,
-        # fit it too
-        with_rz = (False, False, True, True, True, True)
-        sd_rz = math.sqrt(max(float(corr.sandwich(with_rz)[0, 0]), 0.0))
+        # sideways through a 5 m lever: when the footprints hold it clearly better, it
+        # is fitted too
         sd_solve = max((math.sqrt(max(float((_rotvec_jacobian(e) @ e.covariance[:3, :3]
                                              @ _rotvec_jacobian(e).T)[2, 2]), 0.0))
                         for e in exts.values() if e.covariance is not None), default=0.0)
-        if sd_solve > YAW_REFIT_RATIO * sd_rz:
-            corr = fit_footprint_correction(frames, plates, phantom=phantom,
-                                            free=with_rz)
+        corr = fit_footprint_correction(frames, plates, phantom=phantom,
+                                        yaw_sigma_rad=sd_solve, yaw_ratio=YAW_REFIT_RATIO)
     except (CalibrationError, np.linalg.LinAlgError, ValueError) as err:
         import warnings
 

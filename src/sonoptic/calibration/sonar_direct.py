@@ -200,6 +200,8 @@ def fit_footprint_correction(
     max_nfev: int = 40,
     scan_m: float = 0.08,
     speckle_weights: bool = True,
+    yaw_sigma_rad: float | None = None,
+    yaw_ratio: float = 2.5,
 ) -> FootprintCorrection:
     """Fit a rigid correction of the sonar-frame plate poses to the pings' footprints.
 
@@ -227,6 +229,12 @@ def fit_footprint_correction(
         correlation's inflation of the translation's variance (mean over tx, ty, tz of
         the speckle-correlated over the independent-noise variance, at least 1), so that
         pings count by their effective information; otherwise by their noise level only.
+    yaw_sigma_rad, yaw_ratio : float
+        The current transform's standard deviation of the rotation about the sonar's z
+        axis: when it exceeds ``yaw_ratio`` times the footprints' own (their sandwich
+        at the start, times :data:`INFLATION`), that rotation is fitted too (``free``
+        gains ``rz``). The footprints' yaw carries a model bias of +0.04-0.1 deg on
+        simulated pings, so only a weak solve gains. None: ``free`` as given.
 
     Returns
     -------
@@ -307,9 +315,28 @@ def fit_footprint_correction(
         deltas[:, 5] = np.linspace(-scan_m, scan_m, deltas.shape[0])
         costs = sum(np.sum(r ** 2, axis=1) for r in many(deltas))
         cost0 = 0.5 * float(costs[deltas.shape[0] // 2])
+        z0 = float(deltas[int(np.argmin(costs)), 5]) if fr[5] else 0.0
+        if yaw_sigma_rad is not None and not fr[2]:
+            # fit the rotation about the sonar's z axis too when the footprints hold it
+            # clearly better than the given sigma (sandwich at the scan's best start)
+            d0 = np.zeros((7, 6))
+            d0[:, 5] = z0
+            d0[1 + np.arange(6), np.arange(6)] += _STEPS
+            with_rz = fr.copy()
+            with_rz[2] = True
+            hm0 = np.zeros((6, 6))
+            mid0 = np.zeros((6, 6))
+            for (st, _r, _t, _w), r in zip(stages, many(d0), strict=True):
+                jk = ((r[1:] - r[0][None]) / _STEPS[:, None]).T
+                hm0 += jk.T @ jk
+                mid0 += _sc._hac(jk, r[0], (st.nr, st.nb), (2, 3))
+            h0 = np.linalg.pinv(hm0[np.ix_(with_rz, with_rz)])
+            var_rz = float((h0 @ mid0[np.ix_(with_rz, with_rz)] @ h0)[0, 0]) * INFLATION ** 2
+            if yaw_sigma_rad > yaw_ratio * math.sqrt(max(var_rz, 0.0)):
+                fr = with_rz
         theta0 = np.zeros(int(fr.sum()))
         if fr[5]:
-            theta0[int(fr[:5].sum())] = float(deltas[int(np.argmin(costs)), 5])
+            theta0[int(fr[:5].sum())] = z0
         cache: dict[bytes, tuple[F64, F64]] = {}
 
         def fj(theta: F64) -> tuple[F64, F64]:
