@@ -3,7 +3,7 @@ and the honesty of the nonlinear method's uncertainties over many noise seeds.
 
     python benchmarks/bench_calibration.py [--dataset DIR] [--seeds N] [--skip-detect]
                                            [--sonar-only]
-    python benchmarks/bench_calibration.py --auto-seeds N [--cache DIR]
+    python benchmarks/bench_calibration.py --auto-seeds N [--cache DIR] [--no-footprint]
 
 Without ``--dataset`` the 28 article poses are simulated into a temporary folder
 (1920x1080, ~40 s). The coverage study calibrates from the true corners plus picking
@@ -15,7 +15,9 @@ fraction, bearing/range RMS against the truth) and stops.
 ``--auto-seeds N`` measures the same coverage on the fully automatic path instead: the 28
 poses simulated with seeds 0..N-1 (``sonoptic simulate --seed k``) into ``--cache``
 (default ``/tmp/sonoptic-bench-calibration``), corners detected once per dataset and
-kept there (``detections.pkl``, reused on the next run), then calibrated from them.
+kept there (``detections.pkl``, reused on the next run), then calibrated from them, with
+the raw pings read from each dataset for the camera-informed footprint refinement
+(``--no-footprint``: the corners-only solve).
 """
 
 from __future__ import annotations
