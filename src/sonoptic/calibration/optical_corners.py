@@ -242,29 +242,320 @@ def _colour_fit(model: TargetModel, colours: F32, codes: list[str]) -> float:
     return rss / total
 
 
-def _label(model: TargetModel, img: F32, quad: F64) -> tuple[F64, float]:
-    """Best plane->pixel homography for a quadrilateral and its colour-fit score."""
+def _lit_fit(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
+             iters: int = 12, max_slope: float = 0.85, quadratic: bool = False) -> float:
+    """Unexplained fraction of the colour variance under a lit, veiled albedo model.
+
+    Per channel ``c``: ``observed = gain_c * albedo_c * L(u, v) + veil_c * V(u, v)`` for
+    the opaque plates and the frame, ``colour_c * V(u, v)`` for a transparent material,
+    with ONE lighting field ``L = 1 + l . (u, v)`` and ONE veil field
+    ``V = 1 + m . (u, v)`` shared by all channels (plane coordinates in half frame
+    sizes; each field kept above ``1 - max_slope`` on the target). Light falling off
+    across the phantom (lit from above) and a veil growing towards the surface then
+    change every channel alike, so they cannot turn one plate colour into another.
+    Alternating least squares: the per-channel levels with the fields fixed, then the
+    four field slopes with the levels fixed.
+    """
+    ph = model.phantom
+    trans_codes = sorted({m.code for m in ph.materials if m.transmittance > 0.5})
+    albedo: dict[str, tuple[float, float, float]] = {m.code: m.albedo_rgb for m in ph.materials}
+    albedo["F"] = ph.frame_albedo_rgb
+    y = np.asarray(colours, np.float64)
+    n = y.shape[0]
+    total = float(((y - y.mean(axis=0)) ** 2).sum()) + 1e-12
+    p = np.asarray(uv, np.float64) / (0.5 * ph.frame_size_m)
+    if quadratic:
+        p = np.asarray(np.column_stack([p, p[:, 0] * p[:, 1], p[:, 0] ** 2 - 0.3,
+                                        p[:, 1] ** 2 - 0.3]), dtype=np.float64)
+    nb = p.shape[1]
+    trans = np.array([c in trans_codes for c in codes])
+    tidx = np.array([trans_codes.index(c) if t else 0 for c, t in zip(codes, trans, strict=True)])
+    nt = len(trans_codes)
+    a = np.array([albedo[c] if not t else (0.0, 0.0, 0.0)
+                  for c, t in zip(codes, trans, strict=True)], np.float64)  # (n, 3)
+    onehot = np.zeros((n, nt))
+    if nt:
+        onehot[np.arange(n)[trans], tidx[trans]] = 1.0
+    l_s = np.zeros(nb)
+    m_s = np.zeros(nb)
+    op = (~trans).astype(np.float64)
+    rss = math.inf
+    lev = np.zeros((3, 2 + nt))
+    for _ in range(iters):
+        lf = 1.0 + p @ l_s
+        vf = 1.0 + p @ m_s
+        rss = 0.0
+        for ch in range(3):
+            x = np.empty((n, 2 + nt))
+            x[:, 0] = a[:, ch] * lf
+            x[:, 1] = vf * op
+            x[:, 2:] = onehot * vf[:, None]
+            coef, *_ = np.linalg.lstsq(x, y[:, ch], rcond=None)
+            if coef[0] < 0:
+                coef[0] = 0.0
+                coef[1:], *_ = np.linalg.lstsq(x[:, 1:], y[:, ch], rcond=None)
+            lev[ch] = coef
+            rss += float(((y[:, ch] - x @ coef) ** 2).sum())
+        # the field slopes with the levels fixed: y - base = (gain a) (l.p) + (veil) (m.p)
+        base = np.empty((n, 3))
+        gl = a * lev[:, 0][None, :]                                   # (n, 3)
+        vl = op[:, None] * lev[:, 1][None, :] + onehot @ lev[:, 2:].T  # (n, 3)
+        base = gl + vl
+        r = (y - base).T.reshape(-1)                                   # (3n,)
+        dm = np.empty((3 * n, 2 * nb))
+        for k in range(nb):
+            dm[:, k] = (gl * p[:, k:k + 1]).T.reshape(-1)
+            dm[:, nb + k] = (vl * p[:, k:k + 1]).T.reshape(-1)
+        sl, *_ = np.linalg.lstsq(dm, r, rcond=None)
+        l_s, m_s = np.array(sl[:nb], np.float64), np.array(sl[nb:], np.float64)
+        for s_ in (l_s, m_s):
+            tot = float(np.abs(s_).sum())
+            if tot > max_slope:
+                s_ *= max_slope / tot
+    return rss / total
+
+
+def _plate_samples(model: TargetModel, img: F32, hom: F64, *, per_side: int = 1,
+                   reach: float = 0.25, frame: bool = True) -> tuple[F32, list[str], F64]:
+    """Colours sampled through ``hom`` (plane -> pixels) inside every plate (and the
+    middle of every frame side when ``frame``): ``per_side`` x ``per_side`` points per
+    plate spread over +-``reach`` plate from its centre (one: the centre), each the
+    mean of five points a sixth of that plate apart in the image. Returns the colours,
+    the cell codes and the plane coordinates of the points."""
+    pts, codes = model.plate_centres()
+    if not frame:
+        keep = [k for k, c in enumerate(codes) if c != "F"]
+        pts, codes = pts[keep], [codes[k] for k in keep]
+    if per_side > 1:
+        t = np.linspace(-reach, reach, per_side) * model.phantom.plate_size_m
+        d = np.stack(np.meshgrid(t, t), axis=-1).reshape(-1, 2)
+        pts = (pts[:, None, :] + d[None]).reshape(-1, 2)
+        codes = [c for c in codes for _ in range(d.shape[0])]
+    px = _apply_h(hom, pts)
+    step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
+    rad = np.linalg.norm(step, axis=1, keepdims=True)
+    offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+    samples = _sample(img, (px[None] + offs[:, None, :] * rad[None]).reshape(-1, 2))
+    return samples.reshape(5, -1, 3).mean(axis=0), codes, pts
+
+
+def _outer_h(model: TargetModel, quad: F64, k: int) -> F64 | None:
+    """Plane -> pixel homography taking the frame's outer corners to ``quad`` rolled by
+    ``k`` (one of the four ways the outline can be the frame)."""
     ni, nj = model.node_shape
     outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
                       model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
-    pts, codes = model.plate_centres()
-    best: tuple[F64, float] = (np.eye(3), math.inf)
+    hom_raw, _ = cv2.findHomography(outer, np.roll(quad, -k, axis=0))
+    return None if hom_raw is None else np.asarray(hom_raw, dtype=np.float64)
+
+
+def _label(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
+           ) -> tuple[F64, float, float]:
+    """Best plane->pixel homography for a quadrilateral, its colour-fit score and the
+    runner-up orientation's score (:func:`_colour_fit`, or :func:`_lit_fit` when
+    ``lit``)."""
+    scores: list[tuple[float, F64]] = []
     for k in range(4):
-        q = np.roll(quad, -k, axis=0)
-        hom_raw, _ = cv2.findHomography(outer, q)
-        if hom_raw is None:
+        hom = _outer_h(model, quad, k)
+        if hom is None:
             continue
-        hom = np.asarray(hom_raw, dtype=np.float64)
-        px = _apply_h(hom, pts)
-        # average a small patch around each sample point (plate-size relative)
-        step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
-        rad = np.linalg.norm(step, axis=1, keepdims=True)
-        offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
-        samples = np.stack([_sample(img, px + o * rad) for o in offs]).mean(axis=0)
-        score = _colour_fit(model, samples, codes)
+        samples, codes, pts = _plate_samples(model, img, hom)
+        score = (_lit_fit(model, samples, codes, pts) if lit
+                 else _colour_fit(model, samples, codes))
+        scores.append((score, hom))
+    if not scores:
+        return np.eye(3), math.inf, math.inf
+    scores.sort(key=lambda s: s[0])
+    return scores[0][1], scores[0][0], scores[1][0] if len(scores) > 1 else math.inf
+
+
+#: Largest colour-fit score of an accepted outline (:func:`_colour_fit`, then
+#: :func:`_lit_fit`), and the factor by which the runner-up orientation must fit worse.
+_MAX_SCORE, _MAX_LIT_SCORE = 0.5, 0.3
+_MIN_MARGIN, _MIN_LIT_MARGIN = 1.3, 1.1
+
+
+def _outline_variants(quad: F64) -> list[F64]:
+    """Outlines a square frame may have when ``quad`` is the outline of its brighter
+    part (a phantom lit from above in turbid water shows a blob that stops short of its
+    dim lower part or cuts a dim corner): each vertex replaced by the parallelogram's
+    fourth point of the other three, and for each side taken as the frame's full side,
+    the two sides leaving it extended by 15-60 %."""
+    out = []
+    for i in range(4):
+        a, b, c = quad[(i + 1) % 4], quad[(i + 2) % 4], quad[(i + 3) % 4]
+        q = quad.copy()
+        q[i] = a + c - b
+        if cv2.isContourConvex(q.astype(np.float32)):
+            out.append(_order_quad(q))
+    for i in range(4):
+        a, b, c, d = (quad[(i + k) % 4] for k in range(4))
+        for f in (1.15, 1.3, 1.45, 1.6):
+            out.append(_order_quad(np.array([a, b, b + (c - b) * f, a + (d - a) * f])))
+    return out
+
+
+def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
+                 reach: float = 0.25) -> F64 | None:
+    """The outline moved onto the frame's outer edge: along each side, at ``stations``
+    places, a colour profile normal to the side (+-``reach`` of its length, averaged
+    along a twelfth of it, on a half-resolution copy) whose outermost clear rise of the
+    gradient magnitude (above 4 noise levels) is the edge; a robust line through those
+    points per side, and the new outline from the lines' intersections. Repeated
+    ``iters`` times with a window of 0.4 times that after the first; None when a side
+    has fewer than four edge points."""
+    small = np.asarray(cv2.GaussianBlur(
+        cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), (0, 0), 1.5),
+        dtype=np.float32)
+    q = (np.asarray(quad, np.float64) + 0.5) * 0.5 - 0.5
+    for it in range(iters):
+        c = q.mean(axis=0)
+        lines = []
+        frac = reach if it == 0 else 0.4 * reach  # then only the last metres' corrections
+        for i in range(4):
+            a, b = q[i], q[(i + 1) % 4]
+            side = float(np.linalg.norm(b - a))
+            if side < 8:
+                return None
+            t_hat = (b - a) / side
+            n_hat = np.array([t_hat[1], -t_hat[0]])
+            if float(np.dot((a + b) / 2 - c, n_hat)) < 0:
+                n_hat = -n_hat
+            half = max(6.0, frac * side)
+            s = np.arange(-half, half + 0.5, 1.0)
+            tt = np.linspace(0.1, 0.9, stations)
+            along = np.linspace(-0.4, 0.4, 5) * side / stations
+            base = a[None, :] + (tt * side)[:, None] * t_hat[None, :]          # (K, 2)
+            pts = (base[:, None, None, :] + along[None, :, None, None] * t_hat
+                   + s[None, None, :, None] * n_hat)                        # (K, A, S, 2)
+            col = _sample(small, pts.reshape(-1, 2)).reshape(stations, along.size, s.size, 3)
+            prof = col.mean(axis=1).astype(np.float64)                          # (K, S, 3)
+            grad = np.linalg.norm(np.diff(prof, axis=1), axis=2)               # (K, S-1)
+            med = np.median(grad, axis=1, keepdims=True)
+            noise = 1.4826 * np.median(np.abs(grad - med), axis=1, keepdims=True) + 1e-9
+            good = []
+            for k in range(stations):
+                above = np.nonzero(grad[k] > med[k] + 4.0 * noise[k])[0]
+                if above.size == 0:
+                    continue
+                j = int(above.max())  # outermost clear gradient; climb to its peak inwards
+                while j > 0 and grad[k, j - 1] >= grad[k, j]:
+                    j -= 1
+                if 0 < j < grad.shape[1] - 1:
+                    g0, g1, g2 = grad[k, j - 1], grad[k, j], grad[k, j + 1]
+                    den = g0 - 2 * g1 + g2
+                    off = 0.5 * (g0 - g2) / den if den < 0 else 0.0
+                else:
+                    off = 0.0
+                good.append(base[k] + (s[j] + 0.5 + off) * n_hat)
+            if len(good) < 4:
+                return None
+            gp = np.asarray(good)
+            line = cv2.fitLine(gp.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01)
+            vx, vy, x0, y0 = (float(v) for v in np.asarray(line).ravel())
+            lines.append((np.array([x0, y0]), np.array([vx, vy])))
+        new = []
+        for i in range(4):
+            (p1, d1), (p2, d2) = lines[(i - 1) % 4], lines[i]
+            m = np.array([d1, -d2]).T
+            if abs(np.linalg.det(m)) < 1e-6:
+                return None
+            ab = np.linalg.solve(m, p2 - p1)
+            new.append(p1 + ab[0] * d1)
+        q_new = np.asarray(new)
+        if not cv2.isContourConvex(q_new.astype(np.float32)):
+            return None
+        moved = float(np.abs(q_new - q).max())
+        q = q_new
+        if moved < 1.0:
+            break
+    return (q + 0.5) * 2.0 - 0.5
+
+
+def _choose_outline(model: TargetModel, img: F32, quads: list[F64]
+                    ) -> tuple[F64 | None, float, bool]:
+    """The labelled outline: ``(homography, score, lit)``; homography None when none
+    fits. First the plain albedo fit (clear water: a decisive fit), then, when no
+    candidate fits with a clear margin between its best two orientations, the lit
+    and veiled model (:func:`_lit_fit`) on the candidates and their completions
+    (:func:`_outline_variants`); its orientation is checked again after the grid
+    refinement (:func:`_oriented`)."""
+    best: tuple[F64 | None, float, float] = (None, math.inf, math.inf)
+    for quad in quads:
+        hom, score, second = _label(model, img, quad)
         if score < best[1]:
-            best = (hom, score)
-    return best
+            best = (hom, score, second)
+    if best[0] is not None and best[1] <= _MAX_SCORE and best[2] >= _MIN_MARGIN * best[1]:
+        return best[0], best[1], False
+    first = best[1]
+    lit: tuple[F64 | None, float] = (None, math.inf)
+    for quad in quads + [v for q in quads for v in _outline_variants(q)]:
+        hom, score, _second = _label(model, img, quad, lit=True)
+        if score < lit[1]:
+            lit = (hom, score)
+    if lit[0] is not None:
+        # the lit fit hardly sees where a dim lower side ends: the frame's outer edge does
+        ni, nj = model.node_shape
+        outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
+                          model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
+        fitted = _fit_outline(img, _order_quad(_apply_h(lit[0], outer)))
+        if fitted is not None:
+            hom, score, _second = _label(model, img, fitted, lit=True)
+            lit = (hom, score)
+    if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
+        return None, first, False
+    return lit[0], lit[1], True
+
+
+def _oriented(model: TargetModel, img: F32, res: OpticalCorners, off_xy: F64,
+              shape: tuple[int, int]) -> OpticalCorners:
+    """The result relabelled to the orientation the lit colour model prefers through
+    the refined homography (16 points per plate), or nothing found when that
+    orientation is not clearly (:data:`_MIN_LIT_MARGIN`) better than every other, or
+    is a quarter turn from the one refined (its corner set differs)."""
+    if res.homography is None or not res.ids:
+        return res
+    shift = np.array([[1.0, 0.0, -off_xy[0]], [0.0, 1.0, -off_xy[1]], [0.0, 0.0, 1.0]])
+    hom = shift @ res.homography
+    scores = []
+    rots = [np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]),
+            np.array([[0.0, -1, 0], [1.0, 0, 0], [0, 0, 1.0]]),
+            np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]]),
+            np.array([[0.0, 1, 0], [-1.0, 0, 0], [0, 0, 1.0]])]
+    for rot in rots:
+        colours, codes, pts = _plate_samples(model, img, hom @ rot, per_side=4, frame=False)
+        scores.append(_lit_fit(model, colours, codes, pts))
+    order = np.argsort(scores)
+    k = int(order[0])
+    nodes = model.corner_nodes()
+    all_ids = [c for c, _, _ in nodes]
+    if (scores[order[1]] < _MIN_LIT_MARGIN * scores[k] or k in (1, 3)
+            or scores[k] > _MAX_LIT_SCORE):
+        return OpticalCorners([], np.zeros((0, 2)), np.zeros(0), all_ids, [], None, False,
+                              float(scores[k]))
+    if k == 0:
+        return res
+    # half a turn: the corner at plane point P is the one the other labelling put at -P
+    ni, nj = model.node_shape
+    at = {(i, j): c for c, i, j in nodes}
+    turn = {c: at.get((ni - 1 - i, nj - 1 - j)) for c, i, j in nodes}
+    got = res.as_dict()
+    sig = dict(zip(res.ids, res.sigma_px, strict=True))
+    new = {turn[c]: (got[c], sig[c]) for c in res.ids if turn[c] is not None}
+    hom_new = res.homography @ rots[2]
+    pred = _apply_h(hom_new, np.array([model.node_uv(i, j) for _c, i, j in nodes]))
+    ids, missing, outside = [], [], []
+    for (c, _i, _j), p in zip(nodes, pred, strict=True):
+        if not (-0.5 <= p[0] <= shape[1] - 0.5 and -0.5 <= p[1] <= shape[0] - 0.5):
+            outside.append(c)
+        elif c in new:
+            ids.append(c)
+        else:
+            missing.append(c)
+    return OpticalCorners(
+        ids, np.array([new[c][0] for c in ids], dtype=np.float64).reshape(-1, 2),
+        np.array([new[c][1] for c in ids], dtype=np.float64), missing, outside, hom_new,
+        True, float(scores[k]))
 
 
 # --------------------------------------------------------------------------- refinement
@@ -1186,16 +1477,13 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
     nodes = model.corner_nodes()
     all_ids = [c for c, _, _ in nodes]
     empty = OpticalCorners([], np.zeros((0, 2)), np.zeros(0), [], [], None, False)
-    best: tuple[F64, float] | None = None
-    for quad in quads:
-        hom, score = _label(model, img, quad)
-        if best is None or score < best[1]:
-            best = (hom, score)
-    if best is None or best[1] > 0.5:
+    # labelling (turbid2): plain albedo fit, else the lit model on completed outlines
+    hom_l, score, lit = _choose_outline(model, img, quads)
+    if hom_l is None:
         empty.missing = all_ids
-        empty.score = math.nan if best is None else best[1]
+        empty.score = math.nan if not quads else score
         return empty
-    hom, score = best
+    hom = hom_l
     ni, nj = model.node_shape
     interior = [(c, i, j) for c, i, j in nodes if 2 <= i <= ni - 3 and 2 <= j <= nj - 3]
     fits = {c: f for c, f in _refine(model, img, hom, interior or nodes, half_cap=25.0).items()
@@ -1276,9 +1564,10 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
         ids.append(c)
         uv.append(f.uv)
         sig.append(f.sigma)
-    return OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
-                          np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
-                          float(score))
+    res = OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
+                         np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
+                         float(score))
+    return _oriented(model, img, res, off_xy, (h, w)) if lit else res
 
 
 def corner_summary(result: OpticalCorners) -> dict[str, Any]:
