@@ -373,6 +373,9 @@ def _label(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
 #: :func:`_lit_fit`), and the factor by which the runner-up orientation must fit worse.
 _MAX_SCORE, _MAX_LIT_SCORE = 0.5, 0.3
 _MIN_MARGIN, _MIN_LIT_MARGIN = 1.3, 1.1
+#: Fewest corners a lit (turbid) labelling must confirm: a homography through fewer
+#: grid corners does not check the outline (a single corner 20 px off came through).
+_MIN_LIT_CORNERS = 6
 
 
 def _outline_variants(quad: F64) -> list[F64]:
@@ -472,14 +475,19 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
     return (q + 0.5) * 2.0 - 0.5
 
 
-def _choose_outline(model: TargetModel, img: F32, quads: list[F64]
+def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
+                    box: tuple[float, float, float, float] | None = None
                     ) -> tuple[F64 | None, float, bool]:
     """The labelled outline: ``(homography, score, lit)``; homography None when none
     fits. First the plain albedo fit (clear water: a decisive fit), then, when no
     candidate fits with a clear margin between its best two orientations, the lit
     and veiled model (:func:`_lit_fit`) on the candidates and their completions
     (:func:`_outline_variants`); its orientation is checked again after the grid
-    refinement (:func:`_oriented`)."""
+    refinement (:func:`_oriented`). ``box`` (x0, y0, x1, y1): the whole image in
+    ``img``'s pixels; a lit outline reaching within 2 % of its border is not used (the
+    outline fit cannot tell the frame's edge from the image's: a phantom cut by the
+    image came out squashed).
+    """
     best: tuple[F64 | None, float, float] = (None, math.inf, math.inf)
     for quad in quads:
         hom, score, second = _label(model, img, quad)
@@ -488,20 +496,40 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64]
     if best[0] is not None and best[1] <= _MAX_SCORE and best[2] >= _MIN_MARGIN * best[1]:
         return best[0], best[1], False
     first = best[1]
-    lit: tuple[F64 | None, float] = (None, math.inf)
+    ni, nj = model.node_shape
+    outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
+                      model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
+    tried: list[tuple[float, F64]] = []
     for quad in quads + [v for q in quads for v in _outline_variants(q)]:
         hom, score, _second = _label(model, img, quad, lit=True)
-        if score < lit[1]:
-            lit = (hom, score)
-    if lit[0] is not None:
-        # the lit fit hardly sees where a dim lower side ends: the frame's outer edge does
-        ni, nj = model.node_shape
-        outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
-                          model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
-        fitted = _fit_outline(img, _order_quad(_apply_h(lit[0], outer)))
-        if fitted is not None:
-            hom, score, _second = _label(model, img, fitted, lit=True)
-            lit = (hom, score)
+        if math.isfinite(score):
+            tried.append((score, hom))
+    tried.sort(key=lambda t: t[0])
+    lit: tuple[F64 | None, float] = (tried[0][1], tried[0][0]) if tried else (None, math.inf)
+    # the lit fit hardly sees where a dim lower side ends, the frame's outer edge does:
+    # the best three distinct outlines moved onto it, the best fitting of them kept
+    starts: list[F64] = []
+    for _score, hom in tried:
+        q = _order_quad(_apply_h(hom, outer))
+        if all(float(np.abs(q - o).max()) > 10.0 for o in starts):
+            starts.append(q)
+        if len(starts) == 3:
+            break
+    fitted: tuple[F64 | None, float] = (None, math.inf)
+    for q in starts:
+        f = _fit_outline(img, q)
+        if f is not None:
+            hom, score, _second = _label(model, img, f, lit=True)
+            if score < fitted[1]:
+                fitted = (hom, score)
+    if fitted[0] is not None and fitted[1] <= _MAX_LIT_SCORE:
+        lit = fitted
+    if lit[0] is not None and box is not None:
+        q = _apply_h(lit[0], outer)
+        m = 0.02 * max(box[2] - box[0], box[3] - box[1])
+        if (q[:, 0].min() < box[0] + m or q[:, 1].min() < box[1] + m
+                or q[:, 0].max() > box[2] - m or q[:, 1].max() > box[3] - m):
+            return None, lit[1], False
     if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
         return None, first, False
     return lit[0], lit[1], True
@@ -512,9 +540,13 @@ def _oriented(model: TargetModel, img: F32, res: OpticalCorners, off_xy: F64,
     """The result relabelled to the orientation the lit colour model prefers through
     the refined homography (16 points per plate), or nothing found when that
     orientation is not clearly (:data:`_MIN_LIT_MARGIN`) better than every other, or
-    is a quarter turn from the one refined (its corner set differs)."""
-    if res.homography is None or not res.ids:
-        return res
+    is a quarter turn from the one refined (its corner set differs), or fewer than
+    :data:`_MIN_LIT_CORNERS` corners were confirmed."""
+    nodes = model.corner_nodes()
+    all_ids = [c for c, _, _ in nodes]
+    if res.homography is None or len(res.ids) < _MIN_LIT_CORNERS:
+        return OpticalCorners([], np.zeros((0, 2)), np.zeros(0), all_ids, [], None, False,
+                              res.score)
     shift = np.array([[1.0, 0.0, -off_xy[0]], [0.0, 1.0, -off_xy[1]], [0.0, 0.0, 1.0]])
     hom = shift @ res.homography
     scores = []
@@ -527,13 +559,12 @@ def _oriented(model: TargetModel, img: F32, res: OpticalCorners, off_xy: F64,
         scores.append(_lit_fit(model, colours, codes, pts))
     order = np.argsort(scores)
     k = int(order[0])
-    nodes = model.corner_nodes()
-    all_ids = [c for c, _, _ in nodes]
     if (scores[order[1]] < _MIN_LIT_MARGIN * scores[k] or k in (1, 3)
             or scores[k] > _MAX_LIT_SCORE):
         return OpticalCorners([], np.zeros((0, 2)), np.zeros(0), all_ids, [], None, False,
                               float(scores[k]))
     if k == 0:
+        res.score = float(scores[k])
         return res
     # half a turn: the corner at plane point P is the one the other labelling put at -P
     ni, nj = model.node_shape
@@ -1478,7 +1509,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
     all_ids = [c for c, _, _ in nodes]
     empty = OpticalCorners([], np.zeros((0, 2)), np.zeros(0), [], [], None, False)
     # labelling (turbid2): plain albedo fit, else the lit model on completed outlines
-    hom_l, score, lit = _choose_outline(model, img, quads)
+    hom_l, score, lit = _choose_outline(model, img, quads, box=(-x0, -y0, w - x0, h - y0))
     if hom_l is None:
         empty.missing = all_ids
         empty.score = math.nan if not quads else score
