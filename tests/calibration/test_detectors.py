@@ -311,6 +311,54 @@ def _truth_uv(fr, cam="camera1"):
             if c["optical"]}
 
 
+def test_optical_corners_turbid_water_default_path():
+    """Turbid water at 2.5 m, 960 x 540: the lower half of the phantom is markedly
+    darker and hazier than the upper (lit from above), red is gone, the edges are
+    blurred over ~7 px. The plain albedo fit rejected even the true outline and the
+    default path found nothing; the lit and veiled colour model, the outline fitted to
+    the frame's edge and the grid refinement find the corners, none wrong."""
+    scene = Scene(water=WATER_PRESETS["turbid"])
+    fr = simulate_pose(scene, PhantomPose(depth_m=1.2, distance_m=2.5, rotation_deg=0.0),
+                       seed=4, camera_size=(960, 540), n_elevation_samples=4)
+    errs, n_vis = [], 0
+    for cam in ("camera1", "camera2"):
+        res = detect_optical_corners(fr.images[cam])
+        vis, _inner, err = _score(fr, res, cam)
+        n_vis += len(vis)
+        errs += list(err.values())
+        assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
+    e = np.asarray(errs)
+    assert e.size >= 0.9 * n_vis
+    assert e.max() < 1.0
+    assert np.sqrt(np.mean(e ** 2)) <= 0.35
+
+
+@pytest.mark.parametrize("water", ["clear", "turbid"])
+def test_optical_corners_ambiguous_orientation_reports_nothing(water):
+    """A phantom whose red plates are as blue as its blue ones looks the same after half
+    a turn: which corner is which cannot be told, so nothing is reported (the old
+    labeller picked one of the two and named every corner, half the time wrongly)."""
+    from sonoptic.sim.scene import PlateMaterial
+
+    base = Phantom()
+    blue = base.material("B").albedo_rgb
+    mats = tuple(PlateMaterial(m.code, m.name, blue, m.transmittance, m.backscatter)
+                 if m.code == "R" else m for m in base.materials)
+    pose = (PhantomPose(depth_m=1.2, distance_m=2.5, rotation_deg=0.0) if water == "turbid"
+            else PhantomPose(depth_m=2.0, distance_m=4.5, rotation_deg=15.0))
+    size = (960, 540) if water == "turbid" else (640, 360)
+    for ph, ambiguous in ((Phantom(materials=mats), True), (base, False)):
+        fr = simulate_pose(Scene(water=WATER_PRESETS[water], phantom=ph), pose, seed=4,
+                           camera_size=size, n_elevation_samples=4)
+        res = detect_optical_corners(fr.images["camera1"], ph)
+        if ambiguous:
+            assert not res.ids and not res.found
+            assert set(res.missing) | set(res.outside) == _all_ids(ph)
+        else:  # the same view with the real colours is labelled
+            _vis, _inner, err = _score(fr, res)
+            assert len(err) >= 10 and max(err.values()) < 1.5
+
+
 def test_corner_visibility_clear_turbid_and_hidden():
     """The water's visibility of corners: all in clear water, fewer in turbid water at the
     same pose, and none where the corner's neighbourhood is flattened."""
