@@ -398,6 +398,25 @@ def _outline_variants(quad: F64) -> list[F64]:
     return out
 
 
+def _line_inliers(pts: F64, *, tol: float) -> F64:
+    """The points within ``tol`` of the line through two of them that holds the most
+    (ties: the smallest summed distance) -- a side's edge points where some stations
+    caught an inner plate edge or noise."""
+    best, best_key = pts[:0], (0, 0.0)
+    for i in range(pts.shape[0]):
+        for j in range(i + 1, pts.shape[0]):
+            d = pts[j] - pts[i]
+            ln = float(np.hypot(d[0], d[1]))
+            if ln < 1e-6:
+                continue
+            dist = np.abs((pts[:, 0] - pts[i, 0]) * d[1] - (pts[:, 1] - pts[i, 1]) * d[0]) / ln
+            ok = dist <= tol
+            key = (int(ok.sum()), -float(dist[ok].sum()))
+            if key > best_key:
+                best, best_key = pts[ok], key
+    return best
+
+
 def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
                  reach: float = 0.25) -> F64 | None:
     """The outline moved onto the frame's outer edge: along each side, at ``stations``
@@ -451,10 +470,10 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
                 else:
                     off = 0.0
                 good.append(base[k] + (s[j] + 0.5 + off) * n_hat)
-            if len(good) < 4:
+            inl = _line_inliers(np.asarray(good).reshape(-1, 2), tol=2.0)
+            if inl.shape[0] < max(4, 0.4 * stations):
                 return None
-            gp = np.asarray(good)
-            line = cv2.fitLine(gp.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01)
+            line = cv2.fitLine(inl.astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01)
             vx, vy, x0, y0 = (float(v) for v in np.asarray(line).ravel())
             lines.append((np.array([x0, y0]), np.array([vx, vy])))
         new = []
@@ -484,7 +503,7 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     and veiled model (:func:`_lit_fit`) on the candidates and their completions
     (:func:`_outline_variants`); its orientation is checked again after the grid
     refinement (:func:`_oriented`). ``box`` (x0, y0, x1, y1): the whole image in
-    ``img``'s pixels; a lit outline reaching within 2 % of its border is not used (the
+    ``img``'s pixels; a lit outline reaching within 1 % of its border is not used (the
     outline fit cannot tell the frame's edge from the image's: a phantom cut by the
     image came out squashed).
     """
@@ -526,7 +545,7 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
         lit = fitted
     if lit[0] is not None and box is not None:
         q = _apply_h(lit[0], outer)
-        m = 0.02 * max(box[2] - box[0], box[3] - box[1])
+        m = 0.01 * max(box[2] - box[0], box[3] - box[1])
         if (q[:, 0].min() < box[0] + m or q[:, 1].min() < box[1] + m
                 or q[:, 0].max() > box[2] - m or q[:, 1].max() > box[3] - m):
             return None, lit[1], False
