@@ -280,22 +280,28 @@ def _lit_fit(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
     m_s = np.zeros(nb)
     op = (~trans).astype(np.float64)
     rss = math.inf
-    lev = np.zeros((3, 2 + nt))
+    q = 2 + nt
+    ridge = 1e-12 * np.eye(q)
+    yt = y.T                                                          # (3, n)
     for _ in range(iters):
         lf = 1.0 + p @ l_s
         vf = 1.0 + p @ m_s
-        rss = 0.0
-        for ch in range(3):
-            x = np.empty((n, 2 + nt))
-            x[:, 0] = a[:, ch] * lf
-            x[:, 1] = vf * op
-            x[:, 2:] = onehot * vf[:, None]
-            coef, *_ = np.linalg.lstsq(x, y[:, ch], rcond=None)
-            if coef[0] < 0:
-                coef[0] = 0.0
-                coef[1:], *_ = np.linalg.lstsq(x[:, 1:], y[:, ch], rcond=None)
-            lev[ch] = coef
-            rss += float(((y[:, ch] - x @ coef) ** 2).sum())
+        x = np.empty((3, n, q))
+        x[:, :, 0] = a.T * lf[None, :]
+        x[:, :, 1] = (vf * op)[None, :]
+        x[:, :, 2:] = (onehot * vf[:, None])[None]
+        xtx = np.einsum("cnq,cnr->cqr", x, x) + ridge
+        xty = np.einsum("cnq,cn->cq", x, yt)
+        lev = np.linalg.solve(xtx, xty[..., None])[..., 0]           # (3, q)
+        for ch in np.nonzero(lev[:, 0] < 0)[0]:  # no light reflected: the veil alone
+            lev[ch, 0] = 0.0
+            lev[ch, 1:] = np.linalg.solve(xtx[ch, 1:, 1:], xty[ch, 1:])
+        res_ = yt - np.einsum("cnq,cq->cn", x, lev)
+        rss_new = float((res_ ** 2).sum())
+        done = rss_new > rss * (1.0 - 1e-4)
+        rss = min(rss, rss_new)
+        if done:
+            break
         # the field slopes with the levels fixed: y - base = (gain a) (l.p) + (veil) (m.p)
         base = np.empty((n, 3))
         gl = a * lev[:, 0][None, :]                                   # (n, 3)
@@ -306,7 +312,7 @@ def _lit_fit(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
         for k in range(nb):
             dm[:, k] = (gl * p[:, k:k + 1]).T.reshape(-1)
             dm[:, nb + k] = (vl * p[:, k:k + 1]).T.reshape(-1)
-        sl, *_ = np.linalg.lstsq(dm, r, rcond=None)
+        sl = np.linalg.solve(dm.T @ dm + 1e-12 * np.eye(2 * nb), dm.T @ r)
         l_s, m_s = np.array(sl[:nb], np.float64), np.array(sl[nb:], np.float64)
         for s_ in (l_s, m_s):
             tot = float(np.abs(s_).sum())
@@ -376,6 +382,11 @@ _MIN_MARGIN, _MIN_LIT_MARGIN = 1.3, 1.1
 #: Fewest corners a lit (turbid) labelling must confirm: a homography through fewer
 #: grid corners does not check the outline (a single corner 20 px off came through).
 _MIN_LIT_CORNERS = 6
+#: Largest :func:`_pinhole_misfit` of a lit labelling's refined homography (true
+#: views: <= 0.011 on the toe-in turbid set, wrong grids: >= 0.12).
+_MAX_PINHOLE_MISFIT = 0.05
+#: Factors by which :func:`_outline_variants` extends a candidate's sides.
+_EXTENSIONS = (1.15, 1.3, 1.45, 1.6)
 
 
 def _outline_variants(quad: F64) -> list[F64]:
@@ -393,7 +404,7 @@ def _outline_variants(quad: F64) -> list[F64]:
             out.append(_order_quad(q))
     for i in range(4):
         a, b, c, d = (quad[(i + k) % 4] for k in range(4))
-        for f in (1.15, 1.3, 1.45, 1.6):
+        for f in _EXTENSIONS:
             out.append(_order_quad(np.array([a, b, b + (c - b) * f, a + (d - a) * f])))
     return out
 
@@ -498,11 +509,13 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
                     box: tuple[float, float, float, float] | None = None
                     ) -> tuple[F64 | None, float, bool]:
     """The labelled outline: ``(homography, score, lit)``; homography None when none
-    fits. First the plain albedo fit (clear water: a decisive fit), then, when no
-    candidate fits with a clear margin between its best two orientations, the lit
-    and veiled model (:func:`_lit_fit`) on the candidates and their completions
-    (:func:`_outline_variants`); its orientation is checked again after the grid
-    refinement (:func:`_oriented`). ``box`` (x0, y0, x1, y1): the whole image in
+    fits. First the plain albedo fit (clear water: a decisive fit). When a candidate
+    fits but its best two orientations do not differ clearly (hazy water), the lit and
+    veiled model (:func:`_lit_fit`) labels the same candidates. When none fits (turbid
+    water), the lit model labels the candidates and their completions
+    (:func:`_outline_variants`), and the best three outlines are fitted to the frame's
+    outer edge (:func:`_fit_outline`). A lit labelling's orientation is checked again
+    after the grid refinement (:func:`_oriented`). ``box`` (x0, y0, x1, y1): the whole image in
     ``img``'s pixels; a lit outline reaching within 1 % of its border is not used (the
     outline fit cannot tell the frame's edge from the image's: a phantom cut by the
     image came out squashed).
@@ -515,6 +528,15 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     if best[0] is not None and best[1] <= _MAX_SCORE and best[2] >= _MIN_MARGIN * best[1]:
         return best[0], best[1], False
     first = best[1]
+    if best[0] is not None and best[1] <= _MAX_SCORE:
+        # the outline fits, its orientation is not clear (hazy water): the lit model
+        # decides it on the same candidates
+        hom_b, score_b = None, math.inf
+        for quad in quads:
+            hom, score, _second = _label(model, img, quad, lit=True)
+            if score < score_b:
+                hom_b, score_b = hom, score
+        return (hom_b, score_b, True) if score_b <= _MAX_LIT_SCORE else (None, first, False)
     ni, nj = model.node_shape
     outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
                       model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
@@ -554,16 +576,42 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     return lit[0], lit[1], True
 
 
+def _pinhole_misfit(hom: F64, shape: tuple[int, int]) -> float:
+    """How far a plane -> pixel homography is from any square-pixel pinhole view of the
+    plane with the principal point at the image centre: with ``K = diag(f, f, 1)`` the
+    columns ``K^-1 h1``, ``K^-1 h2`` of a true view are orthogonal and of equal length
+    (Zhang's constraints); the misfit is the smallest, over focal lengths of 0.3-5
+    image sizes, of the larger of ``|cos(angle)|`` and ``|1 - |r1| / |r2||``. A grid
+    whose rows locked one line off (stretched by half a plate) is 0.2-0.5 off; true
+    views are within a few per cent (lens distortion, principal point offset)."""
+    h, w = shape
+    t = np.array([[1.0, 0.0, -(w - 1) / 2], [0.0, 1.0, -(h - 1) / 2], [0.0, 0.0, 1.0]])
+    hc = t @ hom
+    best = math.inf
+    for f in np.geomspace(0.3, 5.0, 60) * max(h, w):
+        r1 = hc[:, 0] / np.array([f, f, 1.0])
+        r2 = hc[:, 1] / np.array([f, f, 1.0])
+        n1, n2 = float(np.linalg.norm(r1)), float(np.linalg.norm(r2))
+        if n1 <= 0 or n2 <= 0:
+            continue
+        mis = max(abs(float(r1 @ r2)) / (n1 * n2), abs(1.0 - n1 / n2))
+        best = min(best, mis)
+    return best
+
+
 def _oriented(model: TargetModel, img: F32, res: OpticalCorners, off_xy: F64,
               shape: tuple[int, int]) -> OpticalCorners:
     """The result relabelled to the orientation the lit colour model prefers through
     the refined homography (16 points per plate), or nothing found when that
     orientation is not clearly (:data:`_MIN_LIT_MARGIN`) better than every other, or
     is a quarter turn from the one refined (its corner set differs), or fewer than
-    :data:`_MIN_LIT_CORNERS` corners were confirmed."""
+    :data:`_MIN_LIT_CORNERS` corners were confirmed, or their homography is no pinhole
+    view of a square grid (:func:`_pinhole_misfit` above :data:`_MAX_PINHOLE_MISFIT`:
+    rows or columns locked one grid line off)."""
     nodes = model.corner_nodes()
     all_ids = [c for c, _, _ in nodes]
-    if res.homography is None or len(res.ids) < _MIN_LIT_CORNERS:
+    if (res.homography is None or len(res.ids) < _MIN_LIT_CORNERS
+            or _pinhole_misfit(res.homography, shape) > _MAX_PINHOLE_MISFIT):
         return OpticalCorners([], np.zeros((0, 2)), np.zeros(0), all_ids, [], None, False,
                               res.score)
     shift = np.array([[1.0, 0.0, -off_xy[0]], [0.0, 1.0, -off_xy[1]], [0.0, 0.0, 1.0]])
