@@ -355,12 +355,11 @@ def _outer_h(model: TargetModel, quad: F64, k: int) -> F64 | None:
     return None if hom_raw is None else np.asarray(hom_raw, dtype=np.float64)
 
 
-def _label(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
-           ) -> tuple[F64, float, float]:
-    """Best plane->pixel homography for a quadrilateral, its colour-fit score and the
-    runner-up orientation's score (:func:`_colour_fit`, or :func:`_lit_fit` when
-    ``lit``)."""
-    scores: list[tuple[float, F64]] = []
+def _orientation_scores(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
+                        ) -> list[tuple[float, F64]]:
+    """``(score, homography)`` for each of the four ways ``quad`` can be the frame's
+    outline (:func:`_colour_fit`, or :func:`_lit_fit` when ``lit``)."""
+    out: list[tuple[float, F64]] = []
     for k in range(4):
         hom = _outer_h(model, quad, k)
         if hom is None:
@@ -368,10 +367,17 @@ def _label(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
         samples, codes, pts = _plate_samples(model, img, hom)
         score = (_lit_fit(model, samples, codes, pts) if lit
                  else _colour_fit(model, samples, codes))
-        scores.append((score, hom))
+        out.append((score, hom))
+    return out
+
+
+def _label(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
+           ) -> tuple[F64, float, float]:
+    """Best plane->pixel homography for a quadrilateral, its colour-fit score and the
+    runner-up orientation's score."""
+    scores = sorted(_orientation_scores(model, img, quad, lit=lit), key=lambda s: s[0])
     if not scores:
         return np.eye(3), math.inf, math.inf
-    scores.sort(key=lambda s: s[0])
     return scores[0][1], scores[0][0], scores[1][0] if len(scores) > 1 else math.inf
 
 
@@ -383,8 +389,9 @@ _MIN_MARGIN, _MIN_LIT_MARGIN = 1.3, 1.1
 #: grid corners does not check the outline (a single corner 20 px off came through).
 _MIN_LIT_CORNERS = 6
 #: Largest :func:`_pinhole_misfit` of a lit labelling's refined homography (true
-#: views: <= 0.011 on the toe-in turbid set, wrong grids: >= 0.12).
-_MAX_PINHOLE_MISFIT = 0.05
+#: views: <= 0.011 on the toe-in turbid set, wrong grids: >= 0.12; a hazy 6 m view
+#: whose corners were up to 3.6 px off: 0.023).
+_MAX_PINHOLE_MISFIT = 0.02
 #: Factors by which :func:`_outline_variants` extends a candidate's sides.
 _EXTENSIONS = (1.15, 1.3, 1.45, 1.6)
 
@@ -511,7 +518,7 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     """The labelled outline: ``(homography, score, lit)``; homography None when none
     fits. First the plain albedo fit (clear water: a decisive fit). When a candidate
     fits but its best two orientations do not differ clearly (hazy water), the lit and
-    veiled model (:func:`_lit_fit`) labels the same candidates. When none fits (turbid
+    veiled model (:func:`_lit_fit`) chooses between those two. When none fits (turbid
     water), the lit model labels the candidates and their completions
     (:func:`_outline_variants`), and the best three outlines are fitted to the frame's
     outer edge (:func:`_fit_outline`). A lit labelling's orientation is checked again
@@ -521,21 +528,20 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     image came out squashed).
     """
     best: tuple[F64 | None, float, float] = (None, math.inf, math.inf)
+    best_quad = None
     for quad in quads:
         hom, score, second = _label(model, img, quad)
         if score < best[1]:
-            best = (hom, score, second)
+            best, best_quad = (hom, score, second), quad
     if best[0] is not None and best[1] <= _MAX_SCORE and best[2] >= _MIN_MARGIN * best[1]:
         return best[0], best[1], False
     first = best[1]
-    if best[0] is not None and best[1] <= _MAX_SCORE:
-        # the outline fits, its orientation is not clear (hazy water): the lit model
-        # decides it on the same candidates
-        hom_b, score_b = None, math.inf
-        for quad in quads:
-            hom, score, _second = _label(model, img, quad, lit=True)
-            if score < score_b:
-                hom_b, score_b = hom, score
+    if best_quad is not None and best[1] <= _MAX_SCORE:
+        # the outline fits, its two best orientations differ too little (hazy water):
+        # the lit model chooses between those two
+        plain = sorted(_orientation_scores(model, img, best_quad), key=lambda t: t[0])[:2]
+        lit_s = [(_lit_fit(model, *_plate_samples(model, img, hom)), hom) for _s, hom in plain]
+        score_b, hom_b = min(lit_s, key=lambda t: t[0])
         return (hom_b, score_b, True) if score_b <= _MAX_LIT_SCORE else (None, first, False)
     ni, nj = model.node_shape
     outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
