@@ -386,8 +386,9 @@ def _label(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
 _MAX_SCORE, _MAX_LIT_SCORE = 0.5, 0.3
 _MIN_MARGIN, _MIN_LIT_MARGIN = 1.3, 1.1
 #: Fewest corners a lit (turbid) labelling must confirm: a homography through fewer
-#: grid corners does not check the outline (a single corner 20 px off came through).
-_MIN_LIT_CORNERS = 6
+#: grid corners does not check the outline (a single corner 20 px off came through;
+#: six, up to 45 px off, with a pinhole misfit of only 0.03).
+_MIN_LIT_CORNERS = 8
 #: Largest :func:`_pinhole_misfit` of a lit labelling's refined homography (true
 #: views: <= 0.011 on the toe-in turbid set, wrong grids: >= 0.12; a hazy 6 m view
 #: whose corners were up to 3.6 px off: 0.023).
