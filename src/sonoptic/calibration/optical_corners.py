@@ -393,6 +393,9 @@ _MIN_LIT_CORNERS = 8
 #: views: <= 0.011 on the toe-in turbid set, wrong grids: >= 0.12; a hazy 6 m view
 #: whose corners were up to 3.6 px off: 0.023).
 _MAX_PINHOLE_MISFIT = 0.02
+#: The same for a lit outline before the refinement (fitted outlines sit a few pixels
+#: outside the frame's edge; one caught 260 px below it: 0.4).
+_MAX_OUTLINE_MISFIT = 0.08
 #: Factors by which :func:`_outline_variants` extends a candidate's sides.
 _EXTENSIONS = (1.15, 1.3, 1.45, 1.6)
 
@@ -443,8 +446,9 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
     along a twelfth of it, on a half-resolution copy) whose outermost clear rise of the
     gradient magnitude (above 4 noise levels) is the edge; a robust line through those
     points per side, and the new outline from the lines' intersections. Repeated
-    ``iters`` times with a window of 0.4 times that after the first; None when a side
-    has fewer than four edge points."""
+    ``iters`` times with a window of 0.4 times that after the first (a side without
+    enough agreeing edge points then stays); None when a side has too few in the first
+    pass."""
     small = np.asarray(cv2.GaussianBlur(
         cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), (0, 0), 1.5),
         dtype=np.float32)
@@ -491,7 +495,10 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
                 good.append(base[k] + (s[j] + 0.5 + off) * n_hat)
             inl = _line_inliers(np.asarray(good).reshape(-1, 2), tol=2.0)
             if inl.shape[0] < max(4, 0.4 * stations):
-                return None
+                if it == 0:
+                    return None
+                lines.append((a, t_hat))  # keep the side where the last pass put it
+                continue
             line = cv2.fitLine(inl.astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01)
             vx, vy, x0, y0 = (float(v) for v in np.asarray(line).ravel())
             lines.append((np.array([x0, y0]), np.array([vx, vy])))
@@ -522,8 +529,10 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     veiled model (:func:`_lit_fit`) chooses between those two. When none fits (turbid
     water), the lit model labels the candidates and their completions
     (:func:`_outline_variants`), and the best three outlines are fitted to the frame's
-    outer edge (:func:`_fit_outline`). A lit labelling's orientation is checked again
-    after the grid refinement (:func:`_oriented`). ``box`` (x0, y0, x1, y1): the whole image in
+    outer edge (:func:`_fit_outline`); only outlines clear of the image border and
+    close to a pinhole view of a square (:func:`_pinhole_misfit`) are used. A lit
+    labelling's orientation is checked again after the grid refinement
+    (:func:`_oriented`). ``box`` (x0, y0, x1, y1): the whole image in
     ``img``'s pixels; a lit outline reaching within 1 % of its border is not used (the
     outline fit cannot tell the frame's edge from the image's: a phantom cut by the
     image came out squashed).
@@ -553,9 +562,22 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
         if math.isfinite(score):
             tried.append((score, hom))
     tried.sort(key=lambda t: t[0])
-    lit: tuple[F64 | None, float] = (tried[0][1], tried[0][0]) if tried else (None, math.inf)
+
+    def usable(hom: F64) -> bool:
+        """Inside the image, clear of its border, and a pinhole view of a square."""
+        if box is None:
+            return True
+        q = _apply_h(hom, outer)
+        m = 0.01 * max(box[2] - box[0], box[3] - box[1])
+        if (q[:, 0].min() < box[0] + m or q[:, 1].min() < box[1] + m
+                or q[:, 0].max() > box[2] - m or q[:, 1].max() > box[3] - m):
+            return False
+        to_image = np.array([[1.0, 0.0, -box[0]], [0.0, 1.0, -box[1]], [0.0, 0.0, 1.0]])
+        shape = (round(box[3] - box[1]), round(box[2] - box[0]))
+        return _pinhole_misfit(to_image @ hom, shape) <= _MAX_OUTLINE_MISFIT
+
     # the lit fit hardly sees where a dim lower side ends, the frame's outer edge does:
-    # the best three distinct outlines moved onto it, the best fitting of them kept
+    # the best three distinct outlines moved onto it, the best fitting usable one kept
     starts: list[F64] = []
     for _score, hom in tried:
         q = _order_quad(_apply_h(hom, outer))
@@ -563,21 +585,16 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
             starts.append(q)
         if len(starts) == 3:
             break
-    fitted: tuple[F64 | None, float] = (None, math.inf)
+    lit: tuple[F64 | None, float] = (None, math.inf)
     for q in starts:
         f = _fit_outline(img, q)
         if f is not None:
             hom, score, _second = _label(model, img, f, lit=True)
-            if score < fitted[1]:
-                fitted = (hom, score)
-    if fitted[0] is not None and fitted[1] <= _MAX_LIT_SCORE:
-        lit = fitted
-    if lit[0] is not None and box is not None:
-        q = _apply_h(lit[0], outer)
-        m = 0.01 * max(box[2] - box[0], box[3] - box[1])
-        if (q[:, 0].min() < box[0] + m or q[:, 1].min() < box[1] + m
-                or q[:, 0].max() > box[2] - m or q[:, 1].max() > box[3] - m):
-            return None, lit[1], False
+            if score < lit[1] and usable(hom):
+                lit = (hom, score)
+    if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
+        # no fitted outline: the best usable candidate or completion as it is
+        lit = next(((hom, score) for score, hom in tried if usable(hom)), (None, math.inf))
     if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
         return None, first, False
     return lit[0], lit[1], True
