@@ -446,13 +446,14 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
     along a twelfth of it, on a half-resolution copy) whose outermost clear rise of the
     gradient magnitude (above 4 noise levels) is the edge; a robust line through those
     points per side, and the new outline from the lines' intersections. Repeated
-    ``iters`` times with a window of 0.4 times that after the first (a side without
-    enough agreeing edge points then stays); None when a side has too few in the first
-    pass."""
+    ``iters`` times with a window of 0.4 times that after the first. A side without
+    enough agreeing edge points stays where it is; None when more than one side has too
+    few in the first pass."""
     small = np.asarray(cv2.GaussianBlur(
         cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), (0, 0), 1.5),
         dtype=np.float32)
     q = (np.asarray(quad, np.float64) + 0.5) * 0.5 - 0.5
+    unfitted = 0
     for it in range(iters):
         c = q.mean(axis=0)
         lines = []
@@ -495,9 +496,10 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
                 good.append(base[k] + (s[j] + 0.5 + off) * n_hat)
             inl = _line_inliers(np.asarray(good).reshape(-1, 2), tol=2.0)
             if inl.shape[0] < max(4, 0.4 * stations):
-                if it == 0:
+                unfitted += it == 0
+                if unfitted > 1:
                     return None
-                lines.append((a, t_hat))  # keep the side where the last pass put it
+                lines.append((a, t_hat))  # keep the side where it is
                 continue
             line = cv2.fitLine(inl.astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01)
             vx, vy, x0, y0 = (float(v) for v in np.asarray(line).ravel())
