@@ -522,52 +522,6 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
     return (q + 0.5) * 2.0 - 0.5
 
 
-def _square_completed(model: TargetModel, quad: F64, box: tuple[float, float, float, float]
-                      ) -> F64 | None:
-    """A phantom cut by the image: ``quad``'s one side on the image border moved out,
-    along the two sides leaving it, to where the outline is closest to a pinhole view of
-    a square (three fitted sides and the square's shape fix the fourth). None unless
-    exactly one side lies on the border, or when no such outline fits within
-    :data:`_MAX_PINHOLE_MISFIT` or it does not reach beyond the border."""
-    m = 0.01 * max(box[2] - box[0], box[3] - box[1])
-
-    def at_border(p: F64) -> bool:
-        return bool(p[0] < box[0] + m or p[1] < box[1] + m
-                    or p[0] > box[2] - m or p[1] > box[3] - m)
-
-    cut = [i for i in range(4) if at_border(quad[i]) and at_border(quad[(i + 1) % 4])]
-    if len(cut) != 1 or sum(at_border(p) for p in quad) != 2:
-        return None
-    i = cut[0]
-    a, b = quad[i], quad[(i + 1) % 4]
-    d, c = quad[(i - 1) % 4], quad[(i + 2) % 4]
-    to_image = np.array([[1.0, 0.0, -box[0]], [0.0, 1.0, -box[1]], [0.0, 0.0, 1.0]])
-    shape = (round(box[3] - box[1]), round(box[2] - box[0]))
-
-    def misfit(s1: float, s2: float) -> tuple[float, F64]:
-        q = quad.copy()
-        q[i], q[(i + 1) % 4] = d + s1 * (a - d), c + s2 * (b - c)
-        hom = _outer_h(model, q, 0)
-        return (math.inf if hom is None else _pinhole_misfit(to_image @ hom, shape)), q
-
-    best = (math.inf, quad, 1.0, 1.0)
-    for s1 in np.linspace(1.0, 2.5, 16):
-        for s2 in np.linspace(1.0, 2.5, 16):
-            mis, q = misfit(float(s1), float(s2))
-            if mis < best[0]:
-                best = (mis, q, float(s1), float(s2))
-    for s1 in best[2] + np.linspace(-0.1, 0.1, 11):
-        for s2 in best[3] + np.linspace(-0.1, 0.1, 11):
-            mis, q = misfit(float(s1), float(s2))
-            if mis < best[0]:
-                best = (mis, q, float(s1), float(s2))
-    mis, q = best[0], best[1]
-    new = (q[i], q[(i + 1) % 4])
-    beyond = all(p[0] < box[0] - m or p[1] < box[1] - m or p[0] > box[2] + m
-                 or p[1] > box[3] + m for p in new)
-    return q if mis <= _MAX_PINHOLE_MISFIT and beyond else None
-
-
 def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
                     box: tuple[float, float, float, float] | None = None
                     ) -> tuple[F64 | None, float, bool]:
@@ -611,18 +565,15 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
             tried.append((score, hom))
     tried.sort(key=lambda t: t[0])
 
-    def usable(hom: F64, outside: bool = False) -> bool:
-        """Inside the image (or, if ``outside``, beyond it), clear of its border, and a
-        pinhole view of a square."""
+    def usable(hom: F64) -> bool:
+        """Inside the image, clear of its border, and a pinhole view of a square."""
         if box is None:
             return True
+        q = _apply_h(hom, outer)
         m = 0.01 * max(box[2] - box[0], box[3] - box[1])
-        for p in _apply_h(hom, outer):
-            inside = box[0] + m <= p[0] <= box[2] - m and box[1] + m <= p[1] <= box[3] - m
-            beyond = (p[0] < box[0] - m or p[1] < box[1] - m or p[0] > box[2] + m
-                      or p[1] > box[3] + m)
-            if not (inside or (outside and beyond)):
-                return False
+        if (q[:, 0].min() < box[0] + m or q[:, 1].min() < box[1] + m
+                or q[:, 0].max() > box[2] - m or q[:, 1].max() > box[3] - m):
+            return False
         to_image = np.array([[1.0, 0.0, -box[0]], [0.0, 1.0, -box[1]], [0.0, 0.0, 1.0]])
         shape = (round(box[3] - box[1]), round(box[2] - box[0]))
         return _pinhole_misfit(to_image @ hom, shape) <= _MAX_OUTLINE_MISFIT
@@ -642,16 +593,8 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
         if f is None:
             continue
         hom, score, _second = _label(model, img, f, lit=True)
-        if usable(hom):
-            if score < lit[1]:
-                lit = (hom, score)
-        elif box is not None:
-            # cut by the image: the side on its border completed by the square's shape
-            done = _square_completed(model, _order_quad(f), box)
-            if done is not None:
-                hom, score, _second = _label(model, img, done, lit=True)
-                if score < lit[1] and usable(hom, outside=True):
-                    lit = (hom, score)
+        if usable(hom) and score < lit[1]:
+            lit = (hom, score)
     if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
         # no fitted outline: the best usable candidate or completion as it is
         lit = next(((hom, score) for score, hom in tried if usable(hom)), (None, math.inf))
