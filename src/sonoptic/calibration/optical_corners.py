@@ -10,7 +10,13 @@ Method
    phantom description's albedos are fitted to the observed colours (per channel
    ``observed = gain * albedo + offset`` for the opaque plates and frame, one free
    colour per transparent material). The layout has no rotational symmetry, so the
-   best fit names every corner; the fit quality tells a phantom from clutter.
+   best fit names every corner; the fit quality tells a phantom from clutter. When no
+   candidate fits decisively (hazy and turbid water: the phantom's lower half darker
+   and hazier), a lit and veiled model with one lighting and one veil field shared by
+   the channels labels instead (:func:`_lit_fit`); in turbid water the candidates are
+   completed and fitted to the frame's outer edge (:func:`_fit_outline`), and the
+   orientation is decided again after step 4 through the refined grid, with a margin,
+   or nothing is reported (:func:`_oriented`).
 3. *Coarse homography*: the interior corners (long arms, away from the thin frame) are
    located by intersecting short edge-line fits around each of them; a homography
    through them predicts every grid line of the target.
