@@ -10,7 +10,13 @@ Method
    phantom description's albedos are fitted to the observed colours (per channel
    ``observed = gain * albedo + offset`` for the opaque plates and frame, one free
    colour per transparent material). The layout has no rotational symmetry, so the
-   best fit names every corner; the fit quality tells a phantom from clutter.
+   best fit names every corner; the fit quality tells a phantom from clutter. When no
+   candidate fits decisively (hazy and turbid water: the phantom's lower half darker
+   and hazier), a lit and veiled model with one lighting and one veil field shared by
+   the channels labels instead (:func:`_lit_fit`); in turbid water the candidates are
+   completed and fitted to the frame's outer edge (:func:`_fit_outline`), and the
+   orientation is decided again after step 4 through the refined grid, with a margin,
+   or nothing is reported (:func:`_oriented`).
 3. *Coarse homography*: the interior corners (long arms, away from the thin frame) are
    located by intersecting short edge-line fits around each of them; a homography
    through them predicts every grid line of the target.
@@ -244,29 +250,474 @@ def _colour_fit(model: TargetModel, colours: F32, codes: list[str]) -> float:
     return rss / total
 
 
-def _label(model: TargetModel, img: F32, quad: F64) -> tuple[F64, float]:
-    """Best plane->pixel homography for a quadrilateral and its colour-fit score."""
+def _lit_fit(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
+             iters: int = 12, max_slope: float = 0.85, quadratic: bool = False) -> float:
+    """Unexplained fraction of the colour variance under a lit, veiled albedo model.
+
+    Per channel ``c``: ``observed = gain_c * albedo_c * L(u, v) + veil_c * V(u, v)`` for
+    the opaque plates and the frame, ``colour_c * V(u, v)`` for a transparent material,
+    with ONE lighting field ``L = 1 + l . (u, v)`` and ONE veil field
+    ``V = 1 + m . (u, v)`` shared by all channels (plane coordinates in half frame
+    sizes; each field kept above ``1 - max_slope`` on the target). Light falling off
+    across the phantom (lit from above) and a veil growing towards the surface then
+    change every channel alike, so they cannot turn one plate colour into another.
+    Alternating least squares: the per-channel levels with the fields fixed, then the
+    four field slopes with the levels fixed.
+    """
+    ph = model.phantom
+    trans_codes = sorted({m.code for m in ph.materials if m.transmittance > 0.5})
+    albedo: dict[str, tuple[float, float, float]] = {m.code: m.albedo_rgb for m in ph.materials}
+    albedo["F"] = ph.frame_albedo_rgb
+    y = np.asarray(colours, np.float64)
+    n = y.shape[0]
+    total = float(((y - y.mean(axis=0)) ** 2).sum()) + 1e-12
+    p = np.asarray(uv, np.float64) / (0.5 * ph.frame_size_m)
+    if quadratic:
+        p = np.asarray(np.column_stack([p, p[:, 0] * p[:, 1], p[:, 0] ** 2 - 0.3,
+                                        p[:, 1] ** 2 - 0.3]), dtype=np.float64)
+    nb = p.shape[1]
+    trans = np.array([c in trans_codes for c in codes])
+    tidx = np.array([trans_codes.index(c) if t else 0 for c, t in zip(codes, trans, strict=True)])
+    nt = len(trans_codes)
+    a = np.array([albedo[c] if not t else (0.0, 0.0, 0.0)
+                  for c, t in zip(codes, trans, strict=True)], np.float64)  # (n, 3)
+    onehot = np.zeros((n, nt))
+    if nt:
+        onehot[np.arange(n)[trans], tidx[trans]] = 1.0
+    l_s = np.zeros(nb)
+    m_s = np.zeros(nb)
+    op = (~trans).astype(np.float64)
+    rss = math.inf
+    q = 2 + nt
+    ridge = 1e-12 * np.eye(q)
+    yt = y.T                                                          # (3, n)
+    for _ in range(iters):
+        lf = 1.0 + p @ l_s
+        vf = 1.0 + p @ m_s
+        x = np.empty((3, n, q))
+        x[:, :, 0] = a.T * lf[None, :]
+        x[:, :, 1] = (vf * op)[None, :]
+        x[:, :, 2:] = (onehot * vf[:, None])[None]
+        xtx = np.einsum("cnq,cnr->cqr", x, x) + ridge
+        xty = np.einsum("cnq,cn->cq", x, yt)
+        lev = np.linalg.solve(xtx, xty[..., None])[..., 0]           # (3, q)
+        for ch in np.nonzero(lev[:, 0] < 0)[0]:  # no light reflected: the veil alone
+            lev[ch, 0] = 0.0
+            lev[ch, 1:] = np.linalg.solve(xtx[ch, 1:, 1:], xty[ch, 1:])
+        res_ = yt - np.einsum("cnq,cq->cn", x, lev)
+        rss_new = float((res_ ** 2).sum())
+        done = rss_new > rss * (1.0 - 1e-4)
+        rss = min(rss, rss_new)
+        if done:
+            break
+        # the field slopes with the levels fixed: y - base = (gain a) (l.p) + (veil) (m.p)
+        base = np.empty((n, 3))
+        gl = a * lev[:, 0][None, :]                                   # (n, 3)
+        vl = op[:, None] * lev[:, 1][None, :] + onehot @ lev[:, 2:].T  # (n, 3)
+        base = gl + vl
+        r = (y - base).T.reshape(-1)                                   # (3n,)
+        dm = np.empty((3 * n, 2 * nb))
+        for k in range(nb):
+            dm[:, k] = (gl * p[:, k:k + 1]).T.reshape(-1)
+            dm[:, nb + k] = (vl * p[:, k:k + 1]).T.reshape(-1)
+        sl = np.linalg.solve(dm.T @ dm + 1e-12 * np.eye(2 * nb), dm.T @ r)
+        l_s, m_s = np.array(sl[:nb], np.float64), np.array(sl[nb:], np.float64)
+        for s_ in (l_s, m_s):
+            tot = float(np.abs(s_).sum())
+            if tot > max_slope:
+                s_ *= max_slope / tot
+    return rss / total
+
+
+def _plate_samples(model: TargetModel, img: F32, hom: F64, *, per_side: int = 1,
+                   reach: float = 0.25, frame: bool = True) -> tuple[F32, list[str], F64]:
+    """Colours sampled through ``hom`` (plane -> pixels) inside every plate (and the
+    middle of every frame side when ``frame``): ``per_side`` x ``per_side`` points per
+    plate spread over +-``reach`` plate from its centre (one: the centre), each the
+    mean of five points a sixth of that plate apart in the image. Returns the colours,
+    the cell codes and the plane coordinates of the points."""
+    pts, codes = model.plate_centres()
+    if not frame:
+        keep = [k for k, c in enumerate(codes) if c != "F"]
+        pts, codes = pts[keep], [codes[k] for k in keep]
+    if per_side > 1:
+        t = np.linspace(-reach, reach, per_side) * model.phantom.plate_size_m
+        d = np.stack(np.meshgrid(t, t), axis=-1).reshape(-1, 2)
+        pts = (pts[:, None, :] + d[None]).reshape(-1, 2)
+        codes = [c for c in codes for _ in range(d.shape[0])]
+    px = _apply_h(hom, pts)
+    step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
+    rad = np.linalg.norm(step, axis=1, keepdims=True)
+    offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+    samples = _sample(img, (px[None] + offs[:, None, :] * rad[None]).reshape(-1, 2))
+    return samples.reshape(5, -1, 3).mean(axis=0), codes, pts
+
+
+def _outer_h(model: TargetModel, quad: F64, k: int) -> F64 | None:
+    """Plane -> pixel homography taking the frame's outer corners to ``quad`` rolled by
+    ``k`` (one of the four ways the outline can be the frame)."""
     ni, nj = model.node_shape
     outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
                       model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
-    pts, codes = model.plate_centres()
-    best: tuple[F64, float] = (np.eye(3), math.inf)
+    hom_raw, _ = cv2.findHomography(outer, np.roll(quad, -k, axis=0))
+    return None if hom_raw is None else np.asarray(hom_raw, dtype=np.float64)
+
+
+def _orientation_scores(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
+                        ) -> list[tuple[float, F64]]:
+    """``(score, homography)`` for each of the four ways ``quad`` can be the frame's
+    outline (:func:`_colour_fit`, or :func:`_lit_fit` when ``lit``)."""
+    out: list[tuple[float, F64]] = []
     for k in range(4):
-        q = np.roll(quad, -k, axis=0)
-        hom_raw, _ = cv2.findHomography(outer, q)
-        if hom_raw is None:
+        hom = _outer_h(model, quad, k)
+        if hom is None:
             continue
-        hom = np.asarray(hom_raw, dtype=np.float64)
-        px = _apply_h(hom, pts)
-        # average a small patch around each sample point (plate-size relative)
-        step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
-        rad = np.linalg.norm(step, axis=1, keepdims=True)
-        offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
-        samples = np.stack([_sample(img, px + o * rad) for o in offs]).mean(axis=0)
-        score = _colour_fit(model, samples, codes)
-        if score < best[1]:
-            best = (hom, score)
+        samples, codes, pts = _plate_samples(model, img, hom)
+        score = (_lit_fit(model, samples, codes, pts) if lit
+                 else _colour_fit(model, samples, codes))
+        out.append((score, hom))
+    return out
+
+
+def _label(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
+           ) -> tuple[F64, float, float]:
+    """Best plane->pixel homography for a quadrilateral, its colour-fit score and the
+    runner-up orientation's score."""
+    scores = sorted(_orientation_scores(model, img, quad, lit=lit), key=lambda s: s[0])
+    if not scores:
+        return np.eye(3), math.inf, math.inf
+    return scores[0][1], scores[0][0], scores[1][0] if len(scores) > 1 else math.inf
+
+
+#: Largest colour-fit score of an accepted outline (:func:`_colour_fit`, then
+#: :func:`_lit_fit`), and the factor by which the runner-up orientation must fit worse.
+_MAX_SCORE, _MAX_LIT_SCORE = 0.5, 0.3
+_MIN_MARGIN, _MIN_LIT_MARGIN = 1.3, 1.1
+#: Fewest corners a lit (turbid) labelling must confirm: a homography through fewer
+#: grid corners does not check the outline (a single corner 20 px off came through;
+#: six, up to 45 px off, with a pinhole misfit of only 0.03).
+_MIN_LIT_CORNERS = 8
+#: Largest :func:`_pinhole_misfit` of a lit labelling's refined homography (true
+#: views: <= 0.011 on the toe-in turbid set, wrong grids: >= 0.12; a hazy 6 m view
+#: whose corners were up to 3.6 px off: 0.023).
+_MAX_PINHOLE_MISFIT = 0.02
+#: The same for a lit outline before the refinement (fitted outlines sit a few pixels
+#: outside the frame's edge; one caught 260 px below it: 0.4).
+_MAX_OUTLINE_MISFIT = 0.08
+#: Factors by which :func:`_outline_variants` extends a candidate's sides.
+_EXTENSIONS = (1.15, 1.3, 1.45, 1.6)
+
+
+def _outline_variants(quad: F64) -> list[F64]:
+    """Outlines a square frame may have when ``quad`` is the outline of its brighter
+    part (a phantom lit from above in turbid water shows a blob that stops short of its
+    dim lower part or cuts a dim corner): each vertex replaced by the parallelogram's
+    fourth point of the other three, and for each side taken as the frame's full side,
+    the two sides leaving it extended by 15-60 %."""
+    out = []
+    for i in range(4):
+        a, b, c = quad[(i + 1) % 4], quad[(i + 2) % 4], quad[(i + 3) % 4]
+        q = quad.copy()
+        q[i] = a + c - b
+        if cv2.isContourConvex(q.astype(np.float32)):
+            out.append(_order_quad(q))
+    for i in range(4):
+        a, b, c, d = (quad[(i + k) % 4] for k in range(4))
+        for f in _EXTENSIONS:
+            out.append(_order_quad(np.array([a, b, b + (c - b) * f, a + (d - a) * f])))
+    return out
+
+
+def _line_inliers(pts: F64, *, tol: float) -> F64:
+    """The points within ``tol`` of the line through two of them that holds the most
+    (ties: the smallest summed distance) -- a side's edge points where some stations
+    caught an inner plate edge or noise."""
+    best, best_key = pts[:0], (0, 0.0)
+    for i in range(pts.shape[0]):
+        for j in range(i + 1, pts.shape[0]):
+            d = pts[j] - pts[i]
+            ln = float(np.hypot(d[0], d[1]))
+            if ln < 1e-6:
+                continue
+            dist = np.abs((pts[:, 0] - pts[i, 0]) * d[1] - (pts[:, 1] - pts[i, 1]) * d[0]) / ln
+            ok = dist <= tol
+            key = (int(ok.sum()), -float(dist[ok].sum()))
+            if key > best_key:
+                best, best_key = pts[ok], key
     return best
+
+
+def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
+                 reach: float = 0.25) -> F64 | None:
+    """The outline moved onto the frame's outer edge: along each side, at ``stations``
+    places, a colour profile normal to the side (+-``reach`` of its length, averaged
+    along a twelfth of it, on a half-resolution copy) whose outermost clear rise of the
+    gradient magnitude (above 4 noise levels) is the edge; a robust line through those
+    points per side, and the new outline from the lines' intersections. Repeated
+    ``iters`` times with a window of 0.4 times that after the first. A side without
+    enough agreeing edge points stays where it is; None when more than one side has too
+    few in the first pass."""
+    small = np.asarray(cv2.GaussianBlur(
+        cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), (0, 0), 1.5),
+        dtype=np.float32)
+    q = (np.asarray(quad, np.float64) + 0.5) * 0.5 - 0.5
+    unfitted = 0
+    for it in range(iters):
+        c = q.mean(axis=0)
+        lines = []
+        frac = reach if it == 0 else 0.4 * reach  # then only the last metres' corrections
+        for i in range(4):
+            a, b = q[i], q[(i + 1) % 4]
+            side = float(np.linalg.norm(b - a))
+            if side < 8:
+                return None
+            t_hat = (b - a) / side
+            n_hat = np.array([t_hat[1], -t_hat[0]])
+            if float(np.dot((a + b) / 2 - c, n_hat)) < 0:
+                n_hat = -n_hat
+            half = max(6.0, frac * side)
+            s = np.arange(-half, half + 0.5, 1.0)
+            tt = np.linspace(0.1, 0.9, stations)
+            along = np.linspace(-0.4, 0.4, 5) * side / stations
+            base = a[None, :] + (tt * side)[:, None] * t_hat[None, :]          # (K, 2)
+            pts = (base[:, None, None, :] + along[None, :, None, None] * t_hat
+                   + s[None, None, :, None] * n_hat)                        # (K, A, S, 2)
+            col = _sample(small, pts.reshape(-1, 2)).reshape(stations, along.size, s.size, 3)
+            prof = col.mean(axis=1).astype(np.float64)                          # (K, S, 3)
+            grad = np.linalg.norm(np.diff(prof, axis=1), axis=2)               # (K, S-1)
+            med = np.median(grad, axis=1, keepdims=True)
+            noise = 1.4826 * np.median(np.abs(grad - med), axis=1, keepdims=True) + 1e-9
+            good = []
+            for k in range(stations):
+                above = np.nonzero(grad[k] > med[k] + 4.0 * noise[k])[0]
+                if above.size == 0:
+                    continue
+                j = int(above.max())  # outermost clear gradient; climb to its peak inwards
+                while j > 0 and grad[k, j - 1] >= grad[k, j]:
+                    j -= 1
+                if 0 < j < grad.shape[1] - 1:
+                    g0, g1, g2 = grad[k, j - 1], grad[k, j], grad[k, j + 1]
+                    den = g0 - 2 * g1 + g2
+                    off = 0.5 * (g0 - g2) / den if den < 0 else 0.0
+                else:
+                    off = 0.0
+                good.append(base[k] + (s[j] + 0.5 + off) * n_hat)
+            inl = _line_inliers(np.asarray(good).reshape(-1, 2), tol=2.0)
+            if inl.shape[0] < max(4, 0.4 * stations):
+                unfitted += it == 0
+                if unfitted > 1:
+                    return None
+                lines.append((a, t_hat))  # keep the side where it is
+                continue
+            line = cv2.fitLine(inl.astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01)
+            vx, vy, x0, y0 = (float(v) for v in np.asarray(line).ravel())
+            lines.append((np.array([x0, y0]), np.array([vx, vy])))
+        new = []
+        for i in range(4):
+            (p1, d1), (p2, d2) = lines[(i - 1) % 4], lines[i]
+            m = np.array([d1, -d2]).T
+            if abs(np.linalg.det(m)) < 1e-6:
+                return None
+            ab = np.linalg.solve(m, p2 - p1)
+            new.append(p1 + ab[0] * d1)
+        q_new = np.asarray(new)
+        if not cv2.isContourConvex(q_new.astype(np.float32)):
+            return None
+        moved = float(np.abs(q_new - q).max())
+        q = q_new
+        if moved < 1.0:
+            break
+    return (q + 0.5) * 2.0 - 0.5
+
+
+def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
+                    box: tuple[float, float, float, float] | None = None
+                    ) -> tuple[F64 | None, float, bool]:
+    """The labelled outline: ``(homography, score, lit)``; homography None when none
+    fits. First the plain albedo fit (clear water: a decisive fit). When a candidate
+    fits but its best two orientations do not differ clearly (hazy water), the lit and
+    veiled model (:func:`_lit_fit`) chooses between those two. When none fits (turbid
+    water), the lit model labels the candidates and their completions
+    (:func:`_outline_variants`), and the best three outlines are fitted to the frame's
+    outer edge (:func:`_fit_outline`); only outlines clear of the image border and
+    close to a pinhole view of a square (:func:`_pinhole_misfit`) are used. A lit
+    labelling's orientation is checked again after the grid refinement
+    (:func:`_oriented`). ``box`` (x0, y0, x1, y1): the whole image in
+    ``img``'s pixels; a lit outline reaching within 1 % of its border is not used (the
+    outline fit cannot tell the frame's edge from the image's: a phantom cut by the
+    image came out squashed).
+    """
+    best: tuple[F64 | None, float, float] = (None, math.inf, math.inf)
+    best_quad = None
+    for quad in quads:
+        hom, score, second = _label(model, img, quad)
+        if score < best[1]:
+            best, best_quad = (hom, score, second), quad
+    if best[0] is not None and best[1] <= _MAX_SCORE and best[2] >= _MIN_MARGIN * best[1]:
+        return best[0], best[1], False
+    first = best[1]
+    if best_quad is not None and best[1] <= _MAX_SCORE:
+        # the outline fits, its two best orientations differ too little (hazy water):
+        # the lit model chooses between those two
+        plain = sorted(_orientation_scores(model, img, best_quad), key=lambda t: t[0])[:2]
+        lit_s = [(_lit_fit(model, *_plate_samples(model, img, hom)), hom) for _s, hom in plain]
+        score_b, hom_b = min(lit_s, key=lambda t: t[0])
+        return (hom_b, score_b, True) if score_b <= _MAX_LIT_SCORE else (None, first, False)
+    ni, nj = model.node_shape
+    outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
+                      model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
+    tried: list[tuple[float, F64]] = []
+    for quad in quads + [v for q in quads for v in _outline_variants(q)]:
+        hom, score, _second = _label(model, img, quad, lit=True)
+        if math.isfinite(score):
+            tried.append((score, hom))
+    tried.sort(key=lambda t: t[0])
+
+    def usable(hom: F64) -> bool:
+        """Inside the image, clear of its border, and a pinhole view of a square."""
+        if box is None:
+            return True
+        q = _apply_h(hom, outer)
+        m = 0.01 * max(box[2] - box[0], box[3] - box[1])
+        if (q[:, 0].min() < box[0] + m or q[:, 1].min() < box[1] + m
+                or q[:, 0].max() > box[2] - m or q[:, 1].max() > box[3] - m):
+            return False
+        to_image = np.array([[1.0, 0.0, -box[0]], [0.0, 1.0, -box[1]], [0.0, 0.0, 1.0]])
+        shape = (round(box[3] - box[1]), round(box[2] - box[0]))
+        return _pinhole_misfit(to_image @ hom, shape) <= _MAX_OUTLINE_MISFIT
+
+    # the lit fit hardly sees where a dim lower side ends, the frame's outer edge does:
+    # the best three distinct outlines moved onto it, the best fitting usable one kept
+    starts: list[F64] = []
+    for _score, hom in tried:
+        q = _order_quad(_apply_h(hom, outer))
+        if all(float(np.abs(q - o).max()) > 10.0 for o in starts):
+            starts.append(q)
+        if len(starts) == 3:
+            break
+    lit: tuple[F64 | None, float] = (None, math.inf)
+    for q in starts:
+        f = _fit_outline(img, q)
+        if f is None:
+            continue
+        hom, score, _second = _label(model, img, f, lit=True)
+        if usable(hom) and score < lit[1]:
+            lit = (hom, score)
+    if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
+        # no fitted outline: the best usable candidate or completion as it is
+        lit = next(((hom, score) for score, hom in tried if usable(hom)), (None, math.inf))
+    if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
+        return None, first, False
+    return lit[0], lit[1], True
+
+
+def _pinhole_misfit(hom: F64, shape: tuple[int, int]) -> float:
+    """How far a plane -> pixel homography is from any square-pixel pinhole view of the
+    plane with the principal point at the image centre: with ``K = diag(f, f, 1)`` the
+    columns ``K^-1 h1``, ``K^-1 h2`` of a true view are orthogonal and of equal length
+    (Zhang's constraints); the misfit is the smallest, over focal lengths of 0.3-5
+    image sizes, of the larger of ``|cos(angle)|`` and ``|1 - |r1| / |r2||``. A grid
+    whose rows locked one line off (stretched by half a plate) is 0.2-0.5 off; true
+    views are within a few per cent (lens distortion, principal point offset)."""
+    h, w = shape
+    t = np.array([[1.0, 0.0, -(w - 1) / 2], [0.0, 1.0, -(h - 1) / 2], [0.0, 0.0, 1.0]])
+    hc = t @ hom
+    f = np.geomspace(0.3, 5.0, 60) * max(h, w)
+    r1 = np.stack([hc[0, 0] / f, hc[1, 0] / f, np.full_like(f, hc[2, 0])], axis=1)
+    r2 = np.stack([hc[0, 1] / f, hc[1, 1] / f, np.full_like(f, hc[2, 1])], axis=1)
+    n1, n2 = np.linalg.norm(r1, axis=1), np.linalg.norm(r2, axis=1)
+    ok = (n1 > 0) & (n2 > 0)
+    if not ok.any():
+        return math.inf
+    cos = np.abs((r1 * r2).sum(axis=1))[ok] / (n1[ok] * n2[ok])
+    return float(np.maximum(cos, np.abs(1.0 - n1[ok] / n2[ok])).min())
+
+
+def _loo_checked(model: TargetModel, res: OpticalCorners, *, max_px: float = 2.0
+                 ) -> OpticalCorners:
+    """``res`` without the corners more than ``max_px`` from the homography through all
+    the other found corners (they move to ``missing``): the turbid grid's weakest
+    corners (on the toe-in turbid set this drops 4 of 197 corners, among them the one
+    3.7 px off; the others are within 2.5 px)."""
+    if len(res.ids) < 5:
+        return res
+    at = {c: (i, j) for c, i, j in model.corner_nodes()}
+    src = np.array([model.node_uv(*at[c]) for c in res.ids])
+    keep = []
+    for k in range(len(res.ids)):
+        others = np.arange(len(res.ids)) != k
+        h_raw, _ = cv2.findHomography(src[others], res.uv[others], 0)
+        if h_raw is None:
+            keep.append(False)
+            continue
+        p = _apply_h(np.asarray(h_raw, dtype=np.float64), src[k:k + 1])[0]
+        keep.append(float(np.linalg.norm(p - res.uv[k])) <= max_px)
+    if all(keep):
+        return res
+    kk = np.asarray(keep)
+    dropped = [c for c, ok in zip(res.ids, keep, strict=True) if not ok]
+    return OpticalCorners([c for c, ok in zip(res.ids, keep, strict=True) if ok],
+                          res.uv[kk], res.sigma_px[kk], res.missing + dropped,
+                          res.outside, res.homography, res.found, res.score)
+
+
+def _oriented(model: TargetModel, img: F32, res: OpticalCorners, off_xy: F64,
+              shape: tuple[int, int]) -> OpticalCorners:
+    """The result, without the corners :func:`_loo_checked` drops, relabelled to the
+    orientation the lit colour model prefers through
+    the refined homography (16 points per plate), or nothing found when that
+    orientation is not clearly (:data:`_MIN_LIT_MARGIN`) better than every other, or
+    is a quarter turn from the one refined (its corner set differs), or fewer than
+    :data:`_MIN_LIT_CORNERS` corners were confirmed, or their homography is no pinhole
+    view of a square grid (:func:`_pinhole_misfit` above :data:`_MAX_PINHOLE_MISFIT`:
+    rows or columns locked one grid line off)."""
+    nodes = model.corner_nodes()
+    all_ids = [c for c, _, _ in nodes]
+    res = _loo_checked(model, res)
+    if (res.homography is None or len(res.ids) < _MIN_LIT_CORNERS
+            or _pinhole_misfit(res.homography, shape) > _MAX_PINHOLE_MISFIT):
+        return OpticalCorners([], np.zeros((0, 2)), np.zeros(0), all_ids, [], None, False,
+                              res.score)
+    shift = np.array([[1.0, 0.0, -off_xy[0]], [0.0, 1.0, -off_xy[1]], [0.0, 0.0, 1.0]])
+    hom = shift @ res.homography
+    scores = []
+    rots = [np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]),
+            np.array([[0.0, -1, 0], [1.0, 0, 0], [0, 0, 1.0]]),
+            np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]]),
+            np.array([[0.0, 1, 0], [-1.0, 0, 0], [0, 0, 1.0]])]
+    for rot in rots:
+        colours, codes, pts = _plate_samples(model, img, hom @ rot, per_side=4, frame=False)
+        scores.append(_lit_fit(model, colours, codes, pts))
+    order = np.argsort(scores)
+    k = int(order[0])
+    if (scores[order[1]] < _MIN_LIT_MARGIN * scores[k] or k in (1, 3)
+            or scores[k] > _MAX_LIT_SCORE):
+        return OpticalCorners([], np.zeros((0, 2)), np.zeros(0), all_ids, [], None, False,
+                              float(scores[k]))
+    if k == 0:
+        res.score = float(scores[k])
+        return res
+    # half a turn: the corner at plane point P is the one the other labelling put at -P
+    ni, nj = model.node_shape
+    at = {(i, j): c for c, i, j in nodes}
+    turn = {c: at.get((ni - 1 - i, nj - 1 - j)) for c, i, j in nodes}
+    got = res.as_dict()
+    sig = dict(zip(res.ids, res.sigma_px, strict=True))
+    new = {turn[c]: (got[c], sig[c]) for c in res.ids if turn[c] is not None}
+    hom_new = res.homography @ rots[2]
+    pred = _apply_h(hom_new, np.array([model.node_uv(i, j) for _c, i, j in nodes]))
+    ids, missing, outside = [], [], []
+    for (c, _i, _j), p in zip(nodes, pred, strict=True):
+        if not (-0.5 <= p[0] <= shape[1] - 0.5 and -0.5 <= p[1] <= shape[0] - 0.5):
+            outside.append(c)
+        elif c in new:
+            ids.append(c)
+        else:
+            missing.append(c)
+    return OpticalCorners(
+        ids, np.array([new[c][0] for c in ids], dtype=np.float64).reshape(-1, 2),
+        np.array([new[c][1] for c in ids], dtype=np.float64), missing, outside, hom_new,
+        True, float(scores[k]))
 
 
 # --------------------------------------------------------------------------- refinement
@@ -1378,16 +1829,13 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
     nodes = model.corner_nodes()
     all_ids = [c for c, _, _ in nodes]
     empty = OpticalCorners([], np.zeros((0, 2)), np.zeros(0), [], [], None, False)
-    best: tuple[F64, float] | None = None
-    for quad in quads:
-        hom, score = _label(model, img, quad)
-        if best is None or score < best[1]:
-            best = (hom, score)
-    if best is None or best[1] > 0.5:
+    # labelling (turbid2): plain albedo fit, else the lit model on completed outlines
+    hom_l, score, lit = _choose_outline(model, img, quads, box=(-x0, -y0, w - x0, h - y0))
+    if hom_l is None:
         empty.missing = all_ids
-        empty.score = math.nan if best is None else best[1]
+        empty.score = math.nan if not quads else score
         return empty
-    hom, score = best
+    hom = hom_l
     ni, nj = model.node_shape
     interior = [(c, i, j) for c, i, j in nodes if 2 <= i <= ni - 3 and 2 <= j <= nj - 3]
     fits = {c: f for c, f in _refine(model, img, hom, interior or nodes, half_cap=25.0).items()
@@ -1470,9 +1918,10 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
         ids.append(c)
         uv.append(f.uv)
         sig.append(f.sigma * haze)
-    return OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
-                          np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
-                          float(score))
+    res = OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
+                         np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
+                         float(score))
+    return _oriented(model, img, res, off_xy, (h, w)) if lit else res
 
 
 def corner_summary(result: OpticalCorners) -> dict[str, Any]:
