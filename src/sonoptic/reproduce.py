@@ -156,9 +156,8 @@ def _detect_views(index: int, name: str, truth: Any, images: dict[str, NDArray[n
             v.cameras[cam] = CameraView(res.ids, res.uv, res.sigma_px,
                                         len(res.ids) + len(res.missing))
         sres = detect_sonar_corners(sonar, phantom=phantom)
-    if sres.found:
-        v.sonar = SonarView(sres.ids, sres.bearing_rad, sres.range_m, sres.sigma_bearing_rad,
-                            sres.sigma_range_m)
+    if sres.found:  # with the detector's covariance and the ping (footprint refinement)
+        v.sonar = SonarView.from_detection(sres, frame=sonar)
     return v
 
 
