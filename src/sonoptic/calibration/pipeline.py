@@ -1192,8 +1192,13 @@ MAX_FOOTPRINT_SHIFT_M = 0.15
 MAX_FOOTPRINT_ROTATION_RAD = math.radians(1.0)
 #: The footprint refinement also fits the rotation about the sonar's z axis when the
 #: solve's sigma of it exceeds this many times the footprints' (their yaw carries a
-#: model bias of +0.04-0.1 deg on simulated pings, so only a weak solve gains).
-YAW_REFIT_RATIO = 2.5
+#: model bias of +0.04-0.1 deg on simulated pings, so only a weak solve gains). At 2.5
+#: the 28 article poses (solve sigma ~0.2 deg, footprints' ~0.08 deg) sat on the
+#: threshold and refitted their yaw: the corners' sigma_px moved by up to 20 % (the
+#: blur-aware scaling) and seed 0 went from 0.7 to 2.5 cm through a 0.1 deg yaw and its
+#: 5 m lever into tx (tx within 2 sigma on 8 of 10); at 5 only a solve whose yaw is
+#: several times that bias uncertain (the 1 deg of the weak test) refits it.
+YAW_REFIT_RATIO = 5.0
 
 
 def _rotvec_jacobian(ext: Extrinsics) -> F64:
