@@ -53,6 +53,20 @@ def _all_ids(ph=None):
     return {c for c, _, _ in TargetModel(ph or Phantom()).corner_nodes()}
 
 
+def _detect_both(fr):
+    """Both cameras' detections of a simulated pose, each accounting for every corner:
+    ``(errors against the truth, number of visible corners, [(camera, result, visible)])``."""
+    errs, n_vis, out = [], 0, []
+    for cam in ("camera1", "camera2"):
+        res = detect_optical_corners(fr.images[cam])
+        vis, _inner, err = _score(fr, res, cam)
+        n_vis += len(vis)
+        errs += list(err.values())
+        assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
+        out.append((cam, res, vis))
+    return errs, n_vis, out
+
+
 @pytest.mark.parametrize("k", [0, 1, 2])
 def test_optical_corners_raw_frames(frames, k):
     fr = frames[k]
@@ -202,12 +216,10 @@ def test_optical_corners_hazy_harbour_water():
     for k, pose in poses.items():
         fr = simulate_pose(scene, pose, index=k, seed=3, camera_size=(960, 540),
                            n_elevation_samples=8)
-        for cam in ("camera1", "camera2"):
-            res = detect_optical_corners(fr.images[cam])
-            vis, _inner, err = _score(fr, res, cam)
-            n_vis += len(vis)
-            errs += list(err.values())
-            assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
+        e_k, n_k, dets = _detect_both(fr)
+        errs += e_k
+        n_vis += n_k
+        for cam, res, vis in dets:
             truth = {c["id"]: np.asarray(c["cameras"][cam]["uv"]) for c in vis}
             pulls += [np.abs(uv - truth[cid]) / s
                       for cid, uv, s in zip(res.ids, res.uv, res.sigma_px, strict=True)
@@ -327,13 +339,7 @@ def test_optical_corners_turbid_water_default_path():
     scene = Scene(water=WATER_PRESETS["turbid"])
     fr = simulate_pose(scene, PhantomPose(depth_m=1.2, distance_m=2.5, rotation_deg=0.0),
                        seed=4, camera_size=(960, 540), n_elevation_samples=4)
-    errs, n_vis = [], 0
-    for cam in ("camera1", "camera2"):
-        res = detect_optical_corners(fr.images[cam])
-        vis, _inner, err = _score(fr, res, cam)
-        n_vis += len(vis)
-        errs += list(err.values())
-        assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
+    errs, n_vis, _dets = _detect_both(fr)
     e = np.asarray(errs)
     assert e.size >= 0.9 * n_vis
     assert e.max() < 1.0

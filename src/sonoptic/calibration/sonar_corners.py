@@ -730,14 +730,15 @@ def _hac(jac: F64, e: F64, shape: tuple[int, int], lags: tuple[int, int]) -> F64
     return np.asarray(g.reshape(k, -1) @ fg.reshape(k, -1).T, np.float64)
 
 
-def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
-              all_ids: list[str], none: SonarCorners, size_m: float, *, cell_m: float | None,
-              max_nfev: int, sigma_scale: float, min_gain: float = 40.0) -> SonarCorners:
-    from scipy.optimize import least_squares
-
-    box = coarse.footprint_box(q0)
+def _fine_window(ping: _Ping, coarse: _Stage, box: tuple[int, int, int, int] | None,
+                 cell_m: float | None = None
+                 ) -> tuple[tuple[int, int, int, int], int, int] | None:
+    """The fine stage's window (bins, beams) and cell steps around the footprint ``box``
+    of a pose on the ``coarse`` stage (its sample indices): the box with margins of
+    12 cm and 2.5 beam widths, cells of ``cell_m`` (2 cm) x half a beam width; None when
+    there is no footprint or the window holds fewer than 8 x 8 cells."""
     if box is None:
-        return none
+        return None
     sr_c, sb_c = coarse.step
     ci0, _ci1, cj0, _cj1 = coarse.win
     margin_r = max(1, int(round(0.12 / ping.dr)))
@@ -749,7 +750,19 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
     step_r = max(1, int(round((cell_m or 0.02) / ping.dr)))
     step_b = max(1, int(round(0.5 * ping.bw / ping.db)))
     if (i1 - i0) < 8 * step_r or (j1 - j0) < 8 * step_b:
+        return None
+    return (i0, i1, j0, j1), step_r, step_b
+
+
+def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
+              all_ids: list[str], none: SonarCorners, size_m: float, *, cell_m: float | None,
+              max_nfev: int, sigma_scale: float, min_gain: float = 40.0) -> SonarCorners:
+    from scipy.optimize import least_squares
+
+    fine = _fine_window(ping, coarse, coarse.footprint_box(q0), cell_m)
+    if fine is None:
         return none
+    (i0, i1, j0, j1), step_r, step_b = fine
     st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.01, 2)
     try:
         res = least_squares(st.resid, q0, st.jac, method="trf", x_scale="jac",

@@ -171,20 +171,11 @@ def _pose_stage(frame: SonarFrame, model: TargetModel, rot: F64, t: F64,
     coarse.__class__ = _PoseStage
     assert isinstance(coarse, _PoseStage)
     coarse.rows = _rows(rot, t, np.zeros((1, 6)))
-    box = coarse.footprint_box(np.zeros(4))
-    if box is None:
+    fine = _sc._fine_window(ping, coarse, coarse.footprint_box(np.zeros(4)))
+    if fine is None:
         return None
-    margin_r = max(1, int(round(0.12 / ping.dr)))
-    margin_b = max(1, int(round(2.5 * ping.bw / ping.db)))
-    i0f = max(0, i0 + box[0] * step_r - margin_r)
-    i1f = min(ping.pw.shape[0], i0 + box[1] * step_r + margin_r)
-    j0f = max(0, j0 + box[2] * step_b - margin_b)
-    j1f = min(ping.pw.shape[1], j0 + box[3] * step_b + margin_b)
-    sr = max(1, int(round(0.02 / ping.dr)))
-    sb = max(1, int(round(0.5 * ping.bw / ping.db)))
-    if (i1f - i0f) < 8 * sr or (j1f - j0f) < 8 * sb:
-        return None
-    st = _sc._stage(ping, model, bg, (i0f, i1f, j0f, j1f), sr, sb, 0.01, 2)
+    win, sr, sb = fine
+    st = _sc._stage(ping, model, bg, win, sr, sb, 0.01, 2)
     st.__class__ = _PoseStage
     assert isinstance(st, _PoseStage)
     return st
