@@ -4,6 +4,7 @@ and the honesty of the nonlinear method's uncertainties over many noise seeds.
     python benchmarks/bench_calibration.py [--dataset DIR] [--seeds N] [--skip-detect]
                                            [--sonar-only]
     python benchmarks/bench_calibration.py --auto-seeds N [--cache DIR] [--no-footprint]
+                                           [--footprint-yaw ratio|combine]
 
 Without ``--dataset`` the 28 article poses are simulated into a temporary folder
 (1920x1080, ~40 s). The coverage study calibrates from the true corners plus picking
@@ -40,6 +41,7 @@ from _util import median_ms, print_table  # noqa: E402
 from sonoptic.calibration.model import SonarCalibration  # noqa: E402
 from sonoptic.calibration.optical_corners import detect_optical_corners  # noqa: E402
 from sonoptic.calibration.pipeline import (  # noqa: E402
+    FOOTPRINT_YAW_MODES,
     calibrate_dataset,
     calibrate_observations,
     load_dataset_views,
@@ -132,7 +134,8 @@ def _coverage_table(title: str, results: list[dict], truth_of: list) -> None:
               f"{worst[p]:>8.3f} {unit}")
 
 
-def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True) -> None:
+def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
+                  footprint_yaw: str = "ratio") -> None:
     """Coverage of the fully automatic path over simulated seeds (detections cached)."""
     import pickle
 
@@ -172,7 +175,8 @@ def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True) -> None:
                                  n_beams=s["n_beams"], fov_rad=math.radians(s["fov_deg"]))
         t0 = time.perf_counter()
         res = calibrate_observations(views, phantom, sizes, sonar=sonar, truth=truth,
-                                     footprint_refine=footprint).to_json()
+                                     footprint_refine=footprint,
+                                     footprint_yaw=footprint_yaw).to_json()
         dt = time.perf_counter() - t0
         results.append(res)
         truths.append(truth)
@@ -195,13 +199,17 @@ def main() -> None:
     ap.add_argument("--no-footprint", action="store_true",
                     help="--auto-seeds without the camera-informed footprint refinement of "
                          "the translation (the corners-only solve)")
+    ap.add_argument("--footprint-yaw", default="ratio", choices=FOOTPRINT_YAW_MODES,
+                    help="--auto-seeds: the footprint refinement's yaw, held unless the "
+                         "solve's is weak (ratio) or combined with the solve's (combine)")
     ap.add_argument("--auto-seeds", type=int, default=0,
                     help="coverage of the automatic path over this many simulated seeds")
     ap.add_argument("--cache", default="/tmp/sonoptic-bench-calibration",
                     help="folder for the --auto-seeds datasets and their cached detections")
     args = ap.parse_args()
     if args.auto_seeds:
-        auto_coverage(args.auto_seeds, Path(args.cache), footprint=not args.no_footprint)
+        auto_coverage(args.auto_seeds, Path(args.cache), footprint=not args.no_footprint,
+                      footprint_yaw=args.footprint_yaw)
         return
     tmp = None
     if args.dataset:

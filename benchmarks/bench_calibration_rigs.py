@@ -41,6 +41,7 @@ import numpy as np  # noqa: E402
 
 from sonoptic.calibration.model import SonarCalibration  # noqa: E402
 from sonoptic.calibration.pipeline import (  # noqa: E402
+    FOOTPRINT_YAW_MODES,
     CameraView,
     View,
     calibrate_observations,
@@ -177,7 +178,7 @@ def _row(label: str, res: dict[str, Any], cam: str) -> str:
 
 
 def run(name: str, cache: Path, seed: int, size: tuple[int, int] | None,
-        dump: bool = False) -> None:
+        dump: bool = False, footprint_yaw: str = "ratio") -> None:
     scene, poses = RIGS[name]()
     ds = cache / (f"{name}_seed{seed}" + ("" if size is None else f"_{size[0]}x{size[1]}"))
     if not (ds / "manifest.json").is_file():
@@ -218,7 +219,8 @@ def run(name: str, cache: Path, seed: int, size: tuple[int, int] | None,
             t0 = time.perf_counter()
             try:
                 out[method] = (calibrate_observations(vs, phantom, sizes, sonar=sonar,
-                                                      truth=truth, method=method).to_json(),
+                                                      truth=truth, method=method,
+                                                      footprint_yaw=footprint_yaw).to_json(),
                                time.perf_counter() - t0)
             except Exception as exc:  # noqa: BLE001 - a benchmark reports and goes on
                 print(f"  {label}, {method}: {type(exc).__name__}: {exc}")
@@ -236,12 +238,16 @@ def main() -> None:
     ap.add_argument("--size", default=None, help="camera size WxH (default: the rig's)")
     ap.add_argument("--dump", action="store_true",
                     help="keep the detected views in DATASET/views.pkl (for profiling)")
+    ap.add_argument("--footprint-yaw", default="ratio", choices=FOOTPRINT_YAW_MODES,
+                    help="the footprint refinement's yaw: held unless the solve's is weak "
+                         "(ratio) or combined with the solve's (combine)")
     a = ap.parse_args()
     size = tuple(int(x) for x in a.size.split("x")) if a.size else None
     for name in a.rigs.split(","):
         if name not in RIGS:
             ap.error(f"--rigs: unknown rig {name!r}; expected some of {sorted(RIGS)}")
-        run(name, Path(a.cache), a.seed, size, a.dump)  # type: ignore[arg-type]
+        run(name, Path(a.cache), a.seed, size, a.dump,  # type: ignore[arg-type]
+            a.footprint_yaw)
 
 
 if __name__ == "__main__":

@@ -149,3 +149,84 @@ def test_pipeline_footprint_refine_fits_a_weak_yaw(twelve):
     err = e.translation_m - t_true
     assert np.all(np.abs(err) < 3 * sd[3:]), (err, sd)
     assert np.degrees(sd[:3]).min() < 0.5  # the fitted yaw's sigma, not the solve's 1 deg
+
+
+def test_rotation_prior_combines_the_yaw_by_both_covariances(pings):
+    """The footprints' yaw combined with a second estimate: a precise one keeps it, a
+    weak one leaves the footprints', the combined variance is below both."""
+    frames = [fr.sonar for fr in pings]
+    truth = [_truth_pose(fr) for fr in pings]
+    q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, np.radians(0.3)]))[0])
+    poses = [(q @ r, q @ t) for r, t in truth]
+    corr = fit_footprint_correction(frames, poses, phantom=Phantom(),
+                                    free=(False, False, True, True, True, True))
+    var_fp = corr.covariance[0, 0]
+    held = np.radians(0.1) ** 2
+    weak = np.diag([held, held, 1.0])
+    d, cov, cross, k = corr.with_rotation_prior(weak)
+    np.testing.assert_allclose(d, corr.params, atol=1e-6)
+    np.testing.assert_allclose(cov, corr.covariance + corr.lever @ (held * np.eye(2))
+                               @ corr.lever.T, rtol=1e-4, atol=1e-12)
+    assert cross.shape == (4, 2) and abs(k[0]) < 1e-3
+    tight = np.diag([held, held, np.radians(1e-4) ** 2])
+    d, cov, _cross, k = corr.with_rotation_prior(tight)
+    assert abs(d[2]) < np.radians(1e-3) and abs(k[0] - 1.0) < 1e-3
+    assert cov[0, 0] < 1.01 * np.radians(1e-4) ** 2
+    # equal variances: the combined yaw is halfway, its variance below both
+    same = np.diag([0.0, 0.0, var_fp])
+    d, cov, _cross, k = corr.with_rotation_prior(same)
+    assert abs(d[2] - 0.5 * corr.params[2]) < 1e-9 and abs(k[0] - 0.5) < 1e-9
+    assert cov[0, 0] < 0.51 * var_fp
+    with pytest.raises(CalibrationError, match="prior_cov"):
+        corr.with_rotation_prior(np.eye(2))
+    held_only = fit_footprint_correction(frames, poses, phantom=Phantom())
+    with pytest.raises(CalibrationError, match="axis"):
+        held_only.with_rotation_prior(weak)
+
+
+def test_pipeline_footprint_refine_combines_the_yaw(twelve):
+    """``footprint_yaw="combine"``: a solve 0.3 deg off in yaw with a 0.3 deg sigma (the
+    ratio rule holds it: not 5x the footprints') gets the yaw combined with the
+    footprints' and ends within 3 sigma of the truth, its sigma below the solve's."""
+    from sonoptic.calibration.model import Extrinsics
+    from sonoptic.calibration.pipeline import _footprint_refine, calibrate_observations
+
+    views, truth = twelve
+    q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, np.radians(0.3)]))[0])
+    ph = {i: (q @ r, q @ t) for i, (r, t) in enumerate(truth)}
+    t_true = np.array([0.3, 0.1, -0.05])
+    r_true = Extrinsics.from_camera_euler(0.0, 0.0, 0.0, t_true).rotation
+    cov = np.diag(np.r_[np.radians([0.3, 0.3, 0.3]) ** 2, np.full(3, 0.02 ** 2)])
+    ext = Extrinsics(q @ r_true, q @ t_true, cov)
+    held = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    assert held is not None and held[2]["free"] == ["tx", "ty", "tz"]
+    out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "combine")
+    assert out is not None
+    exts, _ph2, info = out
+    assert info["free"] == ["rz", "tx", "ty", "tz"] and 0.5 < info["footprint_yaw_weight"] < 1
+    e = exts["cam"]
+    rv = np.asarray(cv2.Rodrigues(e.rotation @ r_true.T)[0]).reshape(3)
+    sd = np.sqrt(np.diag(e.covariance))
+    assert abs(np.degrees(rv[2])) < 0.2, (info, rv)  # the solve: 0.3 deg
+    assert abs(rv[2]) < 3 * sd[:3].max() and np.degrees(sd[:3]).min() < 0.3
+    err = e.translation_m - t_true
+    assert np.all(np.abs(err) < 3 * sd[3:]), (err, sd)
+    with pytest.raises(CalibrationError, match="footprint_yaw"):
+        calibrate_observations([], Phantom(), {}, footprint_yaw="always")
+
+
+def test_footprint_correction_recentres_its_stages(twelve):
+    """One fit is anchored to its start (each ping's window and weights are built at the
+    starting poses): from a start 0.3 deg off in yaw it does not come back; refits with
+    the stages rebuilt at the corrected poses do."""
+    views, truth = twelve
+    frames = [v.sonar.frame for v in views]
+    q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, np.radians(0.3)]))[0])
+    poses = [(q @ r, q @ t) for r, t in truth]
+    free = (False, False, True, True, True, True)
+    one = fit_footprint_correction(frames, poses, phantom=Phantom(), free=free)
+    again = fit_footprint_correction(frames, poses, phantom=Phantom(), free=free, recentre=3)
+    err_one = abs(np.degrees(one.params[2]) + 0.3)
+    err_again = abs(np.degrees(again.params[2]) + 0.3)
+    assert err_again < 0.2 and err_again < err_one - 0.1, (err_one, err_again)
+    assert again.n_eval > one.n_eval and again.free.tolist() == list(free)

@@ -1191,14 +1191,24 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
 MAX_FOOTPRINT_SHIFT_M = 0.15
 MAX_FOOTPRINT_ROTATION_RAD = math.radians(1.0)
 #: The footprint refinement also fits the rotation about the sonar's z axis when the
-#: solve's sigma of it exceeds this many times the footprints' (their yaw carries a
-#: model bias of +0.04-0.1 deg on simulated pings, so only a weak solve gains). At 2.5
-#: the 28 article poses (solve sigma ~0.2 deg, footprints' ~0.08 deg) sat on the
-#: threshold and refitted their yaw: the corners' sigma_px moved by up to 20 % (the
-#: blur-aware scaling) and seed 0 went from 0.7 to 2.5 cm through a 0.1 deg yaw and its
-#: 5 m lever into tx (tx within 2 sigma on 8 of 10); at 5 only a solve whose yaw is
-#: several times that bias uncertain (the 1 deg of the weak test) refits it.
+#: solve's sigma of it exceeds this many times the footprints' (``footprint_yaw="ratio"``,
+#: the default). The footprints' yaw is not biased (at the 28 article poses' true plate
+#: poses, fitted with the translation: noise-free +0.006 deg at 200 elevation samples,
+#: +0.02 deg at 24; the five datasets' own pings +0.16, +0.06, 0.00, -0.05, -0.05 deg,
+#: sigma 0.08-0.09 deg) but hardly better than the solve's (errors RMS ~0.08 deg on
+#: both): it trades with tx along the plates' 4.7-6.2 m ranges. At 2.5 the article poses
+#: (solve sigma 0.19-0.30 deg, 3-4x its actual errors) refitted their yaw and seed 0
+#: went to 2.5 cm through its pings' +0.16 deg (tx at 2.1 sigma); at 5 only a solve
+#: whose yaw is several times the footprints' uncertain (the 1 deg of the weak test)
+#: refits it.
 YAW_REFIT_RATIO = 5.0
+#: ``footprint_yaw`` modes of the refinement: ``"ratio"`` (see :data:`YAW_REFIT_RATIO`)
+#: or ``"combine"``: always fit the yaw with the translation and combine it with the
+#: solve's by both covariances (``FootprintCorrection.with_rotation_prior``).
+FOOTPRINT_YAW_MODES = ("ratio", "combine")
+#: Re-centrings of the footprint fit in the ``"combine"`` mode (its stages rebuilt at the
+#: corrected poses: one fit is anchored to its starting yaw).
+FOOTPRINT_RECENTRE = 3
 
 
 def _rotvec_jacobian(ext: Extrinsics) -> F64:
@@ -1217,7 +1227,7 @@ def _rotvec_jacobian(ext: Extrinsics) -> F64:
 
 
 def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]],
-                      views: Sequence[View], phantom: Phantom
+                      views: Sequence[View], phantom: Phantom, yaw: str = "ratio"
                       ) -> tuple[dict[str, Extrinsics], dict[int, tuple[F64, F64]],
                                  dict[str, Any]] | None:
     """The camera -> sonar transforms corrected by the raw pings' footprints
@@ -1240,27 +1250,43 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
     try:
         frames = [v.sonar.frame for v in use if v.sonar is not None]
         plates = [ph[v.index] for v in use]
-        # a weak solve's rotation about the sonar's vertical (its yaw) moves the plates
-        # sideways through a 5 m lever: when the footprints hold it clearly better, it
-        # is fitted too
-        sd_solve = max((math.sqrt(max(float((_rotvec_jacobian(e) @ e.covariance[:3, :3]
-                                             @ _rotvec_jacobian(e).T)[2, 2]), 0.0))
-                        for e in exts.values() if e.covariance is not None), default=0.0)
-        corr = fit_footprint_correction(frames, plates, phantom=phantom,
-                                        yaw_sigma_rad=sd_solve, yaw_ratio=YAW_REFIT_RATIO)
+        # the solve's rotation-vector covariance per camera
+        c_rot = {c: (_rotvec_jacobian(e) @ np.asarray(e.covariance, np.float64)[:3, :3]
+                     @ _rotvec_jacobian(e).T) for c, e in exts.items()
+                 if e.covariance is not None}
+        combine = yaw == "combine" and bool(c_rot)
+        if combine:
+            corr = fit_footprint_correction(frames, plates, phantom=phantom,
+                                            free=(False, False, True, True, True, True),
+                                            recentre=FOOTPRINT_RECENTRE)
+            # one common correction: the gain of the camera whose yaw is least certain
+            ref = max(c_rot, key=lambda c: float(c_rot[c][2, 2]))
+            d, _cf, _cx, gain = corr.with_rotation_prior(c_rot[ref])
+        else:
+            # a weak solve's rotation about the sonar's vertical (its yaw) moves the
+            # plates sideways through a 5 m lever: when the footprints hold it clearly
+            # better, it is fitted too
+            sd_solve = max((math.sqrt(max(float(c[2, 2]), 0.0)) for c in c_rot.values()),
+                           default=0.0)
+            corr = fit_footprint_correction(frames, plates, phantom=phantom,
+                                            yaw_sigma_rad=sd_solve,
+                                            yaw_ratio=YAW_REFIT_RATIO)
+            d, gain = corr.params, np.zeros(int(corr.free.sum()))
     except (CalibrationError, np.linalg.LinAlgError, ValueError) as err:
         import warnings
 
         warnings.warn(f"footprint refinement skipped: {err}", UserWarning, stacklevel=3)
         return None
-    d = corr.params
     fr = corr.free
     if (not np.all(np.isfinite(d)) or not fr[3:].all()
             or np.linalg.norm(d[3:]) > MAX_FOOTPRINT_SHIFT_M
             or np.linalg.norm(d[:3]) > MAX_FOOTPRINT_ROTATION_RAD
             or corr.cost > corr.cost_start):
         return None
-    q_rot, tau = corr.rotation, corr.translation_m
+    from scipy.spatial.transform import Rotation
+
+    q_rot = np.asarray(Rotation.from_rotvec(d[:3]).as_matrix(), np.float64)
+    tau = d[3:]
     held = np.nonzero(~fr)[0]  # rotation components only (the translation is free)
     free = np.nonzero(fr)[0]
     out: dict[str, Extrinsics] = {}
@@ -1272,12 +1298,16 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
             j_old = _rotvec_jacobian(e)
             c_ww = j_old @ np.asarray(e.covariance, np.float64)[:3, :3] @ j_old.T
             c_h = c_ww[np.ix_(held, held)]
-            lev = corr.lever
+            if combine:
+                _d, c_ff, c_fh, _k = corr.with_rotation_prior(c_ww, gain)
+            else:
+                c_ff = corr.covariance + corr.lever @ c_h @ corr.lever.T
+                c_fh = corr.lever @ c_h
             cu = np.zeros((6, 6))  # errors of (rotation vector, plate-pose translation)
             cu[np.ix_(held, held)] = c_h
-            cu[np.ix_(free, free)] = corr.covariance + lev @ c_h @ lev.T
-            cu[np.ix_(free, held)] = lev @ c_h
-            cu[np.ix_(held, free)] = (lev @ c_h).T
+            cu[np.ix_(free, free)] = c_ff
+            cu[np.ix_(free, held)] = c_fh
+            cu[np.ix_(held, free)] = c_fh.T
             t_c = new.translation_m
             m = np.zeros((6, 6))
             m[:3, :3] = np.linalg.inv(_rotvec_jacobian(new))
@@ -1296,6 +1326,10 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
             "sigma": {names[i]: float(math.degrees(sd[k]) if i < 3 else sd[k])
                       for k, i in enumerate(free)},
             "cost_start": corr.cost_start, "cost": corr.cost, "converged": corr.converged}
+    if combine:
+        # the footprints' own yaw and its share in the combined one (1 - K_rz)
+        info["footprint_rotation_deg"] = np.degrees(corr.params[:3]).tolist()
+        info["footprint_yaw_weight"] = float(1.0 - gain[int(np.sum(fr[:2]))])
     return out, ph2, info
 
 
@@ -1318,6 +1352,7 @@ def calibrate_observations(
     rig_name: str = "rig",
     truth: RigCalibration | None = None,
     footprint_refine: bool = True,
+    footprint_yaw: str = "ratio",
 ) -> CalibrationResult:
     """Calibrate from observations (see the module notes for both methods).
 
@@ -1326,7 +1361,10 @@ def calibrate_observations(
     :func:`load_dataset_views` does for detected corners), refit the camera -> sonar
     translation to all pings' footprints with the plate poses the cameras give
     (:func:`~sonoptic.calibration.sonar_direct.fit_footprint_correction`; summary key
-    ``sonar.footprint_refinement``).
+    ``sonar.footprint_refinement``). ``footprint_yaw``: how its rotation about the sonar's
+    z axis is treated, one of :data:`FOOTPRINT_YAW_MODES` (``"ratio"``: held unless the
+    solve's is :data:`YAW_REFIT_RATIO` times less certain; ``"combine"``: fitted and
+    combined with the solve's by both covariances).
 
     Raises
     ------
@@ -1336,6 +1374,9 @@ def calibrate_observations(
     """
     if method not in METHODS:
         raise CalibrationError(f"method: expected one of {list(METHODS)}, got {method!r}")
+    if footprint_yaw not in FOOTPRINT_YAW_MODES:
+        raise CalibrationError(f"footprint_yaw: expected one of {list(FOOTPRINT_YAW_MODES)}, "
+                               f"got {footprint_yaw!r}")
     footprint_info: dict[str, Any] | None = None
     model = TargetModel(phantom)
     sonar = sonar or SonarCalibration()
@@ -1410,7 +1451,7 @@ def calibrate_observations(
             exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits,
                                                     poses, frozen)
             if footprint_refine:
-                refined = _footprint_refine(exts, ph_poses, views, phantom)
+                refined = _footprint_refine(exts, ph_poses, views, phantom, footprint_yaw)
                 if refined is not None:
                     exts, ph_poses, footprint_info = refined
     else:

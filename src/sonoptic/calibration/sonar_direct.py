@@ -48,10 +48,13 @@ F64 = NDArray[np.float64]
 #: from the first solve (its uncertainty is propagated, see ``lever``). Measured on
 #: fresh renders of the 28 article poses with the true plate poses (5 noise seeds, the
 #: simulator at 200 elevation samples): the translation alone has tz errors of
-#: 0.0-0.8 cm and tx, ty <= 0.4 cm; fitting the rotation about the sonar's z axis too
-#: biased it by +0.04 deg (noise-free) to +0.07-0.12 deg, and tx by +0.7 cm; the one about
-#: x (pitch, which moves the far plates' heights through a 5-6 m lever) gave 0.3 deg
-#: errors.
+#: 0.0-0.8 cm and tx, ty <= 0.4 cm. The rotation about the sonar's z axis fitted with
+#: the translation is not biased there (noise-free +0.006 deg at 200 elevation samples,
+#: +0.02 deg at 24; with speckle and noise -0.06..+0.03 deg over 6 renders and -0.05..
+#: +0.16 deg on the five article datasets' own pings, sigma 0.08-0.09 deg) but weak: it
+#: trades with tx along the plates' 4.7-6.2 m ranges, and one fit is anchored to its
+#: start (see ``recentre``). The one about x (pitch, which moves the far plates' heights
+#: through a 5-6 m lever) gave 0.3 deg errors.
 DEFAULT_FREE = (False, False, False, True, True, True)
 
 #: Factor on the footprint fit's standard deviations: the detector's measured factor for
@@ -119,6 +122,82 @@ class FootprintCorrection:
         hi = np.linalg.pinv(self.hessian[np.ix_(m, m)])
         c = hi @ self.meat[np.ix_(m, m)] @ hi * INFLATION ** 2
         return np.asarray(0.5 * (c + c.T), np.float64)
+
+    def with_rotation_prior(self, prior_cov: F64, gain: F64 | None = None, *, axis: int = 2
+                            ) -> tuple[F64, F64, F64, F64]:
+        """Combine the fitted rotation component ``axis`` with the current transform's.
+
+        The current transform is a second estimate of that component: correction 0 with
+        the error covariance ``prior_cov`` ``(3, 3)`` of its rotation vector (sonar
+        frame; the held components' block is the one :attr:`lever` propagates, and the
+        cross terms count). The combination is the linear minimum-variance update of all
+        fitted parameters by the difference of the two estimates (a Kalman update with
+        correlated errors [2]_): ``theta' = theta - K theta[axis]``, ``K = cov(e, y) /
+        var(y)`` with ``e`` the fitted parameters' errors ``n + lever e_held`` (``n``:
+        :attr:`covariance`) and ``y = e[axis] - e_prior``. A precise prior keeps the
+        component (and moves the translation to its conditional best), a weak one
+        leaves the footprints' value.
+
+        Parameters
+        ----------
+        prior_cov : ndarray (3, 3)
+            Error covariance of the current transform's rotation vector.
+        gain : ndarray (n_free,), optional
+            Use this ``K`` (one common correction for several cameras: the gain of one,
+            the covariance of each) instead of the optimal one for ``prior_cov``.
+        axis : int
+            The combined rotation component (2: about the sonar's z axis); it must be
+            fitted.
+
+        Returns
+        -------
+        params : ndarray (6,)
+            The combined correction.
+        cov_free : ndarray (n_free, n_free)
+            Error covariance of the fitted parameters after the combination.
+        cov_free_held : ndarray (n_free, n_held)
+            Their cross covariance with the held rotation components' errors.
+        gain : ndarray (n_free,)
+            ``K``.
+
+        References
+        ----------
+        .. [2] R. E. Kalman, "A new approach to linear filtering and prediction
+           problems", J. Basic Eng. 82, 1960.
+        """
+        fr = np.asarray(self.free, bool)
+        if not (0 <= axis < 3) or not fr[axis]:
+            raise CalibrationError(f"axis: expected a fitted rotation component, got {axis!r} "
+                                   f"(free {fr.tolist()})")
+        c = np.asarray(prior_cov, np.float64)
+        if c.shape != (3, 3) or not np.all(np.isfinite(c)):
+            raise CalibrationError(f"prior_cov: expected a finite (3, 3) matrix, got shape "
+                                   f"{c.shape}")
+        held = np.nonzero(~fr[:3])[0]
+        if np.any(~fr[3:]):
+            raise CalibrationError("with_rotation_prior: the translation must be fitted")
+        u = int(np.sum(fr[:axis]))  # index of the component among the fitted ones
+        n = int(fr.sum())
+        lev = np.asarray(self.lever, np.float64).reshape(n, held.size)
+        idx = np.r_[held, axis]
+        cw = c[np.ix_(idx, idx)]  # (held..., axis) errors of the current transform
+        c_hh, c_hz = cw[:-1, :-1], cw[:-1, -1]
+        s_tot = self.covariance + lev @ c_hh @ lev.T
+        if gain is None:
+            cey = s_tot[:, u] - lev @ c_hz
+            var_y = float(s_tot[u, u] + cw[-1, -1] - 2.0 * (lev @ c_hz)[u])
+            k = cey / var_y if var_y > 0 else np.zeros(n)
+        else:
+            k = np.asarray(gain, np.float64).reshape(n)
+        a = np.eye(n)
+        a[:, u] -= k
+        b = np.concatenate([a @ lev, k[:, None]], axis=1)  # on (e_held, e_prior)
+        cov = a @ self.covariance @ a.T + b @ cw @ b.T
+        cross = b @ cw[:, :-1]
+        theta = self.params[fr] - k * self.params[axis]
+        params = np.zeros(6)
+        params[fr] = theta
+        return params, np.asarray(0.5 * (cov + cov.T), np.float64), np.asarray(cross), k
 
     @property
     def rotation(self) -> F64:
@@ -193,6 +272,7 @@ def fit_footprint_correction(
     speckle_weights: bool = True,
     yaw_sigma_rad: float | None = None,
     yaw_ratio: float = 2.5,
+    recentre: int = 0,
 ) -> FootprintCorrection:
     """Fit a rigid correction of the sonar-frame plate poses to the pings' footprints.
 
@@ -224,8 +304,113 @@ def fit_footprint_correction(
         The current transform's standard deviation of the rotation about the sonar's z
         axis: when it exceeds ``yaw_ratio`` times the footprints' own (their sandwich
         at the start, times :data:`INFLATION`), that rotation is fitted too (``free``
-        gains ``rz``). The footprints' yaw carries a model bias of +0.04-0.1 deg on
-        simulated pings, so only a weak solve gains. None: ``free`` as given.
+        gains ``rz``). The footprints' yaw is about as uncertain as a good solve's
+        (0.08-0.09 deg on the 28 article poses), so only a weak solve gains. None:
+        ``free`` as given.
+
+    recentre : int
+        Up to this many refits with the footprint windows, cells and weights rebuilt
+        at the corrected poses (stopping when a refit moves the plates by < 1 mm and
+        the rotation by < 0.005 deg); the result is the composed correction, its
+        covariance and lever those of the last fit. Each ping's stage (window around
+        the predicted footprint, noise and speckle weights) is built at the starting
+        poses, which anchors one fit to its start: on 12 simulated pings a start 0.3 deg
+        off in yaw came back to +0.36 / -0.15 deg (speckle weights) and to +0.07 /
+        +0.01 deg after 3 re-centrings (noise weights).
+
+    Returns
+    -------
+    FootprintCorrection
+        ``cost_start`` and ``cost`` are the first fit's (before and after).
+
+    Raises
+    ------
+    CalibrationError
+        Different numbers of frames and poses, a malformed pose, no free parameter, or
+        fewer than 3 pings whose predicted plate lies in the fan.
+
+    References
+    ----------
+    .. [1] W. K. Newey, K. D. West, Econometrica 55, 1987.
+    """
+    from scipy.spatial.transform import Rotation
+
+    corr = _fit_once(frames, poses, phantom=phantom, tilt_deg=tilt_deg, free=free,
+                     max_nfev=max_nfev, scan_m=scan_m, speckle_weights=speckle_weights,
+                     yaw_sigma_rad=yaw_sigma_rad, yaw_ratio=yaw_ratio)
+    q_tot = Rotation.from_rotvec(corr.params[:3]).as_matrix()
+    t_tot = corr.params[3:].copy()
+    n_eval = corr.n_eval
+    last = corr
+    for _ in range(max(0, int(recentre))):
+        step_t = float(np.linalg.norm(last.params[3:]))
+        step_r = float(np.linalg.norm(last.params[:3]))
+        if step_t < 1e-3 and step_r < math.radians(0.005):
+            break
+        moved = [(q_tot @ np.asarray(r, np.float64),
+                  q_tot @ np.asarray(t, np.float64).reshape(-1) + t_tot) for r, t in poses]
+        last = _fit_once(frames, moved, phantom=phantom, tilt_deg=tilt_deg,
+                         free=[bool(f) for f in corr.free],
+                         max_nfev=max_nfev, scan_m=scan_m, speckle_weights=speckle_weights)
+        q2 = Rotation.from_rotvec(last.params[:3]).as_matrix()
+        q_tot = q2 @ q_tot
+        t_tot = q2 @ t_tot + last.params[3:]
+        n_eval += last.n_eval
+    if last is corr:
+        return corr
+    params = np.r_[Rotation.from_matrix(q_tot).as_rotvec(), t_tot]
+    params[:3][~corr.free[:3]] = 0.0  # compositions of the fitted rotation only
+    return FootprintCorrection(params, corr.free, last.covariance, last.lever, last.n_pings,
+                               corr.cost_start, corr.cost, n_eval, last.converged,
+                               last.hessian, last.meat)
+
+
+def _fit_once(
+    frames: Sequence[SonarFrame],
+    poses: Sequence[tuple[F64, F64]],
+    *,
+    phantom: Phantom | TargetModel | None = None,
+    tilt_deg: float | None = None,
+    free: Sequence[bool] = DEFAULT_FREE,
+    max_nfev: int = 40,
+    scan_m: float = 0.08,
+    speckle_weights: bool = True,
+    yaw_sigma_rad: float | None = None,
+    yaw_ratio: float = 2.5,
+) -> FootprintCorrection:
+    """Fit a rigid correction of the sonar-frame plate poses to the pings' footprints.
+
+    Parameters
+    ----------
+    frames : sequence of SonarFrame
+        One raw ping per view.
+    poses : sequence of (rotation (3, 3), translation (3,))
+        Each view's plate pose in the sonar frame (target -> sonar, the target's plane
+        ``z = 0`` with its centre at the origin), as the cameras and the current camera
+        -> sonar transform give it.
+    phantom : Phantom or TargetModel, optional
+        The target (default: the simulator's default phantom).
+    tilt_deg : float, optional
+        Sonar tilt, as for :func:`~sonoptic.calibration.sonar_corners.detect_sonar_corners`
+        (only the echo windows depend on it here: the plate's orientation is given).
+    free : sequence of 6 bool
+        Which of ``(rx, ry, rz, tx, ty, tz)`` to fit (default :data:`DEFAULT_FREE`).
+    max_nfev : int
+        Iterations of the least-squares solve.
+    scan_m : float
+        Half-width of the initial scan of ``tz`` (steps of 2 cm).
+    speckle_weights : bool
+        Weight each ping's residuals (already over its noise level) down by its speckle
+        correlation's inflation of the translation's variance (mean over tx, ty, tz of
+        the speckle-correlated over the independent-noise variance, at least 1), so that
+        pings count by their effective information; otherwise by their noise level only.
+    yaw_sigma_rad, yaw_ratio : float
+        The current transform's standard deviation of the rotation about the sonar's z
+        axis: when it exceeds ``yaw_ratio`` times the footprints' own (their sandwich
+        at the start, times :data:`INFLATION`), that rotation is fitted too (``free``
+        gains ``rz``). The footprints' yaw is about as uncertain as a good solve's
+        (0.08-0.09 deg on the 28 article poses), so only a weak solve gains. None:
+        ``free`` as given.
 
     Returns
     -------
