@@ -990,7 +990,8 @@ def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
                *, sigma: float | None = None, sigma_init: float = 1.5, step: float = 1.0,
-               iters: int = 5, along: int = 2) -> tuple[F64, F64, F64, F64]:
+               iters: int = 5, along: int = 2, ramp: bool = False
+               ) -> tuple[F64, F64, F64, F64]:
     """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
 
     ``init`` (N, K) holds the starting edge offsets (the first one is the edge sought,
@@ -999,7 +1000,10 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     ``a``, ``b_k`` are per channel. Levenberg-Marquardt, vectorized over the profiles.
     Returns the first offset, its standard error, the contrast-to-noise ratio of the
     first edge and the blur (all (N,)); ``sigma`` fixes the blur (else it is fitted,
-    from ``sigma_init``).
+    from ``sigma_init``). With ``ramp``, a lighting gradient across the window is
+    modelled too: per channel ``r s`` and per edge ``c_k`` times the blurred image of a
+    lit step's slope, ``z Phi(z) + phi(z)`` with ``z = (s - s_k) / sigma`` (the
+    convolution of ``s H(s)`` with the Gaussian, over ``sigma``).
     """
     from scipy.special import ndtr
 
@@ -1007,8 +1011,9 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
     w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
     col = _profile_colours(img, centre, normal, s, along)
-    n_lin = 1 + 2 * k_e
+    n_lin = 1 + 2 * k_e + (1 + k_e if ramp else 0)
     n_par = 3 * n_lin + k_e + 1
+    s_ramp = s / max(float(np.abs(s).max()), 1.0)
     sharp = 0.5  # the unblurred part of an edge (backscatter veil, pixel footprint)
 
     def design(theta: F64) -> tuple[F64, F64, F64, F64]:
@@ -1018,7 +1023,14 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         z0 = ds / sharp
         dens = np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
         dens0 = np.exp(-0.5 * z0 * z0) / math.sqrt(2 * math.pi)
-        x = np.concatenate([np.ones((n, s.size, 1)), ndtr(z), ndtr(z0)], axis=2)
+        parts = [np.ones((n, s.size, 1)), ndtr(z), ndtr(z0)]
+        if ramp:
+            # a lighting gradient across the window: a + r s on the near side, and on
+            # the far side the blurred image of the lit step's own slope,
+            # G * (s H(s)) / sigma = z Phi(z) + phi(z) per edge
+            parts.append(np.broadcast_to(s_ramp[None, :, None], (n, s.size, 1)))
+            parts.append(z * parts[1] + dens)
+        x = np.concatenate(parts, axis=2)
         return x, dens, z, dens0
 
     def linear(x: F64) -> F64:
@@ -1043,11 +1055,17 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         # Jacobian projected off the span of the per-channel levels (Kaufman)
         sig = np.exp(theta[:, -1])[:, None, None]
         b = lin[:, 1:1 + k_e, :]                                       # (N, K, 3) blurred
-        c0 = lin[:, 1 + k_e:, :]                                       # (N, K, 3) sharp
+        c0 = lin[:, 1 + k_e:1 + 2 * k_e, :]                            # (N, K, 3) sharp
         jt = -((dens / sig)[:, :, :, None] * b[:, None, :, :]
                + (dens0 / sharp)[:, :, :, None] * c0[:, None, :, :])   # (N, S, K, 3)
+        if ramp:
+            slope = lin[:, 2 + 2 * k_e:, :]                            # (N, K, 3)
+            cdf = x[:, :, 1:1 + k_e]
+            jt = jt - (cdf / sig)[:, :, :, None] * slope[:, None, :, :]
         if not sigma:
             js = -np.einsum("nsk,nkc->nsc", dens * z, b)[:, :, None, :]
+            if ramp:
+                js = js - np.einsum("nsk,nkc->nsc", z * cdf, slope)[:, :, None, :]
             jt = np.concatenate([jt, js], axis=2)                      # (N, S, K+1, 3)
         xw = x * w[:, :, None]
         xtx = np.transpose(xw, (0, 2, 1)) @ x + 1e-7 * np.eye(n_lin)
@@ -1316,6 +1334,17 @@ _MAX_BLUR_PX = 40.0
 #: blur: a blurred step needs about +-3 sigma to show both of its levels, and a profile
 #: closer than ~2.5 sigma to a corner already sees the crossing edge.
 _CAP_BLURS, _MARGIN_BLURS = 3.0, 2.5
+#: Bounds of those windows and gaps (and of the blur probe's windows) in plates.
+_CAP_PLATES, _MARGIN_PLATES, _PROBE_CAP_PLATES = 0.4, 0.3, 0.4
+#: From this edge blur (sigma, px, of the previous pass) on, the single-edge and
+#: multi-edge profile fits also model a lighting gradient across the window (turbid
+#: water: blur 10-20 px, the rig's lights falling off across the phantom). A blurred
+#: lit step ``G * ((l0 + l1 s) H(s - s0))`` is not a blurred step plus a ramp: its
+#: slope term shifts the apparent edge by ``sigma**2 l1 / l0`` (a few tenths of a pixel
+#: at 15 px blur), which the constant-level model took for the edge. The tank and
+#: harbour sets never reach it (their corners are bit-identical with and without).
+#: Measured in docs/calibration.md (Known limits, turbid water).
+_RAMP_ABOVE = 8.0
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -1498,6 +1527,7 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         # single edges first, free blur; the image's blur then fixes the blur of the
         # profiles holding two close edges (a narrow frame band is otherwise ambiguous)
         blur: float | None = None
+        ramp = blur_init is not None and blur_init >= _RAMP_ABOVE
         for k in np.unique(k_of):
             sel = np.flatnonzero(k_of == k)
             start = init_a[sel, :k]
@@ -1509,7 +1539,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             else:
                 o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
                                           start, sigma=blur if k > 1 else None,
-                                          sigma_init=blur_init or 1.5, along=along)
+                                          sigma_init=blur_init or 1.5, along=along,
+                                          ramp=ramp)
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
@@ -1884,11 +1915,11 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             # allow: hazy water blurs them more than windows sized for a plate hold
             # (forward scattering grows with distance; a blur measured in too narrow a
             # window comes out too small)
-            _, blur = grid(0.4 * plate_px, 0.3 * plate_px, probe=True)
+            _, blur = grid(_PROBE_CAP_PLATES * plate_px, 0.3 * plate_px, probe=True)
         if _widen(blur, cap, margin):
             assert blur is not None
-            cap = float(min(max(cap0, _CAP_BLURS * blur), 0.4 * plate_px))
-            margin = float(min(max(margin0, _MARGIN_BLURS * blur), 0.3 * plate_px))
+            cap = float(min(max(cap0, _CAP_BLURS * blur), _CAP_PLATES * plate_px))
+            margin = float(min(max(margin0, _MARGIN_BLURS * blur), _MARGIN_PLATES * plate_px))
         fits, b = grid(cap, margin, blur)
         blur = b or blur
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
