@@ -425,3 +425,42 @@ def test_optical_corners_turbid_water_low_contrast_fallback():
     assert np.sqrt(np.mean(e ** 2)) <= 0.5
     assert np.all(res.sigma_px > 0) and np.all(res.sigma_px <= 1.5)
     assert set(res.missing) | set(res.outside) | set(res.ids) == _all_ids()
+
+
+def test_edge_profile_fit_models_the_lighting_gradient_in_turbid_blur():
+    """A lit step blurred over 15 px (turbid water): the light falling off across the
+    window shifts the apparent edge of ``G * ((l0 + l1 x) H(x - x0))`` by about
+    the order of ``sigma**2 l1 / l0`` -- here the constant-level step model put the edge
+    1.05 px off (and the blur at 16.3 px). The lit-step model (``ramp``) finds it 0.04 px
+    off (blur 15.0 px); the detector uses it from an edge blur of ``_RAMP_ABOVE`` px on."""
+    import cv2
+
+    from sonoptic.calibration import optical_corners as oc
+
+    h, w, x0, sigma = 160, 200, 100.3, 15.0
+    xx = np.arange(w, dtype=np.float64)
+    light = 1.0 + 0.002 * (xx - x0)                                   # l1 / l0 = 0.002 / px
+    # sub-pixel step: the pixel straddling x0 takes its covered fraction
+    frac = np.clip(xx + 0.5 - x0, 0.0, 1.0)[:, None]
+    albedo = (1 - frac) * np.array([0.15, 0.2, 0.5]) + frac * np.array([0.55, 0.6, 0.3])
+    row = (albedo * light[:, None]).astype(np.float32)
+    img = np.ascontiguousarray(np.broadcast_to(row[None], (h, w, 3)))
+    img = cv2.GaussianBlur(img, (0, 0), sigma, borderType=cv2.BORDER_REFLECT) + 0.1  # veil
+    img = np.clip(img + np.random.default_rng(0).normal(0, 0.002, img.shape), 0, 1)
+    img = img.astype(np.float32)
+    ys = np.arange(40.0, 121.0, 10.0)
+    centre = np.stack([np.full(ys.size, 100.0), ys], axis=1)
+    normal = np.tile([1.0, 0.0], (ys.size, 1))
+    lo, hi = np.full(ys.size, -45.0), np.full(ys.size, 45.0)
+    init = np.zeros((ys.size, 1))
+    errs = {}
+    for ramp in (False, True):
+        off, se, snr, blur = oc._fit_steps(img, centre, normal, lo, hi, init, sigma_init=12.0,
+                                           along=3, ramp=ramp)
+        assert np.all(np.isfinite(off)) and np.all(snr > 10)
+        errs[ramp] = float(np.median(100.0 + off - x0))
+        if ramp:
+            assert np.all(np.abs(blur - sigma) < 1.5)
+    assert abs(errs[True]) < 0.08
+    assert abs(errs[False]) > 0.25   # the constant-level model's bias
+    assert oc._RAMP_ABOVE <= sigma

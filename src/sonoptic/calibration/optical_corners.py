@@ -1341,10 +1341,14 @@ _CAP_PLATES, _MARGIN_PLATES, _PROBE_CAP_PLATES = 0.4, 0.3, 0.4
 #: water: blur 10-20 px, the rig's lights falling off across the phantom). A blurred
 #: lit step ``G * ((l0 + l1 s) H(s - s0))`` is not a blurred step plus a ramp: its
 #: slope term shifts the apparent edge by ``sigma**2 l1 / l0`` (a few tenths of a pixel
-#: at 15 px blur), which the constant-level model took for the edge. The tank and
-#: harbour sets never reach it (their corners are bit-identical with and without).
-#: Measured in docs/calibration.md (Known limits, turbid water).
-_RAMP_ABOVE = 8.0
+#: at 15 px blur; ~1 px in the unit test), which the constant-level model took for the
+#: edge. The lit model has 3 + 3K more levels per profile, so it pays only where the
+#: bias exceeds the noise it adds: from 8 px on it cut the toe-in set's RMS (true
+#: outline) 0.71 -> 0.53 px, but at 1280 x 720 (blur 8-12 px) it found 244 instead of
+#: 305 corners and one 3.4 px off; from 12 px on (1080p beyond ~3 m) the 720p renders
+#: are as before (309 corners, 0.44 px). The tank and harbour sets never reach it
+#: (bit-identical corners). Measured in docs/calibration.md (Known limits, turbid).
+_RAMP_ABOVE = 12.0
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
