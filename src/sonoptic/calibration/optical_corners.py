@@ -1349,6 +1349,12 @@ _CAP_PLATES, _MARGIN_PLATES, _PROBE_CAP_PLATES = 0.4, 0.3, 0.4
 #: are as before (309 corners, 0.44 px). The tank and harbour sets never reach it
 #: (bit-identical corners). Measured in docs/calibration.md (Known limits, turbid).
 _RAMP_ABOVE = 12.0
+#: From this edge blur (px) on, the grid lines are fitted straight after the
+#: undistortion instead of as parabolas: with edge points scattered by ~0.5 px the
+#: parabola's extrapolation to the line ends costs more than the residual distortion it
+#: takes up (true outline, toe-in turbid set, every 2nd pose: 67.6 -> 70.8 % found,
+#: RMS 0.63 -> 0.57 px; default-rig turbid 48.1 -> 51.0 %, 0.58 -> 0.53 px).
+_STRAIGHT_ABOVE = 12.0
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -1910,8 +1916,11 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
 
         def grid(cap: float, margin: float, blur: float | None = None, hom: F64 = hom,
                  probe: bool = False) -> tuple[dict[str, _Fit], float | None]:
+            # in turbid blur the parabola's third term costs more than the distortion
+            # it takes up (see _STRAIGHT_ABOVE)
+            quad = quadratic and not (blur is not None and blur >= _STRAIGHT_ABOVE)
             return _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
-                                 quadratic=quadratic, centre=centre,
+                                 quadratic=quad, centre=centre,
                                  radius=0.5 * math.hypot(w, h), blur_init=blur, probe=probe)
 
         if blur is None:
