@@ -124,19 +124,26 @@ def test_pipeline_footprint_refine_corrects_the_translation(twelve):
     assert _footprint_refine({"cam": ext}, ph, views[:-1], Phantom()) is None
 
 
-def test_pipeline_footprint_refine_fits_a_weak_yaw(twelve):
-    """A first solve whose yaw is weak (sigma 1 deg) and 0.4 deg off: the footprints
-    hold the rotation about the sonar's vertical better, so it is fitted too."""
-    from sonoptic.calibration.model import Extrinsics
-    from sonoptic.calibration.pipeline import _footprint_refine
 
-    views, truth = twelve
-    q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, np.radians(0.4)]))[0])
+def _yawed_solve(truth, yaw_deg, sigma_deg):
+    """A first solve ``yaw_deg`` off about the sonar's vertical, rotation sigma
+    ``sigma_deg``: the plate poses it gives, its transform and the true rotation and translation."""
+    from sonoptic.calibration.model import Extrinsics
+
+    q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, np.radians(yaw_deg)]))[0])
     ph = {i: (q @ r, q @ t) for i, (r, t) in enumerate(truth)}
     t_true = np.array([0.3, 0.1, -0.05])
     r_true = Extrinsics.from_camera_euler(0.0, 0.0, 0.0, t_true).rotation
-    cov = np.diag(np.r_[np.radians([1.0, 1.0, 1.0]) ** 2, np.full(3, 0.02 ** 2)])
-    ext = Extrinsics(q @ r_true, q @ t_true, cov)
+    cov = np.diag(np.r_[np.radians([sigma_deg] * 3) ** 2, np.full(3, 0.02 ** 2)])
+    return ph, Extrinsics(q @ r_true, q @ t_true, cov), r_true, t_true
+
+def test_pipeline_footprint_refine_fits_a_weak_yaw(twelve):
+    """A first solve whose yaw is weak (sigma 1 deg) and 0.4 deg off: the footprints
+    hold the rotation about the sonar's vertical better, so it is fitted too."""
+    from sonoptic.calibration.pipeline import _footprint_refine
+
+    views, truth = twelve
+    ph, ext, r_true, t_true = _yawed_solve(truth, 0.4, 1.0)
     out = _footprint_refine({"cam": ext}, ph, views, Phantom())
     assert out is not None
     exts, ph2, info = out
@@ -188,16 +195,10 @@ def test_pipeline_footprint_refine_combines_the_yaw(twelve):
     """``footprint_yaw="combine"``: a solve 0.3 deg off in yaw with a 0.3 deg sigma (the
     ratio rule holds it: not 5x the footprints') gets the yaw combined with the
     footprints' and ends within 3 sigma of the truth, its sigma below the solve's."""
-    from sonoptic.calibration.model import Extrinsics
     from sonoptic.calibration.pipeline import _footprint_refine, calibrate_observations
 
     views, truth = twelve
-    q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, np.radians(0.3)]))[0])
-    ph = {i: (q @ r, q @ t) for i, (r, t) in enumerate(truth)}
-    t_true = np.array([0.3, 0.1, -0.05])
-    r_true = Extrinsics.from_camera_euler(0.0, 0.0, 0.0, t_true).rotation
-    cov = np.diag(np.r_[np.radians([0.3, 0.3, 0.3]) ** 2, np.full(3, 0.02 ** 2)])
-    ext = Extrinsics(q @ r_true, q @ t_true, cov)
+    ph, ext, r_true, t_true = _yawed_solve(truth, 0.3, 0.3)
     held = _footprint_refine({"cam": ext}, ph, views, Phantom())
     assert held is not None and held[2]["free"] == ["tx", "ty", "tz"]
     out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "combine")

@@ -378,54 +378,8 @@ def _fit_once(
     yaw_sigma_rad: float | None = None,
     yaw_ratio: float = 2.5,
 ) -> FootprintCorrection:
-    """Fit a rigid correction of the sonar-frame plate poses to the pings' footprints.
-
-    Parameters
-    ----------
-    frames : sequence of SonarFrame
-        One raw ping per view.
-    poses : sequence of (rotation (3, 3), translation (3,))
-        Each view's plate pose in the sonar frame (target -> sonar, the target's plane
-        ``z = 0`` with its centre at the origin), as the cameras and the current camera
-        -> sonar transform give it.
-    phantom : Phantom or TargetModel, optional
-        The target (default: the simulator's default phantom).
-    tilt_deg : float, optional
-        Sonar tilt, as for :func:`~sonoptic.calibration.sonar_corners.detect_sonar_corners`
-        (only the echo windows depend on it here: the plate's orientation is given).
-    free : sequence of 6 bool
-        Which of ``(rx, ry, rz, tx, ty, tz)`` to fit (default :data:`DEFAULT_FREE`).
-    max_nfev : int
-        Iterations of the least-squares solve.
-    scan_m : float
-        Half-width of the initial scan of ``tz`` (steps of 2 cm).
-    speckle_weights : bool
-        Weight each ping's residuals (already over its noise level) down by its speckle
-        correlation's inflation of the translation's variance (mean over tx, ty, tz of
-        the speckle-correlated over the independent-noise variance, at least 1), so that
-        pings count by their effective information; otherwise by their noise level only.
-    yaw_sigma_rad, yaw_ratio : float
-        The current transform's standard deviation of the rotation about the sonar's z
-        axis: when it exceeds ``yaw_ratio`` times the footprints' own (their sandwich
-        at the start, times :data:`INFLATION`), that rotation is fitted too (``free``
-        gains ``rz``). The footprints' yaw is about as uncertain as a good solve's
-        (0.08-0.09 deg on the 28 article poses), so only a weak solve gains. None:
-        ``free`` as given.
-
-    Returns
-    -------
-    FootprintCorrection
-
-    Raises
-    ------
-    CalibrationError
-        Different numbers of frames and poses, a malformed pose, no free parameter, or
-        fewer than 3 pings whose predicted plate lies in the fan.
-
-    References
-    ----------
-    .. [1] W. K. Newey, K. D. West, Econometrica 55, 1987.
-    """
+    """One fit of :func:`fit_footprint_correction` (its parameters but ``recentre``):
+    every ping's stage -- window, cells, noise and speckle weights -- built at ``poses``."""
     from scipy.optimize import least_squares
 
     if len(frames) != len(poses):
