@@ -416,8 +416,8 @@ def test_optical_corners_turbid_water_low_contrast_fallback():
                        seed=0, n_elevation_samples=4)
     img = fr.images["camera1"]
     t = _truth_uv(fr)
-    plain = detect_optical_corners(img)  # the default path: what it reports is right
-    assert all(np.linalg.norm(plain.as_dict()[c] - t[c]) < 3.0 for c in plain.ids)
+    plain = detect_optical_corners(img)  # the default path: nothing here (measured)
+    assert not plain.ids
     res = detect_optical_corners(img, low_contrast=True)
     assert res.found and len(res.ids) >= 8
     e = np.array([np.linalg.norm(res.as_dict()[c] - t[c]) for c in res.ids])

@@ -311,7 +311,6 @@ def _lit_fit(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
         if done:
             break
         # the field slopes with the levels fixed: y - base = (gain a) (l.p) + (veil) (m.p)
-        base = np.empty((n, 3))
         gl = a * lev[:, 0][None, :]                                   # (n, 3)
         vl = op[:, None] * lev[:, 1][None, :] + onehot @ lev[:, 2:].T  # (n, 3)
         base = gl + vl

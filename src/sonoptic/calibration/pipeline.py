@@ -1247,14 +1247,14 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
            is not None and v.index in ph]
     if len(use) < MIN_VIEWS_ROBUST:
         return None
-    try:
-        frames = [v.sonar.frame for v in use if v.sonar is not None]
-        plates = [ph[v.index] for v in use]
-        # the solve's rotation-vector covariance per camera
-        c_rot = {c: (_rotvec_jacobian(e) @ np.asarray(e.covariance, np.float64)[:3, :3]
-                     @ _rotvec_jacobian(e).T) for c, e in exts.items()
-                 if e.covariance is not None}
-        combine = yaw == "combine" and bool(c_rot)
+    frames = [v.sonar.frame for v in use if v.sonar is not None]
+    plates = [ph[v.index] for v in use]
+    # the solve's rotation-vector covariance per camera
+    c_rot = {c: (_rotvec_jacobian(e) @ np.asarray(e.covariance, np.float64)[:3, :3]
+                 @ _rotvec_jacobian(e).T) for c, e in exts.items()
+             if e.covariance is not None}
+    combine = yaw == "combine" and bool(c_rot)
+    try:  # the fit on the pings (a bad ping: scipy's ValueError, a singular system)
         if combine:
             corr = fit_footprint_correction(frames, plates, phantom=phantom,
                                             free=(False, False, True, True, True, True),

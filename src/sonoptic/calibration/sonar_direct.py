@@ -271,7 +271,7 @@ def fit_footprint_correction(
     scan_m: float = 0.08,
     speckle_weights: bool = True,
     yaw_sigma_rad: float | None = None,
-    yaw_ratio: float = 2.5,
+    yaw_ratio: float = 5.0,
     recentre: int = 0,
 ) -> FootprintCorrection:
     """Fit a rigid correction of the sonar-frame plate poses to the pings' footprints.
@@ -376,7 +376,7 @@ def _fit_once(
     scan_m: float = 0.08,
     speckle_weights: bool = True,
     yaw_sigma_rad: float | None = None,
-    yaw_ratio: float = 2.5,
+    yaw_ratio: float = 5.0,
 ) -> FootprintCorrection:
     """One fit of :func:`fit_footprint_correction` (its parameters but ``recentre``):
     every ping's stage -- window, cells, noise and speckle weights -- built at ``poses``."""
@@ -461,7 +461,8 @@ def _fit_once(
                 hm0 += jk.T @ jk
                 mid0 += _sc._hac(jk, r[0], (st.nr, st.nb), (2, 3))
             h0 = np.linalg.pinv(hm0[np.ix_(with_rz, with_rz)])
-            var_rz = float((h0 @ mid0[np.ix_(with_rz, with_rz)] @ h0)[0, 0]) * INFLATION ** 2
+            u = int(np.sum(with_rz[:2]))  # rz's place among the free parameters
+            var_rz = float((h0 @ mid0[np.ix_(with_rz, with_rz)] @ h0)[u, u]) * INFLATION ** 2
             if yaw_sigma_rad > yaw_ratio * math.sqrt(max(var_rz, 0.0)):
                 fr = with_rz
         theta0 = np.zeros(int(fr.sum()))
