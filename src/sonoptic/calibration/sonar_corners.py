@@ -625,11 +625,11 @@ def _stat(st: _Stage, q: F64, cost: float) -> float:
     return (cost_bg - cost) / max(s2, 1e-12)
 
 
-def _seeds(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64, size_m: float,
-           n_starts: int = 2) -> tuple[float, _Stage, list[F64]] | None:
-    """Seeds around a rough echo scored on cells of ~5 cm x 1 beam width: ``(gain of the
-    best over the background-only model, stage, the best few distinct starts)``."""
-    th0, r0 = blob["b"], blob["r"]
+def _coarse_stage(ping: _Ping, model: TargetModel, bg: F64, th0: float, r0: float
+                  ) -> _Stage | None:
+    """The coarse stage (cells of ~5 cm x one beam width) over the window a plate centred
+    at bearing ``th0``, range ``r0`` can echo in (its half diagonal in range, 1.2 times
+    that across), or None when the window holds fewer than 8 x 8 cells."""
     extent = 0.5 * math.hypot(model.breaks_u[-1] - model.breaks_u[0],
                               model.breaks_v_top_down[0] - model.breaks_v_top_down[-1])
     half_b = 1.2 * extent / max(r0, 0.5)
@@ -639,7 +639,17 @@ def _seeds(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64, siz
     step_b = max(1, int(round(ping.bw / ping.db)))
     if (j1 - j0) < 8 * step_b or (i1 - i0) < 8 * step_r:
         return None
-    st = _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.03, 1)
+    return _stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.03, 1)
+
+
+def _seeds(ping: _Ping, model: TargetModel, blob: dict[str, float], bg: F64, size_m: float,
+           n_starts: int = 2) -> tuple[float, _Stage, list[F64]] | None:
+    """Seeds around a rough echo scored on cells of ~5 cm x 1 beam width: ``(gain of the
+    best over the background-only model, stage, the best few distinct starts)``."""
+    r0 = blob["r"]
+    st = _coarse_stage(ping, model, bg, blob["b"], r0)
+    if st is None:
+        return None
     # rotation relative to the line of sight from the slope of range along bearing
     psi = math.atan(blob["slope"] / max(r0, 0.5)) if math.isfinite(blob["slope"]) else 0.0
     psi = float(np.clip(psi, -math.radians(60), math.radians(60)))

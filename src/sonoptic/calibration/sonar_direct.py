@@ -237,16 +237,9 @@ def _pose_stage(frame: SonarFrame, model: TargetModel, rot: F64, t: F64,
     _blobs, bg = _sc._rough_blobs(ping, size_m, 1)
     th0 = math.atan2(float(t[0]), float(t[1]))
     r0 = float(np.linalg.norm(t))
-    extent = 0.5 * math.hypot(model.breaks_u[-1] - model.breaks_u[0],
-                              model.breaks_v_top_down[0] - model.breaks_v_top_down[-1])
-    half_b = 1.2 * extent / max(r0, 0.5)
-    j0, j1 = _sc._window(ping.bs, th0 - half_b, th0 + half_b)
-    i0, i1 = _sc._window(ping.rs, r0 - extent, r0 + extent)
-    step_r = max(1, int(round(0.05 / ping.dr)))
-    step_b = max(1, int(round(ping.bw / ping.db)))
-    if (j1 - j0) < 8 * step_b or (i1 - i0) < 8 * step_r:
+    coarse = _sc._coarse_stage(ping, model, bg, th0, r0)
+    if coarse is None:
         return None
-    coarse = _sc._stage(ping, model, bg, (i0, i1, j0, j1), step_r, step_b, 0.03, 1)
     coarse.__class__ = _PoseStage
     assert isinstance(coarse, _PoseStage)
     coarse.rows = _rows(rot, t, np.zeros((1, 6)))
