@@ -253,6 +253,20 @@ def _pose_stage(frame: SonarFrame, model: TargetModel, rot: F64, t: F64,
     return st
 
 
+def _sandwich_terms(stages: Sequence[_PoseStage], res: Sequence[F64]) -> tuple[F64, F64]:
+    """``(Σ J_kᵀ J_k, Σ meat_k)`` over the pings: each ping's forward-difference Jacobian
+    from its residuals ``res[k]`` at the base and the 6 stepped corrections (``_STEPS``),
+    the meat with its speckle correlation (:func:`~sonoptic.calibration.sonar_corners.
+    _hac`, lags 2 x 3 cells as the detector)."""
+    hm = np.zeros((6, 6))
+    mid = np.zeros((6, 6))
+    for st, r in zip(stages, res, strict=True):
+        jk = ((r[1:] - r[0][None]) / _STEPS[:, None]).T
+        hm += jk.T @ jk
+        mid += _sc._hac(jk, r[0], (st.nr, st.nb), (2, 3))
+    return hm, mid
+
+
 def fit_footprint_correction(
     frames: Sequence[SonarFrame],
     poses: Sequence[tuple[F64, F64]],
@@ -447,12 +461,7 @@ def _fit_once(
             d0[1 + np.arange(6), np.arange(6)] += _STEPS
             with_rz = fr.copy()
             with_rz[2] = True
-            hm0 = np.zeros((6, 6))
-            mid0 = np.zeros((6, 6))
-            for (st, _r, _t, _w), r in zip(stages, many(d0), strict=True):
-                jk = ((r[1:] - r[0][None]) / _STEPS[:, None]).T
-                hm0 += jk.T @ jk
-                mid0 += _sc._hac(jk, r[0], (st.nr, st.nb), (2, 3))
+            hm0, mid0 = _sandwich_terms([q[0] for q in stages], many(d0))
             h0 = np.linalg.pinv(hm0[np.ix_(with_rz, with_rz)])
             u = int(np.sum(with_rz[:2]))  # rz's place among the free parameters
             var_rz = float((h0 @ mid0[np.ix_(with_rz, with_rz)] @ h0)[u, u]) * INFLATION ** 2
@@ -489,12 +498,7 @@ def _fit_once(
         dd = np.repeat(d_hat[None], 7, axis=0)
         dd[1 + np.arange(6), np.arange(6)] += _STEPS
         res = many(dd)
-        hm = np.zeros((6, 6))
-        mid = np.zeros((6, 6))
-        for (st, _r, _t, _w), r in zip(stages, res, strict=True):
-            jk = ((r[1:] - r[0][None]) / _STEPS[:, None]).T
-            hm += jk.T @ jk
-            mid += _sc._hac(jk, r[0], (st.nr, st.nb), (2, 3))
+        hm, mid = _sandwich_terms([q[0] for q in stages], res)
         cost = 0.5 * float(sum(float(r[0] @ r[0]) for r in res))
     hi = np.linalg.pinv(hm[np.ix_(fr, fr)])
     cov = hi @ mid[np.ix_(fr, fr)] @ hi * INFLATION ** 2
