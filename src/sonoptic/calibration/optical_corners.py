@@ -251,7 +251,7 @@ def _colour_fit(model: TargetModel, colours: F32, codes: list[str]) -> float:
 
 
 def _lit_fit(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
-             iters: int = 12, max_slope: float = 0.85, quadratic: bool = False) -> float:
+             iters: int = 12, max_slope: float = 0.85) -> float:
     """Unexplained fraction of the colour variance under a lit, veiled albedo model.
 
     Per channel ``c``: ``observed = gain_c * albedo_c * L(u, v) + veil_c * V(u, v)`` for
@@ -272,9 +272,6 @@ def _lit_fit(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
     n = y.shape[0]
     total = float(((y - y.mean(axis=0)) ** 2).sum()) + 1e-12
     p = np.asarray(uv, np.float64) / (0.5 * ph.frame_size_m)
-    if quadratic:
-        p = np.asarray(np.column_stack([p, p[:, 0] * p[:, 1], p[:, 0] ** 2 - 0.3,
-                                        p[:, 1] ** 2 - 0.3]), dtype=np.float64)
     nb = p.shape[1]
     trans = np.array([c in trans_codes for c in codes])
     tidx = np.array([trans_codes.index(c) if t else 0 for c, t in zip(codes, trans, strict=True)])
@@ -547,18 +544,19 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     image came out squashed).
     """
     best: tuple[F64 | None, float, float] = (None, math.inf, math.inf)
-    best_quad = None
+    best_scores: list[tuple[float, F64]] = []
     for quad in quads:
-        hom, score, second = _label(model, img, quad)
-        if score < best[1]:
-            best, best_quad = (hom, score, second), quad
+        scores = sorted(_orientation_scores(model, img, quad), key=lambda t: t[0])
+        if scores and scores[0][0] < best[1]:
+            second = scores[1][0] if len(scores) > 1 else math.inf
+            best, best_scores = (scores[0][1], scores[0][0], second), scores
     if best[0] is not None and best[1] <= _MAX_SCORE and best[2] >= _MIN_MARGIN * best[1]:
         return best[0], best[1], False
     first = best[1]
-    if best_quad is not None and best[1] <= _MAX_SCORE:
+    if best_scores and best[1] <= _MAX_SCORE:
         # the outline fits, its two best orientations differ too little (hazy water):
         # the lit model chooses between those two
-        plain = sorted(_orientation_scores(model, img, best_quad), key=lambda t: t[0])[:2]
+        plain = best_scores[:2]
         lit_s = [(_lit_fit(model, *_plate_samples(model, img, hom)), hom) for _s, hom in plain]
         score_b, hom_b = min(lit_s, key=lambda t: t[0])
         return (hom_b, score_b, True) if score_b <= _MAX_LIT_SCORE else (None, first, False)

@@ -489,8 +489,7 @@ def _fit_once(
             return f, jac
 
         sol = least_squares(lambda th: fj(th)[0], theta0, lambda th: fj(th)[1], method="trf",
-                            x_scale=np.where(fr[np.nonzero(fr)[0]] & (np.nonzero(fr)[0] < 3),
-                                             1e-3, 1e-2),
+                            x_scale=np.where(np.nonzero(fr)[0] < 3, 1e-3, 1e-2),
                             max_nfev=max_nfev, ftol=1e-7, xtol=1e-4)
         theta = np.asarray(sol.x, np.float64)
         d_hat = full(theta)
