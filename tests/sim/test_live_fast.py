@@ -23,6 +23,7 @@ def _h(a: NDArray[np.generic]) -> str:
 
 # sha256 prefixes of main's output (commit 73b7a0c, before the live speed-up) for
 # simulate_pose(Scene(), ARTICLE_POSES[pose], index=index, seed=5, camera_size=(320, 180))
+# with the sonar's then default 24 elevation samples
 GOLDEN = {
     (3, 7, True): ("596ce66c8b79e2f2", "fdfb3e9d018e18b2", "4234ad4fea3a3a78",
                    "28971dc9cf0235aa", "16d83a82ddfa63f8", "a260ed1b96837ebd"),
@@ -35,7 +36,7 @@ GOLDEN = {
 def test_dataset_render_is_unchanged(key: tuple[int, int, bool]) -> None:
     index, pose, noise = key
     f = simulate_pose(Scene(), ARTICLE_POSES[pose], index=index, seed=5,
-                      camera_size=(320, 180), noise=noise)
+                      camera_size=(320, 180), noise=noise, n_elevation_samples=24)
     got = (_h(f.images["camera1"]), _h(f.images["camera2"]), _h(f.sonar.intensity),
            _h(f.camera_masks["camera1"]), _h(f.camera_masks["camera2"]), _h(f.sonar_mask))
     assert got == GOLDEN[key]

@@ -368,7 +368,10 @@ class Sonar:
     frequency_hz : float
         Acoustic frequency.
     n_elevation_samples : int
-        Elevation rays per beam used to integrate over the vertical aperture.
+        Elevation rays per beam used to integrate over the vertical aperture (200: a
+        0.1 deg step, about 1 cm across a plate at 6 m). At 24 the footprint of a plate
+        is striped along range and clean renders put plate heights 1-6 cm low; 200
+        removes that (+0.01 cm) at the same render time (beamforming dominates).
     tvg_exponent : float
         Time-varied gain ``r ** tvg_exponent`` (plus absorption compensation); 2 exactly
         compensates the area-scattering spreading loss ``r ** -2`` of the model.
@@ -397,7 +400,7 @@ class Sonar:
     range_max_m: float = 10.0
     n_ranges: int = 1500
     frequency_hz: float = 2.25e6
-    n_elevation_samples: int = 24
+    n_elevation_samples: int = 200
     tvg_exponent: float = 2.0
     gain_db: float = 0.0
     noise_level: float = 0.036
