@@ -211,15 +211,26 @@ def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
 
 def _sample(img: F32, pts: F64) -> F32:
     """Bilinear colours at ``pts`` (N, 2) (column, row)."""
-    p = pts.astype(np.float32).reshape(-1, 2)
-    n = p.shape[0]
-    cols = 1024
-    rows = -(-n // cols) if n else 1
-    m = np.zeros((rows * cols, 2), np.float32)
-    m[:n] = p
+    p = pts.reshape(-1, 2)
+    m = _sample_buffer(p.shape[0])
+    m[:p.shape[0]] = p
+    return _sample_at(img, m, p.shape[0])
+
+
+def _sample_buffer(n: int) -> F32:
+    """Map buffer (rows * 1024, 2) for ``n`` points, the tail beyond them zero."""
+    rows = -(-n // 1024) if n else 1
+    m = np.empty((rows * 1024, 2), np.float32)
+    m[n:] = 0.0
+    return m
+
+
+def _sample_at(img: F32, m: F32, n: int) -> F32:
+    """Bilinear colours at the first ``n`` points of a :func:`_sample_buffer`."""
+    rows, cols = m.shape[0] // 1024, 1024
     m3 = m.reshape(rows, cols, 2)
-    out = cv2.remap(img, m3[..., 0], m3[..., 1], cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)
+    # one two-channel map (no copies of its strided halves)
+    out = cv2.remap(img, m3, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return np.asarray(out, dtype=np.float32).reshape(-1, 3)[:n]
 
 
@@ -980,8 +991,13 @@ def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> 
     tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
     a = np.arange(-along, along + 1, dtype=np.float64)[:, None, None]
     # every line's points in one sampling call
-    pts = (centre[None] + a * tang[None])[:, :, None, :] + (s2 * normal[:, None, :])[None]
-    col = _sample(img, pts.reshape(-1, 2)).reshape(a.shape[0], n, s2.shape[1], 3)
+    shape = (a.shape[0], n, s2.shape[1])
+    n_pts = math.prod(shape)
+    m = _sample_buffer(n_pts)
+    # the points summed in float64 straight into the float32 map (no float64 copy)
+    np.add((centre[None] + a * tang[None])[:, :, None, :], (s2 * normal[:, None, :])[None],
+           out=m[:n_pts].reshape(shape + (2,)), casting="same_kind")
+    col = _sample_at(img, m, n_pts).reshape(shape + (3,))
     return np.asarray(col.sum(axis=0, dtype=np.float64) / (2 * along + 1), dtype=np.float64)
 
 
@@ -1129,11 +1145,16 @@ def _lsq_residual(ata: list[list[F64]], atb: list[F64], yy: F64) -> F64:
     out = yy - np.zeros(ata[0][0].shape)
     z: list[F64] = []
     for i in range(m):
-        x = atb[i].copy()
+        # the channels as the leading axis (a sum over a last axis of 3 is slow)
+        x = np.moveaxis(atb[i], -1, 0).copy()
         for k in range(i):
-            x -= low[i][k][..., None] * z[k]
-        z.append(x / low[i][i][..., None])
-        out -= (z[i] * z[i]).sum(axis=-1)
+            x -= low[i][k] * z[k]
+        x /= low[i][i]
+        z.append(x)
+        sq = x[0] * x[0]
+        for c in range(1, x.shape[0]):
+            sq += x[c] * x[c]
+        out -= sq
     return out
 
 
@@ -1211,8 +1232,14 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     def sharp_steps(d: F64, out: F64) -> None:
         """``ndtr(d / sharp)`` into ``out`` (N, G, S), ``d`` offsets one step apart."""
         np.greater(d, 0.0, out=out)
-        j = np.clip(np.rint(-d[:, :, :1] / step).astype(np.int64) + near, 0, n_s - 1)
-        np.put_along_axis(out, j, ndtr(np.take_along_axis(d, j, axis=2) / sharp), axis=2)
+        # flat indices (a gather / scatter by rows, cheaper than the *_along_axis calls)
+        r = np.arange(d.shape[0] * d.shape[1])[:, None]
+        j = np.clip(np.rint(-d[:, :, 0] / step).astype(np.int64).reshape(-1, 1) + near,
+                    0, n_s - 1)
+        o2 = out.reshape(-1, n_s)
+        o2[r, j] = ndtr(d.reshape(-1, n_s)[r, j] / sharp)
+        if not np.shares_memory(o2, out):
+            out[...] = o2.reshape(out.shape)
 
     def scan(u: F64, levels: bool = True, rows: NDArray[np.bool_] | None = None
              ) -> tuple[F64, F64]:
@@ -1222,15 +1249,16 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
                                    (s[rows], w[rows], col[rows], yy[rows], sep[rows]))
         d1 = s_[:, None, :] - u[:, :, None]                            # (N, G, S)
         x = np.empty(d1.shape[:2] + (5, n_s))                          # (N, G, 5, S)
-        x[:, :, 0] = 1.0
+        x[:, :, 0] = w_[:, None, :]
         ndtr(d1 / sigma, out=x[:, :, 1])
         sharp_steps(d1, x[:, :, 3])
         d1 -= sep_[:, None, None]
         ndtr(d1 / sigma, out=x[:, :, 2])
         sharp_steps(d1, x[:, :, 4])
-        xw = x * w_[:, None, None, :]
-        xtx = xw @ np.swapaxes(x, 2, 3) + eye5
-        xty = xw @ col_[:, None]                                        # (N, G, 5, 3)
+        # the window's weights are 0 / 1: x zeroed outside it is its weighted copy too
+        x[:, :, 1:] *= w_[:, None, None, :]
+        xtx = x @ np.swapaxes(x, 2, 3) + eye5
+        xty = x @ col_[:, None]                                         # (N, G, 5, 3)
         if not levels:
             return _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(5)],
                                  [xty[..., i, :] for i in range(5)], yy_[:, None]), xty[:0]
