@@ -275,13 +275,22 @@ def _lit_fit(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
     Alternating least squares: the per-channel levels with the fields fixed, then the
     four field slopes with the levels fixed.
     """
+    return float(_lit_fits(model, np.asarray(colours)[None], codes, uv, iters=iters,
+                           max_slope=max_slope)[0])
+
+
+def _lit_fits(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
+              iters: int = 12, max_slope: float = 0.85) -> F64:
+    """:func:`_lit_fit` of a stack of colour sets (B, n, 3) sampled at the same plane
+    points ``uv`` (n, 2) of the same cells ``codes``: (B,) scores, each fit stopping
+    where it would alone."""
     ph = model.phantom
     trans_codes = sorted({m.code for m in ph.materials if m.transmittance > 0.5})
     albedo: dict[str, tuple[float, float, float]] = {m.code: m.albedo_rgb for m in ph.materials}
     albedo["F"] = ph.frame_albedo_rgb
-    y = np.asarray(colours, np.float64)
-    n = y.shape[0]
-    total = float(((y - y.mean(axis=0)) ** 2).sum()) + 1e-12
+    y = np.asarray(colours, np.float64)                               # (B, n, 3)
+    n_b, n = y.shape[:2]
+    total = ((y - y.mean(axis=1, keepdims=True)) ** 2).reshape(n_b, -1).sum(axis=1) + 1e-12
     p = np.asarray(uv, np.float64) / (0.5 * ph.frame_size_m)
     nb = p.shape[1]
     trans = np.array([c in trans_codes for c in codes])
@@ -292,48 +301,56 @@ def _lit_fit(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
     onehot = np.zeros((n, nt))
     if nt:
         onehot[np.arange(n)[trans], tidx[trans]] = 1.0
-    l_s = np.zeros(nb)
-    m_s = np.zeros(nb)
+    l_s = np.zeros((n_b, nb))
+    m_s = np.zeros((n_b, nb))
     op = (~trans).astype(np.float64)
-    rss = math.inf
+    rss = np.full(n_b, math.inf)
     q = 2 + nt
     ridge = 1e-12 * np.eye(q)
-    yt = y.T                                                          # (3, n)
+    yt = np.swapaxes(y, 1, 2)                                         # (B, 3, n)
+    idx = np.arange(n_b)  # the fits still iterating
     for _ in range(iters):
-        lf = 1.0 + p @ l_s
-        vf = 1.0 + p @ m_s
-        x = np.empty((3, n, q))
-        x[:, :, 0] = a.T * lf[None, :]
-        x[:, :, 1] = (vf * op)[None, :]
-        x[:, :, 2:] = (onehot * vf[:, None])[None]
-        xtx = np.einsum("cnq,cnr->cqr", x, x) + ridge
-        xty = np.einsum("cnq,cn->cq", x, yt)
-        lev = np.linalg.solve(xtx, xty[..., None])[..., 0]           # (3, q)
-        for ch in np.nonzero(lev[:, 0] < 0)[0]:  # no light reflected: the veil alone
-            lev[ch, 0] = 0.0
-            lev[ch, 1:] = np.linalg.solve(xtx[ch, 1:, 1:], xty[ch, 1:])
-        res_ = yt - np.einsum("cnq,cq->cn", x, lev)
-        rss_new = float((res_ ** 2).sum())
-        done = rss_new > rss * (1.0 - 1e-4)
-        rss = min(rss, rss_new)
-        if done:
+        m_a = idx.size
+        ya, yta = y[idx], yt[idx]
+        lf = 1.0 + l_s[idx] @ p.T                                     # (B', n)
+        vf = 1.0 + m_s[idx] @ p.T
+        x = np.empty((m_a, 3, n, q))
+        x[..., 0] = a.T[None] * lf[:, None, :]
+        x[..., 1] = (vf * op)[:, None, :]
+        x[..., 2:] = (onehot[None] * vf[:, :, None])[:, None]
+        xtx = np.einsum("bcnq,bcnr->bcqr", x, x) + ridge
+        xty = np.einsum("bcnq,bcn->bcq", x, yta)
+        lev = np.linalg.solve(xtx, xty[..., None])[..., 0]           # (B', 3, q)
+        bi, ci = np.nonzero(lev[..., 0] < 0)  # no light reflected: the veil alone
+        if bi.size:
+            lev[bi, ci, 0] = 0.0
+            lev[bi, ci, 1:] = np.linalg.solve(xtx[bi, ci, 1:, 1:], xty[bi, ci, 1:, None])[..., 0]
+        res_ = yta - np.einsum("bcnq,bcq->bcn", x, lev)
+        rss_new = (res_ ** 2).reshape(m_a, -1).sum(axis=1)
+        done = rss_new > rss[idx] * (1.0 - 1e-4)
+        rss[idx] = np.minimum(rss[idx], rss_new)
+        go = ~done
+        if not go.any():
             break
+        idx, lev, ya = idx[go], lev[go], ya[go]
+        m_a = idx.size
         # the field slopes with the levels fixed: y - base = (gain a) (l.p) + (veil) (m.p)
-        gl = a * lev[:, 0][None, :]                                   # (n, 3)
-        vl = op[:, None] * lev[:, 1][None, :] + onehot @ lev[:, 2:].T  # (n, 3)
+        gl = a[None] * lev[:, None, :, 0]                             # (B', n, 3)
+        vl = (op[None, :, None] * lev[:, None, :, 1]
+              + np.einsum("nt,bct->bnc", onehot, lev[:, :, 2:]))     # (B', n, 3)
         base = gl + vl
-        r = (y - base).T.reshape(-1)                                   # (3n,)
-        dm = np.empty((3 * n, 2 * nb))
+        r = np.swapaxes(ya - base, 1, 2).reshape(m_a, -1)              # (B', 3n)
+        dm = np.empty((m_a, 3 * n, 2 * nb))
         for k in range(nb):
-            dm[:, k] = (gl * p[:, k:k + 1]).T.reshape(-1)
-            dm[:, nb + k] = (vl * p[:, k:k + 1]).T.reshape(-1)
-        sl = np.linalg.solve(dm.T @ dm + 1e-12 * np.eye(2 * nb), dm.T @ r)
-        l_s, m_s = np.array(sl[:nb], np.float64), np.array(sl[nb:], np.float64)
-        for s_ in (l_s, m_s):
-            tot = float(np.abs(s_).sum())
-            if tot > max_slope:
-                s_ *= max_slope / tot
-    return rss / total
+            dm[:, :, k] = np.swapaxes(gl * p[None, :, k:k + 1], 1, 2).reshape(m_a, -1)
+            dm[:, :, nb + k] = np.swapaxes(vl * p[None, :, k:k + 1], 1, 2).reshape(m_a, -1)
+        dmt = np.swapaxes(dm, 1, 2)
+        sl = np.linalg.solve(dmt @ dm + 1e-12 * np.eye(2 * nb), (dmt @ r[..., None]))[..., 0]
+        for s_, out in ((sl[:, :nb], l_s), (sl[:, nb:], m_s)):
+            tot = np.abs(s_).sum(axis=1)
+            out[idx] = s_ * np.where(tot > max_slope, max_slope / np.maximum(tot, 1e-300),
+                                     1.0)[:, None]
+    return np.asarray(rss / total, dtype=np.float64)
 
 
 def _plate_samples(model: TargetModel, img: F32, hom: F64, *, per_side: int = 1,
@@ -343,6 +360,13 @@ def _plate_samples(model: TargetModel, img: F32, hom: F64, *, per_side: int = 1,
     plate spread over +-``reach`` plate from its centre (one: the centre), each the
     mean of five points a sixth of that plate apart in the image. Returns the colours,
     the cell codes and the plane coordinates of the points."""
+    pts, codes = _plate_points(model, per_side=per_side, reach=reach, frame=frame)
+    return _plate_colours(model, img, [hom], pts)[0], codes, pts
+
+
+def _plate_points(model: TargetModel, *, per_side: int = 1, reach: float = 0.25,
+                  frame: bool = True) -> tuple[F64, list[str]]:
+    """The plane points and cell codes :func:`_plate_samples` samples."""
     pts, codes = model.plate_centres()
     if not frame:
         keep = [k for k, c in enumerate(codes) if c != "F"]
@@ -352,12 +376,21 @@ def _plate_samples(model: TargetModel, img: F32, hom: F64, *, per_side: int = 1,
         d = np.stack(np.meshgrid(t, t), axis=-1).reshape(-1, 2)
         pts = (pts[:, None, :] + d[None]).reshape(-1, 2)
         codes = [c for c in codes for _ in range(d.shape[0])]
-    px = _apply_h(hom, pts)
-    step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
-    rad = np.linalg.norm(step, axis=1, keepdims=True)
+    return pts, codes
+
+
+def _plate_colours(model: TargetModel, img: F32, homs: list[F64], pts: F64) -> F32:
+    """The colours (H, P, 3) of :func:`_plate_samples` at the plane points ``pts`` through
+    each of the homographies ``homs``, in one sampling call."""
     offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
-    samples = _sample(img, (px[None] + offs[:, None, :] * rad[None]).reshape(-1, 2))
-    return samples.reshape(5, -1, 3).mean(axis=0), codes, pts
+    at = []
+    for hom in homs:
+        px = _apply_h(hom, pts)
+        step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
+        rad = np.linalg.norm(step, axis=1, keepdims=True)
+        at.append((px[None] + offs[:, None, :] * rad[None]).reshape(-1, 2))
+    samples = _sample(img, np.concatenate(at) if at else np.zeros((0, 2)))
+    return np.asarray(samples.reshape(len(homs), 5, -1, 3).mean(axis=1), dtype=np.float32)
 
 
 def _outer_h(model: TargetModel, quad: F64, k: int) -> F64 | None:
@@ -374,15 +407,25 @@ def _orientation_scores(model: TargetModel, img: F32, quad: F64, *, lit: bool = 
                         ) -> list[tuple[float, F64]]:
     """``(score, homography)`` for each of the four ways ``quad`` can be the frame's
     outline (:func:`_colour_fit`, or :func:`_lit_fit` when ``lit``)."""
-    out: list[tuple[float, F64]] = []
-    for k in range(4):
-        hom = _outer_h(model, quad, k)
-        if hom is None:
-            continue
-        samples, codes, pts = _plate_samples(model, img, hom)
-        score = (_lit_fit(model, samples, codes, pts) if lit
-                 else _colour_fit(model, samples, codes))
-        out.append((score, hom))
+    return _orientation_scores_many(model, img, [quad], lit=lit)[0]
+
+
+def _orientation_scores_many(model: TargetModel, img: F32, quads: list[F64], *,
+                             lit: bool = False) -> list[list[tuple[float, F64]]]:
+    """:func:`_orientation_scores` of every quadrilateral, the plates sampled in one call
+    and the lit fits stacked (:func:`_lit_fits`)."""
+    homs = [[h for h in (_outer_h(model, quad, k) for k in range(4)) if h is not None]
+            for quad in quads]
+    flat = [h for hs in homs for h in hs]
+    pts, codes = _plate_points(model)
+    colours = _plate_colours(model, img, flat, pts)
+    scores = (_lit_fits(model, colours, codes, pts) if lit and flat
+              else [_colour_fit(model, c, codes) for c in colours])
+    out: list[list[tuple[float, F64]]] = []
+    k = 0
+    for hs in homs:
+        out.append([(float(scores[k + i]), h) for i, h in enumerate(hs)])
+        k += len(hs)
     return out
 
 
@@ -390,7 +433,12 @@ def _label(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
            ) -> tuple[F64, float, float]:
     """Best plane->pixel homography for a quadrilateral, its colour-fit score and the
     runner-up orientation's score."""
-    scores = sorted(_orientation_scores(model, img, quad, lit=lit), key=lambda s: s[0])
+    return _best_orientation(_orientation_scores(model, img, quad, lit=lit))
+
+
+def _best_orientation(scored: list[tuple[float, F64]]) -> tuple[F64, float, float]:
+    """``(homography, score, runner-up's score)`` of the best-scoring orientation."""
+    scores = sorted(scored, key=lambda s: s[0])
     if not scores:
         return np.eye(3), math.inf, math.inf
     return scores[0][1], scores[0][0], scores[1][0] if len(scores) > 1 else math.inf
@@ -568,15 +616,18 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
         # the outline fits, its two best orientations differ too little (hazy water):
         # the lit model chooses between those two
         plain = best_scores[:2]
-        lit_s = [(_lit_fit(model, *_plate_samples(model, img, hom)), hom) for _s, hom in plain]
+        pts, codes = _plate_points(model)
+        lit_s = list(zip(_lit_fits(model, _plate_colours(model, img, [h for _s, h in plain], pts),
+                                   codes, pts).tolist(), [h for _s, h in plain], strict=True))
         score_b, hom_b = min(lit_s, key=lambda t: t[0])
         return (hom_b, score_b, True) if score_b <= _MAX_LIT_SCORE else (None, first, False)
     ni, nj = model.node_shape
     outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
                       model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
     tried: list[tuple[float, F64]] = []
-    for quad in quads + [v for q in quads for v in _outline_variants(q)]:
-        hom, score, _second = _label(model, img, quad, lit=True)
+    for scored in _orientation_scores_many(
+            model, img, quads + [v for q in quads for v in _outline_variants(q)], lit=True):
+        hom, score, _second = _best_orientation(scored)
         if math.isfinite(score):
             tried.append((score, hom))
     tried.sort(key=lambda t: t[0])
@@ -688,14 +739,13 @@ def _oriented(model: TargetModel, img: F32, res: OpticalCorners, off_xy: F64,
                               res.score)
     shift = np.array([[1.0, 0.0, -off_xy[0]], [0.0, 1.0, -off_xy[1]], [0.0, 0.0, 1.0]])
     hom = shift @ res.homography
-    scores = []
     rots = [np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]),
             np.array([[0.0, -1, 0], [1.0, 0, 0], [0, 0, 1.0]]),
             np.array([[-1.0, 0, 0], [0, -1.0, 0], [0, 0, 1.0]]),
             np.array([[0.0, 1, 0], [-1.0, 0, 0], [0, 0, 1.0]])]
-    for rot in rots:
-        colours, codes, pts = _plate_samples(model, img, hom @ rot, per_side=4, frame=False)
-        scores.append(_lit_fit(model, colours, codes, pts))
+    pts, codes = _plate_points(model, per_side=4, frame=False)
+    scores = _lit_fits(model, _plate_colours(model, img, [hom @ rot for rot in rots], pts),
+                       codes, pts).tolist()
     order = np.argsort(scores)
     k = int(order[0])
     if (scores[order[1]] < _MIN_LIT_MARGIN * scores[k] or k in (1, 3)
