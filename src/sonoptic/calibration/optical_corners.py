@@ -180,8 +180,9 @@ def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
     mad = float(np.median(np.abs(mag - med))) + 1e-9
     out: list[F64] = []
     seen_area: list[float] = []
+    floor = 0.25 * float(np.percentile(mag, 99.5))
     for k in (12.0, 6.0, 24.0):
-        thr = max(med + k * mad, 0.25 * float(np.percentile(mag, 99.5)))
+        thr = max(med + k * mad, floor)
         bw = (mag > thr).astype(np.uint8)
         bw = np.asarray(cv2.morphologyEx(bw, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)),
                         np.uint8)
