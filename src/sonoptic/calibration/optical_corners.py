@@ -1232,14 +1232,24 @@ def _band_lattice(s: F64, w: F64, col: F64, yy: F64, u0: F64, n_g: int, sep: F64
     ndtr(d / sigma, out=tab[:, 2])
     ndtr(d / sharp, out=tab[:, 4])
     ia, ib = np.triu_indices(5)
-    cum = np.zeros((n, ia.size, d.shape[1] + 1))
-    np.cumsum(tab[:, ia] * tab[:, ib], axis=2, out=cum[..., 1:])
+    n_l = d.shape[1] + 1
+    cum = np.zeros((n, ia.size, n_l))
+    prod = np.empty((n, ia.size, d.shape[1]))
+    for p_, (i, j) in enumerate(zip(ia.tolist(), ib.tolist(), strict=True)):
+        if i == 0:
+            prod[:, p_] = tab[:, j]  # times the constant column's 1
+        else:
+            np.multiply(tab[:, i], tab[:, j], out=prod[:, p_])
+    np.cumsum(prod, axis=2, out=cum[..., 1:])
     j_lo = np.argmax(w > 0, axis=1)
     j_hi = j_lo + (w > 0).sum(axis=1)                        # one past the window
     g = np.arange(n_g)
-    i_lo = (j_lo[:, None] - g[None, :] + n_g - 1)[:, None, :]
-    i_hi = (j_hi[:, None] - g[None, :] + n_g - 1)[:, None, :]
-    sums = np.take_along_axis(cum, i_hi, axis=2) - np.take_along_axis(cum, i_lo, axis=2)
+    # the running sums at each window's ends, by flat indices into ``cum``
+    base = (np.arange(n)[:, None] * ia.size + np.arange(ia.size)[None, :])[:, :, None] * n_l
+    i_lo = base + (j_lo[:, None] - g[None, :] + n_g - 1)[:, None, :]
+    i_hi = base + (j_hi[:, None] - g[None, :] + n_g - 1)[:, None, :]
+    cum_f = cum.reshape(-1)
+    sums = cum_f[i_hi] - cum_f[i_lo]                         # (N, 15, G)
     ata = [[sums[:, int(np.flatnonzero((ia == min(i, j)) & (ib == max(i, j)))[0])]
             + (1e-7 if i == j else 0.0) for j in range(i + 1)] for i in range(5)]
     win = np.lib.stride_tricks.sliding_window_view(tab, n_s, axis=2)   # (N, 5, G, S)
@@ -1294,8 +1304,9 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
 
     def scan(u: F64, levels: bool = True, rows: NDArray[np.bool_] | None = None
              ) -> tuple[F64, F64]:
-        """SSE (N, G) and linear levels (N, G, 5, 3; empty unless ``levels``) at
-        offsets ``u`` (N, G); with ``rows``, of those profiles only."""
+        """SSE (N, G) and linear levels (N, G, 5, 3; empty unless ``levels``, and
+        only those of the middle offset, zeros elsewhere) at offsets ``u`` (N, G);
+        with ``rows``, of those profiles only."""
         s_, w_, col_, yy_, sep_ = ((s, w, col, yy, sep) if rows is None else
                                    (s[rows], w[rows], col[rows], yy[rows], sep[rows]))
         d1 = s_[:, None, :] - u[:, :, None]                            # (N, G, S)
@@ -1310,12 +1321,15 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         x[:, :, 1:] *= w_[:, None, None, :]
         xtx = x @ np.swapaxes(x, 2, 3) + eye5
         xty = x @ col_[:, None]                                         # (N, G, 5, 3)
+        sse = _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(5)],
+                            [xty[..., i, :] for i in range(5)], yy_[:, None])
         if not levels:
-            return _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(5)],
-                                 [xty[..., i, :] for i in range(5)], yy_[:, None]), xty[:0]
-        lin = np.linalg.solve(xtx, xty)
-        sse = yy_[:, None] - (lin * xty).sum(axis=(2, 3))
-        return sse, np.asarray(lin, dtype=np.float64)
+            return sse, xty[:0]
+        # the levels are read at the parabola's vertex only, the middle offset (k = 1)
+        mid = u.shape[1] // 2
+        lin = np.zeros(xty.shape)
+        lin[:, mid] = np.linalg.solve(xtx[:, mid], xty[:, mid])
+        return sse, lin
 
     # the first edge's offset, scanned where both edges stay inside the window
     u_lo = lo + 0.5 - np.minimum(sep, 0.0)
