@@ -12,7 +12,8 @@ CHROMIUM ?= /usr/bin/chromium
 
 .PHONY: env browser demo test test-fast lint typecheck bench clean
 
-$(STAMP): pyproject.toml setup.py src/sonoptic/_kernels.pyx src/sonoptic/optical/_kernels.pyx
+$(STAMP): pyproject.toml setup.py src/sonoptic/_kernels.pyx src/sonoptic/optical/_kernels.pyx \
+		src/sonoptic/calibration/_kernels.pyx
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev]'

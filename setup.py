@@ -15,6 +15,8 @@ setup(
                       extra_compile_args=_FLAGS),
             Extension("sonoptic.optical._kernels", ["src/sonoptic/optical/_kernels.pyx"],
                       extra_compile_args=_OPTICAL_FLAGS),
+            Extension("sonoptic.calibration._kernels",
+                      ["src/sonoptic/calibration/_kernels.pyx"], extra_compile_args=_FLAGS),
         ],
         language_level=3,
     )

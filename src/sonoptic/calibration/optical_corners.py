@@ -67,6 +67,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sonoptic.calibration import _kernels
 from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
@@ -1309,6 +1310,16 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         with ``rows``, of those profiles only."""
         s_, w_, col_, yy_, sep_ = ((s, w, col, yy, sep) if rows is None else
                                    (s[rows], w[rows], col[rows], yy[rows], sep[rows]))
+        if not levels and _BAND_KERNEL:
+            # the same residuals of this five-column model, compiled (the design formed
+            # sample by sample inside each window: no (N, G, 5, S) arrays); a model
+            # with other columns must not take this path
+            j_lo = np.argmax(w_ > 0, axis=1).astype(np.intp)
+            sse_k = np.empty(u.shape)
+            _kernels.band_sse(s_, j_lo, j_lo + (w_ > 0).sum(axis=1).astype(np.intp), col_,
+                              yy_, sep_, np.ascontiguousarray(u), sigma, sharp, step,
+                              int(near[-1]), sse_k)
+            return sse_k, col_[:0]
         d1 = s_[:, None, :] - u[:, :, None]                            # (N, G, S)
         x = np.empty(d1.shape[:2] + (5, n_s))                          # (N, G, 5, S)
         x[:, :, 0] = w_[:, None, :]
@@ -1414,6 +1425,10 @@ _BAND_SCAN = (25, 9)
 #: residual interpolated from whole-sample offsets; proportionally more where they are
 #: closer than a sample step, all below 3/4 of a step); 0: all.
 _BAND_PRESELECT = 4
+#: The band fit's residual-only scans by the compiled kernel
+#: (:func:`sonoptic.calibration._kernels.band_sse`; False: the NumPy path, which gives
+#: the same residuals to rounding).
+_BAND_KERNEL = True
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.

@@ -1,0 +1,9 @@
+import numpy as np
+from numpy.typing import NDArray
+
+def band_sse(
+    s: NDArray[np.float64], j_lo: NDArray[np.intp], j_hi: NDArray[np.intp],
+    col: NDArray[np.float64], yy: NDArray[np.float64], sep: NDArray[np.float64],
+    u: NDArray[np.float64], sigma: float, sharp: float, step: float, near: int,
+    out: NDArray[np.float64],
+) -> None: ...

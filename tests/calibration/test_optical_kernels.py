@@ -1,0 +1,106 @@
+"""The optical corner detector's compiled and stacked paths against their plain forms."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.special import ndtr
+
+import sonoptic.calibration.optical_corners as oc
+from sonoptic.calibration import _kernels
+from sonoptic.calibration.phantom import TargetModel
+from sonoptic.sim import Phantom
+
+
+def _band_image(sigma: float = 3.0, x0: float = 90.3, width: float = 9.6) -> np.ndarray:
+    """A vertical frame band (two edges ``width`` apart) on a plate, blurred, noisy."""
+    h, w = 120, 180
+    xx = np.arange(w, dtype=np.float64)
+    inside = np.clip(xx + 0.5 - x0, 0, 1) - np.clip(xx + 0.5 - x0 - width, 0, 1)
+    row = (1 - inside)[:, None] * np.array([0.5, 0.3, 0.2]) + inside[:, None] * np.array(
+        [0.1, 0.15, 0.4])
+    img = np.ascontiguousarray(np.broadcast_to(row.astype(np.float32)[None], (h, w, 3)))
+    img = cv2.GaussianBlur(img, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    img = img + np.random.default_rng(3).normal(0, 0.004, img.shape)
+    return np.clip(img, 0, 1).astype(np.float32)
+
+
+def test_band_kernel_residuals_are_least_squares():
+    rng = np.random.default_rng(0)
+    n, n_s, n_g = 7, 30, 5
+    s = (np.floor(rng.uniform(-16, -12, n))[:, None] + np.arange(n_s)[None, :]) * 1.0
+    j_lo = rng.integers(0, 4, n).astype(np.intp)
+    j_hi = (n_s - rng.integers(0, 4, n)).astype(np.intp)
+    col = rng.uniform(size=(n, n_s, 3))
+    w = np.zeros((n, n_s))
+    for i in range(n):
+        w[i, j_lo[i]:j_hi[i]] = 1
+    yy = np.einsum("ns,nsc,nsc->n", w, col, col)
+    sep = rng.uniform(6, 11, n)
+    u = rng.uniform(-8, -2, (n, n_g))
+    sigma, sharp, near = 2.5, 0.5, 6
+    out = np.empty((n, n_g))
+    _kernels.band_sse(s, j_lo, j_hi, col, yy, sep, u, sigma, sharp, 1.0, near, out)
+    for i in range(n):
+        for g in range(n_g):
+            d = s[i, j_lo[i]:j_hi[i]] - u[i, g]
+            x = np.stack([np.ones_like(d), ndtr(d / sigma), ndtr((d - sep[i]) / sigma),
+                          ndtr(d / sharp), ndtr((d - sep[i]) / sharp)], axis=1)
+            y = col[i, j_lo[i]:j_hi[i]]
+            # the kernel's ridge of 1e-7 on the normal matrix
+            lev = np.linalg.solve(x.T @ x + 1e-7 * np.eye(5), x.T @ y)
+            ref = float((y * y).sum() - (lev * (x.T @ y)).sum())
+            assert out[i, g] == pytest.approx(ref, rel=1e-9, abs=1e-12)
+
+
+def test_band_kernel_checks_shapes():
+    s = np.zeros((3, 10))
+    idx = np.zeros(3, np.intp)
+    with pytest.raises(ValueError, match="inconsistent shapes"):
+        _kernels.band_sse(s, idx, idx + 10, np.zeros((3, 10, 3)), np.zeros(3), np.zeros(3),
+                          np.zeros((3, 4)), 2.0, 0.5, 1.0, 6, np.empty((3, 5)))
+    with pytest.raises(ValueError, match="window of profile 0"):
+        _kernels.band_sse(s, idx, idx + 11, np.zeros((3, 10, 3)), np.zeros(3), np.zeros(3),
+                          np.zeros((3, 4)), 2.0, 0.5, 1.0, 6, np.empty((3, 4)))
+
+
+def test_band_fit_compiled_scan_matches_numpy_scan(monkeypatch):
+    img = _band_image()
+    ys = np.arange(20.0, 101.0, 8.0)
+    centre = np.stack([np.full(ys.size, 88.0), ys], axis=1)
+    normal = np.tile([1.0, 0.0], (ys.size, 1))
+    lo, hi = np.full(ys.size, -14.0), np.full(ys.size, 25.0)
+    sep = np.full(ys.size, 9.6)
+    got = {}
+    for flag in (True, False):
+        monkeypatch.setattr(oc, "_BAND_KERNEL", flag)
+        got[flag] = oc._fit_band(img, centre, normal, lo, hi, sep, sigma=3.0, along=3)
+    off_k, se_k, snr_k = got[True]
+    off_n, se_n, snr_n = got[False]
+    assert np.all(np.isfinite(off_k)) and np.array_equal(np.isfinite(off_n), np.isfinite(off_k))
+    assert np.abs(off_k - off_n).max() < 1e-8
+    np.testing.assert_allclose(se_k, se_n, rtol=1e-5)
+    np.testing.assert_allclose(snr_k, snr_n, rtol=1e-8)
+    # and the band is where it was drawn (the first edge 2.3 px right of the centre)
+    assert np.abs(np.median(off_k) - 2.3) < 0.1
+
+
+def test_stacked_lit_fits_equal_single_fits():
+    model = TargetModel(Phantom())
+    pts, codes = oc._plate_points(model)
+    rng = np.random.default_rng(5)
+    albedo = {m.code: m.albedo_rgb for m in model.phantom.materials}
+    albedo["F"] = model.phantom.frame_albedo_rgb
+    base = np.array([albedo[c] for c in codes], np.float32)
+    light = 1.0 - 0.4 * (pts[:, 1] - pts[:, 1].min()) / np.ptp(pts[:, 1])
+    stack = np.stack([
+        base * light[:, None] * 0.6 + 0.1,                                 # lit and veiled
+        base[rng.permutation(len(codes))],                                 # shuffled plates
+        rng.uniform(0, 1, base.shape).astype(np.float32),                  # clutter
+        base * 0.5 + 0.05 + rng.normal(0, 0.01, base.shape).astype(np.float32),
+    ]).astype(np.float32)
+    many = oc._lit_fits(model, stack, codes, pts)
+    single = np.array([oc._lit_fit(model, c, codes, pts) for c in stack])
+    np.testing.assert_allclose(many, single, rtol=1e-12, atol=1e-15)
+    assert many[0] < 0.05 and many[3] < 0.05 and many[1] > 0.2 and many[2] > 0.2
