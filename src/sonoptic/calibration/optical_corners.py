@@ -1098,20 +1098,22 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         x = np.concatenate(parts, axis=2)
         return x, dens, z, dens0
 
-    def linear(x: F64) -> F64:
+    def linear(x: F64) -> tuple[F64, F64]:
+        """Levels (N, 1+2K, 3) and the normal matrix they came from."""
         xw = np.transpose(x * w[:, :, None], (0, 2, 1))
         xtx = xw @ x + 1e-7 * np.eye(n_lin)
         xty = xw @ col
-        return np.asarray(np.linalg.solve(xtx, xty), dtype=np.float64)  # (N, 1+2K, 3)
+        return np.asarray(np.linalg.solve(xtx, xty), dtype=np.float64), xtx
 
-    def cost(x: F64, lin: F64) -> F64:
+    def cost(x: F64, lin: F64) -> tuple[F64, F64]:
+        """Weighted SSE (N,) and the residuals (N, S, 3)."""
         r = col - x @ lin
-        return np.asarray(((r * r).sum(axis=2) * w).sum(axis=1), dtype=np.float64)
+        return np.asarray(((r * r).sum(axis=2) * w).sum(axis=1), dtype=np.float64), r
 
     theta = np.concatenate([init, np.full((n, 1), math.log(sigma or sigma_init))], axis=1)
     x, dens, z, dens0 = design(theta)
-    lin = linear(x)
-    cur = cost(x, lin)
+    lin, xtx = linear(x)
+    cur, r = cost(x, lin)
     lam = np.full(n, 1e-3)
     n_th = k_e + (0 if sigma else 1)
     hess = np.zeros((n, n_th, n_th))
@@ -1132,9 +1134,7 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
             if ramp:
                 js = js - np.einsum("nsk,nkc->nsc", z * cdf, slope)[:, :, None, :]
             jt = np.concatenate([jt, js], axis=2)                      # (N, S, K+1, 3)
-        xw = x * w[:, :, None]
-        xtx = np.transpose(xw, (0, 2, 1)) @ x + 1e-7 * np.eye(n_lin)
-        r = col - x @ lin                                              # (N, S, 3)
+        xw = x * w[:, :, None]  # xtx and r (N, S, 3) as linear() and cost() left them
         # all three channels' Jacobians at once: (N, S, T * 3)
         jc = jt.reshape(n, s.size, -1)
         coef = np.linalg.solve(xtx, np.transpose(xw, (0, 2, 1)) @ jc)
@@ -1152,9 +1152,11 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         th_new = theta + d_th
         th_new[:, -1] = np.clip(th_new[:, -1], math.log(0.7), math.log(_MAX_BLUR_PX))
         x_new, dens_new, z_new, dens0_new = design(th_new)
-        lin_new = linear(x_new)
-        c_new = cost(x_new, lin_new)
+        lin_new, xtx_new = linear(x_new)
+        c_new, r_new = cost(x_new, lin_new)
         better = c_new < cur
+        xtx = np.where(better[:, None, None], xtx_new, xtx)
+        r = np.where(better[:, None, None], r_new, r)
         theta = np.where(better[:, None], th_new, theta)
         x = np.where(better[:, None, None], x_new, x)
         dens = np.where(better[:, None, None], dens_new, dens)
@@ -1675,16 +1677,28 @@ class _Curve:
     cov: F64
     n: int
 
+    def __post_init__(self) -> None:
+        # Python floats for at(): it runs a few times per corner on 2-3 coefficients
+        self._c: list[float] = self.coef.tolist()
+        self._cov: list[list[float]] = self.cov.tolist()
+        self._frame: tuple[float, ...] = (*self.origin.tolist(), *self.d.tolist(),
+                                          *self.nrm.tolist())
+
     def at(self, x: float) -> tuple[F64, F64, float]:
         """Point, tangent and 1-sigma normal offset at running coordinate ``x``."""
-        pw = x ** np.arange(self.coef.size, dtype=np.float64)
-        dpw = np.zeros(self.coef.size)
-        dpw[1:] = np.arange(1, self.coef.size) * pw[:-1]
-        y = float(self.coef @ pw)
-        dy = float(self.coef @ dpw)
-        tan = self.d + dy * self.nrm
-        return (self.origin + x * self.d + y * self.nrm, tan / math.hypot(tan[0], tan[1]),
-                math.sqrt(max(float(pw @ self.cov @ pw), 0.0)))
+        c, cov = self._c, self._cov
+        pw = [x ** k for k in range(len(c))]
+        y = dy = var = 0.0
+        for k, ck in enumerate(c):
+            y += ck * pw[k]
+            if k:
+                dy += ck * (k * pw[k - 1])
+            var += pw[k] * sum(cov[k][j] * pw[j] for j in range(len(c)))
+        ox, oy, dx_, dy_, nx, ny = self._frame
+        tx, ty = dx_ + dy * nx, dy_ + dy * ny
+        tn = math.hypot(tx, ty)
+        return (np.array([ox + x * dx_ + y * nx, oy + x * dy_ + y * ny]),
+                np.array([tx / tn, ty / tn]), math.sqrt(max(var, 0.0)))
 
 
 def _fit_curve(pts: F64, se: F64, d: F64, *, degree: int) -> _Curve | None:
