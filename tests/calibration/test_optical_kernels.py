@@ -54,6 +54,31 @@ def test_band_kernel_residuals_are_least_squares():
             assert out[i, g] == pytest.approx(ref, rel=1e-9, abs=1e-12)
 
 
+def test_band_lattice_kernel_matches_numpy_lattice_and_exact_residuals(monkeypatch):
+    rng = np.random.default_rng(2)
+    n, n_s, n_g = 6, 34, 9
+    s = (np.floor(rng.uniform(-18, -14, n))[:, None] + np.arange(n_s)[None, :]) * 1.0
+    w = np.zeros((n, n_s))
+    j_lo = rng.integers(0, 4, n).astype(np.intp)
+    j_hi = (n_s - rng.integers(0, 4, n)).astype(np.intp)
+    for i in range(n):
+        w[i, j_lo[i]:j_hi[i]] = 1
+    col = np.ascontiguousarray(rng.uniform(size=(n, n_s, 3)) * w[:, :, None])
+    yy = np.einsum("ns,nsc,nsc->n", w, col, col)
+    sep = rng.uniform(6, 11, n)
+    u0 = rng.uniform(-12, -9, n)
+    got = {}
+    for flag in (True, False):
+        monkeypatch.setattr(oc, "_BAND_KERNEL", flag)
+        got[flag] = oc._band_lattice(s, w, col, yy, u0, n_g, sep, 2.5, 0.5, 1.0)
+    np.testing.assert_allclose(got[True], got[False], rtol=1e-9, atol=1e-12)
+    # the lattice is the exact residual at those offsets (the sharp steps in full there)
+    exact = np.empty((n, n_g))
+    _kernels.band_sse(s, j_lo, j_hi, col, yy, sep, u0[:, None] + np.arange(n_g)[None, :],
+                      2.5, 0.5, 1.0, 10 * n_s, exact)
+    np.testing.assert_allclose(got[True], exact, rtol=1e-9, atol=1e-12)
+
+
 def test_band_kernel_checks_shapes():
     s = np.zeros((3, 10))
     idx = np.zeros(3, np.intp)
@@ -63,6 +88,12 @@ def test_band_kernel_checks_shapes():
     with pytest.raises(ValueError, match="window of profile 0"):
         _kernels.band_sse(s, idx, idx + 11, np.zeros((3, 10, 3)), np.zeros(3), np.zeros(3),
                           np.zeros((3, 4)), 2.0, 0.5, 1.0, 6, np.empty((3, 4)))
+    with pytest.raises(ValueError, match="inconsistent shapes"):
+        _kernels.band_lattice(s, idx, idx + 10, np.zeros((3, 10, 3)), np.zeros(3),
+                              np.zeros(3), np.zeros(2), 2.0, 0.5, 1.0, np.empty((3, 5)))
+    with pytest.raises(ValueError, match="window of profile 0"):
+        _kernels.band_lattice(s, idx, idx + 11, np.zeros((3, 10, 3)), np.zeros(3),
+                              np.zeros(3), np.zeros(3), 2.0, 0.5, 1.0, np.empty((3, 5)))
 
 
 def test_band_fit_compiled_scan_matches_numpy_scan(monkeypatch):

@@ -7,3 +7,9 @@ def band_sse(
     u: NDArray[np.float64], sigma: float, sharp: float, step: float, near: int,
     out: NDArray[np.float64],
 ) -> None: ...
+def band_lattice(
+    s: NDArray[np.float64], j_lo: NDArray[np.intp], j_hi: NDArray[np.intp],
+    col: NDArray[np.float64], yy: NDArray[np.float64], sep: NDArray[np.float64],
+    u0: NDArray[np.float64], sigma: float, sharp: float, step: float,
+    out: NDArray[np.float64],
+) -> None: ...

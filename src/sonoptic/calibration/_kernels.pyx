@@ -1,6 +1,6 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True
 # cython: initializedcheck=False
-"""Compiled inner loop of the optical corner detector (private).
+"""Compiled inner loops of the optical corner detector (private).
 
 :func:`band_sse` is the residual of the frame band's profile model at given offsets,
 the scan :func:`sonoptic.calibration.optical_corners._fit_band` repeats for every
@@ -8,11 +8,44 @@ profile: per offset the five design columns (a constant, two blurred and two
 unblurred steps ``sep`` apart) are formed sample by sample inside the profile's window,
 their normal equations accumulated and the residual of linear least squares over the
 three channels found by a Cholesky factorization (as the NumPy path,
-``_lsq_residual``). It releases the GIL; the Python caller checks nothing the kernel
-does not, so the shapes are checked here.
+``_lsq_residual``). :func:`band_lattice` is the same residual at offsets a whole
+sample apart, computed as ``_band_lattice`` does (every column evaluated once per
+profile, the normal matrices from running sums). Both release the GIL and check the
+shapes and windows they are given.
 """
 
 from libc.math cimport erf, erfc, fabs, sqrt, M_SQRT1_2, rint
+from libc.stdlib cimport free, malloc
+
+
+cdef inline double _chol_residual(double ata[5][5], double atb[5][3], double yy
+                                  ) noexcept nogil:
+    """``yy - sum_c |L^-1 atb_c|^2`` with ``L L^T = ata`` (lower triangle read; the
+    diagonal as given), pivots floored at 1e-300 as ``_lsq_residual``."""
+    cdef double low[5][5]
+    cdef double z[5][3]
+    cdef double v, r
+    cdef int a, i, k, c
+    for a in range(5):
+        v = ata[a][a]
+        for k in range(a):
+            v -= low[a][k] * low[a][k]
+        v = sqrt(v if v > 1e-300 else 1e-300)
+        low[a][a] = v
+        for i in range(a + 1, 5):
+            r = ata[i][a]
+            for k in range(a):
+                r -= low[i][k] * low[a][k]
+            low[i][a] = r / v
+    r = yy
+    for a in range(5):
+        for c in range(3):
+            v = atb[a][c]
+            for k in range(a):
+                v -= low[a][k] * z[k][c]
+            z[a][c] = v / low[a][a]
+            r -= z[a][c] * z[a][c]
+    return r
 
 
 cdef inline double _ndtr(double a) noexcept nogil:
@@ -45,13 +78,11 @@ def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
             or sep.shape[0] != n_p or u.shape[0] != n_p or out.shape[0] != n_p
             or out.shape[1] != n_g):
         raise ValueError("band_sse: inconsistent shapes")
-    cdef Py_ssize_t n, g, j, i, k, c, a, b, jc1, jc2
-    cdef double d, d2, v, r
+    cdef Py_ssize_t n, g, j, c, a, b, jc1, jc2
+    cdef double d, d2
     cdef double xv[5]
     cdef double ata[5][5]
     cdef double atb[5][3]
-    cdef double low[5][5]
-    cdef double z[5][3]
     with nogil:
         for n in range(n_p):
             if j_lo[n] < 0 or j_hi[n] > n_s:
@@ -85,25 +116,92 @@ def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
                             ata[a][b] += xv[a] * xv[b]
                         for c in range(3):
                             atb[a][c] += xv[a] * col[n, j, c]
-                # Cholesky of the normal matrix (+1e-7 on the diagonal), then the
-                # residual yy - sum_c |L^-1 atb_c|^2
                 for a in range(5):
-                    v = ata[a][a] + 1e-7
-                    for k in range(a):
-                        v -= low[a][k] * low[a][k]
-                    v = sqrt(v if v > 1e-300 else 1e-300)
-                    low[a][a] = v
-                    for i in range(a + 1, 5):
-                        r = ata[i][a]
-                        for k in range(a):
-                            r -= low[i][k] * low[a][k]
-                        low[i][a] = r / v
-                r = yy[n]
-                for a in range(5):
+                    ata[a][a] = ata[a][a] + 1e-7
+                out[n, g] = _chol_residual(ata, atb, yy[n])
+
+
+def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
+                 const Py_ssize_t[::1] j_hi, const double[:, :, ::1] col,
+                 const double[::1] yy, const double[::1] sep, const double[::1] u0,
+                 double sigma, double sharp, double step, double[:, ::1] out):
+    """Residual ``out[n, g]`` of the band model of profile ``n`` at the offsets
+    ``u0[n] + g * step``, g < ``out.shape[1]`` (arguments as :func:`band_sse`; the
+    unblurred steps evaluated at every sample)."""
+    cdef Py_ssize_t n_p = s.shape[0], n_s = s.shape[1], n_g = out.shape[1]
+    if (col.shape[0] != n_p or col.shape[1] != n_s or col.shape[2] != 3
+            or j_lo.shape[0] != n_p or j_hi.shape[0] != n_p or yy.shape[0] != n_p
+            or sep.shape[0] != n_p or u0.shape[0] != n_p or out.shape[0] != n_p
+            or n_g < 1):
+        raise ValueError("band_lattice: inconsistent shapes")
+    cdef Py_ssize_t n_l = n_s + n_g - 1
+    cdef Py_ssize_t n, g, j, t, a, b, c, p, lo_t, hi_t
+    cdef double d, wc
+    cdef double ata[5][5]
+    cdef double atb[5][3]
+    cdef int pa[15]
+    cdef int pb[15]
+    p = 0
+    for a in range(5):
+        for b in range(a, 5):
+            pa[p] = <int>a
+            pb[p] = <int>b
+            p += 1
+    cdef double *tab = <double *>malloc(5 * n_l * sizeof(double))
+    cdef double *cum = <double *>malloc(15 * (n_l + 1) * sizeof(double))
+    cdef double *acc = <double *>malloc(15 * n_g * sizeof(double))
+    cdef const double *tp
+    cdef double *ap
+    if tab == NULL or cum == NULL or acc == NULL:
+        free(tab)
+        free(cum)
+        free(acc)
+        raise MemoryError()
+    try:
+        with nogil:
+            for n in range(n_p):
+                if j_lo[n] < 0 or j_hi[n] > n_s or j_lo[n] > j_hi[n]:
+                    with gil:
+                        raise ValueError(
+                            f"band_lattice: window of profile {n} outside its samples")
+                # the columns at every sample of every offset: column value of sample j
+                # at offset g is tab[.., j - g + n_g - 1]
+                for t in range(n_l):
+                    d = (s[n, 0] - u0[n]) + <double>(t - (n_g - 1)) * step
+                    tab[t] = 1.0
+                    tab[n_l + t] = _ndtr(d / sigma)
+                    tab[3 * n_l + t] = _ndtr(d / sharp)
+                    d = d - sep[n]
+                    tab[2 * n_l + t] = _ndtr(d / sigma)
+                    tab[4 * n_l + t] = _ndtr(d / sharp)
+                for p in range(15):
+                    cum[p * (n_l + 1)] = 0.0
+                    for t in range(n_l):
+                        cum[p * (n_l + 1) + t + 1] = (cum[p * (n_l + 1) + t]
+                                                      + tab[pa[p] * n_l + t] * tab[pb[p] * n_l + t])
+                # the right-hand sides, offsets innermost (one accumulator each)
+                for p in range(15 * n_g):
+                    acc[p] = 0.0
+                for j in range(j_lo[n], j_hi[n]):
                     for c in range(3):
-                        v = atb[a][c]
-                        for k in range(a):
-                            v -= low[a][k] * z[k][c]
-                        z[a][c] = v / low[a][a]
-                        r -= z[a][c] * z[a][c]
-                out[n, g] = r
+                        wc = col[n, j, c]
+                        for a in range(5):
+                            tp = tab + a * n_l + j + n_g - 1
+                            ap = acc + (a * 3 + c) * n_g
+                            for g in range(n_g):
+                                ap[g] = ap[g] + tp[-g] * wc
+                for g in range(n_g):
+                    lo_t = j_lo[n] - g + n_g - 1
+                    hi_t = j_hi[n] - g + n_g - 1
+                    for p in range(15):
+                        ata[pb[p]][pa[p]] = (cum[p * (n_l + 1) + hi_t]
+                                             - cum[p * (n_l + 1) + lo_t])
+                    for a in range(5):
+                        ata[a][a] = ata[a][a] + 1e-7
+                        for c in range(3):
+                            atb[a][c] = acc[(a * 3 + c) * n_g + g]
+                    out[n, g] = _chol_residual(ata, atb, yy[n])
+    finally:
+        free(tab)
+        free(cum)
+        free(acc)

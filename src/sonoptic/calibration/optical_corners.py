@@ -1225,6 +1225,14 @@ def _band_lattice(s: F64, w: F64, col: F64, yy: F64, u0: F64, n_g: int, sep: F64
     from scipy.special import ndtr
 
     n, n_s = s.shape
+    if _BAND_KERNEL:
+        # the same running-sum scheme compiled (this five-column model only)
+        j_lo = np.argmax(w > 0, axis=1).astype(np.intp)
+        out = np.empty((n, n_g))
+        _kernels.band_lattice(s, j_lo, j_lo + (w > 0).sum(axis=1).astype(np.intp), col, yy,
+                              sep, np.ascontiguousarray(u0, dtype=np.float64), sigma, sharp,
+                              step, out)
+        return out
     # design column value of sample j at offset g: tab[..., j - g + n_g - 1]
     d = (s[:, :1] - u0[:, None]) + np.arange(-(n_g - 1), n_s, dtype=np.float64) * step
     tab = np.empty((n, 5, d.shape[1]))
