@@ -1320,7 +1320,9 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         with ``rows``, of those profiles only."""
         s_, w_, col_, yy_, sep_ = ((s, w, col, yy, sep) if rows is None else
                                    (s[rows], w[rows], col[rows], yy[rows], sep[rows]))
-        if not levels and _BAND_KERNEL:
+        mid = u.shape[1] // 2
+        sse_k: F64 | None = None
+        if _BAND_KERNEL:
             # the same residuals of this five-column model, compiled (the design formed
             # sample by sample inside each window: no (N, G, 5, S) arrays); a model
             # with other columns must not take this path
@@ -1329,7 +1331,9 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
             _kernels.band_sse(s_, j_lo, j_lo + (w_ > 0).sum(axis=1).astype(np.intp), col_,
                               yy_, sep_, np.ascontiguousarray(u), sigma, sharp, step,
                               int(near[-1]), sse_k)
-            return sse_k, col_[:0]
+            if not levels:
+                return sse_k, col_[:0]
+            u = u[:, mid:mid + 1]  # the design below only for the levels
         d1 = s_[:, None, :] - u[:, :, None]                            # (N, G, S)
         x = np.empty(d1.shape[:2] + (5, n_s))                          # (N, G, 5, S)
         x[:, :, 0] = w_[:, None, :]
@@ -1342,12 +1346,15 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         x[:, :, 1:] *= w_[:, None, None, :]
         xtx = x @ np.swapaxes(x, 2, 3) + eye5
         xty = x @ col_[:, None]                                         # (N, G, 5, 3)
+        if sse_k is not None:
+            lin = np.zeros(sse_k.shape + (5, 3))
+            lin[:, mid] = np.linalg.solve(xtx[:, 0], xty[:, 0])
+            return sse_k, lin
         sse = _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(5)],
                             [xty[..., i, :] for i in range(5)], yy_[:, None])
         if not levels:
             return sse, xty[:0]
         # the levels are read at the parabola's vertex only, the middle offset (k = 1)
-        mid = u.shape[1] // 2
         lin = np.zeros(xty.shape)
         lin[:, mid] = np.linalg.solve(xtx[:, mid], xty[:, mid])
         return sse, lin
