@@ -18,6 +18,42 @@ from libc.math cimport erf, erfc, fabs, sqrt, M_SQRT1_2, rint
 from libc.stdlib cimport free, malloc
 
 
+cdef extern from *:
+    """
+    /* x86-64 Linux builds get an AVX2 clone picked at load time (same arithmetic: the
+       module is built with -ffp-contract=off, so no fused multiply-adds) */
+    #if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__) && !defined(__clang__)
+    #define SONOPTIC_CLONES __attribute__((target_clones("avx2", "default")))
+    #else
+    #define SONOPTIC_CLONES
+    #endif
+
+    /* The lattice's right-hand sides of the columns a = 1..4 (the constant column's do
+       not depend on the offset): acc[(a * 3 + c) * n_g + g] += trev[a * n_l + n_s - 1 - j
+       + g] * col[j * 3 + c] over the window's samples j, trev holding each column's
+       values in reverse order (so the offsets run forwards: one accumulator each). */
+    SONOPTIC_CLONES
+    static void sonoptic_band_acc(const double *restrict trev, Py_ssize_t n_l,
+                                  Py_ssize_t n_s, Py_ssize_t n_g,
+                                  const double *restrict col, Py_ssize_t j_lo,
+                                  Py_ssize_t j_hi, double *restrict acc) {
+        for (Py_ssize_t j = j_lo; j < j_hi; j++) {
+            for (int c = 0; c < 3; c++) {
+                double wc = col[j * 3 + c];
+                for (int a = 1; a < 5; a++) {
+                    const double *restrict tp = trev + a * n_l + (n_s - 1 - j);
+                    double *restrict ap = acc + (a * 3 + c) * n_g;
+                    for (Py_ssize_t g = 0; g < n_g; g++) ap[g] = ap[g] + tp[g] * wc;
+                }
+            }
+        }
+    }
+    """
+    void sonoptic_band_acc(const double *trev, Py_ssize_t n_l, Py_ssize_t n_s,
+                           Py_ssize_t n_g, const double *col, Py_ssize_t j_lo,
+                           Py_ssize_t j_hi, double *acc) nogil
+
+
 cdef inline double _chol_residual(double ata[5][5], double atb[5][3], double yy
                                   ) noexcept nogil:
     """``yy - sum_c |L^-1 atb_c|^2`` with ``L L^T = ata`` (lower triangle read; the
@@ -150,12 +186,12 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
     cdef double *tab = <double *>malloc(5 * n_l * sizeof(double))
     cdef double *cum = <double *>malloc(15 * (n_l + 1) * sizeof(double))
     cdef double *acc = <double *>malloc(15 * n_g * sizeof(double))
-    cdef const double *tp
-    cdef double *ap
-    if tab == NULL or cum == NULL or acc == NULL:
+    cdef double *trev = <double *>malloc(5 * n_l * sizeof(double))
+    if tab == NULL or cum == NULL or acc == NULL or trev == NULL:
         free(tab)
         free(cum)
         free(acc)
+        free(trev)
         raise MemoryError()
     try:
         with nogil:
@@ -179,17 +215,21 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
                     for t in range(n_l):
                         cum[p * (n_l + 1) + t + 1] = (cum[p * (n_l + 1) + t]
                                                       + tab[pa[p] * n_l + t] * tab[pb[p] * n_l + t])
-                # the right-hand sides, offsets innermost (one accumulator each)
+                # the right-hand sides, offsets innermost (one accumulator each); the
+                # constant column's once
                 for p in range(15 * n_g):
                     acc[p] = 0.0
-                for j in range(j_lo[n], j_hi[n]):
-                    for c in range(3):
-                        wc = col[n, j, c]
-                        for a in range(5):
-                            tp = tab + a * n_l + j + n_g - 1
-                            ap = acc + (a * 3 + c) * n_g
-                            for g in range(n_g):
-                                ap[g] = ap[g] + tp[-g] * wc
+                for t in range(5 * n_l):
+                    trev[t] = tab[(t // n_l) * n_l + n_l - 1 - t % n_l]
+                for c in range(3):
+                    wc = 0.0
+                    for j in range(j_lo[n], j_hi[n]):
+                        wc = wc + col[n, j, c]
+                    for g in range(n_g):
+                        acc[c * n_g + g] = wc
+                if j_hi[n] > j_lo[n]:
+                    sonoptic_band_acc(trev, n_l, n_s, n_g, &col[n, 0, 0], j_lo[n], j_hi[n],
+                                      acc)
                 for g in range(n_g):
                     lo_t = j_lo[n] - g + n_g - 1
                     hi_t = j_hi[n] - g + n_g - 1
@@ -205,3 +245,4 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
         free(tab)
         free(cum)
         free(acc)
+        free(trev)
