@@ -391,7 +391,9 @@ def _plate_colours(model: TargetModel, img: F32, homs: list[F64], pts: F64) -> F
         step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
         rad = np.linalg.norm(step, axis=1, keepdims=True)
         at.append((px[None] + offs[:, None, :] * rad[None]).reshape(-1, 2))
-    samples = _sample(img, np.concatenate(at) if at else np.zeros((0, 2)))
+    if not at:
+        return np.zeros((0, pts.shape[0], 3), np.float32)
+    samples = _sample(img, np.concatenate(at))
     return np.asarray(samples.reshape(len(homs), 5, -1, 3).mean(axis=1), dtype=np.float32)
 
 
