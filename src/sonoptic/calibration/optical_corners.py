@@ -491,23 +491,27 @@ def _line_inliers(pts: F64, *, tol: float) -> F64:
     """The points within ``tol`` of the line through two of them that holds the most
     (ties: the smallest summed distance) -- a side's edge points where some stations
     caught an inner plate edge or noise."""
-    best, best_key = pts[:0], (0, 0.0)
-    for i in range(pts.shape[0]):
-        for j in range(i + 1, pts.shape[0]):
-            d = pts[j] - pts[i]
-            ln = float(np.hypot(d[0], d[1]))
-            if ln < 1e-6:
-                continue
-            dist = np.abs((pts[:, 0] - pts[i, 0]) * d[1] - (pts[:, 1] - pts[i, 1]) * d[0]) / ln
-            ok = dist <= tol
-            key = (int(ok.sum()), -float(dist[ok].sum()))
-            if key > best_key:
-                best, best_key = pts[ok], key
-    return best
+    n = pts.shape[0]
+    ii, jj = np.triu_indices(n, 1)          # the pairs in the order of a double loop
+    d = pts[jj] - pts[ii]                                              # (P, 2)
+    ln = np.hypot(d[:, 0], d[:, 1])
+    use = ln >= 1e-6
+    ii, d, ln = ii[use], d[use], ln[use]
+    if not ii.size:
+        return pts[:0]
+    dist = np.abs((pts[None, :, 0] - pts[ii, 0][:, None]) * d[:, 1:2]
+                  - (pts[None, :, 1] - pts[ii, 1][:, None]) * d[:, 0:1]) / ln[:, None]
+    ok = dist <= tol                                                   # (P, n)
+    count = ok.sum(axis=1)
+    # the most points, ties: the smallest summed distance, then the first pair
+    cand = np.flatnonzero(count == count.max())
+    sums = [float(dist[k][ok[k]].sum()) for k in cand.tolist()]
+    k = int(cand[int(np.argmin(sums))])
+    return pts[ok[k]] if count[k] > 0 else pts[:0]
 
 
 def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
-                 reach: float = 0.25) -> F64 | None:
+                 reach: float = 0.25, small: F32 | None = None) -> F64 | None:
     """The outline moved onto the frame's outer edge: along each side, at ``stations``
     places, a colour profile normal to the side (+-``reach`` of its length, averaged
     along a twelfth of it, on a half-resolution copy) whose outermost clear rise of the
@@ -515,10 +519,9 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
     points per side, and the new outline from the lines' intersections. Repeated
     ``iters`` times with a window of 0.4 times that after the first. A side without
     enough agreeing edge points stays where it is; None when more than one side has too
-    few in the first pass."""
-    small = np.asarray(cv2.GaussianBlur(
-        cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), (0, 0), 1.5),
-        dtype=np.float32)
+    few in the first pass. ``small``: that copy (:func:`_outline_copy`) when already made."""
+    if small is None:
+        small = _outline_copy(img)
     q = (np.asarray(quad, np.float64) + 0.5) * 0.5 - 0.5
     unfitted = 0
     for it in range(iters):
@@ -587,6 +590,13 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
         if moved < 1.0:
             break
     return (q + 0.5) * 2.0 - 0.5
+
+
+def _outline_copy(img: F32) -> F32:
+    """The half-resolution, smoothed copy :func:`_fit_outline` samples."""
+    return np.asarray(cv2.GaussianBlur(
+        cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA), (0, 0), 1.5),
+        dtype=np.float32)
 
 
 def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
@@ -659,8 +669,9 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
         if len(starts) == 3:
             break
     lit: tuple[F64 | None, float] = (None, math.inf)
+    small = _outline_copy(img) if starts else None  # one copy for every start
     for q in starts:
-        f = _fit_outline(img, q)
+        f = _fit_outline(img, q, small=small)
         if f is None:
             continue
         hom, score, _second = _label(model, img, f, lit=True)
