@@ -1101,14 +1101,16 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         z0 = ds / sharp
         dens = np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
         dens0 = np.exp(-0.5 * z0 * z0) / math.sqrt(2 * math.pi)
-        parts = [np.ones((n, s.size, 1)), ndtr(z), ndtr(z0)]
+        x = np.empty((n, s.size, n_lin))  # the columns written in place
+        x[:, :, 0] = 1.0
+        ndtr(z, out=x[:, :, 1:1 + k_e])
+        ndtr(z0, out=x[:, :, 1 + k_e:1 + 2 * k_e])
         if ramp:
             # a lighting gradient across the window: a + r s on the near side, and on
             # the far side the blurred image of the lit step's own slope,
             # G * (s H(s)) / sigma = z Phi(z) + phi(z) per edge
-            parts.append(np.broadcast_to(s_ramp[None, :, None], (n, s.size, 1)))
-            parts.append(z * parts[1] + dens)
-        x = np.concatenate(parts, axis=2)
+            x[:, :, 1 + 2 * k_e] = s_ramp[None, :]
+            x[:, :, 2 + 2 * k_e:] = z * x[:, :, 1:1 + k_e] + dens
         return x, dens, z, dens0
 
     def linear(x: F64) -> tuple[F64, F64]:
@@ -1121,7 +1123,10 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     def cost(x: F64, lin: F64) -> tuple[F64, F64]:
         """Weighted SSE (N,) and the residuals (N, S, 3)."""
         r = col - x @ lin
-        return np.asarray(((r * r).sum(axis=2) * w).sum(axis=1), dtype=np.float64), r
+        r2 = r[..., 0] * r[..., 0]  # the channels' squares summed in order (a sum over
+        r2 += r[..., 1] * r[..., 1]  # a last axis of 3 is slow)
+        r2 += r[..., 2] * r[..., 2]
+        return np.asarray((r2 * w).sum(axis=1), dtype=np.float64), r
 
     theta = np.concatenate([init, np.full((n, 1), math.log(sigma or sigma_init))], axis=1)
     x, dens, z, dens0 = design(theta)
