@@ -1176,7 +1176,8 @@ def _band_lattice(s: F64, w: F64, col: F64, yy: F64, u0: F64, n_g: int, sep: F64
 
 
 def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
-              sigma: float, step: float = 1.0, along: int = 2) -> tuple[F64, F64, F64]:
+              sigma: float, step: float = 1.0, along: int = 2, ramp: bool = False
+              ) -> tuple[F64, F64, F64]:
     """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
     profile: ``a + sum_k [b_k Phi((s - u - d_k) / sigma) + c_k Phi((s - u - d_k) / 0.5)]``
     with ``d = (0, sep)`` and the blur fixed; only the offset ``u`` of the first edge is
@@ -1191,6 +1192,10 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     offsets only the few that the residual at whole-sample offsets (a fraction of the
     cost: :func:`_band_lattice`) ranks best are evaluated exactly. Returns the offset
     (NaN when rejected), its standard error and the first edge's contrast-to-noise ratio.
+    With ``ramp``, the lighting gradient across the window is modelled as in
+    :func:`_fit_steps`: per channel a ramp ``r s`` and per edge a level times
+    ``z Phi(z) + phi(z)`` (``z`` the edge's blurred coordinate); the coarse offsets are then
+    all evaluated (the whole-sample preselection knows only the constant model).
     """
     from scipy.special import ndtr
 
@@ -1203,7 +1208,9 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     col = _profile_colours(img, centre, normal, s, along)
     sharp = 0.5
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
-    eye5 = 1e-7 * np.eye(5)
+    n_lin = 7 if ramp else 5
+    eye5 = 1e-7 * np.eye(n_lin)
+    s_ramp = s / np.maximum(np.abs(s).max(axis=1, keepdims=True), 1.0)
 
     # the unblurred steps differ from 0 / 1 (by < 1e-23) only within 10 sharp sigmas
     near = np.arange(-math.ceil(10 * sharp / step) - 1, math.ceil(10 * sharp / step) + 2)
@@ -1221,10 +1228,15 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         s_, w_, col_, yy_, sep_ = ((s, w, col, yy, sep) if rows is None else
                                    (s[rows], w[rows], col[rows], yy[rows], sep[rows]))
         d1 = s_[:, None, :] - u[:, :, None]                            # (N, G, S)
-        x = np.empty(d1.shape[:2] + (5, n_s))                          # (N, G, 5, S)
+        x = np.empty(d1.shape[:2] + (n_lin, n_s))                      # (N, G, 5|8, S)
         x[:, :, 0] = 1.0
         ndtr(d1 / sigma, out=x[:, :, 1])
         sharp_steps(d1, x[:, :, 3])
+        if ramp:
+            # one lit-slope term at the band's middle (its edges are closer than the blur)
+            z = (d1 - 0.5 * sep_[:, None, None]) / sigma
+            x[:, :, 6] = z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+            x[:, :, 5] = (s_ramp if rows is None else s_ramp[rows])[:, None, :]
         d1 -= sep_[:, None, None]
         ndtr(d1 / sigma, out=x[:, :, 2])
         sharp_steps(d1, x[:, :, 4])
@@ -1232,8 +1244,9 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         xtx = xw @ np.swapaxes(x, 2, 3) + eye5
         xty = xw @ col_[:, None]                                        # (N, G, 5, 3)
         if not levels:
-            return _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(5)],
-                                 [xty[..., i, :] for i in range(5)], yy_[:, None]), xty[:0]
+            return _lsq_residual([[xtx[..., i, j] for j in range(i + 1)]
+                                  for i in range(n_lin)],
+                                 [xty[..., i, :] for i in range(n_lin)], yy_[:, None]), xty[:0]
         lin = np.linalg.solve(xtx, xty)
         sse = yy_[:, None] - (lin * xty).sum(axis=(2, 3))
         return sse, np.asarray(lin, dtype=np.float64)
@@ -1245,7 +1258,7 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     # coarse to fine: offsets across the window, then about the best so far
     du = (u_hi - u_lo) / (_BAND_SCAN[0] - 1)
     uf = u_lo[:, None] + np.linspace(0.0, 1.0, _BAND_SCAN[0])[None, :] * (u_hi - u_lo)[:, None]
-    if _BAND_PRESELECT:
+    if _BAND_PRESELECT and not ramp:
         # the residual on offsets a whole sample apart costs a fraction of the scan's;
         # interpolated at the scan's offsets it names the few worth evaluating exactly
         g_n = int(np.ceil(float(np.max(u_hi - u_lo, initial=0.0)) / step)) + 2
@@ -1296,7 +1309,7 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         uf = off[:, None] + np.array([-0.1, 0.0, 0.1])[None, :]
         sse, lin = scan(uf)
     sse0 = y1 - 0.25 * (y0 - y2) * shift
-    dof = np.maximum(3 * w.sum(axis=1) - 16, 1.0)
+    dof = np.maximum(3 * w.sum(axis=1) - (3 * n_lin + 1), 1.0)
     var = np.maximum(sse0, 1e-12) / dof
     curv = np.where(good, den / np.maximum(h_u * h_u, 1e-12), np.nan)   # d2 SSE / du2
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -1541,7 +1554,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             if k == 2 and blur is not None and _BAND_TIED:
                 # the frame band: its width is known, only its position is fitted
                 o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
-                                    start[:, 1] - start[:, 0], sigma=blur, along=along)
+                                    start[:, 1] - start[:, 0], sigma=blur, along=along,
+                                    ramp=ramp)
                 sig = np.full(sel.size, blur)
             else:
                 o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
