@@ -92,7 +92,9 @@ class OpticalCorners:
         propagated from the edge-profile fits and scaled to the measured scatter
         against ground truth (about 95 % of corners within 2 sigma per coordinate),
         where the image's edge blur exceeds 5 % of a plate (hazy water) by
-        ``1 + 10 (blur / plate - 0.05)``.
+        ``1 + 10 (blur / plate - 0.05)``, and from an edge blur of 8 px to 12 px
+        (turbid water, constant-level profiles) with the lighting gradient's bias
+        ``0.4 blur**2 / plate`` added in quadrature.
     missing : list of str
         Corners of the layout inside the image that were not found.
     outside : list of str
@@ -1379,6 +1381,24 @@ _SIGMA_SCALE = 1.1
 _BLUR_SIGMA_FROM, _BLUR_SIGMA_GAIN = 0.05, 10.0
 
 
+#: Below ``_RAMP_ABOVE`` the profiles are fitted with constant levels, which a lighting
+#: gradient biases by about ``blur**2 l1 / l0`` (see ``_RAMP_ABOVE``). From an edge blur of
+#: ``_LIT_BIAS_FROM`` px on (turbid water; the tank and harbour sets stay below 7.5 px) that
+#: bias is added to ``sigma_px`` in quadrature as ``_LIT_BIAS_GAIN * blur**2 / plate``
+#: (a lighting change of 0.4 of its level per plate): on the toe-in turbid set at 2.5-3 m
+#: (blur 8-12 px) 78.7 % of the coordinates were within 2 sigma, 95.5 % with it
+#: (docs/calibration.md, Known limits).
+_LIT_BIAS_FROM, _LIT_BIAS_GAIN = 8.0, 0.4
+
+
+def _lit_bias_px(blur: float | None, plate_px: float) -> float:
+    """The constant-level profiles' lighting bias (px) added to ``sigma_px`` at an edge
+    blur ``blur`` (px) and a plate size ``plate_px`` (see ``_LIT_BIAS_FROM``)."""
+    if blur is None or not plate_px > 0 or not _LIT_BIAS_FROM <= blur < _RAMP_ABOVE:
+        return 0.0
+    return _LIT_BIAS_GAIN * blur * blur / plate_px
+
+
 def _blur_sigma_scale(blur: float | None, plate_px: float) -> float:
     """Factor on the reported ``sigma_px`` for an edge blur ``blur`` (px) at a plate size
     of ``plate_px`` (see ``_BLUR_SIGMA_FROM``)."""
@@ -1950,6 +1970,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
         fits = good
     # the fits propagate the noise, not what a blur comparable to the plates adds
     haze = _blur_sigma_scale(blur, _plate_px(model, hom))
+    lit_bias = _lit_bias_px(blur, _plate_px(model, hom))
     if len(good) >= 4:
         src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
         dst_p = np.array([good[c].uv for c, _, _ in nodes if c in good])
@@ -1972,7 +1993,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             continue
         ids.append(c)
         uv.append(f.uv)
-        sig.append(f.sigma * haze)
+        sig.append(math.hypot(f.sigma * haze, lit_bias))
     res = OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
                          np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
                          float(score))
