@@ -62,8 +62,12 @@ from scipy.special import ndtr  # noqa: E402
 
 from sonoptic.calibration.optical_lowcontrast import ROSE_K, corner_visibility  # noqa: E402
 from sonoptic.sim.config import from_mapping  # noqa: E402
-from sonoptic.sim.geometry import PhantomPlacement, camera_pose, place_phantom  # noqa: E402
-from sonoptic.sim.geometry import project_camera  # noqa: E402
+from sonoptic.sim.geometry import (  # noqa: E402
+    PhantomPlacement,
+    camera_pose,
+    place_phantom,
+    project_camera,
+)
 from sonoptic.sim.optical import camera_rays, render_camera  # noqa: E402
 from sonoptic.sim.scene import Camera, PhantomPose, Scene  # noqa: E402
 
@@ -78,9 +82,9 @@ _FREE = {"free": (), "free_blur_known": ("blur",), "free_unlit": ("lit",),
 _BOUNDS = ("known", "known_win", *_FREE)
 
 
-def _moved(pl: PhantomPlacement, axis: int, idx: list[int]) -> PhantomPlacement:
+def _moved(pl: PhantomPlacement, scene: Scene, axis: int, idx: list[int]) -> PhantomPlacement:
     """The placement with breaks ``idx`` along ``axis`` (0: u, 1: v) moved by EPS_M."""
-    out = place_phantom(pl.phantom, pl.pose, _moved.rig)  # type: ignore[attr-defined]
+    out = place_phantom(pl.phantom, pl.pose, scene.rig)
     name = "breaks_u" if axis == 0 else "breaks_v"
     b = getattr(pl, name).copy()
     b[idx] += EPS_M
@@ -115,7 +119,6 @@ def _jacobian(cam: Camera, scene: Scene, pl: PhantomPlacement, uv: F64) -> F64:
 
 def view_bound(scene: Scene, pose: PhantomPose, cam: Camera) -> dict[str, dict[str, float]]:
     """Per corner id: the three bounds' RMS (px), the blur (px) and the plate size (px)."""
-    _moved.rig = scene.rig  # type: ignore[attr-defined]
     pl = place_phantom(scene.phantom, pose, scene.rig)
     water = scene.water
     base = render_camera(cam, scene.rig, scene.tank, water, pl, noise=False, keep_linear=True)
@@ -128,7 +131,7 @@ def view_bound(scene: Scene, pose: PhantomPose, cam: Camera) -> dict[str, dict[s
             (1, list(range(0, nb, 2))), (1, list(range(1, nb, 2)))]
     ders = []
     for axis, idx in sets:
-        r = render_camera(cam, scene.rig, scene.tank, water, _moved(pl, axis, idx),
+        r = render_camera(cam, scene.rig, scene.tank, water, _moved(pl, scene, axis, idx),
                           noise=False, keep_linear=True)
         ders.append((np.asarray(r.linear, dtype=np.float64) - lin0) / EPS_M)
     changed = np.zeros(lin0.shape[:2], bool)
@@ -165,7 +168,7 @@ def view_bound(scene: Scene, pose: PhantomPose, cam: Camera) -> dict[str, dict[s
         acc = np.zeros_like(lin)
         for k in ks:
             d = ders[2 * axis + (k % 2)]
-            same = [j for j in sets[2 * axis + (k % 2)][1]]
+            same = sets[2 * axis + (k % 2)][1]
             coord = pu if axis == 0 else pv
             brk = bu if axis == 0 else bv
             near = np.argmin(np.abs(coord[..., None] - brk[same]), axis=-1)
