@@ -19,7 +19,7 @@ Jacobian there. Per-pixel noise is the simulator's: per channel independent Gaus
 variance ``shot * linear + read**2`` (plus the information in its mean dependence,
 ``shot**2 / (2 var**2)``), plus 8-bit (and 4096-level) quantisation mapped to linear light.
 
-Three bounds per corner (``rms = sqrt(trace(cov))``, the quantity the benchmark's RMS
+Bounds per corner (``rms = sqrt(trace(cov))``, the quantity the benchmark's RMS
 averages):
 
 ``known``
@@ -35,7 +35,15 @@ averages):
     the detector samples) free nuisance parameters as in the detector's lit model: per
     channel a level, a ramp across the line, each edge's amplitude and its lighting-slope
     term ``sigma (z Phi(z) + phi(z))``; and the strip's blur. What an unbiased estimator
-    with the detector's model and windows can reach at best.
+    with the detector's model and windows can reach at best. Variants: the strip's blur
+    known (``free_blur_known``), no lighting-slope terms (``free_unlit``, the constant
+    model), levels and amplitudes only (``free_levels_only``).
+``det``
+    The detector's model: ``free_unlit`` below its lit model's blur (``_RAMP_ABOVE``,
+    12 px, median over the view), ``free`` from it on.
+``known_pose``
+    ``known`` with the lines tied by the phantom's pose (6 dof; the intrinsics and the
+    distortion known, as they are shared by every view of a calibration).
 
 Prints per dataset, over the benchmark's corners "visible in the water" (geometric
 visibility and :func:`sonoptic.calibration.optical_lowcontrast.corner_visibility` >=
@@ -60,6 +68,7 @@ import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 from scipy.special import ndtr  # noqa: E402
 
+from sonoptic.calibration.optical_corners import _RAMP_ABOVE  # noqa: E402
 from sonoptic.calibration.optical_lowcontrast import ROSE_K, corner_visibility  # noqa: E402
 from sonoptic.sim.config import from_mapping  # noqa: E402
 from sonoptic.sim.geometry import (  # noqa: E402
@@ -79,7 +88,7 @@ _SQ2PI = np.sqrt(2 * np.pi)
 #: strip's blur known, then without the lighting-slope terms (the constant-level model).
 _FREE = {"free": (), "free_blur_known": ("blur",), "free_unlit": ("lit",),
          "free_levels_only": ("lit", "blur", "ramp")}
-_BOUNDS = ("known", "known_win", *_FREE)
+_BOUNDS = ("known_pose", "known", "known_win", "det", *_FREE)
 
 
 def _moved(pl: PhantomPlacement, scene: Scene, axis: int, idx: list[int]) -> PhantomPlacement:
@@ -255,6 +264,14 @@ def view_bound(scene: Scene, pose: PhantomPose, cam: Camera) -> dict[str, dict[s
                 keep = np.array([k not in drop for k in kind])
                 b_in, b_nn = a_in[:, keep], a_nn[np.ix_(keep, keep)]
                 info_f[name][gi] += a_ii - b_in @ np.linalg.pinv(b_nn, rcond=1e-10) @ b_in.T
+    # ---- known_pose: the grid lines tied by the phantom's pose (6 dof; intrinsics and
+    # distortion known, as they are shared by every view of a calibration)
+    jl, gc = _pose_jacobians(cam, scene, pl, groups)
+    f6 = jl.T @ fis @ jl
+    try:
+        cov6 = np.linalg.inv(f6)
+    except np.linalg.LinAlgError:
+        cov6 = np.full((6, 6), np.nan)
     out: dict[str, dict[str, float]] = {}
     ids = _corner_ids(pl)
     for cid, (iu, iv, uv) in ids.items():
@@ -276,6 +293,10 @@ def view_bound(scene: Scene, pose: PhantomPose, cam: Camera) -> dict[str, dict[s
         gmat[1, 2:] = gvec_v
         c_uv = gmat @ cmat @ gmat.T
         row["known"] = _rms(jac, c_uv)
+        g6 = gc[cid]
+        c6 = g6 @ cov6 @ g6.T
+        row["known_pose"] = float(np.sqrt(max(np.trace(c6), 0.0))) if np.all(
+            np.isfinite(c6)) else float("inf")
         for name, inf in (("known_win", info_w), *info_f.items()):
             c2 = np.full((2, 2), np.inf)
             try:
@@ -286,8 +307,60 @@ def view_bound(scene: Scene, pose: PhantomPose, cam: Camera) -> dict[str, dict[s
             except np.linalg.LinAlgError:
                 pass
             row[name] = _rms(jac, c2)
+        # the detector's model: constant levels below its lit model's blur, lit above
+        row["det"] = row["free_unlit"] if blur_med < _RAMP_ABOVE else row["free"]
         out[cid] = row
     return out
+
+
+def _rigid(pl: PhantomPlacement, uv: F64, d: F64) -> F64:
+    """World points of plane points ``uv`` after a small rigid motion ``d`` of the
+    phantom (rotation vector about its centre, rad, then translation, m)."""
+    x = pl.to_world(uv)
+    return x + np.cross(d[:3], x - pl.centre) + d[3:]
+
+
+def _pose_jacobians(cam: Camera, scene: Scene, pl: PhantomPlacement,
+                    groups: list[tuple[int, list[int]]]
+                    ) -> tuple[F64, dict[str, F64]]:
+    """d(line shift, tilt) / d(pose) for every group (2 ng x 6), and d(corner pixel) /
+    d(pose) (2 x 6) for every corner id: the image lines of the moved phantom, expressed
+    as in-plane shifts and tilts of the lines of the unmoved one."""
+    pose = camera_pose(scene.rig, cam)
+    plate = scene.phantom.plate_size_m
+    h = scene.phantom.frame_size_m / 2
+    steps = np.r_[np.full(3, 1e-4), np.full(3, 1e-4)]
+    jl = np.zeros((2 * len(groups), 6))
+    t = np.linspace(-h, h, 41)
+    for gi, (axis, ks) in enumerate(groups):
+        b = (pl.breaks_u if axis == 0 else pl.breaks_v)[ks[0]]
+        uv = (np.stack([np.full_like(t, b), t], 1) if axis == 0
+              else np.stack([t, np.full_like(t, b)], 1))
+        q0, _ = project_camera(_rigid(pl, uv, np.zeros(6)), cam, pose)
+        # plane -> pixel Jacobians along the line
+        e = 1e-5
+        qu, _ = project_camera(_rigid(pl, uv + [e, 0], np.zeros(6)), cam, pose)
+        qv, _ = project_camera(_rigid(pl, uv + [0, e], np.zeros(6)), cam, pose)
+        a = np.stack([(qu - q0) / e, (qv - q0) / e], axis=2)          # (T, 2, 2)
+        design = np.stack([np.ones_like(t), t / plate], axis=1)
+        for k in range(6):
+            d = np.zeros(6)
+            d[k] = steps[k]
+            q1, _ = project_camera(_rigid(pl, uv, d), cam, pose)
+            duv = np.linalg.solve(a, (q1 - q0)[..., None])[..., 0] / steps[k]
+            across = duv[:, axis]
+            jl[2 * gi:2 * gi + 2, k] = np.linalg.lstsq(design, across, rcond=None)[0]
+    gc = {}
+    for cid, (_iu, _iv, uv) in _corner_ids(pl).items():
+        q0, _ = project_camera(_rigid(pl, uv[None], np.zeros(6)), cam, pose)
+        g = np.zeros((2, 6))
+        for k in range(6):
+            d = np.zeros(6)
+            d[k] = steps[k]
+            q1, _ = project_camera(_rigid(pl, uv[None], d), cam, pose)
+            g[:, k] = (q1 - q0)[0] / steps[k]
+        gc[cid] = g
+    return jl, gc
 
 
 def _rms(jac: F64, c_uv: F64) -> float:
@@ -374,8 +447,10 @@ def summarise(rows: list[dict[str, Any]]) -> None:
             v = np.array([r[k] for r in sub])
             fin = v[np.isfinite(v)]
             rms = float(np.sqrt(np.mean(fin ** 2))) if fin.size else float("nan")
+            best = np.sort(v)[:int(np.ceil(0.95 * v.size))]
             parts.append(f"{k}: <=0.3 {np.mean(v <= 0.3):.3f} <=0.15 {np.mean(v <= 0.15):.3f}"
-                         f" rms {rms:.3f} med {np.median(v):.3f}")
+                         f" rms {rms:.3f} med {np.median(v):.3f} rms-best-95% "
+                         f"{float(np.sqrt(np.mean(best ** 2))):.3f}")
         parts.append(f"blur {np.median([r['blur_px'] for r in sub]):.1f} px, plate "
                      f"{np.median([r['plate_px'] for r in sub]):.0f} px")
         print(" | ".join(parts))
