@@ -93,7 +93,9 @@ class OpticalCorners:
         propagated from the edge-profile fits and scaled to the measured scatter
         against ground truth (about 95 % of corners within 2 sigma per coordinate),
         where the image's edge blur exceeds 5 % of a plate (hazy water) by
-        ``1 + 10 (blur / plate - 0.05)``.
+        ``1 + 10 (blur / plate - 0.05)``, and from an edge blur of 8 px to 12 px
+        (turbid water, constant-level profiles) with the lighting gradient's bias
+        ``0.4 blur**2 / plate`` added in quadrature.
     missing : list of str
         Corners of the layout inside the image that were not found.
     outside : list of str
@@ -1287,7 +1289,8 @@ def _band_lattice(s: F64, w: F64, col: F64, yy: F64, u0: F64, n_g: int, sep: F64
 
 
 def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
-              sigma: float, step: float = 1.0, along: int = 2) -> tuple[F64, F64, F64]:
+              sigma: float, step: float = 1.0, along: int = 2, ramp: bool = False
+              ) -> tuple[F64, F64, F64]:
     """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
     profile: ``a + sum_k [b_k Phi((s - u - d_k) / sigma) + c_k Phi((s - u - d_k) / 0.5)]``
     with ``d = (0, sep)`` and the blur fixed; only the offset ``u`` of the first edge is
@@ -1302,6 +1305,10 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     offsets only the few that the residual at whole-sample offsets (a fraction of the
     cost: :func:`_band_lattice`) ranks best are evaluated exactly. Returns the offset
     (NaN when rejected), its standard error and the first edge's contrast-to-noise ratio.
+    With ``ramp``, the lighting gradient across the window is modelled as in
+    :func:`_fit_steps`: per channel a ramp ``r s`` and per edge a level times
+    ``z Phi(z) + phi(z)`` (``z`` the edge's blurred coordinate); the coarse offsets are then
+    all evaluated (the whole-sample preselection knows only the constant model).
     """
     from scipy.special import ndtr
 
@@ -1314,7 +1321,9 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     col = _profile_colours(img, centre, normal, s, along)
     sharp = 0.5
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
-    eye5 = 1e-7 * np.eye(5)
+    n_lin = 7 if ramp else 5
+    eye5 = 1e-7 * np.eye(n_lin)
+    s_ramp = s / np.maximum(np.abs(s).max(axis=1, keepdims=True), 1.0)
 
     # the unblurred steps differ from 0 / 1 (by < 1e-23) only within 10 sharp sigmas
     near = np.arange(-math.ceil(10 * sharp / step) - 1, math.ceil(10 * sharp / step) + 2)
@@ -1340,10 +1349,10 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
                                    (s[rows], w[rows], col[rows], yy[rows], sep[rows]))
         mid = u.shape[1] // 2
         sse_k: F64 | None = None
-        if _BAND_KERNEL:
+        if _BAND_KERNEL and not ramp:
             # the same residuals of this five-column model, compiled (the design formed
             # sample by sample inside each window: no (N, G, 5, S) arrays); a model
-            # with other columns must not take this path
+            # with other columns (``ramp``) must not take this path
             j_lo = np.argmax(w_ > 0, axis=1).astype(np.intp)
             sse_k = np.empty(u.shape)
             _kernels.band_sse(s_, j_lo, j_lo + (w_ > 0).sum(axis=1).astype(np.intp), col_,
@@ -1353,10 +1362,15 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
                 return sse_k, col_[:0]
             u = u[:, mid:mid + 1]  # the design below only for the levels
         d1 = s_[:, None, :] - u[:, :, None]                            # (N, G, S)
-        x = np.empty(d1.shape[:2] + (5, n_s))                          # (N, G, 5, S)
+        x = np.empty(d1.shape[:2] + (n_lin, n_s))                      # (N, G, 5|7, S)
         x[:, :, 0] = w_[:, None, :]
         ndtr(d1 / sigma, out=x[:, :, 1])
         sharp_steps(d1, x[:, :, 3])
+        if ramp:
+            # one lit-slope term at the band's middle (its edges are closer than the blur)
+            z = (d1 - 0.5 * sep_[:, None, None]) / sigma
+            x[:, :, 6] = z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
+            x[:, :, 5] = (s_ramp if rows is None else s_ramp[rows])[:, None, :]
         d1 -= sep_[:, None, None]
         ndtr(d1 / sigma, out=x[:, :, 2])
         sharp_steps(d1, x[:, :, 4])
@@ -1365,11 +1379,11 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         xtx = x @ np.swapaxes(x, 2, 3) + eye5
         xty = x @ col_[:, None]                                         # (N, G, 5, 3)
         if sse_k is not None:
-            lin = np.zeros(sse_k.shape + (5, 3))
+            lin = np.zeros(sse_k.shape + (n_lin, 3))
             lin[:, mid] = np.linalg.solve(xtx[:, 0], xty[:, 0])
             return sse_k, lin
-        sse = _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(5)],
-                            [xty[..., i, :] for i in range(5)], yy_[:, None])
+        sse = _lsq_residual([[xtx[..., i, j] for j in range(i + 1)] for i in range(n_lin)],
+                            [xty[..., i, :] for i in range(n_lin)], yy_[:, None])
         if not levels:
             return sse, xty[:0]
         # the levels are read at the parabola's vertex only, the middle offset (k = 1)
@@ -1384,7 +1398,7 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     # coarse to fine: offsets across the window, then about the best so far
     du = (u_hi - u_lo) / (_BAND_SCAN[0] - 1)
     uf = u_lo[:, None] + np.linspace(0.0, 1.0, _BAND_SCAN[0])[None, :] * (u_hi - u_lo)[:, None]
-    if _BAND_PRESELECT:
+    if _BAND_PRESELECT and not ramp:
         # the residual on offsets a whole sample apart costs a fraction of the scan's;
         # interpolated at the scan's offsets it names the few worth evaluating exactly
         g_n = int(np.ceil(float(np.max(u_hi - u_lo, initial=0.0)) / step)) + 2
@@ -1435,7 +1449,7 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
         uf = off[:, None] + np.array([-0.1, 0.0, 0.1])[None, :]
         sse, lin = scan(uf)
     sse0 = y1 - 0.25 * (y0 - y2) * shift
-    dof = np.maximum(3 * w.sum(axis=1) - 16, 1.0)
+    dof = np.maximum(3 * w.sum(axis=1) - (3 * n_lin + 1), 1.0)
     var = np.maximum(sse0, 1e-12) / dof
     curv = np.where(good, den / np.maximum(h_u * h_u, 1e-12), np.nan)   # d2 SSE / du2
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -1507,6 +1521,24 @@ _SIGMA_SCALE = 1.1
 #: 95.7-97.4 % within 2 sigma unscaled; 0.06-0.15 (median 0.08-0.09) in harbour water at
 #: 1080p and 640x360, 90.4-92.6 % unscaled, 96.1-96.9 % scaled (docs/calibration.md).
 _BLUR_SIGMA_FROM, _BLUR_SIGMA_GAIN = 0.05, 10.0
+
+
+#: Below ``_RAMP_ABOVE`` the profiles are fitted with constant levels, which a lighting
+#: gradient biases by about ``blur**2 l1 / l0`` (see ``_RAMP_ABOVE``). From an edge blur of
+#: ``_LIT_BIAS_FROM`` px on (turbid water; the tank and harbour sets stay below 7.5 px) that
+#: bias is added to ``sigma_px`` in quadrature as ``_LIT_BIAS_GAIN * blur**2 / plate``
+#: (a lighting change of 0.4 of its level per plate): on the toe-in turbid set at 2.5-3 m
+#: (blur 8-12 px) 78.7 % of the coordinates were within 2 sigma, 95.5 % with it
+#: (docs/calibration.md, Known limits).
+_LIT_BIAS_FROM, _LIT_BIAS_GAIN = 8.0, 0.4
+
+
+def _lit_bias_px(blur: float | None, plate_px: float) -> float:
+    """The constant-level profiles' lighting bias (px) added to ``sigma_px`` at an edge
+    blur ``blur`` (px) and a plate size ``plate_px`` (see ``_LIT_BIAS_FROM``)."""
+    if blur is None or not plate_px > 0 or not _LIT_BIAS_FROM <= blur < _RAMP_ABOVE:
+        return 0.0
+    return _LIT_BIAS_GAIN * blur * blur / plate_px
 
 
 def _blur_sigma_scale(blur: float | None, plate_px: float) -> float:
@@ -1684,7 +1716,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             if k == 2 and blur is not None and _BAND_TIED:
                 # the frame band: its width is known, only its position is fitted
                 o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
-                                    start[:, 1] - start[:, 0], sigma=blur, along=along)
+                                    start[:, 1] - start[:, 0], sigma=blur, along=along,
+                                    ramp=ramp)
                 sig = np.full(sel.size, blur)
             else:
                 o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
@@ -2091,6 +2124,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
         fits = good
     # the fits propagate the noise, not what a blur comparable to the plates adds
     haze = _blur_sigma_scale(blur, _plate_px(model, hom))
+    lit_bias = _lit_bias_px(blur, _plate_px(model, hom))
     if len(good) >= 4:
         src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
         dst_p = np.array([good[c].uv for c, _, _ in nodes if c in good])
@@ -2113,7 +2147,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             continue
         ids.append(c)
         uv.append(f.uv)
-        sig.append(f.sigma * haze)
+        sig.append(math.hypot(f.sigma * haze, lit_bias))
     res = OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
                          np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
                          float(score))
