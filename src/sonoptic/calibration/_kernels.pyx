@@ -95,6 +95,16 @@ cdef inline double _ndtr(double a) noexcept nogil:
     return 1.0 - y if x > 0 else y
 
 
+cdef inline double _sharp(double d, double sharp) noexcept nogil:
+    """``ndtr(d / sharp)``, as 0 / 1 beyond 9 of its sigmas (where it differs from them
+    by < 1.2e-19, below the rounding of every sum it enters)."""
+    if d >= 9.0 * sharp:
+        return 1.0
+    if d <= -9.0 * sharp:
+        return 0.0
+    return _ndtr(d / sharp)
+
+
 def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
              const Py_ssize_t[::1] j_hi, const double[:, :, ::1] col,
              const double[::1] yy, const double[::1] sep, const double[:, ::1] u,
@@ -106,7 +116,7 @@ def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
     window's samples, ``col`` (N, S, 3) the colours, ``yy`` (N,) their weighted sum of
     squares, ``sep`` (N,) the second edge's distance. The unblurred steps are
     ``ndtr(d / sharp)`` within ``near`` samples of the sample nearest their edge (as
-    counted from the first sample) and 0 / 1 beyond.
+    counted from the first sample) and 0 / 1 beyond (and beyond 9 of their sigmas).
     """
     cdef Py_ssize_t n_p = s.shape[0], n_s = s.shape[1], n_g = u.shape[1]
     if (col.shape[0] != n_p or col.shape[1] != n_s or col.shape[2] != 3
@@ -140,11 +150,11 @@ def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
                     xv[1] = _ndtr(d / sigma)
                     xv[2] = _ndtr(d2 / sigma)
                     if j - jc1 <= near and jc1 - j <= near:
-                        xv[3] = _ndtr(d / sharp)
+                        xv[3] = _sharp(d, sharp)
                     else:
                         xv[3] = 1.0 if d > 0 else 0.0
                     if j - jc2 <= near and jc2 - j <= near:
-                        xv[4] = _ndtr(d2 / sharp)
+                        xv[4] = _sharp(d2, sharp)
                     else:
                         xv[4] = 1.0 if d2 > 0 else 0.0
                     for a in range(5):
@@ -163,7 +173,7 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
                  double sigma, double sharp, double step, double[:, ::1] out):
     """Residual ``out[n, g]`` of the band model of profile ``n`` at the offsets
     ``u0[n] + g * step``, g < ``out.shape[1]`` (arguments as :func:`band_sse`; the
-    unblurred steps evaluated at every sample)."""
+    unblurred steps evaluated at every sample within 9 of their sigmas)."""
     cdef Py_ssize_t n_p = s.shape[0], n_s = s.shape[1], n_g = out.shape[1]
     if (col.shape[0] != n_p or col.shape[1] != n_s or col.shape[2] != 3
             or j_lo.shape[0] != n_p or j_hi.shape[0] != n_p or yy.shape[0] != n_p
@@ -206,10 +216,10 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
                     d = (s[n, 0] - u0[n]) + <double>(t - (n_g - 1)) * step
                     tab[t] = 1.0
                     tab[n_l + t] = _ndtr(d / sigma)
-                    tab[3 * n_l + t] = _ndtr(d / sharp)
+                    tab[3 * n_l + t] = _sharp(d, sharp)
                     d = d - sep[n]
                     tab[2 * n_l + t] = _ndtr(d / sigma)
-                    tab[4 * n_l + t] = _ndtr(d / sharp)
+                    tab[4 * n_l + t] = _sharp(d, sharp)
                 for p in range(15):
                     cum[p * (n_l + 1)] = 0.0
                     for t in range(n_l):
