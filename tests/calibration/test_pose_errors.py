@@ -242,3 +242,58 @@ def test_wrong_height_views_do_not_pull_tz(article_truth, monkeypatch):
     # measured: 4.5 cm against 6.7 cm (sigma-z 1.3 and 1.5)
     assert robust[0] < 0.75 * gauss[0], err
     assert robust[1] < 2.5, err
+
+
+def _wrong_yaw(views: list[View], which: list[int], angle_rad: float) -> None:
+    """Rotate the sonar corners of views ``which`` about their plate's vertical (a plate
+    fitted turned by ``angle_rad``: a detector's heavy-tailed plate-rotation error)."""
+    for k in which:
+        s = views[k].sonar
+        assert s is not None
+        truth = views[k].truth
+        assert truth is not None
+        sp = {c["id"]: c["sonar_polar"] for c in truth["corners"]}
+        e = np.array([sp[i]["elevation_rad"] for i in s.ids])
+        b, r = s.bearing_rad, s.range_m
+        p = np.c_[r * np.cos(e) * np.sin(b), r * np.cos(e) * np.cos(b), r * np.sin(e)]
+        c0 = p.mean(axis=0)
+        moved = (p - c0) @ _rot(np.r_[0.0, 0.0, angle_rad]).T + c0
+        s.bearing_rad, s.range_m = _polar(moved)
+
+
+def test_yaw_sigma_is_not_set_by_pooled_plate_rotations(article_truth):
+    """A few views whose plate is fitted turned by 4 deg (the rest 0.6 deg): the
+    Student-t plate error weighs them down, and the covariance floor pools as Gaussian
+    only the plate errors the detector does not measure (tilt, height) -- pooled, those
+    views' rotation put the yaw sigma at ~2x the weighted estimate's own, which the yaw's
+    actual error (well inside it) does not support. tz keeps its pooled floor."""
+    from sonoptic.calibration import pipeline
+
+    half = {**article_truth, "frames": article_truth["frames"][::2]}
+    views = pose_error_views(half, 7)
+    _wrong_yaw(views, [2, 6, 11], math.radians(4.0))
+    cap: dict = {}
+    orig = pipeline._solve_nonlinear
+
+    def keep(*a, **k):
+        cap["out"] = orig(*a, **k)
+        return cap["out"]
+
+    pipeline._solve_nonlinear = keep  # type: ignore[assignment]
+    try:
+        js: dict = {}
+        z = _z_scores(half, views, js)
+    finally:
+        pipeline._solve_nonlinear = orig  # type: ignore[assignment]
+    prob = cap["out"][2]
+    terms = prob.cov_terms
+    final = np.array([js["camera_to_sonar"][c]["sigma"]["rotation_deg"]["yaw"]
+                      for c in ("camera1", "camera2")])
+    own = np.degrees(np.sqrt([terms["model"][pipeline._NP * i + 2] for i in range(2)]))
+    assert np.all(final < 1.3 * own), (final, own)
+    assert np.all(z[:, 2] < 2.5), z
+    # the floor still holds for the height: tz's variance at least the pooled sandwich's
+    tz_var = np.array([terms["gaussian_sandwich"][pipeline._NP * i + 5] for i in range(2)])
+    tz_sd = np.array([js["camera_to_sonar"][c]["sigma"]["translation_m"][2]
+                      for c in ("camera1", "camera2")])
+    np.testing.assert_array_less(np.sqrt(tz_var) * 0.999, tz_sd)

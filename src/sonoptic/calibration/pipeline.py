@@ -492,6 +492,11 @@ MIN_VIEWS_ROBUST = 12
 #: 2 gave the same estimates as 4 on the article poses to 0.03 cm, 4 pushed the 28-pose
 #: calibration with detection over 30 s).
 _EM_ITERATIONS = 2
+#: Plate-error components (indices into rotation about the sonar's x, y, z, translation
+#: x, y, z) taken as plain pooled Gaussian in the covariance floor of
+#: :func:`_solve_nonlinear`: the plate's tilt (x, y; the detector assumes a vertical
+#: plate) and its height (z) -- the ones the sonar does not measure directly.
+PLATE_FLOOR_POOLED = (0, 1, 5)
 #: Bounds of the range exponent ``gamma`` of the plate error (:class:`_PoseEffect`).
 _GAMMA_BOUNDS = (-2.0, 6.0)
 
@@ -688,6 +693,8 @@ class _Problem:
     son_mask: dict[int, NDArray[np.bool_]] = field(default_factory=dict)
     cam_scale: dict[str, float] = field(default_factory=dict)
     effect: _PoseEffect = field(default_factory=_PoseEffect)
+    #: diagonal variance terms of the last covariance (see :func:`_solve_nonlinear`)
+    cov_terms: dict[str, F64] = field(default_factory=dict)
     #: Student-t degrees of freedom of the per-view plate error (``inf``: Gaussian).
     nu: float = PLATE_ERROR_NU
 
@@ -992,15 +999,29 @@ class _Problem:
             out[rows] = _whitener(cov) @ raw
         return out
 
-    def sandwich_jac(self, jac: F64, effect: _PoseEffect) -> F64:
+    def sandwich_jac(self, jac: F64, effect: _PoseEffect,
+                     pooled: tuple[int, ...] = tuple(range(6))) -> F64:
         """``jac`` (dense, whitened by the current model ``W``) with each sonar view's rows
-        ``W J`` replaced by ``(W L)ᵀ W J``, ``L Lᵀ`` the view's covariance under
-        ``effect``: the middle of the sandwich ``H⁻¹ (J_Sᵀ J_S) H⁻¹`` -- the covariance
-        of the weighted estimate when ``effect`` is the true error model."""
+        ``W J`` replaced by ``(W L)ᵀ W J``, ``L Lᵀ`` the view's covariance under the
+        meat's error model: the middle of the sandwich ``H⁻¹ (J_Sᵀ J_S) H⁻¹`` -- the
+        covariance of the weighted estimate when that model is the true one.
+
+        The meat's model: the plate-error components ``pooled`` (indices into ``(rx, ry,
+        rz, tx, ty, tz)``) with ``effect``'s variances, the same for every view (no range
+        growth, no Student-t weights); the others with the current model's per-view
+        variances (:meth:`view_covariance`). All six pooled (default): ``effect``'s scale
+        on the views' own covariances too."""
         out = jac.copy()
+        pool = np.zeros(6, bool)
+        pool[list(pooled)] = True
         for k, sel, w_now, rows, g in self._sonar_row_blocks():
-            cov = effect.covariance(self._base[k], g)[np.ix_(sel, sel)]
-            lc = np.linalg.inv(_whitener(cov))  # L with L Lᵀ = cov
+            if pool.all():
+                cov = effect.covariance(self._base[k], g)
+            else:
+                v = np.where(pool, effect.var,
+                             self.effect.var * self.effect.factor(k, self._range[k]))
+                cov = self.effect.scale * self._base[k] + (g * v) @ g.T
+            lc = np.linalg.inv(_whitener(cov[np.ix_(sel, sel)]))  # L with L Lᵀ = cov
             out[rows] = (w_now @ lc).T @ jac[rows]
         return out
 
@@ -1138,8 +1159,10 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     # the covariance is (JᵀJ)⁻¹ over the measurements and priors -- without the one-sided
     # aperture constraint, which bounds the solution but is no measurement
     keep = prob.covariance_rows(j.shape[0])
+    prob.cov_terms = {}
     try:
         cov_all = np.linalg.pinv(j[keep].T @ j[keep])
+        prob.cov_terms["model"] = np.diag(cov_all).copy()
         if any(v.sonar is not None and v.sonar.covariance is not None for v in use):
             # a given covariance can claim more than the corners hold (a detector's model
             # fixes what it assumes): never report less than the views' own sigmas plus
@@ -1147,18 +1170,27 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
             alt = prob.refit_effect(x, res.jac, own_sigmas=True)
             jb = prob.rewhiten(j, alt)[keep]
             var_b = np.diag(np.linalg.pinv(jb.T @ jb))
+            prob.cov_terms["own_sigmas"] = var_b
             cov_all = cov_all + np.diag(np.clip(var_b - np.diag(cov_all), 0.0, None))
         if prob.effect.weights or prob.effect.gamma != 0.0:
             # the range growth and the Student-t weights are a model too: never report
             # less than the sandwich covariance of this weighted estimate would be if the
-            # plate errors were plain Gaussian (their REML estimate, one variance for all
-            # views) -- measured on 4 automatic seeds, the t model's own sigma of tz was
-            # about half the error's scatter (a common part of the plate-height errors,
-            # +2 cm over 221 poses, that no per-view weighting removes)
+            # plate errors the detector does not measure -- its plate's tilt (rotation
+            # about the sonar's x and y: it assumes a vertical plate) and its height --
+            # were plain Gaussian (their REML estimate, one variance for all views).
+            # Measured on 4 automatic seeds, the t model's own sigma of tz was about half
+            # the error's scatter (a common part of the plate-height errors, +2 cm over
+            # 221 poses, that no per-view weighting removes), and its tilt variance comes
+            # out 0 (the detector's covariance has none along the tilt pattern). The
+            # components the sonar measures directly -- the plate's rotation about the
+            # vertical, its lateral and range position -- keep the t model: pooled
+            # Gaussian there, the floor put the yaw sigma at 0.25-0.33 deg against errors
+            # of 0.02-0.23 deg (RMS ~0.1) on the five article seeds (PLATE_FLOOR_POOLED)
             gauss = prob.refit_effect(x, res.jac, gaussian=True)
             hinv = np.linalg.pinv(j[keep].T @ j[keep])
-            js = prob.sandwich_jac(j, gauss)[keep]
+            js = prob.sandwich_jac(j, gauss, PLATE_FLOOR_POOLED)[keep]
             var_s = np.diag(hinv @ (js.T @ js) @ hinv)
+            prob.cov_terms["gaussian_sandwich"] = var_s
             cov_all = cov_all + np.diag(np.clip(var_s - np.diag(cov_all), 0.0, None))
     except np.linalg.LinAlgError:
         cov_all = None
