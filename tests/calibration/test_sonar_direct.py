@@ -231,3 +231,32 @@ def test_footprint_correction_recentres_its_stages(twelve):
     err_again = abs(np.degrees(again.params[2]) + 0.3)
     assert err_again < 0.2 and err_again < err_one - 0.1, (err_one, err_again)
     assert again.n_eval > one.n_eval and again.free.tolist() == list(free)
+    # the re-centred fits' scatter is in the covariance (the stages' share)
+    assert again.trace is not None and again.trace.shape[0] >= 2
+    np.testing.assert_allclose(again.trace[-1], again.params)
+    stage = again.stage_covariance
+    np.testing.assert_allclose(stage, np.cov(again.trace[:, again.free], rowvar=False))
+    assert np.all(np.diag(again.covariance) >= np.diag(stage))
+    assert one.trace is None and not one.stage_covariance.any()
+
+
+def test_pipeline_footprint_refine_refits_the_yaw(twelve):
+    """``footprint_yaw="refit"``: the yaw is fitted with the translation (re-centred) and
+    the footprints' value and covariance are taken, not combined with the solve's (whose
+    yaw comes from the corners of the same pings): from a solve 0.3 deg off it comes back
+    within 3 sigma, the yaw sigma the footprints' own (not the solve's 0.3 deg)."""
+    from sonoptic.calibration.pipeline import _footprint_refine
+
+    views, truth = twelve
+    ph, ext, r_true, t_true = _yawed_solve(truth, 0.3, 0.3)
+    out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "refit")
+    assert out is not None
+    exts, _ph2, info = out
+    assert info["free"] == ["rz", "tx", "ty", "tz"] and "footprint_yaw_weight" not in info
+    e = exts["cam"]
+    rv = np.asarray(cv2.Rodrigues(e.rotation @ r_true.T)[0]).reshape(3)
+    sd = np.sqrt(np.diag(e.covariance))
+    assert abs(np.degrees(rv[2])) < 0.2 and abs(rv[2]) < 3 * sd[2], (info, rv, sd)
+    assert np.degrees(sd[2]) < 0.25
+    err = e.translation_m - t_true
+    assert np.all(np.abs(err) < 3 * sd[3:]), (err, sd)

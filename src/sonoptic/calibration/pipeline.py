@@ -1234,10 +1234,13 @@ MAX_FOOTPRINT_ROTATION_RAD = math.radians(1.0)
 #: whose yaw is several times the footprints' uncertain (the 1 deg of the weak test)
 #: refits it.
 YAW_REFIT_RATIO = 5.0
-#: ``footprint_yaw`` modes of the refinement: ``"ratio"`` (see :data:`YAW_REFIT_RATIO`)
-#: or ``"combine"``: always fit the yaw with the translation and combine it with the
-#: solve's by both covariances (``FootprintCorrection.with_rotation_prior``).
-FOOTPRINT_YAW_MODES = ("ratio", "combine")
+#: ``footprint_yaw`` modes of the refinement: ``"ratio"`` (see :data:`YAW_REFIT_RATIO`),
+#: ``"combine"``: always fit the yaw with the translation and combine it with the
+#: solve's by both covariances (``FootprintCorrection.with_rotation_prior``), or
+#: ``"refit"``: always fit it (re-centred) and take the footprints' value and covariance
+#: -- the solve's yaw comes from the corners the detector fitted to the same pings, so
+#: the two are not independent estimates to be combined.
+FOOTPRINT_YAW_MODES = ("ratio", "combine", "refit")
 #: Re-centrings of the footprint fit in the ``"combine"`` mode (its stages rebuilt at the
 #: corrected poses: one fit is anchored to its starting yaw).
 FOOTPRINT_RECENTRE = 3
@@ -1294,6 +1297,11 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
             # one common correction: the gain of the camera whose yaw is least certain
             ref = max(c_rot, key=lambda c: float(c_rot[c][2, 2]))
             d, _cf, _cx, gain = corr.with_rotation_prior(c_rot[ref])
+        elif yaw == "refit":
+            corr = fit_footprint_correction(frames, plates, phantom=phantom,
+                                            free=(False, False, True, True, True, True),
+                                            recentre=FOOTPRINT_RECENTRE)
+            d, gain = corr.params, np.zeros(int(corr.free.sum()))
         else:
             # a weak solve's rotation about the sonar's vertical (its yaw) moves the
             # plates sideways through a 5 m lever: when the footprints hold it clearly

@@ -110,6 +110,21 @@ class FootprintCorrection:
     converged: bool = True
     hessian: F64 | None = None  # (6, 6) Gauss-Newton JᵀJ of all six parameters
     meat: F64 | None = None  # (6, 6) speckle-correlated middle of the sandwich
+    #: (n_fits, 6) the composed correction after each fit of a re-centred solve
+    trace: F64 | None = None
+
+    @property
+    def stage_covariance(self) -> F64:
+        """Covariance of the fitted parameters over the re-centred fits (``trace``; zeros
+        with fewer than 2 fits): each fit's stages -- windows, cells, weights -- are built
+        at other poses, and how far the composed result moves between them is an
+        uncertainty the one fit's sandwich does not hold (the cost along the yaw -- tx
+        valley is flat). Sample covariance of the fits' results."""
+        n = int(self.free.sum())
+        if self.trace is None or self.trace.shape[0] < 2:
+            return np.zeros((n, n))
+        t = np.asarray(self.trace, np.float64)[:, np.asarray(self.free, bool)]
+        return np.asarray(np.atleast_2d(np.cov(t, rowvar=False)), np.float64)
 
     def sandwich(self, free: Sequence[bool]) -> F64:
         """Covariance (times :data:`INFLATION` squared) the parameters ``free`` would
@@ -349,6 +364,7 @@ def fit_footprint_correction(
     t_tot = corr.params[3:].copy()
     n_eval = corr.n_eval
     last = corr
+    trace = [corr.params.copy()]
     for _ in range(max(0, int(recentre))):
         step_t = float(np.linalg.norm(last.params[3:]))
         step_r = float(np.linalg.norm(last.params[:3]))
@@ -363,13 +379,19 @@ def fit_footprint_correction(
         q_tot = q2 @ q_tot
         t_tot = q2 @ t_tot + last.params[3:]
         n_eval += last.n_eval
+        step = np.r_[Rotation.from_matrix(q_tot).as_rotvec(), t_tot]
+        step[:3][~corr.free[:3]] = 0.0
+        trace.append(step)
     if last is corr:
         return corr
-    params = np.r_[Rotation.from_matrix(q_tot).as_rotvec(), t_tot]
-    params[:3][~corr.free[:3]] = 0.0  # compositions of the fitted rotation only
-    return FootprintCorrection(params, corr.free, last.covariance, last.lever, last.n_pings,
-                               corr.cost_start, corr.cost, n_eval, last.converged,
-                               last.hessian, last.meat)
+    params = trace[-1]
+    out = FootprintCorrection(params, corr.free, last.covariance, last.lever, last.n_pings,
+                              corr.cost_start, corr.cost, n_eval, last.converged,
+                              last.hessian, last.meat, np.array(trace))
+    # the stages' share: the scatter of the re-centred fits' results beside the last
+    # fit's sandwich (see stage_covariance)
+    out.covariance = out.covariance + out.stage_covariance
+    return out
 
 
 def _fit_once(
