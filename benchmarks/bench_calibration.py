@@ -4,7 +4,7 @@ and the honesty of the nonlinear method's uncertainties over many noise seeds.
     python benchmarks/bench_calibration.py [--dataset DIR] [--seeds N] [--skip-detect]
                                            [--sonar-only]
     python benchmarks/bench_calibration.py --auto-seeds N [--cache DIR] [--no-footprint]
-                                           [--footprint-yaw ratio|combine]
+                                           [--footprint-yaw refit|ratio|combine]
 
 Without ``--dataset`` the 28 article poses are simulated into a temporary folder
 (1920x1080, ~40 s). The coverage study calibrates from the true corners plus picking
@@ -41,6 +41,7 @@ from _util import median_ms, print_table  # noqa: E402
 from sonoptic.calibration.model import SonarCalibration  # noqa: E402
 from sonoptic.calibration.optical_corners import detect_optical_corners  # noqa: E402
 from sonoptic.calibration.pipeline import (  # noqa: E402
+    FOOTPRINT_YAW_DEFAULT,
     FOOTPRINT_YAW_MODES,
     calibrate_dataset,
     calibrate_observations,
@@ -135,7 +136,7 @@ def _coverage_table(title: str, results: list[dict], truth_of: list) -> None:
 
 
 def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
-                  footprint_yaw: str = "ratio") -> None:
+                  footprint_yaw: str = FOOTPRINT_YAW_DEFAULT) -> None:
     """Coverage of the fully automatic path over simulated seeds (detections cached)."""
     import pickle
 
@@ -199,9 +200,10 @@ def main() -> None:
     ap.add_argument("--no-footprint", action="store_true",
                     help="--auto-seeds without the camera-informed footprint refinement of "
                          "the translation (the corners-only solve)")
-    ap.add_argument("--footprint-yaw", default="ratio", choices=FOOTPRINT_YAW_MODES,
-                    help="--auto-seeds: the footprint refinement's yaw, held unless the "
-                         "solve's is weak (ratio) or combined with the solve's (combine)")
+    ap.add_argument("--footprint-yaw", default=FOOTPRINT_YAW_DEFAULT, choices=FOOTPRINT_YAW_MODES,
+                    help="--auto-seeds: the footprint refinement's yaw: fitted (refit, the "
+                         "default), held unless the solve's is weak (ratio) or combined "
+                         "with the solve's (combine)")
     ap.add_argument("--auto-seeds", type=int, default=0,
                     help="coverage of the automatic path over this many simulated seeds")
     ap.add_argument("--cache", default="/tmp/sonoptic-bench-calibration",

@@ -41,6 +41,7 @@ import numpy as np  # noqa: E402
 
 from sonoptic.calibration.model import SonarCalibration  # noqa: E402
 from sonoptic.calibration.pipeline import (  # noqa: E402
+    FOOTPRINT_YAW_DEFAULT,
     FOOTPRINT_YAW_MODES,
     CameraView,
     View,
@@ -178,7 +179,7 @@ def _row(label: str, res: dict[str, Any], cam: str) -> str:
 
 
 def run(name: str, cache: Path, seed: int, size: tuple[int, int] | None,
-        dump: bool = False, footprint_yaw: str = "ratio") -> None:
+        dump: bool = False, footprint_yaw: str = FOOTPRINT_YAW_DEFAULT) -> None:
     scene, poses = RIGS[name]()
     ds = cache / (f"{name}_seed{seed}" + ("" if size is None else f"_{size[0]}x{size[1]}"))
     if not (ds / "manifest.json").is_file():
@@ -238,9 +239,10 @@ def main() -> None:
     ap.add_argument("--size", default=None, help="camera size WxH (default: the rig's)")
     ap.add_argument("--dump", action="store_true",
                     help="keep the detected views in DATASET/views.pkl (for profiling)")
-    ap.add_argument("--footprint-yaw", default="ratio", choices=FOOTPRINT_YAW_MODES,
-                    help="the footprint refinement's yaw: held unless the solve's is weak "
-                         "(ratio) or combined with the solve's (combine)")
+    ap.add_argument("--footprint-yaw", default=FOOTPRINT_YAW_DEFAULT, choices=FOOTPRINT_YAW_MODES,
+                    help="the footprint refinement's yaw: fitted (refit, the default), held "
+                         "unless the solve's is weak (ratio) or combined with the solve's "
+                         "(combine)")
     a = ap.parse_args()
     size = tuple(int(x) for x in a.size.split("x")) if a.size else None
     for name in a.rigs.split(","):

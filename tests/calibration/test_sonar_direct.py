@@ -103,7 +103,7 @@ def test_pipeline_footprint_refine_corrects_the_translation(twelve):
     t_true = np.array([0.3, 0.1, -0.05])
     cov = np.diag(np.r_[np.radians([0.1, 0.25, 0.2]) ** 2, np.full(3, 0.02 ** 2)])
     ext = Extrinsics.from_camera_euler(0.0, 0.0, 0.0, t_true + shift, cov)
-    out = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "ratio")
     assert out is not None
     exts, ph2, info = out
     e = exts["cam"]
@@ -121,7 +121,7 @@ def test_pipeline_footprint_refine_corrects_the_translation(twelve):
     assert abs(err[2]) < 3 * sd[5]
     assert info["free"] == ["tx", "ty", "tz"] and info["n_pings"] == MIN_VIEWS_ROBUST
     # fewer pings than MIN_VIEWS_ROBUST: the first solve stays
-    assert _footprint_refine({"cam": ext}, ph, views[:-1], Phantom()) is None
+    assert _footprint_refine({"cam": ext}, ph, views[:-1], Phantom(), "ratio") is None
 
 
 
@@ -144,7 +144,7 @@ def test_pipeline_footprint_refine_fits_a_weak_yaw(twelve):
 
     views, truth = twelve
     ph, ext, r_true, t_true = _yawed_solve(truth, 0.4, 1.0)
-    out = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "ratio")
     assert out is not None
     exts, ph2, info = out
     assert info["free"] == ["rz", "tx", "ty", "tz"]
@@ -199,7 +199,7 @@ def test_pipeline_footprint_refine_combines_the_yaw(twelve):
 
     views, truth = twelve
     ph, ext, r_true, t_true = _yawed_solve(truth, 0.3, 0.3)
-    held = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    held = _footprint_refine({"cam": ext}, ph, views, Phantom(), "ratio")
     assert held is not None and held[2]["free"] == ["tx", "ty", "tz"]
     out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "combine")
     assert out is not None
@@ -253,6 +253,13 @@ def test_pipeline_footprint_refine_refits_the_yaw(twelve):
     assert out is not None
     exts, _ph2, info = out
     assert info["free"] == ["rz", "tx", "ty", "tz"] and "footprint_yaw_weight" not in info
+    # the default mode
+    from sonoptic.calibration.pipeline import FOOTPRINT_YAW_DEFAULT
+
+    assert FOOTPRINT_YAW_DEFAULT == "refit"
+    again = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    assert again is not None
+    np.testing.assert_allclose(again[0]["cam"].rotation, exts["cam"].rotation)
     e = exts["cam"]
     rv = np.asarray(cv2.Rodrigues(e.rotation @ r_true.T)[0]).reshape(3)
     sd = np.sqrt(np.diag(e.covariance))

@@ -1234,13 +1234,19 @@ MAX_FOOTPRINT_ROTATION_RAD = math.radians(1.0)
 #: whose yaw is several times the footprints' uncertain (the 1 deg of the weak test)
 #: refits it.
 YAW_REFIT_RATIO = 5.0
-#: ``footprint_yaw`` modes of the refinement: ``"ratio"`` (see :data:`YAW_REFIT_RATIO`),
-#: ``"combine"``: always fit the yaw with the translation and combine it with the
-#: solve's by both covariances (``FootprintCorrection.with_rotation_prior``), or
-#: ``"refit"``: always fit it (re-centred) and take the footprints' value and covariance
-#: -- the solve's yaw comes from the corners the detector fitted to the same pings, so
-#: the two are not independent estimates to be combined.
-FOOTPRINT_YAW_MODES = ("ratio", "combine", "refit")
+#: ``footprint_yaw`` modes of the refinement: ``"refit"`` (the default,
+#: :data:`FOOTPRINT_YAW_DEFAULT`): always fit the yaw with the translation (re-centred,
+#: :data:`FOOTPRINT_RECENTRE`) and take the footprints' value and covariance -- the
+#: solve's yaw comes from the corners the detector fitted to the same pings, one ping at
+#: a time, so the two are not independent estimates to be combined, and the footprints
+#: hold the pings' whole information (10 automatic seeds of the article poses, camera1:
+#: footprint yaw errors RMS 0.088 deg against its sigma 0.08-0.09 deg, the solve's RMS
+#: 0.16 deg); ``"ratio"``: held unless the solve's sigma is :data:`YAW_REFIT_RATIO` times
+#: the footprints' (the rule before); ``"combine"``: fitted and combined with the solve's
+#: by both covariances as if independent (``FootprintCorrection.with_rotation_prior``;
+#: measured, its yaw sigma is too small: within 2 sigma on 13 of 20 estimates).
+FOOTPRINT_YAW_MODES = ("refit", "ratio", "combine")
+FOOTPRINT_YAW_DEFAULT = "refit"
 #: Re-centrings of the footprint fit in the ``"combine"`` mode (its stages rebuilt at the
 #: corrected poses: one fit is anchored to its starting yaw).
 FOOTPRINT_RECENTRE = 3
@@ -1262,7 +1268,8 @@ def _rotvec_jacobian(ext: Extrinsics) -> F64:
 
 
 def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]],
-                      views: Sequence[View], phantom: Phantom, yaw: str = "ratio"
+                      views: Sequence[View], phantom: Phantom,
+                      yaw: str = FOOTPRINT_YAW_DEFAULT
                       ) -> tuple[dict[str, Extrinsics], dict[int, tuple[F64, F64]],
                                  dict[str, Any]] | None:
     """The camera -> sonar transforms corrected by the raw pings' footprints
@@ -1392,7 +1399,7 @@ def calibrate_observations(
     rig_name: str = "rig",
     truth: RigCalibration | None = None,
     footprint_refine: bool = True,
-    footprint_yaw: str = "ratio",
+    footprint_yaw: str = FOOTPRINT_YAW_DEFAULT,
 ) -> CalibrationResult:
     """Calibrate from observations (see the module notes for both methods).
 
@@ -1402,9 +1409,10 @@ def calibrate_observations(
     translation to all pings' footprints with the plate poses the cameras give
     (:func:`~sonoptic.calibration.sonar_direct.fit_footprint_correction`; summary key
     ``sonar.footprint_refinement``). ``footprint_yaw``: how its rotation about the sonar's
-    z axis is treated, one of :data:`FOOTPRINT_YAW_MODES` (``"ratio"``: held unless the
-    solve's is :data:`YAW_REFIT_RATIO` times less certain; ``"combine"``: fitted and
-    combined with the solve's by both covariances).
+    z axis is treated, one of :data:`FOOTPRINT_YAW_MODES` (``"refit"``, the default:
+    fitted with the translation, the footprints' value and covariance; ``"ratio"``:
+    held unless the solve's is :data:`YAW_REFIT_RATIO` times less certain;
+    ``"combine"``: fitted and combined with the solve's by both covariances).
 
     Raises
     ------
