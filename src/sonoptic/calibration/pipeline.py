@@ -624,7 +624,12 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
         starts = [np.r_[math.log(start.scale), np.log(np.maximum(start.var, 1e-11)),
                         np.clip([start.gamma], *_GAMMA_BOUNDS) if fit_gamma else []]]
     else:
-        starts = [np.r_[0.0, np.full(6, math.log(1e-7)), g0]]
+        # from nearly no plate error and from a moderate one (sd 1 cm / 0.6 deg): the
+        # likelihood is not convex, and with a grossly wrong view (a ping fitted 7.6 deg
+        # off on the wide-harbour rig) the first start stopped at a local optimum with
+        # the plate errors still ~0 and the scale absorbing that view (-3321 against
+        # -4424 from the second start)
+        starts = [np.r_[0.0, np.full(6, math.log(v0)), g0] for v0 in (1e-7, 1e-4)]
         if fixed is not None:  # also from the plain ML estimate (REML is flat near v = 0)
             ml = _fit_pose_effect(blocks, n_views, ranges=ranges, weights=weights)
             starts.append(np.r_[math.log(ml.scale), np.log(np.maximum(ml.var, 1e-11)),
