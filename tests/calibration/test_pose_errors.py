@@ -297,3 +297,21 @@ def test_yaw_sigma_is_not_set_by_pooled_plate_rotations(article_truth):
     tz_sd = np.array([js["camera_to_sonar"][c]["sigma"]["translation_m"][2]
                       for c in ("camera1", "camera2")])
     np.testing.assert_array_less(np.sqrt(tz_var) * 0.999, tz_sd)
+
+
+def test_a_grossly_wrong_view_does_not_trap_the_error_model(article_truth):
+    """One of 28 views detected 7 deg off in bearing (ranges off by ~40 cm; the
+    wide-harbour rig's ping 27): the plate-error REML started only from ~0 error stopped
+    at a local optimum with the per-view error ~0 and the scale absorbing that view
+    (measured: translation 3.3 cm); started also from a moderate error it finds the
+    per-view error and the translation stays within 2.5 cm (measured 1.6 cm)."""
+    views = pose_error_views(article_truth, 0, with_covariance=True)
+    s = views[27].sonar
+    assert s is not None
+    s.bearing_rad = s.bearing_rad + math.radians(7.0)
+    s.range_m = s.range_m + np.random.default_rng(0).normal(0.0, 0.4, s.range_m.size)
+    js: dict = {}
+    z = _z_scores(article_truth, views, js)
+    err = [js["camera_to_sonar"][c]["error"]["translation_m"] for c in ("camera1", "camera2")]
+    assert max(err) < 0.025, err
+    assert np.all(z < 3.0), z
