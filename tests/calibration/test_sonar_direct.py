@@ -267,3 +267,22 @@ def test_pipeline_footprint_refine_refits_the_yaw(twelve):
     assert np.degrees(sd[2]) < 0.25
     err = e.translation_m - t_true
     assert np.all(np.abs(err) < 3 * sd[3:]), (err, sd)
+
+
+def test_footprint_refine_adds_the_cameras_own_share(twelve):
+    """A correction of the plate poses does not touch the camera's own error given them
+    (its rows alone: ``_Problem.camera_given_plates``): on the fitted yaw it adds to the
+    footprints' variance; the held roll and pitch keep the solve's variances."""
+    from sonoptic.calibration.pipeline import _footprint_refine
+
+    views, truth = twelve
+    ph, ext, _r, _t = _yawed_solve(truth, 0.3, 0.3)
+    base = _footprint_refine({"cam": ext}, ph, views, Phantom(), "refit")
+    own = np.diag(np.r_[np.radians([0.5, 0.5, 0.2]) ** 2, np.zeros(3)])
+    more = _footprint_refine({"cam": ext}, ph, views, Phantom(), "refit", {"cam": own})
+    assert base is not None and more is not None
+    c0, c1 = base[0]["cam"].covariance, more[0]["cam"].covariance
+    assert c0 is not None and c1 is not None
+    np.testing.assert_allclose(c1[2, 2], c0[2, 2] + np.radians(0.2) ** 2, rtol=0.05)
+    np.testing.assert_allclose(np.diag(c1)[:2], np.diag(c0)[:2], rtol=1e-6)
+    np.testing.assert_allclose(np.diag(c1)[3:], np.diag(c0)[3:], rtol=1e-6)

@@ -700,6 +700,9 @@ class _Problem:
     effect: _PoseEffect = field(default_factory=_PoseEffect)
     #: diagonal variance terms of the last covariance (see :func:`_solve_nonlinear`)
     cov_terms: dict[str, F64] = field(default_factory=dict)
+    #: per camera the covariance of its (roll, pitch, yaw, position) given the plate poses
+    #: in the sonar frame (see :func:`_solve_nonlinear`)
+    camera_given_plates: dict[str, F64] = field(default_factory=dict)
     #: Student-t degrees of freedom of the per-view plate error (``inf``: Gaussian).
     nu: float = PLATE_ERROR_NU
 
@@ -1199,6 +1202,14 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
             cov_all = cov_all + np.diag(np.clip(var_s - np.diag(cov_all), 0.0, None))
     except np.linalg.LinAlgError:
         cov_all = None
+    # each camera's transform given the sonar-frame plate poses: the sonar rows depend on
+    # the plate poses only, so this is the camera rows' information on the camera's own
+    # parameters (with its intrinsics): what a correction of the plate poses (the
+    # footprint refinement) leaves of the camera's own uncertainty
+    h_all = j[keep].T @ j[keep]
+    prob.camera_given_plates = {
+        c: np.asarray(np.linalg.pinv(h_all[_NP * i:_NP * i + _NP, _NP * i:_NP * i + _NP])[:6, :6],
+                      np.float64) for i, c in enumerate(cams)}
     out = {}
     intr_out = {}
     for i, c in enumerate(cams):
@@ -1274,7 +1285,8 @@ def _rotvec_jacobian(ext: Extrinsics) -> F64:
 
 def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]],
                       views: Sequence[View], phantom: Phantom,
-                      yaw: str = FOOTPRINT_YAW_DEFAULT
+                      yaw: str = FOOTPRINT_YAW_DEFAULT,
+                      own: Mapping[str, F64] | None = None
                       ) -> tuple[dict[str, Extrinsics], dict[int, tuple[F64, F64]],
                                  dict[str, Any]] | None:
     """The camera -> sonar transforms corrected by the raw pings' footprints
@@ -1287,7 +1299,11 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
     mismatch) plus the held rotation components' error from the solve, propagated
     through their lever on the fitted ones; the held components keep the solve's
     variances. Rotation vector and translation are mapped to the Euler angles and the
-    camera's position (its lever ``t_c`` on a rotation error)."""
+    camera's position (its lever ``t_c`` on a rotation error). ``own``: per camera the
+    covariance of its ``(roll, pitch, yaw, position)`` given the plate poses
+    (``_Problem.camera_given_plates``): the camera's own share, which a correction of
+    the plate poses does not touch, added to the fitted components (the held ones keep
+    the solve's variances, which include it)."""
     from sonoptic.calibration.sonar_direct import fit_footprint_correction
 
     use = [v for v in views if v.sonar is not None and getattr(v.sonar, "frame", None)
@@ -1367,6 +1383,16 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
                                    [-t_c[1], t_c[0], 0.0]])
             m[3:, 3:] = np.eye(3)
             cov = m @ cu @ m.T
+            if own is not None and c in own:
+                # the camera's own error given the plate poses, on the fitted components
+                jn = np.linalg.inv(_rotvec_jacobian(new))
+                a_old = np.eye(6)
+                a_old[:3, :3] = j_old
+                co = a_old @ np.asarray(own[c], np.float64) @ a_old.T  # rotvec, position
+                pf = np.diag(fr.astype(np.float64))
+                b_new = np.eye(6)
+                b_new[:3, :3] = jn
+                cov = cov + b_new @ pf @ co @ pf @ b_new.T
             cov = 0.5 * (cov + cov.T)
         out[c] = Extrinsics.from_camera_euler(float(p[0]), float(p[1]), float(p[2]), p[3:],
                                               cov)
@@ -1504,7 +1530,8 @@ def calibrate_observations(
             exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits,
                                                     poses, frozen)
             if footprint_refine:
-                refined = _footprint_refine(exts, ph_poses, views, phantom, footprint_yaw)
+                refined = _footprint_refine(exts, ph_poses, views, phantom, footprint_yaw,
+                                            prob.camera_given_plates)
                 if refined is not None:
                     exts, ph_poses, footprint_info = refined
     else:
