@@ -1238,17 +1238,12 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
 #: first solve is kept (a correction that large means the pings were fitted off the plate).
 MAX_FOOTPRINT_SHIFT_M = 0.15
 MAX_FOOTPRINT_ROTATION_RAD = math.radians(1.0)
-#: The footprint refinement also fits the rotation about the sonar's z axis when the
-#: solve's sigma of it exceeds this many times the footprints' (``footprint_yaw="ratio"``,
-#: the default). The footprints' yaw is not biased (at the 28 article poses' true plate
-#: poses, fitted with the translation: noise-free +0.006 deg at 200 elevation samples,
-#: +0.02 deg at 24; the five datasets' own pings +0.16, +0.06, 0.00, -0.05, -0.05 deg,
-#: sigma 0.08-0.09 deg) but hardly better than the solve's (errors RMS ~0.08 deg on
-#: both): it trades with tx along the plates' 4.7-6.2 m ranges. At 2.5 the article poses
-#: (solve sigma 0.19-0.30 deg, 3-4x its actual errors) refitted their yaw and seed 0
-#: went to 2.5 cm through its pings' +0.16 deg (tx at 2.1 sigma); at 5 only a solve
-#: whose yaw is several times the footprints' uncertain (the 1 deg of the weak test)
-#: refits it.
+#: ``footprint_yaw="ratio"`` (the rule before ``"refit"``): the refinement also fits the
+#: rotation about the sonar's z axis only when the solve's sigma of it exceeds this many
+#: times the footprints'. Chosen when the solve's yaw sigma was 3-4x too large (the
+#: covariance floor pooled the plate's rotation, see PLATE_FLOOR_POOLED); with the honest
+#: sigma it never refits on the article poses, and their solve yaw errors (RMS 0.16 deg
+#: over 10 seeds) are worse than the footprints' (0.09-0.10 deg).
 YAW_REFIT_RATIO = 5.0
 #: ``footprint_yaw`` modes of the refinement: ``"refit"`` (the default,
 #: :data:`FOOTPRINT_YAW_DEFAULT`): always fit the yaw with the translation (re-centred,
