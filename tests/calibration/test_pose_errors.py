@@ -276,3 +276,76 @@ def test_t_effect_singles_out_gross_views_from_a_robust_start():
     assert lam[list(gross)].min(axis=1).max() < 0.1, lam[list(gross)]
     assert np.median(typical) > 0.8, typical
     assert effect.nu == 4.0
+
+
+def _wrong_yaw(views: list[View], which: list[int], angle_rad: float) -> None:
+    """Rotate the sonar corners of views ``which`` about their plate's vertical (a plate
+    fitted turned by ``angle_rad``: a detector's heavy-tailed plate-rotation error)."""
+    for k in which:
+        s = views[k].sonar
+        assert s is not None
+        truth = views[k].truth
+        assert truth is not None
+        sp = {c["id"]: c["sonar_polar"] for c in truth["corners"]}
+        e = np.array([sp[i]["elevation_rad"] for i in s.ids])
+        b, r = s.bearing_rad, s.range_m
+        p = np.c_[r * np.cos(e) * np.sin(b), r * np.cos(e) * np.cos(b), r * np.sin(e)]
+        c0 = p.mean(axis=0)
+        moved = (p - c0) @ _rot(np.r_[0.0, 0.0, angle_rad]).T + c0
+        s.bearing_rad, s.range_m = _polar(moved)
+
+
+def test_yaw_sigma_is_not_set_by_pooled_plate_rotations(article_truth):
+    """A few views whose plate is fitted turned by 4 deg (the rest 0.6 deg): the
+    Student-t plate error weighs them down, and the covariance floor pools as Gaussian
+    only the plate errors the detector does not measure (tilt, height) -- pooled, those
+    views' rotation put the yaw sigma at ~2x the weighted estimate's own, which the yaw's
+    actual error (well inside it) does not support. tz keeps its pooled floor."""
+    from sonoptic.calibration import pipeline
+
+    half = {**article_truth, "frames": article_truth["frames"][::2]}
+    views = pose_error_views(half, 7)
+    _wrong_yaw(views, [2, 6, 11], math.radians(4.0))
+    cap: dict = {}
+    orig = pipeline._solve_nonlinear
+
+    def keep(*a, **k):
+        cap["out"] = orig(*a, **k)
+        return cap["out"]
+
+    pipeline._solve_nonlinear = keep  # type: ignore[assignment]
+    try:
+        js: dict = {}
+        z = _z_scores(half, views, js)
+    finally:
+        pipeline._solve_nonlinear = orig  # type: ignore[assignment]
+    prob = cap["out"][2]
+    terms = prob.cov_terms
+    final = np.array([js["camera_to_sonar"][c]["sigma"]["rotation_deg"]["yaw"]
+                      for c in ("camera1", "camera2")])
+    own = np.degrees(np.sqrt([terms["model"][pipeline._NP * i + 2] for i in range(2)]))
+    assert np.all(final < 1.3 * own), (final, own)
+    assert np.all(z[:, 2] < 2.5), z
+    # the floor still holds for the height: tz's variance at least the pooled sandwich's
+    tz_var = np.array([terms["gaussian_sandwich"][pipeline._NP * i + 5] for i in range(2)])
+    tz_sd = np.array([js["camera_to_sonar"][c]["sigma"]["translation_m"][2]
+                      for c in ("camera1", "camera2")])
+    np.testing.assert_array_less(np.sqrt(tz_var) * 0.999, tz_sd)
+
+
+def test_a_grossly_wrong_view_does_not_trap_the_error_model(article_truth):
+    """One of 28 views detected 7 deg off in bearing (ranges off by ~40 cm; the
+    wide-harbour rig's ping 27): the plate-error REML started only from ~0 error stopped
+    at a local optimum with the per-view error ~0 and the scale absorbing that view
+    (measured: translation 3.3 cm); started also from a moderate error it finds the
+    per-view error and the translation stays within 2.5 cm (measured 1.6 cm)."""
+    views = pose_error_views(article_truth, 0, with_covariance=True)
+    s = views[27].sonar
+    assert s is not None
+    s.bearing_rad = s.bearing_rad + math.radians(7.0)
+    s.range_m = s.range_m + np.random.default_rng(0).normal(0.0, 0.4, s.range_m.size)
+    js: dict = {}
+    z = _z_scores(article_truth, views, js)
+    err = [js["camera_to_sonar"][c]["error"]["translation_m"] for c in ("camera1", "camera2")]
+    assert max(err) < 0.025, err
+    assert np.all(z < 3.0), z

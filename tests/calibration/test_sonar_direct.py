@@ -103,7 +103,7 @@ def test_pipeline_footprint_refine_corrects_the_translation(twelve):
     t_true = np.array([0.3, 0.1, -0.05])
     cov = np.diag(np.r_[np.radians([0.1, 0.25, 0.2]) ** 2, np.full(3, 0.02 ** 2)])
     ext = Extrinsics.from_camera_euler(0.0, 0.0, 0.0, t_true + shift, cov)
-    out = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "ratio")
     assert out is not None
     exts, ph2, info = out
     e = exts["cam"]
@@ -121,7 +121,7 @@ def test_pipeline_footprint_refine_corrects_the_translation(twelve):
     assert abs(err[2]) < 3 * sd[5]
     assert info["free"] == ["tx", "ty", "tz"] and info["n_pings"] == MIN_VIEWS_ROBUST
     # fewer pings than MIN_VIEWS_ROBUST: the first solve stays
-    assert _footprint_refine({"cam": ext}, ph, views[:-1], Phantom()) is None
+    assert _footprint_refine({"cam": ext}, ph, views[:-1], Phantom(), "ratio") is None
 
 
 
@@ -144,7 +144,7 @@ def test_pipeline_footprint_refine_fits_a_weak_yaw(twelve):
 
     views, truth = twelve
     ph, ext, r_true, t_true = _yawed_solve(truth, 0.4, 1.0)
-    out = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "ratio")
     assert out is not None
     exts, ph2, info = out
     assert info["free"] == ["rz", "tx", "ty", "tz"]
@@ -199,7 +199,7 @@ def test_pipeline_footprint_refine_combines_the_yaw(twelve):
 
     views, truth = twelve
     ph, ext, r_true, t_true = _yawed_solve(truth, 0.3, 0.3)
-    held = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    held = _footprint_refine({"cam": ext}, ph, views, Phantom(), "ratio")
     assert held is not None and held[2]["free"] == ["tx", "ty", "tz"]
     out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "combine")
     assert out is not None
@@ -231,3 +231,58 @@ def test_footprint_correction_recentres_its_stages(twelve):
     err_again = abs(np.degrees(again.params[2]) + 0.3)
     assert err_again < 0.2 and err_again < err_one - 0.1, (err_one, err_again)
     assert again.n_eval > one.n_eval and again.free.tolist() == list(free)
+    # the re-centred fits' scatter is in the covariance (the stages' share)
+    assert again.trace is not None and again.trace.shape[0] >= 2
+    np.testing.assert_allclose(again.trace[-1], again.params)
+    stage = again.stage_covariance
+    np.testing.assert_allclose(stage, np.cov(again.trace[:, again.free], rowvar=False))
+    assert np.all(np.diag(again.covariance) >= np.diag(stage))
+    assert one.trace is None and not one.stage_covariance.any()
+
+
+def test_pipeline_footprint_refine_refits_the_yaw(twelve):
+    """``footprint_yaw="refit"``: the yaw is fitted with the translation (re-centred) and
+    the footprints' value and covariance are taken, not combined with the solve's (whose
+    yaw comes from the corners of the same pings): from a solve 0.3 deg off it comes back
+    within 3 sigma, the yaw sigma the footprints' own (not the solve's 0.3 deg)."""
+    from sonoptic.calibration.pipeline import _footprint_refine
+
+    views, truth = twelve
+    ph, ext, r_true, t_true = _yawed_solve(truth, 0.3, 0.3)
+    out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "refit")
+    assert out is not None
+    exts, _ph2, info = out
+    assert info["free"] == ["rz", "tx", "ty", "tz"] and "footprint_yaw_weight" not in info
+    # the default mode
+    from sonoptic.calibration.pipeline import FOOTPRINT_YAW_DEFAULT
+
+    assert FOOTPRINT_YAW_DEFAULT == "refit"
+    again = _footprint_refine({"cam": ext}, ph, views, Phantom())
+    assert again is not None
+    np.testing.assert_allclose(again[0]["cam"].rotation, exts["cam"].rotation)
+    e = exts["cam"]
+    rv = np.asarray(cv2.Rodrigues(e.rotation @ r_true.T)[0]).reshape(3)
+    sd = np.sqrt(np.diag(e.covariance))
+    assert abs(np.degrees(rv[2])) < 0.2 and abs(rv[2]) < 3 * sd[2], (info, rv, sd)
+    assert np.degrees(sd[2]) < 0.25
+    err = e.translation_m - t_true
+    assert np.all(np.abs(err) < 3 * sd[3:]), (err, sd)
+
+
+def test_footprint_refine_adds_the_cameras_own_share(twelve):
+    """A correction of the plate poses does not touch the camera's own error given them
+    (its rows alone: ``_Problem.camera_given_plates``): on the fitted yaw it adds to the
+    footprints' variance; the held roll and pitch keep the solve's variances."""
+    from sonoptic.calibration.pipeline import _footprint_refine
+
+    views, truth = twelve
+    ph, ext, _r, _t = _yawed_solve(truth, 0.3, 0.3)
+    base = _footprint_refine({"cam": ext}, ph, views, Phantom(), "refit")
+    own = np.diag(np.r_[np.radians([0.5, 0.5, 0.2]) ** 2, np.zeros(3)])
+    more = _footprint_refine({"cam": ext}, ph, views, Phantom(), "refit", {"cam": own})
+    assert base is not None and more is not None
+    c0, c1 = base[0]["cam"].covariance, more[0]["cam"].covariance
+    assert c0 is not None and c1 is not None
+    np.testing.assert_allclose(c1[2, 2], c0[2, 2] + np.radians(0.2) ** 2, rtol=0.05)
+    np.testing.assert_allclose(np.diag(c1)[:2], np.diag(c0)[:2], rtol=1e-6)
+    np.testing.assert_allclose(np.diag(c1)[3:], np.diag(c0)[3:], rtol=1e-6)

@@ -492,6 +492,11 @@ MIN_VIEWS_ROBUST = 12
 #: 2 gave the same estimates as 4 on the article poses to 0.03 cm, 4 pushed the 28-pose
 #: calibration with detection over 30 s).
 _EM_ITERATIONS = 2
+#: Plate-error components (indices into rotation about the sonar's x, y, z, translation
+#: x, y, z) taken as plain pooled Gaussian in the covariance floor of
+#: :func:`_solve_nonlinear`: the plate's tilt (x, y; the detector assumes a vertical
+#: plate) and its height (z) -- the ones the sonar does not measure directly.
+PLATE_FLOOR_POOLED = (0, 1, 5)
 #: Bounds of the range exponent ``gamma`` of the plate error (:class:`_PoseEffect`).
 _GAMMA_BOUNDS = (-2.0, 6.0)
 
@@ -619,7 +624,12 @@ def _fit_pose_effect(blocks: Sequence[tuple[F64, F64, F64]], n_views: int,
         starts = [np.r_[math.log(start.scale), np.log(np.maximum(start.var, 1e-11)),
                         np.clip([start.gamma], *_GAMMA_BOUNDS) if fit_gamma else []]]
     else:
-        starts = [np.r_[0.0, np.full(6, math.log(1e-7)), g0]]
+        # from nearly no plate error and from a moderate one (sd 1 cm / 0.6 deg): the
+        # likelihood is not convex, and with a grossly wrong view (a ping fitted 7.6 deg
+        # off on the wide-harbour rig) the first start stopped at a local optimum with
+        # the plate errors still ~0 and the scale absorbing that view (-3321 against
+        # -4424 from the second start)
+        starts = [np.r_[0.0, np.full(6, math.log(v0)), g0] for v0 in (1e-7, 1e-4)]
         if fixed is not None:  # also from the plain ML estimate (REML is flat near v = 0)
             ml = _fit_pose_effect(blocks, n_views, ranges=ranges, weights=weights)
             starts.append(np.r_[math.log(ml.scale), np.log(np.maximum(ml.var, 1e-11)),
@@ -731,6 +741,11 @@ class _Problem:
     son_mask: dict[int, NDArray[np.bool_]] = field(default_factory=dict)
     cam_scale: dict[str, float] = field(default_factory=dict)
     effect: _PoseEffect = field(default_factory=_PoseEffect)
+    #: diagonal variance terms of the last covariance (see :func:`_solve_nonlinear`)
+    cov_terms: dict[str, F64] = field(default_factory=dict)
+    #: per camera the covariance of its (roll, pitch, yaw, position) given the plate poses
+    #: in the sonar frame (see :func:`_solve_nonlinear`)
+    camera_given_plates: dict[str, F64] = field(default_factory=dict)
     #: Student-t degrees of freedom of the per-view plate error (``inf``: Gaussian).
     nu: float = PLATE_ERROR_NU
 
@@ -1023,15 +1038,29 @@ class _Problem:
             out[rows] = _whitener(cov) @ raw
         return out
 
-    def sandwich_jac(self, jac: F64, effect: _PoseEffect) -> F64:
+    def sandwich_jac(self, jac: F64, effect: _PoseEffect,
+                     pooled: tuple[int, ...] = tuple(range(6))) -> F64:
         """``jac`` (dense, whitened by the current model ``W``) with each sonar view's rows
-        ``W J`` replaced by ``(W L)ᵀ W J``, ``L Lᵀ`` the view's covariance under
-        ``effect``: the middle of the sandwich ``H⁻¹ (J_Sᵀ J_S) H⁻¹`` -- the covariance
-        of the weighted estimate when ``effect`` is the true error model."""
+        ``W J`` replaced by ``(W L)ᵀ W J``, ``L Lᵀ`` the view's covariance under the
+        meat's error model: the middle of the sandwich ``H⁻¹ (J_Sᵀ J_S) H⁻¹`` -- the
+        covariance of the weighted estimate when that model is the true one.
+
+        The meat's model: the plate-error components ``pooled`` (indices into ``(rx, ry,
+        rz, tx, ty, tz)``) with ``effect``'s variances, the same for every view (no range
+        growth, no Student-t weights); the others with the current model's per-view
+        variances (:meth:`view_covariance`). All six pooled (default): ``effect``'s scale
+        on the views' own covariances too."""
         out = jac.copy()
+        pool = np.zeros(6, bool)
+        pool[list(pooled)] = True
         for k, sel, w_now, rows, g in self._sonar_row_blocks():
-            cov = effect.covariance(self._base[k], g)[np.ix_(sel, sel)]
-            lc = np.linalg.inv(_whitener(cov))  # L with L Lᵀ = cov
+            if pool.all():
+                cov = effect.covariance(self._base[k], g)
+            else:
+                v = np.where(pool, effect.var,
+                             self.effect.var * self.effect.factor(k, self._range[k]))
+                cov = self.effect.scale * self._base[k] + (g * v) @ g.T
+            lc = np.linalg.inv(_whitener(cov[np.ix_(sel, sel)]))  # L with L Lᵀ = cov
             out[rows] = (w_now @ lc).T @ jac[rows]
         return out
 
@@ -1169,8 +1198,10 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     # the covariance is (JᵀJ)⁻¹ over the measurements and priors -- without the one-sided
     # aperture constraint, which bounds the solution but is no measurement
     keep = prob.covariance_rows(j.shape[0])
+    prob.cov_terms = {}
     try:
         cov_all = np.linalg.pinv(j[keep].T @ j[keep])
+        prob.cov_terms["model"] = np.diag(cov_all).copy()
         if any(v.sonar is not None and v.sonar.covariance is not None for v in use):
             # a given covariance can claim more than the corners hold (a detector's model
             # fixes what it assumes): never report less than the views' own sigmas plus
@@ -1178,21 +1209,38 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
             alt = prob.refit_effect(x, res.jac, own_sigmas=True)
             jb = prob.rewhiten(j, alt)[keep]
             var_b = np.diag(np.linalg.pinv(jb.T @ jb))
+            prob.cov_terms["own_sigmas"] = var_b
             cov_all = cov_all + np.diag(np.clip(var_b - np.diag(cov_all), 0.0, None))
         if prob.effect.weights or prob.effect.gamma != 0.0:
             # the range growth and the Student-t weights are a model too: never report
             # less than the sandwich covariance of this weighted estimate would be if the
-            # plate errors were plain Gaussian (their REML estimate, one variance for all
-            # views) -- measured on 4 automatic seeds, the t model's own sigma of tz was
-            # about half the error's scatter (a common part of the plate-height errors,
-            # +2 cm over 221 poses, that no per-view weighting removes)
+            # plate errors the detector does not measure -- its plate's tilt (rotation
+            # about the sonar's x and y: it assumes a vertical plate) and its height --
+            # were plain Gaussian (their REML estimate, one variance for all views).
+            # Measured on 4 automatic seeds, the t model's own sigma of tz was about half
+            # the error's scatter (a common part of the plate-height errors, +2 cm over
+            # 221 poses, that no per-view weighting removes), and its tilt variance comes
+            # out 0 (the detector's covariance has none along the tilt pattern). The
+            # components the sonar measures directly -- the plate's rotation about the
+            # vertical, its lateral and range position -- keep the t model: pooled
+            # Gaussian there, the floor put the yaw sigma at 0.25-0.33 deg against errors
+            # of 0.02-0.23 deg (RMS ~0.1) on the five article seeds (PLATE_FLOOR_POOLED)
             gauss = prob.refit_effect(x, res.jac, gaussian=True)
             hinv = np.linalg.pinv(j[keep].T @ j[keep])
-            js = prob.sandwich_jac(j, gauss)[keep]
+            js = prob.sandwich_jac(j, gauss, PLATE_FLOOR_POOLED)[keep]
             var_s = np.diag(hinv @ (js.T @ js) @ hinv)
+            prob.cov_terms["gaussian_sandwich"] = var_s
             cov_all = cov_all + np.diag(np.clip(var_s - np.diag(cov_all), 0.0, None))
     except np.linalg.LinAlgError:
         cov_all = None
+    # each camera's transform given the sonar-frame plate poses: the sonar rows depend on
+    # the plate poses only, so this is the camera rows' information on the camera's own
+    # parameters (with its intrinsics): what a correction of the plate poses (the
+    # footprint refinement) leaves of the camera's own uncertainty
+    h_all = j[keep].T @ j[keep]
+    prob.camera_given_plates = {
+        c: np.asarray(np.linalg.pinv(h_all[_NP * i:_NP * i + _NP, _NP * i:_NP * i + _NP])[:6, :6],
+                      np.float64) for i, c in enumerate(cams)}
     out = {}
     intr_out = {}
     for i, c in enumerate(cams):
@@ -1221,22 +1269,26 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
 #: first solve is kept (a correction that large means the pings were fitted off the plate).
 MAX_FOOTPRINT_SHIFT_M = 0.15
 MAX_FOOTPRINT_ROTATION_RAD = math.radians(1.0)
-#: The footprint refinement also fits the rotation about the sonar's z axis when the
-#: solve's sigma of it exceeds this many times the footprints' (``footprint_yaw="ratio"``,
-#: the default). The footprints' yaw is not biased (at the 28 article poses' true plate
-#: poses, fitted with the translation: noise-free +0.006 deg at 200 elevation samples,
-#: +0.02 deg at 24; the five datasets' own pings +0.16, +0.06, 0.00, -0.05, -0.05 deg,
-#: sigma 0.08-0.09 deg) but hardly better than the solve's (errors RMS ~0.08 deg on
-#: both): it trades with tx along the plates' 4.7-6.2 m ranges. At 2.5 the article poses
-#: (solve sigma 0.19-0.30 deg, 3-4x its actual errors) refitted their yaw and seed 0
-#: went to 2.5 cm through its pings' +0.16 deg (tx at 2.1 sigma); at 5 only a solve
-#: whose yaw is several times the footprints' uncertain (the 1 deg of the weak test)
-#: refits it.
+#: ``footprint_yaw="ratio"`` (the rule before ``"refit"``): the refinement also fits the
+#: rotation about the sonar's z axis only when the solve's sigma of it exceeds this many
+#: times the footprints'. Chosen when the solve's yaw sigma was 3-4x too large (the
+#: covariance floor pooled the plate's rotation, see PLATE_FLOOR_POOLED); with the honest
+#: sigma it never refits on the article poses, and their solve yaw errors (RMS 0.16 deg
+#: over 10 seeds) are worse than the footprints' (0.09-0.10 deg).
 YAW_REFIT_RATIO = 5.0
-#: ``footprint_yaw`` modes of the refinement: ``"ratio"`` (see :data:`YAW_REFIT_RATIO`)
-#: or ``"combine"``: always fit the yaw with the translation and combine it with the
-#: solve's by both covariances (``FootprintCorrection.with_rotation_prior``).
-FOOTPRINT_YAW_MODES = ("ratio", "combine")
+#: ``footprint_yaw`` modes of the refinement: ``"refit"`` (the default,
+#: :data:`FOOTPRINT_YAW_DEFAULT`): always fit the yaw with the translation (re-centred,
+#: :data:`FOOTPRINT_RECENTRE`) and take the footprints' value and covariance -- the
+#: solve's yaw comes from the corners the detector fitted to the same pings, one ping at
+#: a time, so the two are not independent estimates to be combined, and the footprints
+#: hold the pings' whole information (10 automatic seeds of the article poses, camera1:
+#: footprint yaw errors RMS 0.088 deg against its sigma 0.08-0.09 deg, the solve's RMS
+#: 0.16 deg); ``"ratio"``: held unless the solve's sigma is :data:`YAW_REFIT_RATIO` times
+#: the footprints' (the rule before); ``"combine"``: fitted and combined with the solve's
+#: by both covariances as if independent (``FootprintCorrection.with_rotation_prior``;
+#: measured, its yaw sigma is too small: within 2 sigma on 13 of 20 estimates).
+FOOTPRINT_YAW_MODES = ("refit", "ratio", "combine")
+FOOTPRINT_YAW_DEFAULT = "refit"
 #: Re-centrings of the footprint fit in the ``"combine"`` mode (its stages rebuilt at the
 #: corrected poses: one fit is anchored to its starting yaw).
 FOOTPRINT_RECENTRE = 3
@@ -1258,7 +1310,9 @@ def _rotvec_jacobian(ext: Extrinsics) -> F64:
 
 
 def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]],
-                      views: Sequence[View], phantom: Phantom, yaw: str = "ratio"
+                      views: Sequence[View], phantom: Phantom,
+                      yaw: str = FOOTPRINT_YAW_DEFAULT,
+                      own: Mapping[str, F64] | None = None
                       ) -> tuple[dict[str, Extrinsics], dict[int, tuple[F64, F64]],
                                  dict[str, Any]] | None:
     """The camera -> sonar transforms corrected by the raw pings' footprints
@@ -1271,7 +1325,11 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
     mismatch) plus the held rotation components' error from the solve, propagated
     through their lever on the fitted ones; the held components keep the solve's
     variances. Rotation vector and translation are mapped to the Euler angles and the
-    camera's position (its lever ``t_c`` on a rotation error)."""
+    camera's position (its lever ``t_c`` on a rotation error). ``own``: per camera the
+    covariance of its ``(roll, pitch, yaw, position)`` given the plate poses
+    (``_Problem.camera_given_plates``): the camera's own share, which a correction of
+    the plate poses does not touch, added to the fitted components (the held ones keep
+    the solve's variances, which include it)."""
     from sonoptic.calibration.sonar_direct import fit_footprint_correction
 
     use = [v for v in views if v.sonar is not None and getattr(v.sonar, "frame", None)
@@ -1293,6 +1351,11 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
             # one common correction: the gain of the camera whose yaw is least certain
             ref = max(c_rot, key=lambda c: float(c_rot[c][2, 2]))
             d, _cf, _cx, gain = corr.with_rotation_prior(c_rot[ref])
+        elif yaw == "refit":
+            corr = fit_footprint_correction(frames, plates, phantom=phantom,
+                                            free=(False, False, True, True, True, True),
+                                            recentre=FOOTPRINT_RECENTRE)
+            d, gain = corr.params, np.zeros(int(corr.free.sum()))
         else:
             # a weak solve's rotation about the sonar's vertical (its yaw) moves the
             # plates sideways through a 5 m lever: when the footprints hold it clearly
@@ -1346,6 +1409,16 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
                                    [-t_c[1], t_c[0], 0.0]])
             m[3:, 3:] = np.eye(3)
             cov = m @ cu @ m.T
+            if own is not None and c in own:
+                # the camera's own error given the plate poses, on the fitted components
+                jn = np.linalg.inv(_rotvec_jacobian(new))
+                a_old = np.eye(6)
+                a_old[:3, :3] = j_old
+                co = a_old @ np.asarray(own[c], np.float64) @ a_old.T  # rotvec, position
+                pf = np.diag(fr.astype(np.float64))
+                b_new = np.eye(6)
+                b_new[:3, :3] = jn
+                cov = cov + b_new @ pf @ co @ pf @ b_new.T
             cov = 0.5 * (cov + cov.T)
         out[c] = Extrinsics.from_camera_euler(float(p[0]), float(p[1]), float(p[2]), p[3:],
                                               cov)
@@ -1383,7 +1456,7 @@ def calibrate_observations(
     rig_name: str = "rig",
     truth: RigCalibration | None = None,
     footprint_refine: bool = True,
-    footprint_yaw: str = "ratio",
+    footprint_yaw: str = FOOTPRINT_YAW_DEFAULT,
 ) -> CalibrationResult:
     """Calibrate from observations (see the module notes for both methods).
 
@@ -1393,9 +1466,10 @@ def calibrate_observations(
     translation to all pings' footprints with the plate poses the cameras give
     (:func:`~sonoptic.calibration.sonar_direct.fit_footprint_correction`; summary key
     ``sonar.footprint_refinement``). ``footprint_yaw``: how its rotation about the sonar's
-    z axis is treated, one of :data:`FOOTPRINT_YAW_MODES` (``"ratio"``: held unless the
-    solve's is :data:`YAW_REFIT_RATIO` times less certain; ``"combine"``: fitted and
-    combined with the solve's by both covariances).
+    z axis is treated, one of :data:`FOOTPRINT_YAW_MODES` (``"refit"``, the default:
+    fitted with the translation, the footprints' value and covariance; ``"ratio"``:
+    held unless the solve's is :data:`YAW_REFIT_RATIO` times less certain;
+    ``"combine"``: fitted and combined with the solve's by both covariances).
 
     Raises
     ------
@@ -1482,7 +1556,8 @@ def calibrate_observations(
             exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits,
                                                     poses, frozen)
             if footprint_refine:
-                refined = _footprint_refine(exts, ph_poses, views, phantom, footprint_yaw)
+                refined = _footprint_refine(exts, ph_poses, views, phantom, footprint_yaw,
+                                            prob.camera_given_plates)
                 if refined is not None:
                     exts, ph_poses, footprint_info = refined
     else:
