@@ -244,40 +244,6 @@ def test_wrong_height_views_do_not_pull_tz(article_truth, monkeypatch):
     assert robust[1] < 2.5, err
 
 
-def test_t_effect_singles_out_gross_views_from_a_robust_start():
-    """Three of 28 views off by 30-50 cm (wrong-echo or wrong-height detector fits): the
-    Student-t EM, started from the robust weights, gives them small weights and the
-    others ~1. Started from the Gaussian fit (all weights 1), their weights stayed at
-    0.17-0.26 on these blocks, and on the wide-harbour set the Gaussian start collapsed
-    the plate variances (~1e-7) with every weight 1: a 12 cm transform error."""
-    from sonoptic.calibration.pipeline import _fit_t_effect, _t_start_weights
-
-    rng = np.random.default_rng(1)
-    uv = np.array([[x, z] for x in (-0.4, 0.0, 0.4) for z in (-0.4, 0.4)])
-    pose_var = np.r_[np.radians([0.3, 0.3, 0.1]), 0.01, 0.01, 0.02] ** 2  # the detector's
-    plate_var = np.r_[np.radians([0.5, 0.5, 0.3]), 0.02, 0.01, 0.04] ** 2  # the truth's
-    gross = (6, 24, 27)
-    blocks, ranges = [], []
-    for k in range(28):
-        y, x0 = rng.uniform(4.5, 6.5), rng.uniform(-1.0, 1.0)
-        p = np.c_[x0 + uv[:, 0], y + 0.2 * uv[:, 0], -1.0 + uv[:, 1]]
-        g = _pose_effect_jacobian(p)
-        c = (g * pose_var) @ g.T + np.diag(np.r_[np.full(6, math.radians(0.05) ** 2),
-                                                np.full(6, 0.003 ** 2)])
-        d = rng.normal(0.0, np.sqrt(plate_var))
-        if k in gross:
-            d += np.r_[0.0, 0.0, 0.1, 0.3, 0.0, 0.5] * rng.choice([-1.0, 1.0])
-        blocks.append((g @ d + np.linalg.cholesky(c) @ rng.standard_normal(12), c, g))
-        ranges.append(y)
-    start = _t_start_weights(blocks, 4.0)
-    assert start[list(gross)].min(axis=1).max() < 0.2, start[list(gross)]
-    effect, lam = _fit_t_effect(blocks, None, np.array(ranges), 4.0)
-    typical = np.delete(lam, gross, axis=0).min(axis=1)
-    assert lam[list(gross)].min(axis=1).max() < 0.1, lam[list(gross)]
-    assert np.median(typical) > 0.8, typical
-    assert effect.nu == 4.0
-
-
 def _wrong_yaw(views: list[View], which: list[int], angle_rad: float) -> None:
     """Rotate the sonar corners of views ``which`` about their plate's vertical (a plate
     fitted turned by ``angle_rad``: a detector's heavy-tailed plate-rotation error)."""

@@ -671,49 +671,6 @@ def _t_weights(blocks: Sequence[tuple[F64, F64, F64]], effect: _PoseEffect, rang
     return out
 
 
-def _t_start_weights(blocks: Sequence[tuple[F64, F64, F64]], nu: float) -> F64:
-    """Starting Student-t weights ``λ`` (n_blocks, 6) from a robust look at the views'
-    plate errors: each view's generalised-least-squares rigid plate error
-    ``(Gᵀ C⁻¹ G)⁺ Gᵀ C⁻¹ r`` and, per component, its spread across the views by the
-    median absolute deviation, so that views whose plate is off far beyond the others
-    (a wrong-height or wrong-echo fit) start with small weights.
-
-    The EM of the weights only finds them from a start where the plate-error variances
-    are not collapsed: a few such views make the plain Gaussian fit put the whole error
-    into the scale of ``C`` (measured: 3 of 28 harbour views 22-59 cm off gave plate
-    variances ~1e-7 and every weight 1, a 12 cm transform error)."""
-    d = np.zeros((len(blocks), 6))
-    for i, (r, c, g) in enumerate(blocks):
-        w = _whitener(c)
-        d[i] = np.linalg.lstsq(w @ g, w @ r, rcond=1e-9)[0]
-    dev = np.abs(d - np.median(d, axis=0))
-    mad = 1.4826 * np.median(dev, axis=0)
-    z2 = (dev / np.where(mad > 0, mad, 1.0)) ** 2
-    return np.where(mad > 0, (nu + 1.0) / (nu + z2), 1.0)
-
-
-def _fit_t_effect(blocks: Sequence[tuple[F64, F64, F64]], fixed: _Fixed | None,
-                  ranges: F64, nu: float) -> tuple[_PoseEffect, F64]:
-    """:class:`_PoseEffect` with Student-t plate errors (``nu`` degrees of freedom) by EM,
-    and the views' weights ``λ`` (n_blocks, 6): the weights from the plate errors'
-    posteriors (:func:`_t_weights`), the variances again with the weights held
-    (:func:`_fit_pose_effect`), until they settle -- from robust starting weights
-    (:func:`_t_start_weights`), since from a Gaussian start a few gross views can
-    collapse the plate variances, and with them every weight to 1."""
-    lam = _t_start_weights(blocks, nu)
-    effect = _fit_pose_effect(blocks, len(blocks), fixed, ranges=ranges, weights=lam)
-    for _ in range(_EM_ITERATIONS):
-        new = _t_weights(blocks, effect, ranges, lam, nu)
-        done = float(np.max(np.abs(np.log(new / lam)))) < 0.02
-        lam = new
-        effect = _fit_pose_effect(blocks, len(blocks), fixed, ranges=ranges, weights=lam,
-                                  start=effect)
-        if done:
-            break
-    effect.nu = nu
-    return effect, lam
-
-
 def _rodrigues_many(rv: F64) -> F64:
     """Rotation matrices (n, 3, 3) of rotation vectors (n, 3)."""
     th = np.linalg.norm(rv, axis=1)
@@ -1002,11 +959,23 @@ class _Problem:
         rk = np.array([self._range[k] for k in ks])
         # the range growth and the Student-t weights need views enough to be estimated
         rich = not gaussian and len(blocks) >= MIN_VIEWS_ROBUST
-        if not rich or not math.isfinite(self.nu):
-            effect = _fit_pose_effect(blocks, len(blocks), fixed, ranges=rk if rich else None)
+        effect = _fit_pose_effect(blocks, len(blocks), fixed, ranges=rk if rich else None)
+        if not rich:
             return effect if gaussian else self._set_effect(effect, own_sigmas)
-        effect, lam = _fit_t_effect(blocks, fixed, rk, self.nu)
-        effect.weights = {k: lam[i] for i, k in enumerate(ks)}
+        if fixed is not None and math.isfinite(self.nu) and np.any(effect.var > 0):
+            # Student-t plate errors by EM: the views' weights from their plate errors'
+            # posteriors, the variances again with the weights held, until they settle
+            lam = np.ones((len(blocks), 6))
+            for _ in range(_EM_ITERATIONS):
+                new = _t_weights(blocks, effect, rk, lam, self.nu)
+                done = float(np.max(np.abs(np.log(new / lam)))) < 0.02
+                lam = new
+                effect = _fit_pose_effect(blocks, len(blocks), fixed, ranges=rk,
+                                          weights=lam, start=effect)
+                if done:
+                    break
+            effect.weights = {k: lam[i] for i, k in enumerate(ks)}
+            effect.nu = self.nu
         return self._set_effect(effect, own_sigmas)
 
     def _set_effect(self, effect: _PoseEffect, own_sigmas: bool) -> _PoseEffect:
