@@ -127,7 +127,7 @@ def _jacobian(cam: Camera, scene: Scene, pl: PhantomPlacement, uv: F64) -> F64:
 
 
 def view_bound(scene: Scene, pose: PhantomPose, cam: Camera) -> dict[str, dict[str, float]]:
-    """Per corner id: the three bounds' RMS (px), the blur (px) and the plate size (px)."""
+    """Per corner id: every bound's RMS (px), the blur (px) and the plate size (px)."""
     pl = place_phantom(scene.phantom, pose, scene.rig)
     water = scene.water
     base = render_camera(cam, scene.rig, scene.tank, water, pl, noise=False, keep_linear=True)

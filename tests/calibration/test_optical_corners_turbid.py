@@ -78,8 +78,11 @@ def test_optical_corners_sigma_covers_the_lighting_bias_below_the_lit_model():
 
 def test_lighting_bias_only_in_turbid_blur():
     """The bias term is zero below 8 px of blur (the tank and harbour sets reach 7.5 px)
-    and from the lit model's ``_RAMP_ABOVE`` on."""
-    assert oc._lit_bias_px(None, 100.0) == 0.0
-    assert oc._lit_bias_px(7.9, 60.0) == 0.0
-    assert oc._lit_bias_px(oc._RAMP_ABOVE, 100.0) == 0.0
-    assert abs(oc._lit_bias_px(10.0, 100.0) - 0.4) < 1e-12
+    and wherever the profiles were fitted with the lit model (from ``_RAMP_ABOVE``)."""
+    assert oc._lit_bias_px(None, 100.0, ramp=False) == 0.0
+    assert oc._lit_bias_px(7.9, 60.0, ramp=False) == 0.0
+    assert oc._lit_bias_px(10.0, 100.0, ramp=True) == 0.0
+    assert abs(oc._lit_bias_px(10.0, 100.0, ramp=False) - 0.4) < 1e-12
+    # the switch is the grid pass's own: profiles fitted without the lit model keep the
+    # bias even when the blur measured by that pass reaches the lit model's threshold
+    assert oc._lit_bias_px(oc._RAMP_ABOVE, 100.0, ramp=False) > 0.5

@@ -85,13 +85,13 @@ def test_band_kernel_checks_shapes():
     with pytest.raises(ValueError, match="inconsistent shapes"):
         _kernels.band_sse(s, idx, idx + 10, np.zeros((3, 10, 3)), np.zeros(3), np.zeros(3),
                           np.zeros((3, 4)), 2.0, 0.5, 1.0, 6, np.empty((3, 5)))
-    with pytest.raises(ValueError, match="window of profile 0"):
+    with pytest.raises(ValueError, match="of profile 0 outside"):
         _kernels.band_sse(s, idx, idx + 11, np.zeros((3, 10, 3)), np.zeros(3), np.zeros(3),
                           np.zeros((3, 4)), 2.0, 0.5, 1.0, 6, np.empty((3, 4)))
     with pytest.raises(ValueError, match="inconsistent shapes"):
         _kernels.band_lattice(s, idx, idx + 10, np.zeros((3, 10, 3)), np.zeros(3),
                               np.zeros(3), np.zeros(2), 2.0, 0.5, 1.0, np.empty((3, 5)))
-    with pytest.raises(ValueError, match="window of profile 0"):
+    with pytest.raises(ValueError, match="of profile 0 outside"):
         _kernels.band_lattice(s, idx, idx + 11, np.zeros((3, 10, 3)), np.zeros(3),
                               np.zeros(3), np.zeros(3), 2.0, 0.5, 1.0, np.empty((3, 5)))
 
@@ -134,4 +134,24 @@ def test_stacked_lit_fits_equal_single_fits():
     many = oc._lit_fits(model, stack, codes, pts)
     single = np.array([oc._lit_fit(model, c, codes, pts) for c in stack])
     np.testing.assert_allclose(many, single, rtol=1e-12, atol=1e-15)
+    # the scores of the one-at-a-time fit before the batching (commit 240631b), pinned
+    before = [2.7069749115736322e-05, 0.7801666803028592, 0.9034344741321707,
+              0.0034279445628816302]
+    np.testing.assert_allclose(many, before, rtol=1e-9)
     assert many[0] < 0.05 and many[3] < 0.05 and many[1] > 0.2 and many[2] > 0.2
+
+
+def test_band_kernels_refuse_bad_input_by_name():
+    s, col, j = np.zeros((2, 5)), np.zeros((2, 5, 3)), np.zeros(2, np.intp)
+    args = (np.zeros(2), np.zeros(2), np.zeros((2, 3)), 1.0, 0.5)
+    with pytest.raises(ValueError, match=r"window \[3, 2\) of profile 0 outside its 5"):
+        _kernels.band_sse(s, np.array([3, 0], np.intp), np.array([2, 5], np.intp), col,
+                          *args, 1.0, 2, np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="step nan"):
+        _kernels.band_sse(s, j, j, col, *args, float("nan"), 2, np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="got 0 samples"):
+        _kernels.band_sse(np.zeros((2, 0)), j, j, np.zeros((2, 0, 3)), *args, 1.0, 2,
+                          np.zeros((2, 3)))
+    with pytest.raises(ValueError, match=r"yy 3"):
+        _kernels.band_lattice(s, j, j, col, np.zeros(3), np.zeros(2), np.zeros(2), 1.0, 0.5,
+                              1.0, np.zeros((2, 3)))

@@ -185,16 +185,19 @@ def test_active_aperture_constraint_does_not_shrink_pitch_sigma(article_truth):
     assert sig[True] > 0.8 * sig[False], sig
 
 
+def _sonar_and_elevations(view: View) -> tuple[SonarView, np.ndarray]:
+    """A view's sonar corners and their true elevations (rad)."""
+    s, truth = view.sonar, view.truth
+    assert s is not None and truth is not None
+    sp = {c["id"]: c["sonar_polar"] for c in truth["corners"]}
+    return s, np.array([sp[i]["elevation_rad"] for i in s.ids])
+
+
 def _wrong_height(views: list[View], which: list[int], dz_m: float) -> None:
     """Move the sonar corners of views ``which`` as a plate fitted ``dz_m`` too high: the
     corners' bearings stay, their ranges are those of the plate lifted by ``dz_m``."""
     for k in which:
-        s = views[k].sonar
-        assert s is not None
-        truth = views[k].truth
-        assert truth is not None
-        sp = {c["id"]: c["sonar_polar"] for c in truth["corners"]}
-        e = np.array([sp[i]["elevation_rad"] for i in s.ids])
+        s, e = _sonar_and_elevations(views[k])
         hor = s.range_m * np.cos(e)
         s.range_m = np.hypot(hor, s.range_m * np.sin(e) + dz_m)
 
@@ -248,12 +251,7 @@ def _wrong_yaw(views: list[View], which: list[int], angle_rad: float) -> None:
     """Rotate the sonar corners of views ``which`` about their plate's vertical (a plate
     fitted turned by ``angle_rad``: a detector's heavy-tailed plate-rotation error)."""
     for k in which:
-        s = views[k].sonar
-        assert s is not None
-        truth = views[k].truth
-        assert truth is not None
-        sp = {c["id"]: c["sonar_polar"] for c in truth["corners"]}
-        e = np.array([sp[i]["elevation_rad"] for i in s.ids])
+        s, e = _sonar_and_elevations(views[k])
         b, r = s.bearing_rad, s.range_m
         p = np.c_[r * np.cos(e) * np.sin(b), r * np.cos(e) * np.cos(b), r * np.sin(e)]
         c0 = p.mean(axis=0)
@@ -292,11 +290,14 @@ def test_yaw_sigma_is_not_set_by_pooled_plate_rotations(article_truth):
     own = np.degrees(np.sqrt([terms["model"][pipeline._NP * i + 2] for i in range(2)]))
     assert np.all(final < 1.3 * own), (final, own)
     assert np.all(z[:, 2] < 2.5), z
-    # the floor still holds for the height: tz's variance at least the pooled sandwich's
-    tz_var = np.array([terms["gaussian_sandwich"][pipeline._NP * i + 5] for i in range(2)])
+    # the floor still holds for the height: the pooled sandwich binds there (it exceeds
+    # the weighted estimate's own variance) and sets tz's sigma
+    tz = [pipeline._NP * i + 5 for i in range(2)]
+    tz_var = np.array([terms["gaussian_sandwich"][i] for i in tz])
+    assert np.all(tz_var > 1.2 * np.array([terms["model"][i] for i in tz])), (tz_var, terms)
     tz_sd = np.array([js["camera_to_sonar"][c]["sigma"]["translation_m"][2]
                       for c in ("camera1", "camera2")])
-    np.testing.assert_array_less(np.sqrt(tz_var) * 0.999, tz_sd)
+    np.testing.assert_allclose(tz_sd, np.sqrt(tz_var), rtol=1e-3)
 
 
 def test_a_grossly_wrong_view_does_not_trap_the_error_model(article_truth):

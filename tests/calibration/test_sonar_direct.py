@@ -236,7 +236,9 @@ def test_footprint_correction_recentres_its_stages(twelve):
     np.testing.assert_allclose(again.trace[-1], again.params)
     stage = again.stage_covariance
     np.testing.assert_allclose(stage, np.cov(again.trace[:, again.free], rowvar=False))
-    assert np.all(np.diag(again.covariance) >= np.diag(stage))
+    assert np.all(np.diag(stage) > 0), stage
+    np.testing.assert_allclose(again.covariance, again.sandwich(again.free) + stage,
+                               rtol=1e-9, atol=0)
     assert one.trace is None and not one.stage_covariance.any()
 
 
@@ -253,6 +255,9 @@ def test_pipeline_footprint_refine_refits_the_yaw(twelve):
     assert out is not None
     exts, _ph2, info = out
     assert info["free"] == ["rz", "tx", "ty", "tz"] and "footprint_yaw_weight" not in info
+    assert info["yaw_mode"] == "refit"
+    with pytest.raises(CalibrationError, match="footprint_yaw.*'always'"):
+        _footprint_refine({"cam": ext}, ph, views, Phantom(), "always")
     # the default mode
     from sonoptic.calibration.pipeline import FOOTPRINT_YAW_DEFAULT
 

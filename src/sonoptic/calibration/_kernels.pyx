@@ -14,7 +14,7 @@ profile, the normal matrices from running sums). Both release the GIL and check 
 shapes and windows they are given.
 """
 
-from libc.math cimport erf, erfc, fabs, sqrt, M_SQRT1_2, rint
+from libc.math cimport erf, erfc, fabs, isfinite, sqrt, M_SQRT1_2, rint
 from libc.stdlib cimport free, malloc
 
 
@@ -123,7 +123,13 @@ def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
             or j_lo.shape[0] != n_p or j_hi.shape[0] != n_p or yy.shape[0] != n_p
             or sep.shape[0] != n_p or u.shape[0] != n_p or out.shape[0] != n_p
             or out.shape[1] != n_g):
-        raise ValueError("band_sse: inconsistent shapes")
+        raise ValueError(
+            f"band_sse: inconsistent shapes: s {(n_p, n_s)}, col {(col.shape[0], col.shape[1], col.shape[2])}, "
+            f"j_lo {j_lo.shape[0]}, j_hi {j_hi.shape[0]}, yy {yy.shape[0]}, "
+            f"sep {sep.shape[0]}, u {(u.shape[0], n_g)}, out {(out.shape[0], out.shape[1])}")
+    if n_s < 1 or not (isfinite(step) and step > 0 and isfinite(sigma) and sigma > 0):
+        raise ValueError(f"band_sse: expected >= 1 sample and a finite positive step and "
+                         f"sigma, got {n_s} samples, step {step!r}, sigma {sigma!r}")
     cdef Py_ssize_t n, g, j, c, a, b, jc1, jc2
     cdef double d, d2
     cdef double xv[5]
@@ -131,9 +137,10 @@ def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
     cdef double atb[5][3]
     with nogil:
         for n in range(n_p):
-            if j_lo[n] < 0 or j_hi[n] > n_s:
+            if j_lo[n] < 0 or j_hi[n] > n_s or j_lo[n] > j_hi[n]:
                 with gil:
-                    raise ValueError(f"band_sse: window of profile {n} outside its samples")
+                    raise ValueError(f"band_sse: window [{j_lo[n]}, {j_hi[n]}) of profile "
+                                     f"{n} outside its {n_s} samples")
             for g in range(n_g):
                 for a in range(5):
                     for b in range(5):
@@ -179,7 +186,13 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
             or j_lo.shape[0] != n_p or j_hi.shape[0] != n_p or yy.shape[0] != n_p
             or sep.shape[0] != n_p or u0.shape[0] != n_p or out.shape[0] != n_p
             or n_g < 1):
-        raise ValueError("band_lattice: inconsistent shapes")
+        raise ValueError(
+            f"band_lattice: inconsistent shapes: s {(n_p, n_s)}, col {(col.shape[0], col.shape[1], col.shape[2])}, "
+            f"j_lo {j_lo.shape[0]}, j_hi {j_hi.shape[0]}, yy {yy.shape[0]}, "
+            f"sep {sep.shape[0]}, u0 {u0.shape[0]}, out {(out.shape[0], out.shape[1])}")
+    if n_s < 1 or not (isfinite(step) and step > 0 and isfinite(sigma) and sigma > 0):
+        raise ValueError(f"band_lattice: expected >= 1 sample and a finite positive step "
+                         f"and sigma, got {n_s} samples, step {step!r}, sigma {sigma!r}")
     cdef Py_ssize_t n_l = n_s + n_g - 1
     cdef Py_ssize_t n, g, j, t, a, b, c, p, lo_t, hi_t
     cdef double d, wc
@@ -209,7 +222,8 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
                 if j_lo[n] < 0 or j_hi[n] > n_s or j_lo[n] > j_hi[n]:
                     with gil:
                         raise ValueError(
-                            f"band_lattice: window of profile {n} outside its samples")
+                            f"band_lattice: window [{j_lo[n]}, {j_hi[n]}) of profile {n} "
+                            f"outside its {n_s} samples")
                 # the columns at every sample of every offset: column value of sample j
                 # at offset g is tab[.., j - g + n_g - 1]
                 for t in range(n_l):

@@ -1533,10 +1533,12 @@ _BLUR_SIGMA_FROM, _BLUR_SIGMA_GAIN = 0.05, 10.0
 _LIT_BIAS_FROM, _LIT_BIAS_GAIN = 8.0, 0.4
 
 
-def _lit_bias_px(blur: float | None, plate_px: float) -> float:
+def _lit_bias_px(blur: float | None, plate_px: float, *, ramp: bool) -> float:
     """The constant-level profiles' lighting bias (px) added to ``sigma_px`` at an edge
-    blur ``blur`` (px) and a plate size ``plate_px`` (see ``_LIT_BIAS_FROM``)."""
-    if blur is None or not plate_px > 0 or not _LIT_BIAS_FROM <= blur < _RAMP_ABOVE:
+    blur ``blur`` (px) and a plate size ``plate_px`` (see ``_LIT_BIAS_FROM``); none when
+    the profiles were fitted with the lit model (``ramp``: the grid pass's own switch, on
+    the blur it started from)."""
+    if ramp or blur is None or not plate_px > 0 or blur < _LIT_BIAS_FROM:
         return 0.0
     return _LIT_BIAS_GAIN * blur * blur / plate_px
 
@@ -2068,6 +2070,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             if f.rms <= max_line_rms_px}
     good: dict[str, _Fit] = {}
     blur: float | None = None
+    ramp = False  # the last grid pass fitted the lit profile model
     centre = np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0]) if undistort else None
     uv_nodes = np.array([model.node_uv(i, j) for _c, i, j in nodes])
     cap = 4.0
@@ -2119,12 +2122,13 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             cap = float(min(max(cap0, _CAP_BLURS * blur), _CAP_PLATES * plate_px))
             margin = float(min(max(margin0, _MARGIN_BLURS * blur), _MARGIN_PLATES * plate_px))
         fits, b = grid(cap, margin, blur)
+        ramp = blur is not None and blur >= _RAMP_ABOVE  # the switch that pass used
         blur = b or blur
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
         fits = good
     # the fits propagate the noise, not what a blur comparable to the plates adds
     haze = _blur_sigma_scale(blur, _plate_px(model, hom))
-    lit_bias = _lit_bias_px(blur, _plate_px(model, hom))
+    lit_bias = _lit_bias_px(blur, _plate_px(model, hom), ramp=ramp)
     if len(good) >= 4:
         src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in good])
         dst_p = np.array([good[c].uv for c, _, _ in nodes if c in good])

@@ -1207,9 +1207,12 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     # parameters (with its intrinsics): what a correction of the plate poses (the
     # footprint refinement) leaves of the camera's own uncertainty
     h_all = j[keep].T @ j[keep]
-    prob.camera_given_plates = {
-        c: np.asarray(np.linalg.pinv(h_all[_NP * i:_NP * i + _NP, _NP * i:_NP * i + _NP])[:6, :6],
-                      np.float64) for i, c in enumerate(cams)}
+    try:
+        prob.camera_given_plates = {
+            c: np.asarray(np.linalg.pinv(h_all[_NP * i:_NP * i + _NP, _NP * i:_NP * i + _NP]
+                                         )[:6, :6], np.float64) for i, c in enumerate(cams)}
+    except np.linalg.LinAlgError:  # SVD did not converge: no own share is added
+        prob.camera_given_plates = {}
     out = {}
     intr_out = {}
     for i, c in enumerate(cams):
@@ -1258,8 +1261,9 @@ YAW_REFIT_RATIO = 5.0
 #: measured, its yaw sigma is too small: within 2 sigma on 13 of 20 estimates).
 FOOTPRINT_YAW_MODES = ("refit", "ratio", "combine")
 FOOTPRINT_YAW_DEFAULT = "refit"
-#: Re-centrings of the footprint fit in the ``"combine"`` mode (its stages rebuilt at the
-#: corrected poses: one fit is anchored to its starting yaw).
+#: Re-centrings of the footprint fit when it fits the yaw (``"refit"``, the default, and
+#: ``"combine"``): its stages rebuilt at the corrected poses, since one fit is anchored to
+#: its starting yaw.
 FOOTPRINT_RECENTRE = 3
 
 
@@ -1311,20 +1315,20 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
     c_rot = {c: (_rotvec_jacobian(e) @ np.asarray(e.covariance, np.float64)[:3, :3]
                  @ _rotvec_jacobian(e).T) for c, e in exts.items()
              if e.covariance is not None}
+    if yaw not in FOOTPRINT_YAW_MODES:
+        raise CalibrationError(f"footprint_yaw: expected one of {FOOTPRINT_YAW_MODES}, "
+                               f"got {yaw!r}")
     combine = yaw == "combine" and bool(c_rot)
     try:  # the fit on the pings (a bad ping: scipy's ValueError, a singular system)
-        if combine:
-            corr = fit_footprint_correction(frames, plates, phantom=phantom,
-                                            free=(False, False, True, True, True, True),
-                                            recentre=FOOTPRINT_RECENTRE)
-            # one common correction: the gain of the camera whose yaw is least certain
-            ref = max(c_rot, key=lambda c: float(c_rot[c][2, 2]))
-            d, _cf, _cx, gain = corr.with_rotation_prior(c_rot[ref])
-        elif yaw == "refit":
+        if combine or yaw == "refit":
             corr = fit_footprint_correction(frames, plates, phantom=phantom,
                                             free=(False, False, True, True, True, True),
                                             recentre=FOOTPRINT_RECENTRE)
             d, gain = corr.params, np.zeros(int(corr.free.sum()))
+            if combine:
+                # one common correction: the gain of the camera whose yaw is least certain
+                ref = max(c_rot, key=lambda c: float(c_rot[c][2, 2]))
+                d, _cf, _cx, gain = corr.with_rotation_prior(c_rot[ref])
         else:
             # a weak solve's rotation about the sonar's vertical (its yaw) moves the
             # plates sideways through a 5 m lever: when the footprints hold it clearly
@@ -1395,7 +1399,7 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
     sd = np.sqrt(np.clip(np.diag(corr.covariance), 0.0, None))
     names = ("rx", "ry", "rz", "tx", "ty", "tz")
     info = {"rotation_deg": np.degrees(d[:3]).tolist(), "translation_m": d[3:].tolist(),
-            "free": [names[i] for i in free], "n_pings": corr.n_pings,
+            "yaw_mode": yaw, "free": [names[i] for i in free], "n_pings": corr.n_pings,
             "sigma": {names[i]: float(math.degrees(sd[k]) if i < 3 else sd[k])
                       for k, i in enumerate(free)},
             "cost_start": corr.cost_start, "cost": corr.cost, "converged": corr.converged}

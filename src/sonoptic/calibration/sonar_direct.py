@@ -90,13 +90,14 @@ class FootprintCorrection:
     ``params`` ``(6,)``: rotation vector of ``Q`` (rad) and ``tau`` (m), sonar frame;
     ``free`` which of them were fitted (the others are 0). ``covariance``: the free
     parameters' sandwich covariance (speckle-correlated residuals, times
-    :data:`INFLATION` squared); ``lever`` ``(n_free, n_held)``: how the fitted parameters
+    :data:`INFLATION` squared), plus, after a re-centred fit, :attr:`stage_covariance`;
+    ``lever`` ``(n_free, n_held)``: how the fitted parameters
     move per unit error of the held ones (``-H⁻¹ Jᵀ J_held``), to propagate the first
     solve's uncertainty of those. ``cost_start``, ``cost``: the noise-normalised cost
     before and after; ``n_pings`` used; ``n_eval`` footprint evaluations of all pings;
     ``converged``: the solve stopped on its tolerances, not on ``max_nfev``;
     ``hessian``, ``meat``: the sandwich's terms over all six parameters at the solution
-    (:meth:`sandwich` gives any subset's covariance).
+    (:meth:`sandwich` gives any subset's sandwich covariance, without the stage share).
     """
 
     params: F64
@@ -334,11 +335,12 @@ def fit_footprint_correction(
         Up to this many refits with the footprint windows, cells and weights rebuilt
         at the corrected poses (stopping when a refit moves the plates by < 1 mm and
         the rotation by < 0.005 deg); the result is the composed correction, its
-        covariance and lever those of the last fit. Each ping's stage (window around
-        the predicted footprint, noise and speckle weights) is built at the starting
-        poses, which anchors one fit to its start: on 12 simulated pings a start 0.3 deg
-        off in yaw came back to +0.36 / -0.15 deg (speckle weights) and to +0.07 /
-        +0.01 deg after 3 re-centrings (noise weights).
+        covariance the last fit's plus the re-centred fits' scatter
+        (:attr:`FootprintCorrection.stage_covariance`), its lever the last fit's. Each
+        ping's stage (window around the predicted footprint, noise and speckle weights)
+        is built at the starting poses, which anchors one fit to its start: on 12
+        simulated pings a start 0.3 deg off in yaw came back to +0.36 / -0.15 deg
+        (speckle weights) and to +0.07 / +0.01 deg after 3 re-centrings (noise weights).
 
     Returns
     -------
