@@ -13,3 +13,7 @@ def band_lattice(
     u0: NDArray[np.float64], sigma: float, sharp: float, step: float,
     out: NDArray[np.float64],
 ) -> None: ...
+def bilinear_add(
+    img: NDArray[np.float32], mx: NDArray[np.float32], my: NDArray[np.float32],
+    out: NDArray[np.float32],
+) -> None: ...

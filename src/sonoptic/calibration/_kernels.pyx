@@ -12,9 +12,13 @@ three channels found by a Cholesky factorization (as the NumPy path,
 sample apart, computed as ``_band_lattice`` does (every column evaluated once per
 profile, the normal matrices from running sums). Both release the GIL and check the
 shapes and windows they are given.
+
+:func:`bilinear_add` samples an image at real-valued positions by exact bilinear
+interpolation (the sonar footprint model's texture look-up; ``cv2.remap`` rounds the
+positions to 1/32 of a pixel, which makes the model piecewise constant in the pose).
 """
 
-from libc.math cimport erf, erfc, fabs, isfinite, sqrt, M_SQRT1_2, rint
+from libc.math cimport erf, erfc, fabs, floor, isfinite, sqrt, M_SQRT1_2, rint
 from libc.stdlib cimport free, malloc
 
 
@@ -270,3 +274,43 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
         free(cum)
         free(acc)
         free(trev)
+
+
+def bilinear_add(const float[:, :, ::1] img, const float[:, ::1] mx, const float[:, ::1] my,
+                 float[:, :, ::1] out):
+    """``out[i, j, c] += img(my[i, j], mx[i, j], c)`` by exact bilinear interpolation
+    (positions in pixels, ``(0, 0)`` the centre of the first pixel; neighbours outside the
+    image count as 0, as ``cv2.BORDER_CONSTANT``)."""
+    cdef Py_ssize_t h = img.shape[0], w = img.shape[1], nc = img.shape[2]
+    cdef Py_ssize_t n = mx.shape[0], m = mx.shape[1]
+    if (my.shape[0] != n or my.shape[1] != m or out.shape[0] != n or out.shape[1] != m
+            or out.shape[2] != nc):
+        raise ValueError(f"bilinear_add: inconsistent shapes: img {(h, w, nc)}, mx {(n, m)}, "
+                         f"my {(my.shape[0], my.shape[1])}, "
+                         f"out {(out.shape[0], out.shape[1], out.shape[2])}")
+    cdef Py_ssize_t i, j, c, x0, y0, xi, yi, dx, dy
+    cdef double x, y, fx, fy, wgt
+    with nogil:
+        for i in range(n):
+            for j in range(m):
+                x = mx[i, j]
+                y = my[i, j]
+                if not (isfinite(x) and isfinite(y)):
+                    continue
+                if x <= -1.0 or y <= -1.0 or x >= w or y >= h:
+                    continue
+                x0 = <Py_ssize_t>floor(x)
+                y0 = <Py_ssize_t>floor(y)
+                fx = x - x0
+                fy = y - y0
+                for dy in range(2):
+                    yi = y0 + dy
+                    if yi < 0 or yi >= h:
+                        continue
+                    for dx in range(2):
+                        xi = x0 + dx
+                        if xi < 0 or xi >= w:
+                            continue
+                        wgt = (fx if dx else 1.0 - fx) * (fy if dy else 1.0 - fy)
+                        for c in range(nc):
+                            out[i, j, c] = out[i, j, c] + <float>(wgt * img[yi, xi, c])

@@ -41,6 +41,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from sonoptic.calibration._kernels import bilinear_add
 from sonoptic.calibration._threads import one_blas_thread
 from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.phantom import TargetModel
@@ -235,8 +236,10 @@ class _Stage:
                 cp, sp = np.cos(phk), np.sin(phk)
                 mx = (r * (cp * au + sp * a2) - cau).reshape(k * nr, nb)
                 my = (r * (cp * bu + sp * b2) - cbv).reshape(k * nr, nb)
-                mat += cv2.remap(tex.image, mx, my, cv2.INTER_LINEAR,
-                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                # exact bilinear look-up: cv2.remap rounds the positions to 1/32 of a
+                # texel (0.125 mm), which made the model piecewise constant in the pose
+                # and its forward-difference Jacobians (steps of 0.1 mm) noise
+                bilinear_add(tex.image, mx, my, mat)
             mat4 = mat.reshape(k, nr, nb, 2)
             s_map += energy * mat4[..., 0]
             w_map += energy * mat4[..., 1]
