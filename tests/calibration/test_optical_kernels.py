@@ -155,3 +155,34 @@ def test_band_kernels_refuse_bad_input_by_name():
     with pytest.raises(ValueError, match=r"yy 3"):
         _kernels.band_lattice(s, j, j, col, np.zeros(3), np.zeros(2), np.zeros(2), 1.0, 0.5,
                               1.0, np.zeros((2, 3)))
+
+
+def test_bilinear_add_is_exact_bilinear_interpolation():
+    """The sonar footprint model's texture look-up: exact bilinear interpolation (zero
+    outside), where cv2.remap rounds positions to 1/32 pixel -- the model must not be
+    piecewise constant in the pose."""
+    rng = np.random.default_rng(3)
+    img = rng.random((20, 30, 2), dtype=np.float32)
+    mx = rng.uniform(-2.0, 31.0, (40, 25)).astype(np.float32)
+    my = rng.uniform(-2.0, 21.0, (40, 25)).astype(np.float32)
+    out = np.full((40, 25, 2), 0.5, np.float32)
+    _kernels.bilinear_add(img, mx, my, out)
+    x, y = mx.astype(np.float64), my.astype(np.float64)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    ref = np.full((40, 25, 2), 0.5)
+    for dy in (0, 1):
+        for dx in (0, 1):
+            wgt = (np.where(dx, x - x0, 1 - (x - x0)) * np.where(dy, y - y0, 1 - (y - y0)))
+            xi, yi = x0 + dx, y0 + dy
+            ok = (xi >= 0) & (xi < 30) & (yi >= 0) & (yi < 20)
+            ref[ok] += wgt[ok][:, None] * img[yi[ok], xi[ok]]
+    np.testing.assert_allclose(out, ref, atol=2e-6)
+    # a shift of 1/100 pixel changes the value (cv2.remap's 1/32 grid would not)
+    one = np.zeros((1, 1, 2), np.float32)
+    two = np.zeros((1, 1, 2), np.float32)
+    _kernels.bilinear_add(img, np.array([[5.0]], np.float32), np.array([[5.0]], np.float32), one)
+    _kernels.bilinear_add(img, np.array([[5.01]], np.float32), np.array([[5.0]], np.float32), two)
+    assert np.all(np.abs(two - one) > 0) and np.allclose(two - one, 0.01 * (img[5, 6] - img[5, 5]),
+                                                        atol=1e-6)
+    with pytest.raises(ValueError, match="inconsistent shapes"):
+        _kernels.bilinear_add(img, mx, my[:3], out)

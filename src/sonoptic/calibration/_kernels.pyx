@@ -1,6 +1,6 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True
 # cython: initializedcheck=False
-"""Compiled inner loops of the optical corner detector (private).
+"""Compiled inner loops of the calibration detectors (private).
 
 :func:`band_sse` is the residual of the frame band's profile model at given offsets,
 the scan :func:`sonoptic.calibration.optical_corners._fit_band` repeats for every
@@ -289,7 +289,7 @@ def bilinear_add(const float[:, :, ::1] img, const float[:, ::1] mx, const float
                          f"my {(my.shape[0], my.shape[1])}, "
                          f"out {(out.shape[0], out.shape[1], out.shape[2])}")
     cdef Py_ssize_t i, j, c, x0, y0, xi, yi, dx, dy
-    cdef double x, y, fx, fy, wgt
+    cdef double x, y, fx, fy, wgt, w00, w01, w10, w11
     with nogil:
         for i in range(n):
             for j in range(m):
@@ -303,6 +303,17 @@ def bilinear_add(const float[:, :, ::1] img, const float[:, ::1] mx, const float
                 y0 = <Py_ssize_t>floor(y)
                 fx = x - x0
                 fy = y - y0
+                if x0 >= 0 and y0 >= 0 and x0 + 1 < w and y0 + 1 < h:
+                    # inside: all four neighbours, no checks
+                    w00 = (1.0 - fx) * (1.0 - fy)
+                    w01 = fx * (1.0 - fy)
+                    w10 = (1.0 - fx) * fy
+                    w11 = fx * fy
+                    for c in range(nc):
+                        out[i, j, c] = out[i, j, c] + <float>(
+                            w00 * img[y0, x0, c] + w01 * img[y0, x0 + 1, c]
+                            + w10 * img[y0 + 1, x0, c] + w11 * img[y0 + 1, x0 + 1, c])
+                    continue
                 for dy in range(2):
                     yi = y0 + dy
                     if yi < 0 or yi >= h:
