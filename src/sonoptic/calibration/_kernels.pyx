@@ -109,6 +109,25 @@ cdef inline double _sharp(double d, double sharp) noexcept nogil:
     return _ndtr(d / sharp)
 
 
+cdef _check_band(str name, const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
+                 const Py_ssize_t[::1] j_hi, const double[:, :, ::1] col,
+                 const double[::1] yy, const double[::1] sep, bint rest_ok, str rest,
+                 double step, double sigma):
+    """The band kernels' common argument checks (``rest_ok``/``rest``: the offsets' and
+    the output's, which differ), naming the bad value."""
+    cdef Py_ssize_t n_p = s.shape[0], n_s = s.shape[1]
+    if not (rest_ok and col.shape[0] == n_p and col.shape[1] == n_s and col.shape[2] == 3
+            and j_lo.shape[0] == n_p and j_hi.shape[0] == n_p and yy.shape[0] == n_p
+            and sep.shape[0] == n_p):
+        raise ValueError(
+            f"{name}: inconsistent shapes: s {(n_p, n_s)}, "
+            f"col {(col.shape[0], col.shape[1], col.shape[2])}, j_lo {j_lo.shape[0]}, "
+            f"j_hi {j_hi.shape[0]}, yy {yy.shape[0]}, sep {sep.shape[0]}, {rest}")
+    if n_s < 1 or not (isfinite(step) and step > 0 and isfinite(sigma) and sigma > 0):
+        raise ValueError(f"{name}: expected >= 1 sample and a finite positive step and "
+                         f"sigma, got {n_s} samples, step {step!r}, sigma {sigma!r}")
+
+
 def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
              const Py_ssize_t[::1] j_hi, const double[:, :, ::1] col,
              const double[::1] yy, const double[::1] sep, const double[:, ::1] u,
@@ -123,17 +142,9 @@ def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
     counted from the first sample) and 0 / 1 beyond (and beyond 9 of their sigmas).
     """
     cdef Py_ssize_t n_p = s.shape[0], n_s = s.shape[1], n_g = u.shape[1]
-    if (col.shape[0] != n_p or col.shape[1] != n_s or col.shape[2] != 3
-            or j_lo.shape[0] != n_p or j_hi.shape[0] != n_p or yy.shape[0] != n_p
-            or sep.shape[0] != n_p or u.shape[0] != n_p or out.shape[0] != n_p
-            or out.shape[1] != n_g):
-        raise ValueError(
-            f"band_sse: inconsistent shapes: s {(n_p, n_s)}, col {(col.shape[0], col.shape[1], col.shape[2])}, "
-            f"j_lo {j_lo.shape[0]}, j_hi {j_hi.shape[0]}, yy {yy.shape[0]}, "
-            f"sep {sep.shape[0]}, u {(u.shape[0], n_g)}, out {(out.shape[0], out.shape[1])}")
-    if n_s < 1 or not (isfinite(step) and step > 0 and isfinite(sigma) and sigma > 0):
-        raise ValueError(f"band_sse: expected >= 1 sample and a finite positive step and "
-                         f"sigma, got {n_s} samples, step {step!r}, sigma {sigma!r}")
+    _check_band("band_sse", s, j_lo, j_hi, col, yy, sep,
+                u.shape[0] == n_p and out.shape[0] == n_p and out.shape[1] == n_g,
+                f"u {(u.shape[0], n_g)}, out {(out.shape[0], out.shape[1])}", step, sigma)
     cdef Py_ssize_t n, g, j, c, a, b, jc1, jc2
     cdef double d, d2
     cdef double xv[5]
@@ -186,17 +197,9 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
     ``u0[n] + g * step``, g < ``out.shape[1]`` (arguments as :func:`band_sse`; the
     unblurred steps evaluated at every sample within 9 of their sigmas)."""
     cdef Py_ssize_t n_p = s.shape[0], n_s = s.shape[1], n_g = out.shape[1]
-    if (col.shape[0] != n_p or col.shape[1] != n_s or col.shape[2] != 3
-            or j_lo.shape[0] != n_p or j_hi.shape[0] != n_p or yy.shape[0] != n_p
-            or sep.shape[0] != n_p or u0.shape[0] != n_p or out.shape[0] != n_p
-            or n_g < 1):
-        raise ValueError(
-            f"band_lattice: inconsistent shapes: s {(n_p, n_s)}, col {(col.shape[0], col.shape[1], col.shape[2])}, "
-            f"j_lo {j_lo.shape[0]}, j_hi {j_hi.shape[0]}, yy {yy.shape[0]}, "
-            f"sep {sep.shape[0]}, u0 {u0.shape[0]}, out {(out.shape[0], out.shape[1])}")
-    if n_s < 1 or not (isfinite(step) and step > 0 and isfinite(sigma) and sigma > 0):
-        raise ValueError(f"band_lattice: expected >= 1 sample and a finite positive step "
-                         f"and sigma, got {n_s} samples, step {step!r}, sigma {sigma!r}")
+    _check_band("band_lattice", s, j_lo, j_hi, col, yy, sep,
+                u0.shape[0] == n_p and out.shape[0] == n_p and n_g >= 1,
+                f"u0 {u0.shape[0]}, out {(out.shape[0], out.shape[1])}", step, sigma)
     cdef Py_ssize_t n_l = n_s + n_g - 1
     cdef Py_ssize_t n, g, j, t, a, b, c, p, lo_t, hi_t
     cdef double d, wc
