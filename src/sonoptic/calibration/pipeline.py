@@ -1168,8 +1168,11 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     # aperture constraint, which bounds the solution but is no measurement
     keep = prob.covariance_rows(j.shape[0])
     prob.cov_terms = {}
+    jk = j[keep]
+    h_all = jk.T @ jk
     try:
-        cov_all = np.linalg.pinv(j[keep].T @ j[keep])
+        h_inv = np.linalg.pinv(h_all)
+        cov_all = h_inv.copy()
         prob.cov_terms["model"] = np.diag(cov_all).copy()
         if any(v.sonar is not None and v.sonar.covariance is not None for v in use):
             # a given covariance can claim more than the corners hold (a detector's model
@@ -1195,9 +1198,8 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
             # Gaussian there, the floor put the yaw sigma at 0.25-0.33 deg against errors
             # of 0.02-0.23 deg (RMS ~0.1) on the five article seeds (PLATE_FLOOR_POOLED)
             gauss = prob.refit_effect(x, res.jac, gaussian=True)
-            hinv = np.linalg.pinv(j[keep].T @ j[keep])
             js = prob.sandwich_jac(j, gauss, PLATE_FLOOR_POOLED)[keep]
-            var_s = np.diag(hinv @ (js.T @ js) @ hinv)
+            var_s = np.diag(h_inv @ (js.T @ js) @ h_inv)
             prob.cov_terms["gaussian_sandwich"] = var_s
             cov_all = cov_all + np.diag(np.clip(var_s - np.diag(cov_all), 0.0, None))
     except np.linalg.LinAlgError:
@@ -1206,7 +1208,6 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     # the plate poses only, so this is the camera rows' information on the camera's own
     # parameters (with its intrinsics): what a correction of the plate poses (the
     # footprint refinement) leaves of the camera's own uncertainty
-    h_all = j[keep].T @ j[keep]
     try:
         prob.camera_given_plates = {
             c: np.asarray(np.linalg.pinv(h_all[_NP * i:_NP * i + _NP, _NP * i:_NP * i + _NP]
