@@ -117,6 +117,80 @@ def test_band_fit_compiled_scan_matches_numpy_scan(monkeypatch):
     assert np.abs(np.median(off_k) - 2.3) < 0.1
 
 
+
+def test_lit_band_kernel_residuals_are_least_squares():
+    """The lit band model's kernel (turbid blur: seven columns, the ramp and the
+    lit-slope term z Phi(z) + phi(z) at the band's middle) against explicit least
+    squares."""
+    rng = np.random.default_rng(4)
+    n, n_s, n_g = 6, 40, 4
+    s = (np.floor(rng.uniform(-22, -18, n))[:, None] + np.arange(n_s)[None, :]) * 1.0
+    j_lo = rng.integers(0, 4, n).astype(np.intp)
+    j_hi = (n_s - rng.integers(0, 4, n)).astype(np.intp)
+    col = rng.uniform(size=(n, n_s, 3))
+    w = np.zeros((n, n_s))
+    for i in range(n):
+        w[i, j_lo[i]:j_hi[i]] = 1
+    yy = np.einsum("ns,nsc,nsc->n", w, col, col)
+    sep = rng.uniform(6, 11, n)
+    u = rng.uniform(-8, -2, (n, n_g))
+    ramp = s / np.abs(s).max(axis=1, keepdims=True)
+    sigma, sharp, near = 13.0, 0.5, 6
+    out = np.empty((n, n_g))
+    _kernels.band_sse_lit(s, j_lo, j_hi, col, yy, sep, u, ramp, sigma, sharp, 1.0, near, out)
+    for i in range(n):
+        for g in range(n_g):
+            sl = slice(j_lo[i], j_hi[i])
+            d = s[i, sl] - u[i, g]
+            z = (d - 0.5 * sep[i]) / sigma
+            x = np.stack([np.ones_like(d), ndtr(d / sigma), ndtr((d - sep[i]) / sigma),
+                          ndtr(d / sharp), ndtr((d - sep[i]) / sharp), ramp[i, sl],
+                          z * ndtr(z) + np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)], axis=1)
+            y = col[i, sl]
+            lev = np.linalg.solve(x.T @ x + 1e-7 * np.eye(7), x.T @ y)
+            ref = float((y * y).sum() - (lev * (x.T @ y)).sum())
+            assert out[i, g] == pytest.approx(ref, rel=1e-8, abs=1e-11)
+    with pytest.raises(ValueError, match=r"band_sse_lit: inconsistent shapes.*ramp \(6, 39\)"):
+        _kernels.band_sse_lit(s, j_lo, j_hi, col, yy, sep, u, np.ascontiguousarray(ramp[:, 1:]),
+                              sigma, sharp, 1.0, near, out)
+
+
+def test_lit_band_fit_compiled_scan_matches_numpy_scan(monkeypatch):
+    """``_fit_band(..., ramp=True)`` (the lit model, blur >= 12 px) through the compiled
+    scan gives the NumPy scan's offsets (main's code ran it in NumPy only)."""
+    img = _band_image(sigma=12.0, width=9.6)
+    # a lighting gradient across the band, as in turbid water
+    img = np.clip(img * np.linspace(1.2, 0.8, img.shape[1], dtype=np.float32)[None, :, None],
+                  0, 1).astype(np.float32)
+    ys = np.arange(20.0, 101.0, 10.0)
+    centre = np.stack([np.full(ys.size, 92.0), ys], axis=1)
+    normal = np.tile([1.0, 0.0], (ys.size, 1))
+    lo, hi = np.full(ys.size, -36.0), np.full(ys.size, 40.0)
+    sep = np.full(ys.size, 9.6)
+    calls = []
+    real = _kernels.band_sse_lit
+
+    def spy(*a):
+        calls.append(a[0].shape)
+        real(*a)
+
+    got = {}
+    for flag in (True, False):
+        monkeypatch.setattr(oc, "_BAND_KERNEL", flag)
+        monkeypatch.setattr(oc._kernels, "band_sse_lit", spy)
+        got[flag] = oc._fit_band(img, centre, normal, lo, hi, sep, sigma=12.0, along=3,
+                                 ramp=True)
+        if flag:
+            assert calls, "the lit scan did not run compiled"
+    off_k, se_k, snr_k = got[True]
+    off_n, se_n, snr_n = got[False]
+    assert np.all(np.isfinite(off_k)) and np.array_equal(np.isfinite(off_n), np.isfinite(off_k))
+    assert np.abs(off_k - off_n).max() < 1e-7
+    np.testing.assert_allclose(se_k, se_n, rtol=1e-4)
+    np.testing.assert_allclose(snr_k, snr_n, rtol=1e-7)
+    # the band is where it was drawn (its first edge at 90.3 px, 1.7 px left of the centre)
+    assert np.abs(np.median(off_k) + 1.7) < 0.5
+
 def test_stacked_lit_fits_equal_single_fits():
     model = TargetModel(Phantom())
     pts, codes = oc._plate_points(model)

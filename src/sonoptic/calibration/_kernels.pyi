@@ -7,6 +7,12 @@ def band_sse(
     u: NDArray[np.float64], sigma: float, sharp: float, step: float, near: int,
     out: NDArray[np.float64],
 ) -> None: ...
+def band_sse_lit(
+    s: NDArray[np.float64], j_lo: NDArray[np.intp], j_hi: NDArray[np.intp],
+    col: NDArray[np.float64], yy: NDArray[np.float64], sep: NDArray[np.float64],
+    u: NDArray[np.float64], ramp: NDArray[np.float64], sigma: float, sharp: float,
+    step: float, near: int, out: NDArray[np.float64],
+) -> None: ...
 def band_lattice(
     s: NDArray[np.float64], j_lo: NDArray[np.intp], j_hi: NDArray[np.intp],
     col: NDArray[np.float64], yy: NDArray[np.float64], sep: NDArray[np.float64],

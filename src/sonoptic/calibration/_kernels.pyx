@@ -10,15 +10,17 @@ their normal equations accumulated and the residual of linear least squares over
 three channels found by a Cholesky factorization (as the NumPy path,
 ``_lsq_residual``). :func:`band_lattice` is the same residual at offsets a whole
 sample apart, computed as ``_band_lattice`` does (every column evaluated once per
-profile, the normal matrices from running sums). Both release the GIL and check the
-shapes and windows they are given.
+profile, the normal matrices from running sums). :func:`band_sse_lit` is
+:func:`band_sse` for the lit band model (two more columns: a ramp and a lit-slope term,
+``_fit_band(..., ramp=True)`` in turbid blur). They release the GIL and check the shapes
+and windows they are given.
 
 :func:`bilinear_add` samples an image at real-valued positions by exact bilinear
 interpolation (the sonar footprint model's texture look-up; ``cv2.remap`` rounds the
 positions to 1/32 of a pixel, which makes the model piecewise constant in the pose).
 """
 
-from libc.math cimport erf, erfc, fabs, floor, isfinite, sqrt, M_SQRT1_2, rint
+from libc.math cimport erf, erfc, exp, fabs, floor, isfinite, sqrt, M_PI, M_SQRT1_2, rint
 from libc.stdlib cimport free, malloc
 
 
@@ -187,6 +189,97 @@ def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
                 for a in range(5):
                     ata[a][a] = ata[a][a] + 1e-7
                 out[n, g] = _chol_residual(ata, atb, yy[n])
+
+
+cdef inline double _chol_residual7(double ata[7][7], double atb[7][3], double yy
+                                   ) noexcept nogil:
+    """:func:`_chol_residual` for the seven columns of the lit band model."""
+    cdef double low[7][7]
+    cdef double z[7][3]
+    cdef double v, r
+    cdef int a, i, k, c
+    for a in range(7):
+        v = ata[a][a]
+        for k in range(a):
+            v -= low[a][k] * low[a][k]
+        v = sqrt(v if v > 1e-300 else 1e-300)
+        low[a][a] = v
+        for i in range(a + 1, 7):
+            r = ata[i][a]
+            for k in range(a):
+                r -= low[i][k] * low[a][k]
+            low[i][a] = r / v
+    r = yy
+    for a in range(7):
+        for c in range(3):
+            v = atb[a][c]
+            for k in range(a):
+                v -= low[a][k] * z[k][c]
+            z[a][c] = v / low[a][a]
+            r -= z[a][c] * z[a][c]
+    return r
+
+
+def band_sse_lit(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
+                 const Py_ssize_t[::1] j_hi, const double[:, :, ::1] col,
+                 const double[::1] yy, const double[::1] sep, const double[:, ::1] u,
+                 const double[:, ::1] ramp, double sigma, double sharp, double step,
+                 Py_ssize_t near, double[:, ::1] out):
+    """:func:`band_sse` for the lit band model (``_fit_band(..., ramp=True)``): two more
+    columns, ``ramp[n, j]`` (N, S; the per-channel lighting ramp) and the lit-slope
+    term ``z Phi(z) + phi(z)`` with ``z = (s - u - sep / 2) / sigma`` (the band's
+    middle), in this order after the five of :func:`band_sse`."""
+    cdef Py_ssize_t n_p = s.shape[0], n_s = s.shape[1], n_g = u.shape[1]
+    _check_band("band_sse_lit", s, j_lo, j_hi, col, yy, sep,
+                u.shape[0] == n_p and out.shape[0] == n_p and out.shape[1] == n_g
+                and ramp.shape[0] == n_p and ramp.shape[1] == n_s,
+                f"u {(u.shape[0], n_g)}, ramp {(ramp.shape[0], ramp.shape[1])}, "
+                f"out {(out.shape[0], out.shape[1])}", step, sigma)
+    cdef Py_ssize_t n, g, j, c, a, b, jc1, jc2
+    cdef double d, d2, z
+    cdef double xv[7]
+    cdef double ata[7][7]
+    cdef double atb[7][3]
+    with nogil:
+        for n in range(n_p):
+            if j_lo[n] < 0 or j_hi[n] > n_s or j_lo[n] > j_hi[n]:
+                with gil:
+                    raise ValueError(f"band_sse_lit: window [{j_lo[n]}, {j_hi[n]}) of "
+                                     f"profile {n} outside its {n_s} samples")
+            for g in range(n_g):
+                for a in range(7):
+                    for b in range(7):
+                        ata[a][b] = 0.0
+                    for c in range(3):
+                        atb[a][c] = 0.0
+                d = s[n, 0] - u[n, g]
+                jc1 = <Py_ssize_t>rint(-d / step)
+                jc2 = <Py_ssize_t>rint(-(d - sep[n]) / step)
+                for j in range(j_lo[n], j_hi[n]):
+                    d = s[n, j] - u[n, g]
+                    d2 = d - sep[n]
+                    xv[0] = 1.0
+                    xv[1] = _ndtr(d / sigma)
+                    xv[2] = _ndtr(d2 / sigma)
+                    if j - jc1 <= near and jc1 - j <= near:
+                        xv[3] = _sharp(d, sharp)
+                    else:
+                        xv[3] = 1.0 if d > 0 else 0.0
+                    if j - jc2 <= near and jc2 - j <= near:
+                        xv[4] = _sharp(d2, sharp)
+                    else:
+                        xv[4] = 1.0 if d2 > 0 else 0.0
+                    xv[5] = ramp[n, j]
+                    z = (d - 0.5 * sep[n]) / sigma
+                    xv[6] = z * _ndtr(z) + exp(-0.5 * z * z) / sqrt(2.0 * M_PI)
+                    for a in range(7):
+                        for b in range(a + 1):
+                            ata[a][b] += xv[a] * xv[b]
+                        for c in range(3):
+                            atb[a][c] += xv[a] * col[n, j, c]
+                for a in range(7):
+                    ata[a][a] = ata[a][a] + 1e-7
+                out[n, g] = _chol_residual7(ata, atb, yy[n])
 
 
 def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,

@@ -1349,15 +1349,21 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
                                    (s[rows], w[rows], col[rows], yy[rows], sep[rows]))
         mid = u.shape[1] // 2
         sse_k: F64 | None = None
-        if _BAND_KERNEL and not ramp:
-            # the same residuals of this five-column model, compiled (the design formed
-            # sample by sample inside each window: no (N, G, 5, S) arrays); a model
-            # with other columns (``ramp``) must not take this path
+        if _BAND_KERNEL:
+            # the same residuals, compiled (the design formed sample by sample inside
+            # each window: no (N, G, 5|7, S) arrays); the lit model (``ramp``) has its
+            # own kernel with the two more columns
             j_lo = np.argmax(w_ > 0, axis=1).astype(np.intp)
+            j_hi = j_lo + (w_ > 0).sum(axis=1).astype(np.intp)
             sse_k = np.empty(u.shape)
-            _kernels.band_sse(s_, j_lo, j_lo + (w_ > 0).sum(axis=1).astype(np.intp), col_,
-                              yy_, sep_, np.ascontiguousarray(u), sigma, sharp, step,
-                              int(near[-1]), sse_k)
+            if ramp:
+                _kernels.band_sse_lit(s_, j_lo, j_hi, col_, yy_, sep_, np.ascontiguousarray(u),
+                                      np.ascontiguousarray(s_ramp if rows is None
+                                                           else s_ramp[rows]),
+                                      sigma, sharp, step, int(near[-1]), sse_k)
+            else:
+                _kernels.band_sse(s_, j_lo, j_hi, col_, yy_, sep_, np.ascontiguousarray(u),
+                                  sigma, sharp, step, int(near[-1]), sse_k)
             if not levels:
                 return sse_k, col_[:0]
             u = u[:, mid:mid + 1]  # the design below only for the levels
