@@ -20,6 +20,17 @@ the true corner positions; Rose's criterion: visible when >= 5, ``--min-visibili
 The summary gives the found fraction over the corners visible in that sense and over all
 geometric ones, per pose distance. ``--low-contrast`` adds the (slow, opt-in) turbid-water
 fallback of ``detect_optical_corners``.
+
+Visibility by the bound (``--bound FILE.json``): a corner counts as "visible at 0.3 px"
+when the Cramer-Rao bound of its position with blur, lighting and colours known
+(``known`` of ``benchmarks/bound_optical_corners.py``: the information the frame itself
+holds about the corner) is <= 0.3 px, i.e. when an unbiased detector *could* place it
+within the target's accuracy; also at 0.15 px. ``FILE.json`` is a cache of the bound
+script's per-corner rows (``bound_optical_corners.py DATASET --out FILE.json`` writes
+one); views it lacks are left out of these figures (their number is printed), or are
+computed and added to it with ``--bound-compute`` (~10 s per 1080p view). Both
+definitions are printed: the Rose one (generous: it asks whether the two sides of an
+edge differ) and the bound one (whether the frame allows the target's accuracy).
 """
 
 from __future__ import annotations
@@ -29,6 +40,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).parent.parent / "src"))
 
@@ -67,6 +79,12 @@ def main() -> None:
                     help="edge CNR a corner needs to count as visible in the water")
     ap.add_argument("--low-contrast", action="store_true",
                     help="the photometric fallback for low-contrast (turbid) frames")
+    ap.add_argument("--bound", default=None, metavar="FILE.json",
+                    help="per-corner Cramer-Rao bounds (bound_optical_corners.py --out): "
+                         "adds the visibility by the bound (known-nuisance bound <= 0.3 "
+                         "and <= 0.15 px)")
+    ap.add_argument("--bound-compute", action="store_true",
+                    help="with --bound: compute the views the file lacks and add them")
     a = ap.parse_args()
     root = Path(a.dataset)
     m = json.loads((root / "manifest.json").read_text())
@@ -93,6 +111,11 @@ def main() -> None:
     err_wv: list[float] = []
     by_dist_err: dict[float, list[float]] = {}
     not_wv_reported = 0
+    bound = _load_bounds(root, m, a) if a.bound else None
+    # per bound threshold: [visible, found] and the errors of the found ones
+    by_bound: dict[float, list[int]] = {0.3: [0, 0], 0.15: [0, 0]}
+    err_b: dict[float, list[float]] = {0.3: [], 0.15: []}
+    views_b = 0
     for fr in m["frames"][:a.frames]:
         for cam in fr["files"]:
             if cam.endswith(("_mask", "_labels")) or cam.startswith("sonar"):
@@ -135,6 +158,17 @@ def main() -> None:
                         by_dist_err.setdefault(dist, []).append(e_c)
                     else:
                         not_wv_reported += 1
+            kb = None if bound is None else bound.get((int(fr["index"]), cam))
+            if kb is not None:
+                views_b += 1
+                for cid, kn in kb.items():
+                    for thr, row_b in by_bound.items():
+                        if kn <= thr:
+                            row_b[0] += 1
+                            if cid in got:
+                                row_b[1] += 1
+                                err_b[thr].append(float(np.linalg.norm(
+                                    got[cid] - np.asarray(truth[cid]["cameras"][cam]["uv"]))))
             false_pos += sum(1 for c in got if not truth[c]["cameras"][cam]["visible"])
             here = []
             nvis = 0
@@ -185,6 +219,67 @@ def main() -> None:
         print(f"  distance {dist:g} m: found {r[0]}/{r[1]} visible-in-water "
               f"({r[0] / max(r[1], 1):.3f}), {r[1]}/{r[2]} geometric visible in the water, rms "
               f"{float(np.sqrt(np.mean(e ** 2))) if e.size else float('nan'):.3f}")
+
+
+    if bound is not None:
+        n_views = sum(1 for fr in m["frames"][:a.frames] for cam in fr["files"]
+                      if not (cam.endswith(("_mask", "_labels")) or cam.startswith("sonar")))
+        for thr, (nv_b, nf_b) in by_bound.items():
+            e = np.asarray(err_b[thr])
+            rms_b = float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")
+            print(f"VISIBLE-BY-BOUND (known-nuisance CRLB <= {thr:g} px; {views_b}/{n_views} "
+                  f"views with a bound): {nv_b} corners; found {nf_b}/{nv_b} = "
+                  f"{nf_b / max(nv_b, 1):.3f} rms {rms_b:.3f} "
+                  f"(<= 0.3 px: {float(np.mean(e <= 0.3)) if e.size else float('nan'):.3f})")
+
+
+def _load_bounds(root: Path, m: dict[str, Any], a: argparse.Namespace
+                 ) -> dict[tuple[int, str], dict[str, float]]:
+    """``{(frame, camera): {corner id: known-nuisance bound (px)}}`` from the ``--bound``
+    cache; with ``--bound-compute`` the views it lacks computed (``bound_optical_corners.
+    view_bound``) and written back."""
+    path = Path(a.bound)
+    rows: list[dict[str, Any]] = []
+    if path.is_file():
+        try:
+            rows = json.loads(path.read_text())
+            out = {(int(r["frame"]), str(r["camera"])): {} for r in rows}
+            for r in rows:
+                out[(int(r["frame"]), str(r["camera"]))][str(r["id"])] = float(r["known"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise SystemExit(f"{path}: not a bound_optical_corners.py --out file ({exc})"
+                             ) from exc
+    else:
+        out = {}
+    if a.bound_compute:
+        sys.path.insert(0, str(Path(__file__).parent))
+        from bound_optical_corners import view_bound  # the bound script's machinery
+        from sonoptic.sim.scene import PhantomPose, Scene
+
+        scene = from_mapping(Scene, m["scene"])
+        added = 0
+        for fr in m["frames"][:a.frames]:
+            pose = from_mapping(PhantomPose, fr["pose"])
+            truth = {c["id"]: c for c in fr["truth"]["corners"]}
+            for cam in scene.rig.cameras:
+                key = (int(fr["index"]), cam.name)
+                if key in out:
+                    continue
+                vb = view_bound(scene, pose, cam)
+                out[key] = {}
+                for cid, b in vb.items():
+                    tc = truth.get(cid)
+                    if tc is None or not tc["cameras"][cam.name]["visible"]:
+                        continue
+                    out[key][cid] = float(b["known"])
+                    rows.append({"frame": key[0], "camera": cam.name, "id": cid,
+                                 "distance_m": float(fr["pose"].get("distance_m", "nan")),
+                                 **{k: float(v) for k, v in b.items()}})
+                added += 1
+        if added:
+            path.write_text(json.dumps(rows, indent=0))
+            print(f"{path}: {added} views' bounds added", flush=True)
+    return out
 
 
 if __name__ == "__main__":
