@@ -86,3 +86,31 @@ def test_lighting_bias_only_in_turbid_blur():
     # the switch is the grid pass's own: profiles fitted without the lit model keep the
     # bias even when the blur measured by that pass reaches the lit model's threshold
     assert oc._lit_bias_px(oc._RAMP_ABOVE, 100.0, ramp=False) > 0.5
+
+
+def test_lit_passes_keep_a_physical_blur(monkeypatch):
+    """Turbid water at 5 m, 1280 x 720 (edges blurred over ~17 px: the lit profile
+    model): the lit model's free single-edge blurs ran away to the ``_MAX_BLUR_PX``
+    clamp (40 px; main: 17.2 -> 40) and that blur then fixed the frame band's fit and the
+    next pass. Every lit pass must now keep a blur within ``_LIT_BLUR_RUNAWAY`` of the one
+    it started from, near the physical ``fx * 3 mrad/m * d``."""
+    scene = Scene(water=WATER_PRESETS["turbid"])
+    fr = simulate_pose(scene, PhantomPose(depth_m=1.2, distance_m=5.0, rotation_deg=15.0),
+                       seed=4, camera_size=(1280, 720), n_elevation_samples=4)
+    seen: list[tuple[float, float | None]] = []
+    real = oc._grid_profiles
+
+    def spy(*a, **k):
+        prof = real(*a, **k)
+        if k.get("blur_init") is not None and k["blur_init"] >= oc._RAMP_ABOVE:
+            seen.append((k["blur_init"], prof.blur))
+        return prof
+
+    monkeypatch.setattr(oc, "_grid_profiles", spy)
+    detect_optical_corners(fr.images["camera1"])
+    assert seen, "no grid pass ran the lit profile model"
+    cam = next(c for c in scene.rig.cameras if c.name == "camera1")
+    physical = cam.fx * 1280 / cam.width * 3e-3 * 5.0       # ~19 px at the phantom
+    for start, got in seen:
+        assert got is not None and got <= getattr(oc, "_LIT_BLUR_RUNAWAY", 1.5) * start
+        assert 0.6 * physical < got < 1.4 * physical

@@ -1515,6 +1515,13 @@ _RAMP_ABOVE = 12.0
 #: takes up (true outline, toe-in turbid set, every 2nd pose: 67.6 -> 70.8 % found,
 #: RMS 0.63 -> 0.57 px; default-rig turbid 48.1 -> 51.0 %, 0.58 -> 0.53 px).
 _STRAIGHT_ABOVE = 12.0
+#: In the lit model's passes (``_RAMP_ABOVE``) a single edge's free blur is poorly
+#: determined (a ramp and a lit-slope term, windows of +-2-3 blurs): the median over the
+#: view ran away to the ``_MAX_BLUR_PX`` clamp (40 px for a true 16-20 px at 4-4.5 m)
+#: and then fixed the frame band's and the multi-edge profiles' blur and the next pass's
+#: start. A pass median above this factor times the blur it started from (the blur
+#: probe's, single edges in windows as wide as the plates allow) is not used.
+_LIT_BLUR_RUNAWAY = 1.5
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -1736,6 +1743,11 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
                 blur = float(np.median(sig[good])) if good.sum() >= 5 else None
+                if (ramp and blur_init is not None
+                        and (blur is None or blur > _LIT_BLUR_RUNAWAY * blur_init)):
+                    # the lit model's free blur ran away (see _LIT_BLUR_RUNAWAY): the
+                    # wide-window estimate it started from is kept
+                    blur = blur_init
                 if probe:
                     return _Profiles(line_a, c_arr, n_arr, off, se, snr, blur, widen=True)
         return _Profiles(line_a, c_arr, n_arr, off, se, snr, blur)
