@@ -1238,6 +1238,75 @@ def _solve_nonlinear(cams: list[str], intr: dict[str, CameraIntrinsics], views: 
     return out, ph, prob
 
 
+#: Camera-informed check of the detected sonar corners (:func:`_recheck_sonar`): a view
+#: whose corners differ from the ones the first solve predicts (cameras + transform) by
+#: more than this RMS of the differences over the detector's sigmas is re-detected,
+#: seeded at the predicted plate pose. Measured on the 200-sample sets after the first
+#: solve: good pings 0.04-0.8 (wide harbour) and up to 2.5 (article seed 0, a far plate
+#: 6 cm off in range, within its sigma's tail); the harbour's noise fit (ping 27: 7.9 deg
+#: and 63 cm off) 12.
+RECHECK_Z = 3.0
+
+
+def _corner_z(sv: SonarView, pose: tuple[F64, F64], model: TargetModel) -> float:
+    """RMS over a sonar view's corners (bearings and ranges) of their differences from
+    the corners of the plate at ``pose`` (sonar frame), each over the view's sigma."""
+    r, t = pose
+    ps = model.corner_xyz(sv.ids) @ np.asarray(r).T + np.asarray(t)
+    th, rg, _ = _polar(ps)
+    db = np.angle(np.exp(1j * (np.asarray(sv.bearing_rad) - th)))
+    dr = np.asarray(sv.range_m) - rg
+    sd = np.sqrt(np.clip(np.diag(sv.base_covariance()), 1e-30, None))
+    n = len(sv.ids)
+    z = np.r_[db / sd[:n], dr / sd[n:]]
+    return float(np.sqrt(np.mean(z ** 2))) if z.size else 0.0
+
+
+def _recheck_sonar(views: list[View], ph: Mapping[int, tuple[F64, F64]], model: TargetModel,
+                   phantom: Phantom) -> tuple[list[View], dict[str, Any]]:
+    """Check every detected sonar view (one that keeps its raw ping) against the first
+    solve: its corners' RMS normalised difference from the plate the cameras and the
+    transform place (``ph``, :func:`_corner_z`) above :data:`RECHECK_Z` marks a doubtful
+    detection (a noise fit, or the wrong one of two basins). The ping is then re-detected
+    seeded at that plate pose
+    (:func:`~sonoptic.calibration.sonar_corners.detect_sonar_corners` ``plate_pose``:
+    a local fit of the ping's own footprint, with the detector's validity tests); the
+    new corners replace the old when they are found and agree within
+    :data:`RECHECK_Z`, otherwise the view's sonar corners are left out -- never
+    guessed. Returns the views (copies where changed) and ``{"replaced": [...],
+    "excluded": [...], "z": {index: z}}`` (view indices; ``z`` of the doubtful views
+    before)."""
+    import dataclasses
+
+    from sonoptic.calibration.sonar_corners import detect_sonar_corners
+
+    out: list[View] = []
+    info: dict[str, Any] = {"replaced": [], "excluded": [], "z": {}}
+    for v in views:
+        sv = v.sonar
+        if (sv is None or sv.frame is None or sv.in_aperture or v.index not in ph
+                or not len(sv.ids)):
+            out.append(v)
+            continue
+        z = _corner_z(sv, ph[v.index], model)
+        if not z > RECHECK_Z:
+            out.append(v)
+            continue
+        info["z"][v.index] = z
+        new: SonarView | None = None
+        try:
+            det = detect_sonar_corners(sv.frame, phantom=phantom, plate_pose=ph[v.index])
+        except (CalibrationError, ValueError, np.linalg.LinAlgError):
+            det = None
+        if det is not None and det.found and len(det.ids) >= 3:
+            cand = SonarView.from_detection(det, sv.frame)
+            if _corner_z(cand, ph[v.index], model) <= RECHECK_Z:
+                new = cand
+        info["replaced" if new is not None else "excluded"].append(v.index)
+        out.append(dataclasses.replace(v, sonar=new))
+    return out, info
+
+
 #: Largest footprint correction accepted (translation m, rotation rad): beyond it the
 #: first solve is kept (a correction that large means the pings were fitted off the plate).
 MAX_FOOTPRINT_SHIFT_M = 0.15
@@ -1266,6 +1335,16 @@ FOOTPRINT_YAW_DEFAULT = "refit"
 #: ``"combine"``): its stages rebuilt at the corrected poses, since one fit is anchored to
 #: its starting yaw.
 FOOTPRINT_RECENTRE = 3
+#: The refinement's pitch rule (``"refit"`` and ``"ratio"``): the rotation about the
+#: sonar's x axis (the camera's pitch) is held from the solve unless the solve's sigma of
+#: it exceeds this many times the sigma the footprints would give it (their sandwich with
+#: ``rx`` fitted too, at the first fit's solution); then it is fitted with the yaw and the
+#: translation, and the footprints' value and covariance are taken (the solve's pitch
+#: comes from the corners the detector fitted to the same pings: not an independent
+#: estimate to be combined). On the article poses the solve's pitch (sigma 0.15-0.2 deg,
+#: the plates' ~1 m height spread in the cameras) is better than the footprints' and is
+#: held; on the wide harbour (plates ~5 m away, solve sigma 1.8-1.9 deg) it is fitted.
+PITCH_REFIT_RATIO = 2.0
 
 
 def _rotvec_jacobian(ext: Extrinsics) -> F64:
@@ -1281,6 +1360,43 @@ def _rotvec_jacobian(ext: Extrinsics) -> F64:
         j[:, i] = 0.5 * np.array([sk[2, 1] - sk[1, 2], sk[0, 2] - sk[2, 0],
                                   sk[1, 0] - sk[0, 1]]) / 1e-6
     return j
+
+
+def _pitch_sigmas(corr: Any, c_rot: Mapping[str, F64]) -> tuple[float, float]:
+    """``(solve, footprints)`` standard deviations of the rotation about the sonar's x
+    axis: the solve's largest over the cameras (rotation-vector covariance ``c_rot``), the
+    footprints' from the fit ``corr``'s sandwich terms with ``rx`` fitted beside its free
+    parameters (inf when it holds no terms)."""
+    sd_solve = max((math.sqrt(max(float(c[0, 0]), 0.0)) for c in c_rot.values()),
+                   default=0.0)
+    if corr.hessian is None or corr.meat is None:
+        return sd_solve, math.inf
+    fr = np.asarray(corr.free, bool).copy()
+    fr[0] = True
+    var = float(corr.sandwich(fr)[0, 0])
+    return sd_solve, math.sqrt(var) if var > 0 else math.inf
+
+
+def _refit_pitch(corr: Any, frames: Sequence[Any], plates: Sequence[tuple[F64, F64]],
+                 phantom: Phantom, c_rot: Mapping[str, F64]
+                 ) -> tuple[Any, dict[str, float]]:
+    """The footprint correction ``corr`` refitted with the rotation about the sonar's x
+    axis free too (re-centred, :data:`FOOTPRINT_RECENTRE`) when the solve's sigma of it
+    exceeds :data:`PITCH_REFIT_RATIO` times the footprints' (:func:`_pitch_sigmas`);
+    otherwise ``corr``; with the two sigmas (deg) for the summary. The refit starts from
+    the solve's plate poses again, so its covariance and stage scatter are those of one
+    chain of fits."""
+    from sonoptic.calibration.sonar_direct import fit_footprint_correction
+
+    sd_solve, sd_fp = _pitch_sigmas(corr, c_rot)
+    info = {"solve": math.degrees(sd_solve), "footprints": math.degrees(sd_fp)}
+    if corr.free[0] or not sd_solve > PITCH_REFIT_RATIO * sd_fp:
+        return corr, info
+    fr = np.asarray(corr.free, bool).copy()
+    fr[0] = True
+    return fit_footprint_correction(frames, plates, phantom=phantom,
+                                    free=[bool(f) for f in fr],
+                                    recentre=FOOTPRINT_RECENTRE), info
 
 
 def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]],
@@ -1320,11 +1436,14 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
         raise CalibrationError(f"footprint_yaw: expected one of {FOOTPRINT_YAW_MODES}, "
                                f"got {yaw!r}")
     combine = yaw == "combine" and bool(c_rot)
+    pitch_sd: dict[str, float] = {}
     try:  # the fit on the pings (a bad ping: scipy's ValueError, a singular system)
         if combine or yaw == "refit":
             corr = fit_footprint_correction(frames, plates, phantom=phantom,
                                             free=(False, False, True, True, True, True),
                                             recentre=FOOTPRINT_RECENTRE)
+            if not combine:
+                corr, pitch_sd = _refit_pitch(corr, frames, plates, phantom, c_rot)
             d, gain = corr.params, np.zeros(int(corr.free.sum()))
             if combine:
                 # one common correction: the gain of the camera whose yaw is least certain
@@ -1339,6 +1458,7 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
             corr = fit_footprint_correction(frames, plates, phantom=phantom,
                                             yaw_sigma_rad=sd_solve,
                                             yaw_ratio=YAW_REFIT_RATIO)
+            corr, pitch_sd = _refit_pitch(corr, frames, plates, phantom, c_rot)
             d, gain = corr.params, np.zeros(int(corr.free.sum()))
     except (CalibrationError, np.linalg.LinAlgError, ValueError) as err:
         import warnings
@@ -1404,6 +1524,9 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
             "sigma": {names[i]: float(math.degrees(sd[k]) if i < 3 else sd[k])
                       for k, i in enumerate(free)},
             "cost_start": corr.cost_start, "cost": corr.cost, "converged": corr.converged}
+    if pitch_sd:
+        # the pitch rule's two sigmas (PITCH_REFIT_RATIO): the solve's, the footprints'
+        info["pitch_sigma_deg"] = pitch_sd
     if combine:
         # the footprints' own yaw and its share in the combined one (1 - K_rz)
         info["footprint_rotation_deg"] = np.degrees(corr.params[:3]).tolist()
@@ -1431,6 +1554,7 @@ def calibrate_observations(
     truth: RigCalibration | None = None,
     footprint_refine: bool = True,
     footprint_yaw: str = FOOTPRINT_YAW_DEFAULT,
+    sonar_recheck: bool = True,
 ) -> CalibrationResult:
     """Calibrate from observations (see the module notes for both methods).
 
@@ -1444,6 +1568,11 @@ def calibrate_observations(
     fitted with the translation, the footprints' value and covariance; ``"ratio"``:
     held unless the solve's is :data:`YAW_REFIT_RATIO` times less certain;
     ``"combine"``: fitted and combined with the solve's by both covariances).
+    ``sonar_recheck``: after the nonlinear solve, the detected sonar corners of each
+    view that keeps its raw ping are checked against the corners the cameras and the
+    transform predict (:func:`_recheck_sonar`); a ping whose corners disagree is
+    re-detected seeded at the cameras' plate pose, or its corners are left out, and the
+    solve is run again (summary key ``sonar.recheck``).
 
     Raises
     ------
@@ -1457,6 +1586,7 @@ def calibrate_observations(
         raise CalibrationError(f"footprint_yaw: expected one of {list(FOOTPRINT_YAW_MODES)}, "
                                f"got {footprint_yaw!r}")
     footprint_info: dict[str, Any] | None = None
+    recheck_info: dict[str, Any] | None = None
     model = TargetModel(phantom)
     sonar = sonar or SonarCalibration()
     cams = sorted(image_sizes)
@@ -1527,8 +1657,16 @@ def calibrate_observations(
     if method == "nonlinear":
         frozen = frozenset(c for c in cams if intrinsics is not None and c in intrinsics)
         with one_blas_thread():  # small products: threads only spin (see _threads)
+            intr0 = dict(intr)  # (the solve updates intr)
             exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits,
                                                     poses, frozen)
+            if sonar_recheck:
+                views, recheck_info = _recheck_sonar(views, ph_poses, model, phantom)
+                if recheck_info["replaced"] or recheck_info["excluded"]:
+                    # the solve again, with the doubtful pings' corners re-detected or out
+                    intr = dict(intr0)
+                    exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar,
+                                                            inits, poses, frozen)
             if footprint_refine:
                 refined = _footprint_refine(exts, ph_poses, views, phantom, footprint_yaw,
                                             prob.camera_given_plates)
@@ -1631,6 +1769,8 @@ def calibrate_observations(
                         "sonar corners are unreliable")
     if footprint_info is not None:
         summary["sonar"]["footprint_refinement"] = footprint_info
+    if recheck_info is not None:
+        summary["sonar"]["recheck"] = recheck_info
     summary["warnings"] = warn
     for w_ in warn:
         import warnings

@@ -492,7 +492,8 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
                          tilt_deg: float | None = None, cell_m: float | None = None,
                          smooth_m: float | None = None, min_area_m2: float = 0.05,
                          threshold_sigma: float = 3.5, max_nfev: int = 30,
-                         sigma_scale: float = 1.0, n_candidates: int = 2) -> SonarCorners:
+                         sigma_scale: float = 1.0, n_candidates: int = 2,
+                         plate_pose: tuple[Any, Any] | None = None) -> SonarCorners:
     """Find the phantom's sonar corners in a polar sonar frame by fitting its footprint.
 
     The strongest plate-sized echoes of the frame give rough centres, bearing extents
@@ -533,6 +534,15 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     n_candidates : int
         Rough echo peaks (plate-sized, apart) at most tried; the one whose best seed
         gains most over the background-only model (in noise variances) is refined.
+    plate_pose : (rotation (3, 3), translation (3,)), optional
+        A camera-informed re-detection: the plate's pose in the sonar frame (target ->
+        sonar, its plane ``z = 0`` centred at the origin, as the cameras and a camera ->
+        sonar transform give it). The echo search and the seed scans are skipped: the
+        fine fit starts at this pose (centre, and rotation about the vertical from the
+        plate's horizontal axis) and is refined locally, without the height and
+        rotation scans, so it settles in the basin the cameras point at; the same
+        validity tests as a blind detection apply (``found=False`` when the fitted
+        echo is not plate-like, e.g. a plate the ping does not show).
 
     Returns
     -------
@@ -557,8 +567,45 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     # the fit's matrix products are small (~100 x 200): BLAS threads only spin on them
     # (110 -> 93 ms median per ping on 2 cores, benchmarks/bench_calibration.py --sonar-only)
     with one_blas_thread():
+        if plate_pose is not None:
+            return _detect_at(frame, phantom, plate_pose, tilt_deg=tilt_deg, cell_m=cell_m,
+                              max_nfev=max_nfev, sigma_scale=sigma_scale)
         return _detect(frame, phantom, tilt_deg=tilt_deg, cell_m=cell_m, max_nfev=max_nfev,
                        sigma_scale=sigma_scale, n_candidates=n_candidates)
+
+
+def _detect_at(frame: SonarFrame, phantom: Phantom | TargetModel | None,
+               plate_pose: tuple[Any, Any], *, tilt_deg: float | None, cell_m: float | None,
+               max_nfev: int, sigma_scale: float) -> SonarCorners:
+    """:func:`detect_sonar_corners` seeded at a given plate pose (``plate_pose``)."""
+    rot = np.asarray(plate_pose[0], np.float64)
+    t = np.asarray(plate_pose[1], np.float64).reshape(-1)
+    if rot.shape != (3, 3) or t.shape != (3,) or not (np.all(np.isfinite(rot))
+                                                      and np.all(np.isfinite(t))):
+        raise CalibrationError(f"plate_pose: expected a finite (3, 3) rotation and a (3,) "
+                               f"translation, got shapes {rot.shape}, {t.shape}")
+    model = _as_model(phantom)
+    all_ids = [c for c, _i, _j in model.corner_nodes(sonar=True)]
+    none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False,
+                        None)
+    size_m = float(model.breaks_u[-1] - model.breaks_u[0])
+    ping = _prepare(frame, tilt_deg)
+    if ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16:
+        return none
+    _blobs, bg = _rough_blobs(ping, size_m, 1)
+    coarse = _coarse_stage(ping, model, bg, math.atan2(float(t[0]), float(t[1])),
+                           float(np.linalg.norm(t)))
+    if coarse is None:
+        return none
+    # the detector's pose: centre in the level frame, the plate's horizontal axis (its u
+    # axis) at angle psi in the level x-y plane
+    u_l = ping.r_ls @ rot[:, 0]
+    psi = math.atan2(float(u_l[1]), float(u_l[0]))
+    if abs(psi) > _HI[3]:
+        return none  # a plate the other way round: not the detector's parametrisation
+    q0 = np.r_[ping.r_ls @ t, psi]
+    return _fine_fit(ping, model, q0, coarse, bg, all_ids, none, size_m, cell_m=cell_m,
+                     max_nfev=max_nfev, sigma_scale=sigma_scale, scan=False)
 
 
 def _detect(frame: SonarFrame, phantom: Phantom | TargetModel | None, *,
@@ -769,7 +816,8 @@ def _fine_window(ping: _Ping, coarse: _Stage, box: tuple[int, int, int, int] | N
 
 def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
               all_ids: list[str], none: SonarCorners, size_m: float, *, cell_m: float | None,
-              max_nfev: int, sigma_scale: float, min_gain: float = 40.0) -> SonarCorners:
+              max_nfev: int, sigma_scale: float, min_gain: float = 40.0,
+              scan: bool = True) -> SonarCorners:
     from scipy.optimize import least_squares
 
     fine = _fine_window(ping, coarse, coarse.footprint_box(q0), cell_m)
@@ -784,20 +832,25 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
         return none
     # the height of the centre and the rotation are the least determined (at long
     # range above all): try a few others
-    dz, dyaw = np.meshgrid(np.linspace(-0.45, 0.45, 7) * size_m, np.radians([-10.0, 0.0, 10.0]))
-    keep = (dz != 0) | (dyaw != 0)
-    qs = np.repeat(res.x[None, :], int(keep.sum()), axis=0)
-    qs[:, 2] += dz[keep]
-    qs[:, 3] = np.clip(qs[:, 3] + dyaw[keep], -1.5, 1.5)
-    cs = 0.5 * np.sum(st.resid_batch(qs) ** 2, axis=1)
-    # refine from the best scanned pose and from the best one at another height
-    order = np.argsort(cs)
-    tries = [int(order[0])] if float(cs[order[0]]) < res.cost else []
-    other = [i for i in order[1:] if abs(qs[i, 2] - qs[order[0], 2]) > 0.2 * size_m]
-    s2 = 2.0 * float(res.cost) / max(1, st.data.size - 8)
-    # ... when that height is nearly as good (an elevation ambiguity, at long range)
-    if other and cs[other[0]] - min(float(cs[order[0]]), res.cost) < _HEIGHT_MARGIN * s2:
-        tries.append(int(other[0]))
+    # (not for a seeded re-detection, ``scan=False``: its start is the basin to refine)
+    tries: list[int] = []
+    if scan:
+        dz, dyaw = np.meshgrid(np.linspace(-0.45, 0.45, 7) * size_m,
+                               np.radians([-10.0, 0.0, 10.0]))
+        keep = (dz != 0) | (dyaw != 0)
+        qs = np.repeat(res.x[None, :], int(keep.sum()), axis=0)
+        qs[:, 2] += dz[keep]
+        qs[:, 3] = np.clip(qs[:, 3] + dyaw[keep], -1.5, 1.5)
+        cs = 0.5 * np.sum(st.resid_batch(qs) ** 2, axis=1)
+        # refine from the best scanned pose and from the best one at another height
+        order = np.argsort(cs)
+        if float(cs[order[0]]) < res.cost:
+            tries.append(int(order[0]))
+        other = [i for i in order[1:] if abs(qs[i, 2] - qs[order[0], 2]) > 0.2 * size_m]
+        s2 = 2.0 * float(res.cost) / max(1, st.data.size - 8)
+        # ... when that height is nearly as good (an elevation ambiguity, at long range)
+        if other and cs[other[0]] - min(float(cs[order[0]]), res.cost) < _HEIGHT_MARGIN * s2:
+            tries.append(int(other[0]))
     for i in tries:
         try:
             r2 = least_squares(st.resid, qs[i], st.jac, method="trf",
