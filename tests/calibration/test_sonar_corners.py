@@ -162,3 +162,70 @@ def test_fully_automatic_calibration(small_dataset, monkeypatch):
         # the translation's sigma covers its error (the per-pose sonar error model)
         sig = np.linalg.norm(js["camera_to_sonar"][cam]["sigma"]["translation_m"])
         assert err["translation_m"] < 2.5 * sig
+
+
+def test_sonar_corners_seeded_at_the_cameras_plate_pose(pings, found):
+    """``plate_pose``: a camera-informed re-detection fits the ping's own footprint from
+    the given pose (as accurate as the blind detection), a pose where the ping shows no
+    plate gives nothing (never a guess), a malformed pose is an error."""
+    from sonoptic.calibration.model import CalibrationError
+
+    from .test_sonar_direct import _truth_pose
+
+    for fr, blind in zip(pings, found, strict=True):
+        rot, t = _truth_pose(fr)
+        # a start off by 5 cm in height and 3 deg about the vertical
+        q = np.asarray(__import__("cv2").Rodrigues(np.array([0.0, 0.0, np.radians(3.0)]))[0])
+        res = detect_sonar_corners(fr.sonar, phantom=Phantom(), plate_pose=(q @ rot,
+                                                                            t + [0, 0, 0.05]))
+        assert res.found and len(res.ids) >= 8
+        db, dr = _errors(fr, res)
+        db0, dr0 = _errors(fr, blind)
+        assert np.sqrt(np.mean(np.degrees(db) ** 2)) < 0.5
+        assert np.sqrt(np.mean(dr ** 2)) < max(0.04, 1.5 * np.sqrt(np.mean(dr0 ** 2)))
+        assert res.covariance is not None and res.covariance.shape == (2 * len(res.ids),) * 2
+    # 1.5 m to the side of the plate, in open water
+    fr = pings[0]
+    rot, t = _truth_pose(fr)
+    empty = detect_sonar_corners(fr.sonar, phantom=Phantom(),
+                                 plate_pose=(rot, t + np.array([1.5, 0.0, 0.0])))
+    assert not empty.found and not empty.ids
+    with pytest.raises(CalibrationError, match="plate_pose"):
+        detect_sonar_corners(fr.sonar, phantom=Phantom(), plate_pose=(rot[:2], t))
+
+
+def test_pipeline_recheck_replaces_a_noise_fit(pings, found):
+    """The calibration's camera-informed check of the sonar corners (``_recheck_sonar``):
+    a view whose corners are a wrong fit (here 6 deg and 40 cm off the plate the cameras
+    place) is re-detected at that plate and gets corners near the truth; a good view is
+    left as it is; a view whose ping shows no plate where the cameras put it loses its
+    sonar corners (excluded, not guessed)."""
+    from sonoptic.calibration.phantom import TargetModel
+    from sonoptic.calibration.pipeline import RECHECK_Z, SonarView, View, _recheck_sonar
+
+    from .test_sonar_direct import _truth_pose
+
+    views, ph = [], {}
+    for i, (fr, det) in enumerate(zip(pings, found, strict=True)):
+        v = View(i, f"p{i}")
+        v.sonar = SonarView.from_detection(det, fr.sonar)
+        views.append(v)
+        ph[i] = _truth_pose(fr)
+    # view 0: a wrong fit; view 1 good; view 2: view 1's ping, but the cameras place the
+    # plate 1.5 m to the side (open water)
+    sv = views[0].sonar
+    views[0].sonar = SonarView(sv.ids, sv.bearing_rad + np.radians(6.0), sv.range_m + 0.4,
+                               sv.sigma_bearing_rad, sv.sigma_range_m, sv.covariance,
+                               frame=sv.frame)
+    views.append(View(2, "p2", sonar=views[1].sonar))
+    ph[2] = (ph[1][0], ph[1][1] + np.array([1.5, 0.0, 0.0]))
+    out, info = _recheck_sonar(views, ph, TargetModel(Phantom()), Phantom())
+    assert info["replaced"] == [0] and info["excluded"] == [2], info
+    assert info["z"][0] > RECHECK_Z and 1 not in info["z"]
+    assert out[1] is views[1] and out[2].sonar is None
+    new = out[0].sonar
+    assert new is not None and new.frame is pings[0].sonar
+    db, dr = _errors(pings[0], new)
+    assert np.sqrt(np.mean(np.degrees(db) ** 2)) < 0.5 and np.sqrt(np.mean(dr ** 2)) < 0.04
+    # the caller's views are not changed
+    assert views[0].sonar is not new and views[2].sonar is views[1].sonar

@@ -125,16 +125,21 @@ def test_pipeline_footprint_refine_corrects_the_translation(twelve):
 
 
 
-def _yawed_solve(truth, yaw_deg, sigma_deg):
-    """A first solve ``yaw_deg`` off about the sonar's vertical, rotation sigma
-    ``sigma_deg``: the plate poses it gives, its transform and the true rotation and translation."""
+def _yawed_solve(truth, yaw_deg, sigma_deg, pitch_deg=0.0, pitch_sigma_deg=None):
+    """A first solve ``yaw_deg`` off about the sonar's vertical (and ``pitch_deg`` about
+    its x axis), rotation sigma ``sigma_deg`` (the pitch's ``pitch_sigma_deg``, default
+    the same): the plate poses it gives, its transform and the true rotation and
+    translation. (The camera's Euler angles are those of the sonar here: its pitch is
+    the rotation about the sonar's x axis.)"""
     from sonoptic.calibration.model import Extrinsics
 
-    q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, np.radians(yaw_deg)]))[0])
+    q = np.asarray(cv2.Rodrigues(np.array([np.radians(pitch_deg), 0.0,
+                                           np.radians(yaw_deg)]))[0])
     ph = {i: (q @ r, q @ t) for i, (r, t) in enumerate(truth)}
     t_true = np.array([0.3, 0.1, -0.05])
     r_true = Extrinsics.from_camera_euler(0.0, 0.0, 0.0, t_true).rotation
-    cov = np.diag(np.r_[np.radians([sigma_deg] * 3) ** 2, np.full(3, 0.02 ** 2)])
+    sp = sigma_deg if pitch_sigma_deg is None else pitch_sigma_deg
+    cov = np.diag(np.r_[np.radians([sigma_deg, sp, sigma_deg]) ** 2, np.full(3, 0.02 ** 2)])
     return ph, Extrinsics(q @ r_true, q @ t_true, cov), r_true, t_true
 
 def test_pipeline_footprint_refine_fits_a_weak_yaw(twelve):
@@ -145,7 +150,8 @@ def test_pipeline_footprint_refine_fits_a_weak_yaw(twelve):
     from sonoptic.calibration.pipeline import _footprint_refine
 
     views, truth = twelve
-    ph, ext, r_true, t_true = _yawed_solve(truth, 0.4, 2.0)
+    # (a good pitch, sigma 0.1 deg: the pitch rule holds it, see the weak-pitch test)
+    ph, ext, r_true, t_true = _yawed_solve(truth, 0.4, 2.0, pitch_sigma_deg=0.1)
     out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "ratio")
     assert out is not None
     exts, ph2, info = out
@@ -295,3 +301,40 @@ def test_footprint_refine_adds_the_cameras_own_share(twelve):
     np.testing.assert_allclose(c1[2, 2], c0[2, 2] + np.radians(0.2) ** 2, rtol=0.05)
     np.testing.assert_allclose(np.diag(c1)[:2], np.diag(c0)[:2], rtol=1e-6)
     np.testing.assert_allclose(np.diag(c1)[3:], np.diag(c0)[3:], rtol=1e-6)
+
+
+def test_pipeline_footprint_refine_fits_a_weak_pitch(twelve):
+    """The pitch rule (``PITCH_REFIT_RATIO``): a solve 0.6 deg off about the sonar's x
+    axis with a weak pitch (sigma 2 deg, as on the wide harbour's far plates) gets it
+    fitted by the footprints -- back within 3 sigma, its sigma the footprints' own --
+    while a good solve's pitch (sigma 0.1 deg) is held; the summary gives both sigmas.
+    (Before the rule the pitch was always held: 0.6 deg off, sigma 2 deg.)"""
+    from sonoptic.calibration.pipeline import PITCH_REFIT_RATIO, _footprint_refine
+
+    views, truth = twelve
+    ph, ext, r_true, t_true = _yawed_solve(truth, 0.0, 0.3, pitch_deg=0.6,
+                                           pitch_sigma_deg=2.0)
+    out = _footprint_refine({"cam": ext}, ph, views, Phantom(), "refit")
+    assert out is not None
+    exts, _ph2, info = out
+    assert info["free"] == ["rx", "rz", "tx", "ty", "tz"], info
+    ps = info["pitch_sigma_deg"]
+    assert ps["solve"] > PITCH_REFIT_RATIO * ps["footprints"]
+    e = exts["cam"]
+    rv = np.asarray(cv2.Rodrigues(e.rotation @ r_true.T)[0]).reshape(3)
+    c_rv = e.covariance
+    assert c_rv is not None
+    from sonoptic.calibration.pipeline import _rotvec_jacobian
+
+    jr = _rotvec_jacobian(e)
+    sd_rx = math.sqrt((jr @ c_rv[:3, :3] @ jr.T)[0, 0])
+    assert abs(np.degrees(rv[0])) < 0.3 and abs(rv[0]) < 3 * sd_rx, (info, rv, sd_rx)
+    assert np.degrees(sd_rx) < 1.0  # the footprints' pitch sigma, not the solve's 2 deg
+    sd = np.sqrt(np.diag(e.covariance))
+    err = e.translation_m - t_true
+    assert np.all(np.abs(err) < 3 * sd[3:]), (err, sd)
+    # a good pitch is held
+    ph, ext, _r, _t = _yawed_solve(truth, 0.0, 0.3, pitch_deg=0.05, pitch_sigma_deg=0.1)
+    held = _footprint_refine({"cam": ext}, ph, views, Phantom(), "refit")
+    assert held is not None and held[2]["free"] == ["rz", "tx", "ty", "tz"]
+    assert held[2]["pitch_sigma_deg"]["solve"] == pytest.approx(0.1, rel=0.05)

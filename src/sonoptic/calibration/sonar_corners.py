@@ -541,8 +541,9 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
         fine fit starts at this pose (centre, and rotation about the vertical from the
         plate's horizontal axis) and is refined locally, without the height and
         rotation scans, so it settles in the basin the cameras point at; the same
-        validity tests as a blind detection apply (``found=False`` when the fitted
-        echo is not plate-like, e.g. a plate the ping does not show).
+        validity tests as a blind detection apply, and the fitted centre must stay
+        within 0.3 m of the given one (``found=False`` otherwise, e.g. where the ping
+        shows no plate).
 
     Returns
     -------
@@ -605,7 +606,8 @@ def _detect_at(frame: SonarFrame, phantom: Phantom | TargetModel | None,
         return none  # a plate the other way round: not the detector's parametrisation
     q0 = np.r_[ping.r_ls @ t, psi]
     return _fine_fit(ping, model, q0, coarse, bg, all_ids, none, size_m, cell_m=cell_m,
-                     max_nfev=max_nfev, sigma_scale=sigma_scale, scan=False)
+                     max_nfev=max_nfev, sigma_scale=sigma_scale, scan=False,
+                     seed_radius_m=_SEED_RADIUS_M)
 
 
 def _detect(frame: SonarFrame, phantom: Phantom | TargetModel | None, *,
@@ -654,6 +656,15 @@ _CLEAR_GAIN = 150.0
 #: A second height is refined in the fine fit when its scanned cost is within this many
 #: noise variances of the best (the elevation of far plates is ambiguous).
 _HEIGHT_MARGIN = 60.0
+
+#: A seeded re-detection (``plate_pose``) is reported only when the fitted plate centre
+#: ends within this distance of the given one: it is meant to refine the basin the
+#: cameras point at, not to find another echo. Measured on the wide harbour's pings
+#: seeded at the first solve's plate poses: the fits move 0.02-0.21 m (the weak echoes
+#: most, ping 24: 0.21 m); seeded in open water 0.5-1.5 m beside the plate (a 12-ray
+#: test ping) they wander 0.51-0.59 m, with gains of 50-60 noise variances (above the
+#: blind detector's 40: the gain alone does not tell them apart).
+_SEED_RADIUS_M = 0.3
 
 _LO = np.r_[np.full(3, -np.inf), -math.pi / 2]
 _HI = np.r_[np.full(3, np.inf), math.pi / 2]
@@ -817,7 +828,7 @@ def _fine_window(ping: _Ping, coarse: _Stage, box: tuple[int, int, int, int] | N
 def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
               all_ids: list[str], none: SonarCorners, size_m: float, *, cell_m: float | None,
               max_nfev: int, sigma_scale: float, min_gain: float = 40.0,
-              scan: bool = True) -> SonarCorners:
+              scan: bool = True, seed_radius_m: float | None = None) -> SonarCorners:
     from scipy.optimize import least_squares
 
     fine = _fine_window(ping, coarse, coarse.footprint_box(q0), cell_m)
@@ -863,6 +874,8 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
     lv, _e = st.levels(res.x)
     if not (np.all(np.isfinite(res.x)) and lv[0] > 0):
         return none
+    if seed_radius_m is not None and float(np.linalg.norm(res.x[:3] - q0[:3])) > seed_radius_m:
+        return none  # a seeded fit that left the seed's basin
     uv = model.corner_uv(all_ids)
     th_c, r_c, el_c = st.corners(res.x, all_ids, uv)
     data = st.data
