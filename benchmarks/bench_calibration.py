@@ -186,6 +186,10 @@ def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
             f"{abs(e[0]):.3f}/{abs(e[1]):.3f}/{abs(e[2]):.3f} deg "
             f"(sigma t {np.linalg.norm(sg[3:]) * 100:.2f} cm, p {sg[1]:.3f} deg)"
             for c, (e, sg) in _errors(res, truth).items()), flush=True)
+        rc = res["sonar"].get("recheck")
+        print(f"  sonar found {res['sonar']['found_fraction']:.3f}"
+              + (f", re-detected {rc['replaced']}, left out {rc['excluded']}" if rc else ""),
+              flush=True)
     _coverage_table(f"automatic path: coverage over {n_seeds} simulated seeds x 2 cameras",
                     results, truths)
 

@@ -229,3 +229,50 @@ def test_pipeline_recheck_replaces_a_noise_fit(pings, found):
     assert np.sqrt(np.mean(np.degrees(db) ** 2)) < 0.5 and np.sqrt(np.mean(dr ** 2)) < 0.04
     # the caller's views are not changed
     assert views[0].sonar is not new and views[2].sonar is views[1].sonar
+
+
+@pytest.mark.slow
+def test_calibration_rechecks_a_wrong_sonar_fit(small_dataset):
+    """End to end: one view's detected sonar corners replaced by a wrong fit (6 deg and
+    40 cm off) is caught by the camera-informed check after the first solve, re-detected
+    at the cameras' plate and the solve run again: the result is that of the clean
+    corners (within 1 cm), the sonar found fraction unchanged; without the check the
+    wrong corners stay in (the Student-t weights do not remove them)."""
+    import dataclasses
+    import math
+
+    from sonoptic.calibration.model import SonarCalibration
+    from sonoptic.calibration.pipeline import SonarView, calibrate_observations, load_dataset_views
+    from sonoptic.calibration.truth import rig_calibration_from_truth
+
+    views, manifest, phantom, sizes = load_dataset_views(small_dataset, detect=True)
+    truth = rig_calibration_from_truth(manifest)
+    s = manifest["scene"]["rig"]["sonar"]
+    sonar = SonarCalibration(name=s["name"], n_beams=s["n_beams"],
+                             fov_rad=math.radians(s["fov_deg"]),
+                             vertical_aperture_rad=math.radians(s["vertical_aperture_deg"]))
+
+    def run(vs, **k):
+        return calibrate_observations(vs, phantom, sizes, sonar=sonar, truth=truth,
+                                      footprint_refine=False, **k).to_json()
+
+    clean = run(views)
+    assert clean["sonar"]["recheck"] == {"replaced": [], "excluded": [], "z": {}}
+    k = next(i for i, v in enumerate(views) if v.sonar is not None and len(v.sonar.ids) >= 6)
+    sv = views[k].sonar
+    bad = list(views)
+    bad[k] = dataclasses.replace(views[k], sonar=SonarView(
+        sv.ids, sv.bearing_rad + np.radians(6.0), sv.range_m + 0.4, sv.sigma_bearing_rad,
+        sv.sigma_range_m, sv.covariance, frame=sv.frame))
+    fixed = run(bad)
+    kept = run(bad, sonar_recheck=False)
+    assert fixed["sonar"]["recheck"]["replaced"] == [views[k].index]
+    assert fixed["sonar"]["found_fraction"] == clean["sonar"]["found_fraction"]
+    assert "recheck" not in kept["sonar"]
+    for cam in ("camera1", "camera2"):
+        a = np.array(clean["camera_to_sonar"][cam]["translation_m"])
+        b = np.array(fixed["camera_to_sonar"][cam]["translation_m"])
+        c = np.array(kept["camera_to_sonar"][cam]["translation_m"])
+        # (measured: 0.4 cm -- the seeded corners of that ping are not the blind ones --
+        # against 4.3 cm with the wrong corners kept)
+        assert np.linalg.norm(b - a) < 0.01 and np.linalg.norm(c - a) > 0.025, (a, b, c)
