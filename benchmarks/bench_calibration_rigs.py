@@ -225,6 +225,11 @@ def run(name: str, cache: Path, seed: int, size: tuple[int, int] | None,
                                time.perf_counter() - t0)
             except Exception as exc:  # noqa: BLE001 - a benchmark reports and goes on
                 print(f"  {label}, {method}: {type(exc).__name__}: {exc}")
+        if "nonlinear" in out:
+            js = out["nonlinear"][0]["sonar"]
+            rc = js.get("recheck")
+            print(f"{label}: sonar found {js['found_fraction']:.3f}"
+                  + (f", re-detected {rc['replaced']}, left out {rc['excluded']}" if rc else ""))
         for cam in cams:
             print(f"{cam}, {label}:")
             for method, (res, dt) in out.items():
