@@ -136,7 +136,8 @@ def _coverage_table(title: str, results: list[dict], truth_of: list) -> None:
 
 
 def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
-                  footprint_yaw: str = FOOTPRINT_YAW_DEFAULT) -> None:
+                  footprint_yaw: str = FOOTPRINT_YAW_DEFAULT, sonar_recover: bool = False
+                  ) -> None:
     """Coverage of the fully automatic path over simulated seeds (detections cached)."""
     import pickle
 
@@ -156,6 +157,7 @@ def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
             for v in views:  # the raw pings are re-read from the dataset, not cached
                 if v.sonar is not None:
                     v.sonar.frame = None
+                v.sonar_ping = None
             det.write_bytes(pickle.dumps((views, sizes, phantom)))
             print(f"seed {seed}: corners detected in {time.perf_counter() - t0:.0f} s "
                   f"(cached in {det})", flush=True)
@@ -168,6 +170,8 @@ def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
             for k, v in enumerate(views):
                 if v.sonar is not None and k < len(src):
                     v.sonar.frame = src[k]
+                elif k < len(src):  # no plate found: kept for the seeded re-detection
+                    v.sonar_ping = src[k]
             src.close()
         truth = rig_calibration_from_truth(manifest)
         s = manifest["scene"]["rig"]["sonar"]
@@ -177,7 +181,8 @@ def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
         t0 = time.perf_counter()
         res = calibrate_observations(views, phantom, sizes, sonar=sonar, truth=truth,
                                      footprint_refine=footprint,
-                                     footprint_yaw=footprint_yaw).to_json()
+                                     footprint_yaw=footprint_yaw,
+                                     sonar_recover=sonar_recover).to_json()
         dt = time.perf_counter() - t0
         results.append(res)
         truths.append(truth)
@@ -188,7 +193,8 @@ def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
             for c, (e, sg) in _errors(res, truth).items()), flush=True)
         rc = res["sonar"].get("recheck")
         print(f"  sonar found {res['sonar']['found_fraction']:.3f}"
-              + (f", re-detected {rc['replaced']}, left out {rc['excluded']}" if rc else ""),
+              + (f", re-detected {rc['replaced']}, left out {rc['excluded']}, found at the "
+                 f"cameras' plate {rc.get('recovered', [])}" if rc else ""),
               flush=True)
     _coverage_table(f"automatic path: coverage over {n_seeds} simulated seeds x 2 cameras",
                     results, truths)
@@ -208,6 +214,9 @@ def main() -> None:
                     help="--auto-seeds: the footprint refinement's yaw: fitted (refit, the "
                          "default), held unless the solve's is weak (ratio) or combined "
                          "with the solve's (combine)")
+    ap.add_argument("--sonar-recover", action="store_true",
+                    help="--auto-seeds: also try the pings the sonar detector found no plate "
+                         "in at the cameras' plate pose (calibrate_observations sonar_recover)")
     ap.add_argument("--auto-seeds", type=int, default=0,
                     help="coverage of the automatic path over this many simulated seeds")
     ap.add_argument("--cache", default="/tmp/sonoptic-bench-calibration",
@@ -215,7 +224,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.auto_seeds:
         auto_coverage(args.auto_seeds, Path(args.cache), footprint=not args.no_footprint,
-                      footprint_yaw=args.footprint_yaw)
+                      footprint_yaw=args.footprint_yaw, sonar_recover=args.sonar_recover)
         return
     tmp = None
     if args.dataset:

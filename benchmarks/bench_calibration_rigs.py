@@ -229,7 +229,8 @@ def run(name: str, cache: Path, seed: int, size: tuple[int, int] | None,
             js = out["nonlinear"][0]["sonar"]
             rc = js.get("recheck")
             print(f"{label}: sonar found {js['found_fraction']:.3f}"
-                  + (f", re-detected {rc['replaced']}, left out {rc['excluded']}" if rc else ""))
+                  + (f", re-detected {rc['replaced']}, left out {rc['excluded']}, found at "
+                     f"the cameras' plate {rc.get('recovered', [])}" if rc else ""))
         for cam in cams:
             print(f"{cam}, {label}:")
             for method, (res, dt) in out.items():

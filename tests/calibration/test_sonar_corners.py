@@ -199,7 +199,8 @@ def test_pipeline_recheck_replaces_a_noise_fit(pings, found):
     a view whose corners are a wrong fit (here 6 deg and 40 cm off the plate the cameras
     place) is re-detected at that plate and gets corners near the truth; a good view is
     left as it is; a view whose ping shows no plate where the cameras put it loses its
-    sonar corners (excluded, not guessed)."""
+    sonar corners (excluded, not guessed); with ``recover`` a ping the blind detector
+    found no plate in is tried at the cameras' plate."""
     from sonoptic.calibration.phantom import TargetModel
     from sonoptic.calibration.pipeline import RECHECK_Z, SonarView, View, _recheck_sonar
 
@@ -229,6 +230,16 @@ def test_pipeline_recheck_replaces_a_noise_fit(pings, found):
     assert np.sqrt(np.mean(np.degrees(db) ** 2)) < 0.5 and np.sqrt(np.mean(dr ** 2)) < 0.04
     # the caller's views are not changed
     assert views[0].sonar is not new and views[2].sonar is views[1].sonar
+    # a ping the blind detector found nothing in (kept as ``sonar_ping``): tried at the
+    # cameras' plate only with ``recover``
+    lost = [View(3, "p3", sonar_ping=pings[1].sonar)]
+    ph[3] = ph[1]
+    same, info = _recheck_sonar(lost, ph, TargetModel(Phantom()), Phantom())
+    assert same[0] is lost[0] and not info["recovered"]
+    got, info = _recheck_sonar(lost, ph, TargetModel(Phantom()), Phantom(), recover=True)
+    assert info["recovered"] == [3] and got[0].sonar is not None and got[0].sonar_ping is None
+    db, dr = _errors(pings[1], got[0].sonar)
+    assert np.sqrt(np.mean(np.degrees(db) ** 2)) < 0.5 and np.sqrt(np.mean(dr ** 2)) < 0.04
 
 
 @pytest.mark.slow
@@ -257,7 +268,8 @@ def test_calibration_rechecks_a_wrong_sonar_fit(small_dataset):
                                       footprint_refine=False, **k).to_json()
 
     clean = run(views)
-    assert clean["sonar"]["recheck"] == {"replaced": [], "excluded": [], "z": {}}
+    assert clean["sonar"]["recheck"] == {"replaced": [], "excluded": [], "recovered": [],
+                                         "z": {}}
     k = next(i for i, v in enumerate(views) if v.sonar is not None and len(v.sonar.ids) >= 6)
     sv = views[k].sonar
     bad = list(views)

@@ -150,11 +150,17 @@ class SonarView:
 
 @dataclass
 class View:
+    """One phantom pose: its corners per camera and in the sonar. ``sonar_ping``: the raw
+    ping (SonarFrame) when the sonar detector found no plate in it
+    (:func:`load_dataset_views` keeps it), for the camera-informed re-detection after the
+    first solve (:func:`_recheck_sonar`)."""
+
     index: int
     name: str
     cameras: dict[str, CameraView] = field(default_factory=dict)
     sonar: SonarView | None = None
     truth: dict[str, Any] | None = None
+    sonar_ping: Any = None
 
 
 @dataclass
@@ -279,6 +285,8 @@ def load_dataset_views(
             sres = detect_sonar_corners(ping, phantom=phantom)
             if sres.found:
                 v.sonar = SonarView.from_detection(sres, frame=ping)
+            else:
+                v.sonar_ping = ping  # for a re-detection at the cameras' plate pose
         views.append(v)
     if sonar_src is not None:
         sonar_src.close()
@@ -1263,7 +1271,8 @@ def _corner_z(sv: SonarView, pose: tuple[F64, F64], model: TargetModel) -> float
 
 
 def _recheck_sonar(views: list[View], ph: Mapping[int, tuple[F64, F64]], model: TargetModel,
-                   phantom: Phantom) -> tuple[list[View], dict[str, Any]]:
+                   phantom: Phantom, recover: bool = False
+                   ) -> tuple[list[View], dict[str, Any]]:
     """Check every detected sonar view (one that keeps its raw ping) against the first
     solve: its corners' RMS normalised difference from the plate the cameras and the
     transform place (``ph``, :func:`_corner_z`) above :data:`RECHECK_Z` marks a doubtful
@@ -1273,17 +1282,37 @@ def _recheck_sonar(views: list[View], ph: Mapping[int, tuple[F64, F64]], model: 
     a local fit of the ping's own footprint, with the detector's validity tests); the
     new corners replace the old when they are found and agree within
     :data:`RECHECK_Z`, otherwise the view's sonar corners are left out -- never
-    guessed. Returns the views (copies where changed) and ``{"replaced": [...],
-    "excluded": [...], "z": {index: z}}`` (view indices; ``z`` of the doubtful views
-    before)."""
+    guessed. With ``recover``, a view whose ping the blind detector found no plate in
+    (``View.sonar_ping``) is tried the same way at its plate pose and gains the corners
+    on the same terms (off by default: on the article seeds 6 and 7 it found the one
+    missing ping each, found fraction 0.964 -> 1, but the translation went 1.85/1.89 ->
+    1.88/1.90 and 0.35/0.28 -> 0.47/0.46 cm).
+    Returns the views (copies where changed) and ``{"replaced": [...], "excluded":
+    [...], "recovered": [...], "z": {index: z}}`` (view indices; ``z`` of the doubtful
+    views before)."""
     import dataclasses
 
     from sonoptic.calibration.sonar_corners import detect_sonar_corners
 
     out: list[View] = []
-    info: dict[str, Any] = {"replaced": [], "excluded": [], "z": {}}
+    info: dict[str, Any] = {"replaced": [], "excluded": [], "recovered": [], "z": {}}
     for v in views:
         sv = v.sonar
+        ping = getattr(v, "sonar_ping", None)  # (views pickled before the field: none)
+        if recover and sv is None and ping is not None and v.index in ph:
+            # a ping the blind detector found no plate in: tried at the cameras' plate
+            try:
+                det = detect_sonar_corners(ping, phantom=phantom, plate_pose=ph[v.index])
+            except (CalibrationError, ValueError, np.linalg.LinAlgError):
+                det = None
+            if det is not None and det.found and len(det.ids) >= 3:
+                cand = SonarView.from_detection(det, ping)
+                if _corner_z(cand, ph[v.index], model) <= RECHECK_Z:
+                    info["recovered"].append(v.index)
+                    out.append(dataclasses.replace(v, sonar=cand, sonar_ping=None))
+                    continue
+            out.append(v)
+            continue
         if (sv is None or sv.frame is None or sv.in_aperture or v.index not in ph
                 or not len(sv.ids)):
             out.append(v)
@@ -1555,6 +1584,7 @@ def calibrate_observations(
     footprint_refine: bool = True,
     footprint_yaw: str = FOOTPRINT_YAW_DEFAULT,
     sonar_recheck: bool = True,
+    sonar_recover: bool = False,
 ) -> CalibrationResult:
     """Calibrate from observations (see the module notes for both methods).
 
@@ -1572,7 +1602,9 @@ def calibrate_observations(
     view that keeps its raw ping are checked against the corners the cameras and the
     transform predict (:func:`_recheck_sonar`); a ping whose corners disagree is
     re-detected seeded at the cameras' plate pose, or its corners are left out, and the
-    solve is run again (summary key ``sonar.recheck``).
+    solve is run again (summary key ``sonar.recheck``). ``sonar_recover``: the check also
+    tries the pings the detector found no plate in (``View.sonar_ping``) at the cameras'
+    plate pose (off by default, see :func:`_recheck_sonar`).
 
     Raises
     ------
@@ -1661,8 +1693,10 @@ def calibrate_observations(
             exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits,
                                                     poses, frozen)
             if sonar_recheck:
-                views, recheck_info = _recheck_sonar(views, ph_poses, model, phantom)
-                if recheck_info["replaced"] or recheck_info["excluded"]:
+                views, recheck_info = _recheck_sonar(views, ph_poses, model, phantom,
+                                                     sonar_recover)
+                if (recheck_info["replaced"] or recheck_info["excluded"]
+                        or recheck_info["recovered"]):
                     # the solve again, with the doubtful pings' corners re-detected or out
                     intr = dict(intr0)
                     exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar,
