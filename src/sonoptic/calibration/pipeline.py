@@ -1370,9 +1370,13 @@ FOOTPRINT_RECENTRE = 3
 #: ``rx`` fitted too, at the first fit's solution); then it is fitted with the yaw and the
 #: translation, and the footprints' value and covariance are taken (the solve's pitch
 #: comes from the corners the detector fitted to the same pings: not an independent
-#: estimate to be combined). On the article poses the solve's pitch (sigma 0.15-0.2 deg,
-#: the plates' ~1 m height spread in the cameras) is better than the footprints' and is
-#: held; on the wide harbour (plates ~5 m away, solve sigma 1.8-1.9 deg) it is fitted.
+#: estimate to be combined). Measured: on the ten article seeds the solve's sigma is
+#: 0.20-0.53 deg against the footprints' ~0.46-0.49 deg, never refitted; on the wide
+#: harbour with its wrong sonar fit of ping 27 kept (solve 1.9 deg, footprints 0.26) it
+#: is refitted (pitch 0.43 -> 0.17 deg, translation sigma 15 -> 3.8 cm, but tz, which
+#: trades with pitch along the range spread, +3.4 cm), after the sonar check (solve
+#: 0.38 deg) held. A ratio of 1 refits it there too and gave 2.16 / 2.20 cm against
+#: 1.41 / 1.53 cm held (both within the ~4 cm sigma of tz).
 PITCH_REFIT_RATIO = 2.0
 
 

@@ -537,7 +537,8 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     plate_pose : (rotation (3, 3), translation (3,)), optional
         A camera-informed re-detection: the plate's pose in the sonar frame (target ->
         sonar, its plane ``z = 0`` centred at the origin, as the cameras and a camera ->
-        sonar transform give it). The echo search and the seed scans are skipped: the
+        sonar transform give it). The echo search and the seed scans are skipped (only
+        the background echo per range is estimated as for a blind detection): the
         fine fit starts at this pose (centre, and rotation about the vertical from the
         plate's horizontal axis) and is refined locally, without the height and
         rotation scans, so it settles in the basin the cameras point at; the same
