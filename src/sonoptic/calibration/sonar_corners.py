@@ -492,7 +492,8 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
                          tilt_deg: float | None = None, cell_m: float | None = None,
                          smooth_m: float | None = None, min_area_m2: float = 0.05,
                          threshold_sigma: float = 3.5, max_nfev: int = 30,
-                         sigma_scale: float = 1.0, n_candidates: int = 2) -> SonarCorners:
+                         sigma_scale: float = 1.0, n_candidates: int = 2,
+                         plate_pose: tuple[Any, Any] | None = None) -> SonarCorners:
     """Find the phantom's sonar corners in a polar sonar frame by fitting its footprint.
 
     The strongest plate-sized echoes of the frame give rough centres, bearing extents
@@ -533,6 +534,17 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     n_candidates : int
         Rough echo peaks (plate-sized, apart) at most tried; the one whose best seed
         gains most over the background-only model (in noise variances) is refined.
+    plate_pose : (rotation (3, 3), translation (3,)), optional
+        A camera-informed re-detection: the plate's pose in the sonar frame (target ->
+        sonar, its plane ``z = 0`` centred at the origin, as the cameras and a camera ->
+        sonar transform give it). The echo search and the seed scans are skipped (only
+        the background echo per range is estimated as for a blind detection): the
+        fine fit starts at this pose (centre, and rotation about the vertical from the
+        plate's horizontal axis) and is refined locally, without the height and
+        rotation scans, so it settles in the basin the cameras point at; the same
+        validity tests as a blind detection apply, and the fitted centre must stay
+        within 0.3 m of the given one (``found=False`` otherwise, e.g. where the ping
+        shows no plate).
 
     Returns
     -------
@@ -557,8 +569,46 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
     # the fit's matrix products are small (~100 x 200): BLAS threads only spin on them
     # (110 -> 93 ms median per ping on 2 cores, benchmarks/bench_calibration.py --sonar-only)
     with one_blas_thread():
+        if plate_pose is not None:
+            return _detect_at(frame, phantom, plate_pose, tilt_deg=tilt_deg, cell_m=cell_m,
+                              max_nfev=max_nfev, sigma_scale=sigma_scale)
         return _detect(frame, phantom, tilt_deg=tilt_deg, cell_m=cell_m, max_nfev=max_nfev,
                        sigma_scale=sigma_scale, n_candidates=n_candidates)
+
+
+def _detect_at(frame: SonarFrame, phantom: Phantom | TargetModel | None,
+               plate_pose: tuple[Any, Any], *, tilt_deg: float | None, cell_m: float | None,
+               max_nfev: int, sigma_scale: float) -> SonarCorners:
+    """:func:`detect_sonar_corners` seeded at a given plate pose (``plate_pose``)."""
+    rot = np.asarray(plate_pose[0], np.float64)
+    t = np.asarray(plate_pose[1], np.float64).reshape(-1)
+    if rot.shape != (3, 3) or t.shape != (3,) or not (np.all(np.isfinite(rot))
+                                                      and np.all(np.isfinite(t))):
+        raise CalibrationError(f"plate_pose: expected a finite (3, 3) rotation and a (3,) "
+                               f"translation, got shapes {rot.shape}, {t.shape}")
+    model = _as_model(phantom)
+    all_ids = [c for c, _i, _j in model.corner_nodes(sonar=True)]
+    none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False,
+                        None)
+    size_m = float(model.breaks_u[-1] - model.breaks_u[0])
+    ping = _prepare(frame, tilt_deg)
+    if ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16:
+        return none
+    _blobs, bg = _rough_blobs(ping, size_m, 1)
+    coarse = _coarse_stage(ping, model, bg, math.atan2(float(t[0]), float(t[1])),
+                           float(np.linalg.norm(t)))
+    if coarse is None:
+        return none
+    # the detector's pose: centre in the level frame, the plate's horizontal axis (its u
+    # axis) at angle psi in the level x-y plane
+    u_l = ping.r_ls @ rot[:, 0]
+    psi = math.atan2(float(u_l[1]), float(u_l[0]))
+    if abs(psi) > _HI[3]:
+        return none  # a plate the other way round: not the detector's parametrisation
+    q0 = np.r_[ping.r_ls @ t, psi]
+    return _fine_fit(ping, model, q0, coarse, bg, all_ids, none, size_m, cell_m=cell_m,
+                     max_nfev=max_nfev, sigma_scale=sigma_scale, scan=False,
+                     seed_radius_m=_SEED_RADIUS_M)
 
 
 def _detect(frame: SonarFrame, phantom: Phantom | TargetModel | None, *,
@@ -607,6 +657,15 @@ _CLEAR_GAIN = 150.0
 #: A second height is refined in the fine fit when its scanned cost is within this many
 #: noise variances of the best (the elevation of far plates is ambiguous).
 _HEIGHT_MARGIN = 60.0
+
+#: A seeded re-detection (``plate_pose``) is reported only when the fitted plate centre
+#: ends within this distance of the given one: it is meant to refine the basin the
+#: cameras point at, not to find another echo. Measured on the wide harbour's pings
+#: seeded at the first solve's plate poses: the fits move 0.02-0.21 m (the weak echoes
+#: most, ping 24: 0.21 m); seeded in open water 0.5-1.5 m beside the plate (a 12-ray
+#: test ping) they wander 0.51-0.59 m, with gains of 50-60 noise variances (above the
+#: blind detector's 40: the gain alone does not tell them apart).
+_SEED_RADIUS_M = 0.3
 
 _LO = np.r_[np.full(3, -np.inf), -math.pi / 2]
 _HI = np.r_[np.full(3, np.inf), math.pi / 2]
@@ -769,7 +828,8 @@ def _fine_window(ping: _Ping, coarse: _Stage, box: tuple[int, int, int, int] | N
 
 def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
               all_ids: list[str], none: SonarCorners, size_m: float, *, cell_m: float | None,
-              max_nfev: int, sigma_scale: float, min_gain: float = 40.0) -> SonarCorners:
+              max_nfev: int, sigma_scale: float, min_gain: float = 40.0,
+              scan: bool = True, seed_radius_m: float | None = None) -> SonarCorners:
     from scipy.optimize import least_squares
 
     fine = _fine_window(ping, coarse, coarse.footprint_box(q0), cell_m)
@@ -784,20 +844,25 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
         return none
     # the height of the centre and the rotation are the least determined (at long
     # range above all): try a few others
-    dz, dyaw = np.meshgrid(np.linspace(-0.45, 0.45, 7) * size_m, np.radians([-10.0, 0.0, 10.0]))
-    keep = (dz != 0) | (dyaw != 0)
-    qs = np.repeat(res.x[None, :], int(keep.sum()), axis=0)
-    qs[:, 2] += dz[keep]
-    qs[:, 3] = np.clip(qs[:, 3] + dyaw[keep], -1.5, 1.5)
-    cs = 0.5 * np.sum(st.resid_batch(qs) ** 2, axis=1)
-    # refine from the best scanned pose and from the best one at another height
-    order = np.argsort(cs)
-    tries = [int(order[0])] if float(cs[order[0]]) < res.cost else []
-    other = [i for i in order[1:] if abs(qs[i, 2] - qs[order[0], 2]) > 0.2 * size_m]
-    s2 = 2.0 * float(res.cost) / max(1, st.data.size - 8)
-    # ... when that height is nearly as good (an elevation ambiguity, at long range)
-    if other and cs[other[0]] - min(float(cs[order[0]]), res.cost) < _HEIGHT_MARGIN * s2:
-        tries.append(int(other[0]))
+    # (not for a seeded re-detection, ``scan=False``: its start is the basin to refine)
+    tries: list[int] = []
+    if scan:
+        dz, dyaw = np.meshgrid(np.linspace(-0.45, 0.45, 7) * size_m,
+                               np.radians([-10.0, 0.0, 10.0]))
+        keep = (dz != 0) | (dyaw != 0)
+        qs = np.repeat(res.x[None, :], int(keep.sum()), axis=0)
+        qs[:, 2] += dz[keep]
+        qs[:, 3] = np.clip(qs[:, 3] + dyaw[keep], -1.5, 1.5)
+        cs = 0.5 * np.sum(st.resid_batch(qs) ** 2, axis=1)
+        # refine from the best scanned pose and from the best one at another height
+        order = np.argsort(cs)
+        if float(cs[order[0]]) < res.cost:
+            tries.append(int(order[0]))
+        other = [i for i in order[1:] if abs(qs[i, 2] - qs[order[0], 2]) > 0.2 * size_m]
+        s2 = 2.0 * float(res.cost) / max(1, st.data.size - 8)
+        # ... when that height is nearly as good (an elevation ambiguity, at long range)
+        if other and cs[other[0]] - min(float(cs[order[0]]), res.cost) < _HEIGHT_MARGIN * s2:
+            tries.append(int(other[0]))
     for i in tries:
         try:
             r2 = least_squares(st.resid, qs[i], st.jac, method="trf",
@@ -810,6 +875,8 @@ def _fine_fit(ping: _Ping, model: TargetModel, q0: F64, coarse: _Stage, bg: F64,
     lv, _e = st.levels(res.x)
     if not (np.all(np.isfinite(res.x)) and lv[0] > 0):
         return none
+    if seed_radius_m is not None and float(np.linalg.norm(res.x[:3] - q0[:3])) > seed_radius_m:
+        return none  # a seeded fit that left the seed's basin
     uv = model.corner_uv(all_ids)
     th_c, r_c, el_c = st.corners(res.x, all_ids, uv)
     data = st.data
