@@ -61,21 +61,99 @@ DEFAULT_FREE = (False, False, False, True, True, True)
 #: the footprint model's mismatch to the data (``sonar_corners._POSE_INFLATION``).
 INFLATION = _sc._POSE_INFLATION
 
-_STEPS = np.array([2e-5, 2e-5, 2e-5, 1e-4, 1e-4, 1e-4])
+#: Central-difference steps of every Jacobian of the fit (the solve's, the speckle
+#: weights', the sandwich's; rad, m: ~1 mm at the plates). The model computes its sample
+#: positions in float32 (~0.3 um at 5 m), which puts a relative noise of ~1e-3 per cell
+#: into a forward difference over 0.1 mm (the steps before): a ping's speckle ratio moved
+#: by up to 4 % under a 1e-7 m change of its pose (0.2 % with these steps), and the
+#: solve's steps were rejected from ~3 mm before the minimum on (its gradient 15x this
+#: solve's at the end), so that starts 1e-7 apart ended 1.7 mm apart (0.1 mm now).
+_STEPS_C = np.array([2e-4, 2e-4, 2e-4, 1e-3, 1e-3, 1e-3])
+#: Tolerances of the solve: tight, so that it ends at the cost's minimum, not at a
+#: start-dependent point of the flat yaw -- tx valley.
+_FTOL, _XTOL, _GTOL = 1e-12, 1e-10, 1e-10
+
+
+#: The footprint window's taper (see :func:`_pose_stage`): full weight up to
+#: ``_MARGIN_R_M`` in range and ``_MARGIN_B_BW`` beam widths in bearing beyond the
+#: predicted footprint (the detector's fine-window margins), then a raised cosine down to
+#: zero over ``_RAMP_R_M`` / ``_RAMP_B_BW``.
+_MARGIN_R_M = 0.12
+_MARGIN_B_BW = 2.5
+_RAMP_R_M = 0.06
+_RAMP_B_BW = 1.0
+#: The predicted footprint: where the model's echo exceeds this fraction of its peak
+#: (the detector's ``footprint_box``), its edges interpolated between cells.
+_FOOTPRINT_FRAC = 0.02
+#: Exponent of the residuals' variance in the predicted power (``relative=True``):
+#: var ~ power ** 2, measured on the residuals at the true plate poses of seed 0 (the
+#: amplitude residual's variance over the power grows 2-4x from the window's dimmest to
+#: its brightest 5 % of cells: speckle plus the model's mismatch at the bright echoes).
+_VARIANCE_EXPONENT = 2.0
 
 
 class _PoseStage(_sc._Stage):
     """A footprint stage whose plate axes are given directly (sonar frame): ``rows``
     ``(k, 4, 3)`` = centre, u axis, v axis, normal of each of the ``k`` poses evaluated
-    next (the pose argument of the stage's methods then only gives the row count)."""
+    next (the pose argument of the stage's methods then only gives the row count).
+
+    Its cells carry weights ``taper`` (:meth:`set_taper`): the level solve and the
+    residuals are weighted by them, so that cells of weight 0 do not count at all."""
 
     rows: F64
+    taper: F64 | None = None
+    _sqrt_taper: F64 | None = None
 
     def _axes_batch(self, p: F64) -> tuple[F64, F64, F64, F64]:
         r = self.rows
         if r.shape[0] != p.shape[0]:
             raise CalibrationError(f"internal: {p.shape[0]} poses for {r.shape[0]} rows")
         return r[:, 0], r[:, 1], r[:, 2], r[:, 3]
+
+    def set_taper(self, taper: F64) -> None:
+        """Weight the cells by ``taper`` ``(nr, nb)`` in ``[0, 1]``: the level solve's
+        rows by its square root, the residuals too. The floor of the level solve's
+        amplitude weights becomes 5 % of the taper-weighted mean amplitude (the
+        detector's is 5 % of the window's median, which jumps with the window)."""
+        t = np.clip(np.asarray(taper, np.float64).reshape(-1), 0.0, 1.0)
+        if t.size != self.nr * self.nb or not np.any(t > 0):
+            raise CalibrationError(f"internal: taper of {t.size} cells for "
+                                   f"{self.nr} x {self.nb}, or all zero")
+        d = self.data.reshape(-1)
+        floor = 0.05 * float(np.sum(t * d) / np.sum(t))
+        st = np.sqrt(t)
+        self.taper, self._sqrt_taper = t, st
+        self.wgt = st / np.maximum(d, floor + 1e-9)
+        self._cw = np.stack([self.wgt, self.bg * self.wgt], axis=1)
+        self._gcc = self._cw.T @ self._cw
+        self._tw = self.target * self.wgt
+        self._hc = self._cw.T @ self._tw
+
+    @property
+    def n_eff(self) -> float:
+        """The cells' summed weight (their number without a taper)."""
+        return float(np.sum(self.taper)) if self.taper is not None else float(self.nr * self.nb)
+
+    def set_relative(self, power: F64) -> None:
+        """Weight the residuals by ``1 / power ** (e / 2)`` (``e`` =
+        :data:`_VARIANCE_EXPONENT`; ``power`` normalised to mean 1 over the taper): the
+        amplitude residual's variance grows with the echo's power (speckle, and the
+        model's mismatch at the brightest echoes), ``power`` the model's predicted power
+        per cell at the reference pose (fixed while the fit runs)."""
+        pw = np.maximum(np.asarray(power, np.float64).reshape(-1), 1e-12)
+        t = self.taper if self.taper is not None else np.ones(pw.size)
+        v = (pw / float(np.sum(t * pw) / np.sum(t))) ** _VARIANCE_EXPONENT
+        self._rel = 1.0 / np.sqrt(v)
+
+    _rel: F64 | None = None
+
+    def resid_batch(self, p: F64) -> F64:
+        r = super().resid_batch(p)
+        if self._sqrt_taper is not None:
+            r = r * self._sqrt_taper[None, :]
+        if self._rel is not None:
+            r = r * self._rel[None, :]
+        return r
 
     def resid_rows(self, rows: F64) -> F64:
         self.rows = np.asarray(rows, np.float64).reshape(-1, 4, 3)
@@ -242,42 +320,152 @@ def _rows(rot: F64, t: F64, deltas: F64) -> F64:
     return out
 
 
+def _crossings(x: F64, prof: F64, level: float) -> tuple[float, float] | None:
+    """First and last crossing of ``level`` by the sampled profile ``prof(x)`` (``x``
+    increasing), interpolated linearly between the samples; None when it never exceeds
+    it. Continuous in the profile wherever the crossings are transversal."""
+    on = np.nonzero(prof > level)[0]
+    if on.size == 0:
+        return None
+    i, j = int(on[0]), int(on[-1])
+
+    def cross(below: int, above: int) -> float:
+        pa, pb = float(prof[below]), float(prof[above])
+        return float(x[below] + (level - pa) / (pb - pa) * (x[above] - x[below]))
+
+    lo = float(x[i]) if i == 0 else cross(i - 1, i)
+    hi = float(x[j]) if j == prof.size - 1 else cross(j + 1, j)
+    return lo, hi
+
+
+def _taper(x: F64, lo: float, hi: float, margin: float, ramp: float) -> F64:
+    """1 on ``[lo - margin, hi + margin]``, a raised cosine down to 0 over ``ramp``
+    beyond it (continuously differentiable in ``x``, ``lo`` and ``hi``)."""
+    d = np.maximum((lo - margin) - x, x - (hi + margin))
+    out = 0.5 * (1.0 + np.cos(np.pi * np.clip(d, 0.0, ramp) / ramp))
+    return np.asarray(np.where(d <= 0.0, 1.0, out), np.float64)
+
+
+def _lattice_window(ping: _sc._Ping, r_lo: float, r_hi: float, b_lo: float, b_hi: float,
+                    step_r: int, step_b: int) -> tuple[int, int, int, int]:
+    """Sample window covering ranges ``[r_lo, r_hi]`` and bearings ``[b_lo, b_hi]``,
+    widened to whole cells of the frame's fixed lattice (cells start at multiples of
+    ``step_r`` bins and ``step_b`` beams), so that two windows share their common cells
+    exactly."""
+    i0, i1 = _sc._window(ping.rs, r_lo, r_hi)
+    j0, j1 = _sc._window(ping.bs, b_lo, b_hi)
+    i0, j0 = (i0 // step_r) * step_r, (j0 // step_b) * step_b
+    i1 = min(-(-i1 // step_r) * step_r, (ping.pw.shape[0] // step_r) * step_r)
+    j1 = min(-(-j1 // step_b) * step_b, (ping.pw.shape[1] // step_b) * step_b)
+    return i0, i1, j0, j1
+
+
 def _pose_stage(frame: SonarFrame, model: TargetModel, rot: F64, t: F64,
-                tilt_deg: float | None, size_m: float) -> _PoseStage | None:
-    """The detector's fine stage (cells of ~2 cm x half a beam over the predicted
-    footprint plus margins) for a plate at ``(rot, t)``, or None when it is not in the
-    fan."""
+                tilt_deg: float | None, size_m: float, relative: bool = True
+                ) -> _PoseStage | None:
+    """The detector's fine stage (cells of ~2 cm x half a beam) around the footprint
+    predicted for a plate at ``(rot, t)``, with smooth window edges, or None when the
+    plate does not echo in the fan.
+
+    The footprint is where the model's echo at ``(rot, t)`` exceeds
+    :data:`_FOOTPRINT_FRAC` of its peak, its range and bearing edges interpolated
+    between cells; the cells weigh 1 up to the detector's margins beyond it (12 cm, 2.5
+    beam widths) and fall to 0 by a raised cosine (:data:`_RAMP_R_M`,
+    :data:`_RAMP_B_BW`). The cells lie on the frame's fixed lattice and the window holds
+    every cell of non-zero weight plus the model's blur reach, so the stage's cost is a
+    continuous function of ``(rot, t)``: the detector's integer window (its edges where
+    a coarse cell crosses 2 % of the peak) made the refinement jump under a change of
+    the poses by 1e-7 (``docs/calibration.md``, Known limits). ``relative``: the
+    residuals weighted by the model's predicted power there
+    (:meth:`_PoseStage.set_relative`)."""
     ping = _sc._prepare(frame, tilt_deg)
     if ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16:
         return None
     _blobs, bg = _sc._rough_blobs(ping, size_m, 1)
-    th0 = math.atan2(float(t[0]), float(t[1]))
-    r0 = float(np.linalg.norm(t))
-    coarse = _sc._coarse_stage(ping, model, bg, th0, r0)
-    if coarse is None:
+    step_r = max(1, int(round(0.02 / ping.dr)))
+    step_b = max(1, int(round(0.5 * ping.bw / ping.db)))
+    # the plate's polar extent (the footprint lies within it, blurred by the beam and
+    # the pulse): its corners' bearings and ranges, its nearest point's range
+    bu, bv = model.breaks_u, model.breaks_v_top_down
+    us, vs = np.array([bu[0], bu[-1]]), np.array([bv[-1], bv[0]])
+    pts = np.array([t + u * rot[:, 0] + v * rot[:, 1] for u in us for v in vs])
+    brg = np.arctan2(pts[:, 0], pts[:, 1])
+    rel = -t
+    uc = float(np.clip(rel @ rot[:, 0] + 0.0, us[0], us[1]))
+    vc = float(np.clip(rel @ rot[:, 1] + 0.0, vs[0], vs[1]))
+    r_near = float(np.linalg.norm(t + uc * rot[:, 0] + vc * rot[:, 1]))
+    r_far = float(np.max(np.linalg.norm(pts, axis=1)))
+    pad_r = _MARGIN_R_M + _RAMP_R_M + 0.1
+    pad_b = (_MARGIN_B_BW + _RAMP_B_BW + 3.0) * ping.bw
+    win = _lattice_window(ping, r_near - pad_r, r_far + pad_r, float(brg.min()) - pad_b,
+                          float(brg.max()) + pad_b, step_r, step_b)
+    if (win[1] - win[0]) < 8 * step_r or (win[3] - win[2]) < 8 * step_b:
         return None
-    coarse.__class__ = _PoseStage
-    assert isinstance(coarse, _PoseStage)
-    coarse.rows = _rows(rot, t, np.zeros((1, 6)))
-    fine = _sc._fine_window(ping, coarse, coarse.footprint_box(np.zeros(4)))
-    if fine is None:
+    big = _sc._stage(ping, model, bg, win, step_r, step_b, 0.01, 2)
+    big.__class__ = _PoseStage
+    assert isinstance(big, _PoseStage)
+    big.rows = _rows(rot, t, np.zeros((1, 6)))
+    s_map, w_map = big.maps_batch(np.zeros((1, 4)))
+    m = s_map[0] + w_map[0]
+    peak = float(m.max())
+    if not peak > 0:
         return None
-    win, sr, sb = fine
-    st = _sc._stage(ping, model, bg, win, sr, sb, 0.01, 2)
+    m = m / peak
+    er = _crossings(big.r_mid, m.max(axis=1), _FOOTPRINT_FRAC)
+    eb = _crossings(big.theta, m.max(axis=0), _FOOTPRINT_FRAC)
+    if er is None or eb is None:
+        return None
+    wr = _taper(big.r_mid, er[0], er[1], _MARGIN_R_M, _RAMP_R_M)
+    wb = _taper(big.theta, eb[0], eb[1], _MARGIN_B_BW * ping.bw, _RAMP_B_BW * ping.bw)
+    rows, cols = np.nonzero(wr > 0)[0], np.nonzero(wb > 0)[0]
+    # the cells of non-zero weight and the blur's reach around them (the model's maps
+    # are blurred with zeros outside the window)
+    hr = int(math.ceil(3 * max(0.3, big.sig_r)))
+    hb = int(math.ceil(3 * max(0.3, big.sig_b)))
+    a, b = max(0, int(rows[0]) - hr), min(big.nr, int(rows[-1]) + 1 + hr)
+    c, d = max(0, int(cols[0]) - hb), min(big.nb, int(cols[-1]) + 1 + hb)
+    if b - a < 8 or d - c < 8:
+        return None
+    i0, j0 = win[0], win[2]
+    fine = (i0 + a * step_r, i0 + b * step_r, j0 + c * step_b, j0 + d * step_b)
+    st = _sc._stage(ping, model, bg, fine, step_r, step_b, 0.01, 2)
     st.__class__ = _PoseStage
     assert isinstance(st, _PoseStage)
+    st.set_taper(np.outer(wr[a:b], wb[c:d]))
+    if relative:
+        st.rows = _rows(rot, t, np.zeros((1, 6)))
+        _lv, pw = st.levels_batch(np.zeros((1, 4)))
+        st.set_relative(pw[0])
     return st
 
 
+def _central_deltas(base: F64, idx: NDArray[np.intp]) -> F64:
+    """Corrections ``(1 + 2 n, 6)``: ``base``, then ``base`` stepped by ``+_STEPS_C`` and
+    by ``-_STEPS_C`` in each component of ``idx``."""
+    n = idx.size
+    dd = np.repeat(np.asarray(base, np.float64)[None], 1 + 2 * n, axis=0)
+    dd[1 + np.arange(n), idx] += _STEPS_C[idx]
+    dd[1 + n + np.arange(n), idx] -= _STEPS_C[idx]
+    return dd
+
+
+def _central_jac(r: F64, idx: NDArray[np.intp]) -> F64:
+    """``(N, n)`` central-difference Jacobian from residuals at :func:`_central_deltas`."""
+    n = idx.size
+    return np.asarray(((r[1:1 + n] - r[1 + n:1 + 2 * n]) / (2.0 * _STEPS_C[idx][:, None])).T,
+                      np.float64)
+
+
 def _sandwich_terms(stages: Sequence[_PoseStage], res: Sequence[F64]) -> tuple[F64, F64]:
-    """``(Σ J_kᵀ J_k, Σ meat_k)`` over the pings: each ping's forward-difference Jacobian
-    from its residuals ``res[k]`` at the base and the 6 stepped corrections (``_STEPS``),
-    the meat with its speckle correlation (:func:`~sonoptic.calibration.sonar_corners.
-    _hac`, lags 2 x 3 cells as the detector)."""
+    """``(Σ J_kᵀ J_k, Σ meat_k)`` over the pings: each ping's central-difference Jacobian
+    from its residuals ``res[k]`` at :func:`_central_deltas` of all six components, the
+    meat with its speckle correlation (:func:`~sonoptic.calibration.sonar_corners._hac`,
+    lags 2 x 3 cells as the detector)."""
     hm = np.zeros((6, 6))
     mid = np.zeros((6, 6))
+    six = np.arange(6)
     for st, r in zip(stages, res, strict=True):
-        jk = ((r[1:] - r[0][None]) / _STEPS[:, None]).T
+        jk = _central_jac(r, six)
         hm += jk.T @ jk
         mid += _sc._hac(jk, r[0], (st.nr, st.nb), (2, 3))
     return hm, mid
@@ -296,6 +484,7 @@ def fit_footprint_correction(
     yaw_sigma_rad: float | None = None,
     yaw_ratio: float = 5.0,
     recentre: int = 0,
+    relative: bool = True,
 ) -> FootprintCorrection:
     """Fit a rigid correction of the sonar-frame plate poses to the pings' footprints.
 
@@ -361,7 +550,7 @@ def fit_footprint_correction(
 
     corr = _fit_once(frames, poses, phantom=phantom, tilt_deg=tilt_deg, free=free,
                      max_nfev=max_nfev, scan_m=scan_m, speckle_weights=speckle_weights,
-                     yaw_sigma_rad=yaw_sigma_rad, yaw_ratio=yaw_ratio)
+                     yaw_sigma_rad=yaw_sigma_rad, yaw_ratio=yaw_ratio, relative=relative)
     q_tot = Rotation.from_rotvec(corr.params[:3]).as_matrix()
     t_tot = corr.params[3:].copy()
     n_eval = corr.n_eval
@@ -376,7 +565,8 @@ def fit_footprint_correction(
                   q_tot @ np.asarray(t, np.float64).reshape(-1) + t_tot) for r, t in poses]
         last = _fit_once(frames, moved, phantom=phantom, tilt_deg=tilt_deg,
                          free=[bool(f) for f in corr.free],
-                         max_nfev=max_nfev, scan_m=scan_m, speckle_weights=speckle_weights)
+                         max_nfev=max_nfev, scan_m=scan_m, speckle_weights=speckle_weights,
+                         relative=relative)
         q2 = Rotation.from_rotvec(last.params[:3]).as_matrix()
         q_tot = q2 @ q_tot
         t_tot = q2 @ t_tot + last.params[3:]
@@ -408,6 +598,7 @@ def _fit_once(
     speckle_weights: bool = True,
     yaw_sigma_rad: float | None = None,
     yaw_ratio: float = 5.0,
+    relative: bool = True,
 ) -> FootprintCorrection:
     """One fit of :func:`fit_footprint_correction` (its parameters but ``recentre``):
     every ping's stage -- window, cells, noise and speckle weights -- built at ``poses``."""
@@ -433,21 +624,20 @@ def _fit_once(
                     np.all(np.isfinite(rot)) and np.all(np.isfinite(t))):
                 raise CalibrationError(f"poses[{k}]: expected a finite (3, 3) rotation and "
                                        f"a (3,) translation, got shapes {rot.shape}, {t.shape}")
-            st = _pose_stage(frame, model, rot, t, tilt_deg, size_m)
+            st = _pose_stage(frame, model, rot, t, tilt_deg, size_m, relative)
             if st is None:
                 continue
             e = st.resid_rows(_rows(rot, t, np.zeros((1, 6))))[0]
-            s2 = float(e @ e) / max(1, e.size - 8)
+            s2 = float(e @ e) / max(1.0, st.n_eff - 8)
             if s2 <= 0:
                 continue
             w = 1.0 / math.sqrt(s2)
             if speckle_weights:
                 # the ping's speckle correlation: how much its residuals' correlation
                 # inflates the variance of the translation against independent noise
-                dd = np.zeros((4, 6))
-                dd[1 + np.arange(3), 3 + np.arange(3)] = _STEPS[3:]
-                r4 = st.resid_rows(_rows(rot, t, dd))
-                jk = ((r4[1:] - r4[0][None]) / _STEPS[3:, None]).T
+                tr3 = np.arange(3, 6)
+                r4 = st.resid_rows(_rows(rot, t, _central_deltas(np.zeros(6), tr3)))
+                jk = _central_jac(r4, tr3)
                 hk = np.diag(jk.T @ jk) * s2
                 mk = np.diag(_sc._hac(jk, r4[0], (st.nr, st.nb), (2, 3)))
                 ok = hk > 0
@@ -480,9 +670,9 @@ def _fit_once(
         if yaw_sigma_rad is not None and not fr[2]:
             # fit the rotation about the sonar's z axis too when the footprints hold it
             # clearly better than the given sigma (sandwich at the scan's best start)
-            d0 = np.zeros((7, 6))
-            d0[:, 5] = z0
-            d0[1 + np.arange(6), np.arange(6)] += _STEPS
+            base0 = np.zeros(6)
+            base0[5] = z0
+            d0 = _central_deltas(base0, np.arange(6))
             with_rz = fr.copy()
             with_rz[2] = True
             hm0, mid0 = _sandwich_terms([q[0] for q in stages], many(d0))
@@ -494,33 +684,26 @@ def _fit_once(
         theta0 = np.zeros(int(fr.sum()))
         if fr[5]:
             theta0[int(fr[:5].sum())] = z0
-        cache: dict[bytes, tuple[F64, F64]] = {}
+        idx_free = np.nonzero(fr)[0]
+        h_free = _STEPS_C[idx_free]
 
-        def fj(theta: F64) -> tuple[F64, F64]:
-            key = np.asarray(theta, np.float64).tobytes()
-            hit = cache.get(key)
-            if hit is not None:
-                return hit
+        def fun(theta: F64) -> F64:
+            # the residuals alone: a step the trust region rejects costs one evaluation
             base = full(np.asarray(theta, np.float64))
-            idx = np.nonzero(fr)[0]
-            dd = np.repeat(base[None], 1 + idx.size, axis=0)
-            dd[1 + np.arange(idx.size), idx] += _STEPS[idx]
-            res = many(dd)
-            f = np.concatenate([r[0] for r in res])
-            jac = np.concatenate([((r[1:] - r[0][None]) / _STEPS[idx][:, None]).T for r in res])
-            cache.clear()
-            cache[key] = (f, jac)
-            return f, jac
+            return np.concatenate([r[0] for r in many(base[None])])
 
-        sol = least_squares(lambda th: fj(th)[0], theta0, lambda th: fj(th)[1], method="trf",
+        def jac(theta: F64) -> F64:
+            n = idx_free.size
+            res = many(_central_deltas(full(np.asarray(theta, np.float64)), idx_free)[1:])
+            return np.concatenate([((r[:n] - r[n:]) / (2.0 * h_free[:, None])).T for r in res])
+
+        sol = least_squares(fun, theta0, jac, method="trf",
                             x_scale=np.where(np.nonzero(fr)[0] < 3, 1e-3, 1e-2),
-                            max_nfev=max_nfev, ftol=1e-7, xtol=1e-4)
+                            max_nfev=max_nfev, ftol=_FTOL, xtol=_XTOL, gtol=_GTOL)
         theta = np.asarray(sol.x, np.float64)
         d_hat = full(theta)
         # sandwich at the solution, all six columns (held ones for the lever)
-        dd = np.repeat(d_hat[None], 7, axis=0)
-        dd[1 + np.arange(6), np.arange(6)] += _STEPS
-        res = many(dd)
+        res = many(_central_deltas(d_hat, np.arange(6)))
         hm, mid = _sandwich_terms([q[0] for q in stages], res)
         cost = 0.5 * float(sum(float(r[0] @ r[0]) for r in res))
     hi = np.linalg.pinv(hm[np.ix_(fr, fr)])
