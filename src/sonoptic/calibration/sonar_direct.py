@@ -550,7 +550,7 @@ def fit_footprint_correction(
 
     corr = _fit_once(frames, poses, phantom=phantom, tilt_deg=tilt_deg, free=free,
                      max_nfev=max_nfev, scan_m=scan_m, speckle_weights=speckle_weights,
-                     yaw_sigma_rad=yaw_sigma_rad, yaw_ratio=yaw_ratio, relative=relative)
+                     yaw_sigma_rad=yaw_sigma_rad, yaw_ratio=yaw_ratio, relative=False)
     q_tot = Rotation.from_rotvec(corr.params[:3]).as_matrix()
     t_tot = corr.params[3:].copy()
     n_eval = corr.n_eval
