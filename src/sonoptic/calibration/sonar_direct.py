@@ -26,7 +26,8 @@ References
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -439,6 +440,23 @@ def _pose_stage(frame: SonarFrame, model: TargetModel, rot: F64, t: F64,
     return st
 
 
+@contextmanager
+def _one_cv2_thread() -> Iterator[None]:
+    """OpenCV on one thread while the fit runs (its blurs and filters on the small
+    stages): beside another process of the same kind, the first fit of the 27 pings
+    of article seed 6 ended 1.5 mm / 0.006 deg from the same fit on an idle machine
+    (and the re-centred chain 1 cm away, at a variance exponent of 1.25); with one
+    thread it ended at the same place under the same load."""
+    import cv2
+
+    n = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(n)
+
+
 def _central_deltas(base: F64, idx: NDArray[np.intp]) -> F64:
     """Corrections ``(1 + 2 n, 6)``: ``base``, then ``base`` stepped by ``+_STEPS_C`` and
     by ``-_STEPS_C`` in each component of ``idx``."""
@@ -519,17 +537,29 @@ def fit_footprint_correction(
         gains ``rz``). The footprints' yaw is about as uncertain as a good solve's
         (0.08-0.09 deg on the 28 article poses), so only a weak solve gains. None:
         ``free`` as given.
-
     recentre : int
         Up to this many refits with the footprint windows, cells and weights rebuilt
         at the corrected poses (stopping when a refit moves the plates by < 1 mm and
         the rotation by < 0.005 deg); the result is the composed correction, its
         covariance the last fit's plus the re-centred fits' scatter
         (:attr:`FootprintCorrection.stage_covariance`), its lever the last fit's. Each
-        ping's stage (window around the predicted footprint, noise and speckle weights)
-        is built at the starting poses, which anchors one fit to its start: on 12
-        simulated pings a start 0.3 deg off in yaw came back to +0.36 / -0.15 deg
-        (speckle weights) and to +0.07 / +0.01 deg after 3 re-centrings (noise weights).
+        ping's stage (its smooth window around the predicted footprint, noise and
+        speckle weights, with ``relative`` the power weights) is built at the fit's
+        starting poses, which anchors one fit to its start; the re-centred fits end at
+        the poses whose own stages they would refit to themselves (an iteratively
+        reweighted fit). Every stage is a continuous function of its poses (smooth
+        window edges on the frame's fixed cell lattice, central differences over
+        ~1 mm, a tight solve), so is the result: plate poses 1e-7 m apart give the same
+        correction to ~0.02 mm (they moved the composed result by 0.2-0.4 mm before).
+    relative : bool
+        In the re-centred fits (whose reference is a fitted pose), weight each cell's
+        residual by the model's predicted power there to the power
+        ``-_VARIANCE_EXPONENT / 2`` (:meth:`_PoseStage.set_relative`): the amplitude
+        residuals' variance grows with the echo's power (speckle, and the model's
+        mismatch at the brightest echoes), and weighting by it shrinks the translation's
+        and the yaw's speckle-correlated sandwich (the honest sigma of any weighting) by
+        6-15 % on the article poses. The first fit keeps constant weights (its
+        reference, the given poses, may be centimetres off).
 
     Returns
     -------
@@ -612,7 +642,7 @@ def _fit_once(
         raise CalibrationError(f"free: expected 6 flags with at least one set, got {free!r}")
     model = _sc._as_model(phantom)
     size_m = float(model.breaks_u[-1] - model.breaks_u[0])
-    with one_blas_thread():
+    with one_blas_thread(), _one_cv2_thread():
         stages: list[tuple[_PoseStage, F64, F64, float]] = []
         for k, (frame, pose) in enumerate(zip(frames, poses, strict=True)):
             if not isinstance(frame, SonarFrame):
