@@ -57,8 +57,8 @@ def test_refinement_is_continuous_in_the_plate_poses(start):
     correction to < 0.1 mm and 0.002 deg (measured 0.021 mm / 0.00025 deg). Before,
     each fit's integer windows, its forward differences over 0.1 mm of a float32 model
     (speckle weights moved by up to 4 %) and its loose stop (ftol 1e-7) put these
-    starts 1.29 mm / 0.014 deg apart (0.4 mm / 0.005 deg on the 28 pings of article
-    seed 0)."""
+    starts 1.29 mm / 0.014 deg apart (1.5 / 3.1 mm in tx / tz and 0.012 deg on the 28
+    pings of article seed 0)."""
     frames, plates = start
     rng = np.random.default_rng(7)
     moved = [(r, t + rng.normal(0.0, 1e-7, 3)) for r, t in plates]
