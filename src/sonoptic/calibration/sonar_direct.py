@@ -68,7 +68,8 @@ INFLATION = _sc._POSE_INFLATION
 #: into a forward difference over 0.1 mm (the steps before): a ping's speckle ratio moved
 #: by up to 4 % under a 1e-7 m change of its pose (0.2 % with these steps), and the
 #: solve's steps were rejected from ~3 mm before the minimum on (its gradient 15x this
-#: solve's at the end), so that starts 1e-7 apart ended 1.7 mm apart (0.1 mm now).
+#: solve's at the end): with the smooth windows but those steps, one fit from starts
+#: 1e-7 m apart ended 1.7 mm apart (0.1 mm with these).
 _STEPS_C = np.array([2e-4, 2e-4, 2e-4, 1e-3, 1e-3, 1e-3])
 #: Tolerances of the solve: tight, so that it ends at the cost's minimum, not at a
 #: start-dependent point of the flat yaw -- tx valley.
