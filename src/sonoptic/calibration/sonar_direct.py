@@ -92,6 +92,15 @@ _FOOTPRINT_FRAC = 0.02
 #: amplitude residual's variance over the power grows 2-4x from the window's dimmest to
 #: its brightest 5 % of cells: speckle plus the model's mismatch at the bright echoes).
 _VARIANCE_EXPONENT = 2.0
+#: Floor of the relative weights' power, as a fraction of its taper-weighted mean: the
+#: variance's floor (receiver noise, background) where the model predicts little echo.
+#: On the article pings the background stands at ~0.5 of the mean, so the floor hardly
+#: binds (seeds 0, 6: the estimates move by <= 0.5 mm); on noise-free renders (no floor
+#: in the data) the weights of the empty cells grew without bound and the model's
+#: mismatch there put tz +3.5 cm off at the true plate poses (+0.55 cm with a floor of
+#: 0.25, +0.23 cm with 0.5, +0.01 with 1.0 -- which moved seed 0 by 0.25 cm; constant
+#: weights: -0.03 cm).
+_POWER_FLOOR = 0.5
 
 
 class _PoseStage(_sc._Stage):
@@ -144,7 +153,8 @@ class _PoseStage(_sc._Stage):
         per cell at the reference pose (fixed while the fit runs)."""
         pw = np.maximum(np.asarray(power, np.float64).reshape(-1), 1e-12)
         t = self.taper if self.taper is not None else np.ones(pw.size)
-        v = (pw / float(np.sum(t * pw) / np.sum(t))) ** _VARIANCE_EXPONENT
+        pw = pw / float(np.sum(t * pw) / np.sum(t))
+        v = np.maximum(pw, _POWER_FLOOR) ** _VARIANCE_EXPONENT
         self._rel = 1.0 / np.sqrt(v)
 
     _rel: F64 | None = None
