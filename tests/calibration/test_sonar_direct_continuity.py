@@ -123,3 +123,22 @@ def test_relative_weights_shrink_the_honest_sigma(start):
     s_const = np.sqrt(np.diag(const.sandwich(FREE)))
     assert s_rel[3] < 0.97 * s_const[3], (s_rel, s_const)
     assert s_rel[0] < s_const[0], (s_rel, s_const)
+
+
+def test_relative_weights_are_unbiased_on_clean_pings():
+    """Noise-free pings (no speckle, no receiver noise) at the true plate poses: the
+    re-centred fit with the power-relative weights stays near the truth (measured tz
+    +0.36 cm, tx -0.07 cm, yaw -0.008 deg on these 12 pings; constant weights +0.04 cm).
+    Without the weights' power floor
+    (:data:`~sonoptic.calibration.sonar_direct._POWER_FLOOR`) the empty cells' weights
+    grow without bound and the model's mismatch there pulls tz +2.2 cm off here
+    (+3.5 cm on the 28 article poses)."""
+    scene = Scene()
+    poses = [PhantomPose(depth_m=2.0 + 0.2 * (i % 2), distance_m=4.5 + 0.5 * (i // 4),
+                         rotation_deg=(-30.0, -15.0, 15.0, 30.0)[i % 4]) for i in range(12)]
+    sims = [simulate_pose(scene, p, index=i, seed=3, camera_size=(160, 90), noise=False)
+            for i, p in enumerate(poses)]
+    corr = fit_footprint_correction([s.sonar for s in sims], [_truth_pose(s) for s in sims],
+                                    phantom=Phantom(), free=FREE, recentre=3)
+    assert np.all(np.abs(corr.params[3:]) < 0.006), corr.params
+    assert abs(math.degrees(corr.params[2])) < 0.06, corr.params
