@@ -88,9 +88,13 @@ _RAMP_B_BW = 1.0
 #: (the detector's ``footprint_box``), its edges interpolated between cells.
 _FOOTPRINT_FRAC = 0.02
 #: Exponent of the residuals' variance in the predicted power (``relative=True``):
-#: var ~ power ** 2, measured on the residuals at the true plate poses of seed 0 (the
-#: amplitude residual's variance over the power grows 2-4x from the window's dimmest to
-#: its brightest 5 % of cells: speckle plus the model's mismatch at the bright echoes).
+#: var ~ power ** 2. At the true plate poses of seed 0 the amplitude residual's variance
+#: over the power grows 2-4x from the window's dimmest half to its brightest 5 % of
+#: cells (speckle, plus the model's mismatch at the bright echoes). Chosen by the
+#: speckle-correlated sandwich of tz at the true plates of seeds 0, 2, 4, 6: 0.94-1.03 cm
+#: with constant weights, 0.89-0.95 at 1, 0.83-0.93 at 2, 0.82-0.95 at 3. A Gaussian
+#: pseudo-likelihood of the variance function prefers ~1.25, which left seed 0's
+#: estimate at 1.72 cm (1.43 at 2).
 _VARIANCE_EXPONENT = 2.0
 #: Floor of the relative weights' power, as a fraction of its taper-weighted mean: the
 #: variance's floor (receiver noise, background) where the model predicts little echo.
