@@ -565,7 +565,8 @@ def fit_footprint_correction(
         reweighted fit). Every stage is a continuous function of its poses (smooth
         window edges on the frame's fixed cell lattice, central differences over
         ~1 mm, a tight solve), so is the result: plate poses 1e-7 m apart give the same
-        correction to ~0.02 mm (they moved the composed result by 0.2-0.4 mm before).
+        correction to 0.01-0.05 mm on the 28 article pings (1.5 / 3.1 mm in tx / tz on
+        seed 0 before).
     relative : bool
         In the re-centred fits (whose reference is a fitted pose), weight each cell's
         residual by the model's predicted power there to the power
