@@ -250,7 +250,8 @@ def test_the_simulated_sonar_pane_has_its_cnr(engine: Engine) -> None:
 
 
 def test_snapshot_writes_every_pane_and_the_metrics(engine: Engine) -> None:
-    _wait(lambda: "sonar" in engine.metrics, "metrics")
+    # the metrics of each sensor arrive on their own thread: wait for both it checks
+    _wait(lambda: "sonar" in engine.metrics and "camera1" in engine.metrics, "metrics")
     reply = _ok(engine, {"cmd": "snapshot", "name": "snap_a"})
     folder = engine.output_dir / "snap_a"
     assert sorted(reply["files"]) == sorted([f"{p}.png" for p in PANES] + ["metrics.json"])
