@@ -26,15 +26,14 @@ References
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from sonoptic.calibration import sonar_corners as _sc
-from sonoptic.calibration._threads import one_blas_thread
+from sonoptic.calibration._threads import one_blas_thread, one_cv2_thread
 from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
@@ -455,23 +454,6 @@ def _pose_stage(frame: SonarFrame, model: TargetModel, rot: F64, t: F64,
     return st
 
 
-@contextmanager
-def _one_cv2_thread() -> Iterator[None]:
-    """OpenCV on one thread while the fit runs (its blurs and filters on the small
-    stages): beside another process of the same kind, the first fit of the 27 pings
-    of article seed 6 ended 1.5 mm / 0.006 deg from the same fit on an idle machine
-    (and the re-centred chain 1 cm away, at a variance exponent of 1.25); with one
-    thread it ended at the same place under the same load."""
-    import cv2
-
-    n = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(n)
-
-
 def _central_deltas(base: F64, idx: NDArray[np.intp]) -> F64:
     """Corrections ``(1 + 2 n, 6)``: ``base``, then ``base`` stepped by ``+_STEPS_C`` and
     by ``-_STEPS_C`` in each component of ``idx``."""
@@ -658,7 +640,12 @@ def _fit_once(
         raise CalibrationError(f"free: expected 6 flags with at least one set, got {free!r}")
     model = _sc._as_model(phantom)
     size_m = float(model.breaks_u[-1] - model.breaks_u[0])
-    with one_blas_thread(), _one_cv2_thread():
+    # OpenCV on one thread while the fit runs (its blurs and filters on the small
+    # stages): beside another process of the same kind, the first fit of the 27 pings
+    # of article seed 6 ended 1.5 mm / 0.006 deg from the same fit on an idle machine
+    # (the re-centred chain 1 cm away, at a variance exponent of 1.25); with one
+    # thread it ended at the same place under the same load
+    with one_blas_thread(), one_cv2_thread():
         stages: list[tuple[_PoseStage, F64, F64, float]] = []
         for k, (frame, pose) in enumerate(zip(frames, poses, strict=True)):
             if not isinstance(frame, SonarFrame):
