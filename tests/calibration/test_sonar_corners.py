@@ -288,3 +288,50 @@ def test_calibration_rechecks_a_wrong_sonar_fit(small_dataset):
         # (measured: 0.4 cm -- the seeded corners of that ping are not the blind ones --
         # against 4.3 cm with the wrong corners kept)
         assert np.linalg.norm(b - a) < 0.01 and np.linalg.norm(c - a) > 0.025, (a, b, c)
+
+
+def test_a_recheck_that_leaves_too_few_views_keeps_the_first_solve(small_dataset, tmp_path,
+                                                                    monkeypatch):
+    """When the camera-informed check leaves out so many sonar views that the minimums of
+    a calibration no longer hold, the second solve is not run: the first solve stands,
+    the summary says why (``sonar.recheck.second_solve``) and a warning names the views
+    left out -- the calibration does not die after a first solve that succeeded."""
+    import dataclasses
+    import math
+
+    from sonoptic.calibration import pipeline as pl
+    from sonoptic.calibration.model import SonarCalibration
+    from sonoptic.calibration.truth import load_manifest, rig_calibration_from_truth
+
+    from .conftest import truth_points
+
+    manifest, _ = load_manifest(small_dataset)
+    pts = truth_points(manifest, tmp_path / "p.csv", seed=2)
+    views, manifest, phantom, sizes = pl.load_dataset_views(small_dataset, points=pts,
+                                                            detect=False)
+    truth = rig_calibration_from_truth(manifest)
+    s = manifest["scene"]["rig"]["sonar"]
+    sonar = SonarCalibration(name=s["name"], n_beams=s["n_beams"],
+                             fov_rad=math.radians(s["fov_deg"]),
+                             vertical_aperture_rad=math.radians(s["vertical_aperture_deg"]))
+    keep = next(v.index for v in views if v.sonar is not None)
+
+    def leave_out_all_but_one(vs, ph, model, phantom_, recover):
+        out = [v if v.sonar is None or v.index == keep else dataclasses.replace(v, sonar=None)
+               for v in vs]
+        gone = [v.index for v in vs if v.sonar is not None and v.index != keep]
+        return out, {"replaced": [], "excluded": gone, "recovered": [], "z": {}}
+
+    def run():
+        return pl.calibrate_observations(views, phantom, sizes, sonar=sonar, truth=truth,
+                                         footprint_refine=False).to_json()
+
+    first = run()
+    monkeypatch.setattr(pl, "_recheck_sonar", leave_out_all_but_one)
+    with pytest.warns(UserWarning, match="left out"):
+        got = run()
+    assert got["sonar"]["recheck"]["second_solve"].startswith("not used (only 1 view(s)")
+    assert any("first solve stands" in w for w in got["warnings"])
+    for cam in ("camera1", "camera2"):
+        assert got["camera_to_sonar"][cam]["translation_m"] == pytest.approx(
+            first["camera_to_sonar"][cam]["translation_m"], abs=1e-9)

@@ -1520,7 +1520,9 @@ _STRAIGHT_ABOVE = 12.0
 #: view ran away to the ``_MAX_BLUR_PX`` clamp (40 px for a true 16-20 px at 4-4.5 m)
 #: and then fixed the frame band's and the multi-edge profiles' blur and the next pass's
 #: start. A pass median above this factor times the blur it started from (the blur
-#: probe's, single edges in windows as wide as the plates allow) is not used.
+#: probe's for the first pass -- single edges in windows as wide as the plates allow --
+#: the previous pass's after it) is not used, nor one from fewer than 5 good single
+#: edges: such a pass keeps the blur it started from (a measured value, not a guess).
 _LIT_BLUR_RUNAWAY = 1.5
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis

@@ -56,7 +56,7 @@ import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -76,6 +76,10 @@ from sonoptic.calibration.model import (
 )
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
+
+if TYPE_CHECKING:
+    from sonoptic.calibration.sonar_direct import FootprintCorrection
+    from sonoptic.sonar.frame import SonarFrame
 
 __all__ = ["CalibrationResult", "CameraView", "SonarView", "View", "calibrate_dataset",
            "calibrate_observations", "load_dataset_views"]
@@ -160,7 +164,7 @@ class View:
     cameras: dict[str, CameraView] = field(default_factory=dict)
     sonar: SonarView | None = None
     truth: dict[str, Any] | None = None
-    sonar_ping: Any = None
+    sonar_ping: SonarFrame | None = None
 
 
 @dataclass
@@ -1270,6 +1274,18 @@ def _corner_z(sv: SonarView, pose: tuple[F64, F64], model: TargetModel) -> float
     return float(np.sqrt(np.mean(z ** 2))) if z.size else 0.0
 
 
+def _second_solve_unfit(views: Sequence[View]) -> str | None:
+    """Why the re-checked views cannot be calibrated again (the minimums the first solve
+    was held to), or None."""
+    son = [v for v in views if v.sonar is not None and len(v.sonar.ids) >= 3]
+    if len(son) < 2:
+        return f"only {len(son)} view(s) with sonar corners, at least 2 needed"
+    n_corr = sum(len(v.sonar.ids) for v in son if v.sonar is not None)
+    if n_corr < 6:
+        return f"only {n_corr} sonar correspondences, at least 6 needed"
+    return None
+
+
 def _recheck_sonar(views: list[View], ph: Mapping[int, tuple[F64, F64]], model: TargetModel,
                    phantom: Phantom, recover: bool = False
                    ) -> tuple[list[View], dict[str, Any]]:
@@ -1395,7 +1411,7 @@ def _rotvec_jacobian(ext: Extrinsics) -> F64:
     return j
 
 
-def _pitch_sigmas(corr: Any, c_rot: Mapping[str, F64]) -> tuple[float, float]:
+def _pitch_sigmas(corr: FootprintCorrection, c_rot: Mapping[str, F64]) -> tuple[float, float]:
     """``(solve, footprints)`` standard deviations of the rotation about the sonar's x
     axis: the solve's largest over the cameras (rotation-vector covariance ``c_rot``), the
     footprints' from the fit ``corr``'s sandwich terms with ``rx`` fitted beside its free
@@ -1406,30 +1422,36 @@ def _pitch_sigmas(corr: Any, c_rot: Mapping[str, F64]) -> tuple[float, float]:
         return sd_solve, math.inf
     fr = np.asarray(corr.free, bool).copy()
     fr[0] = True
-    var = float(corr.sandwich(fr)[0, 0])
+    var = float(corr.sandwich([bool(f) for f in fr])[0, 0])
     return sd_solve, math.sqrt(var) if var > 0 else math.inf
 
 
-def _refit_pitch(corr: Any, frames: Sequence[Any], plates: Sequence[tuple[F64, F64]],
-                 phantom: Phantom, c_rot: Mapping[str, F64]
-                 ) -> tuple[Any, dict[str, float]]:
+def _refit_pitch(corr: FootprintCorrection, frames: Sequence[SonarFrame],
+                 plates: Sequence[tuple[F64, F64]], phantom: Phantom, c_rot: Mapping[str, F64]
+                 ) -> tuple[FootprintCorrection, dict[str, Any]]:
     """The footprint correction ``corr`` refitted with the rotation about the sonar's x
     axis free too (re-centred, :data:`FOOTPRINT_RECENTRE`) when the solve's sigma of it
     exceeds :data:`PITCH_REFIT_RATIO` times the footprints' (:func:`_pitch_sigmas`);
     otherwise ``corr``; with the two sigmas (deg) for the summary. The refit starts from
     the solve's plate poses again, so its covariance and stage scatter are those of one
-    chain of fits."""
+    chain of fits. When that refit fails, ``corr`` stands (``info["refit_failed"]``
+    says why): the yaw and translation fit it refines had succeeded."""
     from sonoptic.calibration.sonar_direct import fit_footprint_correction
 
     sd_solve, sd_fp = _pitch_sigmas(corr, c_rot)
-    info = {"solve": math.degrees(sd_solve), "footprints": math.degrees(sd_fp)}
+    info: dict[str, Any] = {"solve": math.degrees(sd_solve),
+                            "footprints": math.degrees(sd_fp) if math.isfinite(sd_fp) else None}
     if corr.free[0] or not sd_solve > PITCH_REFIT_RATIO * sd_fp:
         return corr, info
     fr = np.asarray(corr.free, bool).copy()
     fr[0] = True
-    return fit_footprint_correction(frames, plates, phantom=phantom,
-                                    free=[bool(f) for f in fr],
-                                    recentre=FOOTPRINT_RECENTRE), info
+    try:
+        return fit_footprint_correction(frames, plates, phantom=phantom,
+                                        free=[bool(f) for f in fr],
+                                        recentre=FOOTPRINT_RECENTRE), info
+    except (CalibrationError, np.linalg.LinAlgError, ValueError) as err:
+        info["refit_failed"] = str(err)
+        return corr, info
 
 
 def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]],
@@ -1469,7 +1491,7 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
         raise CalibrationError(f"footprint_yaw: expected one of {FOOTPRINT_YAW_MODES}, "
                                f"got {yaw!r}")
     combine = yaw == "combine" and bool(c_rot)
-    pitch_sd: dict[str, float] = {}
+    pitch_sd: dict[str, Any] = {}
     try:  # the fit on the pings (a bad ping: scipy's ValueError, a singular system)
         if combine or yaw == "refit":
             corr = fit_footprint_correction(frames, plates, phantom=phantom,
@@ -1557,6 +1579,12 @@ def _footprint_refine(exts: dict[str, Extrinsics], ph: dict[int, tuple[F64, F64]
             "sigma": {names[i]: float(math.degrees(sd[k]) if i < 3 else sd[k])
                       for k, i in enumerate(free)},
             "cost_start": corr.cost_start, "cost": corr.cost, "converged": corr.converged}
+    if not corr.converged:
+        import warnings
+
+        warnings.warn("footprint refinement: its last fit stopped at its evaluation cap "
+                      "before converging (sonar.footprint_refinement.converged)",
+                      UserWarning, stacklevel=3)
     if pitch_sd:
         # the pitch rule's two sigmas (PITCH_REFIT_RATIO): the solve's, the footprints'
         info["pitch_sigma_deg"] = pitch_sd
@@ -1690,6 +1718,7 @@ def calibrate_observations(
             h_cam, _ = cv2.findHomography(np.array([uvc[i] for i in cvh.ids]), cvh.uv, 0)
             if h_cam is not None:
                 homs[c][f"{v.index:04d}_{v.name}"] = h_son @ np.linalg.inv(h_cam)
+    pre_warn: list[str] = []
     if method == "nonlinear":
         frozen = frozenset(c for c in cams if intrinsics is not None and c in intrinsics)
         with one_blas_thread():  # small products: threads only spin (see _threads)
@@ -1697,14 +1726,38 @@ def calibrate_observations(
             exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar, inits,
                                                     poses, frozen)
             if sonar_recheck:
-                views, recheck_info = _recheck_sonar(views, ph_poses, model, phantom,
-                                                     sonar_recover)
+                checked, recheck_info = _recheck_sonar(views, ph_poses, model, phantom,
+                                                       sonar_recover)
                 if (recheck_info["replaced"] or recheck_info["excluded"]
                         or recheck_info["recovered"]):
-                    # the solve again, with the doubtful pings' corners re-detected or out
-                    intr = dict(intr0)
-                    exts, ph_poses, prob = _solve_nonlinear(cams, intr, views, model, sonar,
-                                                            inits, poses, frozen)
+                    # the solve again, from scratch on the checked views (the doubtful
+                    # pings' corners re-detected or left out); when they no longer hold
+                    # a calibration, or it fails, the first solve stands
+                    err = _second_solve_unfit(checked)
+                    inits2: dict[str, Extrinsics] = {}
+                    if err is None:
+                        for c in cams:
+                            e2 = _planar_init(c, poses[c], checked, model)
+                            if e2 is not None:
+                                inits2[c] = e2
+                        if len(inits2) < len(cams):
+                            err = "fewer than 3 sonar corners in views a camera also sees"
+                    if err is None:
+                        intr2 = dict(intr0)
+                        try:
+                            exts, ph_poses, prob = _solve_nonlinear(
+                                cams, intr2, checked, model, sonar, inits2, poses, frozen)
+                            intr, views = intr2, checked
+                        except (CalibrationError, np.linalg.LinAlgError, ValueError) as exc:
+                            err = f"its solve failed: {exc}"
+                    if err is not None:
+                        recheck_info["second_solve"] = f"not used ({err})"
+                        pre_warn.append(f"sonar re-check: the checked views were not used "
+                                        f"({err}); the first solve stands")
+                    if recheck_info["excluded"]:
+                        pre_warn.append(f"sonar re-check: the sonar corners of views "
+                                        f"{recheck_info['excluded']} disagree with the cameras "
+                                        "and were left out")
             if footprint_refine:
                 refined = _footprint_refine(exts, ph_poses, views, phantom, footprint_yaw,
                                             prob.camera_given_plates)
@@ -1795,7 +1848,7 @@ def calibrate_observations(
         if truth is not None and c in truth.cameras:
             entry["error"] = _error_vs_truth(e, truth.cameras[c].camera_to_sonar)
         summary["camera_to_sonar"][c] = entry
-    warn: list[str] = []
+    warn: list[str] = list(pre_warn)
     if summary["sonar"]["found_fraction"] < 0.9:
         warn.append(f"sonar corners in only {summary['sonar']['found_fraction']:.0%} of the "
                     "views: give hand-picked sonar points (--points) for an accurate result")

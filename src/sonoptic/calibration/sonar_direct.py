@@ -406,8 +406,8 @@ def _pose_stage(frame: SonarFrame, model: TargetModel, rot: F64, t: F64,
     pts = np.array([t + u * rot[:, 0] + v * rot[:, 1] for u in us for v in vs])
     brg = np.arctan2(pts[:, 0], pts[:, 1])
     rel = -t
-    uc = float(np.clip(rel @ rot[:, 0] + 0.0, us[0], us[1]))
-    vc = float(np.clip(rel @ rot[:, 1] + 0.0, vs[0], vs[1]))
+    uc = float(np.clip(rel @ rot[:, 0], us[0], us[1]))
+    vc = float(np.clip(rel @ rot[:, 1], vs[0], vs[1]))
     r_near = float(np.linalg.norm(t + uc * rot[:, 0] + vc * rot[:, 1]))
     r_far = float(np.max(np.linalg.norm(pts, axis=1)))
     pad_r = _MARGIN_R_M + _RAMP_R_M + 0.1
@@ -493,7 +493,7 @@ def fit_footprint_correction(
     phantom: Phantom | TargetModel | None = None,
     tilt_deg: float | None = None,
     free: Sequence[bool] = DEFAULT_FREE,
-    max_nfev: int = 40,
+    max_nfev: int = 100,
     scan_m: float = 0.08,
     speckle_weights: bool = True,
     yaw_sigma_rad: float | None = None,
@@ -519,7 +519,8 @@ def fit_footprint_correction(
     free : sequence of 6 bool
         Which of ``(rx, ry, rz, tx, ty, tz)`` to fit (default :data:`DEFAULT_FREE`).
     max_nfev : int
-        Iterations of the least-squares solve.
+        Residual evaluations of each least-squares solve (a rejected trial step costs
+        one; the 28 article pings' fits take 23-36 at the solve's tight tolerances).
     scan_m : float
         Half-width of the initial scan of ``tz`` (steps of 2 cm).
     speckle_weights : bool
@@ -537,18 +538,21 @@ def fit_footprint_correction(
     recentre : int
         Up to this many refits with the footprint windows, cells and weights rebuilt
         at the corrected poses (stopping when a refit moves the plates by < 1 mm and
-        the rotation by < 0.005 deg); the result is the composed correction, its
-        covariance the last fit's plus the re-centred fits' scatter
-        (:attr:`FootprintCorrection.stage_covariance`), its lever the last fit's. Each
+        the rotation by < 0.005 deg; with ``relative`` the first refit always runs);
+        the result is the composed correction, its covariance the last fit's plus the
+        scatter of all the fits' results (:attr:`FootprintCorrection.stage_covariance`;
+        with ``relative`` it holds the change from the first fit's constant weights to
+        the power weights too, a conservative share), its lever the last fit's. Each
         ping's stage (its smooth window around the predicted footprint, noise and
         speckle weights, with ``relative`` the power weights) is built at the fit's
         starting poses, which anchors one fit to its start; the re-centred fits end at
         the poses whose own stages they would refit to themselves (an iteratively
         reweighted fit). Every stage is a continuous function of its poses (smooth
         window edges on the frame's fixed cell lattice, central differences over
-        ~1 mm, a tight solve), so is the result: plate poses 1e-7 m apart give the same
-        correction to 0.01-0.05 mm on the 28 article pings (1.5 / 3.1 mm in tx / tz on
-        seed 0 before).
+        ~1 mm, a tight solve), and so is each fit; the re-centring's stop is a
+        threshold, but a refit that would stop it moves the result by < 1 mm: plate
+        poses 1e-7 m apart give the same correction to 0.01-0.05 mm on the 28 article
+        pings (1.5 / 3.1 mm in tx / tz on seed 0 before).
     relative : bool
         In the re-centred fits (whose reference is a fitted pose), weight each cell's
         residual by the model's predicted power there to the power
@@ -584,10 +588,13 @@ def fit_footprint_correction(
     n_eval = corr.n_eval
     last = corr
     trace = [corr.params.copy()]
-    for _ in range(max(0, int(recentre))):
+    for k in range(max(0, int(recentre))):
         step_t = float(np.linalg.norm(last.params[3:]))
         step_r = float(np.linalg.norm(last.params[:3]))
-        if step_t < 1e-3 and step_r < math.radians(0.005):
+        # with ``relative`` the first re-centred fit always runs: it is the first with
+        # the power weights, so stopping before it would switch the estimator by
+        # whether the constant-weight fit moved less than the threshold
+        if (k > 0 or not relative) and step_t < 1e-3 and step_r < math.radians(0.005):
             break
         moved = [(q_tot @ np.asarray(r, np.float64),
                   q_tot @ np.asarray(t, np.float64).reshape(-1) + t_tot) for r, t in poses]
@@ -621,7 +628,7 @@ def _fit_once(
     phantom: Phantom | TargetModel | None = None,
     tilt_deg: float | None = None,
     free: Sequence[bool] = DEFAULT_FREE,
-    max_nfev: int = 40,
+    max_nfev: int = 100,
     scan_m: float = 0.08,
     speckle_weights: bool = True,
     yaw_sigma_rad: float | None = None,
