@@ -260,3 +260,66 @@ def test_bilinear_add_is_exact_bilinear_interpolation():
                                                         atol=1e-6)
     with pytest.raises(ValueError, match="inconsistent shapes"):
         _kernels.bilinear_add(img, mx, my[:3], out)
+
+
+def test_band_kernels_normal_cdf_is_scipys_to_rounding():
+    """The band scans' piecewise-polynomial ``Phi`` (and lit-slope term) against
+    ``scipy.special.ndtr`` over the whole line, the tails, the interval joints and the
+    special values; the AVX2 loop (where it runs) gives the portable loop's values."""
+    joints = -9.0 + 0.125 * np.arange(73)
+    z = np.concatenate([np.linspace(-14.0, 14.0, 400_001), joints, -joints,
+                        np.nextafter(joints, 0), np.nextafter(joints, -20),
+                        np.random.default_rng(5).normal(0.0, 4.0, 100_000)])
+    out = np.empty_like(z)
+    _kernels.normal_cdf(z, out)
+    ref = ndtr(z)
+    assert np.abs(out - ref).max() <= 3e-16
+    tail = (z < 0) & (z > -6)
+    assert np.max(np.abs(out - ref)[tail] / ref[tail]) < 1e-11
+    lit = np.empty_like(z)
+    _kernels.normal_cdf(z, lit, lit=True)
+    ref_lit = z * ref + np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)
+    assert np.max(np.abs(lit - ref_lit) / np.maximum(1.0, np.abs(ref_lit))) <= 1e-15
+    for flag in (False, True):
+        a, b = np.empty_like(z), np.empty_like(z)
+        _kernels.normal_cdf(z, a, lit=flag)
+        _kernels.normal_cdf(z, b, lit=flag, simd=False)
+        assert np.array_equal(a, b)
+    special = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 9.5, -9.5])
+    got = np.empty_like(special)
+    _kernels.normal_cdf(special, got)
+    np.testing.assert_allclose(got, [np.nan, 1.0, 0.0, 0.5, 0.5, 1.0, 0.0], rtol=0, atol=1e-16)
+    assert got[[1, 2, 5, 6]].tolist() == [1.0, 0.0, 1.0, 0.0]
+    with pytest.raises(ValueError, match="normal_cdf: out has 3 values, z 7"):
+        _kernels.normal_cdf(special, np.empty(3))
+
+
+@pytest.mark.parametrize("lit", [False, True])
+def test_band_kernels_offsets_are_independent(lit):
+    """The scans evaluate four offsets at a time: an offset's residual is the one it has
+    when scanned alone (bit for bit), whatever the number of offsets (1..9)."""
+    rng = np.random.default_rng(6)
+    n, n_s = 5, 36
+    s = (np.floor(rng.uniform(-20, -16, n))[:, None] + np.arange(n_s)[None, :]) * 1.0
+    j_lo = rng.integers(0, 4, n).astype(np.intp)
+    j_hi = (n_s - rng.integers(0, 4, n)).astype(np.intp)
+    col = rng.uniform(size=(n, n_s, 3))
+    yy = np.einsum("nsc,nsc->n", col, col)
+    sep = rng.uniform(6, 11, n)
+    ramp = s / np.abs(s).max(axis=1, keepdims=True)
+
+    def run(u):
+        out = np.full(u.shape, np.nan)
+        if lit:
+            _kernels.band_sse_lit(s, j_lo, j_hi, col, yy, sep, u, ramp, 13.0, 0.5, 1.0, 6, out)
+        else:
+            _kernels.band_sse(s, j_lo, j_hi, col, yy, sep, u, 2.5, 0.5, 1.0, 6, out)
+        return out
+
+    for n_g in (1, 3, 4, 5, 8, 9):
+        u = np.ascontiguousarray(rng.uniform(-8, -2, (n, n_g)))
+        together = run(u)
+        assert np.isfinite(together).all()
+        for g in range(n_g):
+            alone = run(np.ascontiguousarray(u[:, g:g + 1]))
+            np.testing.assert_array_equal(together[:, g], alone[:, 0])

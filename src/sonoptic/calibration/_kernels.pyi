@@ -1,6 +1,11 @@
 import numpy as np
 from numpy.typing import NDArray
 
+def normal_cdf(
+    z: NDArray[np.float64], out: NDArray[np.float64], lit: bool = False,
+    simd: bool = True,
+) -> None: ...
+def simd_enabled() -> bool: ...
 def band_sse(
     s: NDArray[np.float64], j_lo: NDArray[np.intp], j_hi: NDArray[np.intp],
     col: NDArray[np.float64], yy: NDArray[np.float64], sep: NDArray[np.float64],
