@@ -15,6 +15,8 @@ checks the result against ``scipy.special.ndtr``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtr
@@ -27,16 +29,15 @@ def _lit(z: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(z * ndtr(z) + np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi))
 
 
-def table(f: object) -> NDArray[np.float64]:
+def table(f: Callable[[NDArray[np.float64]], NDArray[np.float64]]) -> NDArray[np.float64]:
     """Per interval the ``DEGREE + 1`` power-basis coefficients of ``f`` in ``t``."""
-    fn = f  # a callable of an array
     rows = []
     t = np.cos(np.pi * (np.arange(80) + 0.5) / 80)
     v = np.vander(t, DEGREE + 1, increasing=True)
     for i in range(N_INT):
         a = Z_MIN + WIDTH * i
         x = a + 0.5 * WIDTH * (1.0 + t)
-        y = np.asarray(fn(x))  # type: ignore[operator]
+        y = np.asarray(f(x))
         w = 1.0 / np.abs(y)
         c = np.linalg.lstsq(v * w[:, None], y * w, rcond=None)[0]
         for _ in range(3):
