@@ -328,8 +328,10 @@ def test_a_recheck_that_leaves_too_few_views_keeps_the_first_solve(small_dataset
 
     first = run()
     monkeypatch.setattr(pl, "_recheck_sonar", leave_out_all_but_one)
-    with pytest.warns(UserWarning, match="left out"):
+    with pytest.warns(UserWarning) as caught:
         got = run()
+    said = [str(w.message) for w in caught]
+    assert any("left out" in m for m in said) and any("first solve stands" in m for m in said)
     assert got["sonar"]["recheck"]["second_solve"].startswith("not used (only 1 view(s)")
     assert any("first solve stands" in w for w in got["warnings"])
     for cam in ("camera1", "camera2"):
