@@ -240,3 +240,24 @@ def test_sparse_sonar_corners_warn(small_dataset, picked):
     with pytest.warns(UserWarning, match="sonar corners in only 50%"):
         res = calibrate_observations(half, phantom, sizes)
     assert res.to_json()["warnings"]
+
+
+def test_views_detected_on_several_threads_are_those_of_one(small_dataset, monkeypatch):
+    """``load_dataset_views`` detects the views on ``DETECT_WORKERS`` threads: the same
+    corners, in the same view order, as one thread."""
+    from sonoptic.calibration import pipeline as pl
+
+    monkeypatch.setattr(pl, "DETECT_WORKERS", 1)
+    one, *_ = pl.load_dataset_views(small_dataset)
+    monkeypatch.setattr(pl, "DETECT_WORKERS", 3)
+    many, *_ = pl.load_dataset_views(small_dataset)
+    assert [v.index for v in many] == [v.index for v in one]
+    for a, b in zip(one, many, strict=True):
+        assert sorted(a.cameras) == sorted(b.cameras)
+        for cam in a.cameras:
+            assert a.cameras[cam].ids == b.cameras[cam].ids
+            np.testing.assert_array_equal(a.cameras[cam].uv, b.cameras[cam].uv)
+        assert (a.sonar is None) == (b.sonar is None)
+        if a.sonar is not None and b.sonar is not None:
+            assert a.sonar.ids == b.sonar.ids
+            np.testing.assert_array_equal(a.sonar.range_m, b.sonar.range_m)
