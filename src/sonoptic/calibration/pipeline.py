@@ -254,6 +254,14 @@ def load_dataset_views(
         sonar_src = open_npz(root / manifest["sonar_file"])
     sizes: dict[str, tuple[int, int]] = {}
     size_lock = threading.Lock()
+    # each camera's image size from its first image in view order, so that an image of
+    # another size is the one named, whichever thread reads it first
+    for cam in cam_names:
+        rel0 = next((fr.get("files", {}).get(cam) for fr in frames
+                     if fr.get("files", {}).get(cam) is not None), None)
+        if rel0 is not None:
+            img0 = _image(root / rel0)
+            sizes[cam] = (img0.shape[1], img0.shape[0])
 
     def one_view(k: int, fr: dict[str, Any], ping: SonarFrame | None) -> View:
         idx = int(fr.get("index", k))
