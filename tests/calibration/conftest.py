@@ -73,3 +73,20 @@ def other_rig_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("calib_other")
     write_dataset(out, scene, poses, seed=4, camera_size=(640, 360))
     return out
+
+
+def truth_plate_pose(fr) -> tuple[np.ndarray, np.ndarray]:
+    """The plate's pose in the sonar frame from the simulator's corner truth."""
+    pts, rows = [], []
+    for c in fr.truth["corners"]:
+        sp = c.get("sonar_polar")
+        if not sp:
+            continue
+        r, b, e = sp["range_m"], sp["bearing_rad"], sp["elevation_rad"]
+        pts.append([r * math.cos(e) * math.sin(b), r * math.cos(e) * math.cos(b),
+                    r * math.sin(e)])
+        rows.append([1.0, *c["uv"]])
+    coef, *_ = np.linalg.lstsq(np.array(rows), np.array(pts), rcond=None)
+    a = coef[1] / np.linalg.norm(coef[1])
+    b = coef[2] / np.linalg.norm(coef[2])
+    return np.c_[a, b, np.cross(a, b)], coef[0]

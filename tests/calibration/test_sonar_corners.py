@@ -170,10 +170,10 @@ def test_sonar_corners_seeded_at_the_cameras_plate_pose(pings, found):
     plate gives nothing (never a guess), a malformed pose is an error."""
     from sonoptic.calibration.model import CalibrationError
 
-    from .test_sonar_direct import _truth_pose
+    from .conftest import truth_plate_pose
 
     for fr, blind in zip(pings, found, strict=True):
-        rot, t = _truth_pose(fr)
+        rot, t = truth_plate_pose(fr)
         # a start off by 5 cm in height and 3 deg about the vertical
         q = np.asarray(__import__("cv2").Rodrigues(np.array([0.0, 0.0, np.radians(3.0)]))[0])
         res = detect_sonar_corners(fr.sonar, phantom=Phantom(), plate_pose=(q @ rot,
@@ -186,7 +186,7 @@ def test_sonar_corners_seeded_at_the_cameras_plate_pose(pings, found):
         assert res.covariance is not None and res.covariance.shape == (2 * len(res.ids),) * 2
     # 1.5 m to the side of the plate, in open water
     fr = pings[0]
-    rot, t = _truth_pose(fr)
+    rot, t = truth_plate_pose(fr)
     empty = detect_sonar_corners(fr.sonar, phantom=Phantom(),
                                  plate_pose=(rot, t + np.array([1.5, 0.0, 0.0])))
     assert not empty.found and not empty.ids
@@ -204,14 +204,14 @@ def test_pipeline_recheck_replaces_a_noise_fit(pings, found):
     from sonoptic.calibration.phantom import TargetModel
     from sonoptic.calibration.pipeline import RECHECK_Z, SonarView, View, _recheck_sonar
 
-    from .test_sonar_direct import _truth_pose
+    from .conftest import truth_plate_pose
 
     views, ph = [], {}
     for i, (fr, det) in enumerate(zip(pings, found, strict=True)):
         v = View(i, f"p{i}")
         v.sonar = SonarView.from_detection(det, fr.sonar)
         views.append(v)
-        ph[i] = _truth_pose(fr)
+        ph[i] = truth_plate_pose(fr)
     # view 0: a wrong fit; view 1 good; view 2: view 1's ping, but the cameras place the
     # plate 1.5 m to the side (open water)
     sv = views[0].sonar

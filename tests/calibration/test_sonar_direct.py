@@ -13,22 +13,7 @@ from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.sonar_direct import fit_footprint_correction
 from sonoptic.sim import Phantom, PhantomPose, Scene, simulate_pose
 
-
-def _truth_pose(fr) -> tuple[np.ndarray, np.ndarray]:
-    """The plate's pose in the sonar frame from the simulator's corner truth."""
-    pts, rows = [], []
-    for c in fr.truth["corners"]:
-        sp = c.get("sonar_polar")
-        if not sp:
-            continue
-        r, b, e = sp["range_m"], sp["bearing_rad"], sp["elevation_rad"]
-        pts.append([r * math.cos(e) * math.sin(b), r * math.cos(e) * math.cos(b),
-                    r * math.sin(e)])
-        rows.append([1.0, *c["uv"]])
-    coef, *_ = np.linalg.lstsq(np.array(rows), np.array(pts), rcond=None)
-    a = coef[1] / np.linalg.norm(coef[1])
-    b = coef[2] / np.linalg.norm(coef[2])
-    return np.c_[a, b, np.cross(a, b)], coef[0]
+from .conftest import truth_plate_pose
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +27,7 @@ def pings():
 
 def test_footprint_correction_removes_a_common_height_error(pings):
     frames = [fr.sonar for fr in pings]
-    truth = [_truth_pose(fr) for fr in pings]
+    truth = [truth_plate_pose(fr) for fr in pings]
     shift = np.array([0.01, -0.005, 0.05])  # the first solve's translation error
     poses = [(r, t + shift) for r, t in truth]
     corr = fit_footprint_correction(frames, poses, phantom=Phantom())
@@ -59,7 +44,7 @@ def test_footprint_correction_removes_a_common_height_error(pings):
 
 def test_footprint_correction_checks_its_input(pings):
     frames = [fr.sonar for fr in pings]
-    poses = [_truth_pose(fr) for fr in pings]
+    poses = [truth_plate_pose(fr) for fr in pings]
     with pytest.raises(CalibrationError, match="same number"):
         fit_footprint_correction(frames[:2], poses[:3])
     with pytest.raises(CalibrationError, match="free"):
@@ -87,7 +72,7 @@ def twelve():
         v.sonar = SonarView([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0),
                             frame=fr.sonar)
         views.append(v)
-    return views, [_truth_pose(fr) for fr in sims]
+    return views, [truth_plate_pose(fr) for fr in sims]
 
 
 def test_pipeline_footprint_refine_corrects_the_translation(twelve):
@@ -173,7 +158,7 @@ def test_rotation_prior_combines_the_yaw_by_both_covariances(pings):
     """The footprints' yaw combined with a second estimate: a precise one keeps it, a
     weak one leaves the footprints', the combined variance is below both."""
     frames = [fr.sonar for fr in pings]
-    truth = [_truth_pose(fr) for fr in pings]
+    truth = [truth_plate_pose(fr) for fr in pings]
     q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, np.radians(0.3)]))[0])
     poses = [(q @ r, q @ t) for r, t in truth]
     corr = fit_footprint_correction(frames, poses, phantom=Phantom(),

@@ -15,23 +15,9 @@ from sonoptic.calibration import sonar_direct as sd
 from sonoptic.calibration.sonar_direct import fit_footprint_correction
 from sonoptic.sim import Phantom, PhantomPose, Scene, simulate_pose
 
+from .conftest import truth_plate_pose
+
 FREE = (False, False, True, True, True, True)
-
-
-def _truth_pose(fr) -> tuple[np.ndarray, np.ndarray]:
-    pts, rows = [], []
-    for c in fr.truth["corners"]:
-        sp = c.get("sonar_polar")
-        if not sp:
-            continue
-        r, b, e = sp["range_m"], sp["bearing_rad"], sp["elevation_rad"]
-        pts.append([r * math.cos(e) * math.sin(b), r * math.cos(e) * math.cos(b),
-                    r * math.sin(e)])
-        rows.append([1.0, *c["uv"]])
-    coef, *_ = np.linalg.lstsq(np.array(rows), np.array(pts), rcond=None)
-    a = coef[1] / np.linalg.norm(coef[1])
-    b = coef[2] / np.linalg.norm(coef[2])
-    return np.c_[a, b, np.cross(a, b)], coef[0]
 
 
 def _start() -> tuple[list, list]:
@@ -43,7 +29,7 @@ def _start() -> tuple[list, list]:
     sims = [simulate_pose(scene, p, index=i, seed=3, camera_size=(160, 90))
             for i, p in enumerate(poses)]
     q = np.asarray(cv2.Rodrigues(np.array([0.0, 0.0, math.radians(0.1)]))[0])
-    plates = [(q @ r, q @ t + np.array([0.0, 0.0, 0.02])) for r, t in map(_truth_pose, sims)]
+    plates = [(q @ r, q @ t + np.array([0.0, 0.0, 0.02])) for r, t in map(truth_plate_pose, sims)]
     return [s.sonar for s in sims], plates
 
 
@@ -141,7 +127,7 @@ def test_relative_weights_are_unbiased_on_clean_pings():
                          rotation_deg=(-30.0, -15.0, 15.0, 30.0)[i % 4]) for i in range(12)]
     sims = [simulate_pose(scene, p, index=i, seed=3, camera_size=(160, 90), noise=False)
             for i, p in enumerate(poses)]
-    corr = fit_footprint_correction([s.sonar for s in sims], [_truth_pose(s) for s in sims],
+    corr = fit_footprint_correction([s.sonar for s in sims], [truth_plate_pose(s) for s in sims],
                                     phantom=Phantom(), free=FREE, recentre=3)
     assert np.all(np.abs(corr.params[3:]) < 0.006), corr.params
     assert abs(math.degrees(corr.params[2])) < 0.06, corr.params

@@ -576,6 +576,22 @@ def detect_sonar_corners(frame: SonarFrame, *, phantom: Phantom | TargetModel | 
                        sigma_scale=sigma_scale, n_candidates=n_candidates)
 
 
+def _setup(frame: SonarFrame, phantom: Phantom | TargetModel | None,
+           tilt_deg: float | None) -> tuple[TargetModel, list[str], SonarCorners, float,
+                                            _Ping | None]:
+    """What both detections start from: the target model, its sonar corner ids, the
+    "nothing found" result, the target's size (m) and the prepared ping (None when the
+    ping is too small to search)."""
+    model = _as_model(phantom)
+    all_ids = [c for c, _i, _j in model.corner_nodes(sonar=True)]
+    none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False,
+                        None)
+    size_m = float(model.breaks_u[-1] - model.breaks_u[0])
+    ping = _prepare(frame, tilt_deg)
+    small = ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16
+    return model, all_ids, none, size_m, (None if small else ping)
+
+
 def _detect_at(frame: SonarFrame, phantom: Phantom | TargetModel | None,
                plate_pose: tuple[Any, Any], *, tilt_deg: float | None, cell_m: float | None,
                max_nfev: int, sigma_scale: float) -> SonarCorners:
@@ -586,13 +602,8 @@ def _detect_at(frame: SonarFrame, phantom: Phantom | TargetModel | None,
                                                       and np.all(np.isfinite(t))):
         raise CalibrationError(f"plate_pose: expected a finite (3, 3) rotation and a (3,) "
                                f"translation, got shapes {rot.shape}, {t.shape}")
-    model = _as_model(phantom)
-    all_ids = [c for c, _i, _j in model.corner_nodes(sonar=True)]
-    none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False,
-                        None)
-    size_m = float(model.breaks_u[-1] - model.breaks_u[0])
-    ping = _prepare(frame, tilt_deg)
-    if ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16:
+    model, all_ids, none, size_m, ping = _setup(frame, phantom, tilt_deg)
+    if ping is None:
         return none
     _blobs, bg = _rough_blobs(ping, size_m, 1)
     coarse = _coarse_stage(ping, model, bg, math.atan2(float(t[0]), float(t[1])),
@@ -614,13 +625,8 @@ def _detect_at(frame: SonarFrame, phantom: Phantom | TargetModel | None,
 def _detect(frame: SonarFrame, phantom: Phantom | TargetModel | None, *,
             tilt_deg: float | None, cell_m: float | None, max_nfev: int,
             sigma_scale: float, n_candidates: int) -> SonarCorners:
-    model = _as_model(phantom)
-    all_ids = [c for c, _i, _j in model.corner_nodes(sonar=True)]
-    none = SonarCorners([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), all_ids, False,
-                        None)
-    size_m = float(model.breaks_u[-1] - model.breaks_u[0])
-    ping = _prepare(frame, tilt_deg)
-    if ping.pw.shape[0] < 16 or ping.pw.shape[1] < 16:
+    model, all_ids, none, size_m, ping = _setup(frame, phantom, tilt_deg)
+    if ping is None:
         return none
     blobs, bg = _rough_blobs(ping, size_m, max(1, n_candidates))
     # each rough echo (strongest first) seeded and scored cheaply, until one is clearly
