@@ -410,27 +410,28 @@ cdef extern from *:
                           double *ata, double *atb) nogil
 
 
-cdef inline double _chol_residual(double ata[5][5], double atb[5][3], double yy
-                                  ) noexcept nogil:
-    """``yy - sum_c |L^-1 atb_c|^2`` with ``L L^T = ata`` (lower triangle read; the
-    diagonal as given), pivots floored at 1e-300 as ``_lsq_residual``."""
-    cdef double low[5][5]
-    cdef double z[5][3]
+cdef inline double _chol_residual(double ata[7][7], double atb[7][3], double yy,
+                                  int n) noexcept nogil:
+    """``yy - sum_c |L^-1 atb_c|^2`` with ``L L^T = ata`` over the leading ``n`` (5 or 7)
+    columns (lower triangle read; the diagonal as given), pivots floored at 1e-300 as
+    ``_lsq_residual``."""
+    cdef double low[7][7]
+    cdef double z[7][3]
     cdef double v, r
     cdef int a, i, k, c
-    for a in range(5):
+    for a in range(n):
         v = ata[a][a]
         for k in range(a):
             v -= low[a][k] * low[a][k]
         v = sqrt(v if v > 1e-300 else 1e-300)
         low[a][a] = v
-        for i in range(a + 1, 5):
+        for i in range(a + 1, n):
             r = ata[i][a]
             for k in range(a):
                 r -= low[i][k] * low[a][k]
             low[i][a] = r / v
     r = yy
-    for a in range(5):
+    for a in range(n):
         for c in range(3):
             v = atb[a][c]
             for k in range(a):
@@ -510,21 +511,6 @@ def band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
         _band_sse(s, j_lo, j_hi, col, yy, sep, u, sigma, sharp, step, near, out, buf)
     finally:
         free(buf)
-
-
-cdef inline double _chol_residual5(double ata[7][7], double atb[7][3], double yy
-                                   ) noexcept nogil:
-    """:func:`_chol_residual` of the leading 5 columns of 7-column arrays (lower
-    triangle)."""
-    cdef double a5[5][5]
-    cdef double b5[5][3]
-    cdef int a, b, c
-    for a in range(5):
-        for b in range(a + 1):
-            a5[a][b] = ata[a][b]
-        for c in range(3):
-            b5[a][c] = atb[a][c]
-    return _chol_residual(a5, b5, yy)
 
 
 cdef _band_sse(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
@@ -609,38 +595,9 @@ cdef _band_sse_any(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
                             atb[a][c] = atb4[(a * 3 + c) * 4 + l]
                         ata[a][a] = ata[a][a] + 1e-7
                     if nc == 5:
-                        out[n, g0 + l] = _chol_residual5(ata, atb, yy[n])
+                        out[n, g0 + l] = _chol_residual(ata, atb, yy[n], 5)
                     else:
-                        out[n, g0 + l] = _chol_residual7(ata, atb, yy[n])
-
-
-cdef inline double _chol_residual7(double ata[7][7], double atb[7][3], double yy
-                                   ) noexcept nogil:
-    """:func:`_chol_residual` for the seven columns of the lit band model."""
-    cdef double low[7][7]
-    cdef double z[7][3]
-    cdef double v, r
-    cdef int a, i, k, c
-    for a in range(7):
-        v = ata[a][a]
-        for k in range(a):
-            v -= low[a][k] * low[a][k]
-        v = sqrt(v if v > 1e-300 else 1e-300)
-        low[a][a] = v
-        for i in range(a + 1, 7):
-            r = ata[i][a]
-            for k in range(a):
-                r -= low[i][k] * low[a][k]
-            low[i][a] = r / v
-    r = yy
-    for a in range(7):
-        for c in range(3):
-            v = atb[a][c]
-            for k in range(a):
-                v -= low[a][k] * z[k][c]
-            z[a][c] = v / low[a][a]
-            r -= z[a][c] * z[a][c]
-    return r
+                        out[n, g0 + l] = _chol_residual(ata, atb, yy[n], 7)
 
 
 def band_sse_lit(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
@@ -682,8 +639,8 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
     cdef Py_ssize_t n_l = n_s + n_g - 1
     cdef Py_ssize_t n, g, j, t, a, b, c, p, lo_t, hi_t
     cdef double d, wc
-    cdef double ata[5][5]
-    cdef double atb[5][3]
+    cdef double ata[7][7]
+    cdef double atb[7][3]
     cdef int pa[15]
     cdef int pb[15]
     p = 0
@@ -750,7 +707,7 @@ def band_lattice(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
                         ata[a][a] = ata[a][a] + 1e-7
                         for c in range(3):
                             atb[a][c] = acc[(a * 3 + c) * n_g + g]
-                    out[n, g] = _chol_residual(ata, atb, yy[n])
+                    out[n, g] = _chol_residual(ata, atb, yy[n], 5)
     finally:
         free(tab)
         free(cum)
