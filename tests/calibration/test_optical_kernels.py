@@ -26,10 +26,12 @@ def _band_image(sigma: float = 3.0, x0: float = 90.3, width: float = 9.6) -> np.
     return np.clip(img, 0, 1).astype(np.float32)
 
 
-def test_band_kernel_residuals_are_least_squares():
-    rng = np.random.default_rng(0)
-    n, n_s, n_g = 7, 30, 5
-    s = (np.floor(rng.uniform(-16, -12, n))[:, None] + np.arange(n_s)[None, :]) * 1.0
+def _random_band_problem(seed: int, n: int, n_s: int, n_g: int, *, start: float
+                         ) -> tuple[np.ndarray, ...]:
+    """Random profiles for the band kernels: sample positions (unit steps from about
+    ``start``), windows, colours, their weighted sums of squares, band widths and offsets."""
+    rng = np.random.default_rng(seed)
+    s = (np.floor(rng.uniform(start, start + 4, n))[:, None] + np.arange(n_s)[None, :]) * 1.0
     j_lo = rng.integers(0, 4, n).astype(np.intp)
     j_hi = (n_s - rng.integers(0, 4, n)).astype(np.intp)
     col = rng.uniform(size=(n, n_s, 3))
@@ -39,6 +41,19 @@ def test_band_kernel_residuals_are_least_squares():
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
     sep = rng.uniform(6, 11, n)
     u = rng.uniform(-8, -2, (n, n_g))
+    return s, j_lo, j_hi, col, yy, sep, u
+
+
+def _lsq_residual(x: np.ndarray, y: np.ndarray) -> float:
+    """Residual sum of squares of ``y`` on the columns ``x``, with the kernels' ridge of
+    1e-7 on the normal matrix."""
+    lev = np.linalg.solve(x.T @ x + 1e-7 * np.eye(x.shape[1]), x.T @ y)
+    return float((y * y).sum() - (lev * (x.T @ y)).sum())
+
+
+def test_band_kernel_residuals_are_least_squares():
+    n, n_s, n_g = 7, 30, 5
+    s, j_lo, j_hi, col, yy, sep, u = _random_band_problem(0, n, n_s, n_g, start=-16)
     sigma, sharp, near = 2.5, 0.5, 6
     out = np.empty((n, n_g))
     _kernels.band_sse(s, j_lo, j_hi, col, yy, sep, u, sigma, sharp, 1.0, near, out)
@@ -48,10 +63,7 @@ def test_band_kernel_residuals_are_least_squares():
             x = np.stack([np.ones_like(d), ndtr(d / sigma), ndtr((d - sep[i]) / sigma),
                           ndtr(d / sharp), ndtr((d - sep[i]) / sharp)], axis=1)
             y = col[i, j_lo[i]:j_hi[i]]
-            # the kernel's ridge of 1e-7 on the normal matrix
-            lev = np.linalg.solve(x.T @ x + 1e-7 * np.eye(5), x.T @ y)
-            ref = float((y * y).sum() - (lev * (x.T @ y)).sum())
-            assert out[i, g] == pytest.approx(ref, rel=1e-9, abs=1e-12)
+            assert out[i, g] == pytest.approx(_lsq_residual(x, y), rel=1e-9, abs=1e-12)
 
 
 def test_band_lattice_kernel_matches_numpy_lattice_and_exact_residuals(monkeypatch):
@@ -117,23 +129,12 @@ def test_band_fit_compiled_scan_matches_numpy_scan(monkeypatch):
     assert np.abs(np.median(off_k) - 2.3) < 0.1
 
 
-
 def test_lit_band_kernel_residuals_are_least_squares():
     """The lit band model's kernel (turbid blur: seven columns, the ramp and the
     lit-slope term z Phi(z) + phi(z) at the band's middle) against explicit least
     squares."""
-    rng = np.random.default_rng(4)
     n, n_s, n_g = 6, 40, 4
-    s = (np.floor(rng.uniform(-22, -18, n))[:, None] + np.arange(n_s)[None, :]) * 1.0
-    j_lo = rng.integers(0, 4, n).astype(np.intp)
-    j_hi = (n_s - rng.integers(0, 4, n)).astype(np.intp)
-    col = rng.uniform(size=(n, n_s, 3))
-    w = np.zeros((n, n_s))
-    for i in range(n):
-        w[i, j_lo[i]:j_hi[i]] = 1
-    yy = np.einsum("ns,nsc,nsc->n", w, col, col)
-    sep = rng.uniform(6, 11, n)
-    u = rng.uniform(-8, -2, (n, n_g))
+    s, j_lo, j_hi, col, yy, sep, u = _random_band_problem(4, n, n_s, n_g, start=-22)
     ramp = s / np.abs(s).max(axis=1, keepdims=True)
     sigma, sharp, near = 13.0, 0.5, 6
     out = np.empty((n, n_g))
@@ -147,9 +148,7 @@ def test_lit_band_kernel_residuals_are_least_squares():
                           ndtr(d / sharp), ndtr((d - sep[i]) / sharp), ramp[i, sl],
                           z * ndtr(z) + np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)], axis=1)
             y = col[i, sl]
-            lev = np.linalg.solve(x.T @ x + 1e-7 * np.eye(7), x.T @ y)
-            ref = float((y * y).sum() - (lev * (x.T @ y)).sum())
-            assert out[i, g] == pytest.approx(ref, rel=1e-8, abs=1e-11)
+            assert out[i, g] == pytest.approx(_lsq_residual(x, y), rel=1e-8, abs=1e-11)
     with pytest.raises(ValueError, match=r"band_sse_lit: inconsistent shapes.*ramp \(6, 39\)"):
         _kernels.band_sse_lit(s, j_lo, j_hi, col, yy, sep, u, np.ascontiguousarray(ramp[:, 1:]),
                               sigma, sharp, 1.0, near, out)
