@@ -1346,6 +1346,18 @@ def _recheck_sonar(views: list[View], ph: Mapping[int, tuple[F64, F64]], model: 
 
     from sonoptic.calibration.sonar_corners import detect_sonar_corners
 
+    def at_plate(frame: SonarFrame, pose: tuple[F64, F64]) -> SonarView | None:
+        """The ping re-detected seeded at the cameras' plate ``pose``, when found with
+        at least 3 corners that agree with it within RECHECK_Z; else None."""
+        try:
+            det = detect_sonar_corners(frame, phantom=phantom, plate_pose=pose)
+        except (CalibrationError, ValueError, np.linalg.LinAlgError):
+            return None
+        if not det.found or len(det.ids) < 3:
+            return None
+        cand = SonarView.from_detection(det, frame)
+        return cand if _corner_z(cand, pose, model) <= RECHECK_Z else None
+
     out: list[View] = []
     info: dict[str, Any] = {"replaced": [], "excluded": [], "recovered": [], "z": {}}
     for v in views:
@@ -1353,17 +1365,12 @@ def _recheck_sonar(views: list[View], ph: Mapping[int, tuple[F64, F64]], model: 
         ping = getattr(v, "sonar_ping", None)  # (views pickled before the field: none)
         if recover and sv is None and ping is not None and v.index in ph:
             # a ping the blind detector found no plate in: tried at the cameras' plate
-            try:
-                det = detect_sonar_corners(ping, phantom=phantom, plate_pose=ph[v.index])
-            except (CalibrationError, ValueError, np.linalg.LinAlgError):
-                det = None
-            if det is not None and det.found and len(det.ids) >= 3:
-                cand = SonarView.from_detection(det, ping)
-                if _corner_z(cand, ph[v.index], model) <= RECHECK_Z:
-                    info["recovered"].append(v.index)
-                    out.append(dataclasses.replace(v, sonar=cand, sonar_ping=None))
-                    continue
-            out.append(v)
+            cand = at_plate(ping, ph[v.index])
+            if cand is not None:
+                info["recovered"].append(v.index)
+                out.append(dataclasses.replace(v, sonar=cand, sonar_ping=None))
+            else:
+                out.append(v)
             continue
         if (sv is None or sv.frame is None or sv.in_aperture or v.index not in ph
                 or not len(sv.ids)):
@@ -1374,15 +1381,7 @@ def _recheck_sonar(views: list[View], ph: Mapping[int, tuple[F64, F64]], model: 
             out.append(v)
             continue
         info["z"][v.index] = z
-        new: SonarView | None = None
-        try:
-            det = detect_sonar_corners(sv.frame, phantom=phantom, plate_pose=ph[v.index])
-        except (CalibrationError, ValueError, np.linalg.LinAlgError):
-            det = None
-        if det is not None and det.found and len(det.ids) >= 3:
-            cand = SonarView.from_detection(det, sv.frame)
-            if _corner_z(cand, ph[v.index], model) <= RECHECK_Z:
-                new = cand
+        new = at_plate(sv.frame, ph[v.index])
         info["replaced" if new is not None else "excluded"].append(v.index)
         out.append(dataclasses.replace(v, sonar=new))
     return out, info
