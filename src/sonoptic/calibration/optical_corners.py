@@ -386,27 +386,48 @@ def _plate_points(model: TargetModel, *, per_side: int = 1, reach: float = 0.25,
 def _plate_colours(model: TargetModel, img: F32, homs: list[F64], pts: F64) -> F32:
     """The colours (H, P, 3) of :func:`_plate_samples` at the plane points ``pts`` through
     each of the homographies ``homs``, in one sampling call."""
-    offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
-    at = []
-    for hom in homs:
-        px = _apply_h(hom, pts)
-        step = _apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0]) - px
-        rad = np.linalg.norm(step, axis=1, keepdims=True)
-        at.append((px[None] + offs[:, None, :] * rad[None]).reshape(-1, 2))
-    if not at:
+    if not homs:
         return np.zeros((0, pts.shape[0], 3), np.float32)
-    samples = _sample(img, np.concatenate(at))
+    offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+    h = np.asarray(homs, dtype=np.float64)                             # (H, 3, 3)
+    # both point sets through every homography at once (the products of _apply_h)
+    p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    ph = np.empty((2, p.shape[0], 3))
+    ph[0, :, :2] = p
+    ph[1, :, :2] = p + [model.phantom.plate_size_m * 0.15, 0]
+    ph[:, :, 2] = 1.0
+    q = ph[None] @ np.swapaxes(h, 1, 2)[:, None]                       # (H, 2, P, 3)
+    uv = q[..., :2] / q[..., 2:3]
+    px = uv[:, 0]
+    rad = np.linalg.norm(uv[:, 1] - px, axis=2, keepdims=True)         # (H, P, 1)
+    at = px[:, None] + offs[None, :, None, :] * rad[:, None]           # (H, 5, P, 2)
+    samples = _sample(img, at.reshape(-1, 2))
     return np.asarray(samples.reshape(len(homs), 5, -1, 3).mean(axis=1), dtype=np.float32)
 
 
 def _outer_h(model: TargetModel, quad: F64, k: int) -> F64 | None:
     """Plane -> pixel homography taking the frame's outer corners to ``quad`` rolled by
     ``k`` (one of the four ways the outline can be the frame)."""
+    return _outer_hs(model, [quad])[0][k]
+
+
+def _outer_hs(model: TargetModel, quads: list[F64]) -> list[list[F64 | None]]:
+    """:func:`_outer_h` of every quadrilateral and roll (``cv2.findHomography`` of
+    each; its four-point fits stop about 3e-5 px short of exact, and the grid passes
+    carry that on, so no closed form replaces it)."""
     ni, nj = model.node_shape
     outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
                       model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
-    hom_raw, _ = cv2.findHomography(outer, np.roll(quad, -k, axis=0))
-    return None if hom_raw is None else np.asarray(hom_raw, dtype=np.float64)
+    rolls = [np.array([(i + k) % 4 for i in range(4)]) for k in range(4)]
+    out: list[list[F64 | None]] = []
+    for quad in quads:
+        q = np.asarray(quad)
+        hs: list[F64 | None] = []
+        for r in rolls:
+            hom_raw, _ = cv2.findHomography(outer, q[r])
+            hs.append(None if hom_raw is None else np.asarray(hom_raw, dtype=np.float64))
+        out.append(hs)
+    return out
 
 
 def _orientation_scores(model: TargetModel, img: F32, quad: F64, *, lit: bool = False
@@ -420,8 +441,7 @@ def _orientation_scores_many(model: TargetModel, img: F32, quads: list[F64], *,
                              lit: bool = False) -> list[list[tuple[float, F64]]]:
     """:func:`_orientation_scores` of every quadrilateral, the plates sampled in one call
     and the lit fits stacked (:func:`_lit_fits`)."""
-    homs = [[h for h in (_outer_h(model, quad, k) for k in range(4)) if h is not None]
-            for quad in quads]
+    homs = [[h for h in hs if h is not None] for hs in _outer_hs(model, quads)]
     flat = [h for hs in homs for h in hs]
     pts, codes = _plate_points(model)
     colours = _plate_colours(model, img, flat, pts)
@@ -512,6 +532,32 @@ def _line_inliers(pts: F64, *, tol: float) -> F64:
     return pts[ok[k]] if count[k] > 0 else pts[:0]
 
 
+def _outline_edges(grad: F64, clear: NDArray[np.bool_], s: F64, base: F64, n_hat: F64
+                   ) -> F64:
+    """The edge point (M, 2) of every station (row of ``grad``, (K, S-1), the profile's
+    gradient magnitude between samples ``s``) with a clear rise (``clear``): its
+    outermost clear sample, climbed inwards to the peak (while the next inner sample is
+    no lower), refined by a parabola through the peak and its neighbours."""
+    k_st, n_g = grad.shape
+    idx = np.arange(n_g)
+    has = clear.any(axis=1)
+    j0 = np.where(clear, idx[None, :], -1).max(axis=1)                 # outermost clear
+    # the climb from j stops at the largest i <= j whose inner neighbour is lower
+    stop = np.zeros((k_st, n_g), dtype=np.int64)
+    stop[:, 1:] = np.where(grad[:, :-1] < grad[:, 1:], idx[None, 1:], 0)
+    stop = np.maximum.accumulate(stop, axis=1)
+    rows = np.flatnonzero(has)
+    j = stop[rows, j0[rows]]
+    inner = (j > 0) & (j < n_g - 1)
+    jm, jp = np.maximum(j - 1, 0), np.minimum(j + 1, n_g - 1)
+    g0, g1, g2 = grad[rows, jm], grad[rows, j], grad[rows, jp]
+    den = g0 - 2 * g1 + g2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        off = np.where(inner & (den < 0), 0.5 * (g0 - g2) / den, 0.0)
+    return np.asarray(base[rows] + (s[j] + 0.5 + off)[:, None] * n_hat[None, :],
+                      dtype=np.float64).reshape(-1, 2)
+
+
 def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
                  reach: float = 0.25, small: F32 | None = None) -> F64 | None:
     """The outline moved onto the frame's outer edge: along each side, at ``stations``
@@ -526,10 +572,14 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
         small = _outline_copy(img)
     q = (np.asarray(quad, np.float64) + 0.5) * 0.5 - 0.5
     unfitted = 0
+    tt = np.linspace(0.1, 0.9, stations)
+    along_unit = np.linspace(-0.4, 0.4, 5)
     for it in range(iters):
         c = q.mean(axis=0)
         lines = []
         frac = reach if it == 0 else 0.4 * reach  # then only the last metres' corrections
+        # the four sides' profiles sampled in one call
+        geo = []
         for i in range(4):
             a, b = q[i], q[(i + 1) % 4]
             side = float(np.linalg.norm(b - a))
@@ -541,32 +591,22 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
                 n_hat = -n_hat
             half = max(6.0, frac * side)
             s = np.arange(-half, half + 0.5, 1.0)
-            tt = np.linspace(0.1, 0.9, stations)
-            along = np.linspace(-0.4, 0.4, 5) * side / stations
+            along = along_unit * side / stations
             base = a[None, :] + (tt * side)[:, None] * t_hat[None, :]          # (K, 2)
             pts = (base[:, None, None, :] + along[None, :, None, None] * t_hat
                    + s[None, None, :, None] * n_hat)                        # (K, A, S, 2)
-            col = _sample(small, pts.reshape(-1, 2)).reshape(stations, along.size, s.size, 3)
+            geo.append((a, t_hat, n_hat, s, base, pts.reshape(-1, 2)))
+        col_all = _sample(small, np.concatenate([g[5] for g in geo]))
+        start = 0
+        for a, t_hat, n_hat, s, base, pts in geo:
+            col = col_all[start:start + pts.shape[0]].reshape(stations, 5, s.size, 3)
+            start += pts.shape[0]
             prof = col.mean(axis=1).astype(np.float64)                          # (K, S, 3)
             grad = np.linalg.norm(np.diff(prof, axis=1), axis=2)               # (K, S-1)
             med = np.median(grad, axis=1, keepdims=True)
             noise = 1.4826 * np.median(np.abs(grad - med), axis=1, keepdims=True) + 1e-9
-            good = []
-            for k in range(stations):
-                above = np.nonzero(grad[k] > med[k] + 4.0 * noise[k])[0]
-                if above.size == 0:
-                    continue
-                j = int(above.max())  # outermost clear gradient; climb to its peak inwards
-                while j > 0 and grad[k, j - 1] >= grad[k, j]:
-                    j -= 1
-                if 0 < j < grad.shape[1] - 1:
-                    g0, g1, g2 = grad[k, j - 1], grad[k, j], grad[k, j + 1]
-                    den = g0 - 2 * g1 + g2
-                    off = 0.5 * (g0 - g2) / den if den < 0 else 0.0
-                else:
-                    off = 0.0
-                good.append(base[k] + (s[j] + 0.5 + off) * n_hat)
-            inl = _line_inliers(np.asarray(good).reshape(-1, 2), tol=2.0)
+            good = _outline_edges(grad, grad > med + 4.0 * noise, s, base, n_hat)
+            inl = _line_inliers(good, tol=2.0)
             if inl.shape[0] < max(4, 0.4 * stations):
                 unfitted += it == 0
                 if unfitted > 1:
