@@ -322,3 +322,170 @@ def test_band_kernels_offsets_are_independent(lit):
         for g in range(n_g):
             alone = run(np.ascontiguousarray(u[:, g:g + 1]))
             np.testing.assert_array_equal(together[:, g], alone[:, 0])
+
+
+def _edges_image(edges: list[float], sigma: float, *, ramp: float = 0.0,
+                 seed: int = 7) -> np.ndarray:
+    """Vertical step edges at columns ``edges`` between colour bands, blurred by
+    ``sigma``, lit by a left-to-right ramp of relative slope ``ramp`` per 100 px, noisy."""
+    h, w = 90, 260
+    xx = np.arange(w, dtype=np.float64)
+    colours = np.array([[0.55, 0.35, 0.2], [0.1, 0.15, 0.4], [0.6, 0.6, 0.5],
+                        [0.2, 0.4, 0.1], [0.45, 0.2, 0.3]])
+    band = np.zeros(w, np.int64)
+    for x0 in edges:
+        band += (xx + 0.5 > x0).astype(np.int64)
+    row = colours[band] * (1.0 + ramp * (xx - w / 2) / 100.0)[:, None]
+    img = np.ascontiguousarray(np.broadcast_to(row.astype(np.float32)[None], (h, w, 3)))
+    img = cv2.GaussianBlur(img, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    img = img + np.random.default_rng(seed).normal(0, 0.004, img.shape)
+    return np.clip(img, 0, 1).astype(np.float32)
+
+
+def _step_problem(edges: list[float], n: int, *, seed: int = 8):
+    """Profiles across the edges (normals along +x, centred on the first edge) with
+    random windows and starts up to 1.5 px off the edges."""
+    rng = np.random.default_rng(seed)
+    rows = rng.uniform(15, 75, n)
+    centre = np.stack([np.full(n, edges[0]) + rng.uniform(-0.5, 0.5, n), rows], axis=1)
+    normal = np.tile([1.0, 0.0], (n, 1))
+    rel = np.array(edges) - edges[0]
+    lo = -14.0 - rng.uniform(0, 4, n) + min(0.0, rel.min())
+    hi = 14.0 + rng.uniform(0, 4, n) + rel.max()
+    init = rel[None, :] + rng.uniform(-1.5, 1.5, (n, len(edges)))
+    return centre, normal, lo, hi, init
+
+
+@pytest.mark.parametrize("edges,sigma,fixed,ramp", [
+    ([120.3], 1.7, None, False),
+    ([120.3], 9.0, None, True),
+    ([101.1, 120.4, 137.8], 2.5, None, False),
+    ([101.1, 120.4, 137.8], 6.0, 6.0, True),
+])
+def test_step_fit_kernel_matches_numpy_step_fit(monkeypatch, edges, sigma, fixed, ramp):
+    """The compiled Levenberg-Marquardt of the step fits gives the NumPy path's offsets,
+    standard errors, contrast-to-noise ratios and blurs (to rounding: the two sum and
+    solve in other orders)."""
+    img = _edges_image(edges, sigma, ramp=0.4 if ramp else 0.0)
+    centre, normal, lo, hi, init = _step_problem(edges, 40)
+    kw = dict(sigma=fixed, sigma_init=1.5 if fixed is None else fixed, along=3, ramp=ramp)
+    monkeypatch.setattr(oc, "_STEP_KERNEL", False)
+    ref = oc._fit_steps(img, centre, normal, lo, hi, init, **kw)
+    monkeypatch.setattr(oc, "_STEP_KERNEL", True)
+    got = oc._fit_steps(img, centre, normal, lo, hi, init, **kw)
+    for a, b in zip(ref, got, strict=True):
+        np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    ok = np.isfinite(ref[0])
+    assert ok.sum() >= 30
+    np.testing.assert_allclose(got[0][ok], ref[0][ok], rtol=0, atol=1e-8)
+    for a, b in zip(ref[1:], got[1:], strict=True):
+        np.testing.assert_allclose(b[ok], a[ok], rtol=1e-7)
+    # and the fits found the edge (between the last pixel of one band and the first of
+    # the next), relative to the profiles' centres
+    true = np.ceil(edges[0] - 0.5) - 0.5 - centre[:, 0]
+    err = np.abs(got[0][ok] - true[ok])
+    assert err.max() < max(0.3, 0.15 * sigma)
+    assert err.mean() < np.abs(init[ok, 0] - true[ok]).mean()
+    if fixed is None:
+        assert abs(float(np.median(got[3][ok])) - sigma) < 0.25 * sigma
+
+
+def test_step_fit_kernel_levels_are_least_squares():
+    """Without iterations the kernel's levels, SSE and parameters are those of linear least
+    squares on the explicit design (scipy's ndtr), inside each profile's window."""
+    rng = np.random.default_rng(9)
+    n, n_s, k_e = 6, 40, 2
+    s = np.arange(n_s, dtype=np.float64) - 20.0
+    w = np.zeros((n, n_s))
+    for i in range(n):
+        w[i, rng.integers(0, 5):n_s - rng.integers(0, 5)] = 1.0
+    col = rng.uniform(size=(n, n_s, 3))
+    s_ramp = s / np.abs(s).max()
+    theta = np.concatenate([rng.uniform(-6, 6, (n, k_e)), np.full((n, 1), np.log(3.0))], axis=1)
+    for ramp in (False, True):
+        n_lin = 1 + 2 * k_e + (1 + k_e if ramp else 0)
+        th = theta.copy()
+        cur, hess, lin = np.empty(n), np.full((n, k_e + 1, k_e + 1), 7.0), np.empty((n, n_lin, 3))
+        _kernels.step_fits(s, w, col, s_ramp, th, cur, hess, lin, True, ramp, 0, 0.5,
+                           np.log(0.7), np.log(40.0))
+        np.testing.assert_array_equal(th, theta)
+        assert (hess == 0).all()
+        for i in range(n):
+            z = (s[:, None] - theta[i, None, :k_e]) / 3.0
+            cols = [np.ones(n_s), *ndtr(z).T, *ndtr((s[:, None] - theta[i, None, :k_e]) / 0.5).T]
+            if ramp:
+                cols += [s_ramp, *(z * ndtr(z) + np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)).T]
+            x = np.stack(cols, axis=1)[w[i] > 0]
+            y = col[i][w[i] > 0]
+            lev = np.linalg.solve(x.T @ x + 1e-7 * np.eye(n_lin), x.T @ y)
+            # (ill-conditioned: blurred and sharp steps at the same offsets)
+            np.testing.assert_allclose(lin[i], lev, rtol=1e-7, atol=1e-7)
+            assert cur[i] == pytest.approx(float(((y - x @ lev) ** 2).sum()), rel=1e-9)
+
+
+def test_step_fit_kernel_refuses_bad_input_by_name():
+    s, w, col = np.zeros(5), np.ones((2, 5)), np.zeros((2, 5, 3))
+    good = dict(cur=np.zeros(2), hess=np.zeros((2, 2, 2)), lin=np.zeros((2, 3, 3)))
+
+    def call(theta, s_=s, w_=w, col_=col, hess=good["hess"], lin=good["lin"], iters=5):
+        _kernels.step_fits(s_, w_, col_, s_, theta, good["cur"], hess, lin, True, False,
+                           iters, 0.5, -0.3, 3.7)
+
+    call(np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="expected 1-4 edges per profile, got 5"):
+        call(np.zeros((2, 6)))
+    with pytest.raises(ValueError, match=r"step_fits: inconsistent shapes.*lin \(2, 5, 3\) "
+                                         r"\(expected L = 3\)"):
+        call(np.zeros((2, 2)), lin=np.zeros((2, 5, 3)))
+    with pytest.raises(ValueError, match=r"w \(2, 4\)"):
+        call(np.zeros((2, 2)), w_=np.ones((2, 4)))
+    with pytest.raises(ValueError, match="iters >= 0, got 0.5, -1"):
+        call(np.zeros((2, 2)), iters=-1)
+
+
+def test_outline_edges_are_the_station_loops():
+    """The outline fit's vectorised edge search equals the station-by-station loop it
+    replaced (outermost clear rise, climbed inwards to its peak, parabola)."""
+    rng = np.random.default_rng(10)
+    for trial in range(40):
+        k_st, n_g = 12, int(rng.integers(3, 60))
+        grad = rng.uniform(0, 1, (k_st, n_g)) ** 3
+        if trial % 3 == 0:
+            grad = np.round(grad, 1)  # ties between neighbours
+        clear = grad > rng.uniform(0.2, 0.9)
+        s = np.arange(n_g + 1) - n_g / 2.0
+        base = rng.uniform(0, 100, (k_st, 2))
+        n_hat = np.array([0.6, -0.8])
+        want = []
+        for k in range(k_st):
+            above = np.nonzero(clear[k])[0]
+            if above.size == 0:
+                continue
+            j = int(above.max())
+            while j > 0 and grad[k, j - 1] >= grad[k, j]:
+                j -= 1
+            off = 0.0
+            if 0 < j < n_g - 1:
+                g0, g1, g2 = grad[k, j - 1], grad[k, j], grad[k, j + 1]
+                den = g0 - 2 * g1 + g2
+                off = 0.5 * (g0 - g2) / den if den < 0 else 0.0
+            want.append(base[k] + (s[j] + 0.5 + off) * n_hat)
+        got = oc._outline_edges(grad, clear, s, base, n_hat)
+        np.testing.assert_array_equal(got, np.asarray(want).reshape(-1, 2))
+
+
+def test_plate_colours_batch_equals_one_homography_at_a_time():
+    model = TargetModel(Phantom())
+    pts, _codes = oc._plate_points(model)
+    img = np.random.default_rng(11).uniform(size=(300, 400, 3)).astype(np.float32)
+    homs = [np.array([[300.0 + 9 * k, 12.0, 200.0], [-8.0, 310.0 - 5 * k, 150.0],
+                      [0.02 * k, -0.01, 1.0]]) for k in range(5)]
+    many = oc._plate_colours(model, img, homs, pts)
+    for k, hom in enumerate(homs):
+        px = oc._apply_h(hom, pts)
+        rad = np.linalg.norm(oc._apply_h(hom, pts + [model.phantom.plate_size_m * 0.15, 0])
+                             - px, axis=1, keepdims=True)
+        offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
+        one = oc._sample(img, (px[None] + offs[:, None, :] * rad[None]).reshape(-1, 2))
+        np.testing.assert_array_equal(many[k], one.reshape(5, -1, 3).mean(axis=0))
+    assert oc._plate_colours(model, img, [], pts).shape == (0, pts.shape[0], 3)

@@ -28,3 +28,9 @@ def bilinear_add(
     img: NDArray[np.float32], mx: NDArray[np.float32], my: NDArray[np.float32],
     out: NDArray[np.float32],
 ) -> None: ...
+def step_fits(
+    s: NDArray[np.float64], w: NDArray[np.float64], col: NDArray[np.float64],
+    s_ramp: NDArray[np.float64], theta: NDArray[np.float64], cur: NDArray[np.float64],
+    hess: NDArray[np.float64], lin: NDArray[np.float64], fit_sigma: bool, ramp: bool,
+    iters: int, sharp: float, log_lo: float, log_hi: float,
+) -> None: ...

@@ -20,7 +20,7 @@ interpolation (the sonar footprint model's texture look-up; ``cv2.remap`` rounds
 positions to 1/32 of a pixel, which makes the model piecewise constant in the pose).
 """
 
-from libc.math cimport floor, isfinite, sqrt, rint
+from libc.math cimport M_PI, NAN, exp, fabs, floor, isfinite, rint, sqrt
 from libc.stdlib cimport free, malloc
 
 
@@ -764,3 +764,356 @@ def bilinear_add(const float[:, :, ::1] img, const float[:, ::1] mx, const float
                         wgt = (fx if dx else 1.0 - fx) * (fy if dy else 1.0 - fy)
                         for c in range(nc):
                             out[i, j, c] = out[i, j, c] + <float>(wgt * img[yi, xi, c])
+
+
+# ------------------------------------------------------------------ blurred-step fits
+cdef enum:
+    _SK_MAX = 4                        # edges per profile
+    _SL_MAX = 1 + 2 * _SK_MAX + 1 + _SK_MAX   # linear columns (with the ramp)
+    _ST_MAX = _SK_MAX + 1              # nonlinear parameters (offsets, log blur)
+    _SR_MAX = _ST_MAX * 3              # right-hand sides of the projection
+
+
+cdef int _lu_solve(double *a, int n, double *b, int m) noexcept nogil:
+    """Solve ``a x = b`` in place (``a`` (n, n) row-major, overwritten by its LU factors;
+    ``b`` (n, m) overwritten by ``x``): Gaussian elimination with partial pivoting, as
+    LAPACK's ``gesv`` (the solver of ``numpy.linalg.solve``). Returns 0, or 1 for an
+    exactly singular matrix (``b`` then filled with NaN)."""
+    cdef int i, j, k, p
+    cdef double v, f, big
+    for k in range(n):
+        p = k
+        big = fabs(a[k * n + k])
+        for i in range(k + 1, n):
+            if fabs(a[i * n + k]) > big:
+                big = fabs(a[i * n + k])
+                p = i
+        if not big > 0.0:
+            for i in range(n * m):
+                b[i] = NAN
+            return 1
+        if p != k:
+            for j in range(n):
+                v = a[k * n + j]
+                a[k * n + j] = a[p * n + j]
+                a[p * n + j] = v
+            for j in range(m):
+                v = b[k * m + j]
+                b[k * m + j] = b[p * m + j]
+                b[p * m + j] = v
+        for i in range(k + 1, n):
+            f = a[i * n + k] / a[k * n + k]
+            a[i * n + k] = f
+            for j in range(k + 1, n):
+                a[i * n + j] = a[i * n + j] - f * a[k * n + j]
+            for j in range(m):
+                b[i * m + j] = b[i * m + j] - f * b[k * m + j]
+    for k in range(n - 1, -1, -1):
+        for j in range(m):
+            v = b[k * m + j]
+            for i in range(k + 1, n):
+                v = v - a[k * n + i] * b[i * m + j]
+            b[k * m + j] = v / a[k * n + k]
+    return 0
+
+
+cdef struct _StepFit:
+    # one profile's problem: samples s[j0:j1], weights w, colours col (S, 3)
+    const double *s
+    const double *w
+    const double *col
+    const double *s_ramp
+    Py_ssize_t j0, j1
+    int k_e, n_lin, ramp
+    double sharp
+
+
+cdef inline double _gauss(double z, double root) noexcept nogil:
+    """``exp(-z^2 / 2) / root``; 0 beyond |z| = 38.7 without calling ``exp`` (whose
+    result is exactly 0 there: its underflow path is slow)."""
+    if fabs(z) > 38.7:
+        return 0.0
+    return exp(-0.5 * z * z) / root
+
+
+cdef void _step_design(const _StepFit *f, const double *th, double *x, double *dens,
+                       double *z, double *dens0) noexcept nogil:
+    """The design (S, L) and the densities (S, K) at the parameters ``th`` (K offsets,
+    log blur), as ``_fit_steps``' ``design``."""
+    cdef int k, k_e = f.k_e, n_lin = f.n_lin
+    cdef Py_ssize_t j
+    cdef double sig = exp(th[k_e]), ds, zz, z0
+    cdef double *xr
+    cdef double root = sqrt(2.0 * M_PI)
+    for j in range(f.j0, f.j1):
+        xr = x + j * n_lin
+        xr[0] = 1.0
+        for k in range(k_e):
+            ds = f.s[j] - th[k]
+            zz = ds / sig
+            z0 = ds / f.sharp
+            z[j * k_e + k] = zz
+            dens[j * k_e + k] = _gauss(zz, root)
+            dens0[j * k_e + k] = _gauss(z0, root)
+            xr[1 + k] = sonoptic_ndtr(zz)
+            xr[1 + k_e + k] = sonoptic_ndtr(z0)
+        if f.ramp:
+            xr[1 + 2 * k_e] = f.s_ramp[j]
+            for k in range(k_e):
+                xr[2 + 2 * k_e + k] = z[j * k_e + k] * xr[1 + k] + dens[j * k_e + k]
+
+
+cdef void _step_normal(const _StepFit *f, const double *x, double *xtx) noexcept nogil:
+    """The weighted normal matrix (L, L) of the design, ridge 1e-7 on the diagonal
+    (every entry summed in sample order; the samples outermost, so that the entries'
+    sums run side by side)."""
+    cdef int a, b, n_lin = f.n_lin
+    cdef Py_ssize_t j
+    cdef double xa
+    cdef const double *xr
+    for a in range(n_lin * n_lin):
+        xtx[a] = 0.0
+    for j in range(f.j0, f.j1):
+        xr = x + j * n_lin
+        for a in range(n_lin):
+            xa = xr[a] * f.w[j]
+            for b in range(a + 1):
+                xtx[a * n_lin + b] = xtx[a * n_lin + b] + xa * xr[b]
+    for a in range(n_lin):
+        for b in range(a):
+            xtx[b * n_lin + a] = xtx[a * n_lin + b]
+        xtx[a * n_lin + a] = xtx[a * n_lin + a] + 1e-7
+
+
+cdef double _step_linear(const _StepFit *f, const double *x, double *xtx, double *lin,
+                         double *r) noexcept nogil:
+    """The levels (L, 3) by least squares (``xtx`` filled), the residuals (S, 3) and
+    their weighted sum of squares (returned)."""
+    cdef int a, c, n_lin = f.n_lin
+    cdef Py_ssize_t j
+    cdef double v, sse = 0.0
+    cdef double lu[_SL_MAX * _SL_MAX]
+    _step_normal(f, x, xtx)
+    for a in range(n_lin * 3):
+        lin[a] = 0.0
+    for j in range(f.j0, f.j1):
+        for a in range(n_lin):
+            v = x[j * n_lin + a] * f.w[j]
+            for c in range(3):
+                lin[a * 3 + c] = lin[a * 3 + c] + v * f.col[j * 3 + c]
+    for a in range(n_lin * n_lin):
+        lu[a] = xtx[a]
+    _lu_solve(lu, n_lin, lin, 3)
+    for j in range(f.j0, f.j1):
+        v = 0.0
+        for c in range(3):
+            r[j * 3 + c] = f.col[j * 3 + c]
+            for a in range(n_lin):
+                r[j * 3 + c] = r[j * 3 + c] - x[j * n_lin + a] * lin[a * 3 + c]
+            v = v + r[j * 3 + c] * r[j * 3 + c]
+        sse = sse + v * f.w[j]
+    return sse
+
+
+def step_fits(const double[::1] s, const double[:, ::1] w, const double[:, :, ::1] col,
+              const double[::1] s_ramp, double[:, ::1] theta, double[::1] cur,
+              double[:, :, ::1] hess, double[:, :, ::1] lin, bint fit_sigma, bint ramp,
+              int iters, double sharp, double log_lo, double log_hi):
+    """The Levenberg-Marquardt iterations of
+    :func:`sonoptic.calibration.optical_corners._fit_steps` for every profile: the
+    blurred-step model ``a + sum_k b_k Phi((s - s_k) / sigma) + sum_k c_k Phi((s - s_k)
+    / sharp)`` (and with ``ramp`` a lighting ramp ``s_ramp`` and the lit-slope terms),
+    variable projection (the levels by least squares, Gauss-Newton on the offsets and,
+    with ``fit_sigma``, the log blur, projected off the levels' span), steps clipped to
+    1 px and 0.5 in log blur, the log blur kept in [``log_lo``, ``log_hi``], a step
+    taken when it lowers the weighted SSE (damping / 3, else * 10, from 1e-3). The
+    same arithmetic as the NumPy path, profile by profile: the sums in sample order
+    over the window's samples (``w`` (N, S) 0 outside), the systems by Gaussian
+    elimination with partial pivoting.
+
+    ``theta`` (N, K + 1: offsets, log blur) holds the start and receives the result,
+    ``cur`` (N,) the weighted SSE, ``hess`` (N, T, T) (T = K + ``fit_sigma``) the last
+    Gauss-Newton matrix, ``lin`` (N, L, 3) the levels (L = 1 + 2 K, + 1 + K with
+    ``ramp``)."""
+    cdef Py_ssize_t n = theta.shape[0], n_s = s.shape[0], i, j
+    cdef int k_e = <int>theta.shape[1] - 1
+    cdef int n_lin = 1 + 2 * k_e + ((1 + k_e) if ramp else 0)
+    cdef int n_th = k_e + (1 if fit_sigma else 0)
+    if not (1 <= k_e <= _SK_MAX):
+        raise ValueError(f"step_fits: expected 1-{_SK_MAX} edges per profile, got {k_e}")
+    if not (w.shape[0] == n and w.shape[1] == n_s and col.shape[0] == n
+            and col.shape[1] == n_s and col.shape[2] == 3 and s_ramp.shape[0] == n_s
+            and cur.shape[0] == n and hess.shape[0] == n and hess.shape[1] == n_th
+            and hess.shape[2] == n_th and lin.shape[0] == n and lin.shape[1] == n_lin
+            and lin.shape[2] == 3):
+        raise ValueError(
+            f"step_fits: inconsistent shapes: s {n_s}, w {(w.shape[0], w.shape[1])}, "
+            f"col {(col.shape[0], col.shape[1], col.shape[2])}, s_ramp {s_ramp.shape[0]}, "
+            f"theta {(n, k_e + 1)}, cur {cur.shape[0]}, "
+            f"hess {(hess.shape[0], hess.shape[1], hess.shape[2])} (expected T = {n_th}), "
+            f"lin {(lin.shape[0], lin.shape[1], lin.shape[2])} (expected L = {n_lin})")
+    if not (isfinite(sharp) and sharp > 0 and iters >= 0):
+        raise ValueError(f"step_fits: expected a finite positive sharp width and iters "
+                         f">= 0, got {sharp!r}, {iters!r}")
+    cdef Py_ssize_t per = n_s * (2 * n_lin + 6 * k_e + 6 + 3 * _ST_MAX + 3 * _ST_MAX)
+    cdef double *buf = <double *>malloc(max(per, 1) * sizeof(double))
+    if buf == NULL:
+        raise MemoryError("step_fits: no memory for the work buffers")
+    cdef int err = 0
+    with nogil:
+        for i in range(n):
+            err = err | _step_fit_one(&s[0], &w[i, 0], &col[i, 0, 0], &s_ramp[0], n_s,
+                                      &theta[i, 0], &cur[i], &hess[i, 0, 0], &lin[i, 0, 0],
+                                      k_e, n_lin, n_th, fit_sigma, ramp, iters, sharp,
+                                      log_lo, log_hi, buf)
+    free(buf)
+
+
+cdef int _step_fit_one(const double *s, const double *w, const double *col,
+                       const double *s_ramp, Py_ssize_t n_s, double *theta, double *cur,
+                       double *hess_out, double *lin_out, int k_e, int n_lin, int n_th,
+                       bint fit_sigma, bint ramp, int iters, double sharp, double log_lo,
+                       double log_hi, double *buf) noexcept nogil:
+    """One profile of :func:`step_fits` (``buf``: its work arrays)."""
+    cdef _StepFit f
+    cdef Py_ssize_t j, j0 = n_s, j1 = 0
+    cdef int a, b, c, k, t, u, it, n_rhs = 3 * n_th
+    for j in range(n_s):
+        if w[j] != 0.0:
+            if j < j0:
+                j0 = j
+            j1 = j + 1
+    if j1 <= j0:
+        j0 = 0
+        j1 = 0
+    f.s, f.w, f.col, f.s_ramp = s, w, col, s_ramp
+    f.j0, f.j1, f.k_e, f.n_lin, f.ramp, f.sharp = j0, j1, k_e, n_lin, ramp, sharp
+    cdef double *x = buf
+    cdef double *x_new = x + n_s * n_lin
+    cdef double *dens = x_new + n_s * n_lin
+    cdef double *dens_new = dens + n_s * k_e
+    cdef double *z = dens_new + n_s * k_e
+    cdef double *z_new = z + n_s * k_e
+    cdef double *dens0 = z_new + n_s * k_e
+    cdef double *dens0_new = dens0 + n_s * k_e
+    cdef double *r = dens0_new + n_s * k_e
+    cdef double *r_new = r + n_s * 3
+    cdef double *jc = r_new + n_s * 3           # (S, T, 3)
+    cdef double *jp = jc + n_s * 3 * _ST_MAX    # (T, S, 3)
+    cdef double *sw
+    cdef double xtx[_SL_MAX * _SL_MAX]
+    cdef double xtx_new[_SL_MAX * _SL_MAX]
+    cdef double lu[_SL_MAX * _SL_MAX]
+    cdef double lin[_SL_MAX * 3]
+    cdef double lin_new[_SL_MAX * 3]
+    cdef double coef[_SL_MAX * _SR_MAX]
+    cdef double hess[_ST_MAX * _ST_MAX]
+    cdef double damp[_ST_MAX * _ST_MAX]
+    cdef double grad[_ST_MAX]
+    cdef double th[_ST_MAX]
+    cdef double th_new[_ST_MAX]
+    cdef double sig, v, c_new, lam = 1e-3, dk, db
+    for k in range(k_e + 1):
+        th[k] = theta[k]
+    for a in range(n_th * n_th):
+        hess[a] = 0.0
+    _step_design(&f, th, x, dens, z, dens0)
+    cdef double cost = _step_linear(&f, x, xtx, lin, r)
+    for it in range(iters):
+        sig = exp(th[k_e])
+        # the Jacobian of the model in the offsets (and the log blur), per channel
+        for j in range(j0, j1):
+            for c in range(3):
+                for k in range(k_e):
+                    v = -((dens[j * k_e + k] / sig) * lin[(1 + k) * 3 + c]
+                          + (dens0[j * k_e + k] / sharp) * lin[(1 + k_e + k) * 3 + c])
+                    if ramp:
+                        v = v - (x[j * n_lin + 1 + k] / sig) * lin[(2 + 2 * k_e + k) * 3 + c]
+                    jc[(j * n_th + k) * 3 + c] = v
+                if fit_sigma:
+                    v = 0.0
+                    for k in range(k_e):
+                        v = v + (dens[j * k_e + k] * z[j * k_e + k]) * lin[(1 + k) * 3 + c]
+                    v = -v
+                    if ramp:
+                        db = 0.0
+                        for k in range(k_e):
+                            db = db + (z[j * k_e + k] * x[j * n_lin + 1 + k]) * lin[
+                                (2 + 2 * k_e + k) * 3 + c]
+                        v = v - db
+                    jc[(j * n_th + k_e) * 3 + c] = v
+        # projected off the levels' span: jp = jc - x xtx^-1 x^T W jc
+        for a in range(n_lin * n_rhs):
+            coef[a] = 0.0
+        for j in range(j0, j1):
+            for a in range(n_lin):
+                v = x[j * n_lin + a] * w[j]
+                for t in range(n_rhs):
+                    coef[a * n_rhs + t] = coef[a * n_rhs + t] + v * jc[j * n_rhs + t]
+        for a in range(n_lin * n_lin):
+            lu[a] = xtx[a]
+        _lu_solve(lu, n_lin, coef, n_rhs)
+        for j in range(j0, j1):
+            for t in range(n_th):
+                for c in range(3):
+                    v = jc[(j * n_th + t) * 3 + c]
+                    for a in range(n_lin):
+                        v = v - x[j * n_lin + a] * coef[a * n_rhs + t * 3 + c]
+                    jp[(t * n_s + j) * 3 + c] = v
+        for a in range(n_th * n_th):
+            hess[a] = 0.0
+        for t in range(n_th):
+            grad[t] = 0.0
+        for j in range(j0, j1):
+            for c in range(3):
+                for t in range(n_th):
+                    v = jp[(t * n_s + j) * 3 + c] * w[j]
+                    for u in range(t + 1):
+                        hess[t * n_th + u] = hess[t * n_th + u] + v * jp[(u * n_s + j) * 3 + c]
+                    grad[t] = grad[t] + v * r[j * 3 + c]
+        for t in range(n_th):
+            for u in range(t):
+                hess[u * n_th + t] = hess[t * n_th + u]
+        for a in range(n_th * n_th):
+            damp[a] = hess[a]
+        for t in range(n_th):
+            v = hess[t * n_th + t]
+            damp[t * n_th + t] = v + lam * (v if v > 1e-12 else 1e-12)
+        _lu_solve(damp, n_th, grad, 1)
+        for k in range(k_e):
+            dk = grad[k]
+            dk = 1.0 if dk > 1.0 else (-1.0 if dk < -1.0 else dk)
+            th_new[k] = th[k] + dk
+        dk = 0.0
+        if fit_sigma:
+            dk = grad[k_e]
+            dk = 0.5 if dk > 0.5 else (-0.5 if dk < -0.5 else dk)
+        v = th[k_e] + dk
+        th_new[k_e] = log_lo if v < log_lo else (log_hi if v > log_hi else v)
+        _step_design(&f, th_new, x_new, dens_new, z_new, dens0_new)
+        c_new = _step_linear(&f, x_new, xtx_new, lin_new, r_new)
+        if c_new < cost:
+            # accepted: swap the buffers
+            sw = x; x = x_new; x_new = sw
+            sw = dens; dens = dens_new; dens_new = sw
+            sw = z; z = z_new; z_new = sw
+            sw = dens0; dens0 = dens0_new; dens0_new = sw
+            sw = r; r = r_new; r_new = sw
+            for a in range(n_lin * n_lin):
+                xtx[a] = xtx_new[a]
+            for a in range(n_lin * 3):
+                lin[a] = lin_new[a]
+            for k in range(k_e + 1):
+                th[k] = th_new[k]
+            cost = c_new
+            lam = lam / 3.0
+        else:
+            lam = lam * 10.0
+    for k in range(k_e + 1):
+        theta[k] = th[k]
+    cur[0] = cost
+    for a in range(n_th * n_th):
+        hess_out[a] = hess[a]
+    for a in range(n_lin * 3):
+        lin_out[a] = lin[a]
+    return 0

@@ -1171,60 +1171,69 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
         return np.asarray((r2 * w).sum(axis=1), dtype=np.float64), r
 
     theta = np.concatenate([init, np.full((n, 1), math.log(sigma or sigma_init))], axis=1)
-    x, dens, z, dens0 = design(theta)
-    lin, xtx = linear(x)
-    cur, r = cost(x, lin)
-    lam = np.full(n, 1e-3)
     n_th = k_e + (0 if sigma else 1)
-    hess = np.zeros((n, n_th, n_th))
-    for _ in range(iters):
-        # variable projection: Gauss-Newton on the offsets (and blur) only, with the
-        # Jacobian projected off the span of the per-channel levels (Kaufman)
-        sig = np.exp(theta[:, -1])[:, None, None]
-        b = lin[:, 1:1 + k_e, :]                                       # (N, K, 3) blurred
-        c0 = lin[:, 1 + k_e:1 + 2 * k_e, :]                            # (N, K, 3) sharp
-        jt = -((dens / sig)[:, :, :, None] * b[:, None, :, :]
-               + (dens0 / sharp)[:, :, :, None] * c0[:, None, :, :])   # (N, S, K, 3)
-        if ramp:
-            slope = lin[:, 2 + 2 * k_e:, :]                            # (N, K, 3)
-            cdf = x[:, :, 1:1 + k_e]
-            jt = jt - (cdf / sig)[:, :, :, None] * slope[:, None, :, :]
-        if not sigma:
-            js = -np.einsum("nsk,nkc->nsc", dens * z, b)[:, :, None, :]
+    if _STEP_KERNEL and k_e <= 4:
+        # the same iterations compiled, profile by profile (_kernels.step_fits)
+        cur = np.empty(n)
+        hess = np.empty((n, n_th, n_th))
+        lin = np.empty((n, n_lin, 3))
+        _kernels.step_fits(s, np.ascontiguousarray(w), np.ascontiguousarray(col), s_ramp,
+                           theta, cur, hess, lin, not sigma, ramp, iters, sharp,
+                           math.log(0.7), math.log(_MAX_BLUR_PX))
+    else:
+        x, dens, z, dens0 = design(theta)
+        lin, xtx = linear(x)
+        cur, r = cost(x, lin)
+        lam = np.full(n, 1e-3)
+        hess = np.zeros((n, n_th, n_th))
+        for _ in range(iters):
+            # variable projection: Gauss-Newton on the offsets (and blur) only, with the
+            # Jacobian projected off the span of the per-channel levels (Kaufman)
+            sig = np.exp(theta[:, -1])[:, None, None]
+            b = lin[:, 1:1 + k_e, :]                                       # (N, K, 3) blurred
+            c0 = lin[:, 1 + k_e:1 + 2 * k_e, :]                            # (N, K, 3) sharp
+            jt = -((dens / sig)[:, :, :, None] * b[:, None, :, :]
+                   + (dens0 / sharp)[:, :, :, None] * c0[:, None, :, :])   # (N, S, K, 3)
             if ramp:
-                js = js - np.einsum("nsk,nkc->nsc", z * cdf, slope)[:, :, None, :]
-            jt = np.concatenate([jt, js], axis=2)                      # (N, S, K+1, 3)
-        xw = x * w[:, :, None]  # xtx and r (N, S, 3) as linear() and cost() left them
-        # all three channels' Jacobians at once: (N, S, T * 3)
-        jc = jt.reshape(n, s.size, -1)
-        coef = np.linalg.solve(xtx, np.transpose(xw, (0, 2, 1)) @ jc)
-        jp = np.transpose((jc - x @ coef).reshape(jt.shape), (0, 2, 1, 3)).reshape(
-            n, jt.shape[2], -1)                                        # (N, T, S * 3)
-        jpw = jp * np.repeat(w, 3, axis=1)[:, None, :]
-        hess = jpw @ np.transpose(jp, (0, 2, 1))
-        grad = (jpw @ r.reshape(n, -1, 1))[:, :, 0]
-        damp = hess + (lam[:, None, None] * np.maximum(
-            np.einsum("npp->np", hess), 1e-12)[:, :, None] * np.eye(n_th))
-        d_th = np.zeros_like(theta)
-        d_th[:, :n_th] = np.linalg.solve(damp, grad[:, :, None])[:, :, 0]
-        d_th[:, :k_e] = np.clip(d_th[:, :k_e], -1.0, 1.0)
-        d_th[:, -1] = 0.0 if sigma else np.clip(d_th[:, -1], -0.5, 0.5)
-        th_new = theta + d_th
-        th_new[:, -1] = np.clip(th_new[:, -1], math.log(0.7), math.log(_MAX_BLUR_PX))
-        x_new, dens_new, z_new, dens0_new = design(th_new)
-        lin_new, xtx_new = linear(x_new)
-        c_new, r_new = cost(x_new, lin_new)
-        better = c_new < cur
-        xtx = np.where(better[:, None, None], xtx_new, xtx)
-        r = np.where(better[:, None, None], r_new, r)
-        theta = np.where(better[:, None], th_new, theta)
-        x = np.where(better[:, None, None], x_new, x)
-        dens = np.where(better[:, None, None], dens_new, dens)
-        dens0 = np.where(better[:, None, None], dens0_new, dens0)
-        z = np.where(better[:, None, None], z_new, z)
-        lin = np.where(better[:, None, None], lin_new, lin)
-        cur = np.where(better, c_new, cur)
-        lam = np.where(better, lam / 3.0, lam * 10.0)
+                slope = lin[:, 2 + 2 * k_e:, :]                            # (N, K, 3)
+                cdf = x[:, :, 1:1 + k_e]
+                jt = jt - (cdf / sig)[:, :, :, None] * slope[:, None, :, :]
+            if not sigma:
+                js = -np.einsum("nsk,nkc->nsc", dens * z, b)[:, :, None, :]
+                if ramp:
+                    js = js - np.einsum("nsk,nkc->nsc", z * cdf, slope)[:, :, None, :]
+                jt = np.concatenate([jt, js], axis=2)                      # (N, S, K+1, 3)
+            xw = x * w[:, :, None]  # xtx and r (N, S, 3) as linear() and cost() left them
+            # all three channels' Jacobians at once: (N, S, T * 3)
+            jc = jt.reshape(n, s.size, -1)
+            coef = np.linalg.solve(xtx, np.transpose(xw, (0, 2, 1)) @ jc)
+            jp = np.transpose((jc - x @ coef).reshape(jt.shape), (0, 2, 1, 3)).reshape(
+                n, jt.shape[2], -1)                                        # (N, T, S * 3)
+            jpw = jp * np.repeat(w, 3, axis=1)[:, None, :]
+            hess = jpw @ np.transpose(jp, (0, 2, 1))
+            grad = (jpw @ r.reshape(n, -1, 1))[:, :, 0]
+            damp = hess + (lam[:, None, None] * np.maximum(
+                np.einsum("npp->np", hess), 1e-12)[:, :, None] * np.eye(n_th))
+            d_th = np.zeros_like(theta)
+            d_th[:, :n_th] = np.linalg.solve(damp, grad[:, :, None])[:, :, 0]
+            d_th[:, :k_e] = np.clip(d_th[:, :k_e], -1.0, 1.0)
+            d_th[:, -1] = 0.0 if sigma else np.clip(d_th[:, -1], -0.5, 0.5)
+            th_new = theta + d_th
+            th_new[:, -1] = np.clip(th_new[:, -1], math.log(0.7), math.log(_MAX_BLUR_PX))
+            x_new, dens_new, z_new, dens0_new = design(th_new)
+            lin_new, xtx_new = linear(x_new)
+            c_new, r_new = cost(x_new, lin_new)
+            better = c_new < cur
+            xtx = np.where(better[:, None, None], xtx_new, xtx)
+            r = np.where(better[:, None, None], r_new, r)
+            theta = np.where(better[:, None], th_new, theta)
+            x = np.where(better[:, None, None], x_new, x)
+            dens = np.where(better[:, None, None], dens_new, dens)
+            dens0 = np.where(better[:, None, None], dens0_new, dens0)
+            z = np.where(better[:, None, None], z_new, z)
+            lin = np.where(better[:, None, None], lin_new, lin)
+            cur = np.where(better, c_new, cur)
+            lam = np.where(better, lam / 3.0, lam * 10.0)
     dof = np.maximum(3 * w.sum(axis=1) - n_par, 1.0)
     var = cur / dof
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -1524,6 +1533,8 @@ _BAND_PRESELECT = 4
 #: (:func:`sonoptic.calibration._kernels.band_sse`; False: the NumPy path, which gives
 #: the same residuals to rounding).
 _BAND_KERNEL = True
+#: Run the step fits' iterations compiled (``_kernels.step_fits``; False: NumPy).
+_STEP_KERNEL = True
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.
