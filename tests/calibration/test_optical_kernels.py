@@ -489,3 +489,37 @@ def test_plate_colours_batch_equals_one_homography_at_a_time():
         one = oc._sample(img, (px[None] + offs[:, None, :] * rad[None]).reshape(-1, 2))
         np.testing.assert_array_equal(many[k], one.reshape(5, -1, 3).mean(axis=0))
     assert oc._plate_colours(model, img, [], pts).shape == (0, pts.shape[0], 3)
+
+
+@pytest.mark.parametrize("per_profile", [False, True])
+def test_profile_sampling_kernels_equal_numpy_sampling(monkeypatch, per_profile):
+    """The compiled profile points and line means give the NumPy path's colours bit for
+    bit (one offset row for all profiles, or one per profile)."""
+    rng = np.random.default_rng(12)
+    img = rng.uniform(size=(160, 220, 3)).astype(np.float32)
+    n = 23
+    centre = rng.uniform([30, 30], [190, 130], (n, 2))
+    ang = rng.uniform(0, 2 * np.pi, n)
+    normal = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    s = np.arange(-12.0, 13.0) * 0.75
+    if per_profile:
+        s = s[None, :] + rng.uniform(-2, 2, (n, 1))
+    for along in (0, 2, 13):
+        monkeypatch.setattr(oc, "_PROFILE_KERNEL", False)
+        ref = oc._profile_colours(img, centre, normal, s, along)
+        monkeypatch.setattr(oc, "_PROFILE_KERNEL", True)
+        got = oc._profile_colours(img, centre, normal, s, along)
+        assert got.shape == ref.shape == (n, 25, 3) and got.dtype == np.float64
+        np.testing.assert_array_equal(got, ref)
+
+
+def test_profile_sampling_kernels_refuse_bad_input_by_name():
+    centre, normal = np.zeros((3, 2)), np.ones((3, 2))
+    with pytest.raises(ValueError, match=r"profile_points: .*s \(2, 4\)"):
+        _kernels.profile_points(centre, normal, np.zeros((2, 4)), 1,
+                                np.zeros((100, 2), np.float32))
+    with pytest.raises(ValueError, match=r"expected >= 36 points"):
+        _kernels.profile_points(centre, normal, np.zeros((1, 4)), 1,
+                                np.zeros((35, 2), np.float32))
+    with pytest.raises(ValueError, match="line_means: expected >= 1 line and an output of 6"):
+        _kernels.line_means(np.zeros((2, 6), np.float32), np.zeros(5))

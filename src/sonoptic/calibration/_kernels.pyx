@@ -1117,3 +1117,56 @@ cdef int _step_fit_one(const double *s, const double *w, const double *col,
     for a in range(n_lin * 3):
         lin_out[a] = lin[a]
     return 0
+
+
+# ------------------------------------------------------------------ profile sampling
+def profile_points(const double[:, ::1] centre, const double[:, ::1] normal,
+                   const double[:, ::1] s, int along, float[:, ::1] out):
+    """The sample points of
+    :func:`sonoptic.calibration.optical_corners._profile_colours` into ``out``
+    ((2 along + 1) N S, 2), line by line: ``(centre + a tang) + s normal`` summed in
+    double and rounded to float, ``tang = (normal_y, -normal_x)``, ``a`` from
+    ``-along`` to ``along``; ``s`` (N, S) per profile or (1, S) for all."""
+    cdef Py_ssize_t n = centre.shape[0], n_s = s.shape[1], i, j, q, k = 0
+    cdef int ai
+    cdef double a, bx, by, nx, ny
+    cdef const double *sr
+    if not (normal.shape[0] == n and centre.shape[1] == 2 and normal.shape[1] == 2
+            and s.shape[0] in (1, n) and along >= 0
+            and out.shape[0] >= (2 * along + 1) * n * n_s and out.shape[1] == 2):
+        raise ValueError(
+            f"profile_points: inconsistent shapes: centre {(n, centre.shape[1])}, normal "
+            f"{(normal.shape[0], normal.shape[1])}, s {(s.shape[0], n_s)}, along {along}, "
+            f"out {(out.shape[0], out.shape[1])} (expected >= {(2 * along + 1) * n * n_s} "
+            f"points of 2)")
+    with nogil:
+        for ai in range(-along, along + 1):
+            a = <double>ai
+            for i in range(n):
+                nx = normal[i, 0]
+                ny = normal[i, 1]
+                bx = centre[i, 0] + a * ny
+                by = centre[i, 1] + a * (-nx)
+                sr = &s[i if s.shape[0] > 1 else 0, 0]
+                for j in range(n_s):
+                    out[k, 0] = <float>(bx + sr[j] * nx)
+                    out[k, 1] = <float>(by + sr[j] * ny)
+                    k += 1
+
+
+def line_means(const float[:, ::1] col, double[::1] out):
+    """``col.sum(axis=0, dtype=float64) / col.shape[0]`` into ``out``: the rows added in
+    order in double (as NumPy's reduction over the leading axis), then divided."""
+    cdef Py_ssize_t n_l = col.shape[0], m = col.shape[1], a, q
+    cdef double d = <double>n_l
+    if not (out.shape[0] == m and n_l >= 1):
+        raise ValueError(f"line_means: expected >= 1 line and an output of {m}, got "
+                         f"{n_l} lines, output {out.shape[0]}")
+    with nogil:
+        for q in range(m):
+            out[q] = <double>col[0, q]
+        for a in range(1, n_l):
+            for q in range(m):
+                out[q] = out[q] + <double>col[a, q]
+        for q in range(m):
+            out[q] = out[q] / d

@@ -1095,12 +1095,22 @@ def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> 
     edge."""
     n = centre.shape[0]
     s2 = s[None, :, None] if s.ndim == 1 else s[:, :, None]
-    tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
-    a = np.arange(-along, along + 1, dtype=np.float64)[:, None, None]
     # every line's points in one sampling call
-    shape = (a.shape[0], n, s2.shape[1])
+    shape = (2 * along + 1, n, s2.shape[1])
     n_pts = math.prod(shape)
     m = _sample_buffer(n_pts)
+    if _PROFILE_KERNEL:
+        # the same points and line means compiled (no temporaries of N S (2 along + 1))
+        _kernels.profile_points(np.ascontiguousarray(centre, dtype=np.float64),
+                                np.ascontiguousarray(normal, dtype=np.float64),
+                                np.ascontiguousarray(s2[:, :, 0], dtype=np.float64), along,
+                                m)
+        out = np.empty(shape[1:] + (3,))
+        _kernels.line_means(_sample_at(img, m, n_pts).reshape(shape[0], -1),
+                            out.reshape(-1))
+        return out
+    tang = np.stack([normal[:, 1], -normal[:, 0]], axis=1)
+    a = np.arange(-along, along + 1, dtype=np.float64)[:, None, None]
     # the points summed in float64 straight into the float32 map (no float64 copy)
     np.add((centre[None] + a * tang[None])[:, :, None, :], (s2 * normal[:, None, :])[None],
            out=m[:n_pts].reshape(shape + (2,)), casting="same_kind")
@@ -1535,6 +1545,9 @@ _BAND_PRESELECT = 4
 _BAND_KERNEL = True
 #: Run the step fits' iterations compiled (``_kernels.step_fits``; False: NumPy).
 _STEP_KERNEL = True
+#: Build the profiles' sample points and line means compiled (``_kernels.profile_points``,
+#: ``_kernels.line_means``: the same values; False: NumPy).
+_PROFILE_KERNEL = True
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.
