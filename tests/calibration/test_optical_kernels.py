@@ -523,3 +523,60 @@ def test_profile_sampling_kernels_refuse_bad_input_by_name():
                                 np.zeros((35, 2), np.float32))
     with pytest.raises(ValueError, match="line_means: expected >= 1 line and an output of 6"):
         _kernels.line_means(np.zeros((2, 6), np.float32), np.zeros(5))
+
+
+def test_outline_kernels_equal_numpy_lines():
+    """The outline fit's compiled points, profiles, gradients, medians and clear rises are
+    the NumPy lines' values bit for bit (odd and even rows, ties, a NaN row)."""
+    rng = np.random.default_rng(13)
+    for trial in range(30):
+        k_st, n_a, n_s = 12, 5, int(rng.integers(2, 90))
+        col = rng.uniform(size=(k_st, n_a, n_s, 3)).astype(np.float32)
+        if trial % 4 == 1:
+            col = np.round(col * 4) / 4  # ties in the gradients and their deviations
+        if trial == 2:
+            col[3, 1, n_s // 2, 0] = np.nan
+        grad = np.empty((k_st, n_s - 1))
+        clear = np.empty((k_st, n_s - 1), np.uint8)
+        _kernels.outline_gradients(np.ascontiguousarray(col, dtype=np.float32), grad, clear)
+        prof = col.mean(axis=1).astype(np.float64)
+        g_ref = np.linalg.norm(np.diff(prof, axis=1), axis=2)
+        with np.errstate(invalid="ignore"):
+            med = np.median(g_ref, axis=1, keepdims=True)
+            noise = 1.4826 * np.median(np.abs(g_ref - med), axis=1, keepdims=True) + 1e-9
+            c_ref = g_ref > med + 4.0 * noise
+        np.testing.assert_array_equal(grad, g_ref)
+        np.testing.assert_array_equal(clear.view(np.bool_), c_ref)
+    base = rng.uniform(0, 200, (12, 2))
+    t_hat = np.array([0.6, 0.8])
+    n_hat = np.array([0.8, -0.6])
+    along, s = np.linspace(-0.4, 0.4, 5) * 7.3, np.arange(-20.0, 20.5, 1.0)
+    out = np.zeros((12 * 5 * s.size, 2), np.float32)
+    _kernels.outline_points(base[:, 0].copy(), base[:, 1].copy(), *t_hat, *n_hat, along, s, out)
+    ref = (base[:, None, None, :] + along[None, :, None, None] * t_hat
+           + s[None, None, :, None] * n_hat).reshape(-1, 2).astype(np.float32)
+    np.testing.assert_array_equal(out, ref)
+    with pytest.raises(ValueError, match=r"outline_gradients: .*grad \(12, 4\)"):
+        _kernels.outline_gradients(np.zeros((12, 5, 6, 3), np.float32), np.zeros((12, 4)),
+                                   np.zeros((12, 5), np.uint8))
+    with pytest.raises(ValueError, match=r"outline_points: .*expected >= 2460"):
+        _kernels.outline_points(base[:, 0].copy(), base[:, 1].copy(), *t_hat, *n_hat, along,
+                                s, out[:-1])
+
+
+def test_outline_fit_compiled_equals_numpy(monkeypatch):
+    """A whole outline fit with the compiled station profiles gives the NumPy fit's
+    outline exactly."""
+    img = np.full((240, 320, 3), 0.15, np.float32)
+    quad = np.array([[80.0, 60.0], [250.0, 70.0], [240.0, 200.0], [90.0, 190.0]])
+    cv2.fillConvexPoly(img, np.round(quad).astype(np.int32), (0.7, 0.6, 0.5))
+    img = cv2.GaussianBlur(img, (0, 0), 3.0)
+    img = (img + np.random.default_rng(14).normal(0, 0.01, img.shape)).astype(np.float32)
+    start = quad + np.array([[-9.0, -6.0], [7.0, -8.0], [8.0, 9.0], [-7.0, 6.0]])
+    monkeypatch.setattr(oc, "_OUTLINE_KERNEL", False)
+    ref = oc._fit_outline(img, start)
+    monkeypatch.setattr(oc, "_OUTLINE_KERNEL", True)
+    got = oc._fit_outline(img, start)
+    assert ref is not None and got is not None
+    np.testing.assert_array_equal(got, ref)
+    assert np.abs(got - quad).max() < 3.0

@@ -1170,3 +1170,125 @@ def line_means(const float[:, ::1] col, double[::1] out):
                 out[q] = out[q] + <double>col[a, q]
         for q in range(m):
             out[q] = out[q] / d
+
+
+# ------------------------------------------------------------------ outline profiles
+def outline_points(const double[::1] base_x, const double[::1] base_y, double tx, double ty,
+                   double nx, double ny, const double[::1] along, const double[::1] s,
+                   float[:, ::1] out):
+    """The sample points of one side of
+    :func:`sonoptic.calibration.optical_corners._fit_outline` into ``out`` (K A S, 2):
+    ``(base_k + along_a t) + s_j n`` in double, rounded to float, stations ``k``
+    outermost, then ``a``, then ``j``."""
+    cdef Py_ssize_t n_k = base_x.shape[0], n_a = along.shape[0], n_s = s.shape[0]
+    cdef Py_ssize_t k, a, j, q = 0
+    cdef double px, py
+    if not (base_y.shape[0] == n_k and out.shape[0] >= n_k * n_a * n_s
+            and out.shape[1] == 2):
+        raise ValueError(f"outline_points: inconsistent shapes: base {n_k}/"
+                         f"{base_y.shape[0]}, along {n_a}, s {n_s}, out "
+                         f"{(out.shape[0], out.shape[1])} (expected >= {n_k * n_a * n_s})")
+    with nogil:
+        for k in range(n_k):
+            for a in range(n_a):
+                px = base_x[k] + along[a] * tx
+                py = base_y[k] + along[a] * ty
+                for j in range(n_s):
+                    out[q, 0] = <float>(px + s[j] * nx)
+                    out[q, 1] = <float>(py + s[j] * ny)
+                    q += 1
+
+
+cdef double _kth(double *v, Py_ssize_t n, Py_ssize_t k) noexcept nogil:
+    """The ``k``-th smallest of ``v[:n]`` (reorders ``v``: smaller ones before it)."""
+    cdef Py_ssize_t lo = 0, hi = n - 1, i, j
+    cdef double p, t
+    while lo < hi:
+        p = v[(lo + hi) // 2]
+        i = lo
+        j = hi
+        while i <= j:
+            while v[i] < p:
+                i += 1
+            while v[j] > p:
+                j -= 1
+            if i <= j:
+                t = v[i]
+                v[i] = v[j]
+                v[j] = t
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return v[k]
+
+
+cdef double _row_median(const double *x, Py_ssize_t n, double *work) noexcept nogil:
+    """``numpy.median`` of ``x[:n]`` (n >= 1): the middle value, or the mean of the two
+    middle ones (their sum halved); NaN when any value is NaN."""
+    cdef Py_ssize_t i, h = n // 2
+    cdef double hi_v, lo_v
+    for i in range(n):
+        if x[i] != x[i]:
+            return NAN
+        work[i] = x[i]
+    hi_v = _kth(work, n, h)
+    if n % 2 == 1:
+        return hi_v
+    lo_v = work[0]
+    for i in range(1, h):
+        if work[i] > lo_v:
+            lo_v = work[i]
+    return (lo_v + hi_v) / 2.0
+
+
+def outline_gradients(const float[:, :, :, ::1] col, double[:, ::1] grad,
+                      unsigned char[:, ::1] clear):
+    """One side's stations of :func:`sonoptic.calibration.optical_corners._fit_outline`:
+    from the colours ``col`` (K, A, S, 3) the profile (the mean over ``A`` in float, as
+    ``numpy.mean`` of float32), the gradient magnitude between samples into ``grad``
+    (K, S - 1) and into ``clear`` whether it rises above the row's median by 4 noise
+    levels (1.4826 times the median absolute deviation, + 1e-9), the arithmetic of the
+    NumPy lines it replaces."""
+    cdef Py_ssize_t n_k = col.shape[0], n_a = col.shape[1], n_s = col.shape[2], k, a, j
+    cdef int c
+    cdef float acc
+    cdef double d0, d1, d2, med, noise, lim
+    if not (col.shape[3] == 3 and n_a >= 1 and n_s >= 2 and grad.shape[0] == n_k
+            and grad.shape[1] == n_s - 1 and clear.shape[0] == n_k
+            and clear.shape[1] == n_s - 1):
+        raise ValueError(f"outline_gradients: inconsistent shapes: col "
+                         f"{(n_k, n_a, n_s, col.shape[3])}, grad "
+                         f"{(grad.shape[0], grad.shape[1])}, clear "
+                         f"{(clear.shape[0], clear.shape[1])} (expected (K, S - 1), S >= 2)")
+    cdef double *prof = <double *>malloc((3 * n_s + 2 * n_s) * sizeof(double))
+    if prof == NULL:
+        raise MemoryError("outline_gradients: no memory")
+    cdef double *dev = prof + 3 * n_s
+    cdef double *work = dev + n_s
+    with nogil:
+        for k in range(n_k):
+            for j in range(n_s):
+                for c in range(3):
+                    acc = col[k, 0, j, c]
+                    for a in range(1, n_a):
+                        acc = acc + col[k, a, j, c]
+                    prof[j * 3 + c] = <double><float>(<double>acc / <double>n_a)
+            for j in range(n_s - 1):
+                d0 = prof[(j + 1) * 3] - prof[j * 3]
+                d1 = prof[(j + 1) * 3 + 1] - prof[j * 3 + 1]
+                d2 = prof[(j + 1) * 3 + 2] - prof[j * 3 + 2]
+                # numpy's reduction over the last axis of 3: x0 + (x1 + x2)
+                grad[k, j] = sqrt(d0 * d0 + (d1 * d1 + d2 * d2))
+            med = _row_median(&grad[k, 0], n_s - 1, work)
+            for j in range(n_s - 1):
+                dev[j] = fabs(grad[k, j] - med)
+            noise = 1.4826 * _row_median(dev, n_s - 1, work) + 1e-9
+            lim = med + 4.0 * noise
+            for j in range(n_s - 1):
+                clear[k, j] = grad[k, j] > lim
+    free(prof)

@@ -593,19 +593,37 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
             s = np.arange(-half, half + 0.5, 1.0)
             along = along_unit * side / stations
             base = a[None, :] + (tt * side)[:, None] * t_hat[None, :]          # (K, 2)
-            pts = (base[:, None, None, :] + along[None, :, None, None] * t_hat
-                   + s[None, None, :, None] * n_hat)                        # (K, A, S, 2)
-            geo.append((a, t_hat, n_hat, s, base, pts.reshape(-1, 2)))
-        col_all = _sample(small, np.concatenate([g[5] for g in geo]))
+            geo.append((a, t_hat, n_hat, s, base, along))
+        sizes = [stations * along_unit.size * g[3].size for g in geo]
+        pts_map = _sample_buffer(sum(sizes))
         start = 0
-        for a, t_hat, n_hat, s, base, pts in geo:
-            col = col_all[start:start + pts.shape[0]].reshape(stations, 5, s.size, 3)
-            start += pts.shape[0]
-            prof = col.mean(axis=1).astype(np.float64)                          # (K, S, 3)
-            grad = np.linalg.norm(np.diff(prof, axis=1), axis=2)               # (K, S-1)
-            med = np.median(grad, axis=1, keepdims=True)
-            noise = 1.4826 * np.median(np.abs(grad - med), axis=1, keepdims=True) + 1e-9
-            good = _outline_edges(grad, grad > med + 4.0 * noise, s, base, n_hat)
+        for (_a, t_hat, n_hat, s, base, along), size in zip(geo, sizes, strict=True):
+            if _OUTLINE_KERNEL:
+                _kernels.outline_points(np.ascontiguousarray(base[:, 0]),
+                                        np.ascontiguousarray(base[:, 1]), float(t_hat[0]),
+                                        float(t_hat[1]), float(n_hat[0]), float(n_hat[1]),
+                                        along, s, pts_map[start:start + size])
+            else:
+                pts_map[start:start + size] = (
+                    base[:, None, None, :] + along[None, :, None, None] * t_hat
+                    + s[None, None, :, None] * n_hat).reshape(-1, 2)        # (K, A, S, 2)
+            start += size
+        col_all = _sample_at(small, pts_map, start)
+        start = 0
+        for (a, t_hat, n_hat, s, base, _along), size in zip(geo, sizes, strict=True):
+            col = col_all[start:start + size].reshape(stations, along_unit.size, s.size, 3)
+            start += size
+            if _OUTLINE_KERNEL:
+                grad = np.empty((stations, s.size - 1))
+                clear = np.empty((stations, s.size - 1), np.uint8)
+                _kernels.outline_gradients(col, grad, clear)
+                good = _outline_edges(grad, clear.view(np.bool_), s, base, n_hat)
+            else:
+                prof = col.mean(axis=1).astype(np.float64)                      # (K, S, 3)
+                grad = np.linalg.norm(np.diff(prof, axis=1), axis=2)           # (K, S-1)
+                med = np.median(grad, axis=1, keepdims=True)
+                noise = 1.4826 * np.median(np.abs(grad - med), axis=1, keepdims=True) + 1e-9
+                good = _outline_edges(grad, grad > med + 4.0 * noise, s, base, n_hat)
             inl = _line_inliers(good, tol=2.0)
             if inl.shape[0] < max(4, 0.4 * stations):
                 unfitted += it == 0
@@ -1548,6 +1566,9 @@ _STEP_KERNEL = True
 #: Build the profiles' sample points and line means compiled (``_kernels.profile_points``,
 #: ``_kernels.line_means``: the same values; False: NumPy).
 _PROFILE_KERNEL = True
+#: The outline fit's sample points and station gradients compiled
+#: (``_kernels.outline_points``, ``outline_gradients``: the same values; False: NumPy).
+_OUTLINE_KERNEL = True
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.
