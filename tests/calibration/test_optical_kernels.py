@@ -580,3 +580,40 @@ def test_outline_fit_compiled_equals_numpy(monkeypatch):
     assert ref is not None and got is not None
     np.testing.assert_array_equal(got, ref)
     assert np.abs(got - quad).max() < 3.0
+
+
+def test_lit_fit_kernel_equals_numpy_lit_fits(monkeypatch):
+    """The compiled alternating least squares of the lit colour model gives the NumPy
+    path's scores (to rounding): lit and veiled plates, steep light (slopes clamped),
+    dark sets (gains set to 0), clutter, with and without the frame points, 16 points
+    per plate."""
+    model = TargetModel(Phantom())
+    rng = np.random.default_rng(15)
+    albedo = {m.code: m.albedo_rgb for m in model.phantom.materials}
+    albedo["F"] = model.phantom.frame_albedo_rgb
+    for per_side, frame in ((1, True), (4, False)):
+        pts, codes = oc._plate_points(model, per_side=per_side, frame=frame)
+        base = np.array([albedo[c] for c in codes])
+        v = (pts[:, 1] - pts[:, 1].min()) / np.ptp(pts[:, 1])
+        stack = [base * (1.0 - 0.4 * v)[:, None] * 0.6 + 0.1,
+                 base * (1.0 - 1.5 * v)[:, None] + 0.3 * v[:, None],       # clamped slopes
+                 0.2 - 0.1 * base + rng.normal(0, 0.01, base.shape),        # negative gains
+                 base[rng.permutation(len(codes))],
+                 rng.uniform(0, 1, base.shape)]
+        colours = np.stack(stack).astype(np.float32)
+        monkeypatch.setattr(oc, "_LIT_KERNEL", False)
+        ref = oc._lit_fits(model, colours, codes, pts)
+        monkeypatch.setattr(oc, "_LIT_KERNEL", True)
+        got = oc._lit_fits(model, colours, codes, pts)
+        np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-15)
+        assert got[0] < 0.05 and got[3] > 0.2 and got[4] > 0.2
+
+
+def test_lit_fit_kernel_refuses_bad_input_by_name():
+    y, alb, op, p = np.zeros((2, 4, 3)), np.zeros((4, 3)), np.ones(4), np.zeros((4, 2))
+    with pytest.raises(ValueError, match=r"lit_fits: tidx\[2\] = 1 outside -1..0"):
+        _kernels.lit_fits(y, alb, op, np.array([-1, -1, 1, 0], np.intp), 1, p, 12, 0.85,
+                          np.zeros(2))
+    with pytest.raises(ValueError, match=r"lit_fits: inconsistent shapes: .*p \(4, 3\)"):
+        _kernels.lit_fits(y, alb, op, np.full(4, -1, np.intp), 1, np.zeros((4, 3)), 12,
+                          0.85, np.zeros(2))

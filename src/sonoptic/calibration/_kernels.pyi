@@ -47,3 +47,8 @@ def outline_points(
 def outline_gradients(
     col: NDArray[np.float32], grad: NDArray[np.float64], clear: NDArray[np.uint8],
 ) -> None: ...
+def lit_fits(
+    y: NDArray[np.float64], albedo: NDArray[np.float64], op: NDArray[np.float64],
+    tidx: NDArray[np.intp], nt: int, p: NDArray[np.float64], iters: int, max_slope: float,
+    rss_out: NDArray[np.float64],
+) -> None: ...

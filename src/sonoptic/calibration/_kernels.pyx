@@ -20,7 +20,7 @@ interpolation (the sonar footprint model's texture look-up; ``cv2.remap`` rounds
 positions to 1/32 of a pixel, which makes the model piecewise constant in the pose).
 """
 
-from libc.math cimport M_PI, NAN, exp, fabs, floor, isfinite, rint, sqrt
+from libc.math cimport INFINITY, M_PI, NAN, exp, fabs, floor, isfinite, rint, sqrt
 from libc.stdlib cimport free, malloc
 
 
@@ -1292,3 +1292,163 @@ def outline_gradients(const float[:, :, :, ::1] col, double[:, ::1] grad,
             for j in range(n_s - 1):
                 clear[k, j] = grad[k, j] > lim
     free(prof)
+
+
+# ------------------------------------------------------------------ lit colour fits
+cdef enum:
+    _LQ_MAX = 10                       # levels per channel (gain, veil, transparent codes)
+
+
+cdef inline double _nan_min(double a, double b) noexcept nogil:
+    """``numpy.minimum``: NaN when either is NaN."""
+    if a != a or b != b:
+        return NAN
+    return a if a < b else b
+
+
+def lit_fits(const double[:, :, ::1] y, const double[:, ::1] albedo, const double[::1] op,
+             const Py_ssize_t[::1] tidx, int nt, const double[:, ::1] p, int iters,
+             double max_slope, double[::1] rss_out):
+    """The alternating least squares of
+    :func:`sonoptic.calibration.optical_corners._lit_fits` for every colour set ``y``
+    (B, n, 3) into ``rss_out`` (B,): per channel the levels (gain on ``albedo`` (n, 3)
+    times the lighting field, the veil on the opaque points ``op``, one colour per
+    transparent code ``tidx`` (-1: opaque; ``nt`` codes) times the veil field; a
+    negative gain set to 0 and the rest solved again), each fit stopping when its SSE
+    falls by less than 1e-4 of itself, then the fields' slopes on ``p`` (n, 2) by least
+    squares with the levels fixed, each field's summed absolute slope kept <=
+    ``max_slope``; ridges 1e-12. Returns the smallest SSE of each fit."""
+    cdef Py_ssize_t n_b = y.shape[0], n = y.shape[1], b, i
+    cdef int q = 2 + nt
+    if not (y.shape[2] == 3 and albedo.shape[0] == n and albedo.shape[1] == 3
+            and op.shape[0] == n and tidx.shape[0] == n and p.shape[0] == n
+            and p.shape[1] == 2 and rss_out.shape[0] == n_b and 0 <= nt <= _LQ_MAX - 2):
+        raise ValueError(
+            f"lit_fits: inconsistent shapes: y {(n_b, n, y.shape[2])}, albedo "
+            f"{(albedo.shape[0], albedo.shape[1])}, op {op.shape[0]}, tidx {tidx.shape[0]}, "
+            f"p {(p.shape[0], p.shape[1])}, rss_out {rss_out.shape[0]}, nt {nt} "
+            f"(expected 0-{_LQ_MAX - 2})")
+    for i in range(n):
+        if not (-1 <= tidx[i] < nt):
+            raise ValueError(f"lit_fits: tidx[{i}] = {tidx[i]} outside -1..{nt - 1}")
+    cdef double *buf = <double *>malloc(max(3 * n * 3, 1) * sizeof(double))
+    if buf == NULL:
+        raise MemoryError("lit_fits: no memory")
+    with nogil:
+        for b in range(n_b):
+            rss_out[b] = _lit_fit_one(&y[b, 0, 0], &albedo[0, 0], &op[0], &tidx[0], nt, q,
+                                      &p[0, 0], n, iters, max_slope, buf)
+    free(buf)
+
+
+cdef double _lit_fit_one(const double *y, const double *alb, const double *op,
+                         const Py_ssize_t *tidx, int nt, int q, const double *p,
+                         Py_ssize_t n, int iters, double max_slope,
+                         double *buf) noexcept nogil:
+    """One colour set of :func:`lit_fits` (``buf``: 9 n values)."""
+    cdef double ls0 = 0.0, ls1 = 0.0, ms0 = 0.0, ms1 = 0.0, rss = INFINITY, rss_new
+    cdef double *lf = buf
+    cdef double *vf = buf + n
+    cdef double *gl = buf + 2 * n                  # (n, 3)
+    cdef double *vl = buf + 5 * n                  # (n, 3)
+    cdef double xtx[_LQ_MAX * _LQ_MAX]
+    cdef double lu[_LQ_MAX * _LQ_MAX]
+    cdef double xty[_LQ_MAX]
+    cdef double lev[3][_LQ_MAX]
+    cdef double xr[_LQ_MAX]
+    cdef double dtd[16]
+    cdef double dtr[4]
+    cdef double dr[4]
+    cdef double v, res, r, tot, f
+    cdef Py_ssize_t i
+    cdef int it, c, a, e, t
+    for it in range(iters):
+        for i in range(n):
+            lf[i] = 1.0 + (ls0 * p[2 * i] + ls1 * p[2 * i + 1])
+            vf[i] = 1.0 + (ms0 * p[2 * i] + ms1 * p[2 * i + 1])
+        rss_new = 0.0
+        for c in range(3):
+            for a in range(q * q):
+                xtx[a] = 0.0
+            for a in range(q):
+                xty[a] = 0.0
+            for i in range(n):
+                _lit_row(alb, op, tidx, q, lf, vf, i, c, xr)
+                for a in range(q):
+                    for e in range(a + 1):
+                        xtx[a * q + e] = xtx[a * q + e] + xr[a] * xr[e]
+                    xty[a] = xty[a] + xr[a] * y[i * 3 + c]
+            for a in range(q):
+                for e in range(a):
+                    xtx[e * q + a] = xtx[a * q + e]
+                xtx[a * q + a] = xtx[a * q + a] + 1e-12
+            for a in range(q * q):
+                lu[a] = xtx[a]
+            for a in range(q):
+                lev[c][a] = xty[a]
+            _lu_solve(lu, q, lev[c], 1)
+            if lev[c][0] < 0:
+                # no light reflected: the veil alone
+                lev[c][0] = 0.0
+                for a in range(q - 1):
+                    for e in range(q - 1):
+                        lu[a * (q - 1) + e] = xtx[(a + 1) * q + e + 1]
+                    lev[c][1 + a] = xty[1 + a]
+                _lu_solve(lu, q - 1, &lev[c][1], 1)
+            for i in range(n):
+                _lit_row(alb, op, tidx, q, lf, vf, i, c, xr)
+                v = 0.0
+                for a in range(q):
+                    v = v + xr[a] * lev[c][a]
+                res = y[i * 3 + c] - v
+                rss_new = rss_new + res * res
+        if rss_new > rss * (1.0 - 1e-4):
+            rss = _nan_min(rss, rss_new)
+            break
+        rss = _nan_min(rss, rss_new)
+        # the field slopes with the levels fixed: y - base = (gain a) (l.p) + (veil) (m.p)
+        for a in range(16):
+            dtd[a] = 0.0
+        for a in range(4):
+            dtr[a] = 0.0
+        for c in range(3):
+            for i in range(n):
+                gl[i * 3 + c] = alb[i * 3 + c] * lev[c][0]
+                v = op[i] * lev[c][1]
+                if tidx[i] >= 0:
+                    v = v + lev[c][2 + tidx[i]]
+                vl[i * 3 + c] = v
+                r = y[i * 3 + c] - (gl[i * 3 + c] + vl[i * 3 + c])
+                dr[0] = gl[i * 3 + c] * p[2 * i]
+                dr[1] = gl[i * 3 + c] * p[2 * i + 1]
+                dr[2] = vl[i * 3 + c] * p[2 * i]
+                dr[3] = vl[i * 3 + c] * p[2 * i + 1]
+                for a in range(4):
+                    for e in range(a + 1):
+                        dtd[a * 4 + e] = dtd[a * 4 + e] + dr[a] * dr[e]
+                    dtr[a] = dtr[a] + dr[a] * r
+        for a in range(4):
+            for e in range(a):
+                dtd[e * 4 + a] = dtd[a * 4 + e]
+            dtd[a * 4 + a] = dtd[a * 4 + a] + 1e-12
+        _lu_solve(dtd, 4, dtr, 1)
+        tot = fabs(dtr[0]) + fabs(dtr[1])
+        f = max_slope / (tot if tot > 1e-300 else 1e-300) if tot > max_slope else 1.0
+        ls0 = dtr[0] * f
+        ls1 = dtr[1] * f
+        tot = fabs(dtr[2]) + fabs(dtr[3])
+        f = max_slope / (tot if tot > 1e-300 else 1e-300) if tot > max_slope else 1.0
+        ms0 = dtr[2] * f
+        ms1 = dtr[3] * f
+    return rss
+
+
+cdef inline void _lit_row(const double *alb, const double *op, const Py_ssize_t *tidx,
+                          int q, const double *lf, const double *vf, Py_ssize_t i, int c,
+                          double *xr) noexcept nogil:
+    """Row ``i`` of channel ``c``'s design of :func:`lit_fits`."""
+    cdef int t
+    xr[0] = alb[i * 3 + c] * lf[i]
+    xr[1] = vf[i] * op[i]
+    for t in range(q - 2):
+        xr[2 + t] = vf[i] if tidx[i] == t else 0.0

@@ -305,9 +305,16 @@ def _lit_fits(model: TargetModel, colours: F32, codes: list[str], uv: F64, *,
     onehot = np.zeros((n, nt))
     if nt:
         onehot[np.arange(n)[trans], tidx[trans]] = 1.0
+    op = (~trans).astype(np.float64)
+    if _LIT_KERNEL and nb == 2 and nt <= 8:
+        # the same alternating least squares compiled, fit by fit (_kernels.lit_fits)
+        rss = np.empty(n_b)
+        _kernels.lit_fits(np.ascontiguousarray(y), np.ascontiguousarray(a), op,
+                          np.where(trans, tidx, -1).astype(np.intp), nt,
+                          np.ascontiguousarray(p), iters, max_slope, rss)
+        return np.asarray(rss / total, dtype=np.float64)
     l_s = np.zeros((n_b, nb))
     m_s = np.zeros((n_b, nb))
-    op = (~trans).astype(np.float64)
     rss = np.full(n_b, math.inf)
     q = 2 + nt
     ridge = 1e-12 * np.eye(q)
@@ -1569,6 +1576,8 @@ _PROFILE_KERNEL = True
 #: The outline fit's sample points and station gradients compiled
 #: (``_kernels.outline_points``, ``outline_gradients``: the same values; False: NumPy).
 _OUTLINE_KERNEL = True
+#: Run the lit colour fits compiled (``_kernels.lit_fits``; False: NumPy).
+_LIT_KERNEL = True
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.
