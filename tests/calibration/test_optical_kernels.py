@@ -617,3 +617,26 @@ def test_lit_fit_kernel_refuses_bad_input_by_name():
     with pytest.raises(ValueError, match=r"lit_fits: inconsistent shapes: .*p \(4, 3\)"):
         _kernels.lit_fits(y, alb, op, np.full(4, -1, np.intp), 1, np.zeros((4, 3)), 12,
                           0.85, np.zeros(2))
+
+
+def test_line_inliers_kernel_equals_numpy_search(monkeypatch):
+    """The compiled inlier line search picks the NumPy search's points (most inliers,
+    ties by the summed distance as NumPy sums it, then the first pair)."""
+    rng = np.random.default_rng(16)
+    for trial in range(60):
+        n = int(rng.integers(0, 30))
+        t = rng.uniform(0, 50, n)
+        pts = np.stack([t, 0.3 * t + 5], axis=1) + rng.normal(0, 0.8, (n, 2))
+        out = rng.random(n) < 0.3
+        pts[out] += rng.uniform(-20, 20, (int(out.sum()), 2))
+        if trial % 5 == 0:
+            pts = np.round(pts)  # ties
+        if trial % 7 == 0 and n > 2:
+            pts[1] = pts[0]      # a degenerate pair
+        monkeypatch.setattr(oc, "_OUTLINE_KERNEL", False)
+        ref = oc._line_inliers(pts, tol=2.0)
+        monkeypatch.setattr(oc, "_OUTLINE_KERNEL", True)
+        got = oc._line_inliers(pts, tol=2.0)
+        np.testing.assert_array_equal(got, ref)
+    with pytest.raises(ValueError, match="line_inliers: expected"):
+        _kernels.line_inliers(np.zeros((3, 2)), 2.0, np.zeros(2, np.uint8))

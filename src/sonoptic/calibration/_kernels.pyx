@@ -20,7 +20,7 @@ interpolation (the sonar footprint model's texture look-up; ``cv2.remap`` rounds
 positions to 1/32 of a pixel, which makes the model piecewise constant in the pose).
 """
 
-from libc.math cimport INFINITY, M_PI, NAN, exp, fabs, floor, isfinite, rint, sqrt
+from libc.math cimport INFINITY, M_PI, NAN, exp, fabs, floor, hypot, isfinite, rint, sqrt
 from libc.stdlib cimport free, malloc
 
 
@@ -1452,3 +1452,83 @@ cdef inline void _lit_row(const double *alb, const double *op, const Py_ssize_t 
     xr[1] = vf[i] * op[i]
     for t in range(q - 2):
         xr[2 + t] = vf[i] if tidx[i] == t else 0.0
+
+
+cdef double _np_sum(const double *a, Py_ssize_t n) noexcept nogil:
+    """``numpy.add.reduce`` of a contiguous ``a[:n]`` (n <= 129): the first value plus
+    NumPy's pairwise sum of the rest (eight accumulators from eight values on)."""
+    cdef double r[8]
+    cdef double res
+    cdef Py_ssize_t i, j, m = n - 1
+    cdef const double *b = a + 1
+    if n <= 0:
+        return 0.0
+    if m < 8:
+        res = 0.0
+        for i in range(m):
+            res = res + b[i]
+        return a[0] + res
+    for j in range(8):
+        r[j] = b[j]
+    i = 8
+    while i < m - (m % 8):
+        for j in range(8):
+            r[j] = r[j] + b[i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < m:
+        res = res + b[i]
+        i += 1
+    return a[0] + res
+
+
+def line_inliers(const double[:, ::1] pts, double tol, unsigned char[::1] out):
+    """The inliers of :func:`sonoptic.calibration.optical_corners._line_inliers` into
+    ``out`` (n,): of the lines through two of the ``pts`` (n, 2) (pairs in the order
+    of a double loop, pairs closer than 1e-6 skipped) the one with the most points
+    within ``tol``, ties by the smallest summed distance (summed as NumPy does), then
+    the first. Returns how many (0: none, ``out`` all 0). At most 128 points."""
+    cdef Py_ssize_t n = pts.shape[0], i, j, q, best_i = -1, best_j = -1, cnt, m
+    cdef Py_ssize_t best_cnt = -1
+    cdef double dx, dy, ln, best_sum = INFINITY, sm
+    cdef double dist[128]
+    cdef double sel[128]
+    if not (pts.shape[1] == 2 and out.shape[0] == n and n <= 128):
+        raise ValueError(f"line_inliers: expected (n, 2) points, n <= 128, and an output of "
+                         f"n, got {(n, pts.shape[1])} and {out.shape[0]}")
+    with nogil:
+        for i in range(n):
+            for j in range(i + 1, n):
+                dx = pts[j, 0] - pts[i, 0]
+                dy = pts[j, 1] - pts[i, 1]
+                ln = hypot(dx, dy)
+                if not ln >= 1e-6:
+                    continue
+                cnt = 0
+                for q in range(n):
+                    dist[q] = fabs((pts[q, 0] - pts[i, 0]) * dy
+                                   - (pts[q, 1] - pts[i, 1]) * dx) / ln
+                    if dist[q] <= tol:
+                        sel[cnt] = dist[q]
+                        cnt += 1
+                if cnt < best_cnt:
+                    continue
+                sm = _np_sum(sel, cnt)
+                if cnt > best_cnt or sm < best_sum:
+                    best_cnt = cnt
+                    best_sum = sm
+                    best_i = i
+                    best_j = j
+        m = 0
+        for q in range(n):
+            out[q] = 0
+        if best_i >= 0 and best_cnt > 0:
+            dx = pts[best_j, 0] - pts[best_i, 0]
+            dy = pts[best_j, 1] - pts[best_i, 1]
+            ln = hypot(dx, dy)
+            for q in range(n):
+                if fabs((pts[q, 0] - pts[best_i, 0]) * dy
+                        - (pts[q, 1] - pts[best_i, 1]) * dx) / ln <= tol:
+                    out[q] = 1
+                    m += 1
+    return m

@@ -521,6 +521,11 @@ def _line_inliers(pts: F64, *, tol: float) -> F64:
     (ties: the smallest summed distance) -- a side's edge points where some stations
     caught an inner plate edge or noise."""
     n = pts.shape[0]
+    if _OUTLINE_KERNEL and n <= 128:
+        # the same search compiled (no (pairs, points) arrays)
+        keep = np.empty(n, np.uint8)
+        _kernels.line_inliers(np.ascontiguousarray(pts, dtype=np.float64), tol, keep)
+        return pts[keep.view(np.bool_)]
     ii, jj = np.triu_indices(n, 1)          # the pairs in the order of a double loop
     d = pts[jj] - pts[ii]                                              # (P, 2)
     ln = np.hypot(d[:, 0], d[:, 1])
