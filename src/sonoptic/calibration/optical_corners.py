@@ -690,8 +690,8 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     """
     best: tuple[F64 | None, float, float] = (None, math.inf, math.inf)
     best_scores: list[tuple[float, F64]] = []
-    for quad in quads:
-        scores = sorted(_orientation_scores(model, img, quad), key=lambda t: t[0])
+    for scored in _orientation_scores_many(model, img, quads):
+        scores = sorted(scored, key=lambda t: t[0])
         if scores and scores[0][0] < best[1]:
             second = scores[1][0] if len(scores) > 1 else math.inf
             best, best_scores = (scores[0][1], scores[0][0], second), scores
