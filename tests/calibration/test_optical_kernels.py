@@ -640,3 +640,49 @@ def test_line_inliers_kernel_equals_numpy_search(monkeypatch):
         np.testing.assert_array_equal(got, ref)
     with pytest.raises(ValueError, match="line_inliers: expected"):
         _kernels.line_inliers(np.zeros((3, 2)), 2.0, np.zeros(2, np.uint8))
+
+
+def test_closed_form_outline_homographies_and_lit_ranking():
+    """The lit labelling ranks outlines through closed-form four-point homographies: they
+    take the frame's outer corners exactly to the rolled outline (cv2.findHomography
+    stops ~3e-5 px short), and the ranking (best orientation per outline, best outline
+    first) is the one through cv2.findHomography's."""
+    model = TargetModel(Phantom())
+    ni, nj = model.node_shape
+    outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
+                      model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
+    rng = np.random.default_rng(17)
+    quads = []
+    for _ in range(12):
+        c = rng.uniform([150, 120], [250, 180])
+        r = rng.uniform(60, 90)
+        ang = rng.uniform(0, 6.3) + np.arange(4) * np.pi / 2 + rng.uniform(-0.2, 0.2, 4)
+        quads.append(np.stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang)], axis=1))
+    closed = oc._outer_hs_closed(model, quads)
+    for q, hs in zip(quads, closed, strict=True):
+        for k, h in enumerate(hs):
+            assert h is not None
+            np.testing.assert_allclose(oc._apply_h(h, outer), np.roll(q, -k, axis=0), atol=1e-9)
+            ref = oc._outer_h(model, q, k)
+            np.testing.assert_allclose(oc._apply_h(ref, outer), oc._apply_h(h, outer), atol=1e-3)
+    assert oc._outer_hs_closed(model, [np.zeros((4, 2))])[0] == [None] * 4
+    # a phantom image: the true outline and distorted variants, scored both ways
+    hom_true = oc._outer_h(model, quads[0], 0)
+    assert hom_true is not None
+    img = np.full((300, 400, 3), 0.2, np.float32)
+    pts, codes = oc._plate_points(model, per_side=6, reach=0.45)
+    albedo = {m.code: m.albedo_rgb for m in model.phantom.materials}
+    albedo["F"] = model.phantom.frame_albedo_rgb
+    for p, c in zip(oc._apply_h(hom_true, pts), codes, strict=True):
+        cv2.circle(img, (round(p[0]), round(p[1])), 3, albedo.get(c, (0.2, 0.2, 0.2)), -1)
+    cands = [oc._order_quad(oc._apply_h(hom_true, outer))] + quads[1:]
+    ranked = oc._lit_ranking(model, img, cands)
+    want = []
+    for i, scored in enumerate(oc._orientation_scores_many(model, img, cands, lit=True)):
+        _h, score, _second = oc._best_orientation(scored)
+        if np.isfinite(score):
+            want.append((score, i))
+    want.sort(key=lambda t: t[0])
+    assert [i for _s, i, _k in ranked] == [i for _s, i in want]
+    np.testing.assert_allclose([s for s, _i, _k in ranked], [s for s, _i in want], rtol=1e-3)
+    assert ranked[0][1] == 0

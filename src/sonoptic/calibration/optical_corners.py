@@ -415,7 +415,11 @@ def _plate_colours(model: TargetModel, img: F32, homs: list[F64], pts: F64) -> F
 def _outer_h(model: TargetModel, quad: F64, k: int) -> F64 | None:
     """Plane -> pixel homography taking the frame's outer corners to ``quad`` rolled by
     ``k`` (one of the four ways the outline can be the frame)."""
-    return _outer_hs(model, [quad])[0][k]
+    ni, nj = model.node_shape
+    outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
+                      model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
+    hom_raw, _ = cv2.findHomography(outer, np.asarray(quad)[[(i + k) % 4 for i in range(4)]])
+    return None if hom_raw is None else np.asarray(hom_raw, dtype=np.float64)
 
 
 def _outer_hs(model: TargetModel, quads: list[F64]) -> list[list[F64 | None]]:
@@ -434,6 +438,79 @@ def _outer_hs(model: TargetModel, quads: list[F64]) -> list[list[F64 | None]]:
             hom_raw, _ = cv2.findHomography(outer, q[r])
             hs.append(None if hom_raw is None else np.asarray(hom_raw, dtype=np.float64))
         out.append(hs)
+    return out
+
+
+def _square_to_quads(quads: F64) -> F64:
+    """Homographies (N, 3, 3) taking the unit square's corners (0, 0), (1, 0), (1, 1),
+    (0, 1) to the quadrilaterals ``quads`` (N, 4, 2), in closed form (Heckbert's
+    projective mapping); a degenerate quadrilateral gives non-finite entries."""
+    x, y = quads[:, :, 0], quads[:, :, 1]
+    sx = x[:, 0] - x[:, 1] + x[:, 2] - x[:, 3]
+    sy = y[:, 0] - y[:, 1] + y[:, 2] - y[:, 3]
+    dx1, dx2 = x[:, 1] - x[:, 2], x[:, 3] - x[:, 2]
+    dy1, dy2 = y[:, 1] - y[:, 2], y[:, 3] - y[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = dx1 * dy2 - dx2 * dy1
+        g = (sx * dy2 - dx2 * sy) / den
+        h = (dx1 * sy - sx * dy1) / den
+    out = np.empty((quads.shape[0], 3, 3))
+    out[:, 0, 0] = x[:, 1] - x[:, 0] + g * x[:, 1]
+    out[:, 0, 1] = x[:, 3] - x[:, 0] + h * x[:, 3]
+    out[:, 0, 2] = x[:, 0]
+    out[:, 1, 0] = y[:, 1] - y[:, 0] + g * y[:, 1]
+    out[:, 1, 1] = y[:, 3] - y[:, 0] + h * y[:, 3]
+    out[:, 1, 2] = y[:, 0]
+    out[:, 2, 0] = g
+    out[:, 2, 1] = h
+    out[:, 2, 2] = 1.0
+    return out
+
+
+def _outer_hs_closed(model: TargetModel, quads: list[F64]) -> list[list[F64 | None]]:
+    """:func:`_outer_hs` in closed form, in one batch: the exact four-point homographies
+    (the square-to-outline mapping after the inverse of the square-to-frame one, scaled
+    to a last entry of 1; None where degenerate). They differ from
+    ``cv2.findHomography``'s by its shortfall (~3e-5 px at the corners): good for
+    ranking outlines, not for the outline that is used (:func:`_lit_ranking`)."""
+    if not quads:
+        return []
+    ni, nj = model.node_shape
+    outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
+                      model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
+    q = np.asarray(quads, dtype=np.float64).reshape(-1, 4, 2)
+    rolled = np.stack([np.roll(q, -k, axis=1) for k in range(4)], axis=1)  # (N, 4, 4, 2)
+    hom = _square_to_quads(rolled.reshape(-1, 4, 2)) @ np.linalg.inv(
+        _square_to_quads(outer[None])[0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hom = hom / hom[:, 2:3, 2:3]
+    ok = [bool(np.isfinite(h).all()) for h in hom]
+    homs = [h if good else None for h, good in zip(hom, ok, strict=True)]
+    return [homs[4 * i:4 * i + 4] for i in range(q.shape[0])]
+
+
+def _lit_ranking(model: TargetModel, img: F32, quads: list[F64]
+                 ) -> list[tuple[float, int, int]]:
+    """The lit labelling's ranking of outlines: for each quadrilateral its best
+    orientation's :func:`_lit_fit` score (as :func:`_best_orientation` of
+    :func:`_orientation_scores_many`, ``lit``), as ``(score, quad index, roll)``, the
+    finite ones, best first (stable). The scores come through the closed-form
+    homographies (:func:`_outer_hs_closed`: 4 x ~270 ``cv2.findHomography`` calls per
+    turbid frame saved); the caller takes the homographies it uses, and the score it
+    reports, from :func:`_outer_h`."""
+    homs = _outer_hs_closed(model, quads)
+    flat = [(i, k, h) for i, hs in enumerate(homs) for k, h in enumerate(hs) if h is not None]
+    if not flat:
+        return []
+    pts, codes = _plate_points(model)
+    scores = _lit_fits(model, _plate_colours(model, img, [h for _i, _k, h in flat], pts),
+                       codes, pts).tolist()
+    best: dict[int, tuple[float, int]] = {}
+    for (i, k, _h), sc in zip(flat, scores, strict=True):
+        if i not in best or sc < best[i][0]:
+            best[i] = (sc, k)
+    out = [(sc, i, k) for i, (sc, k) in sorted(best.items()) if math.isfinite(sc)]
+    out.sort(key=lambda t: t[0])
     return out
 
 
@@ -710,13 +787,16 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     ni, nj = model.node_shape
     outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
                       model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
-    tried: list[tuple[float, F64]] = []
-    for scored in _orientation_scores_many(
-            model, img, quads + [v for q in quads for v in _outline_variants(q)], lit=True):
-        hom, score, _second = _best_orientation(scored)
-        if math.isfinite(score):
-            tried.append((score, hom))
-    tried.sort(key=lambda t: t[0])
+    cands = quads + [v for q in quads for v in _outline_variants(q)]
+    tried = _lit_ranking(model, img, cands)
+    exact: dict[tuple[int, int], F64 | None] = {}
+
+    def hom_of(i: int, k: int) -> F64 | None:
+        """The homography of candidate ``i`` rolled by ``k``, as ``cv2.findHomography``
+        gives it (the one refined)."""
+        if (i, k) not in exact:
+            exact[(i, k)] = _outer_h(model, cands[i], k)
+        return exact[(i, k)]
 
     def usable(hom: F64) -> bool:
         """Inside the image, clear of its border, and a pinhole view of a square."""
@@ -734,8 +814,11 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     # the lit fit hardly sees where a dim lower side ends, the frame's outer edge does:
     # the best three distinct outlines moved onto it, the best fitting usable one kept
     starts: list[F64] = []
-    for _score, hom in tried:
-        q = _order_quad(_apply_h(hom, outer))
+    for _score, i, k in tried:
+        hom_e = hom_of(i, k)
+        if hom_e is None:
+            continue
+        q = _order_quad(_apply_h(hom_e, outer))
         if all(float(np.abs(q - o).max()) > 10.0 for o in starts):
             starts.append(q)
         if len(starts) == 3:
@@ -751,7 +834,15 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
             lit = (hom, score)
     if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
         # no fitted outline: the best usable candidate or completion as it is
-        lit = next(((hom, score) for score, hom in tried if usable(hom)), (None, math.inf))
+        for _score, i, k in tried:
+            hom_e = hom_of(i, k)
+            if hom_e is not None and usable(hom_e):
+                pts, codes = _plate_points(model)
+                lit = (hom_e, float(_lit_fits(model, _plate_colours(model, img, [hom_e], pts),
+                                              codes, pts)[0]))
+                break
+        else:
+            lit = (None, math.inf)
     if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
         return None, first, False
     return lit[0], lit[1], True
