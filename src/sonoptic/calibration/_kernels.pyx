@@ -18,6 +18,16 @@ and windows they are given.
 :func:`bilinear_add` samples an image at real-valued positions by exact bilinear
 interpolation (the sonar footprint model's texture look-up; ``cv2.remap`` rounds the
 positions to 1/32 of a pixel, which makes the model piecewise constant in the pose).
+
+:func:`step_fits` runs the Levenberg-Marquardt iterations of the blurred-step fits
+(``optical_corners._fit_steps``) profile by profile, with the NumPy path's steps,
+clips and accept/reject rule (results equal to rounding). :func:`profile_points` and
+:func:`line_means` build the edge profiles' sample points and average their lines
+(``_profile_colours``), :func:`outline_points`, :func:`outline_gradients` and
+:func:`line_inliers` are the outline fit's stations and inlier line search
+(``_fit_outline``), :func:`lit_fits` the lit colour model's alternating least squares
+(``_lit_fits``); those give the NumPy lines' values bit for bit (``lit_fits`` to
+rounding). The scalar loops are portable C (no SIMD paths).
 """
 
 from libc.math cimport INFINITY, M_PI, NAN, exp, fabs, floor, hypot, isfinite, rint, sqrt
