@@ -487,7 +487,10 @@ def test_plate_colours_batch_equals_one_homography_at_a_time():
                              - px, axis=1, keepdims=True)
         offs = np.array([[0, 0], [1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float64)
         one = oc._sample(img, (px[None] + offs[:, None, :] * rad[None]).reshape(-1, 2))
-        np.testing.assert_array_equal(many[k], one.reshape(5, -1, 3).mean(axis=0))
+        # (bit-identical here; a BLAS whose 3x3 products fuse multiply-adds may differ
+        # in the last bit of the positions)
+        np.testing.assert_allclose(many[k], one.reshape(5, -1, 3).mean(axis=0), rtol=0,
+                                   atol=1e-6)
     assert oc._plate_colours(model, img, [], pts).shape == (0, pts.shape[0], 3)
 
 
