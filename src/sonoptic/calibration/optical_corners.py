@@ -61,6 +61,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
+from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -69,6 +70,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sonoptic.calibration import _kernels
 from sonoptic.calibration.model import CalibrationError
+from sonoptic.calibration.optical_lighting import fit_light_field
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
 
@@ -1070,7 +1072,8 @@ def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
                *, sigma: float | None = None, sigma_init: float = 1.5, step: float = 1.0,
-               iters: int = 5, along: int = 2, ramp: bool = False
+               iters: int = 5, along: int = 2, ramp: bool = False,
+               nuisance: Callable[[F64], F64] | None = None
                ) -> tuple[F64, F64, F64, F64]:
     """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
 
@@ -1083,7 +1086,9 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     from ``sigma_init``). With ``ramp``, a lighting gradient across the window is
     modelled too: per channel ``r s`` and per edge ``c_k`` times the blurred image of a
     lit step's slope, ``z Phi(z) + phi(z)`` with ``z = (s - s_k) / sigma`` (the
-    convolution of ``s H(s)`` with the Gaussian, over ``sigma``).
+    convolution of ``s H(s)`` with the Gaussian, over ``sigma``). ``nuisance(s)``, when
+    given, is subtracted from the sampled colours (N, S, 3) first: the known lit-step
+    terms of :meth:`sonoptic.calibration.optical_lighting.LightField.nuisance`.
     """
     from scipy.special import ndtr
 
@@ -1091,6 +1096,8 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
     w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
     col = _profile_colours(img, centre, normal, s, along)
+    if nuisance is not None:
+        col = col - nuisance(s)
     n_lin = 1 + 2 * k_e + (1 + k_e if ramp else 0)
     n_par = 3 * n_lin + k_e + 1
     s_ramp = s / max(float(np.abs(s).max()), 1.0)
@@ -1289,8 +1296,8 @@ def _band_lattice(s: F64, w: F64, col: F64, yy: F64, u0: F64, n_g: int, sep: F64
 
 
 def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
-              sigma: float, step: float = 1.0, along: int = 2, ramp: bool = False
-              ) -> tuple[F64, F64, F64]:
+              sigma: float, step: float = 1.0, along: int = 2, ramp: bool = False,
+              nuisance: Callable[[F64], F64] | None = None) -> tuple[F64, F64, F64]:
     """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
     profile: ``a + sum_k [b_k Phi((s - u - d_k) / sigma) + c_k Phi((s - u - d_k) / 0.5)]``
     with ``d = (0, sep)`` and the blur fixed; only the offset ``u`` of the first edge is
@@ -1309,6 +1316,7 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     :func:`_fit_steps`: per channel a ramp ``r s`` and per edge a level times
     ``z Phi(z) + phi(z)`` (``z`` the edge's blurred coordinate); the coarse offsets are then
     all evaluated (the whole-sample preselection knows only the constant model).
+    ``nuisance`` as in :func:`_fit_steps`.
     """
     from scipy.special import ndtr
 
@@ -1319,6 +1327,8 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     s = (k0[:, None] + np.arange(n_s, dtype=np.float64)[None, :]) * step    # (N, S)
     w = ((s >= lo[:, None]) & (s <= hi[:, None])).astype(np.float64)
     col = _profile_colours(img, centre, normal, s, along)
+    if nuisance is not None:
+        col = col - nuisance(s)
     sharp = 0.5
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
     n_lin = 7 if ramp else 5
@@ -1524,6 +1534,11 @@ _STRAIGHT_ABOVE = 12.0
 #: the previous pass's after it) is not used, nor one from fewer than 5 good single
 #: edges: such a pass keeps the blur it started from (a measured value, not a guess).
 _LIT_BLUR_RUNAWAY = 1.5
+#: Below ``_RAMP_ABOVE`` (constant-level profiles), take the lit-step terms of the view's
+#: lighting field off every profile before its fit
+#: (:mod:`sonoptic.calibration.optical_lighting`): one field per view from all the plates'
+#: interiors, known coefficients per edge (docs/calibration.md, optical corners).
+_LIGHT_FIELD = True
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -1727,20 +1742,27 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         # profiles holding two close edges (a narrow frame band is otherwise ambiguous)
         blur: float | None = None
         ramp = blur_init is not None and blur_init >= _RAMP_ABOVE
+        # the constant-level fits under the view's lighting field: its lit-step terms
+        # with known coefficients are taken off the profiles (see _LIGHT_FIELD)
+        light = (fit_light_field(model, img, hom) if _LIGHT_FIELD and not ramp
+                 and not probe and blur_init is not None else None)
         for k in np.unique(k_of):
             sel = np.flatnonzero(k_of == k)
             start = init_a[sel, :k]
+            sig_n = blur if (k > 1 and blur is not None) else blur_init
+            nuis = (light.nuisance(model, c_arr[sel], n_arr[sel], start, sig_n)
+                    if light is not None and sig_n is not None else None)
             if k == 2 and blur is not None and _BAND_TIED:
                 # the frame band: its width is known, only its position is fitted
                 o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
                                     start[:, 1] - start[:, 0], sigma=blur, along=along,
-                                    ramp=ramp)
+                                    ramp=ramp, nuisance=nuis)
                 sig = np.full(sel.size, blur)
             else:
                 o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
                                           start, sigma=blur if k > 1 else None,
                                           sigma_init=blur_init or 1.5, along=along,
-                                          ramp=ramp)
+                                          ramp=ramp, nuisance=nuis)
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
