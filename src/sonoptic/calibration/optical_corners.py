@@ -59,9 +59,9 @@ References
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
-from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -1539,6 +1539,11 @@ _LIT_BLUR_RUNAWAY = 1.5
 #: (:mod:`sonoptic.calibration.optical_lighting`): one field per view from all the plates'
 #: interiors, known coefficients per edge (docs/calibration.md, optical corners).
 _LIGHT_FIELD = True
+#: ... also off the frame band's tied two-edge profiles (:func:`_fit_band`). Off: on the
+#: harbour rig it lost 35 corners (the mosaic border next to the frame: sigma_px 0.14 ->
+#: 1.25 px in a 6 m view) for no gain in the focal lengths; the single and multi-edge
+#: profiles carry the correction.
+_LIGHT_BAND = False
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -1751,7 +1756,9 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             start = init_a[sel, :k]
             sig_n = blur if (k > 1 and blur is not None) else blur_init
             nuis = (light.nuisance(model, c_arr[sel], n_arr[sel], start, sig_n)
-                    if light is not None and sig_n is not None else None)
+                    if light is not None and sig_n is not None
+                    and (_LIGHT_BAND or k != 2 or blur is None or not _BAND_TIED)
+                    else None)
             if k == 2 and blur is not None and _BAND_TIED:
                 # the frame band: its width is known, only its position is fitted
                 o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],

@@ -54,6 +54,9 @@ F32 = NDArray[np.float32]
 _REACH = 0.2
 #: Sample points per plate side.
 _PER_SIDE = 5
+#: Fit a field of the water around the frame too (False: its edge with the frame is
+#: given no jump of the slopes; what lies behind the phantom need not be smooth).
+_WATER_FIELD = False
 #: Fewest opaque-plate samples inside the image for a field.
 _MIN_SAMPLES = 40
 
@@ -128,7 +131,7 @@ class LightField:
         pa = self._plane(centre - 0.5 * normal)
         pb = self._plane(centre + 0.5 * normal)
         dpn = pb - pa                                                      # (N, 2)
-        g = np.zeros((n, k_e + 1, 3))
+        g = np.full((n, k_e + 1, 3), np.nan)
         for k in range(k_e + 1):
             ok = np.isfinite(m[:, k])
             if not ok.any():
@@ -139,10 +142,21 @@ class LightField:
                 gr = self.grad.get(code)
                 if gr is not None:
                     g[q, k] = dpn[q] @ gr
-        # an interval without an edge after it carries its predecessor's slope
+        # an interval without an edge after it carries its predecessor's slope; a cell
+        # without a field (water when not fitted, a plate too little seen) its
+        # neighbour's: no jump modelled at that edge
         for k in range(1, k_e + 1):
             miss = ~np.isfinite(m[:, k])
             g[miss, k] = g[miss, k - 1]
+        for _ in range(k_e):
+            for k in range(k_e + 1):
+                bad = ~np.isfinite(g[:, k, 0])
+                if k + 1 <= k_e:
+                    g[bad, k] = g[bad, k + 1]
+                bad = ~np.isfinite(g[:, k, 0])
+                if k >= 1:
+                    g[bad, k] = g[bad, k - 1]
+        g = np.nan_to_num(g)
         jumps = np.diff(g, axis=1)                                         # (N, K, 3)
         e0 = np.where(fin, e, 0.0)
         sg = float(sigma)
@@ -221,7 +235,7 @@ def fit_light_field(model: TargetModel, img: F32, hom: F64, *, reach: float = _R
     if int(opaque.sum()) < _MIN_SAMPLES:
         return None
     groups = [c for c in sorted(trans) if int((inside & (code_a == c)).sum()) >= 6]
-    if int((inside & (code_a == WATER)).sum()) >= 12:
+    if _WATER_FIELD and int((inside & (code_a == WATER)).sum()) >= 12:
         groups.append(WATER)
     keep = opaque | np.isin(code_a, groups)
     pk, ck = pts[keep], code_a[keep]
