@@ -1544,6 +1544,9 @@ _LIGHT_FIELD = True
 #: 1.25 px in a 6 m view) for no gain in the focal lengths; the single and multi-edge
 #: profiles carry the correction.
 _LIGHT_BAND = False
+#: A profile whose edge was found more than this many pixels from where the homography
+#: predicted it (the coarse first passes) is refitted with the lighting terms moved there.
+_LIGHT_REFIT_PX = 1.0
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -1770,6 +1773,19 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                                           start, sigma=blur if k > 1 else None,
                                           sigma_init=blur_init or 1.5, along=along,
                                           ramp=ramp, nuisance=nuis)
+                far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > _LIGHT_REFIT_PX))
+                if light is not None and nuis is not None and sig_n is not None and far.size:
+                    # the terms belong where the edges are, not where a coarse
+                    # homography put them: the profiles found far from it are refitted
+                    # with the terms moved along (second order below a pixel)
+                    q = sel[far]
+                    moved = start[far] + (o[far] - start[far, 0])[:, None]
+                    o2, e2, r2, s2 = _fit_steps(
+                        img, c_arr[q], n_arr[q], lo_a[q], hi_a[q], moved,
+                        sigma=blur if k > 1 else None, sigma_init=blur_init or 1.5,
+                        along=along, nuisance=light.nuisance(model, c_arr[q], n_arr[q],
+                                                             moved, sig_n))
+                    o[far], e[far], r[far], sig[far] = o2, e2, r2, s2
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)

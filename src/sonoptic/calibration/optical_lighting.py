@@ -142,21 +142,13 @@ class LightField:
                 gr = self.grad.get(code)
                 if gr is not None:
                     g[q, k] = dpn[q] @ gr
-        # an interval without an edge after it carries its predecessor's slope; a cell
-        # without a field (water when not fitted, a plate too little seen) its
-        # neighbour's: no jump modelled at that edge
+        # an interval without an edge after it carries its predecessor's slope; a
+        # profile crossing a cell without a field (the water when not fitted, a plate
+        # too little seen) keeps its plain fit (no terms)
         for k in range(1, k_e + 1):
             miss = ~np.isfinite(m[:, k])
             g[miss, k] = g[miss, k - 1]
-        for _ in range(k_e):
-            for k in range(k_e + 1):
-                bad = ~np.isfinite(g[:, k, 0])
-                if k + 1 <= k_e:
-                    g[bad, k] = g[bad, k + 1]
-                bad = ~np.isfinite(g[:, k, 0])
-                if k >= 1:
-                    g[bad, k] = g[bad, k - 1]
-        g = np.nan_to_num(g)
+        g[~np.all(np.isfinite(g[:, :, 0]), axis=1)] = 0.0
         jumps = np.diff(g, axis=1)                                         # (N, K, 3)
         e0 = np.where(fin, e, 0.0)
         sg = float(sigma)
