@@ -1773,17 +1773,18 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                                           start, sigma=blur if k > 1 else None,
                                           sigma_init=blur_init or 1.5, along=along,
                                           ramp=ramp, nuisance=nuis)
-                far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > _LIGHT_REFIT_PX))
-                if light is not None and nuis is not None and sig_n is not None and far.size:
+                far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > _LIGHT_REFIT_PX)
+                                     ) if nuis is not None else np.zeros(0, np.int64)
+                if light is not None and sig_n is not None and far.size:
                     # the terms belong where the edges are, not where a coarse
                     # homography put them: the profiles found far from it are refitted
                     # with the terms moved along (second order below a pixel)
-                    q = sel[far]
+                    refit_i = sel[far]
                     moved = start[far] + (o[far] - start[far, 0])[:, None]
                     o2, e2, r2, s2 = _fit_steps(
-                        img, c_arr[q], n_arr[q], lo_a[q], hi_a[q], moved,
+                        img, c_arr[refit_i], n_arr[refit_i], lo_a[refit_i], hi_a[refit_i], moved,
                         sigma=blur if k > 1 else None, sigma_init=blur_init or 1.5,
-                        along=along, nuisance=light.nuisance(model, c_arr[q], n_arr[q],
+                        along=along, nuisance=light.nuisance(model, c_arr[refit_i], n_arr[refit_i],
                                                              moved, sig_n))
                     o[far], e[far], r[far], sig[far] = o2, e2, r2, s2
             off[sel], se[sel], snr[sel] = o, e, r
