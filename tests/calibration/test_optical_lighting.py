@@ -78,7 +78,7 @@ def _edge_offset(img: np.ndarray, light: bool, u_m: float, v_m: float) -> float:
     if light:
         field = fit_light_field(model, img, hom)
         assert field is not None
-        nuis = field.nuisance(model, centre, normal, start, _SIGMA)
+        nuis = field.nuisance(model, centre, normal, start, _SIGMA, lo, hi)
     off, _se, _snr, _sig = oc._fit_steps(img, centre, normal, lo, hi, start,
                                          sigma_init=_SIGMA, along=20, nuisance=nuis)
     return float(off[0])

@@ -1073,7 +1073,7 @@ def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
                *, sigma: float | None = None, sigma_init: float = 1.5, step: float = 1.0,
                iters: int = 5, along: int = 2, ramp: bool = False,
-               nuisance: Callable[[F64], F64] | None = None
+               nuisance: Callable[[F64, F64], F64] | None = None
                ) -> tuple[F64, F64, F64, F64]:
     """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
 
@@ -1086,9 +1086,9 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     from ``sigma_init``). With ``ramp``, a lighting gradient across the window is
     modelled too: per channel ``r s`` and per edge ``c_k`` times the blurred image of a
     lit step's slope, ``z Phi(z) + phi(z)`` with ``z = (s - s_k) / sigma`` (the
-    convolution of ``s H(s)`` with the Gaussian, over ``sigma``). ``nuisance(s)``, when
-    given, is subtracted from the sampled colours (N, S, 3) first: the known lit-step
-    terms of :meth:`sonoptic.calibration.optical_lighting.LightField.nuisance`.
+    convolution of ``s H(s)`` with the Gaussian, over ``sigma``). ``nuisance(s, col)``,
+    when given, replaces the sampled colours (N, S, 3) first: they less the known
+    lit-step terms of :meth:`sonoptic.calibration.optical_lighting.LightField.nuisance`.
     """
     from scipy.special import ndtr
 
@@ -1097,7 +1097,7 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
     col = _profile_colours(img, centre, normal, s, along)
     if nuisance is not None:
-        col = col - nuisance(s)
+        col = nuisance(s, col)
     n_lin = 1 + 2 * k_e + (1 + k_e if ramp else 0)
     n_par = 3 * n_lin + k_e + 1
     s_ramp = s / max(float(np.abs(s).max()), 1.0)
@@ -1297,7 +1297,7 @@ def _band_lattice(s: F64, w: F64, col: F64, yy: F64, u0: F64, n_g: int, sep: F64
 
 def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
               sigma: float, step: float = 1.0, along: int = 2, ramp: bool = False,
-              nuisance: Callable[[F64], F64] | None = None) -> tuple[F64, F64, F64]:
+              nuisance: Callable[[F64, F64], F64] | None = None) -> tuple[F64, F64, F64]:
     """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
     profile: ``a + sum_k [b_k Phi((s - u - d_k) / sigma) + c_k Phi((s - u - d_k) / 0.5)]``
     with ``d = (0, sep)`` and the blur fixed; only the offset ``u`` of the first edge is
@@ -1328,7 +1328,7 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     w = ((s >= lo[:, None]) & (s <= hi[:, None])).astype(np.float64)
     col = _profile_colours(img, centre, normal, s, along)
     if nuisance is not None:
-        col = col - nuisance(s)
+        col = nuisance(s, col)
     sharp = 0.5
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
     n_lin = 7 if ramp else 5
@@ -1758,7 +1758,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             sel = np.flatnonzero(k_of == k)
             start = init_a[sel, :k]
             sig_n = blur if (k > 1 and blur is not None) else blur_init
-            nuis = (light.nuisance(model, c_arr[sel], n_arr[sel], start, sig_n)
+            nuis = (light.nuisance(model, c_arr[sel], n_arr[sel], start, sig_n, lo_a[sel],
+                                   hi_a[sel])
                     if light is not None and sig_n is not None
                     and (_LIGHT_BAND or k != 2 or blur is None or not _BAND_TIED)
                     else None)
@@ -1784,8 +1785,9 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                     o2, e2, r2, s2 = _fit_steps(
                         img, c_arr[refit_i], n_arr[refit_i], lo_a[refit_i], hi_a[refit_i], moved,
                         sigma=blur if k > 1 else None, sigma_init=blur_init or 1.5,
-                        along=along, nuisance=light.nuisance(model, c_arr[refit_i], n_arr[refit_i],
-                                                             moved, sig_n))
+                        along=along, nuisance=light.nuisance(
+                            model, c_arr[refit_i], n_arr[refit_i], moved, sig_n,
+                            lo_a[refit_i], hi_a[refit_i]))
                     o[far], e[far], r[far], sig[far] = o2, e2, r2, s2
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:

@@ -57,6 +57,9 @@ _PER_SIDE = 5
 #: Fit a field of the water around the frame too (False: its edge with the frame is
 #: given no jump of the slopes; what lies behind the phantom need not be smooth).
 _WATER_FIELD = False
+#: A profile is corrected only where its colours change across the window by at least
+#: this many times the lit-step terms' own change (see :meth:`LightField.nuisance`).
+_MIN_CONTRAST_RATIO = 3.0
 #: Fewest opaque-plate samples inside the image for a field.
 _MIN_SAMPLES = 40
 
@@ -91,7 +94,7 @@ class LightField:
         return [str(c) for c in cells[i, j]]
 
     def nuisance(self, model: TargetModel, centre: F64, normal: F64, edges: F64,
-                 sigma: float) -> Callable[[F64], F64]:
+                 sigma: float, lo: F64, hi: F64) -> Callable[[F64, F64], F64]:
         """The lit-step terms of edge profiles with known coefficients.
 
         Parameters
@@ -104,14 +107,19 @@ class LightField:
             The offsets along ``normal`` of the edges each profile holds (NaN: none).
         sigma : float
             The edge blur (px).
+        lo, hi : ndarray (N,)
+            The profiles' windows along ``normal`` (px).
 
         Returns
         -------
         callable
-            ``f(s)`` with ``s`` the sample offsets ((S,) or (N, S)): the colours (N, S, 3)
-            to subtract from the sampled profiles, ``g_0 s + sum_k (g_{k+1} - g_k)
+            ``f(s, col)`` with ``s`` the sample offsets ((S,) or (N, S)) and ``col`` the
+            sampled colours (N, S, 3): the colours less ``g_0 s + sum_k (g_{k+1} - g_k)
             sigma (z_k Phi(z_k) + phi(z_k))`` per channel, ``g`` the level slopes (per
-            pixel along ``normal``) of the cells between the edges.
+            pixel along ``normal``) of the cells between the edges. A profile whose
+            colours change across its window by less than ``_MIN_CONTRAST_RATIO`` times
+            the lit-step terms' own change is left as it is (a covered or clipped, flat
+            stretch: the terms alone would make an edge of it).
         """
         n = centre.shape[0]
         e = np.sort(np.where(np.isfinite(edges), edges, np.inf), axis=1)   # (N, K) asc.
@@ -153,14 +161,25 @@ class LightField:
         e0 = np.where(fin, e, 0.0)
         sg = float(sigma)
 
-        def f(s: F64) -> F64:
+        def f(s: F64, col: F64) -> F64:
             s2 = np.broadcast_to(s if s.ndim == 2 else s[None, :], (n, s.shape[-1]))
-            out = s2[:, :, None] * g[:, None, 0, :]
+            lit = np.zeros((n, s2.shape[1], 3))
             for k in range(k_e):
                 z = (s2 - e0[:, k:k + 1]) / sg
                 psi = z * ndtr(z) + np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi)
-                out = out + (sg * psi)[:, :, None] * jumps[:, None, k, :]
-            return np.asarray(out, dtype=np.float64)
+                lit += (sg * psi)[:, :, None] * jumps[:, None, k, :]
+            out = lit + s2[:, :, None] * g[:, None, 0, :]
+            # the colours' change across the window against the terms' (its last 3 px
+            # on either side)
+            w_lo = ((s2 >= lo[:, None]) & (s2 <= lo[:, None] + 3.0)).astype(np.float64)
+            w_hi = ((s2 <= hi[:, None]) & (s2 >= hi[:, None] - 3.0)).astype(np.float64)
+            w_lo /= np.maximum(w_lo.sum(axis=1, keepdims=True), 1.0)
+            w_hi /= np.maximum(w_hi.sum(axis=1, keepdims=True), 1.0)
+            dw = (w_hi - w_lo)[:, :, None]
+            seen = np.linalg.norm((col * dw).sum(axis=1), axis=1)
+            own = np.linalg.norm((lit * dw).sum(axis=1), axis=1)
+            use = seen >= _MIN_CONTRAST_RATIO * own
+            return np.asarray(col - out * use[:, None, None], dtype=np.float64)
 
         return f
 
