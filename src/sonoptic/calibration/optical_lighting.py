@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -82,16 +83,30 @@ class LightField:
         q = px @ hi[:, :2].T + hi[:, 2]
         return np.asarray(q[:, :2] / q[:, 2:3], dtype=np.float64)
 
+    def cell_index(self, model: TargetModel, px: F64) -> tuple[NDArray[np.int64],
+                                                               NDArray[np.int64]]:
+        """Row and column of :attr:`TargetModel.cells` (plates, ``F`` frame, ``~`` water)
+        at every pixel of ``px``."""
+        p = self._plane(px)
+        cells = model.cells
+        j = np.clip(np.searchsorted(model.breaks_u, p[:, 0]), 0, cells.shape[1] - 1)
+        i = np.clip(np.searchsorted(-model.breaks_v_top_down, -p[:, 1]), 0,
+                    cells.shape[0] - 1)
+        return i, j
+
     def cell_codes(self, model: TargetModel, px: F64) -> list[str]:
         """The cell code (plate, ``F`` frame, ``~`` water) at every pixel of ``px``."""
-        p = self._plane(px)
-        bu, bv = model.breaks_u, model.breaks_v_top_down
+        i, j = self.cell_index(model, px)
+        return [str(c) for c in model.cells[i, j]]
+
+    def _cell_grad(self, model: TargetModel) -> F64:
+        """The (rows, cols, 2, 3) table of :attr:`grad` over the model's cells (NaN where
+        a cell has no field)."""
         cells = model.cells
-        j = np.searchsorted(bu, p[:, 0]) + 0       # 0: left of the frame (water)
-        i = np.searchsorted(-bv, -p[:, 1]) + 0
-        j = np.clip(j, 0, cells.shape[1] - 1)
-        i = np.clip(i, 0, cells.shape[0] - 1)
-        return [str(c) for c in cells[i, j]]
+        out = np.full((*cells.shape, 2, 3), np.nan)
+        for code, gr in self.grad.items():
+            out[cells == code] = gr
+        return out
 
     def nuisance(self, model: TargetModel, centre: F64, normal: F64, edges: F64,
                  sigma: float, lo: F64, hi: F64) -> Callable[[F64, F64], F64]:
@@ -139,17 +154,12 @@ class LightField:
         pa = self._plane(centre - 0.5 * normal)
         pb = self._plane(centre + 0.5 * normal)
         dpn = pb - pa                                                      # (N, 2)
-        g = np.full((n, k_e + 1, 3), np.nan)
-        for k in range(k_e + 1):
-            ok = np.isfinite(m[:, k])
-            if not ok.any():
-                continue
-            idx = np.flatnonzero(ok)
-            codes = self.cell_codes(model, centre[idx] + m[idx, k, None] * normal[idx])
-            for q, code in zip(idx, codes, strict=True):
-                gr = self.grad.get(code)
-                if gr is not None:
-                    g[q, k] = dpn[q] @ gr
+        table = self._cell_grad(model)
+        ci, cj = self.cell_index(model, (centre[:, None, :] + np.nan_to_num(m)[:, :, None]
+                                         * normal[:, None, :]).reshape(-1, 2))
+        # (N, K+1, 3): each interval's cell gradient along the normal
+        g = np.einsum("nd,nkdc->nkc", dpn, table[ci, cj].reshape(n, k_e + 1, 2, 3))
+        g[~np.isfinite(m)] = np.nan
         # an interval without an edge after it carries its predecessor's slope; a
         # profile crossing a cell without a field (the water when not fitted, a plate
         # too little seen) keeps its plain fit (no terms)
@@ -184,7 +194,9 @@ class LightField:
         return f
 
 
-def _grid_points(model: TargetModel, reach: float, per_side: int) -> tuple[F64, list[str]]:
+@lru_cache(maxsize=8)
+def _grid_points(model: TargetModel, reach: float, per_side: int
+                 ) -> tuple[F64, NDArray[np.str_]]:
     """Plane points inside every plate (``per_side`` x ``per_side`` over +-``reach``
     plate about its centre) and just outside the frame (water), with their cell codes."""
     ph = model.phantom
@@ -207,7 +219,9 @@ def _grid_points(model: TargetModel, reach: float, per_side: int) -> tuple[F64, 
             for p in ((a, o), (a, -o), (o, a), (-o, a)):
                 pts.append(np.array([p]))
                 codes.append(WATER)
-    return np.concatenate(pts), codes
+    out = np.concatenate(pts)
+    out.setflags(write=False)
+    return out, np.array(codes)
 
 
 def fit_light_field(model: TargetModel, img: F32, hom: F64, *, reach: float = _REACH,
@@ -232,7 +246,7 @@ def fit_light_field(model: TargetModel, img: F32, hom: F64, *, reach: float = _R
         None when fewer than ``_MIN_SAMPLES`` opaque-plate samples fall inside the image.
     """
     ph = model.phantom
-    pts, codes = _grid_points(model, reach, per_side)
+    pts, code_a = _grid_points(model, reach, per_side)
     h_img, w_img = img.shape[:2]
     q = pts @ hom[:, :2].T + hom[:, 2]
     px = q[:, :2] / q[:, 2:3]
@@ -241,7 +255,6 @@ def fit_light_field(model: TargetModel, img: F32, hom: F64, *, reach: float = _R
     trans = {m.code for m in ph.materials if m.transmittance > 0.5}
     albedo = {m.code: np.asarray(m.albedo_rgb, np.float64) for m in ph.materials}
     albedo["F"] = np.asarray(ph.frame_albedo_rgb, np.float64)
-    code_a = np.array(codes)
     opaque = inside & ~np.isin(code_a, [*trans, WATER])
     if int(opaque.sum()) < _MIN_SAMPLES:
         return None
