@@ -1545,8 +1545,9 @@ _LIGHT_FIELD = True
 #: profiles carry the correction.
 _LIGHT_BAND = False
 #: A profile whose edge was found more than this many pixels from where the homography
-#: predicted it (the coarse first passes) is refitted with the lighting terms moved there.
-_LIGHT_REFIT_PX = 1.0
+#: predicted it (the coarse first passes) is refitted with the lighting terms moved there
+#: (closer, the misplaced terms cost ~(offset / blur)**2 / 2 of the correction).
+_LIGHT_REFIT_PX = 2.0
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
