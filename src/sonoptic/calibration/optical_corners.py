@@ -28,7 +28,12 @@ Method
    ``a + sum_k [b_k Phi((s - s_k) / sigma) + c_k Phi((s - s_k) / 0.5)]`` per colour
    channel (levels per channel, positions shared; the unblurred part models the
    backscatter veil that forward scattering does not blur) by variable-projection
-   Gauss-Newton. A profile crossing the thin frame band holds both of its edges
+   Gauss-Newton. Below the turbid blur (``_RAMP_ABOVE``) the view's lighting field
+   (:mod:`sonoptic.calibration.optical_lighting`: one per view, from every plate's
+   interior) gives each profile its lit-step terms with known coefficients, which are
+   taken off its colours first (a light falling off across the phantom under the blur
+   otherwise moves the constant-level edges: +0.2 % in focal length on the harbour rig).
+   A profile crossing the thin frame band holds both of its edges
    (mosaic border and outer edge, 7-15 px apart), with the blur fixed at the one the
    image's single edges show and their distance at the band's width through the
    homography (:func:`_fit_band`). The grid pass is repeated through the homography of
