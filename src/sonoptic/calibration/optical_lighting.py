@@ -9,8 +9,9 @@ profile by ``g_l`` and ``g_r`` per pixel, the blurred profile is exactly::
 
 (the convolution of a piecewise-linear profile with a Gaussian; an additive veil ramp is
 part of both ``g``'s and cancels from their difference). A constant-level step fitted to
-it is biased: the last term alone moves the edge by ``-(g_r - g_l) sigma**2 / (B - A)``
-(window-independent) and the ramp terms add a window-dependent part. This module fits
+it is biased: the ``phi`` part of the last term moves the edge by about
+``-(g_r - g_l) sigma**2 / (B - A)`` (window-independent; what is left after
+flat-fielding) and the slopes add a window-dependent part. This module fits
 ONE field per view, shared by every edge, from the interiors of all plates seen through
 the homography (known albedos, :func:`fit_light_field`), and turns it into the two terms
 above with known coefficients for every edge profile (:meth:`LightField.nuisance`); the
@@ -20,11 +21,13 @@ Model per channel ``c`` (plane coordinates ``p`` of the phantom, metres)::
 
     opaque plate / frame of albedo rho:  I_c = rho_c (G_c + H_c . p) + v_c + m_c . p
     transparent plate (the water behind): I_c = t_c + t'_c . p
-    water around the frame:               I_c = w_c + w'_c . p
+    water around the frame (_WATER_FIELD): I_c = w_c + w'_c . p
 
 (``G + H . p``: the light falling on the phantom times the attenuation; ``v + m . p``:
 the veil.) Linear least squares on a grid of points inside every plate, each well inside
-its cell (a plate's central ``2 * reach``).
+its cell (a plate's central ``2 * reach``). A profile crossing a cell without a field
+(by default the water around the frame: what lies behind the phantom need not be
+smooth) or without an edge's change of colour keeps its plain fit.
 
 References
 ----------
