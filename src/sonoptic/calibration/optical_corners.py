@@ -28,7 +28,12 @@ Method
    ``a + sum_k [b_k Phi((s - s_k) / sigma) + c_k Phi((s - s_k) / 0.5)]`` per colour
    channel (levels per channel, positions shared; the unblurred part models the
    backscatter veil that forward scattering does not blur) by variable-projection
-   Gauss-Newton. A profile crossing the thin frame band holds both of its edges
+   Gauss-Newton. Below the turbid blur (``_RAMP_ABOVE``) the view's lighting field
+   (:mod:`sonoptic.calibration.optical_lighting`: one per view, from every plate's
+   interior) gives each profile its lit-step terms with known coefficients, which are
+   taken off its colours first (a light falling off across the phantom under the blur
+   otherwise moves the constant-level edges: +0.2 % in focal length on the harbour rig).
+   A profile crossing the thin frame band holds both of its edges
    (mosaic border and outer edge, 7-15 px apart), with the blur fixed at the one the
    image's single edges show and their distance at the band's width through the
    homography (:func:`_fit_band`). The grid pass is repeated through the homography of
@@ -59,6 +64,7 @@ References
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -69,6 +75,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from sonoptic.calibration import _kernels
 from sonoptic.calibration.model import CalibrationError
+from sonoptic.calibration.optical_lighting import fit_light_field
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
 
@@ -1241,7 +1248,8 @@ def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> 
 
 def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
                *, sigma: float | None = None, sigma_init: float = 1.5, step: float = 1.0,
-               iters: int = 5, along: int = 2, ramp: bool = False
+               iters: int = 5, along: int = 2, ramp: bool = False,
+               nuisance: Callable[[F64, F64], F64] | None = None
                ) -> tuple[F64, F64, F64, F64]:
     """Fit ``a + sum_k b_k Phi((s - s_k) / sigma)`` per colour channel to every profile.
 
@@ -1254,7 +1262,9 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     from ``sigma_init``). With ``ramp``, a lighting gradient across the window is
     modelled too: per channel ``r s`` and per edge ``c_k`` times the blurred image of a
     lit step's slope, ``z Phi(z) + phi(z)`` with ``z = (s - s_k) / sigma`` (the
-    convolution of ``s H(s)`` with the Gaussian, over ``sigma``).
+    convolution of ``s H(s)`` with the Gaussian, over ``sigma``). ``nuisance(s, col)``,
+    when given, replaces the sampled colours (N, S, 3) first: they less the known
+    lit-step terms of :meth:`sonoptic.calibration.optical_lighting.LightField.nuisance`.
     """
     from scipy.special import ndtr
 
@@ -1262,6 +1272,8 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
     s = np.arange(float(np.floor(lo.min() / step)), float(np.ceil(hi.max() / step)) + 1) * step
     w = ((s[None, :] >= lo[:, None]) & (s[None, :] <= hi[:, None])).astype(np.float64)
     col = _profile_colours(img, centre, normal, s, along)
+    if nuisance is not None:
+        col = nuisance(s, col)
     n_lin = 1 + 2 * k_e + (1 + k_e if ramp else 0)
     n_par = 3 * n_lin + k_e + 1
     s_ramp = s / max(float(np.abs(s).max()), 1.0)
@@ -1469,8 +1481,8 @@ def _band_lattice(s: F64, w: F64, col: F64, yy: F64, u0: F64, n_g: int, sep: F64
 
 
 def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
-              sigma: float, step: float = 1.0, along: int = 2, ramp: bool = False
-              ) -> tuple[F64, F64, F64]:
+              sigma: float, step: float = 1.0, along: int = 2, ramp: bool = False,
+              nuisance: Callable[[F64, F64], F64] | None = None) -> tuple[F64, F64, F64]:
     """Fit two blurred steps a known distance ``sep`` apart (the frame band) to every
     profile: ``a + sum_k [b_k Phi((s - u - d_k) / sigma) + c_k Phi((s - u - d_k) / 0.5)]``
     with ``d = (0, sep)`` and the blur fixed; only the offset ``u`` of the first edge is
@@ -1489,6 +1501,7 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     :func:`_fit_steps`: per channel a ramp ``r s`` and per edge a level times
     ``z Phi(z) + phi(z)`` (``z`` the edge's blurred coordinate); the coarse offsets are then
     all evaluated (the whole-sample preselection knows only the constant model).
+    ``nuisance`` as in :func:`_fit_steps`.
     """
     from scipy.special import ndtr
 
@@ -1499,6 +1512,8 @@ def _fit_band(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, sep: F64, *,
     s = (k0[:, None] + np.arange(n_s, dtype=np.float64)[None, :]) * step    # (N, S)
     w = ((s >= lo[:, None]) & (s <= hi[:, None])).astype(np.float64)
     col = _profile_colours(img, centre, normal, s, along)
+    if nuisance is not None:
+        col = nuisance(s, col)
     sharp = 0.5
     yy = np.einsum("ns,nsc,nsc->n", w, col, col)
     n_lin = 7 if ramp else 5
@@ -1714,6 +1729,20 @@ _STRAIGHT_ABOVE = 12.0
 #: the previous pass's after it) is not used, nor one from fewer than 5 good single
 #: edges: such a pass keeps the blur it started from (a measured value, not a guess).
 _LIT_BLUR_RUNAWAY = 1.5
+#: Below ``_RAMP_ABOVE`` (constant-level profiles), take the lit-step terms of the view's
+#: lighting field off every profile before its fit
+#: (:mod:`sonoptic.calibration.optical_lighting`): one field per view from all the plates'
+#: interiors, known coefficients per edge (docs/calibration.md, optical corners).
+_LIGHT_FIELD = True
+#: ... also off the frame band's tied two-edge profiles (:func:`_fit_band`). Off: on the
+#: harbour rig it lost 35 corners (the mosaic border next to the frame: sigma_px 0.14 ->
+#: 1.25 px in a 6 m view) for no gain in the focal lengths; the single and multi-edge
+#: profiles carry the correction.
+_LIGHT_BAND = False
+#: A profile whose edge was found more than this many pixels from where the homography
+#: predicted it (the coarse first passes) is refitted with the lighting terms moved there
+#: (closer, the misplaced terms cost ~(offset / blur)**2 / 2 of the correction).
+_LIGHT_REFIT_PX = 2.0
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -1917,20 +1946,45 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         # profiles holding two close edges (a narrow frame band is otherwise ambiguous)
         blur: float | None = None
         ramp = blur_init is not None and blur_init >= _RAMP_ABOVE
+        # the constant-level fits under the view's lighting field: its lit-step terms
+        # with known coefficients are taken off the profiles (see _LIGHT_FIELD)
+        light = (fit_light_field(model, img, hom) if _LIGHT_FIELD and not ramp
+                 and not probe and blur_init is not None else None)
         for k in np.unique(k_of):
             sel = np.flatnonzero(k_of == k)
             start = init_a[sel, :k]
+            sig_n = blur if (k > 1 and blur is not None) else blur_init
+            nuis = (light.nuisance(model, c_arr[sel], n_arr[sel], start, sig_n, lo_a[sel],
+                                   hi_a[sel])
+                    if light is not None and sig_n is not None
+                    and (_LIGHT_BAND or k != 2 or blur is None or not _BAND_TIED)
+                    else None)
             if k == 2 and blur is not None and _BAND_TIED:
                 # the frame band: its width is known, only its position is fitted
                 o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
                                     start[:, 1] - start[:, 0], sigma=blur, along=along,
-                                    ramp=ramp)
+                                    ramp=ramp, nuisance=nuis)
                 sig = np.full(sel.size, blur)
             else:
                 o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
                                           start, sigma=blur if k > 1 else None,
                                           sigma_init=blur_init or 1.5, along=along,
-                                          ramp=ramp)
+                                          ramp=ramp, nuisance=nuis)
+                far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > _LIGHT_REFIT_PX)
+                                     ) if nuis is not None else np.zeros(0, np.int64)
+                if light is not None and sig_n is not None and far.size:
+                    # the terms belong where the edges are, not where a coarse
+                    # homography put them: the profiles found far from it are refitted
+                    # with the terms moved along (second order below a pixel)
+                    refit_i = sel[far]
+                    moved = start[far] + (o[far] - start[far, 0])[:, None]
+                    o2, e2, r2, s2 = _fit_steps(
+                        img, c_arr[refit_i], n_arr[refit_i], lo_a[refit_i], hi_a[refit_i], moved,
+                        sigma=blur if k > 1 else None, sigma_init=blur_init or 1.5,
+                        along=along, nuisance=light.nuisance(
+                            model, c_arr[refit_i], n_arr[refit_i], moved, sig_n,
+                            lo_a[refit_i], hi_a[refit_i]))
+                    o[far], e[far], r[far], sig[far] = o2, e2, r2, s2
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)
