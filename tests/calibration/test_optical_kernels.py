@@ -535,6 +535,8 @@ def test_outline_kernels_equal_numpy_lines():
     for trial in range(30):
         k_st, n_a, n_s = 12, 5, int(rng.integers(2, 90))
         col = rng.uniform(size=(k_st, n_a, n_s, 3)).astype(np.float32)
+        if trial % 3 == 2:  # channels of very different levels (turbid water's colours)
+            col = (col * np.array([0.02, 0.3, 0.6], np.float32)).astype(np.float32)
         if trial % 4 == 1:
             col = np.round(col * 4) / 4  # ties in the gradients and their deviations
         if trial == 2:
@@ -543,7 +545,8 @@ def test_outline_kernels_equal_numpy_lines():
         clear = np.empty((k_st, n_s - 1), np.uint8)
         _kernels.outline_gradients(np.ascontiguousarray(col, dtype=np.float32), grad, clear)
         prof = col.mean(axis=1).astype(np.float64)
-        g_ref = np.linalg.norm(np.diff(prof, axis=1), axis=2)
+        d = np.diff(prof, axis=1)
+        g_ref = np.sqrt((d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) + d[..., 2] * d[..., 2])
         with np.errstate(invalid="ignore"):
             med = np.median(g_ref, axis=1, keepdims=True)
             noise = 1.4826 * np.median(np.abs(g_ref - med), axis=1, keepdims=True) + 1e-9
@@ -624,7 +627,7 @@ def test_lit_fit_kernel_refuses_bad_input_by_name():
 
 def test_line_inliers_kernel_equals_numpy_search(monkeypatch):
     """The compiled inlier line search picks the NumPy search's points (most inliers,
-    ties by the summed distance as NumPy sums it, then the first pair)."""
+    ties by the summed distance, summed in point order by both, then the first pair)."""
     rng = np.random.default_rng(16)
     for trial in range(60):
         n = int(rng.integers(0, 30))
@@ -636,6 +639,11 @@ def test_line_inliers_kernel_equals_numpy_search(monkeypatch):
             pts = np.round(pts)  # ties
         if trial % 7 == 0 and n > 2:
             pts[1] = pts[0]      # a degenerate pair
+        if trial % 6 == 3 and n > 3:
+            # mirror-symmetric: lines of equal counts whose distances are the same
+            # numbers in another order (their sums differ in the last bit by order)
+            half = pts[: n // 2]
+            pts = np.concatenate([half, half * np.array([-1.0, 1.0])])
         monkeypatch.setattr(oc, "_OUTLINE_KERNEL", False)
         ref = oc._line_inliers(pts, tol=2.0)
         monkeypatch.setattr(oc, "_OUTLINE_KERNEL", True)

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from sonoptic.calibration import optical_corners as oc
+from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.optical_lighting import fit_light_field
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
@@ -101,3 +103,31 @@ def test_lit_step_terms_remove_the_lighting_bias_of_constant_level_fits():
             after = _edge_offset(img, True, u_m, v_m)
             assert abs(before) > 0.15, (row, u_m, before)
             assert abs(after) < 0.01, (row, u_m, before, after)
+
+
+def test_light_field_gives_no_gradient_it_cannot_determine():
+    """A view of only the top-right quadrant (red and blue plates, whose green albedos
+    0.08 / 0.12 are alike): the frame's and the green plates' gradients would be
+    extrapolated far through their albedo (errors as large as the gradient itself), so
+    they get none and keep the plain fit; every gradient given is right."""
+    model = TargetModel(Phantom())
+    img = _lit_phantom(noise=0.005)[0:262, 298:600]
+    hom = np.array([[1.0, 0.0, -298.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]) @ _hom()
+    field = fit_light_field(model, np.ascontiguousarray(img), hom)
+    assert field is not None
+    assert {"R", "B"} <= set(field.grad)
+    assert "F" not in field.grad and "G" not in field.grad
+    for code, gr in field.grad.items():
+        if code == "A":
+            continue
+        rho = np.asarray(model.phantom.material(code).albedo_rgb)
+        want = np.stack([0.6 * rho * _H[0], 0.6 * rho * _H[1] + 0.01])
+        np.testing.assert_allclose(gr, want, atol=0.03)  # 0.4 for F, G unchecked
+
+
+def test_light_field_rejects_bad_input():
+    model = TargetModel(Phantom())
+    with pytest.raises(CalibrationError, match="img"):
+        fit_light_field(model, np.zeros((10, 10), np.float32), _hom())
+    with pytest.raises(CalibrationError, match="hom"):
+        fit_light_field(model, np.zeros((10, 10, 3), np.float32), np.zeros((3, 3)))

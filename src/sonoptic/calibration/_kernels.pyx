@@ -1292,8 +1292,8 @@ def outline_gradients(const float[:, :, :, ::1] col, double[:, ::1] grad,
                 d0 = prof[(j + 1) * 3] - prof[j * 3]
                 d1 = prof[(j + 1) * 3 + 1] - prof[j * 3 + 1]
                 d2 = prof[(j + 1) * 3 + 2] - prof[j * 3 + 2]
-                # numpy's reduction over the last axis of 3: x0 + (x1 + x2)
-                grad[k, j] = sqrt(d0 * d0 + (d1 * d1 + d2 * d2))
+                # summed in channel order, as the NumPy path does
+                grad[k, j] = sqrt((d0 * d0 + d1 * d1) + d2 * d2)
             med = _row_median(&grad[k, 0], n_s - 1, work)
             for j in range(n_s - 1):
                 dev[j] = fabs(grad[k, j] - med)
@@ -1464,39 +1464,21 @@ cdef inline void _lit_row(const double *alb, const double *op, const Py_ssize_t 
         xr[2 + t] = vf[i] if tidx[i] == t else 0.0
 
 
-cdef double _np_sum(const double *a, Py_ssize_t n) noexcept nogil:
-    """``numpy.add.reduce`` of a contiguous ``a[:n]`` (n <= 129): the first value plus
-    NumPy's pairwise sum of the rest (eight accumulators from eight values on)."""
-    cdef double r[8]
-    cdef double res
-    cdef Py_ssize_t i, j, m = n - 1
-    cdef const double *b = a + 1
-    if n <= 0:
-        return 0.0
-    if m < 8:
-        res = 0.0
-        for i in range(m):
-            res = res + b[i]
-        return a[0] + res
-    for j in range(8):
-        r[j] = b[j]
-    i = 8
-    while i < m - (m % 8):
-        for j in range(8):
-            r[j] = r[j] + b[i + j]
-        i += 8
-    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
-    while i < m:
-        res = res + b[i]
-        i += 1
-    return a[0] + res
+cdef double _seq_sum(const double *a, Py_ssize_t n) noexcept nogil:
+    """``a[0] + a[1] + ... + a[n-1]`` summed in that order (the NumPy path of
+    ``_line_inliers`` sums the same way, so their ties break alike)."""
+    cdef double res = 0.0
+    cdef Py_ssize_t i
+    for i in range(n):
+        res = res + a[i]
+    return res
 
 
 def line_inliers(const double[:, ::1] pts, double tol, unsigned char[::1] out):
     """The inliers of :func:`sonoptic.calibration.optical_corners._line_inliers` into
     ``out`` (n,): of the lines through two of the ``pts`` (n, 2) (pairs in the order
     of a double loop, pairs closer than 1e-6 skipped) the one with the most points
-    within ``tol``, ties by the smallest summed distance (summed as NumPy does), then
+    within ``tol``, ties by the smallest summed distance (summed in point order), then
     the first. Returns how many (0: none, ``out`` all 0). At most 128 points."""
     cdef Py_ssize_t n = pts.shape[0], i, j, q, best_i = -1, best_j = -1, cnt, m
     cdef Py_ssize_t best_cnt = -1
@@ -1523,7 +1505,7 @@ def line_inliers(const double[:, ::1] pts, double tol, unsigned char[::1] out):
                         cnt += 1
                 if cnt < best_cnt:
                     continue
-                sm = _np_sum(sel, cnt)
+                sm = _seq_sum(sel, cnt)
                 if cnt > best_cnt or sm < best_sum:
                     best_cnt = cnt
                     best_sum = sm

@@ -623,7 +623,8 @@ def _line_inliers(pts: F64, *, tol: float) -> F64:
     count = ok.sum(axis=1)
     # the most points, ties: the smallest summed distance, then the first pair
     cand = np.flatnonzero(count == count.max())
-    sums = [float(dist[k][ok[k]].sum()) for k in cand.tolist()]
+    # summed in point order (as the compiled search does: ties break alike)
+    sums = [float(np.cumsum(dist[k][ok[k]])[-1]) if count[k] else 0.0 for k in cand.tolist()]
     k = int(cand[int(np.argmin(sums))])
     return pts[ok[k]] if count[k] > 0 else pts[:0]
 
@@ -716,7 +717,10 @@ def _fit_outline(img: F32, quad: F64, *, iters: int = 3, stations: int = 12,
                 good = _outline_edges(grad, clear.view(np.bool_), s, base, n_hat)
             else:
                 prof = col.mean(axis=1).astype(np.float64)                      # (K, S, 3)
-                grad = np.linalg.norm(np.diff(prof, axis=1), axis=2)           # (K, S-1)
+                d = np.diff(prof, axis=1)                                      # (K, S-1, 3)
+                # summed in channel order (as the compiled path does)
+                grad = np.sqrt((d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+                               + d[..., 2] * d[..., 2])
                 med = np.median(grad, axis=1, keepdims=True)
                 noise = 1.4826 * np.median(np.abs(grad - med), axis=1, keepdims=True) + 1e-9
                 good = _outline_edges(grad, grad > med + 4.0 * noise, s, base, n_hat)
@@ -850,7 +854,7 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
                 break
         else:
             lit = (None, math.inf)
-    if lit[0] is None or lit[1] > _MAX_LIT_SCORE:
+    if lit[0] is None or not lit[1] <= _MAX_LIT_SCORE:  # NaN: no labelling either
         return None, first, False
     return lit[0], lit[1], True
 
@@ -1984,7 +1988,11 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                         along=along, nuisance=light.nuisance(
                             model, c_arr[refit_i], n_arr[refit_i], moved, sig_n,
                             lo_a[refit_i], hi_a[refit_i]))
-                    o[far], e[far], r[far], sig[far] = o2, e2, r2, s2
+                    # a refit that lost the edge (pushed out of its window) keeps the
+                    # first fit
+                    kept = np.isfinite(o2)
+                    fk = far[kept]
+                    o[fk], e[fk], r[fk], sig[fk] = o2[kept], e2[kept], r2[kept], s2[kept]
             off[sel], se[sel], snr[sel] = o, e, r
             if k == 1:
                 good = np.isfinite(o) & (r > 10) & (e < 0.3)

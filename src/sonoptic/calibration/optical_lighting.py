@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtr
 
+from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.phantom import WATER, TargetModel
 
 __all__ = ["LightField", "fit_light_field"]
@@ -66,6 +67,12 @@ _WATER_FIELD = False
 _MIN_CONTRAST_RATIO = 3.0
 #: Fewest opaque-plate samples inside the image for a field.
 _MIN_SAMPLES = 40
+#: Largest standard error of a cell code's level gradient, as a fraction of its level per
+#: plate, for the code to be given a field: the frame (never sampled) and a plate code
+#: seen too little get their gradient through their albedo from the plates seen, which
+#: a view of only some plates (two of them of similar albedo in a channel) extrapolates
+#: far; such a code keeps the plain fit.
+_MAX_GRAD_SE = 0.1
 
 
 @dataclass
@@ -74,7 +81,10 @@ class LightField:
 
     ``grad[code]`` is the (2, 3) plane gradient (d/du, d/dv; per channel) of the observed
     linear level inside cells of that code, in intensity per metre; ``hom`` maps plane
-    coordinates to the pixels of the image it was fitted on.
+    coordinates to the pixels of the image it was fitted on; ``rms`` is the fit's residual
+    RMS (linear intensity). The frame (``F``) is never sampled (it is too narrow): its
+    gradient is the opaque plates' field at its albedo. A code whose gradient the samples
+    do not determine well (``_MAX_GRAD_SE``) has no entry.
     """
 
     hom: F64
@@ -169,7 +179,7 @@ class LightField:
         for k in range(1, k_e + 1):
             miss = ~np.isfinite(m[:, k])
             g[miss, k] = g[miss, k - 1]
-        g[~np.all(np.isfinite(g[:, :, 0]), axis=1)] = 0.0
+        g[~np.all(np.isfinite(g), axis=(1, 2))] = 0.0
         jumps = np.diff(g, axis=1)                                         # (N, K, 3)
         e0 = np.where(fin, e, 0.0)
         sg = float(sigma)
@@ -224,7 +234,9 @@ def _grid_points(model: TargetModel, reach: float, per_side: int
                 codes.append(WATER)
     out = np.concatenate(pts)
     out.setflags(write=False)
-    return out, np.array(codes)
+    code_a = np.array(codes)
+    code_a.setflags(write=False)  # shared by the detection threads (lru_cache)
+    return out, code_a
 
 
 def fit_light_field(model: TargetModel, img: F32, hom: F64, *, reach: float = _REACH,
@@ -247,7 +259,20 @@ def fit_light_field(model: TargetModel, img: F32, hom: F64, *, reach: float = _R
     -------
     LightField or None
         None when fewer than ``_MIN_SAMPLES`` opaque-plate samples fall inside the image.
+
+    Raises
+    ------
+    CalibrationError
+        ``img`` is not an RGB image or ``hom`` not an invertible homography.
     """
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise CalibrationError(f"img: expected a linear RGB image (H, W, 3), got shape "
+                               f"{img.shape}")
+    hom = np.asarray(hom, np.float64)
+    if hom.shape != (3, 3) or not np.all(np.isfinite(hom)) or abs(
+            float(np.linalg.det(hom))) < 1e-12:
+        raise CalibrationError(f"hom: expected a finite, invertible (3, 3) homography, "
+                               f"got {hom.tolist()!r}")
     ph = model.phantom
     pts, code_a = _grid_points(model, reach, per_side)
     h_img, w_img = img.shape[:2]
@@ -274,9 +299,10 @@ def fit_light_field(model: TargetModel, img: F32, hom: F64, *, reach: float = _R
     rho = np.zeros((n, 3))
     rho[op] = np.array([albedo[c] for c in ck[op]])
     n_col = 6 + 3 * len(groups)
-    grad: dict[str, F64] = {}
     res = np.zeros((n, 3))
     coefs = np.zeros((n_col, 3))
+    covs = np.zeros((3, n_col, n_col))
+    null: list[F64] = []
     for ch in range(3):
         x = np.zeros((n, n_col))
         x[op, 0] = rho[op, ch]
@@ -290,13 +316,51 @@ def fit_light_field(model: TargetModel, img: F32, hom: F64, *, reach: float = _R
             x[sel, 6 + 3 * gi] = 1.0
             x[sel, 7 + 3 * gi] = pk[sel, 0]
             x[sel, 8 + 3 * gi] = pk[sel, 1]
-        coef, *_ = np.linalg.lstsq(x, col[:, ch], rcond=None)
+        coef, _r, rank, _sv = np.linalg.lstsq(x, col[:, ch], rcond=None)
         coefs[:, ch] = coef
         res[:, ch] = col[:, ch] - x @ coef
+        # the coefficients' covariance (residual variance) and the directions the
+        # samples do not determine (all seen plates of one albedo in this channel)
+        xtx = x.T @ x
+        ev, vec = np.linalg.eigh(xtx)
+        small = ev <= 1e-10 * max(float(ev[-1]), 1e-300)
+        null.append(vec[:, small])
+        s2 = float(np.sum(res[:, ch] ** 2)) / max(n - int(rank), 1)
+        covs[ch] = s2 * np.linalg.pinv(xtx, rcond=1e-10, hermitian=True)
+    plate_m = float(ph.plate_size_m)
+
+    def reliable(ch: int, w_u: F64, w_v: F64, level: float) -> bool:
+        # determined by the samples (not in the null space) and to within
+        # _MAX_GRAD_SE of the level per plate (an albedo far outside the seen ones
+        # extrapolates the field)
+        for w in (w_u, w_v):
+            if null[ch].size and float(np.linalg.norm(null[ch].T @ w)) > 1e-6 * float(
+                    np.linalg.norm(w)):
+                return False
+            se = math.sqrt(max(float(w @ covs[ch] @ w), 0.0))
+            if not se * plate_m <= _MAX_GRAD_SE * max(abs(level), 1e-3):
+                return False
+        return True
+
+    grad: dict[str, F64] = {}
     for code, a in albedo.items():
         if code in trans:
             continue
-        grad[code] = np.stack([a * coefs[1] + coefs[4], a * coefs[2] + coefs[5]])
+        ok = True
+        for ch in range(3):
+            w_u, w_v = np.zeros(n_col), np.zeros(n_col)
+            w_u[1], w_u[4] = a[ch], 1.0
+            w_v[2], w_v[5] = a[ch], 1.0
+            ok &= reliable(ch, w_u, w_v, a[ch] * coefs[0, ch] + coefs[3, ch])
+        if ok:
+            grad[code] = np.stack([a * coefs[1] + coefs[4], a * coefs[2] + coefs[5]])
     for gi, gc in enumerate(groups):
-        grad[gc] = np.stack([coefs[7 + 3 * gi], coefs[8 + 3 * gi]])
+        ok = True
+        for ch in range(3):
+            w_u, w_v = np.zeros(n_col), np.zeros(n_col)
+            w_u[7 + 3 * gi] = 1.0
+            w_v[8 + 3 * gi] = 1.0
+            ok &= reliable(ch, w_u, w_v, coefs[6 + 3 * gi, ch])
+        if ok:
+            grad[gc] = np.stack([coefs[7 + 3 * gi], coefs[8 + 3 * gi]])
     return LightField(np.asarray(hom, np.float64), grad, float(np.sqrt(np.mean(res ** 2))))
