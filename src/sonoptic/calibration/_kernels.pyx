@@ -788,7 +788,9 @@ cdef int _lu_solve(double *a, int n, double *b, int m) noexcept nogil:
     """Solve ``a x = b`` in place (``a`` (n, n) row-major, overwritten by its LU factors;
     ``b`` (n, m) overwritten by ``x``): Gaussian elimination with partial pivoting, as
     LAPACK's ``gesv`` (the solver of ``numpy.linalg.solve``). Returns 0, or 1 for an
-    exactly singular matrix (``b`` then filled with NaN)."""
+    exactly singular matrix (``b`` then filled with NaN: the callers' fits come out NaN
+    for that profile, where ``numpy.linalg.solve`` raises for the whole batch; the
+    callers' ridges keep their systems regular)."""
     cdef int i, j, k, p
     cdef double v, f, big
     for k in range(n):
@@ -1327,7 +1329,9 @@ def lit_fits(const double[:, :, ::1] y, const double[:, ::1] albedo, const doubl
     negative gain set to 0 and the rest solved again), each fit stopping when its SSE
     falls by less than 1e-4 of itself, then the fields' slopes on ``p`` (n, 2) by least
     squares with the levels fixed, each field's summed absolute slope kept <=
-    ``max_slope``; ridges 1e-12. Returns the smallest SSE of each fit."""
+    ``max_slope``; ridges 1e-12. Writes the smallest SSE of each fit into ``rss_out``
+    (an exactly singular system, which the ridges make unreachable, gives NaN there
+    where ``numpy.linalg.solve`` would raise)."""
     cdef Py_ssize_t n_b = y.shape[0], n = y.shape[1], b, i
     cdef int q = 2 + nt
     if not (y.shape[2] == 3 and albedo.shape[0] == n and albedo.shape[1] == 3
