@@ -2032,6 +2032,23 @@ class _Curve:
         return (np.array([ox + x * dx_ + y * nx, oy + x * dy_ + y * ny]),
                 np.array([tx / tn, ty / tn]), math.sqrt(max(var, 0.0)))
 
+    def at_floats(self, x: float) -> tuple[float, float, float, float, float]:
+        """:meth:`at` as Python floats ``(qx, qy, tx, ty, sigma)`` (the same arithmetic,
+        no arrays: the corner intersection calls it a few times per corner)."""
+        c, cov = self._c, self._cov
+        pw = [x ** k for k in range(len(c))]
+        y = dy = var = 0.0
+        for k, ck in enumerate(c):
+            y += ck * pw[k]
+            if k:
+                dy += ck * (k * pw[k - 1])
+            var += pw[k] * sum(cov[k][j] * pw[j] for j in range(len(c)))
+        ox, oy, dx_, dy_, nx, ny = self._frame
+        tx, ty = dx_ + dy * nx, dy_ + dy * ny
+        tn = math.hypot(tx, ty)
+        return (ox + x * dx_ + y * nx, oy + x * dy_ + y * ny, tx / tn, ty / tn,
+                math.sqrt(max(var, 0.0)))
+
 
 def _fit_curve(pts: F64, se: F64, d: F64, *, degree: int) -> _Curve | None:
     """Robust weighted least-squares polynomial ``y(x)`` (degree ``degree``, lowered when
@@ -2047,27 +2064,40 @@ def _fit_curve(pts: F64, se: F64, d: F64, *, degree: int) -> _Curve | None:
     scale = max(float(np.abs(x).max()), 1.0)
     xs = x / scale
     design = np.stack([xs ** k for k in range(deg + 1)], axis=1)
+    sqw = np.sqrt(wt)
+    dw = design * sqw[:, None]
+    yw = y * sqw
     keep = np.ones(x.size, bool)
+    n_keep = x.size
     coef = np.zeros(deg + 1)
     for _ in range(5):
-        if keep.sum() < deg + 2:
+        if n_keep < deg + 2:
             return None
-        sw = np.sqrt(wt[keep])
-        coef = np.linalg.lstsq(design[keep] * sw[:, None], y[keep] * sw, rcond=None)[0]
-        res = (y - design @ coef) * np.sqrt(wt)
+        # the weighted least squares by its normal equations (the scaled design is well
+        # conditioned; ``lstsq``'s SVD cost more than the whole fit otherwise)
+        a = dw[keep]
+        try:
+            coef = np.linalg.solve(a.T @ a, a.T @ yw[keep])
+        except np.linalg.LinAlgError:
+            coef = np.linalg.lstsq(a, yw[keep], rcond=None)[0]
+        res = (y - design @ coef) * sqw
         mad = 1.4826 * _median(np.abs(res[keep])) + 1e-6
         new = np.abs(res) <= 3.5 * max(mad, 1.0)
         if np.array_equal(new, keep):
             break
         keep = new
-    res = ((y - design @ coef) * np.sqrt(wt))[keep]
-    dof = max(int(keep.sum()) - deg - 1, 1)
+        n_keep = int(np.count_nonzero(keep))
+    res = ((y - design @ coef) * sqw)[keep]
+    dof = max(n_keep - deg - 1, 1)
     s2 = max(float(res @ res) / dof, 1.0)
     xw = design[keep] * wt[keep][:, None]
-    cov = s2 * np.linalg.pinv(xw.T @ design[keep])
+    try:
+        cov = s2 * np.linalg.inv(xw.T @ design[keep])
+    except np.linalg.LinAlgError:
+        cov = s2 * np.linalg.pinv(xw.T @ design[keep])
     # back to unscaled x: coefficient k multiplies x**k / scale**k
     sc = scale ** -np.arange(deg + 1, dtype=np.float64)
-    return _Curve(origin, d, nrm, coef * sc, cov * np.outer(sc, sc), int(keep.sum()))
+    return _Curve(origin, d, nrm, coef * sc, cov * np.outer(sc, sc), n_keep)
 
 
 def _undistort(p: F64, centre: F64, radius: float, lam: float) -> F64:
@@ -2158,37 +2188,49 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
         support[(axis, idx)] = (pts[sel], np.flatnonzero(sel))
     plate_px = _plate_px(model, hom)
     out: dict[str, _Fit] = {}
-    for cid, i, j in model.corner_nodes():
-        ch, cvv = curves.get((0, i)), curves.get((1, j))
-        if ch is None or cvv is None:
+    cn = [(cid, i, j) for cid, i, j in model.corner_nodes()
+          if (0, i) in curves and (1, j) in curves]
+    if not cn:
+        return out, prof.blur
+    # every such node's predicted pixel (and undistorted) position at once
+    pred = _apply_h(hom, np.array([model.node_uv(i, j) for _c, i, j in cn]))
+    start = pred if centre is None else _undistort(pred, centre, radius, lam)
+    # local evidence: confirmed edge samples near the node on both lines (beyond the
+    # gap the profiles keep from it, the first two samples: they are at most a sixth
+    # of a plate apart)
+    near2 = (0.25 * plate_px + margin + 2.0) ** 2
+    for k, (cid, i, j) in enumerate(cn):
+        ch, cvv = curves[(0, i)], curves[(1, j)]
+        p = pred[k]
+        e1 = support[(0, i)][0] - p
+        e2 = support[(1, j)][0] - p
+        if min(int(np.count_nonzero(e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1] < near2)),
+               int(np.count_nonzero(e2[:, 0] * e2[:, 0] + e2[:, 1] * e2[:, 1] < near2))
+               ) < min_support:
             continue
-        p = _apply_h(hom, model.node_uv(i, j)[None])[0]
-        # local evidence: confirmed edge samples near the node on both lines (beyond the
-        # gap the profiles keep from it, the first two samples: they are at most a sixth
-        # of a plate apart)
-        near = 0.25 * plate_px + margin + 2.0
-        if min(int((np.linalg.norm(support[(0, i)][0] - p, axis=1) < near).sum()),
-               int((np.linalg.norm(support[(1, j)][0] - p, axis=1) < near).sum())) < min_support:
-            continue
-        if centre is not None:
-            p = _undistort(p[None], centre, radius, lam)[0]
+        # the intersection in Python floats (a few 2-vectors per step)
+        px, py = float(start[k, 0]), float(start[k, 1])
+        o1x, o1y, d1x, d1y = ch._frame[:4]
+        o2x, o2y, d2x, d2y = cvv._frame[:4]
         s1 = s2 = 0.0
         sin_t = 1.0
         for _ in range(4):
-            q1, t1, s1 = ch.at(float((p - ch.origin) @ ch.d))
-            q2, t2, s2 = cvv.at(float((p - cvv.origin) @ cvv.d))
+            q1x, q1y, t1x, t1y, s1 = ch.at_floats((px - o1x) * d1x + (py - o1y) * d1y)
+            q2x, q2y, t2x, t2y, s2 = cvv.at_floats((px - o2x) * d2x + (py - o2y) * d2y)
             # q1 + a t1 = q2 + b t2 (Cramer's rule on the 2 x 2 system [t1, -t2])
-            det = float(t2[0] * t1[1] - t1[0] * t2[1])
+            det = t2x * t1y - t1x * t2y
             if abs(det) < 0.2:
                 break
             sin_t = abs(det)
-            dq = q2 - q1
-            p = q1 + float(t2[0] * dq[1] - dq[0] * t2[1]) / det * t1
+            dqx, dqy = q2x - q1x, q2y - q1y
+            a_ = (t2x * dqy - dqx * t2y) / det
+            px, py = q1x + a_ * t1x, q1y + a_ * t1y
         else:
             sig = (math.sqrt((s1 * s1 + s2 * s2) / 2) / sin_t + 0.02) * _SIGMA_SCALE
+            pt = np.array([px, py])
             if centre is not None:
-                p = _redistort(p, centre, radius, lam)
-            out[cid] = _Fit(p, sig, ch.n + cvv.n, 0.0)
+                pt = _redistort(pt, centre, radius, lam)
+            out[cid] = _Fit(pt, sig, ch.n + cvv.n, 0.0)
     return out, prof.blur
 
 
