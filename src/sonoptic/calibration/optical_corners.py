@@ -1071,6 +1071,18 @@ def _median(a: F64) -> float:
     return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2)
 
 
+def _principal_direction(q: F64) -> F64:
+    """Unit direction of the largest spread of the centred points ``q`` (N, 2): the
+    first right singular vector of ``q`` (up to its sign), from the 2 x 2 scatter
+    matrix in closed form (``numpy.linalg.svd`` costs more than the rest of a line fit)."""
+    x, y = q[:, 0], q[:, 1]
+    sxx = float(x @ x)
+    syy = float(y @ y)
+    sxy = float(x @ y)
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    return np.array([math.cos(theta), math.sin(theta)])
+
+
 def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
     """Robust TLS line: (point, direction, residual rms, inliers)."""
     if points.shape[0] < 3:
@@ -1081,8 +1093,7 @@ def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
         if p.shape[0] < 3:
             return None
         c = p.mean(axis=0)
-        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-        d = vt[0]
+        d = _principal_direction(p - c)
         nrm = np.array([-d[1], d[0]])
         res = (points - c) @ nrm
         mad = _median(np.abs(res[keep])) * 1.4826 + 0.05
@@ -1092,8 +1103,7 @@ def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
         keep = new
     p = points[keep]
     c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    d = vt[0]
+    d = _principal_direction(p - c)
     nrm = np.array([-d[1], d[0]])
     rms = float(np.sqrt(np.mean(((p - c) @ nrm) ** 2)))
     return c, d, rms, int(keep.sum())
@@ -1177,12 +1187,18 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
     if min_window_sigmas > 0:
         off[~(h_arr >= min_window_sigmas * np.nan_to_num(blur, nan=np.inf))] = np.nan
     edge_pts = c_arr + off[:, None] * n_arr
-    own = np.concatenate(owner)
+    own = np.concatenate(owner).astype(np.int64)
+    # the located samples of every (node, axis), in their order (one grouping pass)
+    found = np.flatnonzero(np.isfinite(off))
+    key = 2 * own[found, 0] + own[found, 1]
+    order = np.argsort(key, kind="stable")
+    bounds = np.searchsorted(key[order], np.arange(2 * len(nodes) + 1))
+    groups = found[order]
     for k, (cid, _i, _j) in enumerate(nodes):
         lines = []
         for axis in (0, 1):
-            sel = (own[:, 0] == k) & (own[:, 1] == axis) & np.isfinite(off)
-            if sel.sum() < min_samples:
+            sel = groups[bounds[2 * k + axis]:bounds[2 * k + axis + 1]]
+            if sel.size < min_samples:
                 break
             fit = _fit_line(edge_pts[sel])
             if fit is None or fit[3] < min_samples:
