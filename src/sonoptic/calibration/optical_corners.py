@@ -1395,15 +1395,48 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
             lam = np.where(better, lam / 3.0, lam * 10.0)
     dof = np.maximum(3 * w.sum(axis=1) - n_par, 1.0)
     var = cur / dof
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cov = np.linalg.pinv(hess)
-    se = np.sqrt(np.maximum(var * cov[:, 0, 0], 0.0))
+    se = np.sqrt(np.maximum(var * _pinv00(hess), 0.0))
     contrast = np.linalg.norm(lin[:, 1, :] + lin[:, 1 + k_e, :], axis=1)
     snr = contrast / np.sqrt(np.maximum(var, 1e-12))
     off = theta[:, 0].copy()
     bad = (off < lo + 0.5) | (off > hi - 0.5) | ~np.isfinite(off)
     off[bad] = np.nan
     return off, se, snr, np.exp(theta[:, -1])
+
+
+#: Largest condition number of a 2 x 2 Hessian whose pseudo-inverse
+#: :func:`_pinv00` takes in closed form (its rounding then stays far below 1e-9 of it).
+_PINV_CLOSED_COND = 1e6
+
+
+def _pinv00(hess: F64) -> F64:
+    """``numpy.linalg.pinv(hess)[:, 0, 0]`` of a stack (N, T, T) of symmetric
+    positive semi-definite matrices: for T = 1 and well-conditioned T = 2 in closed form
+    (``pinv`` runs an SVD per matrix), the rest by ``pinv``."""
+    n, t = hess.shape[:2]
+    if t > 2 or n == 0:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.asarray(np.linalg.pinv(hess)[:, 0, 0], dtype=np.float64)
+    out = np.empty(n)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        if t == 1:
+            h = hess[:, 0, 0]
+            easy = np.isfinite(h) & (h > 0)
+            out[easy] = 1.0 / h[easy]
+        else:
+            # scaled by the larger diagonal entry (no under- or overflow); the condition
+            # number is at most trace^2 / det
+            sc = np.maximum(hess[:, 0, 0], hess[:, 1, 1])
+            a, b, c = hess[:, 0, 0] / sc, hess[:, 0, 1] / sc, hess[:, 1, 1] / sc
+            det = a * c - b * b
+            easy = (np.isfinite(sc) & (sc > 0) & (a > 0) & (c > 0) & (det > 0)
+                    & (hess[:, 0, 1] == hess[:, 1, 0])
+                    & ((a + c) ** 2 < _PINV_CLOSED_COND * det))
+            out[easy] = c[easy] / (sc[easy] * det[easy])
+        rest = ~easy
+        if rest.any():
+            out[rest] = np.linalg.pinv(hess[rest])[:, 0, 0]
+    return out
 
 
 def _lsq_residual(ata: list[list[F64]], atb: list[F64], yy: F64) -> F64:
