@@ -689,3 +689,55 @@ def test_closed_form_outline_homographies_and_lit_ranking():
     assert [i for _s, i, _k in ranked] == [i for _s, i in want]
     np.testing.assert_allclose([s for s, _i, _k in ranked], [s for s, _i in want], rtol=1e-3)
     assert ranked[0][1] == 0
+
+
+@pytest.mark.parametrize("size", [1, 2, 3, 10, 11, 1000, 4097])
+def test_median_kernel_equals_numpy_median(size):
+    rng = np.random.default_rng(size)
+    for a in (rng.random(size, dtype=np.float32),
+              rng.integers(0, 4, size).astype(np.float32),            # ties
+              (rng.random(size) ** 8).astype(np.float32) * np.float32(1e-30),  # tiny
+              np.abs(rng.standard_normal(size).astype(np.float32) - np.float32(0.3))):
+        assert oc._median_f32(a) == float(np.median(a))
+        lo, hi = _kernels.order_stats_f32(a, (size - 1) // 2)
+        s = np.sort(a)
+        assert lo == s[(size - 1) // 2] and hi == s[min((size - 1) // 2 + 1, size - 1)]
+
+
+def test_median_kernel_falls_back_for_negative_values():
+    rng = np.random.default_rng(5)
+    a = rng.standard_normal(1001).astype(np.float32)
+    assert _kernels.order_stats_f32(a, 500) is None
+    assert oc._median_f32(a) == float(np.median(a))
+    z = np.array([0.0, -0.0, 1.0, 2.0], np.float32)
+    assert _kernels.order_stats_f32(z, 1) is None
+    assert oc._median_f32(z) == float(np.median(z))
+    with pytest.raises(ValueError, match="rank 4 outside the 4 values"):
+        _kernels.order_stats_f32(z, 4)
+
+
+def test_candidates_use_the_exact_median(monkeypatch):
+    img = _band_image()
+    got = oc._candidates(img)
+    monkeypatch.setattr(oc, "_MEDIAN_KERNEL", False)
+    ref = oc._candidates(img)
+    assert len(got) == len(ref) and all(np.array_equal(a, b) for a, b in zip(got, ref, strict=True))
+
+
+@pytest.mark.parametrize("t", [1, 2, 3])
+def test_pinv00_equals_pinv(t):
+    rng = np.random.default_rng(t)
+    a = rng.random((300, t, t))
+    h = a @ a.transpose(0, 2, 1)
+    h[0] = 0.0
+    h[1] = 1e-300
+    h[2] *= 1e200
+    h[3] *= 1e-200
+    if t == 2:
+        h[4] = [[1.0, 1.0], [1.0, 1.0]]                 # singular
+        h[5] = [[1.0, 1e-9], [1e-9, 1e-12]]             # ill-conditioned: pinv's own
+    ref = np.linalg.pinv(h)[:, 0, 0]
+    got = oc._pinv00(h)
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=0.0)
+    if t == 2:
+        assert got[4] == ref[4] and got[5] == ref[5]

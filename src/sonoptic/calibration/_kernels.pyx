@@ -30,7 +30,7 @@ clips and accept/reject rule (results equal to rounding). :func:`profile_points`
 rounding). The scalar loops are portable C (no SIMD paths).
 """
 
-from libc.math cimport INFINITY, M_PI, NAN, exp, fabs, floor, hypot, isfinite, rint, sqrt
+from libc.math cimport INFINITY, M_PI, NAN, exp, fabs, floor, hypot, isfinite, rint, signbit, sqrt
 from libc.stdlib cimport free, malloc
 
 
@@ -1542,3 +1542,70 @@ def line_inliers(const double[:, ::1] pts, double tol, unsigned char[::1] out):
                     out[q] = 1
                     m += 1
     return m
+
+
+# ------------------------------------------------------------------ order statistics
+cdef extern from *:
+    """
+    #include <string.h>
+    #include <stdint.h>
+    /* the k-th smallest (0-based) of n non-negative floats by their bit patterns
+       (which order as the values do): a radix select on the upper, then the lower 16
+       bits; hist holds 65536 counts */
+    static float sonoptic_select_f32(const float *v, Py_ssize_t n, Py_ssize_t k,
+                                     uint32_t *hist) {
+        Py_ssize_t i, acc = 0;
+        uint32_t top = 0, low = 0, b;
+        memset(hist, 0, 65536 * sizeof(uint32_t));
+        for (i = 0; i < n; i++) { memcpy(&b, v + i, 4); hist[b >> 16]++; }
+        for (top = 0; top < 65536; top++) {
+            if (acc + (Py_ssize_t)hist[top] > k) break;
+            acc += hist[top];
+        }
+        k -= acc;
+        memset(hist, 0, 65536 * sizeof(uint32_t));
+        for (i = 0; i < n; i++) {
+            memcpy(&b, v + i, 4);
+            if ((b >> 16) == top) hist[b & 0xffffu]++;
+        }
+        acc = 0;
+        for (low = 0; low < 65536; low++) {
+            if (acc + (Py_ssize_t)hist[low] > k) break;
+            acc += hist[low];
+        }
+        b = (top << 16) | low;
+        float out;
+        memcpy(&out, &b, 4);
+        return out;
+    }
+    """
+    float sonoptic_select_f32(const float *v, Py_ssize_t n, Py_ssize_t k,
+                              unsigned int *hist) nogil
+
+
+def order_stats_f32(const float[::1] v, Py_ssize_t k):
+    """The ``k``-th and ``k + 1``-th smallest (0-based; the second the first when ``k``
+    is the last) of float32 values that are all non-negative (no NaN, no -0.0: their bit
+    patterns then order as the values), or None when one is not (the caller falls back
+    to NumPy). Exact: the values themselves, found by a radix select."""
+    cdef Py_ssize_t n = v.shape[0], i
+    cdef float a, b
+    cdef bint ok = True
+    cdef unsigned int *hist
+    if not 0 <= k < n:
+        raise ValueError(f"order_stats_f32: rank {k} outside the {n} values")
+    with nogil:
+        for i in range(n):
+            if not (v[i] >= 0.0) or (v[i] == 0.0 and signbit(v[i])):
+                ok = False
+                break
+    if not ok:
+        return None
+    hist = <unsigned int *>malloc(65536 * sizeof(unsigned int))
+    if hist == NULL:
+        raise MemoryError("order_stats_f32: no memory for the histogram")
+    with nogil:
+        a = sonoptic_select_f32(&v[0], n, k, hist)
+        b = sonoptic_select_f32(&v[0], n, k + 1, hist) if k + 1 < n else a
+    free(hist)
+    return a, b

@@ -173,6 +173,20 @@ def _hull_quad(hull: NDArray[Any]) -> F64 | None:
     return None
 
 
+def _median_f32(a: F32) -> float:
+    """``float(numpy.median(a))`` of a float32 array: for non-negative values from the
+    two middle order statistics (:func:`_kernels.order_stats_f32`, a radix select;
+    ``numpy.median`` partitions, several times slower), their mean in float32 as
+    ``numpy.median`` forms it; otherwise ``numpy.median`` itself."""
+    v = np.ascontiguousarray(a, dtype=np.float32).reshape(-1)
+    n = v.size
+    got = _kernels.order_stats_f32(v, (n - 1) // 2) if _MEDIAN_KERNEL and n else None
+    if got is None:
+        return float(np.median(a))
+    lo, hi = np.float32(got[0]), np.float32(got[1])
+    return float(lo) if n % 2 else float((lo + hi) / np.float32(2))
+
+
 def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
     """Quadrilateral outlines (full-resolution pixels) of phantom-like blobs."""
     h, w = img.shape[:2]
@@ -186,8 +200,8 @@ def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
         gy = cv2.Sobel(small[..., ch], cv2.CV_32F, 0, 1, ksize=3)
         mag2 += gx * gx + gy * gy
     mag = np.sqrt(mag2)
-    med = float(np.median(mag))
-    mad = float(np.median(np.abs(mag - med))) + 1e-9
+    med = _median_f32(mag)
+    mad = _median_f32(np.abs(mag - med)) + 1e-9
     out: list[F64] = []
     seen_area: list[float] = []
     floor = 0.25 * float(np.percentile(mag, 99.5))
@@ -1738,6 +1752,8 @@ _PROFILE_KERNEL = True
 _OUTLINE_KERNEL = True
 #: Run the lit colour fits compiled (``_kernels.lit_fits``; False: NumPy).
 _LIT_KERNEL = True
+#: The candidates' gradient medians by :func:`_kernels.order_stats_f32`.
+_MEDIAN_KERNEL = True
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.
