@@ -1038,15 +1038,17 @@ def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float =
     best_off = np.full(n, np.nan)
     best_sig = np.full(n, np.nan)
     ds0 = float(s0_grid[1] - s0_grid[0])
-    # the windows' sums of the templates, once per distinct window
+    # the windows' sums of the templates and their determinants, once per distinct
+    # window (a profile's window sums are its window's: the same 0 / 1 weights)
     h_u, h_inv = np.unique(half, return_inverse=True)
     w_u = (np.abs(s)[None, :] <= h_u[:, None] + 1e-9).astype(np.float64)
+    sw_u = w_u.sum(axis=1)[:, None]
     for x, sig_b in zip(x_tab, _STEP_SIGMAS, strict=True):  # one (G, S) table per sigma
-        sx = (w_u @ x.T)[h_inv]
-        sxx = (w_u @ (x * x).T)[h_inv]
+        sx_u = w_u @ x.T
+        det_u = sw_u * (w_u @ (x * x).T) - sx_u * sx_u
+        det = np.where(np.abs(det_u) < 1e-12, 1e-12, det_u)[h_inv]
+        sx = sx_u[h_inv]
         sxy = wp @ x.T
-        det = sw * sxx - sx * sx
-        det = np.where(np.abs(det) < 1e-12, 1e-12, det)
         bb = (sw * sxy - sx * sy) / det
         aa = (sy - bb * sx) / sw
         sse = syy - aa * sy - bb * sxy
