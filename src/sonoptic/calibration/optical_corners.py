@@ -215,8 +215,15 @@ def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
         for lbl in order[:6]:
             if stats[lbl, cv2.CC_STAT_AREA] < 40:
                 break
-            comp = (lab == lbl).astype(np.uint8)
-            cnts, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            # the component within its bounding box and a 1 px margin (the same
+            # contour, shifted back by findContours' offset; no full-image mask)
+            bx, by = int(stats[lbl, cv2.CC_STAT_LEFT]), int(stats[lbl, cv2.CC_STAT_TOP])
+            cx0, cy0 = max(bx - 1, 0), max(by - 1, 0)
+            cx1 = min(bx + int(stats[lbl, cv2.CC_STAT_WIDTH]) + 1, lab.shape[1])
+            cy1 = min(by + int(stats[lbl, cv2.CC_STAT_HEIGHT]) + 1, lab.shape[0])
+            comp = (lab[cy0:cy1, cx0:cx1] == lbl).astype(np.uint8)
+            cnts, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE,
+                                       offset=(cx0, cy0))
             cnt = max(cnts, key=cv2.contourArea)
             hull = cv2.convexHull(cnt)
             area = cv2.contourArea(hull)
