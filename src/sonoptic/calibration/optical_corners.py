@@ -173,6 +173,20 @@ def _hull_quad(hull: NDArray[Any]) -> F64 | None:
     return None
 
 
+def _median_f32(a: F32) -> float:
+    """``float(numpy.median(a))`` of a float32 array: for non-negative values from the
+    two middle order statistics (:func:`_kernels.order_stats_f32`, a radix select;
+    ``numpy.median`` partitions, several times slower), their mean in float32 as
+    ``numpy.median`` forms it; otherwise ``numpy.median`` itself."""
+    v = np.ascontiguousarray(a, dtype=np.float32).reshape(-1)
+    n = v.size
+    got = _kernels.order_stats_f32(v, (n - 1) // 2) if _MEDIAN_KERNEL and n else None
+    if got is None:
+        return float(np.median(a))
+    lo, hi = np.float32(got[0]), np.float32(got[1])
+    return float(lo) if n % 2 else float((lo + hi) / np.float32(2))
+
+
 def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
     """Quadrilateral outlines (full-resolution pixels) of phantom-like blobs."""
     h, w = img.shape[:2]
@@ -186,8 +200,8 @@ def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
         gy = cv2.Sobel(small[..., ch], cv2.CV_32F, 0, 1, ksize=3)
         mag2 += gx * gx + gy * gy
     mag = np.sqrt(mag2)
-    med = float(np.median(mag))
-    mad = float(np.median(np.abs(mag - med))) + 1e-9
+    med = _median_f32(mag)
+    mad = _median_f32(np.abs(mag - med)) + 1e-9
     out: list[F64] = []
     seen_area: list[float] = []
     floor = 0.25 * float(np.percentile(mag, 99.5))
@@ -201,8 +215,15 @@ def _candidates(img: F32, *, max_side: int = 480) -> list[F64]:
         for lbl in order[:6]:
             if stats[lbl, cv2.CC_STAT_AREA] < 40:
                 break
-            comp = (lab == lbl).astype(np.uint8)
-            cnts, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            # the component within its bounding box and a 1 px margin (the same
+            # contour, shifted back by findContours' offset; no full-image mask)
+            bx, by = int(stats[lbl, cv2.CC_STAT_LEFT]), int(stats[lbl, cv2.CC_STAT_TOP])
+            cx0, cy0 = max(bx - 1, 0), max(by - 1, 0)
+            cx1 = min(bx + int(stats[lbl, cv2.CC_STAT_WIDTH]) + 1, lab.shape[1])
+            cy1 = min(by + int(stats[lbl, cv2.CC_STAT_HEIGHT]) + 1, lab.shape[0])
+            comp = (lab[cy0:cy1, cx0:cx1] == lbl).astype(np.uint8)
+            cnts, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE,
+                                       offset=(cx0, cy0))
             cnt = max(cnts, key=cv2.contourArea)
             hull = cv2.convexHull(cnt)
             area = cv2.contourArea(hull)
@@ -1028,15 +1049,17 @@ def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float =
     best_off = np.full(n, np.nan)
     best_sig = np.full(n, np.nan)
     ds0 = float(s0_grid[1] - s0_grid[0])
-    # the windows' sums of the templates, once per distinct window
+    # the windows' sums of the templates and their determinants, once per distinct
+    # window (a profile's window sums are its window's: the same 0 / 1 weights)
     h_u, h_inv = np.unique(half, return_inverse=True)
     w_u = (np.abs(s)[None, :] <= h_u[:, None] + 1e-9).astype(np.float64)
+    sw_u = w_u.sum(axis=1)[:, None]
     for x, sig_b in zip(x_tab, _STEP_SIGMAS, strict=True):  # one (G, S) table per sigma
-        sx = (w_u @ x.T)[h_inv]
-        sxx = (w_u @ (x * x).T)[h_inv]
+        sx_u = w_u @ x.T
+        det_u = sw_u * (w_u @ (x * x).T) - sx_u * sx_u
+        det = np.where(np.abs(det_u) < 1e-12, 1e-12, det_u)[h_inv]
+        sx = sx_u[h_inv]
         sxy = wp @ x.T
-        det = sw * sxx - sx * sx
-        det = np.where(np.abs(det) < 1e-12, 1e-12, det)
         bb = (sw * sxy - sx * sy) / det
         aa = (sy - bb * sx) / sw
         sse = syy - aa * sy - bb * sxy
@@ -1075,6 +1098,18 @@ def _median(a: F64) -> float:
     return float(part[n // 2]) if n % 2 else float((part[n // 2 - 1] + part[n // 2]) / 2)
 
 
+def _principal_direction(q: F64) -> F64:
+    """Unit direction of the largest spread of the centred points ``q`` (N, 2): the
+    first right singular vector of ``q`` (up to its sign), from the 2 x 2 scatter
+    matrix in closed form (``numpy.linalg.svd`` costs more than the rest of a line fit)."""
+    x, y = q[:, 0], q[:, 1]
+    sxx = float(x @ x)
+    syy = float(y @ y)
+    sxy = float(x @ y)
+    theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)
+    return np.array([math.cos(theta), math.sin(theta)])
+
+
 def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
     """Robust TLS line: (point, direction, residual rms, inliers)."""
     if points.shape[0] < 3:
@@ -1085,8 +1120,7 @@ def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
         if p.shape[0] < 3:
             return None
         c = p.mean(axis=0)
-        _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-        d = vt[0]
+        d = _principal_direction(p - c)
         nrm = np.array([-d[1], d[0]])
         res = (points - c) @ nrm
         mad = _median(np.abs(res[keep])) * 1.4826 + 0.05
@@ -1096,8 +1130,7 @@ def _fit_line(points: F64) -> tuple[F64, F64, float, int] | None:
         keep = new
     p = points[keep]
     c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c, full_matrices=False)
-    d = vt[0]
+    d = _principal_direction(p - c)
     nrm = np.array([-d[1], d[0]])
     rms = float(np.sqrt(np.mean(((p - c) @ nrm) ** 2)))
     return c, d, rms, int(keep.sum())
@@ -1181,12 +1214,18 @@ def _refine(model: TargetModel, img: F32, hom: F64, nodes: list[tuple[str, int, 
     if min_window_sigmas > 0:
         off[~(h_arr >= min_window_sigmas * np.nan_to_num(blur, nan=np.inf))] = np.nan
     edge_pts = c_arr + off[:, None] * n_arr
-    own = np.concatenate(owner)
+    own = np.concatenate(owner).astype(np.int64)
+    # the located samples of every (node, axis), in their order (one grouping pass)
+    found = np.flatnonzero(np.isfinite(off))
+    key = 2 * own[found, 0] + own[found, 1]
+    order = np.argsort(key, kind="stable")
+    bounds = np.searchsorted(key[order], np.arange(2 * len(nodes) + 1))
+    groups = found[order]
     for k, (cid, _i, _j) in enumerate(nodes):
         lines = []
         for axis in (0, 1):
-            sel = (own[:, 0] == k) & (own[:, 1] == axis) & np.isfinite(off)
-            if sel.sum() < min_samples:
+            sel = groups[bounds[2 * k + axis]:bounds[2 * k + axis + 1]]
+            if sel.size < min_samples:
                 break
             fit = _fit_line(edge_pts[sel])
             if fit is None or fit[3] < min_samples:
@@ -1383,15 +1422,48 @@ def _fit_steps(img: F32, centre: F64, normal: F64, lo: F64, hi: F64, init: F64,
             lam = np.where(better, lam / 3.0, lam * 10.0)
     dof = np.maximum(3 * w.sum(axis=1) - n_par, 1.0)
     var = cur / dof
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cov = np.linalg.pinv(hess)
-    se = np.sqrt(np.maximum(var * cov[:, 0, 0], 0.0))
+    se = np.sqrt(np.maximum(var * _pinv00(hess), 0.0))
     contrast = np.linalg.norm(lin[:, 1, :] + lin[:, 1 + k_e, :], axis=1)
     snr = contrast / np.sqrt(np.maximum(var, 1e-12))
     off = theta[:, 0].copy()
     bad = (off < lo + 0.5) | (off > hi - 0.5) | ~np.isfinite(off)
     off[bad] = np.nan
     return off, se, snr, np.exp(theta[:, -1])
+
+
+#: Largest condition number of a 2 x 2 Hessian whose pseudo-inverse
+#: :func:`_pinv00` takes in closed form (its rounding then stays far below 1e-9 of it).
+_PINV_CLOSED_COND = 1e6
+
+
+def _pinv00(hess: F64) -> F64:
+    """``numpy.linalg.pinv(hess)[:, 0, 0]`` of a stack (N, T, T) of symmetric
+    positive semi-definite matrices: for T = 1 and well-conditioned T = 2 in closed form
+    (``pinv`` runs an SVD per matrix), the rest by ``pinv``."""
+    n, t = hess.shape[:2]
+    if t > 2 or n == 0:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.asarray(np.linalg.pinv(hess)[:, 0, 0], dtype=np.float64)
+    out = np.empty(n)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        if t == 1:
+            h = hess[:, 0, 0]
+            easy = np.isfinite(h) & (h > 0)
+            out[easy] = 1.0 / h[easy]
+        else:
+            # scaled by the larger diagonal entry (no under- or overflow); the condition
+            # number is at most trace^2 / det
+            sc = np.maximum(hess[:, 0, 0], hess[:, 1, 1])
+            a, b, c = hess[:, 0, 0] / sc, hess[:, 0, 1] / sc, hess[:, 1, 1] / sc
+            det = a * c - b * b
+            easy = (np.isfinite(sc) & (sc > 0) & (a > 0) & (c > 0) & (det > 0)
+                    & (hess[:, 0, 1] == hess[:, 1, 0])
+                    & ((a + c) ** 2 < _PINV_CLOSED_COND * det))
+            out[easy] = c[easy] / (sc[easy] * det[easy])
+        rest = ~easy
+        if rest.any():
+            out[rest] = np.linalg.pinv(hess[rest])[:, 0, 0]
+    return out
 
 
 def _lsq_residual(ata: list[list[F64]], atb: list[F64], yy: F64) -> F64:
@@ -1693,6 +1765,8 @@ _PROFILE_KERNEL = True
 _OUTLINE_KERNEL = True
 #: Run the lit colour fits compiled (``_kernels.lit_fits``; False: NumPy).
 _LIT_KERNEL = True
+#: The candidates' gradient medians by :func:`_kernels.order_stats_f32`.
+_MEDIAN_KERNEL = True
 _PASSES = 3
 #: A grid pass is repeated when the homography through its corners moves the predicted
 #: nodes by more than this fraction of the profile half-window.
@@ -2040,6 +2114,23 @@ class _Curve:
         return (np.array([ox + x * dx_ + y * nx, oy + x * dy_ + y * ny]),
                 np.array([tx / tn, ty / tn]), math.sqrt(max(var, 0.0)))
 
+    def at_floats(self, x: float) -> tuple[float, float, float, float, float]:
+        """:meth:`at` as Python floats ``(qx, qy, tx, ty, sigma)`` (the same arithmetic,
+        no arrays: the corner intersection calls it a few times per corner)."""
+        c, cov = self._c, self._cov
+        pw = [x ** k for k in range(len(c))]
+        y = dy = var = 0.0
+        for k, ck in enumerate(c):
+            y += ck * pw[k]
+            if k:
+                dy += ck * (k * pw[k - 1])
+            var += pw[k] * sum(cov[k][j] * pw[j] for j in range(len(c)))
+        ox, oy, dx_, dy_, nx, ny = self._frame
+        tx, ty = dx_ + dy * nx, dy_ + dy * ny
+        tn = math.hypot(tx, ty)
+        return (ox + x * dx_ + y * nx, oy + x * dy_ + y * ny, tx / tn, ty / tn,
+                math.sqrt(max(var, 0.0)))
+
 
 def _fit_curve(pts: F64, se: F64, d: F64, *, degree: int) -> _Curve | None:
     """Robust weighted least-squares polynomial ``y(x)`` (degree ``degree``, lowered when
@@ -2055,27 +2146,40 @@ def _fit_curve(pts: F64, se: F64, d: F64, *, degree: int) -> _Curve | None:
     scale = max(float(np.abs(x).max()), 1.0)
     xs = x / scale
     design = np.stack([xs ** k for k in range(deg + 1)], axis=1)
+    sqw = np.sqrt(wt)
+    dw = design * sqw[:, None]
+    yw = y * sqw
     keep = np.ones(x.size, bool)
+    n_keep = x.size
     coef = np.zeros(deg + 1)
     for _ in range(5):
-        if keep.sum() < deg + 2:
+        if n_keep < deg + 2:
             return None
-        sw = np.sqrt(wt[keep])
-        coef = np.linalg.lstsq(design[keep] * sw[:, None], y[keep] * sw, rcond=None)[0]
-        res = (y - design @ coef) * np.sqrt(wt)
+        # the weighted least squares by its normal equations (the scaled design is well
+        # conditioned; ``lstsq``'s SVD cost more than the whole fit otherwise)
+        a = dw[keep]
+        try:
+            coef = np.linalg.solve(a.T @ a, a.T @ yw[keep])
+        except np.linalg.LinAlgError:
+            coef = np.linalg.lstsq(a, yw[keep], rcond=None)[0]
+        res = (y - design @ coef) * sqw
         mad = 1.4826 * _median(np.abs(res[keep])) + 1e-6
         new = np.abs(res) <= 3.5 * max(mad, 1.0)
         if np.array_equal(new, keep):
             break
         keep = new
-    res = ((y - design @ coef) * np.sqrt(wt))[keep]
-    dof = max(int(keep.sum()) - deg - 1, 1)
+        n_keep = int(np.count_nonzero(keep))
+    res = ((y - design @ coef) * sqw)[keep]
+    dof = max(n_keep - deg - 1, 1)
     s2 = max(float(res @ res) / dof, 1.0)
     xw = design[keep] * wt[keep][:, None]
-    cov = s2 * np.linalg.pinv(xw.T @ design[keep])
+    try:
+        cov = s2 * np.linalg.inv(xw.T @ design[keep])
+    except np.linalg.LinAlgError:
+        cov = s2 * np.linalg.pinv(xw.T @ design[keep])
     # back to unscaled x: coefficient k multiplies x**k / scale**k
     sc = scale ** -np.arange(deg + 1, dtype=np.float64)
-    return _Curve(origin, d, nrm, coef * sc, cov * np.outer(sc, sc), int(keep.sum()))
+    return _Curve(origin, d, nrm, coef * sc, cov * np.outer(sc, sc), n_keep)
 
 
 def _undistort(p: F64, centre: F64, radius: float, lam: float) -> F64:
@@ -2166,37 +2270,49 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
         support[(axis, idx)] = (pts[sel], np.flatnonzero(sel))
     plate_px = _plate_px(model, hom)
     out: dict[str, _Fit] = {}
-    for cid, i, j in model.corner_nodes():
-        ch, cvv = curves.get((0, i)), curves.get((1, j))
-        if ch is None or cvv is None:
+    cn = [(cid, i, j) for cid, i, j in model.corner_nodes()
+          if (0, i) in curves and (1, j) in curves]
+    if not cn:
+        return out, prof.blur
+    # every such node's predicted pixel (and undistorted) position at once
+    pred = _apply_h(hom, np.array([model.node_uv(i, j) for _c, i, j in cn]))
+    start = pred if centre is None else _undistort(pred, centre, radius, lam)
+    # local evidence: confirmed edge samples near the node on both lines (beyond the
+    # gap the profiles keep from it, the first two samples: they are at most a sixth
+    # of a plate apart)
+    near2 = (0.25 * plate_px + margin + 2.0) ** 2
+    for k, (cid, i, j) in enumerate(cn):
+        ch, cvv = curves[(0, i)], curves[(1, j)]
+        p = pred[k]
+        e1 = support[(0, i)][0] - p
+        e2 = support[(1, j)][0] - p
+        if min(int(np.count_nonzero(e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1] < near2)),
+               int(np.count_nonzero(e2[:, 0] * e2[:, 0] + e2[:, 1] * e2[:, 1] < near2))
+               ) < min_support:
             continue
-        p = _apply_h(hom, model.node_uv(i, j)[None])[0]
-        # local evidence: confirmed edge samples near the node on both lines (beyond the
-        # gap the profiles keep from it, the first two samples: they are at most a sixth
-        # of a plate apart)
-        near = 0.25 * plate_px + margin + 2.0
-        if min(int((np.linalg.norm(support[(0, i)][0] - p, axis=1) < near).sum()),
-               int((np.linalg.norm(support[(1, j)][0] - p, axis=1) < near).sum())) < min_support:
-            continue
-        if centre is not None:
-            p = _undistort(p[None], centre, radius, lam)[0]
+        # the intersection in Python floats (a few 2-vectors per step)
+        px, py = float(start[k, 0]), float(start[k, 1])
+        o1x, o1y, d1x, d1y = ch._frame[:4]
+        o2x, o2y, d2x, d2y = cvv._frame[:4]
         s1 = s2 = 0.0
         sin_t = 1.0
         for _ in range(4):
-            q1, t1, s1 = ch.at(float((p - ch.origin) @ ch.d))
-            q2, t2, s2 = cvv.at(float((p - cvv.origin) @ cvv.d))
+            q1x, q1y, t1x, t1y, s1 = ch.at_floats((px - o1x) * d1x + (py - o1y) * d1y)
+            q2x, q2y, t2x, t2y, s2 = cvv.at_floats((px - o2x) * d2x + (py - o2y) * d2y)
             # q1 + a t1 = q2 + b t2 (Cramer's rule on the 2 x 2 system [t1, -t2])
-            det = float(t2[0] * t1[1] - t1[0] * t2[1])
+            det = t2x * t1y - t1x * t2y
             if abs(det) < 0.2:
                 break
             sin_t = abs(det)
-            dq = q2 - q1
-            p = q1 + float(t2[0] * dq[1] - dq[0] * t2[1]) / det * t1
+            dqx, dqy = q2x - q1x, q2y - q1y
+            a_ = (t2x * dqy - dqx * t2y) / det
+            px, py = q1x + a_ * t1x, q1y + a_ * t1y
         else:
             sig = (math.sqrt((s1 * s1 + s2 * s2) / 2) / sin_t + 0.02) * _SIGMA_SCALE
+            pt = np.array([px, py])
             if centre is not None:
-                p = _redistort(p, centre, radius, lam)
-            out[cid] = _Fit(p, sig, ch.n + cvv.n, 0.0)
+                pt = _redistort(pt, centre, radius, lam)
+            out[cid] = _Fit(pt, sig, ch.n + cvv.n, 0.0)
     return out, prof.blur
 
 
