@@ -2100,23 +2100,12 @@ class _Curve:
 
     def at(self, x: float) -> tuple[F64, F64, float]:
         """Point, tangent and 1-sigma normal offset at running coordinate ``x``."""
-        c, cov = self._c, self._cov
-        pw = [x ** k for k in range(len(c))]
-        y = dy = var = 0.0
-        for k, ck in enumerate(c):
-            y += ck * pw[k]
-            if k:
-                dy += ck * (k * pw[k - 1])
-            var += pw[k] * sum(cov[k][j] * pw[j] for j in range(len(c)))
-        ox, oy, dx_, dy_, nx, ny = self._frame
-        tx, ty = dx_ + dy * nx, dy_ + dy * ny
-        tn = math.hypot(tx, ty)
-        return (np.array([ox + x * dx_ + y * nx, oy + x * dy_ + y * ny]),
-                np.array([tx / tn, ty / tn]), math.sqrt(max(var, 0.0)))
+        qx, qy, tx, ty, sig = self.at_floats(x)
+        return np.array([qx, qy]), np.array([tx, ty]), sig
 
     def at_floats(self, x: float) -> tuple[float, float, float, float, float]:
-        """:meth:`at` as Python floats ``(qx, qy, tx, ty, sigma)`` (the same arithmetic,
-        no arrays: the corner intersection calls it a few times per corner)."""
+        """:meth:`at` as Python floats ``(qx, qy, tx, ty, sigma)`` (no arrays: the corner
+        intersection calls it a few times per corner)."""
         c, cov = self._c, self._cov
         pw = [x ** k for k in range(len(c))]
         y = dy = var = 0.0
