@@ -2032,12 +2032,13 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             sel = np.flatnonzero(k_of == k)
             start = init_a[sel, :k]
             sig_n = blur if (k > 1 and blur is not None) else blur_init
+            band = k == 2 and blur is not None and _BAND_TIED
             nuis = (light.nuisance(model, c_arr[sel], n_arr[sel], start, sig_n, lo_a[sel],
                                    hi_a[sel])
-                    if light is not None and sig_n is not None
-                    and (_LIGHT_BAND or k != 2 or blur is None or not _BAND_TIED)
+                    if light is not None and sig_n is not None and (_LIGHT_BAND or not band)
                     else None)
-            if k == 2 and blur is not None and _BAND_TIED:
+            if band:
+                assert blur is not None
                 # the frame band: its width is known, only its position is fitted
                 o, e, r = _fit_band(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
                                     start[:, 1] - start[:, 0], sigma=blur, along=along,
@@ -2050,7 +2051,8 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                                           ramp=ramp, nuisance=nuis)
                 far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > _LIGHT_REFIT_PX)
                                      ) if nuis is not None else np.zeros(0, np.int64)
-                if light is not None and sig_n is not None and far.size:
+                if far.size:  # only with terms (nuis): a field and a blur
+                    assert light is not None and sig_n is not None
                     # the terms belong where the edges are, not where a coarse
                     # homography put them: the profiles found far from it are refitted
                     # with the terms moved along (second order below a pixel)
