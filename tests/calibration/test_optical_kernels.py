@@ -108,6 +108,19 @@ def test_band_kernel_checks_shapes():
                               np.zeros(3), np.zeros(3), 2.0, 0.5, 1.0, np.empty((3, 5)))
 
 
+def _assert_scans_agree(got: dict, *, off_tol: float, se_rtol: float, snr_rtol: float
+                        ) -> np.ndarray:
+    """The compiled (``got[True]``) and NumPy (``got[False]``) band scans' offsets, their
+    standard errors and SNRs agree; returns the compiled offsets."""
+    off_k, se_k, snr_k = got[True]
+    off_n, se_n, snr_n = got[False]
+    assert np.all(np.isfinite(off_k)) and np.array_equal(np.isfinite(off_n), np.isfinite(off_k))
+    assert np.abs(off_k - off_n).max() < off_tol
+    np.testing.assert_allclose(se_k, se_n, rtol=se_rtol)
+    np.testing.assert_allclose(snr_k, snr_n, rtol=snr_rtol)
+    return np.asarray(off_k)
+
+
 def test_band_fit_compiled_scan_matches_numpy_scan(monkeypatch):
     img = _band_image()
     ys = np.arange(20.0, 101.0, 8.0)
@@ -119,12 +132,7 @@ def test_band_fit_compiled_scan_matches_numpy_scan(monkeypatch):
     for flag in (True, False):
         monkeypatch.setattr(oc, "_BAND_KERNEL", flag)
         got[flag] = oc._fit_band(img, centre, normal, lo, hi, sep, sigma=3.0, along=3)
-    off_k, se_k, snr_k = got[True]
-    off_n, se_n, snr_n = got[False]
-    assert np.all(np.isfinite(off_k)) and np.array_equal(np.isfinite(off_n), np.isfinite(off_k))
-    assert np.abs(off_k - off_n).max() < 1e-8
-    np.testing.assert_allclose(se_k, se_n, rtol=1e-5)
-    np.testing.assert_allclose(snr_k, snr_n, rtol=1e-8)
+    off_k = _assert_scans_agree(got, off_tol=1e-8, se_rtol=1e-5, snr_rtol=1e-8)
     # and the band is where it was drawn (the first edge 2.3 px right of the centre)
     assert np.abs(np.median(off_k) - 2.3) < 0.1
 
@@ -181,14 +189,10 @@ def test_lit_band_fit_compiled_scan_matches_numpy_scan(monkeypatch):
                                  ramp=True)
         if flag:
             assert calls, "the lit scan did not run compiled"
-    off_k, se_k, snr_k = got[True]
-    off_n, se_n, snr_n = got[False]
-    assert np.all(np.isfinite(off_k)) and np.array_equal(np.isfinite(off_n), np.isfinite(off_k))
-    assert np.abs(off_k - off_n).max() < 1e-7
-    np.testing.assert_allclose(se_k, se_n, rtol=1e-4)
-    np.testing.assert_allclose(snr_k, snr_n, rtol=1e-7)
+    off_k = _assert_scans_agree(got, off_tol=1e-7, se_rtol=1e-4, snr_rtol=1e-7)
     # the band is where it was drawn (its first edge at 90.3 px, 1.7 px left of the centre)
     assert np.abs(np.median(off_k) + 1.7) < 0.5
+
 
 def test_stacked_lit_fits_equal_single_fits():
     model = TargetModel(Phantom())
