@@ -1595,3 +1595,305 @@ def order_stats_f32(const float[::1] v, Py_ssize_t k):
         b = sonoptic_select_f32(&v[0], n, k + 1, hist) if k + 1 < n else a
     free(hist)
     return a, b
+
+
+# ------------------------------------------------------------------ bilinear sampling
+cdef extern from *:
+    """
+    #include <math.h>
+    /* Bilinear colours of a 3-channel float32 image at float32 positions, with the
+       arithmetic of cv2.remap (INTER_LINEAR, BORDER_REPLICATE, a float32 two-channel
+       map): ix = floor(x), ax = x - ix in float; each neighbour index clamped into the
+       image; v0 = p00 + ax (p01 - p00), v1 = p10 + ax (p11 - p10), v = v0 + ay (v1 - v0)
+       in float, each of the three a fused multiply-add (fused = 1, OpenCV's AVX2 loops)
+       or a product and a sum (fused = 0). The caller picks the variant that reproduces
+       cv2.remap on the running machine. Returns 1 (nothing written) for a position that
+       is not finite or outside +-1e6 (cv2.remap's integer conversion is not defined
+       there), else 0. */
+    static inline __attribute__((always_inline)) int sonoptic_bl3(
+            const float *restrict img, Py_ssize_t h, Py_ssize_t w, float x, float y,
+            int fused, float *restrict o) {
+        if (!(x > -1e6f && x < 1e6f && y > -1e6f && y < 1e6f)) return 1;
+        int ix = (int)floorf(x), iy = (int)floorf(y);
+        float ax = x - (float)ix, ay = y - (float)iy;
+        Py_ssize_t x0 = ix < 0 ? 0 : (ix >= w ? w - 1 : ix);
+        Py_ssize_t x1 = ix + 1 < 0 ? 0 : (ix + 1 >= w ? w - 1 : ix + 1);
+        Py_ssize_t y0 = iy < 0 ? 0 : (iy >= h ? h - 1 : iy);
+        Py_ssize_t y1 = iy + 1 < 0 ? 0 : (iy + 1 >= h ? h - 1 : iy + 1);
+        const float *restrict r0 = img + y0 * w * 3, *restrict r1 = img + y1 * w * 3;
+        for (int c = 0; c < 3; c++) {
+            float p00 = r0[x0 * 3 + c], p01 = r0[x1 * 3 + c];
+            float p10 = r1[x0 * 3 + c], p11 = r1[x1 * 3 + c];
+            float v0, v1;
+            if (fused) {
+                v0 = fmaf(ax, p01 - p00, p00);
+                v1 = fmaf(ax, p11 - p10, p10);
+                o[c] = fmaf(ay, v1 - v0, v0);
+            } else {
+                v0 = p00 + ax * (p01 - p00);
+                v1 = p10 + ax * (p11 - p10);
+                o[c] = v0 + ay * (v1 - v0);
+            }
+        }
+        return 0;
+    }
+
+    /* out[k] = the colour at pts[k], k < n */
+    static inline __attribute__((always_inline)) int sonoptic_sample_body(
+            const float *restrict img, Py_ssize_t h, Py_ssize_t w,
+            const float *restrict pts, Py_ssize_t n, int fused, float *restrict out) {
+        for (Py_ssize_t k = 0; k < n; k++)
+            if (sonoptic_bl3(img, h, w, pts[2 * k], pts[2 * k + 1], fused, out + 3 * k))
+                return 1;
+        return 0;
+    }
+
+    /* _profile_colours' line means: for profile i and sample j the colours at
+       (float)((centre_i + a tang_i) + s_ij normal_i), tang = (normal_y, -normal_x), for a
+       = -along .. along (the points of profile_points), added in that order in double
+       and divided by 2 along + 1 (line_means) */
+    static inline __attribute__((always_inline)) int sonoptic_profile_body(
+            const float *restrict img, Py_ssize_t h, Py_ssize_t w,
+            const double *restrict centre, const double *restrict normal,
+            const double *restrict s, Py_ssize_t s_rows, Py_ssize_t n, Py_ssize_t n_s,
+            int along, int fused, double *restrict out) {
+        double d = (double)(2 * along + 1);
+        float v[3];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double nx = normal[2 * i], ny = normal[2 * i + 1];
+            const double *restrict sr = s + (s_rows > 1 ? i * n_s : 0);
+            double *restrict oi = out + i * n_s * 3;
+            for (int ai = -along; ai <= along; ai++) {
+                double a = (double)ai;
+                double bx = centre[2 * i] + a * ny;
+                double by = centre[2 * i + 1] + a * (-nx);
+                for (Py_ssize_t j = 0; j < n_s; j++) {
+                    float x = (float)(bx + sr[j] * nx), y = (float)(by + sr[j] * ny);
+                    if (sonoptic_bl3(img, h, w, x, y, fused, v)) return 1;
+                    if (ai == -along) {
+                        oi[3 * j] = (double)v[0];
+                        oi[3 * j + 1] = (double)v[1];
+                        oi[3 * j + 2] = (double)v[2];
+                    } else {
+                        oi[3 * j] = oi[3 * j] + (double)v[0];
+                        oi[3 * j + 1] = oi[3 * j + 1] + (double)v[1];
+                        oi[3 * j + 2] = oi[3 * j + 2] + (double)v[2];
+                    }
+                }
+            }
+            for (Py_ssize_t q = 0; q < 3 * n_s; q++) oi[q] = oi[q] / d;
+        }
+        return 0;
+    }
+
+    static int sonoptic_sample_plain(const float *img, Py_ssize_t h, Py_ssize_t w,
+                                     const float *pts, Py_ssize_t n, int fused,
+                                     float *out) {
+        return sonoptic_sample_body(img, h, w, pts, n, fused, out);
+    }
+
+    static int sonoptic_profile_plain(const float *img, Py_ssize_t h, Py_ssize_t w,
+                                      const double *centre, const double *normal,
+                                      const double *s, Py_ssize_t s_rows, Py_ssize_t n,
+                                      Py_ssize_t n_s, int along, int fused, double *out) {
+        return sonoptic_profile_body(img, h, w, centre, normal, s, s_rows, n, n_s, along,
+                                     fused, out);
+    }
+
+    #if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__)
+    #include <immintrin.h>
+    /* The same loops where the CPU has AVX2 and FMA: a pixel's three channels (and
+       the next float, whose result is not used) interpolated in one SSE register, each
+       lane by the same operations as sonoptic_bl3 (fmaf is one instruction there: the
+       same correctly rounded value). A pixel whose fourth float would lie beyond the
+       image (its last pixel) goes through sonoptic_bl3. */
+    #define SONOPTIC_FMA 1
+    __attribute__((target("avx2,fma"))) static inline __attribute__((always_inline))
+    int sonoptic_bl4(const float *restrict img, Py_ssize_t h, Py_ssize_t w, float x,
+                     float y, int fused, __m128 *restrict o) {
+        if (!(x > -1e6f && x < 1e6f && y > -1e6f && y < 1e6f)) return 1;
+        int ix = (int)floorf(x), iy = (int)floorf(y);
+        float ax = x - (float)ix, ay = y - (float)iy;
+        Py_ssize_t x0 = ix < 0 ? 0 : (ix >= w ? w - 1 : ix);
+        Py_ssize_t x1 = ix + 1 < 0 ? 0 : (ix + 1 >= w ? w - 1 : ix + 1);
+        Py_ssize_t y0 = iy < 0 ? 0 : (iy >= h ? h - 1 : iy);
+        Py_ssize_t y1 = iy + 1 < 0 ? 0 : (iy + 1 >= h ? h - 1 : iy + 1);
+        if (x1 == w - 1 && y1 == h - 1) {
+            float v[4] = {0.0f, 0.0f, 0.0f, 0.0f};
+            sonoptic_bl3(img, h, w, x, y, fused, v);
+            *o = _mm_loadu_ps(v);
+            return 0;
+        }
+        const float *restrict r0 = img + y0 * w * 3, *restrict r1 = img + y1 * w * 3;
+        __m128 p00 = _mm_loadu_ps(r0 + x0 * 3), p01 = _mm_loadu_ps(r0 + x1 * 3);
+        __m128 p10 = _mm_loadu_ps(r1 + x0 * 3), p11 = _mm_loadu_ps(r1 + x1 * 3);
+        __m128 vax = _mm_set1_ps(ax), vay = _mm_set1_ps(ay), v0, v1;
+        if (fused) {
+            v0 = _mm_fmadd_ps(vax, _mm_sub_ps(p01, p00), p00);
+            v1 = _mm_fmadd_ps(vax, _mm_sub_ps(p11, p10), p10);
+            *o = _mm_fmadd_ps(vay, _mm_sub_ps(v1, v0), v0);
+        } else {
+            v0 = _mm_add_ps(p00, _mm_mul_ps(vax, _mm_sub_ps(p01, p00)));
+            v1 = _mm_add_ps(p10, _mm_mul_ps(vax, _mm_sub_ps(p11, p10)));
+            *o = _mm_add_ps(v0, _mm_mul_ps(vay, _mm_sub_ps(v1, v0)));
+        }
+        return 0;
+    }
+
+    __attribute__((target("avx2,fma")))
+    static int sonoptic_sample_fma(const float *restrict img, Py_ssize_t h, Py_ssize_t w,
+                                   const float *restrict pts, Py_ssize_t n, int fused,
+                                   float *restrict out) {
+        float v[4];
+        __m128 r;
+        for (Py_ssize_t k = 0; k < n; k++) {
+            if (sonoptic_bl4(img, h, w, pts[2 * k], pts[2 * k + 1], fused, &r)) return 1;
+            _mm_storeu_ps(v, r);
+            out[3 * k] = v[0];
+            out[3 * k + 1] = v[1];
+            out[3 * k + 2] = v[2];
+        }
+        return 0;
+    }
+
+    __attribute__((target("avx2,fma")))
+    static int sonoptic_profile_fma(const float *restrict img, Py_ssize_t h, Py_ssize_t w,
+                                    const double *restrict centre,
+                                    const double *restrict normal,
+                                    const double *restrict s, Py_ssize_t s_rows,
+                                    Py_ssize_t n, Py_ssize_t n_s, int along, int fused,
+                                    double *restrict out) {
+        double d = (double)(2 * along + 1);
+        double *restrict acc = (double *)malloc((size_t)n_s * 4 * sizeof(double));
+        if (!acc)
+            return sonoptic_profile_plain(img, h, w, centre, normal, s, s_rows, n, n_s,
+                                          along, fused, out);
+        __m128 v;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double nx = normal[2 * i], ny = normal[2 * i + 1];
+            const double *restrict sr = s + (s_rows > 1 ? i * n_s : 0);
+            double *restrict oi = out + i * n_s * 3;
+            for (int ai = -along; ai <= along; ai++) {
+                double a = (double)ai;
+                double bx = centre[2 * i] + a * ny;
+                double by = centre[2 * i + 1] + a * (-nx);
+                for (Py_ssize_t j = 0; j < n_s; j++) {
+                    float x = (float)(bx + sr[j] * nx), y = (float)(by + sr[j] * ny);
+                    if (sonoptic_bl4(img, h, w, x, y, fused, &v)) {
+                        free(acc);
+                        return 1;
+                    }
+                    __m256d vd = _mm256_cvtps_pd(v);
+                    if (ai == -along) _mm256_storeu_pd(acc + 4 * j, vd);
+                    else _mm256_storeu_pd(acc + 4 * j,
+                                          _mm256_add_pd(_mm256_loadu_pd(acc + 4 * j), vd));
+                }
+            }
+            for (Py_ssize_t j = 0; j < n_s; j++) {
+                oi[3 * j] = acc[4 * j] / d;
+                oi[3 * j + 1] = acc[4 * j + 1] / d;
+                oi[3 * j + 2] = acc[4 * j + 2] / d;
+            }
+        }
+        free(acc);
+        return 0;
+    }
+    #else
+    #define SONOPTIC_FMA 0
+    #endif
+
+    static int sonoptic_fma = -1;   /* -1: not yet asked; 0/1: no FMA / FMA loops */
+
+    static int sonoptic_use_fma(void) {
+        if (sonoptic_fma < 0) {
+    #if SONOPTIC_FMA
+            __builtin_cpu_init();
+            sonoptic_fma = (__builtin_cpu_supports("avx2")
+                            && __builtin_cpu_supports("fma")) ? 1 : 0;
+    #else
+            sonoptic_fma = 0;
+    #endif
+        }
+        return sonoptic_fma;
+    }
+
+    static int sonoptic_sample(const float *img, Py_ssize_t h, Py_ssize_t w,
+                               const float *pts, Py_ssize_t n, int fused, int simd,
+                               float *out) {
+    #if SONOPTIC_FMA
+        if (simd && sonoptic_use_fma())
+            return sonoptic_sample_fma(img, h, w, pts, n, fused, out);
+    #endif
+        return sonoptic_sample_plain(img, h, w, pts, n, fused, out);
+    }
+
+    static int sonoptic_profile(const float *img, Py_ssize_t h, Py_ssize_t w,
+                                const double *centre, const double *normal,
+                                const double *s, Py_ssize_t s_rows, Py_ssize_t n,
+                                Py_ssize_t n_s, int along, int fused, int simd,
+                                double *out) {
+    #if SONOPTIC_FMA
+        if (simd && sonoptic_use_fma())
+            return sonoptic_profile_fma(img, h, w, centre, normal, s, s_rows, n, n_s,
+                                        along, fused, out);
+    #endif
+        return sonoptic_profile_plain(img, h, w, centre, normal, s, s_rows, n, n_s, along,
+                                      fused, out);
+    }
+    """
+    int sonoptic_sample(const float *img, Py_ssize_t h, Py_ssize_t w, const float *pts,
+                        Py_ssize_t n, int fused, int simd, float *out) nogil
+    int sonoptic_profile(const float *img, Py_ssize_t h, Py_ssize_t w, const double *centre,
+                         const double *normal, const double *s, Py_ssize_t s_rows,
+                         Py_ssize_t n, Py_ssize_t n_s, int along, int fused, int simd,
+                         double *out) nogil
+
+
+def sample_points(const float[:, :, ::1] img, const float[:, ::1] pts, bint fused,
+                  float[:, ::1] out, bint simd=True):
+    """Bilinear colours of the 3-channel ``img`` at ``pts`` ((n, 2) column, row) into
+    ``out`` ((n, 3)) with the arithmetic of ``cv2.remap(img, pts, None, INTER_LINEAR,
+    borderMode=BORDER_REPLICATE)`` (``fused``: its interpolation by fused multiply-adds,
+    as OpenCV's AVX2 loops; else products and sums). ``simd=False`` uses the portable
+    loop only (the same values). Returns False, with ``out`` partly written, when a
+    position is not finite or beyond 1e6 px (the caller then uses ``cv2.remap``)."""
+    cdef Py_ssize_t h = img.shape[0], w = img.shape[1], n = pts.shape[0]
+    cdef int r
+    if not (img.shape[2] == 3 and h >= 1 and w >= 1 and pts.shape[1] == 2
+            and out.shape[0] == n and out.shape[1] == 3):
+        raise ValueError(f"sample_points: expected a non-empty (h, w, 3) image, (n, 2) "
+                         f"points and an (n, 3) output, got image "
+                         f"{(h, w, img.shape[2])}, points {(n, pts.shape[1])}, output "
+                         f"{(out.shape[0], out.shape[1])}")
+    if n == 0:
+        return True
+    with nogil:
+        r = sonoptic_sample(&img[0, 0, 0], h, w, &pts[0, 0], n, fused, simd, &out[0, 0])
+    return r == 0
+
+
+def profile_colours(const float[:, :, ::1] img, const double[:, ::1] centre,
+                    const double[:, ::1] normal, const double[:, ::1] s, int along,
+                    bint fused, double[::1] out, bint simd=True):
+    """:func:`sonoptic.calibration.optical_corners._profile_colours` in one pass: the
+    points of :func:`profile_points` sampled as :func:`sample_points` and averaged over
+    the ``2 along + 1`` lines as :func:`line_means`, into ``out`` ((N S 3,), profile,
+    sample, channel). ``s`` (N, S) per profile or (1, S) for all. Returns False (``out``
+    partly written) for a position that is not finite or beyond 1e6 px."""
+    cdef Py_ssize_t h = img.shape[0], w = img.shape[1], n = centre.shape[0]
+    cdef Py_ssize_t n_s = s.shape[1]
+    cdef int r
+    if not (img.shape[2] == 3 and h >= 1 and w >= 1 and normal.shape[0] == n
+            and centre.shape[1] == 2 and normal.shape[1] == 2 and s.shape[0] in (1, n)
+            and along >= 0 and out.shape[0] == n * n_s * 3):
+        raise ValueError(
+            f"profile_colours: inconsistent shapes: image {(h, w, img.shape[2])} "
+            f"(expected 3 channels), centre {(n, centre.shape[1])}, normal "
+            f"{(normal.shape[0], normal.shape[1])}, s {(s.shape[0], n_s)}, along {along}, "
+            f"out {out.shape[0]} (expected {n * n_s * 3})")
+    if n == 0 or n_s == 0:
+        return True
+    with nogil:
+        r = sonoptic_profile(&img[0, 0, 0], h, w, &centre[0, 0], &normal[0, 0], &s[0, 0],
+                             s.shape[0], n, n_s, along, fused, simd, &out[0])
+    return r == 0

@@ -259,6 +259,46 @@ def _sample_buffer(n: int) -> F32:
 
 def _sample_at(img: F32, m: F32, n: int) -> F32:
     """Bilinear colours at the first ``n`` points of a :func:`_sample_buffer`."""
+    fused = _remap_mode() if _SAMPLE_KERNEL else None
+    if fused is not None and _kernel_image(img):
+        # cv2.remap's arithmetic compiled, only the n points (no map rows, no threads)
+        got = np.empty((n, 3), np.float32)
+        if _kernels.sample_points(img, m[:n], fused, got):
+            return got
+    return _remap_at(img, m, n)
+
+
+def _kernel_image(img: F32) -> bool:
+    """Whether the compiled samplers take ``img`` (C-contiguous float32, 3 channels)."""
+    return bool(img.dtype == np.float32 and img.ndim == 3 and img.shape[2] == 3
+                and img.shape[0] > 0 and img.shape[1] > 0 and img.flags.c_contiguous)
+
+
+@lru_cache(maxsize=1)
+def _remap_mode() -> bool | None:
+    """The variant of the compiled bilinear sampler that gives ``cv2.remap``'s colours
+    on this machine (True: OpenCV interpolates by fused multiply-adds, its AVX2 loops;
+    False: by products and sums), or None when neither does (then ``cv2.remap`` is
+    used). Decided once on random colours at random positions, inside, on and beyond
+    the image's edges and on whole and half pixels."""
+    rng = np.random.default_rng(20261217)
+    img = rng.random((37, 53, 3), dtype=np.float32) * np.float32(3.0) - np.float32(1.0)
+    n = 8 * 1024
+    m = _sample_buffer(n)
+    m[:, 0] = rng.uniform(-3.0, 56.0, m.shape[0])
+    m[:, 1] = rng.uniform(-3.0, 40.0, m.shape[0])
+    m[:512] = np.round(m[:512] * 2.0) / 2.0
+    ref = _remap_at(img, m, n)
+    for fused in (True, False):
+        got = np.empty((n, 3), np.float32)
+        if (_kernels.sample_points(img, m[:n], fused, got)
+                and np.array_equal(got.view(np.uint32), ref.view(np.uint32))):
+            return fused
+    return None
+
+
+def _remap_at(img: F32, m: F32, n: int) -> F32:
+    """:func:`_sample_at` by ``cv2.remap`` (the map's rows of 1024 points)."""
     rows, cols = m.shape[0] // 1024, 1024
     m3 = m.reshape(rows, cols, 2)
     # one two-channel map (no copies of its strided halves)
@@ -1269,6 +1309,15 @@ def _profile_colours(img: F32, centre: F64, normal: F64, s: F64, along: int) -> 
     # every line's points in one sampling call
     shape = (2 * along + 1, n, s2.shape[1])
     n_pts = math.prod(shape)
+    fused = _remap_mode() if _SAMPLE_KERNEL and _PROFILE_KERNEL else None
+    if fused is not None and _kernel_image(img):
+        # points, cv2.remap's interpolation and the line means in one compiled pass
+        got = np.empty(n * s2.shape[1] * 3)
+        if _kernels.profile_colours(img, np.ascontiguousarray(centre, dtype=np.float64),
+                                    np.ascontiguousarray(normal, dtype=np.float64),
+                                    np.ascontiguousarray(s2[:, :, 0], dtype=np.float64),
+                                    along, fused, got):
+            return got.reshape(n, s2.shape[1], 3)
     m = _sample_buffer(n_pts)
     if _PROFILE_KERNEL:
         # the same points and line means compiled (no temporaries of N S (2 along + 1))
@@ -1760,6 +1809,10 @@ _STEP_KERNEL = True
 #: Build the profiles' sample points and line means compiled (``_kernels.profile_points``,
 #: ``_kernels.line_means``: the same values; False: NumPy).
 _PROFILE_KERNEL = True
+#: Sample bilinear colours by the compiled sampler (``_kernels.sample_points``,
+#: ``_kernels.profile_colours``: ``cv2.remap``'s arithmetic, checked against it once per
+#: process, :func:`_remap_mode`; False: ``cv2.remap``).
+_SAMPLE_KERNEL = True
 #: The outline fit's sample points and station gradients compiled
 #: (``_kernels.outline_points``, ``outline_gradients``: the same values; False: NumPy).
 _OUTLINE_KERNEL = True
