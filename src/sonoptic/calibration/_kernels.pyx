@@ -1756,6 +1756,85 @@ cdef extern from *:
         return 0;
     }
 
+    /* The positions, neighbour offsets and fractions of 8 consecutive samples of one
+       line in AVX2 lanes (each lane the scalar operations of sonoptic_profile_body and
+       sonoptic_bl3: the sum in double, rounded to float, floor, the clamps); then the
+       samples one by one as sonoptic_bl4. Returns 1 when a position is not finite or
+       beyond 1e6 px. */
+    __attribute__((target("avx2,fma"))) static inline __attribute__((always_inline))
+    int sonoptic_line8(const float *restrict img, Py_ssize_t h, Py_ssize_t w,
+                       double bx, double by, double nx, double ny,
+                       const double *restrict sr, int fused, int first,
+                       double *restrict acc) {
+        __m256d vs0 = _mm256_loadu_pd(sr), vs1 = _mm256_loadu_pd(sr + 4);
+        __m256d vnx = _mm256_set1_pd(nx), vny = _mm256_set1_pd(ny);
+        __m256d vbx = _mm256_set1_pd(bx), vby = _mm256_set1_pd(by);
+        __m128 x0 = _mm256_cvtpd_ps(_mm256_add_pd(vbx, _mm256_mul_pd(vs0, vnx)));
+        __m128 x1 = _mm256_cvtpd_ps(_mm256_add_pd(vbx, _mm256_mul_pd(vs1, vnx)));
+        __m128 y0 = _mm256_cvtpd_ps(_mm256_add_pd(vby, _mm256_mul_pd(vs0, vny)));
+        __m128 y1 = _mm256_cvtpd_ps(_mm256_add_pd(vby, _mm256_mul_pd(vs1, vny)));
+        __m256 x = _mm256_set_m128(x1, x0), y = _mm256_set_m128(y1, y0);
+        __m256 lo = _mm256_set1_ps(-1e6f), hi = _mm256_set1_ps(1e6f);
+        __m256 ok = _mm256_and_ps(_mm256_and_ps(_mm256_cmp_ps(x, lo, _CMP_GT_OQ),
+                                                _mm256_cmp_ps(x, hi, _CMP_LT_OQ)),
+                                  _mm256_and_ps(_mm256_cmp_ps(y, lo, _CMP_GT_OQ),
+                                                _mm256_cmp_ps(y, hi, _CMP_LT_OQ)));
+        if (_mm256_movemask_ps(ok) != 0xff) return 1;
+        __m256i ix = _mm256_cvttps_epi32(_mm256_floor_ps(x));
+        __m256i iy = _mm256_cvttps_epi32(_mm256_floor_ps(y));
+        __m256 ax = _mm256_sub_ps(x, _mm256_cvtepi32_ps(ix));
+        __m256 ay = _mm256_sub_ps(y, _mm256_cvtepi32_ps(iy));
+        __m256i zero = _mm256_setzero_si256(), one = _mm256_set1_epi32(1);
+        __m256i wm = _mm256_set1_epi32((int)(w - 1)), hm = _mm256_set1_epi32((int)(h - 1));
+        __m256i cx0 = _mm256_min_epi32(_mm256_max_epi32(ix, zero), wm);
+        __m256i cx1 = _mm256_min_epi32(_mm256_max_epi32(_mm256_add_epi32(ix, one), zero), wm);
+        __m256i cy0 = _mm256_min_epi32(_mm256_max_epi32(iy, zero), hm);
+        __m256i cy1 = _mm256_min_epi32(_mm256_max_epi32(_mm256_add_epi32(iy, one), zero), hm);
+        __m256i last = _mm256_and_si256(_mm256_cmpeq_epi32(cx1, wm),
+                                        _mm256_cmpeq_epi32(cy1, hm));
+        int lastmask = _mm256_movemask_ps(_mm256_castsi256_ps(last));
+        __m256i row = _mm256_set1_epi32((int)(w * 3)), three = _mm256_set1_epi32(3);
+        __m256i o0 = _mm256_mullo_epi32(cy0, row), o1 = _mm256_mullo_epi32(cy1, row);
+        __m256i c0 = _mm256_mullo_epi32(cx0, three), c1 = _mm256_mullo_epi32(cx1, three);
+        int q00[8], q01[8], q10[8], q11[8];
+        float fax[8], fay[8], fx[8], fy[8];
+        _mm256_storeu_si256((__m256i *)q00, _mm256_add_epi32(o0, c0));
+        _mm256_storeu_si256((__m256i *)q01, _mm256_add_epi32(o0, c1));
+        _mm256_storeu_si256((__m256i *)q10, _mm256_add_epi32(o1, c0));
+        _mm256_storeu_si256((__m256i *)q11, _mm256_add_epi32(o1, c1));
+        _mm256_storeu_ps(fax, ax);
+        _mm256_storeu_ps(fay, ay);
+        if (lastmask) {
+            _mm256_storeu_ps(fx, x);
+            _mm256_storeu_ps(fy, y);
+        }
+        for (int l = 0; l < 8; l++) {
+            __m128 v;
+            if (lastmask & (1 << l)) {
+                float t[4] = {0.0f, 0.0f, 0.0f, 0.0f};
+                sonoptic_bl3(img, h, w, fx[l], fy[l], fused, t);
+                v = _mm_loadu_ps(t);
+            } else {
+                __m128 p00 = _mm_loadu_ps(img + q00[l]), p01 = _mm_loadu_ps(img + q01[l]);
+                __m128 p10 = _mm_loadu_ps(img + q10[l]), p11 = _mm_loadu_ps(img + q11[l]);
+                __m128 vax = _mm_set1_ps(fax[l]), vay = _mm_set1_ps(fay[l]), v0, v1;
+                if (fused) {
+                    v0 = _mm_fmadd_ps(vax, _mm_sub_ps(p01, p00), p00);
+                    v1 = _mm_fmadd_ps(vax, _mm_sub_ps(p11, p10), p10);
+                    v = _mm_fmadd_ps(vay, _mm_sub_ps(v1, v0), v0);
+                } else {
+                    v0 = _mm_add_ps(p00, _mm_mul_ps(vax, _mm_sub_ps(p01, p00)));
+                    v1 = _mm_add_ps(p10, _mm_mul_ps(vax, _mm_sub_ps(p11, p10)));
+                    v = _mm_add_ps(v0, _mm_mul_ps(vay, _mm_sub_ps(v1, v0)));
+                }
+            }
+            __m256d vd = _mm256_cvtps_pd(v);
+            if (first) _mm256_storeu_pd(acc + 4 * l, vd);
+            else _mm256_storeu_pd(acc + 4 * l, _mm256_add_pd(_mm256_loadu_pd(acc + 4 * l), vd));
+        }
+        return 0;
+    }
+
     __attribute__((target("avx2,fma")))
     static int sonoptic_profile_fma(const float *restrict img, Py_ssize_t h, Py_ssize_t w,
                                     const double *restrict centre,
@@ -1764,6 +1843,10 @@ cdef extern from *:
                                     Py_ssize_t n, Py_ssize_t n_s, int along, int fused,
                                     double *restrict out) {
         double d = (double)(2 * along + 1);
+        /* the lanes' offsets are int32: larger images take the portable loop */
+        if ((double)h * (double)w * 3.0 >= 2147483647.0)
+            return sonoptic_profile_plain(img, h, w, centre, normal, s, s_rows, n, n_s,
+                                          along, fused, out);
         double *restrict acc = (double *)malloc((size_t)n_s * 4 * sizeof(double));
         if (!acc)
             return sonoptic_profile_plain(img, h, w, centre, normal, s, s_rows, n, n_s,
@@ -1777,7 +1860,15 @@ cdef extern from *:
                 double a = (double)ai;
                 double bx = centre[2 * i] + a * ny;
                 double by = centre[2 * i + 1] + a * (-nx);
-                for (Py_ssize_t j = 0; j < n_s; j++) {
+                Py_ssize_t j = 0;
+                for (; j + 8 <= n_s; j += 8) {
+                    if (sonoptic_line8(img, h, w, bx, by, nx, ny, sr + j, fused,
+                                       ai == -along, acc + 4 * j)) {
+                        free(acc);
+                        return 1;
+                    }
+                }
+                for (; j < n_s; j++) {
                     float x = (float)(bx + sr[j] * nx), y = (float)(by + sr[j] * ny);
                     if (sonoptic_bl4(img, h, w, x, y, fused, &v)) {
                         free(acc);
