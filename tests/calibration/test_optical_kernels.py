@@ -753,3 +753,152 @@ def test_pinv00_equals_pinv(t):
     np.testing.assert_allclose(got, ref, rtol=1e-10, atol=0.0)
     if t == 2:
         assert got[4] == ref[4] and got[5] == ref[5]
+
+
+def _remap(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """``cv2.remap``'s bilinear colours at ``pts`` (n, 2), as the detector calls it."""
+    m = oc._sample_buffer(pts.shape[0])
+    m[:pts.shape[0]] = pts
+    return oc._remap_at(img, m, pts.shape[0])
+
+
+def _sampler_points(rng: np.random.Generator, h: int, w: int, n: int) -> np.ndarray:
+    """Positions inside, on and beyond the edges of an (h, w) image, whole and half
+    pixels among them, and the last pixel's corner."""
+    pts = np.stack([rng.uniform(-3.0, w + 2.0, n), rng.uniform(-3.0, h + 2.0, n)], axis=1)
+    pts[: n // 8] = np.round(pts[: n // 8] * 2.0) / 2.0
+    pts[-4:] = [[w - 1, h - 1], [w - 0.5, h - 0.75], [w - 1.25, h - 1.0], [-0.5, h - 1]]
+    return pts.astype(np.float32)
+
+
+@pytest.mark.parametrize("simd", [True, False])
+def test_sampler_kernel_equals_cv2_remap(simd):
+    """The compiled bilinear sampler gives cv2.remap's colours bit for bit (in the
+    variant ``_remap_mode`` picked on this machine), portable loop and SIMD loop alike,
+    on images down to one pixel wide or high."""
+    fused = oc._remap_mode()
+    if fused is None:
+        pytest.skip("no variant of the compiled sampler reproduces this OpenCV's remap")
+    rng = np.random.default_rng(13)
+    for h, w in [(57, 83), (1, 40), (30, 1), (2, 2), (200, 311)]:
+        img = (rng.uniform(size=(h, w, 3)) * 4.0 - 1.0).astype(np.float32)
+        pts = _sampler_points(rng, h, w, 5000)
+        got = np.empty((pts.shape[0], 3), np.float32)
+        assert _kernels.sample_points(img, pts, fused, got, simd)
+        np.testing.assert_array_equal(got.view(np.uint32), _remap(img, pts).view(np.uint32))
+        # the other variant is a different arithmetic (fused or separate roundings)
+        other = np.empty_like(got)
+        assert _kernels.sample_points(img, pts, not fused, other, simd)
+        if h > 1 and w > 1:
+            assert not np.array_equal(other, got)
+            np.testing.assert_allclose(other, got, rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("per_profile", [False, True])
+def test_profile_colours_kernel_equals_cv2_sampling(monkeypatch, per_profile):
+    """The one-pass profile kernel (points, cv2.remap's interpolation, line means) gives
+    the colours of profile_points + cv2.remap + line_means bit for bit: sample counts
+    below, at and past the SIMD width of 8, profiles running off the image, along 0 to
+    13, the portable loop and the SIMD loop."""
+    fused = oc._remap_mode()
+    if fused is None:
+        pytest.skip("no variant of the compiled sampler reproduces this OpenCV's remap")
+    rng = np.random.default_rng(14)
+    img = rng.uniform(size=(160, 220, 3)).astype(np.float32)
+    n = 29
+    centre = rng.uniform([-5, -5], [225, 165], (n, 2))
+    centre[-1] = [219.0, 159.0]  # the last pixel
+    ang = rng.uniform(0, 2 * np.pi, n)
+    normal = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    for n_s in (1, 7, 8, 25):
+        s = np.arange(n_s) * 0.75 - n_s * 0.375
+        if per_profile:
+            s = s[None, :] + rng.uniform(-2, 2, (n, 1))
+        for along in (0, 1, 2, 10, 13):
+            monkeypatch.setattr(oc, "_SAMPLE_KERNEL", False)
+            ref = oc._profile_colours(img, centre, normal, s, along)
+            monkeypatch.setattr(oc, "_SAMPLE_KERNEL", True)
+            got = oc._profile_colours(img, centre, normal, s, along)
+            assert got.shape == ref.shape == (n, n_s, 3) and got.dtype == np.float64
+            np.testing.assert_array_equal(got, ref)
+            s2 = np.ascontiguousarray(np.atleast_2d(s))
+            out = np.empty(n * n_s * 3)
+            assert _kernels.profile_colours(img, centre, normal, s2, along, fused, out,
+                                            False)
+            np.testing.assert_array_equal(out.reshape(n, n_s, 3), ref)
+
+
+def test_sampler_kernels_leave_unusable_positions_to_cv2(monkeypatch):
+    """A position that is not finite or beyond 1e6 px makes the kernels decline, and the
+    detector's samplers then give cv2.remap's colours (whatever it makes of them)."""
+    if oc._remap_mode() is None:
+        pytest.skip("no variant of the compiled sampler reproduces this OpenCV's remap")
+    rng = np.random.default_rng(15)
+    img = rng.uniform(size=(40, 50, 3)).astype(np.float32)
+    for bad in (np.nan, np.inf, 2e6, -3e6):
+        pts = _sampler_points(rng, 40, 50, 100)
+        pts[37, 1] = bad
+        out = np.empty((100, 3), np.float32)
+        assert not _kernels.sample_points(img, pts, True, out)
+        ref = _remap(img, pts)
+        got = oc._sample(img, pts.astype(np.float64))
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(ref))
+        np.testing.assert_array_equal(got[np.isfinite(ref)], ref[np.isfinite(ref)])
+        centre = np.array([[20.0, 20.0], [10.0, bad]])
+        normal = np.array([[1.0, 0.0], [0.0, 1.0]])
+        s = np.arange(-4.0, 5.0)
+        prof = np.empty(2 * 9 * 3)
+        assert not _kernels.profile_colours(img, centre, normal, s[None], 1, True, prof)
+        got_p = oc._profile_colours(img, centre, normal, s, 1)
+        monkeypatch.setattr(oc, "_SAMPLE_KERNEL", False)
+        ref_p = oc._profile_colours(img, centre, normal, s, 1)
+        monkeypatch.setattr(oc, "_SAMPLE_KERNEL", True)
+        np.testing.assert_array_equal(got_p, ref_p)
+
+
+def test_sampler_kernels_refuse_bad_input_by_name():
+    img = np.zeros((4, 5, 3), np.float32)
+    with pytest.raises(ValueError, match=r"sample_points: .*points \(3, 2\), output \(2, 3\)"):
+        _kernels.sample_points(img, np.zeros((3, 2), np.float32), True,
+                               np.zeros((2, 3), np.float32))
+    with pytest.raises(ValueError, match=r"sample_points: .*image \(4, 5, 2\)"):
+        _kernels.sample_points(np.zeros((4, 5, 2), np.float32), np.zeros((3, 2), np.float32),
+                               True, np.zeros((3, 3), np.float32))
+    with pytest.raises(ValueError, match=r"profile_colours: .*out 17 \(expected 18\)"):
+        _kernels.profile_colours(img, np.zeros((2, 2)), np.ones((2, 2)), np.zeros((1, 3)), 1,
+                                 True, np.zeros(17))
+
+
+@pytest.mark.parametrize("k_e", [1, 2, 3, 4])
+def test_step_fit_kernel_shapes_equal_the_general_loop(k_e):
+    """The step kernel's copies unrolled for each shape (edges, blur free or fixed, lit
+    ramp) give the general loop's offsets, blur, SSE, Gauss-Newton matrix and levels bit
+    for bit."""
+    rng = np.random.default_rng(16 + k_e)
+    n, n_s = 12, 48
+    s = np.arange(n_s, dtype=np.float64) - 24.0
+    w = np.zeros((n, n_s))
+    for i in range(n):
+        w[i, rng.integers(0, 6):n_s - rng.integers(0, 6)] = 1.0
+    s_ramp = s / np.abs(s).max()
+    edges = np.sort(rng.uniform(-12, 12, (n, k_e)), axis=1)
+    z = (s[None, :, None] - edges[:, None, :]) / 2.5
+    col = (0.2 + (ndtr(z) * rng.uniform(-0.3, 0.3, (n, 1, k_e))).sum(axis=2))[..., None] \
+        * np.array([1.0, 0.8, 0.6]) + rng.normal(0, 0.01, (n, n_s, 3))
+    theta0 = np.concatenate([edges + rng.uniform(-1, 1, edges.shape),
+                             np.full((n, 1), np.log(1.5))], axis=1)
+    for fit_sigma in (False, True):
+        for ramp in (False, True):
+            n_lin = 1 + 2 * k_e + (1 + k_e if ramp else 0)
+            n_th = k_e + fit_sigma
+            res = []
+            for special in (True, False):
+                th = theta0.copy()
+                cur, hess, lin = np.empty(n), np.empty((n, n_th, n_th)), np.empty((n, n_lin, 3))
+                _kernels.step_fits(s, w, col, s_ramp, th, cur, hess, lin, fit_sigma, ramp, 5,
+                                   0.5, np.log(0.7), np.log(40.0), special=special)
+                res.append((th, cur, hess, lin))
+            assert np.isfinite(res[0][1]).all()
+            assert (res[0][0] != theta0).any()
+            for a, b in zip(*res, strict=True):
+                np.testing.assert_array_equal(a, b)

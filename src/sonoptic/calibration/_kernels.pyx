@@ -829,108 +829,387 @@ cdef int _lu_solve(double *a, int n, double *b, int m) noexcept nogil:
     return 0
 
 
-cdef struct _StepFit:
-    # one profile's problem: samples s[j0:j1], weights w, colours col (S, 3)
-    const double *s
-    const double *w
-    const double *col
-    const double *s_ramp
-    Py_ssize_t j0, j1
-    int k_e, n_lin, ramp
-    double sharp
+cdef extern from *:
+    """
+    /* _step_fit_one in C, with the edges, levels, nonlinear parameters, blur fit and
+       ramp as arguments of an always-inlined body: the wrappers below fix them for
+       every shape (1-4 edges, the blur free or fixed, with or without the lit ramp),
+       so that the short loops over the levels and parameters unroll and their sums
+       stay in registers. The
+       operations and their order are those of the Cython functions (_step_design,
+       _step_normal, _step_linear, _lu_solve, _step_fit_one): the same values. */
+    #define SONOPTIC_SL_MAX 14
+    #define SONOPTIC_ST_MAX 5
+    #define SONOPTIC_SR_MAX 15
 
+    static inline __attribute__((always_inline)) int sonoptic_lu(double *a, int n,
+                                                                 double *b, int m) {
+        for (int k = 0; k < n; k++) {
+            int p = k;
+            double big = fabs(a[k * n + k]);
+            for (int i = k + 1; i < n; i++)
+                if (fabs(a[i * n + k]) > big) { big = fabs(a[i * n + k]); p = i; }
+            if (!(big > 0.0)) {
+                for (int i = 0; i < n * m; i++) b[i] = NAN;
+                return 1;
+            }
+            if (p != k) {
+                for (int j = 0; j < n; j++) {
+                    double v = a[k * n + j]; a[k * n + j] = a[p * n + j]; a[p * n + j] = v;
+                }
+                for (int j = 0; j < m; j++) {
+                    double v = b[k * m + j]; b[k * m + j] = b[p * m + j]; b[p * m + j] = v;
+                }
+            }
+            for (int i = k + 1; i < n; i++) {
+                double f = a[i * n + k] / a[k * n + k];
+                a[i * n + k] = f;
+                for (int j = k + 1; j < n; j++) a[i * n + j] = a[i * n + j] - f * a[k * n + j];
+                for (int j = 0; j < m; j++) b[i * m + j] = b[i * m + j] - f * b[k * m + j];
+            }
+        }
+        for (int k = n - 1; k >= 0; k--) {
+            for (int j = 0; j < m; j++) {
+                double v = b[k * m + j];
+                for (int i = k + 1; i < n; i++) v = v - a[k * n + i] * b[i * m + j];
+                b[k * m + j] = v / a[k * n + k];
+            }
+        }
+        return 0;
+    }
 
-cdef inline double _gauss(double z, double root) noexcept nogil:
-    """``exp(-z^2 / 2) / root``; 0 beyond |z| = 38.7 without calling ``exp`` (whose
-    result is exactly 0 there: its underflow path is slow)."""
-    if fabs(z) > 38.7:
-        return 0.0
-    return exp(-0.5 * z * z) / root
+    static inline double sonoptic_gauss(double z, double root) {
+        if (fabs(z) > 38.7) return 0.0;
+        return exp(-0.5 * z * z) / root;
+    }
 
+    static inline __attribute__((always_inline)) void sonoptic_step_design(
+            const double *restrict s, const double *restrict s_ramp, Py_ssize_t j0,
+            Py_ssize_t j1, const int k_e, const int n_lin, const int ramp, double sharp,
+            const double *th, double *restrict x, double *restrict dens,
+            double *restrict z, double *restrict dens0) {
+        double sig = exp(th[k_e]);
+        double root = sqrt(2.0 * M_PI);
+        for (Py_ssize_t j = j0; j < j1; j++) {
+            double *restrict xr = x + j * n_lin;
+            xr[0] = 1.0;
+            for (int k = 0; k < k_e; k++) {
+                double ds = s[j] - th[k];
+                double zz = ds / sig;
+                double z0 = ds / sharp;
+                z[j * k_e + k] = zz;
+                dens[j * k_e + k] = sonoptic_gauss(zz, root);
+                dens0[j * k_e + k] = sonoptic_gauss(z0, root);
+                xr[1 + k] = sonoptic_ndtr(zz);
+                xr[1 + k_e + k] = sonoptic_ndtr(z0);
+            }
+            if (ramp) {
+                xr[1 + 2 * k_e] = s_ramp[j];
+                for (int k = 0; k < k_e; k++)
+                    xr[2 + 2 * k_e + k] = z[j * k_e + k] * xr[1 + k] + dens[j * k_e + k];
+            }
+        }
+    }
 
-cdef void _step_design(const _StepFit *f, const double *th, double *x, double *dens,
-                       double *z, double *dens0) noexcept nogil:
-    """The design (S, L) and the densities (S, K) at the parameters ``th`` (K offsets,
-    log blur), as ``_fit_steps``' ``design``."""
-    cdef int k, k_e = f.k_e, n_lin = f.n_lin
-    cdef Py_ssize_t j
-    cdef double sig = exp(th[k_e]), ds, zz, z0
-    cdef double *xr
-    cdef double root = sqrt(2.0 * M_PI)
-    for j in range(f.j0, f.j1):
-        xr = x + j * n_lin
-        xr[0] = 1.0
-        for k in range(k_e):
-            ds = f.s[j] - th[k]
-            zz = ds / sig
-            z0 = ds / f.sharp
-            z[j * k_e + k] = zz
-            dens[j * k_e + k] = _gauss(zz, root)
-            dens0[j * k_e + k] = _gauss(z0, root)
-            xr[1 + k] = sonoptic_ndtr(zz)
-            xr[1 + k_e + k] = sonoptic_ndtr(z0)
-        if f.ramp:
-            xr[1 + 2 * k_e] = f.s_ramp[j]
-            for k in range(k_e):
-                xr[2 + 2 * k_e + k] = z[j * k_e + k] * xr[1 + k] + dens[j * k_e + k]
+    /* the levels by least squares (xtx filled: the normal matrix, ridge 1e-7), the
+       residuals and their weighted SSE (returned) */
+    static inline __attribute__((always_inline)) double sonoptic_step_linear(
+            const double *restrict w, const double *restrict col, Py_ssize_t j0,
+            Py_ssize_t j1, const int n_lin, const double *restrict x,
+            double *restrict xtx, double *restrict lin, double *restrict r) {
+        double acc[SONOPTIC_SL_MAX * SONOPTIC_SL_MAX];
+        double lu[SONOPTIC_SL_MAX * SONOPTIC_SL_MAX];
+        double sse = 0.0;
+        for (int a = 0; a < n_lin * n_lin; a++) acc[a] = 0.0;
+        for (Py_ssize_t j = j0; j < j1; j++) {
+            const double *restrict xr = x + j * n_lin;
+            for (int a = 0; a < n_lin; a++) {
+                double xa = xr[a] * w[j];
+                for (int b = 0; b <= a; b++) acc[a * n_lin + b] = acc[a * n_lin + b] + xa * xr[b];
+            }
+        }
+        for (int a = 0; a < n_lin; a++) {
+            for (int b = 0; b < a; b++) acc[b * n_lin + a] = acc[a * n_lin + b];
+            acc[a * n_lin + a] = acc[a * n_lin + a] + 1e-7;
+        }
+        for (int a = 0; a < n_lin * n_lin; a++) xtx[a] = acc[a];
+        double l3[SONOPTIC_SL_MAX * 3];
+        for (int a = 0; a < n_lin * 3; a++) l3[a] = 0.0;
+        for (Py_ssize_t j = j0; j < j1; j++) {
+            for (int a = 0; a < n_lin; a++) {
+                double v = x[j * n_lin + a] * w[j];
+                for (int c = 0; c < 3; c++) l3[a * 3 + c] = l3[a * 3 + c] + v * col[j * 3 + c];
+            }
+        }
+        for (int a = 0; a < n_lin * n_lin; a++) lu[a] = acc[a];
+        sonoptic_lu(lu, n_lin, l3, 3);
+        for (int a = 0; a < n_lin * 3; a++) lin[a] = l3[a];
+        for (Py_ssize_t j = j0; j < j1; j++) {
+            double v = 0.0;
+            for (int c = 0; c < 3; c++) {
+                double rc = col[j * 3 + c];
+                for (int a = 0; a < n_lin; a++) rc = rc - x[j * n_lin + a] * l3[a * 3 + c];
+                r[j * 3 + c] = rc;
+                v = v + rc * rc;
+            }
+            sse = sse + v * w[j];
+        }
+        return sse;
+    }
 
+    static inline __attribute__((always_inline)) int sonoptic_step_body(
+            const double *restrict s, const double *restrict w, const double *restrict col,
+            const double *restrict s_ramp, Py_ssize_t n_s, double *restrict theta,
+            double *restrict cur, double *restrict hess_out, double *restrict lin_out,
+            const int k_e, const int n_lin, const int n_th, const int fit_sigma,
+            const int ramp, int iters, double sharp, double log_lo, double log_hi,
+            double *restrict buf) {
+        Py_ssize_t j0 = n_s, j1 = 0;
+        const int n_rhs = 3 * n_th;
+        for (Py_ssize_t j = 0; j < n_s; j++) {
+            if (w[j] != 0.0) {
+                if (j < j0) j0 = j;
+                j1 = j + 1;
+            }
+        }
+        if (j1 <= j0) { j0 = 0; j1 = 0; }
+        double *x = buf;
+        double *x_new = x + n_s * n_lin;
+        double *dens = x_new + n_s * n_lin;
+        double *dens_new = dens + n_s * k_e;
+        double *z = dens_new + n_s * k_e;
+        double *z_new = z + n_s * k_e;
+        double *dens0 = z_new + n_s * k_e;
+        double *dens0_new = dens0 + n_s * k_e;
+        double *r = dens0_new + n_s * k_e;
+        double *r_new = r + n_s * 3;
+        double *restrict jc = r_new + n_s * 3;                 /* (S, T, 3) */
+        double *restrict jp = jc + n_s * 3 * SONOPTIC_ST_MAX;  /* (T, S, 3) */
+        double *sw;
+        double xtx[SONOPTIC_SL_MAX * SONOPTIC_SL_MAX], xtx_new[SONOPTIC_SL_MAX * SONOPTIC_SL_MAX];
+        double lu[SONOPTIC_SL_MAX * SONOPTIC_SL_MAX];
+        double lin[SONOPTIC_SL_MAX * 3], lin_new[SONOPTIC_SL_MAX * 3];
+        double coef[SONOPTIC_SL_MAX * SONOPTIC_SR_MAX];
+        double hess[SONOPTIC_ST_MAX * SONOPTIC_ST_MAX], damp[SONOPTIC_ST_MAX * SONOPTIC_ST_MAX];
+        double grad[SONOPTIC_ST_MAX], th[SONOPTIC_ST_MAX], th_new[SONOPTIC_ST_MAX];
+        double lam = 1e-3;
+        for (int k = 0; k < k_e + 1; k++) th[k] = theta[k];
+        for (int a = 0; a < n_th * n_th; a++) hess[a] = 0.0;
+        sonoptic_step_design(s, s_ramp, j0, j1, k_e, n_lin, ramp, sharp, th, x, dens, z, dens0);
+        double cost = sonoptic_step_linear(w, col, j0, j1, n_lin, x, xtx, lin, r);
+        for (int it = 0; it < iters; it++) {
+            double sig = exp(th[k_e]);
+            /* the Jacobian of the model in the offsets (and the log blur), per channel */
+            for (Py_ssize_t j = j0; j < j1; j++) {
+                for (int c = 0; c < 3; c++) {
+                    for (int k = 0; k < k_e; k++) {
+                        double v = -((dens[j * k_e + k] / sig) * lin[(1 + k) * 3 + c]
+                                     + (dens0[j * k_e + k] / sharp) * lin[(1 + k_e + k) * 3 + c]);
+                        if (ramp)
+                            v = v - (x[j * n_lin + 1 + k] / sig) * lin[(2 + 2 * k_e + k) * 3 + c];
+                        jc[(j * n_th + k) * 3 + c] = v;
+                    }
+                    if (fit_sigma) {
+                        double v = 0.0;
+                        for (int k = 0; k < k_e; k++)
+                            v = v + (dens[j * k_e + k] * z[j * k_e + k]) * lin[(1 + k) * 3 + c];
+                        v = -v;
+                        if (ramp) {
+                            double db = 0.0;
+                            for (int k = 0; k < k_e; k++)
+                                db = db + (z[j * k_e + k] * x[j * n_lin + 1 + k])
+                                          * lin[(2 + 2 * k_e + k) * 3 + c];
+                            v = v - db;
+                        }
+                        jc[(j * n_th + k_e) * 3 + c] = v;
+                    }
+                }
+            }
+            /* projected off the levels' span: jp = jc - x xtx^-1 x^T W jc */
+            for (int a = 0; a < n_lin * n_rhs; a++) coef[a] = 0.0;
+            for (Py_ssize_t j = j0; j < j1; j++) {
+                for (int a = 0; a < n_lin; a++) {
+                    double v = x[j * n_lin + a] * w[j];
+                    for (int t = 0; t < n_rhs; t++)
+                        coef[a * n_rhs + t] = coef[a * n_rhs + t] + v * jc[j * n_rhs + t];
+                }
+            }
+            for (int a = 0; a < n_lin * n_lin; a++) lu[a] = xtx[a];
+            sonoptic_lu(lu, n_lin, coef, n_rhs);
+            for (Py_ssize_t j = j0; j < j1; j++) {
+                for (int t = 0; t < n_th; t++) {
+                    for (int c = 0; c < 3; c++) {
+                        double v = jc[(j * n_th + t) * 3 + c];
+                        for (int a = 0; a < n_lin; a++)
+                            v = v - x[j * n_lin + a] * coef[a * n_rhs + t * 3 + c];
+                        jp[(t * n_s + j) * 3 + c] = v;
+                    }
+                }
+            }
+            double hs[SONOPTIC_ST_MAX * SONOPTIC_ST_MAX], gs[SONOPTIC_ST_MAX];
+            for (int a = 0; a < n_th * n_th; a++) hs[a] = 0.0;
+            for (int t = 0; t < n_th; t++) gs[t] = 0.0;
+            for (Py_ssize_t j = j0; j < j1; j++) {
+                for (int c = 0; c < 3; c++) {
+                    for (int t = 0; t < n_th; t++) {
+                        double v = jp[(t * n_s + j) * 3 + c] * w[j];
+                        for (int u = 0; u <= t; u++)
+                            hs[t * n_th + u] = hs[t * n_th + u] + v * jp[(u * n_s + j) * 3 + c];
+                        gs[t] = gs[t] + v * r[j * 3 + c];
+                    }
+                }
+            }
+            for (int t = 0; t < n_th; t++)
+                for (int u = 0; u < t; u++) hs[u * n_th + t] = hs[t * n_th + u];
+            for (int a = 0; a < n_th * n_th; a++) { hess[a] = hs[a]; damp[a] = hs[a]; }
+            for (int t = 0; t < n_th; t++) grad[t] = gs[t];
+            for (int t = 0; t < n_th; t++) {
+                double v = hess[t * n_th + t];
+                damp[t * n_th + t] = v + lam * (v > 1e-12 ? v : 1e-12);
+            }
+            sonoptic_lu(damp, n_th, grad, 1);
+            for (int k = 0; k < k_e; k++) {
+                double dk = grad[k];
+                dk = dk > 1.0 ? 1.0 : (dk < -1.0 ? -1.0 : dk);
+                th_new[k] = th[k] + dk;
+            }
+            double dk = 0.0;
+            if (fit_sigma) {
+                dk = grad[k_e];
+                dk = dk > 0.5 ? 0.5 : (dk < -0.5 ? -0.5 : dk);
+            }
+            double v = th[k_e] + dk;
+            th_new[k_e] = v < log_lo ? log_lo : (v > log_hi ? log_hi : v);
+            sonoptic_step_design(s, s_ramp, j0, j1, k_e, n_lin, ramp, sharp, th_new, x_new,
+                                 dens_new, z_new, dens0_new);
+            double c_new = sonoptic_step_linear(w, col, j0, j1, n_lin, x_new, xtx_new,
+                                                lin_new, r_new);
+            if (c_new < cost) {
+                sw = x; x = x_new; x_new = sw;
+                sw = dens; dens = dens_new; dens_new = sw;
+                sw = z; z = z_new; z_new = sw;
+                sw = dens0; dens0 = dens0_new; dens0_new = sw;
+                sw = r; r = r_new; r_new = sw;
+                for (int a = 0; a < n_lin * n_lin; a++) xtx[a] = xtx_new[a];
+                for (int a = 0; a < n_lin * 3; a++) lin[a] = lin_new[a];
+                for (int k = 0; k < k_e + 1; k++) th[k] = th_new[k];
+                cost = c_new;
+                lam = lam / 3.0;
+            } else {
+                lam = lam * 10.0;
+            }
+        }
+        for (int k = 0; k < k_e + 1; k++) theta[k] = th[k];
+        cur[0] = cost;
+        for (int a = 0; a < n_th * n_th; a++) hess_out[a] = hess[a];
+        for (int a = 0; a < n_lin * 3; a++) lin_out[a] = lin[a];
+        return 0;
+    }
 
-cdef void _step_normal(const _StepFit *f, const double *x, double *xtx) noexcept nogil:
-    """The weighted normal matrix (L, L) of the design, ridge 1e-7 on the diagonal
-    (every entry summed in sample order; the samples outermost, so that the entries'
-    sums run side by side)."""
-    cdef int a, b, n_lin = f.n_lin
-    cdef Py_ssize_t j
-    cdef double xa
-    cdef const double *xr
-    for a in range(n_lin * n_lin):
-        xtx[a] = 0.0
-    for j in range(f.j0, f.j1):
-        xr = x + j * n_lin
-        for a in range(n_lin):
-            xa = xr[a] * f.w[j]
-            for b in range(a + 1):
-                xtx[a * n_lin + b] = xtx[a * n_lin + b] + xa * xr[b]
-    for a in range(n_lin):
-        for b in range(a):
-            xtx[b * n_lin + a] = xtx[a * n_lin + b]
-        xtx[a * n_lin + a] = xtx[a * n_lin + a] + 1e-7
+    #define SONOPTIC_STEP_ARGS const double *s, const double *w, const double *col, \
+        const double *s_ramp, Py_ssize_t n_s, double *theta, double *cur, \
+        double *hess_out, double *lin_out, int iters, double sharp, double log_lo, \
+        double log_hi, double *buf
+    #define SONOPTIC_STEP_PASS s, w, col, s_ramp, n_s, theta, cur, hess_out, lin_out
+    #define SONOPTIC_STEP_TAIL iters, sharp, log_lo, log_hi, buf
+    static int sonoptic_step_100(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 1, 3, 1, 0, 0, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_101(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 1, 5, 1, 0, 1, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_110(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 1, 3, 2, 1, 0, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_111(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 1, 5, 2, 1, 1, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_200(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 2, 5, 2, 0, 0, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_201(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 2, 8, 2, 0, 1, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_210(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 2, 5, 3, 1, 0, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_211(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 2, 8, 3, 1, 1, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_300(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 3, 7, 3, 0, 0, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_301(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 3, 11, 3, 0, 1, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_310(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 3, 7, 4, 1, 0, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_311(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 3, 11, 4, 1, 1, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_400(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 4, 9, 4, 0, 0, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_401(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 4, 14, 4, 0, 1, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_410(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 4, 9, 5, 1, 0, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_411(SONOPTIC_STEP_ARGS) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, 4, 14, 5, 1, 1, SONOPTIC_STEP_TAIL);
+    }
+    static int sonoptic_step_any(SONOPTIC_STEP_ARGS, int k_e, int n_lin, int n_th,
+                                 int fit_sigma, int ramp) {
+        return sonoptic_step_body(SONOPTIC_STEP_PASS, k_e, n_lin, n_th, fit_sigma, ramp,
+                                  SONOPTIC_STEP_TAIL);
+    }
 
-
-cdef double _step_linear(const _StepFit *f, const double *x, double *xtx, double *lin,
-                         double *r) noexcept nogil:
-    """The levels (L, 3) by least squares (``xtx`` filled), the residuals (S, 3) and
-    their weighted sum of squares (returned)."""
-    cdef int a, c, n_lin = f.n_lin
-    cdef Py_ssize_t j
-    cdef double v, sse = 0.0
-    cdef double lu[_SL_MAX * _SL_MAX]
-    _step_normal(f, x, xtx)
-    for a in range(n_lin * 3):
-        lin[a] = 0.0
-    for j in range(f.j0, f.j1):
-        for a in range(n_lin):
-            v = x[j * n_lin + a] * f.w[j]
-            for c in range(3):
-                lin[a * 3 + c] = lin[a * 3 + c] + v * f.col[j * 3 + c]
-    for a in range(n_lin * n_lin):
-        lu[a] = xtx[a]
-    _lu_solve(lu, n_lin, lin, 3)
-    for j in range(f.j0, f.j1):
-        v = 0.0
-        for c in range(3):
-            r[j * 3 + c] = f.col[j * 3 + c]
-            for a in range(n_lin):
-                r[j * 3 + c] = r[j * 3 + c] - x[j * n_lin + a] * lin[a * 3 + c]
-            v = v + r[j * 3 + c] * r[j * 3 + c]
-        sse = sse + v * f.w[j]
-    return sse
+    /* one profile: the body specialised to its shape (special = 1), else the general
+       one */
+    static int sonoptic_step_fit(const double *s, const double *w, const double *col,
+                                 const double *s_ramp, Py_ssize_t n_s, double *theta,
+                                 double *cur, double *hess_out, double *lin_out, int k_e,
+                                 int n_lin, int n_th, int fit_sigma, int ramp, int iters,
+                                 double sharp, double log_lo, double log_hi, double *buf,
+                                 int special) {
+        static int (*const fits[16])(SONOPTIC_STEP_ARGS) = {
+            sonoptic_step_100,
+            sonoptic_step_101,
+            sonoptic_step_110,
+            sonoptic_step_111,
+            sonoptic_step_200,
+            sonoptic_step_201,
+            sonoptic_step_210,
+            sonoptic_step_211,
+            sonoptic_step_300,
+            sonoptic_step_301,
+            sonoptic_step_310,
+            sonoptic_step_311,
+            sonoptic_step_400,
+            sonoptic_step_401,
+            sonoptic_step_410,
+            sonoptic_step_411};
+        if (special && k_e >= 1 && k_e <= 4)
+            return fits[(k_e - 1) * 4 + (fit_sigma ? 2 : 0) + (ramp ? 1 : 0)](
+                SONOPTIC_STEP_PASS, SONOPTIC_STEP_TAIL);
+        return sonoptic_step_any(SONOPTIC_STEP_PASS, SONOPTIC_STEP_TAIL, k_e, n_lin, n_th,
+                                 fit_sigma, ramp);
+    }
+    """
+    int sonoptic_step_fit(const double *s, const double *w, const double *col,
+                          const double *s_ramp, Py_ssize_t n_s, double *theta, double *cur,
+                          double *hess_out, double *lin_out, int k_e, int n_lin, int n_th,
+                          int fit_sigma, int ramp, int iters, double sharp, double log_lo,
+                          double log_hi, double *buf, int special) nogil
 
 
 def step_fits(const double[::1] s, const double[:, ::1] w, const double[:, :, ::1] col,
               const double[::1] s_ramp, double[:, ::1] theta, double[::1] cur,
               double[:, :, ::1] hess, double[:, :, ::1] lin, bint fit_sigma, bint ramp,
-              int iters, double sharp, double log_lo, double log_hi):
+              int iters, double sharp, double log_lo, double log_hi,
+              bint special=True):
     """The Levenberg-Marquardt iterations of
     :func:`sonoptic.calibration.optical_corners._fit_steps` for every profile: the
     blurred-step model ``a + sum_k b_k Phi((s - s_k) / sigma) + sum_k c_k Phi((s - s_k)
@@ -946,7 +1225,8 @@ def step_fits(const double[::1] s, const double[:, ::1] w, const double[:, :, ::
     ``theta`` (N, K + 1: offsets, log blur) holds the start and receives the result,
     ``cur`` (N,) the weighted SSE, ``hess`` (N, T, T) (T = K + ``fit_sigma``) the last
     Gauss-Newton matrix, ``lin`` (N, L, 3) the levels (L = 1 + 2 K, + 1 + K with
-    ``ramp``)."""
+    ``ramp``). ``special=False`` runs the general loop for every shape (the shapes the
+    detector uses have unrolled copies, which give the same values)."""
     cdef Py_ssize_t n = theta.shape[0], n_s = s.shape[0], i, j
     cdef int k_e = <int>theta.shape[1] - 1
     cdef int n_lin = 1 + 2 * k_e + ((1 + k_e) if ramp else 0)
@@ -974,161 +1254,12 @@ def step_fits(const double[::1] s, const double[:, ::1] w, const double[:, :, ::
     cdef int err = 0
     with nogil:
         for i in range(n):
-            err = err | _step_fit_one(&s[0], &w[i, 0], &col[i, 0, 0], &s_ramp[0], n_s,
-                                      &theta[i, 0], &cur[i], &hess[i, 0, 0], &lin[i, 0, 0],
-                                      k_e, n_lin, n_th, fit_sigma, ramp, iters, sharp,
-                                      log_lo, log_hi, buf)
+            err = err | sonoptic_step_fit(&s[0], &w[i, 0], &col[i, 0, 0], &s_ramp[0], n_s,
+                                          &theta[i, 0], &cur[i], &hess[i, 0, 0],
+                                          &lin[i, 0, 0], k_e, n_lin, n_th, fit_sigma, ramp,
+                                          iters, sharp, log_lo, log_hi, buf, special)
     free(buf)
 
-
-cdef int _step_fit_one(const double *s, const double *w, const double *col,
-                       const double *s_ramp, Py_ssize_t n_s, double *theta, double *cur,
-                       double *hess_out, double *lin_out, int k_e, int n_lin, int n_th,
-                       bint fit_sigma, bint ramp, int iters, double sharp, double log_lo,
-                       double log_hi, double *buf) noexcept nogil:
-    """One profile of :func:`step_fits` (``buf``: its work arrays)."""
-    cdef _StepFit f
-    cdef Py_ssize_t j, j0 = n_s, j1 = 0
-    cdef int a, b, c, k, t, u, it, n_rhs = 3 * n_th
-    for j in range(n_s):
-        if w[j] != 0.0:
-            if j < j0:
-                j0 = j
-            j1 = j + 1
-    if j1 <= j0:
-        j0 = 0
-        j1 = 0
-    f.s, f.w, f.col, f.s_ramp = s, w, col, s_ramp
-    f.j0, f.j1, f.k_e, f.n_lin, f.ramp, f.sharp = j0, j1, k_e, n_lin, ramp, sharp
-    cdef double *x = buf
-    cdef double *x_new = x + n_s * n_lin
-    cdef double *dens = x_new + n_s * n_lin
-    cdef double *dens_new = dens + n_s * k_e
-    cdef double *z = dens_new + n_s * k_e
-    cdef double *z_new = z + n_s * k_e
-    cdef double *dens0 = z_new + n_s * k_e
-    cdef double *dens0_new = dens0 + n_s * k_e
-    cdef double *r = dens0_new + n_s * k_e
-    cdef double *r_new = r + n_s * 3
-    cdef double *jc = r_new + n_s * 3           # (S, T, 3)
-    cdef double *jp = jc + n_s * 3 * _ST_MAX    # (T, S, 3)
-    cdef double *sw
-    cdef double xtx[_SL_MAX * _SL_MAX]
-    cdef double xtx_new[_SL_MAX * _SL_MAX]
-    cdef double lu[_SL_MAX * _SL_MAX]
-    cdef double lin[_SL_MAX * 3]
-    cdef double lin_new[_SL_MAX * 3]
-    cdef double coef[_SL_MAX * _SR_MAX]
-    cdef double hess[_ST_MAX * _ST_MAX]
-    cdef double damp[_ST_MAX * _ST_MAX]
-    cdef double grad[_ST_MAX]
-    cdef double th[_ST_MAX]
-    cdef double th_new[_ST_MAX]
-    cdef double sig, v, c_new, lam = 1e-3, dk, db
-    for k in range(k_e + 1):
-        th[k] = theta[k]
-    for a in range(n_th * n_th):
-        hess[a] = 0.0
-    _step_design(&f, th, x, dens, z, dens0)
-    cdef double cost = _step_linear(&f, x, xtx, lin, r)
-    for it in range(iters):
-        sig = exp(th[k_e])
-        # the Jacobian of the model in the offsets (and the log blur), per channel
-        for j in range(j0, j1):
-            for c in range(3):
-                for k in range(k_e):
-                    v = -((dens[j * k_e + k] / sig) * lin[(1 + k) * 3 + c]
-                          + (dens0[j * k_e + k] / sharp) * lin[(1 + k_e + k) * 3 + c])
-                    if ramp:
-                        v = v - (x[j * n_lin + 1 + k] / sig) * lin[(2 + 2 * k_e + k) * 3 + c]
-                    jc[(j * n_th + k) * 3 + c] = v
-                if fit_sigma:
-                    v = 0.0
-                    for k in range(k_e):
-                        v = v + (dens[j * k_e + k] * z[j * k_e + k]) * lin[(1 + k) * 3 + c]
-                    v = -v
-                    if ramp:
-                        db = 0.0
-                        for k in range(k_e):
-                            db = db + (z[j * k_e + k] * x[j * n_lin + 1 + k]) * lin[
-                                (2 + 2 * k_e + k) * 3 + c]
-                        v = v - db
-                    jc[(j * n_th + k_e) * 3 + c] = v
-        # projected off the levels' span: jp = jc - x xtx^-1 x^T W jc
-        for a in range(n_lin * n_rhs):
-            coef[a] = 0.0
-        for j in range(j0, j1):
-            for a in range(n_lin):
-                v = x[j * n_lin + a] * w[j]
-                for t in range(n_rhs):
-                    coef[a * n_rhs + t] = coef[a * n_rhs + t] + v * jc[j * n_rhs + t]
-        for a in range(n_lin * n_lin):
-            lu[a] = xtx[a]
-        _lu_solve(lu, n_lin, coef, n_rhs)
-        for j in range(j0, j1):
-            for t in range(n_th):
-                for c in range(3):
-                    v = jc[(j * n_th + t) * 3 + c]
-                    for a in range(n_lin):
-                        v = v - x[j * n_lin + a] * coef[a * n_rhs + t * 3 + c]
-                    jp[(t * n_s + j) * 3 + c] = v
-        for a in range(n_th * n_th):
-            hess[a] = 0.0
-        for t in range(n_th):
-            grad[t] = 0.0
-        for j in range(j0, j1):
-            for c in range(3):
-                for t in range(n_th):
-                    v = jp[(t * n_s + j) * 3 + c] * w[j]
-                    for u in range(t + 1):
-                        hess[t * n_th + u] = hess[t * n_th + u] + v * jp[(u * n_s + j) * 3 + c]
-                    grad[t] = grad[t] + v * r[j * 3 + c]
-        for t in range(n_th):
-            for u in range(t):
-                hess[u * n_th + t] = hess[t * n_th + u]
-        for a in range(n_th * n_th):
-            damp[a] = hess[a]
-        for t in range(n_th):
-            v = hess[t * n_th + t]
-            damp[t * n_th + t] = v + lam * (v if v > 1e-12 else 1e-12)
-        _lu_solve(damp, n_th, grad, 1)
-        for k in range(k_e):
-            dk = grad[k]
-            dk = 1.0 if dk > 1.0 else (-1.0 if dk < -1.0 else dk)
-            th_new[k] = th[k] + dk
-        dk = 0.0
-        if fit_sigma:
-            dk = grad[k_e]
-            dk = 0.5 if dk > 0.5 else (-0.5 if dk < -0.5 else dk)
-        v = th[k_e] + dk
-        th_new[k_e] = log_lo if v < log_lo else (log_hi if v > log_hi else v)
-        _step_design(&f, th_new, x_new, dens_new, z_new, dens0_new)
-        c_new = _step_linear(&f, x_new, xtx_new, lin_new, r_new)
-        if c_new < cost:
-            # accepted: swap the buffers
-            sw = x; x = x_new; x_new = sw
-            sw = dens; dens = dens_new; dens_new = sw
-            sw = z; z = z_new; z_new = sw
-            sw = dens0; dens0 = dens0_new; dens0_new = sw
-            sw = r; r = r_new; r_new = sw
-            for a in range(n_lin * n_lin):
-                xtx[a] = xtx_new[a]
-            for a in range(n_lin * 3):
-                lin[a] = lin_new[a]
-            for k in range(k_e + 1):
-                th[k] = th_new[k]
-            cost = c_new
-            lam = lam / 3.0
-        else:
-            lam = lam * 10.0
-    for k in range(k_e + 1):
-        theta[k] = th[k]
-    cur[0] = cost
-    for a in range(n_th * n_th):
-        hess_out[a] = hess[a]
-    for a in range(n_lin * 3):
-        lin_out[a] = lin[a]
-    return 0
 
 
 # ------------------------------------------------------------------ profile sampling
