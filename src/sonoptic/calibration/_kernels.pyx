@@ -1871,40 +1871,13 @@ cdef extern from *:
         return 0;
     }
 
-    __attribute__((target("avx2,fma")))
-    static int sonoptic_sample_fma(const float *restrict img, Py_ssize_t h, Py_ssize_t w,
-                                   const float *restrict pts, Py_ssize_t n, int fused,
-                                   float *restrict out) {
-        float v[4];
-        __m128 r;
-        for (Py_ssize_t k = 0; k < n; k++) {
-            if (sonoptic_bl4(img, h, w, pts[2 * k], pts[2 * k + 1], fused, &r)) return 1;
-            _mm_storeu_ps(v, r);
-            out[3 * k] = v[0];
-            out[3 * k + 1] = v[1];
-            out[3 * k + 2] = v[2];
-        }
-        return 0;
-    }
-
-    /* The positions, neighbour offsets and fractions of 8 consecutive samples of one
-       line in AVX2 lanes (each lane the scalar operations of sonoptic_profile_body and
-       sonoptic_bl3: the sum in double, rounded to float, floor, the clamps); then the
-       samples one by one as sonoptic_bl4. Returns 1 when a position is not finite or
-       beyond 1e6 px. */
+    /* Bilinear colours at 8 positions: the neighbour offsets and fractions in AVX2
+       lanes (each lane the scalar operations of sonoptic_bl3: floor, the clamps), then
+       the samples one by one as sonoptic_bl4, into o[0..7]. Returns 1 when a position
+       is not finite or beyond 1e6 px. */
     __attribute__((target("avx2,fma"))) static inline __attribute__((always_inline))
-    int sonoptic_line8(const float *restrict img, Py_ssize_t h, Py_ssize_t w,
-                       double bx, double by, double nx, double ny,
-                       const double *restrict sr, int fused, int first,
-                       double *restrict acc) {
-        __m256d vs0 = _mm256_loadu_pd(sr), vs1 = _mm256_loadu_pd(sr + 4);
-        __m256d vnx = _mm256_set1_pd(nx), vny = _mm256_set1_pd(ny);
-        __m256d vbx = _mm256_set1_pd(bx), vby = _mm256_set1_pd(by);
-        __m128 x0 = _mm256_cvtpd_ps(_mm256_add_pd(vbx, _mm256_mul_pd(vs0, vnx)));
-        __m128 x1 = _mm256_cvtpd_ps(_mm256_add_pd(vbx, _mm256_mul_pd(vs1, vnx)));
-        __m128 y0 = _mm256_cvtpd_ps(_mm256_add_pd(vby, _mm256_mul_pd(vs0, vny)));
-        __m128 y1 = _mm256_cvtpd_ps(_mm256_add_pd(vby, _mm256_mul_pd(vs1, vny)));
-        __m256 x = _mm256_set_m128(x1, x0), y = _mm256_set_m128(y1, y0);
+    int sonoptic_bl8(const float *restrict img, Py_ssize_t h, Py_ssize_t w, __m256 x,
+                     __m256 y, int fused, __m128 *restrict o) {
         __m256 lo = _mm256_set1_ps(-1e6f), hi = _mm256_set1_ps(1e6f);
         __m256 ok = _mm256_and_ps(_mm256_and_ps(_mm256_cmp_ps(x, lo, _CMP_GT_OQ),
                                                 _mm256_cmp_ps(x, hi, _CMP_LT_OQ)),
@@ -1940,11 +1913,10 @@ cdef extern from *:
             _mm256_storeu_ps(fy, y);
         }
         for (int l = 0; l < 8; l++) {
-            __m128 v;
             if (lastmask & (1 << l)) {
                 float t[4] = {0.0f, 0.0f, 0.0f, 0.0f};
                 sonoptic_bl3(img, h, w, fx[l], fy[l], fused, t);
-                v = _mm_loadu_ps(t);
+                o[l] = _mm_loadu_ps(t);
             } else {
                 __m128 p00 = _mm_loadu_ps(img + q00[l]), p01 = _mm_loadu_ps(img + q01[l]);
                 __m128 p10 = _mm_loadu_ps(img + q10[l]), p11 = _mm_loadu_ps(img + q11[l]);
@@ -1952,16 +1924,81 @@ cdef extern from *:
                 if (fused) {
                     v0 = _mm_fmadd_ps(vax, _mm_sub_ps(p01, p00), p00);
                     v1 = _mm_fmadd_ps(vax, _mm_sub_ps(p11, p10), p10);
-                    v = _mm_fmadd_ps(vay, _mm_sub_ps(v1, v0), v0);
+                    o[l] = _mm_fmadd_ps(vay, _mm_sub_ps(v1, v0), v0);
                 } else {
                     v0 = _mm_add_ps(p00, _mm_mul_ps(vax, _mm_sub_ps(p01, p00)));
                     v1 = _mm_add_ps(p10, _mm_mul_ps(vax, _mm_sub_ps(p11, p10)));
-                    v = _mm_add_ps(v0, _mm_mul_ps(vay, _mm_sub_ps(v1, v0)));
+                    o[l] = _mm_add_ps(v0, _mm_mul_ps(vay, _mm_sub_ps(v1, v0)));
                 }
             }
-            __m256d vd = _mm256_cvtps_pd(v);
+        }
+        return 0;
+    }
+
+    /* 8 consecutive samples of one profile line: the positions (float)(b + s n) summed
+       in double in AVX2 lanes (the scalar operations of sonoptic_profile_body), their
+       colours by sonoptic_bl8, added to (first: stored in) acc[4 l .. 4 l + 2] in
+       double */
+    __attribute__((target("avx2,fma"))) static inline __attribute__((always_inline))
+    int sonoptic_line8(const float *restrict img, Py_ssize_t h, Py_ssize_t w,
+                       double bx, double by, double nx, double ny,
+                       const double *restrict sr, int fused, int first,
+                       double *restrict acc) {
+        __m256d vs0 = _mm256_loadu_pd(sr), vs1 = _mm256_loadu_pd(sr + 4);
+        __m256d vnx = _mm256_set1_pd(nx), vny = _mm256_set1_pd(ny);
+        __m256d vbx = _mm256_set1_pd(bx), vby = _mm256_set1_pd(by);
+        __m128 x0 = _mm256_cvtpd_ps(_mm256_add_pd(vbx, _mm256_mul_pd(vs0, vnx)));
+        __m128 x1 = _mm256_cvtpd_ps(_mm256_add_pd(vbx, _mm256_mul_pd(vs1, vnx)));
+        __m128 y0 = _mm256_cvtpd_ps(_mm256_add_pd(vby, _mm256_mul_pd(vs0, vny)));
+        __m128 y1 = _mm256_cvtpd_ps(_mm256_add_pd(vby, _mm256_mul_pd(vs1, vny)));
+        __m128 v[8];
+        if (sonoptic_bl8(img, h, w, _mm256_set_m128(x1, x0), _mm256_set_m128(y1, y0), fused,
+                         v))
+            return 1;
+        for (int l = 0; l < 8; l++) {
+            __m256d vd = _mm256_cvtps_pd(v[l]);
             if (first) _mm256_storeu_pd(acc + 4 * l, vd);
             else _mm256_storeu_pd(acc + 4 * l, _mm256_add_pd(_mm256_loadu_pd(acc + 4 * l), vd));
+        }
+        return 0;
+    }
+
+    __attribute__((target("avx2,fma")))
+    static int sonoptic_sample_fma(const float *restrict img, Py_ssize_t h, Py_ssize_t w,
+                                   const float *restrict pts, Py_ssize_t n, int fused,
+                                   float *restrict out) {
+        __m128 v[8];
+        Py_ssize_t k = 0;
+        /* the lanes' offsets are int32: larger images one by one */
+        if ((double)h * (double)w * 3.0 < 2147483647.0) {
+            for (; k + 8 <= n; k += 8) {
+                /* x0 y0 .. x7 y7 -> x0 .. x7, y0 .. y7 */
+                __m256 a = _mm256_loadu_ps(pts + 2 * k), b = _mm256_loadu_ps(pts + 2 * k + 8);
+                __m256 xs = _mm256_shuffle_ps(a, b, _MM_SHUFFLE(2, 0, 2, 0));
+                __m256 ys = _mm256_shuffle_ps(a, b, _MM_SHUFFLE(3, 1, 3, 1));
+                xs = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(xs),
+                                                            _MM_SHUFFLE(3, 1, 2, 0)));
+                ys = _mm256_castpd_ps(_mm256_permute4x64_pd(_mm256_castps_pd(ys),
+                                                            _MM_SHUFFLE(3, 1, 2, 0)));
+                if (sonoptic_bl8(img, h, w, xs, ys, fused, v)) return 1;
+                float *restrict o = out + 3 * k;
+                /* 4 floats per sample, each overwriting the next one's first channel
+                   before that is written; the last of the 8 by its three floats */
+                for (int l = 0; l < 7; l++) _mm_storeu_ps(o + 3 * l, v[l]);
+                float last[4];
+                _mm_storeu_ps(last, v[7]);
+                o[21] = last[0];
+                o[22] = last[1];
+                o[23] = last[2];
+            }
+        }
+        for (; k < n; k++) {
+            float t[4];
+            if (sonoptic_bl4(img, h, w, pts[2 * k], pts[2 * k + 1], fused, &v[0])) return 1;
+            _mm_storeu_ps(t, v[0]);
+            out[3 * k] = t[0];
+            out[3 * k + 1] = t[1];
+            out[3 * k + 2] = t[2];
         }
         return 0;
     }
