@@ -902,3 +902,45 @@ def test_step_fit_kernel_shapes_equal_the_general_loop(k_e):
             assert (res[0][0] != theta0).any()
             for a, b in zip(*res, strict=True):
                 np.testing.assert_array_equal(a, b)
+
+
+def test_edge_scan_kernel_equals_numpy_edge_offsets(monkeypatch):
+    """The compiled template scan of the edge offsets gives the NumPy lines' offsets,
+    contrasts and blurs bit for bit: edges of several blurs, windows of several sizes,
+    profiles that see no edge (flat) or run off the image."""
+    rng = np.random.default_rng(17)
+    for sigma in (0.9, 2.5, 6.0):
+        img = _edges_image([100.2, 131.7], sigma, ramp=0.3)
+        n = 60
+        centres = np.stack([rng.uniform(95, 137, n), rng.uniform(10, 80, n)], axis=1)
+        centres[:5, 0] = rng.uniform(5, 20, 5)      # flat: no edge
+        centres[5:8, 0] = rng.uniform(-30, -10, 3)  # off the image
+        ang = rng.uniform(-0.3, 0.3, n)
+        normals = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        half = rng.choice([6.0, 9.5, 14.0], n)
+        monkeypatch.setattr(oc, "_EDGE_KERNEL", False)
+        ref = oc._edge_offsets(img, centres, normals, half)
+        ref_sig = oc._LAST_SIGMA[0].copy()
+        monkeypatch.setattr(oc, "_EDGE_KERNEL", True)
+        got = oc._edge_offsets(img, centres, normals, half)
+        assert np.isfinite(ref[0]).sum() >= 25
+        for a, b in zip((*ref, ref_sig), (*got, oc._LAST_SIGMA[0]), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_edge_scan_kernel_refuses_bad_input_by_name():
+    n, g = 3, 5
+    z = np.zeros
+    args = [z((n, g)), z((1, g)), np.ones((1, g)), np.zeros(n, np.intp), np.ones(n), z(n),
+            z(n), np.ones(n), np.arange(g, dtype=np.float64), 1.0, np.full(n, np.inf),
+            z(n), z(n)]
+    _kernels.edge_scan(*args)
+    bad = list(args)
+    bad[0] = z((n, 2))
+    bad[1], bad[2], bad[8] = z((1, 2)), np.ones((1, 2)), np.arange(2.0)
+    with pytest.raises(ValueError, match=r"edge_scan: .*sxy \(3, 2\) \(expected >= 3"):
+        _kernels.edge_scan(*bad)
+    bad = list(args)
+    bad[3] = np.array([0, 1, 0], np.intp)
+    with pytest.raises(ValueError, match="window index 1 of profile 1 outside the 1"):
+        _kernels.edge_scan(*bad)

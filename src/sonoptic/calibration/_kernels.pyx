@@ -2156,3 +2156,80 @@ def profile_colours(const float[:, :, ::1] img, const double[:, ::1] centre,
         r = sonoptic_profile(&img[0, 0, 0], h, w, &centre[0, 0], &normal[0, 0], &s[0, 0],
                              s.shape[0], n, n_s, along, fused, simd, &out[0])
     return r == 0
+
+
+# ------------------------------------------------------------------ edge offsets
+def edge_scan(const double[:, ::1] sxy, const double[:, ::1] sx_u, const double[:, ::1] det_u,
+              const Py_ssize_t[::1] h_inv, const double[::1] sw, const double[::1] sy,
+              const double[::1] syy, const double[::1] lim, const double[::1] s0_grid,
+              double sig_b, double[::1] best_sse, double[::1] best_off,
+              double[::1] best_sig):
+    """One blur of :func:`sonoptic.calibration.optical_corners._edge_offsets`' template
+    scan, profile by profile, as its NumPy lines: the step's levels ``bb = (sw sxy - sx
+    sy) / det`` (``det`` below 1e-12 in size taken as 1e-12), ``aa = (sy - bb sx) / sw``,
+    the SSE ``syy - aa sy - bb sxy`` where ``bb > 0`` and ``|s0| <= lim`` (else inf), its
+    first minimum (the first NaN if there is one, as ``numpy.argmin``), the parabola
+    through it and its neighbours (the shift clipped to +-1 step), and the profile's
+    best offset, SSE and blur replaced when this minimum is interior and lower.
+    ``sx_u``, ``det_u`` (U, G) per distinct window, ``h_inv`` (N,) each profile's;
+    ``sxy`` (N, G); at least 3 template offsets ``s0_grid``."""
+    cdef Py_ssize_t n = sxy.shape[0], n_g = sxy.shape[1], n_u = sx_u.shape[0], i, g, k, kk
+    if not (n_g >= 3 and s0_grid.shape[0] == n_g and sx_u.shape[1] == n_g
+            and det_u.shape[0] == n_u and det_u.shape[1] == n_g and h_inv.shape[0] == n
+            and sw.shape[0] == n and sy.shape[0] == n and syy.shape[0] == n
+            and lim.shape[0] == n and best_sse.shape[0] == n and best_off.shape[0] == n
+            and best_sig.shape[0] == n):
+        raise ValueError(
+            f"edge_scan: inconsistent shapes: sxy {(n, n_g)} (expected >= 3 offsets), "
+            f"sx_u {(n_u, sx_u.shape[1])}, det_u {(det_u.shape[0], det_u.shape[1])}, "
+            f"h_inv {h_inv.shape[0]}, s0_grid {s0_grid.shape[0]}, sw {sw.shape[0]}, "
+            f"sy {sy.shape[0]}, syy {syy.shape[0]}, lim {lim.shape[0]}, best "
+            f"{(best_sse.shape[0], best_off.shape[0], best_sig.shape[0])}")
+    for i in range(n):
+        if not 0 <= h_inv[i] < n_u:
+            raise ValueError(f"edge_scan: window index {h_inv[i]} of profile {i} outside "
+                             f"the {n_u} windows")
+    cdef double *sse = <double *>malloc(n_g * sizeof(double))
+    if sse == NULL:
+        raise MemoryError("edge_scan: no memory for the residuals")
+    cdef double ds0 = s0_grid[1] - s0_grid[0], det, sx, bb, aa, v, y0, y1, y2, den, shift
+    cdef double cur, best
+    cdef Py_ssize_t h
+    cdef bint good
+    with nogil:
+        for i in range(n):
+            h = h_inv[i]
+            for g in range(n_g):
+                det = det_u[h, g]
+                if fabs(det) < 1e-12:
+                    det = 1e-12
+                sx = sx_u[h, g]
+                bb = (sw[i] * sxy[i, g] - sx * sy[i]) / det
+                aa = (sy[i] - bb * sx) / sw[i]
+                v = syy[i] - aa * sy[i] - bb * sxy[i, g]
+                sse[g] = v if (bb > 0 and fabs(s0_grid[g]) <= lim[i]) else INFINITY
+            # numpy.argmin: the first minimum, or the first NaN
+            k = 0
+            best = sse[0]
+            if best == best:
+                for g in range(1, n_g):
+                    if sse[g] != sse[g]:
+                        k = g
+                        break
+                    if sse[g] < best:
+                        best = sse[g]
+                        k = g
+            kk = 1 if k < 1 else (n_g - 2 if k > n_g - 2 else k)
+            y0 = sse[kk - 1]
+            y1 = sse[kk]
+            y2 = sse[kk + 1]
+            den = y0 - 2 * y1 + y2
+            good = isfinite(den) and den > 0
+            shift = 0.5 * (y0 - y2) / den if good else 0.0
+            shift = -1.0 if shift < -1.0 else (1.0 if shift > 1.0 else shift)
+            cur = sse[k]
+            if isfinite(y0) and isfinite(y2) and k == kk and cur < best_sse[i]:
+                best_sse[i] = cur
+                best_off[i] = s0_grid[kk] + shift * ds0
+                best_sig[i] = sig_b
+    free(sse)

@@ -1094,9 +1094,17 @@ def _edge_offsets(img: F32, centres: F64, normals: F64, half: F64, step: float =
     h_u, h_inv = np.unique(half, return_inverse=True)
     w_u = (np.abs(s)[None, :] <= h_u[:, None] + 1e-9).astype(np.float64)
     sw_u = w_u.sum(axis=1)[:, None]
+    compiled = _EDGE_KERNEL and s0_grid.size >= 3
     for x, sig_b in zip(x_tab, _STEP_SIGMAS, strict=True):  # one (G, S) table per sigma
         sx_u = w_u @ x.T
         det_u = sw_u * (w_u @ (x * x).T) - sx_u * sx_u
+        if compiled:
+            # the lines below profile by profile, compiled (the same values)
+            _kernels.edge_scan(np.ascontiguousarray(wp @ x.T), np.ascontiguousarray(sx_u),
+                               np.ascontiguousarray(det_u), h_inv.astype(np.intp),
+                               sw[:, 0], sy[:, 0], syy[:, 0], lim[:, 0], s0_grid,
+                               sig_b, best_sse, best_off, best_sig)
+            continue
         det = np.where(np.abs(det_u) < 1e-12, 1e-12, det_u)[h_inv]
         sx = sx_u[h_inv]
         sxy = wp @ x.T
@@ -1818,6 +1826,9 @@ _SAMPLE_KERNEL = True
 _OUTLINE_KERNEL = True
 #: Run the lit colour fits compiled (``_kernels.lit_fits``; False: NumPy).
 _LIT_KERNEL = True
+#: The edge offsets' template scan per blur compiled (``_kernels.edge_scan``: the same
+#: values; False: NumPy).
+_EDGE_KERNEL = True
 #: The candidates' gradient medians by :func:`_kernels.order_stats_f32`.
 _MEDIAN_KERNEL = True
 _PASSES = 3
