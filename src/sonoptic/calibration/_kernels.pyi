@@ -32,7 +32,7 @@ def step_fits(
     s: NDArray[np.float64], w: NDArray[np.float64], col: NDArray[np.float64],
     s_ramp: NDArray[np.float64], theta: NDArray[np.float64], cur: NDArray[np.float64],
     hess: NDArray[np.float64], lin: NDArray[np.float64], fit_sigma: bool, ramp: bool,
-    iters: int, sharp: float, log_lo: float, log_hi: float,
+    iters: int, sharp: float, log_lo: float, log_hi: float, special: bool = True,
 ) -> None: ...
 def profile_points(
     centre: NDArray[np.float64], normal: NDArray[np.float64], s: NDArray[np.float64],
@@ -54,3 +54,19 @@ def lit_fits(
 ) -> None: ...
 def line_inliers(pts: NDArray[np.float64], tol: float, out: NDArray[np.uint8]) -> int: ...
 def order_stats_f32(v: NDArray[np.float32], k: int) -> tuple[float, float] | None: ...
+def sample_points(
+    img: NDArray[np.float32], pts: NDArray[np.float32], fused: bool,
+    out: NDArray[np.float32], simd: bool = True,
+) -> bool: ...
+def profile_colours(
+    img: NDArray[np.float32], centre: NDArray[np.float64], normal: NDArray[np.float64],
+    s: NDArray[np.float64], along: int, fused: bool, out: NDArray[np.float64],
+    simd: bool = True,
+) -> bool: ...
+def edge_scan(
+    sxy: NDArray[np.float64], sx_u: NDArray[np.float64], det_u: NDArray[np.float64],
+    h_inv: NDArray[np.intp], sw: NDArray[np.float64], sy: NDArray[np.float64],
+    syy: NDArray[np.float64], lim: NDArray[np.float64], s0_grid: NDArray[np.float64],
+    sig_b: float, best_sse: NDArray[np.float64], best_off: NDArray[np.float64],
+    best_sig: NDArray[np.float64],
+) -> None: ...
