@@ -447,9 +447,12 @@ def test_step_fit_kernel_refuses_bad_input_by_name():
         call(np.zeros((2, 2)), iters=-1)
 
 
-def test_outline_edges_are_the_station_loops():
-    """The outline fit's vectorised edge search equals the station-by-station loop it
-    replaced (outermost clear rise, climbed inwards to its peak, parabola)."""
+@pytest.mark.parametrize("compiled", [False, True])
+def test_outline_edges_are_the_station_loops(monkeypatch, compiled):
+    """The outline fit's vectorised and compiled edge searches equal the
+    station-by-station loop they replaced (outermost clear rise, climbed inwards to its
+    peak, parabola)."""
+    monkeypatch.setattr(oc, "_OUTLINE_KERNEL", compiled)
     rng = np.random.default_rng(10)
     for trial in range(40):
         k_st, n_g = 12, int(rng.integers(3, 60))
@@ -944,3 +947,9 @@ def test_edge_scan_kernel_refuses_bad_input_by_name():
     bad[3] = np.array([0, 1, 0], np.intp)
     with pytest.raises(ValueError, match="window index 1 of profile 1 outside the 1"):
         _kernels.edge_scan(*bad)
+
+
+def test_outline_edges_kernel_refuses_bad_input_by_name():
+    with pytest.raises(ValueError, match=r"outline_edges: .*s 3 \(expected >= 4\)"):
+        _kernels.outline_edges(np.zeros((2, 4)), np.zeros((2, 4), np.uint8), np.zeros(3),
+                               np.zeros((2, 2)), 1.0, 0.0, np.zeros((2, 2)))

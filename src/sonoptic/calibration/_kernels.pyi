@@ -70,3 +70,7 @@ def edge_scan(
     sig_b: float, best_sse: NDArray[np.float64], best_off: NDArray[np.float64],
     best_sig: NDArray[np.float64],
 ) -> None: ...
+def outline_edges(
+    grad: NDArray[np.float64], clear: NDArray[np.uint8], s: NDArray[np.float64],
+    base: NDArray[np.float64], nx: float, ny: float, out: NDArray[np.float64],
+) -> int: ...

@@ -2233,3 +2233,44 @@ def edge_scan(const double[:, ::1] sxy, const double[:, ::1] sx_u, const double[
                 best_off[i] = s0_grid[kk] + shift * ds0
                 best_sig[i] = sig_b
     free(sse)
+
+
+def outline_edges(const double[:, ::1] grad, const unsigned char[:, ::1] clear,
+                  const double[::1] s, const double[:, ::1] base, double nx, double ny,
+                  double[:, ::1] out):
+    """:func:`sonoptic.calibration.optical_corners._outline_edges` station by station:
+    the outermost clear sample, climbed inwards while the next inner one is no lower,
+    the parabola's shift ``0.5 (g0 - g2) / (g0 - 2 g1 + g2)`` where that is negative
+    inside the profile, the point ``base + (s[j] + 0.5 + shift) n``. Writes the points
+    of the stations with a clear sample, in order, to ``out`` ((K, 2)) and returns
+    their number."""
+    cdef Py_ssize_t k_st = grad.shape[0], n_g = grad.shape[1], k, i, j, m = 0
+    if not (clear.shape[0] == k_st and clear.shape[1] == n_g and s.shape[0] >= n_g
+            and base.shape[0] == k_st and base.shape[1] == 2 and out.shape[0] >= k_st
+            and out.shape[1] == 2):
+        raise ValueError(
+            f"outline_edges: inconsistent shapes: grad {(k_st, n_g)}, clear "
+            f"{(clear.shape[0], clear.shape[1])}, s {s.shape[0]} (expected >= {n_g}), "
+            f"base {(base.shape[0], base.shape[1])}, out {(out.shape[0], out.shape[1])}")
+    cdef double g0, g1, g2, den, off, t
+    with nogil:
+        for k in range(k_st):
+            j = -1
+            for i in range(n_g - 1, -1, -1):
+                if clear[k, i]:
+                    j = i
+                    break
+            if j < 0:
+                continue
+            while j > 0 and not (grad[k, j - 1] < grad[k, j]):
+                j -= 1
+            g0 = grad[k, j - 1 if j > 0 else 0]
+            g1 = grad[k, j]
+            g2 = grad[k, j + 1 if j < n_g - 1 else n_g - 1]
+            den = g0 - 2 * g1 + g2
+            off = 0.5 * (g0 - g2) / den if (0 < j < n_g - 1 and den < 0) else 0.0
+            t = s[j] + 0.5 + off
+            out[m, 0] = base[k, 0] + t * nx
+            out[m, 1] = base[k, 1] + t * ny
+            m += 1
+    return m

@@ -697,6 +697,15 @@ def _outline_edges(grad: F64, clear: NDArray[np.bool_], s: F64, base: F64, n_hat
     outermost clear sample, climbed inwards to the peak (while the next inner sample is
     no lower), refined by a parabola through the peak and its neighbours."""
     k_st, n_g = grad.shape
+    if _OUTLINE_KERNEL:
+        # station by station, compiled (the same points)
+        out = np.empty((k_st, 2))
+        m = _kernels.outline_edges(np.ascontiguousarray(grad, dtype=np.float64),
+                                   np.ascontiguousarray(clear).view(np.uint8),
+                                   np.ascontiguousarray(s, dtype=np.float64),
+                                   np.ascontiguousarray(base, dtype=np.float64),
+                                   float(n_hat[0]), float(n_hat[1]), out)
+        return out[:m]
     idx = np.arange(n_g)
     has = clear.any(axis=1)
     j0 = np.where(clear, idx[None, :], -1).max(axis=1)                 # outermost clear
