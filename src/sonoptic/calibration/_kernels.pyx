@@ -565,8 +565,15 @@ cdef _band_sse_any(const double[:, ::1] s, const Py_ssize_t[::1] j_lo,
             hi = j_hi[n]
             for g0 in range(0, n_g, 4):
                 for l in range(4):
-                    # lanes past the last offset repeat it (their residuals unused)
-                    g = g0 + l if g0 + l < n_g else n_g - 1
+                    if g0 + l >= n_g:
+                        # lanes past the last offset repeat it (their residuals unused):
+                        # its columns copied
+                        for j in range(lo, hi):
+                            xj = x + (j * nc) * 4
+                            for a in range(nc):
+                                xj[a * 4 + l] = xj[a * 4 + n_g - 1 - g0]
+                        continue
+                    g = g0 + l
                     ug = u[n, g]
                     sonoptic_band_cols(&s[n, 0], lo, hi, ug, sep[n], sigma, b1, b2,
                                        b3 if nc == 7 else NULL)
