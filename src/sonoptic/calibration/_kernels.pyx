@@ -27,7 +27,14 @@ clips and accept/reject rule (results equal to rounding). :func:`profile_points`
 :func:`line_inliers` are the outline fit's stations and inlier line search
 (``_fit_outline``), :func:`lit_fits` the lit colour model's alternating least squares
 (``_lit_fits``); those give the NumPy lines' values bit for bit (``lit_fits`` to
-rounding). The scalar loops are portable C (no SIMD paths).
+rounding). :func:`step_fits` runs a C body unrolled for each shape (edges, blur free or
+fixed, lit ramp; ``special=False``: the general loop, the same values).
+
+:func:`sample_points` and :func:`profile_colours` are ``cv2.remap``'s bilinear sampling
+(float32, BORDER_REPLICATE) with its arithmetic, the latter fused with the profile
+points and line means; :func:`edge_scan` is ``_edge_offsets``' template scan per blur,
+:func:`outline_edges` ``_outline_edges``. The samplers have AVX2/FMA loops picked at run
+time with a portable loop of the same values.
 """
 
 from libc.math cimport INFINITY, M_PI, NAN, exp, fabs, floor, hypot, isfinite, rint, signbit, sqrt
