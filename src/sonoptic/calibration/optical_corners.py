@@ -76,6 +76,7 @@ from numpy.typing import ArrayLike, NDArray
 from sonoptic.calibration import _kernels
 from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.optical_lighting import fit_light_field
+from sonoptic.calibration.optical_tied import fit_tied_lines
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
 
@@ -1821,6 +1822,14 @@ _LIGHT_BAND = False
 #: predicted it (the coarse first passes) is refitted with the lighting terms moved there
 #: (closer, the misplaced terms cost ~(offset / blur)**2 / 2 of the correction).
 _LIGHT_REFIT_PX = 2.0
+#: From this edge blur (px, the grid pass's starting blur) on, the corners found by
+#: their own two lines are replaced by the nodes of ONE homography fitted to all the
+#: grid lines' undistorted edge points (:mod:`sonoptic.calibration.optical_tied`), where
+#: the two agree within ``_TIED_AGREE`` times their combined sigma: in turbid blur the
+#: local corner is a factor 2-5 above what the whole view's lines determine
+#: (benchmarks/bound_optical_corners.py). Clear and harbour water stay below it.
+_TIED_FROM = 8.0
+_TIED_AGREE = 3.0
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -2221,7 +2230,7 @@ def _straightest(pts: F64, w: F64, line: NDArray[np.int64], dirs: F64, centre: F
 def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
                   min_snr: float, quadratic: bool, min_support: int = 2,
                   centre: F64 | None = None, radius: float = 1.0,
-                  blur_init: float | None = None, probe: bool = False
+                  blur_init: float | None = None, probe: bool = False, tied: bool = False
                   ) -> tuple[dict[str, _Fit], float | None]:
     """Every corner as the intersection of its two whole grid lines (see the module notes),
     and the image's edge blur (px; None when too few single edges showed it).
@@ -2304,7 +2313,40 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
             if centre is not None:
                 pt = _redistort(pt, centre, radius, lam)
             out[cid] = _Fit(pt, sig, ch.n + cvv.n, 0.0)
+    if tied and out:
+        _tie_corners(model, lines, prof, ok, fit_pts, out, cn, centre, radius, lam)
     return out, prof.blur
+
+
+def _tie_corners(model: TargetModel, lines: list[tuple[int, int, list[tuple[int, int]]]],
+                 prof: _Profiles, ok: NDArray[np.bool_], fit_pts: F64, out: dict[str, _Fit],
+                 cn: list[tuple[str, int, int]], centre: F64 | None, radius: float,
+                 lam: float) -> None:
+    """Replace the locally found corners ``out`` (in place) by the same nodes of ONE
+    homography fitted to every grid line's (undistorted) edge points
+    (:func:`sonoptic.calibration.optical_tied.fit_tied_lines`), where the local lines
+    agree with it (see ``_TIED_FROM``). Only corners the local evidence found are
+    replaced: the tied model adds accuracy, never a corner."""
+    bu, bv = model.breaks_u, model.breaks_v_top_down
+    plane_lines = np.array([(0.0, 1.0, -float(bv[idx])) if axis == 0
+                            else (1.0, 0.0, -float(bu[idx])) for axis, idx, _r in lines])
+    tl = fit_tied_lines(plane_lines, prof.line[ok], fit_pts[ok], prof.se[ok])
+    if tl is None:
+        return
+    for cid, i, j in cn:
+        f = out.get(cid)
+        if f is None:
+            continue
+        x, cov = tl.corner(model.node_uv(i, j))
+        sig = math.sqrt(max(0.5 * float(np.trace(cov)), 0.0)) * _SIGMA_SCALE
+        pt = x if centre is None else _redistort(x, centre, radius, lam)
+        # the local lines must agree with the tied ones (a line the homography cannot
+        # follow -- a misfit, an occlusion -- keeps the local corner), and the tied
+        # corner must be the better determined (a coarse pass, sampled off the lines,
+        # scatters about every line: its tied fit is no better)
+        if sig < f.sigma and float(np.linalg.norm(pt - f.uv)) <= _TIED_AGREE * math.hypot(
+                f.sigma, sig):
+            out[cid] = _Fit(pt, sig, f.n, 0.0)
 
 
 def _plate_px(model: TargetModel, hom: F64) -> float:
@@ -2488,7 +2530,8 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             quad = quadratic and not (blur is not None and blur >= _STRAIGHT_ABOVE)
             return _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
                                  quadratic=quad, centre=centre,
-                                 radius=0.5 * math.hypot(w, h), blur_init=blur, probe=probe)
+                                 radius=0.5 * math.hypot(w, h), blur_init=blur, probe=probe,
+                                 tied=blur is not None and blur >= _TIED_FROM)
 
         if blur is None:
             # the image's edge blur, from single edges in windows as wide as the plates
