@@ -1830,6 +1830,20 @@ _LIGHT_REFIT_PX = 2.0
 #: (benchmarks/bound_optical_corners.py). Clear and harbour water stay below it.
 _TIED_FROM = 8.0
 _TIED_AGREE = 3.0
+#: The blur probe's single edges start from 1.5 px and take 5 damped steps of at most a
+#: factor e**0.5 in blur: a blur of 15-18 px (turbid water at 3.5-4 m, 1080p) is at the
+#: end of their reach, and there the probe's median came out at 2-10 px in a third of
+#: the views (toe-in turbid: 2.2, 4.0, 7.2, 9.4, 9.6 px for a true 14-16 px), so the
+#: first pass ran with windows, lighting terms and the constant/lit switch of the wrong
+#: blur and lost whole views. When the first pass's own single edges show more than this
+#: factor times the probe's blur (and at least ``_PROBE_CHECK_FROM``), the probe is
+#: continued from theirs (at most ``_PROBE_FROM_PLATES`` plates) and the pass redone at
+#: its result; once per view.
+_PROBE_CHECK = 1.5
+_PROBE_FROM_PLATES = 0.2
+#: ... only where that pass's blur is this large (px: turbid water; the probe's reach
+#: is not in question at the tank's and the harbour's 1-7 px).
+_PROBE_CHECK_FROM = 8.0
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -1870,6 +1884,17 @@ def _blur_sigma_scale(blur: float | None, plate_px: float) -> float:
     if blur is None or not plate_px > 0 or not math.isfinite(blur):
         return 1.0
     return 1.0 + _BLUR_SIGMA_GAIN * max(0.0, blur / plate_px - _BLUR_SIGMA_FROM)
+
+
+def _pass_windows(blur: float | None, cap0: float, margin0: float, plate_px: float
+                  ) -> tuple[float, float]:
+    """A grid pass's profile half-window and corner gap (px) for the edge blur ``blur``
+    from the plate-sized defaults ``cap0``, ``margin0`` (widened, see ``_CAP_BLURS``)."""
+    if not _widen(blur, cap0, margin0):
+        return cap0, margin0
+    assert blur is not None
+    return (float(min(max(cap0, _CAP_BLURS * blur), _CAP_PLATES * plate_px)),
+            float(min(max(margin0, _MARGIN_BLURS * blur), _MARGIN_PLATES * plate_px)))
 
 
 def _widen(blur: float | None, cap: float, margin: float) -> bool:
@@ -1919,10 +1944,12 @@ def _line_plane(model: TargetModel, axis: int, idx: int, t: F64) -> F64:
 
 def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         tuple[int, int, list[tuple[int, int]]]], *, cap: float, margin: float,
-        blur_init: float | None = None, probe: bool = False) -> _Profiles:
+        blur_init: float | None = None, probe: bool = False,
+        probe_from: float | None = None) -> _Profiles:
     """Sample and fit edge profiles along every run of every grid line.
 
-    With ``probe``, only the single edges are fitted (for the image's blur).
+    With ``probe``, only the single edges are fitted (for the image's blur), their free
+    blur starting from ``probe_from`` (default 1.5 px).
     """
     h, w = img.shape[:2]
     bu, bv = model.breaks_u, model.breaks_v_top_down
@@ -2056,7 +2083,7 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             else:
                 o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
                                           start, sigma=blur if k > 1 else None,
-                                          sigma_init=blur_init or 1.5, along=along,
+                                          sigma_init=blur_init or probe_from or 1.5, along=along,
                                           ramp=ramp, nuisance=nuis)
                 far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > _LIGHT_REFIT_PX)
                                      ) if nuis is not None else np.zeros(0, np.int64)
@@ -2069,7 +2096,7 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                     moved = start[far] + (o[far] - start[far, 0])[:, None]
                     o2, e2, r2, s2 = _fit_steps(
                         img, c_arr[refit_i], n_arr[refit_i], lo_a[refit_i], hi_a[refit_i], moved,
-                        sigma=blur if k > 1 else None, sigma_init=blur_init or 1.5,
+                        sigma=blur if k > 1 else None, sigma_init=blur_init or probe_from or 1.5,
                         along=along, nuisance=light.nuisance(
                             model, c_arr[refit_i], n_arr[refit_i], moved, sig_n,
                             lo_a[refit_i], hi_a[refit_i]))
@@ -2230,8 +2257,8 @@ def _straightest(pts: F64, w: F64, line: NDArray[np.int64], dirs: F64, centre: F
 def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
                   min_snr: float, quadratic: bool, min_support: int = 2,
                   centre: F64 | None = None, radius: float = 1.0,
-                  blur_init: float | None = None, probe: bool = False, tied: bool = False
-                  ) -> tuple[dict[str, _Fit], float | None]:
+                  blur_init: float | None = None, probe: bool = False, tied: bool = False,
+                  probe_from: float | None = None) -> tuple[dict[str, _Fit], float | None]:
     """Every corner as the intersection of its two whole grid lines (see the module notes),
     and the image's edge blur (px; None when too few single edges showed it).
 
@@ -2241,7 +2268,7 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
     """
     lines = _grid_runs(model)
     prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin, blur_init=blur_init,
-                          probe=probe)
+                          probe=probe, probe_from=probe_from)
     if prof.widen:
         return {}, prof.blur
     ok = np.isfinite(prof.offset) & (prof.snr >= min_snr) & (prof.se < 1.0)
@@ -2333,11 +2360,10 @@ def _tie_corners(model: TargetModel, lines: list[tuple[int, int, list[tuple[int,
     tl = fit_tied_lines(plane_lines, prof.line[ok], fit_pts[ok], prof.se[ok])
     if tl is None:
         return
-    for cid, i, j in cn:
-        f = out.get(cid)
-        if f is None:
-            continue
-        x, cov = tl.corner(model.node_uv(i, j))
+    todo = [(cid, i, j) for cid, i, j in cn if cid in out]
+    xs, covs = tl.corners(np.array([model.node_uv(i, j) for _c, i, j in todo]))
+    for (cid, _i, _j), x, cov in zip(todo, xs, covs, strict=True):
+        f = out[cid]
         sig = math.sqrt(max(0.5 * float(np.trace(cov)), 0.0)) * _SIGMA_SCALE
         pt = x if centre is None else _redistort(x, centre, radius, lam)
         # the local lines must agree with the tied ones (a line the homography cannot
@@ -2495,6 +2521,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
     centre = np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0]) if undistort else None
     uv_nodes = np.array([model.node_uv(i, j) for _c, i, j in nodes])
     cap = 4.0
+    checked = False  # the probe's blur was checked against a pass's own (_PROBE_CHECK)
     for it in range(_PASSES):
         if len(fits) >= 4:
             src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
@@ -2521,29 +2548,40 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
         plate_px = _plate_px(model, hom)
         cap0 = float(np.clip(0.12 * plate_px, 4.0, 12.0))
         margin0 = float(np.clip(0.08 * plate_px, 3.0, 9.0))
-        cap, margin = cap0, margin0
 
         def grid(cap: float, margin: float, blur: float | None = None, hom: F64 = hom,
-                 probe: bool = False) -> tuple[dict[str, _Fit], float | None]:
+                 probe: bool = False, probe_from: float | None = None
+                 ) -> tuple[dict[str, _Fit], float | None]:
             # in turbid blur the parabola's third term costs more than the distortion
             # it takes up (see _STRAIGHT_ABOVE)
             quad = quadratic and not (blur is not None and blur >= _STRAIGHT_ABOVE)
             return _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
                                  quadratic=quad, centre=centre,
                                  radius=0.5 * math.hypot(w, h), blur_init=blur, probe=probe,
-                                 tied=blur is not None and blur >= _TIED_FROM)
+                                 tied=blur is not None and blur >= _TIED_FROM,
+                                 probe_from=probe_from)
 
-        if blur is None:
+        probed = blur is None
+        if probed:
             # the image's edge blur, from single edges in windows as wide as the plates
             # allow: hazy water blurs them more than windows sized for a plate hold
             # (forward scattering grows with distance; a blur measured in too narrow a
             # window comes out too small)
             _, blur = grid(_PROBE_CAP_PLATES * plate_px, 0.3 * plate_px, probe=True)
-        if _widen(blur, cap, margin):
-            assert blur is not None
-            cap = float(min(max(cap0, _CAP_BLURS * blur), _CAP_PLATES * plate_px))
-            margin = float(min(max(margin0, _MARGIN_BLURS * blur), _MARGIN_PLATES * plate_px))
-        fits, b = grid(cap, margin, blur)
+        cap_w, margin_w = _pass_windows(blur, cap0, margin0, plate_px)
+        fits, b = grid(cap_w, margin_w, blur)
+        if (probed and not checked and blur is not None and b is not None
+                and b >= _PROBE_CHECK_FROM and b > _PROBE_CHECK * blur):
+            # the pass's own edges say the probe stopped short (see _PROBE_CHECK): the
+            # probe is continued from their blur and the pass redone at its result
+            checked = True
+            _, b2 = grid(_PROBE_CAP_PLATES * plate_px, 0.3 * plate_px, probe=True,
+                         probe_from=min(b, _PROBE_FROM_PLATES * plate_px))
+            if b2 is not None:
+                blur = b2
+                cap_w, margin_w = _pass_windows(blur, cap0, margin0, plate_px)
+                fits, b = grid(cap_w, margin_w, blur)
+        cap = cap_w
         ramp = blur is not None and blur >= _RAMP_ABOVE  # the switch that pass used
         blur = b or blur
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}

@@ -9,7 +9,7 @@ by a camera whose distortion is the detector's one-parameter division model are 
 images of the target's lines under ONE homography after the undistortion. This module
 fits that homography to the undistorted edge points of every grid line at once
 (:func:`fit_tied_lines`) and gives each node's position with its covariance
-(:meth:`TiedLines.corner`). The detector uses it only where the view's edges are that
+(:meth:`TiedLines.corners`). The detector uses it only where the view's edges are that
 blurred and only at corners its own local edge evidence supports
 (:mod:`sonoptic.calibration.optical_corners`).
 
@@ -66,21 +66,24 @@ class TiedLines:
     tau_px: float
     inliers: NDArray[np.bool_]
 
-    def _point(self, g: F64, node: F64) -> F64:
+    def _points(self, g: F64, nodes: F64) -> F64:
         gm = self.norm.T @ g.reshape(3, 3)
-        x = np.linalg.solve(gm.T, np.array([node[0], node[1], 1.0]))  # H n = G^-T n
-        return np.asarray(x[:2] / x[2], dtype=np.float64)
+        # H n = G^-T n, i.e. n^T G^-1 for row vectors
+        x = np.column_stack([nodes, np.ones(nodes.shape[0])]) @ np.linalg.inv(gm)
+        return np.asarray(x[:, :2] / x[:, 2:], dtype=np.float64)
 
-    def corner(self, node: F64) -> tuple[F64, F64]:
-        """Undistorted image position of plane point ``node`` and its 2 x 2 covariance."""
-        x0 = self._point(self.g, node)
-        jac = np.empty((2, 9))
+    def corners(self, nodes: F64) -> tuple[F64, F64]:
+        """Undistorted image positions (M, 2) of plane points ``nodes`` (M, 2) and their
+        2 x 2 covariances (M, 2, 2)."""
+        nodes = np.asarray(nodes, dtype=np.float64).reshape(-1, 2)
+        x0 = self._points(self.g, nodes)
+        jac = np.empty((nodes.shape[0], 2, 9))
         eps = 1e-7
         for k in range(9):
             d = np.zeros(9)
             d[k] = eps
-            jac[:, k] = (self._point(self.g + d, node) - x0) / eps
-        return x0, jac @ self.cov @ jac.T
+            jac[:, :, k] = (self._points(self.g + d, nodes) - x0) / eps
+        return x0, jac @ self.cov @ np.transpose(jac, (0, 2, 1))
 
 
 def _lines_px(g: F64, norm: F64, lines: F64) -> F64:
