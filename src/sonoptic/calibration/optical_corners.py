@@ -1090,6 +1090,7 @@ class _Fit:
     sigma: float
     n: int
     rms: float
+    tied: bool = False  # from the view's tied lines (_tie_corners), sigma from their fit
 
 
 def _median(a: F64) -> float:
@@ -1830,6 +1831,9 @@ _LIGHT_REFIT_PX = 2.0
 #: (benchmarks/bound_optical_corners.py). Clear and harbour water stay below it.
 _TIED_FROM = 8.0
 _TIED_AGREE = 3.0
+#: Factor on a tied corner's propagated sigma for the reported ``sigma_px`` (0: as the
+#: local corners, with the blur and lighting inflations).
+_TIED_SIGMA = 1.0
 #: The blur probe's single edges start from 1.5 px and take 5 damped steps of at most a
 #: factor e**0.5 in blur: a blur of 15-18 px (turbid water at 3.5-4 m, 1080p) is at the
 #: end of their reach, and there the probe's median came out at 2-10 px in a third of
@@ -2372,7 +2376,7 @@ def _tie_corners(model: TargetModel, lines: list[tuple[int, int, list[tuple[int,
         # scatters about every line: its tied fit is no better)
         if sig < f.sigma and float(np.linalg.norm(pt - f.uv)) <= _TIED_AGREE * math.hypot(
                 f.sigma, sig):
-            out[cid] = _Fit(pt, sig, f.n, 0.0)
+            out[cid] = _Fit(pt, sig, f.n, 0.0, tied=True)
 
 
 def _plate_px(model: TargetModel, hom: F64) -> float:
@@ -2597,7 +2601,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             hom = np.asarray(h2, dtype=np.float64)
     shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
     hom = shift @ hom
-    good = {c: _Fit(f.uv + off_xy, f.sigma, f.n, f.rms) for c, f in good.items()}
+    good = {c: _Fit(f.uv + off_xy, f.sigma, f.n, f.rms, f.tied) for c, f in good.items()}
     pred = {c: _apply_h(hom, model.node_uv(i, j)[None])[0] for c, i, j in nodes}
     ids, uv, sig, missing, outside = [], [], [], [], []
     for c, _i, _j in nodes:
@@ -2611,7 +2615,9 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             continue
         ids.append(c)
         uv.append(f.uv)
-        sig.append(math.hypot(f.sigma * haze, lit_bias))
+        # a tied corner's sigma is its fit's, the lines' own error included (tau)
+        sig.append(f.sigma * _TIED_SIGMA if f.tied and _TIED_SIGMA
+                   else math.hypot(f.sigma * haze, lit_bias))
     res = OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
                          np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
                          float(score))
