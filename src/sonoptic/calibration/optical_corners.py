@@ -1842,12 +1842,16 @@ _TIED_SIGMA = 1.0
 #: blur and lost whole views. When the first pass's own single edges show more than this
 #: factor times the probe's blur (and at least ``_PROBE_CHECK_FROM``), the probe is
 #: continued from theirs (at most ``_PROBE_FROM_PLATES`` plates) and the pass redone at
-#: its result; once per view.
+#: its result, unless the continued probe ran on (``_PROBE_RUNON``); once per view.
 _PROBE_CHECK = 1.5
 _PROBE_FROM_PLATES = 0.2
 #: ... only where that pass's blur is this large (px: turbid water; the probe's reach
 #: is not in question at the tank's and the harbour's 1-7 px).
 _PROBE_CHECK_FROM = 8.0
+#: ... and its result is used only when within this factor of the blur it was continued
+#: from (a constant-level probe started high can run on to the clamp in a lighting
+#: gradient).
+_PROBE_RUNON = 1.5
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -2579,9 +2583,12 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             # the pass's own edges say the probe stopped short (see _PROBE_CHECK): the
             # probe is continued from their blur and the pass redone at its result
             checked = True
+            start = min(b, _PROBE_FROM_PLATES * plate_px)
             _, b2 = grid(_PROBE_CAP_PLATES * plate_px, 0.3 * plate_px, probe=True,
-                         probe_from=min(b, _PROBE_FROM_PLATES * plate_px))
-            if b2 is not None:
+                         probe_from=start)
+            # a continued probe that ran on (the constant-level model's free blur in a
+            # lighting gradient) is not used either (see _LIT_BLUR_RUNAWAY)
+            if b2 is not None and b2 <= _PROBE_RUNON * start:
                 blur = b2
                 cap_w, margin_w = _pass_windows(blur, cap0, margin0, plate_px)
                 fits, b = grid(cap_w, margin_w, blur)
