@@ -45,7 +45,11 @@ Method
    all the edge points of a grid line give the line (with its covariance; the parabola
    takes up what the one-parameter model leaves); every corner is the intersection of
    its two curves, mapped back into the image, so border and frame corners inherit the
-   accuracy of the whole edges.
+   accuracy of the whole edges. In turbid blur (from ``_TIED_FROM`` px) every grid
+   line's undistorted edge points are also fitted at once by ONE homography
+   (:mod:`sonoptic.calibration.optical_tied`), and a corner found by its own lines takes
+   that model's node where the two agree and the node is the better determined (its
+   sigma from that fit, a per-line error included); a corner far from it is dropped.
 5. A corner is *found* only when both of its lines carry at least two confirmed edge
    profiles within a quarter of a plate beyond the gap the profiles keep from it
    (contrast above ``min_snr`` times the fit's noise) and it lies where the homography
@@ -1091,6 +1095,7 @@ class _Fit:
     n: int
     rms: float
     tied: bool = False  # from the view's tied lines (_tie_corners), sigma from their fit
+    tied_off: float = 0.0  # distance (px) from the tied corner where not replaced by it
 
 
 def _median(a: F64) -> float:
@@ -1823,6 +1828,11 @@ _LIGHT_BAND = False
 #: predicted it (the coarse first passes) is refitted with the lighting terms moved there
 #: (closer, the misplaced terms cost ~(offset / blur)**2 / 2 of the correction).
 _LIGHT_REFIT_PX = 2.0
+#: In the lit passes (``_RAMP_ABOVE``) a single edge found more than this many pixels
+#: from its prediction is fitted on from where it was found: the fit's offset steps are
+#: clipped to 1 px, so its 5 steps reach 5 px, and an outline 5-7 px off (turbid water
+#: at 3.5-4 m) left whole views' first-pass edges short of the true ones.
+_LIT_REFIT_PX = 3.0
 #: From this edge blur (px, the grid pass's starting blur) on, the corners found by
 #: their own two lines are replaced by the nodes of ONE homography fitted to all the
 #: grid lines' undistorted edge points (:mod:`sonoptic.calibration.optical_tied`), where
@@ -1831,6 +1841,10 @@ _LIGHT_REFIT_PX = 2.0
 #: (benchmarks/bound_optical_corners.py). Clear and harbour water stay below it.
 _TIED_FROM = 8.0
 _TIED_AGREE = 3.0
+#: ... and a corner of the last grid pass farther than this (px) from the tied one is
+#: not reported (in a 3.5 m toe-in view whose first-pass edges locked on the wrong
+#: edges, 9 corners 7.8 px off passed the homography test: consistent among themselves).
+_TIED_DROP_PX = 3.0
 #: Factor on a tied corner's propagated sigma for the reported ``sigma_px`` (0: as the
 #: local corners, with the blur and lighting inflations).
 _TIED_SIGMA = 1.0
@@ -2093,21 +2107,26 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                                           start, sigma=blur if k > 1 else None,
                                           sigma_init=blur_init or probe_from or 1.5, along=along,
                                           ramp=ramp, nuisance=nuis)
-                far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > _LIGHT_REFIT_PX)
-                                     ) if nuis is not None else np.zeros(0, np.int64)
-                if far.size:  # only with terms (nuis): a field and a blur
-                    assert light is not None and sig_n is not None
+                # the lit passes' single edges, found far from where the homography put
+                # them, are fitted on from there (see _LIT_REFIT_PX)
+                reach = (_LIGHT_REFIT_PX if nuis is not None
+                         else _LIT_REFIT_PX if ramp and k == 1 and not probe else math.inf)
+                far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > reach))
+                if far.size:  # with terms (nuis: a field and a blur), or lit single edges
                     # the terms belong where the edges are, not where a coarse
                     # homography put them: the profiles found far from it are refitted
                     # with the terms moved along (second order below a pixel)
                     refit_i = sel[far]
                     moved = start[far] + (o[far] - start[far, 0])[:, None]
+                    nuis2 = None
+                    if nuis is not None:
+                        assert light is not None and sig_n is not None
+                        nuis2 = light.nuisance(model, c_arr[refit_i], n_arr[refit_i], moved,
+                                               sig_n, lo_a[refit_i], hi_a[refit_i])
                     o2, e2, r2, s2 = _fit_steps(
                         img, c_arr[refit_i], n_arr[refit_i], lo_a[refit_i], hi_a[refit_i], moved,
                         sigma=blur if k > 1 else None, sigma_init=blur_init or probe_from or 1.5,
-                        along=along, nuisance=light.nuisance(
-                            model, c_arr[refit_i], n_arr[refit_i], moved, sig_n,
-                            lo_a[refit_i], hi_a[refit_i]))
+                        along=along, ramp=ramp, nuisance=nuis2)
                     # a refit that lost the edge (pushed out of its window) keeps the
                     # first fit
                     kept = np.isfinite(o2)
@@ -2378,9 +2397,11 @@ def _tie_corners(model: TargetModel, lines: list[tuple[int, int, list[tuple[int,
         # follow -- a misfit, an occlusion -- keeps the local corner), and the tied
         # corner must be the better determined (a coarse pass, sampled off the lines,
         # scatters about every line: its tied fit is no better)
-        if sig < f.sigma and float(np.linalg.norm(pt - f.uv)) <= _TIED_AGREE * math.hypot(
-                f.sigma, sig):
+        dist = float(np.linalg.norm(pt - f.uv))
+        if sig < f.sigma and dist <= _TIED_AGREE * math.hypot(f.sigma, sig):
             out[cid] = _Fit(pt, sig, f.n, 0.0, tied=True)
+        else:
+            out[cid] = _Fit(f.uv, f.sigma, f.n, f.rms, tied_off=dist)
 
 
 def _plate_px(model: TargetModel, hom: F64) -> float:
@@ -2608,7 +2629,8 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             hom = np.asarray(h2, dtype=np.float64)
     shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
     hom = shift @ hom
-    good = {c: _Fit(f.uv + off_xy, f.sigma, f.n, f.rms, f.tied) for c, f in good.items()}
+    good = {c: _Fit(f.uv + off_xy, f.sigma, f.n, f.rms, f.tied, f.tied_off)
+            for c, f in good.items()}
     pred = {c: _apply_h(hom, model.node_uv(i, j)[None])[0] for c, i, j in nodes}
     ids, uv, sig, missing, outside = [], [], [], [], []
     for c, _i, _j in nodes:
@@ -2617,7 +2639,10 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             outside.append(c)
             continue
         f = good.get(c)
-        if f is None or float(np.linalg.norm(f.uv - p)) > max_offset_px:
+        # (a corner far off the last pass's tied lines: its lines are not where the rest
+        # of the grid puts them -- an edge taken for another; see _TIED_DROP_PX)
+        if (f is None or float(np.linalg.norm(f.uv - p)) > max_offset_px
+                or f.tied_off > _TIED_DROP_PX):
             missing.append(c)
             continue
         ids.append(c)

@@ -149,10 +149,11 @@ def fit_tied_lines(lines: F64, line_of: NDArray[np.int64], pts: F64, se: F64, *,
         v = var * scale2 + counts[line_of] * tau2
         wts = 1.0 / (nl[line_of] * np.sqrt(v))
         wa = design[inl] * wts[inl, None]
-        u_, s_, vt = np.linalg.svd(wa, full_matrices=False)
-        if s_.size < 9 or not s_[-2] > 1e-12 * s_[0]:
+        # the smallest singular vector of wa, through its 9 x 9 normal matrix
+        ev, vec = np.linalg.eigh(wa.T @ wa)
+        if not ev[1] > 1e-20 * ev[-1]:
             return None
-        g = vt[-1]
+        g = vec[:, 0]
         lp = _lines_px(g, norm, lines)
         r = np.einsum("ij,ij->i", np.column_stack([pts, np.ones(n)]), lp[line_of])
         z2 = r * r / v
