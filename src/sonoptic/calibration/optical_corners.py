@@ -45,7 +45,11 @@ Method
    all the edge points of a grid line give the line (with its covariance; the parabola
    takes up what the one-parameter model leaves); every corner is the intersection of
    its two curves, mapped back into the image, so border and frame corners inherit the
-   accuracy of the whole edges.
+   accuracy of the whole edges. In turbid blur (from ``_TIED_FROM`` px) every grid
+   line's undistorted edge points are also fitted at once by ONE homography
+   (:mod:`sonoptic.calibration.optical_tied`), and a corner found by its own lines takes
+   that model's node where the two agree and the node is the better determined (its
+   sigma from that fit, a per-line error included); a corner far from it is dropped.
 5. A corner is *found* only when both of its lines carry at least two confirmed edge
    profiles within a quarter of a plate beyond the gap the profiles keep from it
    (contrast above ``min_snr`` times the fit's noise) and it lies where the homography
@@ -76,6 +80,7 @@ from numpy.typing import ArrayLike, NDArray
 from sonoptic.calibration import _kernels
 from sonoptic.calibration.model import CalibrationError
 from sonoptic.calibration.optical_lighting import fit_light_field
+from sonoptic.calibration.optical_tied import fit_tied_lines
 from sonoptic.calibration.phantom import TargetModel
 from sonoptic.sim.scene import Phantom
 
@@ -1146,6 +1151,8 @@ class _Fit:
     sigma: float
     n: int
     rms: float
+    tied: bool = False  # from the view's tied lines (_tie_corners), sigma from their fit
+    tied_off: float = 0.0  # distance (px) from the tied corner where not replaced by it
 
 
 def _median(a: F64) -> float:
@@ -1894,6 +1901,44 @@ _LIGHT_BAND = False
 #: predicted it (the coarse first passes) is refitted with the lighting terms moved there
 #: (closer, the misplaced terms cost ~(offset / blur)**2 / 2 of the correction).
 _LIGHT_REFIT_PX = 2.0
+#: In the lit passes (``_RAMP_ABOVE``) a single edge found more than this many pixels
+#: from its prediction is fitted on from where it was found: the fit's offset steps are
+#: clipped to 1 px, so its 5 steps reach 5 px, and an outline 5-7 px off (turbid water
+#: at 3.5-4 m) left whole views' first-pass edges short of the true ones.
+_LIT_REFIT_PX = 3.0
+#: From this edge blur (px, the grid pass's starting blur) on, the corners found by
+#: their own two lines are replaced by the nodes of ONE homography fitted to all the
+#: grid lines' undistorted edge points (:mod:`sonoptic.calibration.optical_tied`), where
+#: the two agree within ``_TIED_AGREE`` times their combined sigma: in turbid blur the
+#: local corner is a factor 2-5 above what the whole view's lines determine
+#: (benchmarks/bound_optical_corners.py). Clear and harbour water stay below it.
+_TIED_FROM = 8.0
+_TIED_AGREE = 3.0
+#: ... and a corner of the last grid pass farther than this (px) from the tied one is
+#: not reported (in a 3.5 m toe-in view whose first-pass edges locked on the wrong
+#: edges, 9 corners 7.8 px off passed the homography test: consistent among themselves).
+_TIED_DROP_PX = 3.0
+#: Factor on a tied corner's propagated sigma for the reported ``sigma_px`` (0: as the
+#: local corners, with the blur and lighting inflations).
+_TIED_SIGMA = 1.0
+#: The blur probe's single edges start from 1.5 px and take 5 damped steps of at most a
+#: factor e**0.5 in blur: a blur of 15-18 px (turbid water at 3.5-4 m, 1080p) is at the
+#: end of their reach, and there the probe's median came out at 2-10 px in a third of
+#: the views (toe-in turbid: 2.2, 4.0, 7.2, 9.4, 9.6 px for a true 14-16 px), so the
+#: first pass ran with windows, lighting terms and the constant/lit switch of the wrong
+#: blur and lost whole views. When the first pass's own single edges show more than this
+#: factor times the probe's blur (and at least ``_PROBE_CHECK_FROM``), the probe is
+#: continued from theirs (at most ``_PROBE_FROM_PLATES`` plates) and the pass redone at
+#: its result, unless the continued probe ran on (``_PROBE_RUNON``); once per view.
+_PROBE_CHECK = 1.5
+_PROBE_FROM_PLATES = 0.2
+#: ... only where that pass's blur is this large (px: turbid water; the probe's reach
+#: is not in question at the tank's and the harbour's 1-7 px).
+_PROBE_CHECK_FROM = 8.0
+#: ... and its result is used only when within this factor of the blur it was continued
+#: from (a constant-level probe started high can run on to the clamp in a lighting
+#: gradient).
+_PROBE_RUNON = 1.5
 # Measured scatter / propagated sigma of the corners (pulls against the simulator's
 # ground truth over the 28 article poses x 2 cameras at 1080p, two noise seeds: per-axis
 # pull SD 1.03-1.09, 93 % within 2 sigma; x 1.1 gives 94.8-95.2 % -- docs/calibration.md).
@@ -1934,6 +1979,17 @@ def _blur_sigma_scale(blur: float | None, plate_px: float) -> float:
     if blur is None or not plate_px > 0 or not math.isfinite(blur):
         return 1.0
     return 1.0 + _BLUR_SIGMA_GAIN * max(0.0, blur / plate_px - _BLUR_SIGMA_FROM)
+
+
+def _pass_windows(blur: float | None, cap0: float, margin0: float, plate_px: float
+                  ) -> tuple[float, float]:
+    """A grid pass's profile half-window and corner gap (px) for the edge blur ``blur``
+    from the plate-sized defaults ``cap0``, ``margin0`` (widened, see ``_CAP_BLURS``)."""
+    if not _widen(blur, cap0, margin0):
+        return cap0, margin0
+    assert blur is not None
+    return (float(min(max(cap0, _CAP_BLURS * blur), _CAP_PLATES * plate_px)),
+            float(min(max(margin0, _MARGIN_BLURS * blur), _MARGIN_PLATES * plate_px)))
 
 
 def _widen(blur: float | None, cap: float, margin: float) -> bool:
@@ -1983,10 +2039,12 @@ def _line_plane(model: TargetModel, axis: int, idx: int, t: F64) -> F64:
 
 def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
         tuple[int, int, list[tuple[int, int]]]], *, cap: float, margin: float,
-        blur_init: float | None = None, probe: bool = False) -> _Profiles:
+        blur_init: float | None = None, probe: bool = False,
+        probe_from: float | None = None) -> _Profiles:
     """Sample and fit edge profiles along every run of every grid line.
 
-    With ``probe``, only the single edges are fitted (for the image's blur).
+    With ``probe``, only the single edges are fitted (for the image's blur), their free
+    blur starting from ``probe_from`` (default 1.5 px).
     """
     h, w = img.shape[:2]
     bu, bv = model.breaks_u, model.breaks_v_top_down
@@ -2120,23 +2178,28 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
             else:
                 o, e, r, sig = _fit_steps(img, c_arr[sel], n_arr[sel], lo_a[sel], hi_a[sel],
                                           start, sigma=blur if k > 1 else None,
-                                          sigma_init=blur_init or 1.5, along=along,
+                                          sigma_init=blur_init or probe_from or 1.5, along=along,
                                           ramp=ramp, nuisance=nuis)
-                far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > _LIGHT_REFIT_PX)
-                                     ) if nuis is not None else np.zeros(0, np.int64)
-                if far.size:  # only with terms (nuis): a field and a blur
-                    assert light is not None and sig_n is not None
+                # the lit passes' single edges, found far from where the homography put
+                # them, are fitted on from there (see _LIT_REFIT_PX)
+                reach = (_LIGHT_REFIT_PX if nuis is not None
+                         else _LIT_REFIT_PX if ramp and k == 1 and not probe else math.inf)
+                far = np.flatnonzero(np.isfinite(o) & (np.abs(o - start[:, 0]) > reach))
+                if far.size:  # with terms (nuis: a field and a blur), or lit single edges
                     # the terms belong where the edges are, not where a coarse
                     # homography put them: the profiles found far from it are refitted
                     # with the terms moved along (second order below a pixel)
                     refit_i = sel[far]
                     moved = start[far] + (o[far] - start[far, 0])[:, None]
+                    nuis2 = None
+                    if nuis is not None:
+                        assert light is not None and sig_n is not None
+                        nuis2 = light.nuisance(model, c_arr[refit_i], n_arr[refit_i], moved,
+                                               sig_n, lo_a[refit_i], hi_a[refit_i])
                     o2, e2, r2, s2 = _fit_steps(
                         img, c_arr[refit_i], n_arr[refit_i], lo_a[refit_i], hi_a[refit_i], moved,
-                        sigma=blur if k > 1 else None, sigma_init=blur_init or 1.5,
-                        along=along, nuisance=light.nuisance(
-                            model, c_arr[refit_i], n_arr[refit_i], moved, sig_n,
-                            lo_a[refit_i], hi_a[refit_i]))
+                        sigma=blur if k > 1 else None, sigma_init=blur_init or probe_from or 1.5,
+                        along=along, ramp=ramp, nuisance=nuis2)
                     # a refit that lost the edge (pushed out of its window) keeps the
                     # first fit
                     kept = np.isfinite(o2)
@@ -2294,8 +2357,8 @@ def _straightest(pts: F64, w: F64, line: NDArray[np.int64], dirs: F64, centre: F
 def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin: float,
                   min_snr: float, quadratic: bool, min_support: int = 2,
                   centre: F64 | None = None, radius: float = 1.0,
-                  blur_init: float | None = None, probe: bool = False
-                  ) -> tuple[dict[str, _Fit], float | None]:
+                  blur_init: float | None = None, probe: bool = False, tied: bool = False,
+                  probe_from: float | None = None) -> tuple[dict[str, _Fit], float | None]:
     """Every corner as the intersection of its two whole grid lines (see the module notes),
     and the image's edge blur (px; None when too few single edges showed it).
 
@@ -2305,7 +2368,7 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
     """
     lines = _grid_runs(model)
     prof = _grid_profiles(model, img, hom, lines, cap=cap, margin=margin, blur_init=blur_init,
-                          probe=probe)
+                          probe=probe, probe_from=probe_from)
     if prof.widen:
         return {}, prof.blur
     ok = np.isfinite(prof.offset) & (prof.snr >= min_snr) & (prof.se < 1.0)
@@ -2377,7 +2440,41 @@ def _grid_corners(model: TargetModel, img: F32, hom: F64, *, cap: float, margin:
             if centre is not None:
                 pt = _redistort(pt, centre, radius, lam)
             out[cid] = _Fit(pt, sig, ch.n + cvv.n, 0.0)
+    if tied and out:
+        _tie_corners(model, lines, prof, ok, fit_pts, out, cn, centre, radius, lam)
     return out, prof.blur
+
+
+def _tie_corners(model: TargetModel, lines: list[tuple[int, int, list[tuple[int, int]]]],
+                 prof: _Profiles, ok: NDArray[np.bool_], fit_pts: F64, out: dict[str, _Fit],
+                 cn: list[tuple[str, int, int]], centre: F64 | None, radius: float,
+                 lam: float) -> None:
+    """Replace the locally found corners ``out`` (in place) by the same nodes of ONE
+    homography fitted to every grid line's (undistorted) edge points
+    (:func:`sonoptic.calibration.optical_tied.fit_tied_lines`), where the local lines
+    agree with it (see ``_TIED_FROM``). Only corners the local evidence found are
+    replaced: the tied model adds accuracy, never a corner."""
+    bu, bv = model.breaks_u, model.breaks_v_top_down
+    plane_lines = np.array([(0.0, 1.0, -float(bv[idx])) if axis == 0
+                            else (1.0, 0.0, -float(bu[idx])) for axis, idx, _r in lines])
+    tl = fit_tied_lines(plane_lines, prof.line[ok], fit_pts[ok], prof.se[ok])
+    if tl is None:
+        return
+    todo = [(cid, i, j) for cid, i, j in cn if cid in out]
+    xs, covs = tl.corners(np.array([model.node_uv(i, j) for _c, i, j in todo]))
+    for (cid, _i, _j), x, cov in zip(todo, xs, covs, strict=True):
+        f = out[cid]
+        sig = math.sqrt(max(0.5 * float(np.trace(cov)), 0.0)) * _SIGMA_SCALE
+        pt = x if centre is None else _redistort(x, centre, radius, lam)
+        # the local lines must agree with the tied ones (a line the homography cannot
+        # follow -- a misfit, an occlusion -- keeps the local corner), and the tied
+        # corner must be the better determined (a coarse pass, sampled off the lines,
+        # scatters about every line: its tied fit is no better)
+        dist = float(np.linalg.norm(pt - f.uv))
+        if sig < f.sigma and dist <= _TIED_AGREE * math.hypot(f.sigma, sig):
+            out[cid] = _Fit(pt, sig, f.n, 0.0, tied=True)
+        else:
+            out[cid] = _Fit(f.uv, f.sigma, f.n, f.rms, tied_off=dist)
 
 
 def _plate_px(model: TargetModel, hom: F64) -> float:
@@ -2526,6 +2623,7 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
     centre = np.array([(w - 1) / 2 - x0, (h - 1) / 2 - y0]) if undistort else None
     uv_nodes = np.array([model.node_uv(i, j) for _c, i, j in nodes])
     cap = 4.0
+    checked = False  # the probe's blur was checked against a pass's own (_PROBE_CHECK)
     for it in range(_PASSES):
         if len(fits) >= 4:
             src_p = np.array([model.node_uv(i, j) for c, i, j in nodes if c in fits])
@@ -2552,28 +2650,43 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
         plate_px = _plate_px(model, hom)
         cap0 = float(np.clip(0.12 * plate_px, 4.0, 12.0))
         margin0 = float(np.clip(0.08 * plate_px, 3.0, 9.0))
-        cap, margin = cap0, margin0
 
         def grid(cap: float, margin: float, blur: float | None = None, hom: F64 = hom,
-                 probe: bool = False) -> tuple[dict[str, _Fit], float | None]:
+                 probe: bool = False, probe_from: float | None = None
+                 ) -> tuple[dict[str, _Fit], float | None]:
             # in turbid blur the parabola's third term costs more than the distortion
             # it takes up (see _STRAIGHT_ABOVE)
             quad = quadratic and not (blur is not None and blur >= _STRAIGHT_ABOVE)
             return _grid_corners(model, img, hom, cap=cap, margin=margin, min_snr=min_snr,
                                  quadratic=quad, centre=centre,
-                                 radius=0.5 * math.hypot(w, h), blur_init=blur, probe=probe)
+                                 radius=0.5 * math.hypot(w, h), blur_init=blur, probe=probe,
+                                 tied=blur is not None and blur >= _TIED_FROM,
+                                 probe_from=probe_from)
 
-        if blur is None:
+        probed = blur is None
+        if probed:
             # the image's edge blur, from single edges in windows as wide as the plates
             # allow: hazy water blurs them more than windows sized for a plate hold
             # (forward scattering grows with distance; a blur measured in too narrow a
             # window comes out too small)
             _, blur = grid(_PROBE_CAP_PLATES * plate_px, 0.3 * plate_px, probe=True)
-        if _widen(blur, cap, margin):
-            assert blur is not None
-            cap = float(min(max(cap0, _CAP_BLURS * blur), _CAP_PLATES * plate_px))
-            margin = float(min(max(margin0, _MARGIN_BLURS * blur), _MARGIN_PLATES * plate_px))
-        fits, b = grid(cap, margin, blur)
+        cap_w, margin_w = _pass_windows(blur, cap0, margin0, plate_px)
+        fits, b = grid(cap_w, margin_w, blur)
+        if (probed and not checked and blur is not None and b is not None
+                and b >= _PROBE_CHECK_FROM and b > _PROBE_CHECK * blur):
+            # the pass's own edges say the probe stopped short (see _PROBE_CHECK): the
+            # probe is continued from their blur and the pass redone at its result
+            checked = True
+            start = min(b, _PROBE_FROM_PLATES * plate_px)
+            _, b2 = grid(_PROBE_CAP_PLATES * plate_px, 0.3 * plate_px, probe=True,
+                         probe_from=start)
+            # a continued probe that ran on (the constant-level model's free blur in a
+            # lighting gradient) is not used either (see _LIT_BLUR_RUNAWAY)
+            if b2 is not None and b2 <= _PROBE_RUNON * start:
+                blur = b2
+                cap_w, margin_w = _pass_windows(blur, cap0, margin0, plate_px)
+                fits, b = grid(cap_w, margin_w, blur)
+        cap = cap_w
         ramp = blur is not None and blur >= _RAMP_ABOVE  # the switch that pass used
         blur = b or blur
         good = {c: f for c, f in fits.items() if f.sigma <= max_sigma_px}
@@ -2589,7 +2702,8 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             hom = np.asarray(h2, dtype=np.float64)
     shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
     hom = shift @ hom
-    good = {c: _Fit(f.uv + off_xy, f.sigma, f.n, f.rms) for c, f in good.items()}
+    good = {c: _Fit(f.uv + off_xy, f.sigma, f.n, f.rms, f.tied, f.tied_off)
+            for c, f in good.items()}
     pred = {c: _apply_h(hom, model.node_uv(i, j)[None])[0] for c, i, j in nodes}
     ids, uv, sig, missing, outside = [], [], [], [], []
     for c, _i, _j in nodes:
@@ -2598,12 +2712,17 @@ def _detect(image: ArrayLike, phantom: Phantom | None, *, linearize: float,
             outside.append(c)
             continue
         f = good.get(c)
-        if f is None or float(np.linalg.norm(f.uv - p)) > max_offset_px:
+        # (a corner far off the last pass's tied lines: its lines are not where the rest
+        # of the grid puts them -- an edge taken for another; see _TIED_DROP_PX)
+        if (f is None or float(np.linalg.norm(f.uv - p)) > max_offset_px
+                or f.tied_off > _TIED_DROP_PX):
             missing.append(c)
             continue
         ids.append(c)
         uv.append(f.uv)
-        sig.append(math.hypot(f.sigma * haze, lit_bias))
+        # a tied corner's sigma is its fit's, the lines' own error included (tau)
+        sig.append(f.sigma * _TIED_SIGMA if f.tied and _TIED_SIGMA
+                   else math.hypot(f.sigma * haze, lit_bias))
     res = OpticalCorners(ids, np.asarray(uv, dtype=np.float64).reshape(-1, 2),
                          np.asarray(sig, dtype=np.float64), missing, outside, hom, True,
                          float(score))
