@@ -16,15 +16,19 @@ blurred and only at corners its own local edge evidence supports
 Model: a target line ``l`` (homogeneous, plane coordinates) maps to the image line
 ``G l`` with ``G = H^-T``; an edge point ``p`` of that line has the signed distance
 ``p~ . G l / |(G l)_xy|``. Each edge point has the variance ``s^2 se^2 + n_l tau^2``: its
-profile fit's standard error ``se`` (scaled by the fit's own ``s^2 = chi^2 / dof`` when
-above 1) and a per-line error ``tau`` shared by the ``n_l`` points of a line (a constant
-model error of a line's profiles -- lighting, colours, the window -- does not average
-out along the line; its size is estimated from the scatter of the lines' mean
-residuals about the tied fit). Iteratively reweighted homogeneous least squares on
-Hartley-normalised coordinates (each step the smallest singular vector of the
-weighted design), with points more than 4 standard deviations off dropped; the
-covariance of the 9 entries is the pseudo-inverse of the normal matrix in the tangent
-space of the unit sphere.
+profile fit's standard error ``se``, scaled by ``s^2`` (>= 1: the points' robust scatter
+about their own line's mean, in units of ``se``), and a per-line error ``tau`` shared by
+the ``n_l`` points of a line (a constant model error of a line's profiles -- lighting,
+colours, the window -- does not average out along the line; its size is estimated from
+the scatter of the lines' mean residuals about the tied fit, and a line whose mean is
+far off that scatter is dropped whole). Spreading ``tau`` over the points this way gives
+a line's offset its right weight and its tilt a conservative one. Iteratively reweighted
+homogeneous least squares with the image coordinates normalised (Hartley; the target's
+lines are in metres already), each step the smallest eigenvector of the weighted
+normal matrix, points more than 4 standard deviations off dropped; the covariance of
+the 9 entries is the pseudo-inverse of the normal matrix in the tangent space of the
+unit sphere, times the final chi^2 / dof when above 1. Too few lines to tell ``tau``
+from the homography, or a rank-deficient design: no fit.
 
 References
 ----------
@@ -47,6 +51,19 @@ F64 = NDArray[np.float64]
 
 #: Edge points more than this many standard deviations off the tied lines are dropped.
 _CLIP = 4.0
+#: ... and whole lines whose mean residual is this many robust standard deviations off
+#: (an edge taken for another moves a whole line, and the per-line error would absorb
+#: it; toe-in turbid set: 6 rather than 4 keeps its corners' RMS at 0.255 px, 0.274 at 4).
+_LINE_CLIP = 6.0
+#: Fewest degrees of freedom (lines carrying points, less the homography's 8) for the
+#: per-line error ``tau``: with fewer lines it cannot be told from the homography, and a
+#: fit with ``tau = 0`` on lines that share a model error is overconfident (6 lines with
+#: a 0.3 px bias each: 48 % of the nodes within 2 sigma). Fewer: no tied fit.
+_MIN_TAU_DOF = 4
+#: Smallest ratio of the second-smallest to the largest eigenvalue of the weighted normal
+#: matrix (a homography needs 8 independent constraints; rounding puts the ratio of a
+#: rank-deficient design at ~1e-16).
+_RANK_TOL = 1e-12
 
 
 @dataclass
@@ -117,12 +134,38 @@ def fit_tied_lines(lines: F64, line_of: NDArray[np.int64], pts: F64, se: F64, *,
     -------
     TiedLines or None
         None when the points do not determine the homography (too few, too few lines
-        per direction, a degenerate design).
+        per direction or in all for the per-line error, a degenerate design).
+
+    Raises
+    ------
+    ValueError
+        Inputs of the wrong shape, non-finite values, ``line_of`` not indexing
+        ``lines``, ``iters < 1``.
     """
     lines = np.asarray(lines, dtype=np.float64)
     pts = np.asarray(pts, dtype=np.float64)
     se = np.asarray(se, dtype=np.float64)
+    line_of = np.asarray(line_of)
+    if lines.ndim != 2 or lines.shape[1] != 3:
+        raise ValueError(f"lines must have shape (L, 3), got {lines.shape}")
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"pts must have shape (N, 2), got {pts.shape}")
     n = pts.shape[0]
+    if se.shape != (n,) or line_of.shape != (n,):
+        raise ValueError(f"se and line_of must have shape ({n},) like pts, got {se.shape} "
+                         f"and {line_of.shape}")
+    if not np.issubdtype(line_of.dtype, np.integer):
+        raise ValueError(f"line_of must be integer indices, got dtype {line_of.dtype}")
+    if n and (int(line_of.min()) < 0 or int(line_of.max()) >= lines.shape[0]):
+        raise ValueError(f"line_of must index the {lines.shape[0]} lines, got values "
+                         f"{int(line_of.min())}..{int(line_of.max())}")
+    for name, a in (("lines", lines), ("pts", pts), ("se", se)):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name} must be finite, got {int(np.sum(~np.isfinite(a)))} "
+                             f"non-finite values")
+    if iters < 1:
+        raise ValueError(f"iters must be >= 1, got {iters}")
+    line_of = line_of.astype(np.int64)
     if n < min_points:
         return None
     horiz = np.abs(lines[:, 1]) > np.abs(lines[:, 0])
@@ -141,6 +184,7 @@ def fit_tied_lines(lines: F64, line_of: NDArray[np.int64], pts: F64, se: F64, *,
     g = np.linalg.svd(design, full_matrices=False)[2][-1]
     n_lines = lines.shape[0]
     counts = np.bincount(line_of, minlength=n_lines).astype(np.float64)
+    line_ok = np.ones(n_lines, bool)  # lines not dropped whole
     wa = design
     for it in range(iters):
         lp_raw = (norm.T @ g.reshape(3, 3) @ lines.T).T
@@ -151,7 +195,7 @@ def fit_tied_lines(lines: F64, line_of: NDArray[np.int64], pts: F64, se: F64, *,
         wa = design[inl] * wts[inl, None]
         # the smallest singular vector of wa, through its 9 x 9 normal matrix
         ev, vec = np.linalg.eigh(wa.T @ wa)
-        if not ev[1] > 1e-20 * ev[-1]:
+        if not ev[1] > _RANK_TOL * ev[-1]:
             return None
         g = vec[:, 0]
         lp = _lines_px(g, norm, lines)
@@ -159,19 +203,27 @@ def fit_tied_lines(lines: F64, line_of: NDArray[np.int64], pts: F64, se: F64, *,
         z2 = r * r / v
         dof = max(int(inl.sum()) - 8, 1)
         if it >= 1:
-            inl = z2 <= (_CLIP * _CLIP) * max(1.0, float(np.sum(z2[inl])) / dof)
+            inl = (z2 <= (_CLIP * _CLIP) * max(1.0, float(np.sum(z2[inl])) / dof)) & line_ok[
+                line_of]
         if it == 1 or it == 3:
             # the lines' own error: scatter of their mean residuals about the tied fit
             w0 = np.where(inl, 1.0 / (var * scale2), 0.0)
             sw = np.bincount(line_of, w0, n_lines)
-            has = sw > 0
+            has = np.flatnonzero(sw > 0)
             m_l = np.bincount(line_of, w0 * r, n_lines)[has] / sw[has]
             e2 = 1.0 / sw[has]
-            n_h = int(has.sum())
-            if n_h > 8:
-                tau2 = max(0.0, float(np.sum(m_l * m_l - e2)) / (n_h - 8))
-            else:
-                tau2 = 0.0
+            # a whole line off (robust z of its mean, tau from the lines' MAD) is dropped
+            t2_rob = max(0.0, (1.4826 * float(np.median(np.abs(m_l)))) ** 2
+                         - float(np.median(e2)))
+            bad = np.abs(m_l) > _LINE_CLIP * np.sqrt(e2 + t2_rob)
+            if bad.any():
+                line_ok[has[bad]] = False
+                inl &= line_ok[line_of]
+                m_l, e2 = m_l[~bad], e2[~bad]
+            n_h = m_l.size
+            if n_h - 8 < _MIN_TAU_DOF:
+                return None
+            tau2 = max(0.0, float(np.sum(m_l * m_l - e2)) / (n_h - 8))
         if it == 0:
             # the points' own scale, robustly and about their line's mean (the lines'
             # shared error is tau's)
