@@ -1152,7 +1152,7 @@ class _Fit:
     n: int
     rms: float
     tied: bool = False  # from the view's tied lines (_tie_corners), sigma from their fit
-    tied_off: float = 0.0  # distance (px) from the tied corner where not replaced by it
+    tied_off: float = 0.0  # distance (px) from the tied corner where they disagree
 
 
 def _median(a: F64) -> float:
@@ -1906,6 +1906,11 @@ _LIGHT_REFIT_PX = 2.0
 #: clipped to 1 px, so its 5 steps reach 5 px, and an outline 5-7 px off (turbid water
 #: at 3.5-4 m) left whole views' first-pass edges short of the true ones.
 _LIT_REFIT_PX = 3.0
+#: Whether such a refit is kept only where it is no less well determined than the first
+#: fit (against one that wandered to a neighbouring edge). Off: on the toe-in turbid set
+#: it raised the RMS from 0.254 to 0.270 px (the refits' larger standard errors are the
+#: wider blur they find, not a wrong edge; the tied lines' tests catch those).
+_LIT_REFIT_BETTER = False
 #: From this edge blur (px, the grid pass's starting blur) on, the corners found by
 #: their own two lines are replaced by the nodes of ONE homography fitted to all the
 #: grid lines' undistorted edge points (:mod:`sonoptic.calibration.optical_tied`), where
@@ -1914,6 +1919,9 @@ _LIT_REFIT_PX = 3.0
 #: (benchmarks/bound_optical_corners.py). Clear and harbour water stay below it.
 _TIED_FROM = 8.0
 _TIED_AGREE = 3.0
+#: Floor (px) added to a tied corner's propagated sigma, as to the local corners': the
+#: nodes' model error below what the fit resolves.
+_TIED_FLOOR = 0.02
 #: ... and a corner of the last grid pass farther than this (px) from the tied one is
 #: not reported (in a 3.5 m toe-in view whose first-pass edges locked on the wrong
 #: edges, 9 corners 7.8 px off passed the homography test: consistent among themselves).
@@ -2201,8 +2209,11 @@ def _grid_profiles(model: TargetModel, img: F32, hom: F64, lines: list[
                         sigma=blur if k > 1 else None, sigma_init=blur_init or probe_from or 1.5,
                         along=along, ramp=ramp, nuisance=nuis2)
                     # a refit that lost the edge (pushed out of its window) keeps the
-                    # first fit
+                    # first fit, and so does a lit single edge's refit that is less well
+                    # determined than the first (one that wandered to another edge)
                     kept = np.isfinite(o2)
+                    if nuis is None and _LIT_REFIT_BETTER:
+                        kept &= e2 <= e[far]
                     fk = far[kept]
                     o[fk], e[fk], r[fk], sig[fk] = o2[kept], e2[kept], r2[kept], s2[kept]
             off[sel], se[sel], snr[sel] = o, e, r
@@ -2452,8 +2463,10 @@ def _tie_corners(model: TargetModel, lines: list[tuple[int, int, list[tuple[int,
     """Replace the locally found corners ``out`` (in place) by the same nodes of ONE
     homography fitted to every grid line's (undistorted) edge points
     (:func:`sonoptic.calibration.optical_tied.fit_tied_lines`), where the local lines
-    agree with it (see ``_TIED_FROM``). Only corners the local evidence found are
-    replaced: the tied model adds accuracy, never a corner."""
+    agree with it within ``_TIED_AGREE`` combined sigmas and the tied node is the better
+    determined (see ``_TIED_FROM``); a corner not replaced keeps its distance from the
+    tied node (``tied_off``, see ``_TIED_DROP_PX``). Only corners the local evidence
+    found are replaced: the tied model adds accuracy, never a corner."""
     bu, bv = model.breaks_u, model.breaks_v_top_down
     plane_lines = np.array([(0.0, 1.0, -float(bv[idx])) if axis == 0
                             else (1.0, 0.0, -float(bu[idx])) for axis, idx, _r in lines])
@@ -2472,8 +2485,11 @@ def _tie_corners(model: TargetModel, lines: list[tuple[int, int, list[tuple[int,
         # scatters about every line: its tied fit is no better)
         dist = float(np.linalg.norm(pt - f.uv))
         if sig < f.sigma and dist <= _TIED_AGREE * math.hypot(f.sigma, sig):
-            out[cid] = _Fit(pt, sig, f.n, 0.0, tied=True)
+            out[cid] = _Fit(pt, sig + _TIED_FLOOR * _SIGMA_SCALE, f.n, 0.0, tied=True)
         else:
+            # kept local, with its distance for _TIED_DROP_PX: counted whatever the tied
+            # node's sigma (counted only beyond the two sigmas, the toe-in set reported
+            # 6 corners 3-13 px off from views whose lines locked on the wrong edges)
             out[cid] = _Fit(f.uv, f.sigma, f.n, f.rms, tied_off=dist)
 
 
