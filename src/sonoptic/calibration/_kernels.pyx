@@ -2114,12 +2114,19 @@ cdef extern from *:
                                       fused, out);
     }
     """
+    int sonoptic_use_fma() nogil
     int sonoptic_sample(const float *img, Py_ssize_t h, Py_ssize_t w, const float *pts,
                         Py_ssize_t n, int fused, int simd, float *out) nogil
     int sonoptic_profile(const float *img, Py_ssize_t h, Py_ssize_t w, const double *centre,
                          const double *normal, const double *s, Py_ssize_t s_rows,
                          Py_ssize_t n, Py_ssize_t n_s, int along, int fused, int simd,
                          double *out) nogil
+
+
+# the CPU's AVX2/FMA support asked once, at import, under the GIL (the lazy checks in the
+# C code then only read it from the nogil kernels)
+sonoptic_use_simd()
+sonoptic_use_fma()
 
 
 def sample_points(const float[:, :, ::1] img, const float[:, ::1] pts, bint fused,
