@@ -83,6 +83,58 @@ def test_tied_lines_need_lines_of_both_directions():
     assert fit_tied_lines(lines, line_of[:10], pts[:10], se[:10]) is None
 
 
+def test_tied_lines_refuse_too_few_lines_for_the_per_line_error():
+    """Six lines (3 + 3) that share a 0.3 px error each: the per-line error cannot be
+    told from the homography's 8 parameters, so no tied fit (with tau = 0 it covered
+    only half of the nodes within 2 sigma); the full 14 lines give one."""
+    lines, line_of, pts, se = _edge_points(np.random.default_rng(3), line_bias=0.3)
+    few = np.isin(line_of, [0, 3, 6, 7, 10, 13])
+    assert fit_tied_lines(lines, line_of[few], pts[few], se[few]) is None
+    assert fit_tied_lines(lines, line_of, pts, se) is not None
+
+
+def test_tied_lines_drop_a_whole_line_off():
+    """One line 3 px off (an edge taken for another, within the points' own clip once
+    the per-line error absorbs it): the line is dropped whole and the other nodes stay
+    within 0.35 px (0.8 px with the line kept), with a small per-line error."""
+    nodes = np.array([(u, v) for u in _BREAKS for v in _BREAKS])
+    xt = (_H @ np.column_stack([nodes, np.ones(len(nodes))]).T).T
+    xt = xt[:, :2] / xt[:, 2:]
+    lines, line_of, pts, se = _edge_points(np.random.default_rng(1))
+    bad = line_of == 9
+    d = pts[bad][-1] - pts[bad][0]
+    pts[bad] += 3.0 * np.array([-d[1], d[0]]) / np.linalg.norm(d)
+    tl = fit_tied_lines(lines, line_of, pts, se)
+    assert tl is not None and not tl.inliers[bad].any() and tl.inliers[~bad].all()
+    x, _cov = tl.corners(nodes)
+    assert float(np.max(np.linalg.norm(x - xt, axis=1))) < 0.35 and tl.tau_px < 0.2
+
+
+def test_tied_lines_refuse_a_degenerate_design():
+    """Many points on three lines only (two of one direction, one of the other; the
+    per-direction minimum lowered to let them in): each line fixes two of the
+    homography's eight parameters, so the design is rank deficient and there is no fit
+    (the old threshold, 1e-20 of the largest eigenvalue, took the sign of rounding)."""
+    lines, line_of, pts, se = _edge_points(np.random.default_rng(0))
+    pick = np.isin(line_of, [1, 5, 9])
+    assert fit_tied_lines(lines, line_of[pick], pts[pick], se[pick], min_lines=1) is None
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda a: (a[0][:, :2], a[1], a[2], a[3]), "lines must have shape"),
+    (lambda a: (a[0], a[1], a[2][:, :1], a[3]), "pts must have shape"),
+    (lambda a: (a[0], a[1], a[2], a[3][:-1]), "se and line_of"),
+    (lambda a: (a[0], a[1] + 99, a[2], a[3]), "line_of must index the 14 lines"),
+    (lambda a: (a[0], a[1].astype(float), a[2], a[3]), "integer"),
+    (lambda a: (a[0], a[1], np.where(np.arange(len(a[2]))[:, None] == 4, np.nan, a[2]),
+                a[3]), "pts must be finite"),
+])
+def test_tied_lines_reject_bad_input_by_name(change, match):
+    args = change(_edge_points(np.random.default_rng(0)))
+    with pytest.raises(ValueError, match=match):
+        fit_tied_lines(*args)
+
+
 @pytest.fixture(scope="module")
 def turbid_4m() -> dict:
     """Turbid water at 4 m, 1280 x 720, rotated 30 deg (edges blurred over ~12 px)."""
