@@ -849,7 +849,8 @@ def _choose_outline(model: TargetModel, img: F32, quads: list[F64], *,
     (:func:`_oriented`). ``box`` (x0, y0, x1, y1): the whole image in
     ``img``'s pixels; a lit outline reaching within 1 % of its border is not used (the
     outline fit cannot tell the frame's edge from the image's: a phantom cut by the
-    image came out squashed).
+    image came out squashed); when none inside it is usable, :func:`_cut_outline`
+    labels an outline the image border cuts.
     """
     best: tuple[F64 | None, float, float] = (None, math.inf, math.inf)
     best_scores: list[tuple[float, F64]] = []
