@@ -2426,6 +2426,7 @@ def _straightest(pts: F64, w: F64, line: NDArray[np.int64], dirs: F64, centre: F
     d = dirs[line]
     nrm = np.stack([-d[:, 1], d[:, 0]], axis=1)
     sw = np.bincount(line, w, n_l)
+    sw[sw <= 0] = 1.0  # a line without weight (a side beyond the image): no 0 / 0
 
     def cost(lam: float) -> float:
         q = _undistort(pts, centre, radius, lam)
