@@ -1003,6 +1003,13 @@ def _cut_outline(model: TargetModel, img: F32, quads: list[F64],
                       model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
     shape = (round(box[3] - box[1]), round(box[2] - box[0]))
     to_image = np.array([[1.0, 0.0, -box[0]], [0.0, 1.0, -box[1]], [0.0, 0.0, 1.0]])
+    m = 0.01 * max(box[2] - box[0], box[3] - box[1])
+    if not any(bool(((c[:, 0] < box[0] + m) | (c[:, 1] < box[1] + m) | (c[:, 0] > box[2] - m)
+                     | (c[:, 1] > box[3] - m)).any())
+               for c in list(quads) + [v for q in quads for v in _outline_variants(q)]):
+        # not even the in-image completions (sides extended by up to 1.6 times) reach
+        # the border: a phantom inside the image (or none), not a cut one
+        return None, math.inf
     cands = list(quads)
     for quad in quads:
         for i in range(4):
