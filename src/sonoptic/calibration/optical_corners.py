@@ -990,14 +990,14 @@ def _cut_outline(model: TargetModel, img: F32, quads: list[F64],
                  box: tuple[float, float, float, float], small: F32 | None
                  ) -> tuple[F64 | None, float]:
     """The labelling of a phantom the image border cuts, ``(homography, score)`` or
-    ``(None, inf)``: the candidates and their completions (:func:`_outline_variants`'
-    kinds, the sides extended by up to :data:`_CUT_EXTENSIONS`' 2.5 times) ranked by
-    :func:`_cut_ranking`; the best :data:`_CUT_FIT` distinct ones that the border cuts
-    (:func:`_cut_usable`) and that are close to a pinhole view of a square
-    (:data:`_MAX_OUTLINE_MISFIT`) fitted to the frame's outer edge (:func:`_fit_outline`:
-    a side beyond the image finds no edge and stays); the fitted outline the plates fit
-    best, when it is still cut, usable and a pinhole view. Its corners are then found
-    and checked as every lit labelling's (:func:`_oriented`)."""
+    ``(None, inf)``: the candidates, then their completions (each candidate's pairs of
+    opposite sides extended by :data:`_CUT_EXTENSIONS`, up to 2.5 times), of which the
+    first :data:`_CUT_FIT` are fitted to the frame's outer edge (:func:`_fit_outline`: a
+    side beyond the image finds no edge and stays); the fitted outlines ranked by
+    :func:`_cut_ranking`, and the best that the border cuts (:func:`_cut_usable`) and
+    that is close to a pinhole view of a square (:data:`_MAX_OUTLINE_MISFIT`) is the
+    labelling. Its corners are then found and checked as every lit labelling's
+    (:func:`_oriented`)."""
     ni, nj = model.node_shape
     outer = np.array([model.node_uv(0, 0), model.node_uv(0, nj - 1),
                       model.node_uv(ni - 1, nj - 1), model.node_uv(ni - 1, 0)])
