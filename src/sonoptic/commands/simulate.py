@@ -23,8 +23,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    help="water file or preset: tank (default), clear, turbid")
     p.add_argument("--tank", metavar="TANK.yaml", help="tank file")
     p.add_argument("--phantom", metavar="PHANTOM.yaml", help="phantom file")
-    p.add_argument("--poses", metavar="article|FILE", default="article",
-                   help="'article' (the 28 poses of Table 3, default) or a YAML/JSON list")
+    p.add_argument("--poses", metavar="article|spread|FILE", default="article",
+                   help="'article' (the 28 poses of Table 3, default), 'spread' (the same "
+                        "distances and rotations spread -1/0/+1 m across the sonar's fan "
+                        "and -0.4/0/+0.4 m in depth: the plan to follow in the water, it "
+                        "separates the sonar's yaw from tx and tz from the pitch; see "
+                        "docs/calibration.md) or a YAML/JSON list")
     p.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
     p.add_argument("--size", metavar="WxH", help="camera resolution (default: the rig's, "
                                                  "1920x1080)")
@@ -70,6 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from sonoptic.sim.config import SceneConfigError
     from sonoptic.sim.dataset import validate_poses, write_dataset
     from sonoptic.sim.scene import (
+        POSE_PLANS,
         Phantom,
         Rig,
         Scene,
@@ -100,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         validate_poses(scene, poses)
     except SceneConfigError as exc:
-        src = None if args.poses == "article" else str(args.poses)
+        src = None if args.poses in POSE_PLANS else str(args.poses)
         raise SceneConfigError(exc.key, exc.reason, source=src) from None
     manifest = write_dataset(args.out, scene, poses, seed=args.seed,
                              camera_size=parse_size(args.size),

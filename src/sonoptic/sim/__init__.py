@@ -16,6 +16,7 @@ from sonoptic.sim.dataset import (
     contact_sheet,
     corner_table,
     ground_truth,
+    pose_coverage,
     sheet_tile,
     simulate_dataset,
     simulate_pose,
@@ -37,6 +38,8 @@ from sonoptic.sim.live import LiveFrame, LiveSimulator, default_motion
 from sonoptic.sim.optical import CameraRender, camera_rays, render_camera
 from sonoptic.sim.scene import (
     ARTICLE_POSES,
+    POSE_PLANS,
+    SPREAD_POSES,
     WATER_PRESETS,
     Camera,
     Light,
@@ -62,6 +65,8 @@ from sonoptic.sim.sonar import SonarRender, render_sonar
 __all__ = [
     "ARTICLE_POSES",
     "MANIFEST_SCHEMA",
+    "POSE_PLANS",
+    "SPREAD_POSES",
     "WATER_PRESETS",
     "Camera",
     "CameraRender",
@@ -99,6 +104,7 @@ __all__ = [
     "load_tank",
     "load_water",
     "place_phantom",
+    "pose_coverage",
     "project_camera",
     "project_sonar",
     "range_table_m",

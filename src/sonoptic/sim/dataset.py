@@ -57,6 +57,7 @@ __all__ = [
     "corner_table",
     "ground_truth",
     "simulate_dataset",
+    "pose_coverage",
     "simulate_pose",
     "validate_poses",
     "write_dataset",
@@ -181,6 +182,44 @@ def validate_poses(scene: Scene, poses: Sequence[PhantomPose]) -> None:
     for i, pose in enumerate(poses):
         check_pose_in_tank(place_phantom(scene.phantom, pose, scene.rig), scene.tank,
                            key=f"poses[{i}]")
+
+
+def pose_coverage(scene: Scene, poses: Sequence[PhantomPose]) -> list[dict[str, Any]]:
+    """What each sensor sees of the phantom at every pose, from the geometry alone.
+
+    Parameters
+    ----------
+    scene : Scene
+    poses : sequence of PhantomPose
+
+    Returns
+    -------
+    list of dict
+        Per pose: ``name``; ``cameras`` (camera name -> the fraction of the phantom's
+        corners, grid nodes and outer frame corners, that project into its image);
+        ``sonar_corners`` (the fraction of the sonar-visible corners, the ones between
+        acoustically different plates, inside the fan, the range window and the
+        elevation aperture); ``bearing_deg`` and ``elevation_deg`` of the phantom centre
+        in the sonar frame, and ``in_fan`` (the centre within the fan, the range window
+        and the elevation aperture).
+    """
+    validate_poses(scene, poses)
+    sonar = scene.rig.sonar
+    spose = sonar_pose(scene.rig)
+    out: list[dict[str, Any]] = []
+    for pose in poses:
+        placement = place_phantom(scene.phantom, pose, scene.rig)
+        corners = ground_truth(scene, placement)["corners"]
+        cams = {c.name: float(np.mean([k["cameras"][c.name]["visible"] for k in corners]))
+                for c in scene.rig.cameras}
+        sonic = [k["sonar_polar"]["visible"] for k in corners if k["sonar"]]
+        centre = project_sonar(placement.centre[None, :], sonar, spose)
+        out.append({"name": pose.name, "cameras": cams,
+                    "sonar_corners": float(np.mean(sonic)) if sonic else 0.0,
+                    "bearing_deg": math.degrees(float(centre["bearing_rad"][0])),
+                    "elevation_deg": math.degrees(float(centre["elevation_rad"][0])),
+                    "in_fan": bool(centre["visible"][0])})
+    return out
 
 
 def simulate_pose(

@@ -62,6 +62,8 @@ from sonoptic.sim.config import SceneConfigError, from_mapping, load_yaml
 
 __all__ = [
     "ARTICLE_POSES",
+    "POSE_PLANS",
+    "SPREAD_POSES",
     "WATER_PRESETS",
     "Camera",
     "Light",
@@ -709,6 +711,50 @@ def article_poses() -> list[PhantomPose]:
     return list(ARTICLE_POSES)
 
 
+#: Per distance (the article's base depth): the rotations in Table 3's order, each with
+#: its lateral offset (m) and depth offset (m) -- see :data:`SPREAD_POSES`.
+_SPREAD_PLAN: tuple[tuple[float, float, tuple[tuple[float, float, float], ...]], ...] = (
+    (4.5, 2.0, ((0.0, -1.0, -0.4), (-15.0, 0.0, -0.4), (-30.0, 1.0, -0.4),
+                (-45.0, 1.0, 0.0), (15.0, 0.0, 0.0), (30.0, -1.0, 0.0), (45.0, -1.0, 0.4))),
+    (5.0, 2.2, ((0.0, 1.0, 0.4), (-15.0, -1.0, 0.4), (-30.0, 1.0, -0.4),
+                (-45.0, 0.0, -0.4), (15.0, 1.0, -0.4), (30.0, -1.0, 0.0), (45.0, 0.0, 0.0))),
+    (5.5, 2.2, ((0.0, -1.0, 0.0), (-15.0, 0.0, 0.4), (-30.0, 1.0, 0.4),
+                (-45.0, 1.0, 0.4), (15.0, -1.0, -0.4), (30.0, 0.0, -0.4), (45.0, -1.0, -0.4))),
+    (6.0, 2.2, ((0.0, 1.0, 0.0), (-15.0, -1.0, 0.0), (-30.0, 1.0, 0.0),
+                (-45.0, 0.0, 0.4), (15.0, 1.0, 0.4), (30.0, -1.0, 0.4), (45.0, 0.0, -0.4))),
+)
+
+#: The article's 28 distances and rotations with the phantom spread across the sonar's
+#: fan (lateral offsets -1, 0, +1 m) and in height (depth offsets -0.4, 0, +0.4 m around
+#: the article's 2.0 / 2.2 m), the plan to follow in the water (``--poses spread``).
+#:
+#: Why: the article's poses all stand straight ahead at nearly one depth, so only the
+#: 4.5-6 m range spread tells the sonar's yaw from its x translation (a yaw moves every
+#: footprint sideways by range x yaw, as tx does) and little tells tz from the held
+#: pitch. The camera-informed footprint refinement's own bound (its speckle-correlated
+#: sandwich at the true plate poses, ``benchmarks/bound_footprint.py``) is yaw 0.065 deg,
+#: tx 0.53, tz 0.87 cm at the article's poses, so P(|t| > 1.5 cm) ~ 0.12 per 28-pose
+#: set; with the offsets, yaw ~0.04 deg, tx ~0.34, tz ~0.55 cm and P ~ 0.01 (see
+#: docs/calibration.md, "Planning the poses", for the measurements of this plan).
+#:
+#: The lateral offset of a plate turned by 30-45 deg is on the side the plate faces
+#: (a negative rotation, right edge toward the rig, goes right; a positive one left), so
+#: the sonar's incidence on the plate stays within about 45 deg: a 45 deg plate turned
+#: away from the sonar's line of sight by another 10 deg of bearing was found in few
+#: pings. Every pose keeps the phantom whole in both cameras and inside the sonar's fan
+#: (:func:`sonoptic.sim.dataset.pose_coverage`).
+SPREAD_POSES: tuple[PhantomPose, ...] = tuple(
+    PhantomPose(depth_m=round(z + dz, 3), distance_m=d, rotation_deg=a, lateral_m=x,
+                name=f"d{d:g}_z{round(z + dz, 3):g}_r{a:+g}_x{x:+g}")
+    for d, z, rows in _SPREAD_PLAN
+    for a, x, dz in rows
+)
+
+#: Named pose plans for :func:`load_poses` (``--poses NAME``).
+POSE_PLANS: dict[str, tuple[PhantomPose, ...]] = {"article": ARTICLE_POSES,
+                                                  "spread": SPREAD_POSES}
+
+
 # --------------------------------------------------------------------------- scene
 @dataclass(frozen=True)
 class Scene:
@@ -765,10 +811,11 @@ def load_phantom(source: str | Path | Mapping[str, Any]) -> Phantom:
 
 
 def load_poses(source: str | Path | Sequence[Mapping[str, Any]]) -> list[PhantomPose]:
-    """Poses: ``"article"`` for the built-in 28, or a YAML/JSON file holding a list of
+    """Poses: a plan name (``"article"`` for the article's 28, ``"spread"`` for
+    :data:`SPREAD_POSES`; see :data:`POSE_PLANS`), or a YAML/JSON file holding a list of
     pose mappings (or a mapping with a ``poses`` list)."""
-    if isinstance(source, str) and source == "article":
-        return article_poses()
+    if isinstance(source, str) and source in POSE_PLANS:
+        return list(POSE_PLANS[source])
     src = None
     if isinstance(source, str | Path):
         src = str(source)
