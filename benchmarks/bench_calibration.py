@@ -5,6 +5,7 @@ and the honesty of the nonlinear method's uncertainties over many noise seeds.
                                            [--sonar-only]
     python benchmarks/bench_calibration.py --auto-seeds N [--cache DIR] [--no-footprint]
                                            [--footprint-yaw refit|ratio|combine]
+                                           [--poses article|spread|FILE]
 
 Without ``--dataset`` the 28 article poses are simulated into a temporary folder
 (1920x1080, ~40 s). The coverage study calibrates from the true corners plus picking
@@ -18,7 +19,9 @@ poses simulated with seeds 0..N-1 (``sonoptic simulate --seed k``) into ``--cach
 (default ``/tmp/sonoptic-bench-calibration``), corners detected once per dataset and
 kept there (``detections.pkl``, reused on the next run), then calibrated from them, with
 the raw pings read from each dataset for the camera-informed footprint refinement
-(``--no-footprint``: the corners-only solve).
+(``--no-footprint``: the corners-only solve). ``--poses`` picks the pose plan simulated
+(``sonoptic simulate --poses``; default the article's): ``spread`` renders into
+``--cache``/``spread_seedK`` instead of ``article_seedK`` (a file into ``<stem>_seedK``).
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ from sonoptic.calibration.pipeline import (  # noqa: E402
 from sonoptic.calibration.sonar_corners import detect_sonar_corners  # noqa: E402
 from sonoptic.calibration.truth import load_manifest, rig_calibration_from_truth  # noqa: E402
 from sonoptic.io.native import open_npz  # noqa: E402
-from sonoptic.sim import ARTICLE_POSES, Scene, write_dataset  # noqa: E402
+from sonoptic.sim import ARTICLE_POSES, POSE_PLANS, Scene, load_poses, write_dataset  # noqa: E402
 
 PARAMS = ("roll", "pitch", "yaw", "tx", "ty", "tz")
 
@@ -136,17 +139,18 @@ def _coverage_table(title: str, results: list[dict], truth_of: list) -> None:
 
 
 def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
-                  footprint_yaw: str = FOOTPRINT_YAW_DEFAULT, sonar_recover: bool = False
-                  ) -> None:
+                  footprint_yaw: str = FOOTPRINT_YAW_DEFAULT, sonar_recover: bool = False,
+                  poses: str = "article") -> None:
     """Coverage of the fully automatic path over simulated seeds (detections cached)."""
     import pickle
 
+    plan = poses if poses in POSE_PLANS else Path(poses).stem
     results, truths = [], []
     for seed in range(n_seeds):
-        ds = cache / f"article_seed{seed}"
+        ds = cache / f"{plan}_seed{seed}"
         if not (ds / "manifest.json").is_file():
             t0 = time.perf_counter()
-            write_dataset(ds, Scene(), list(ARTICLE_POSES), seed=seed)
+            write_dataset(ds, Scene(), load_poses(poses), seed=seed)
             print(f"seed {seed}: simulated in {time.perf_counter() - t0:.0f} s", flush=True)
         det = ds / "detections.pkl"
         if det.is_file():
@@ -196,7 +200,8 @@ def auto_coverage(n_seeds: int, cache: Path, footprint: bool = True,
               + (f", re-detected {rc['replaced']}, left out {rc['excluded']}, found at the "
                  f"cameras' plate {rc.get('recovered', [])}" if rc else ""),
               flush=True)
-    _coverage_table(f"automatic path: coverage over {n_seeds} simulated seeds x 2 cameras",
+    _coverage_table(f"automatic path ({plan} poses): coverage over {n_seeds} simulated "
+                    "seeds x 2 cameras",
                     results, truths)
 
 
@@ -221,10 +226,13 @@ def main() -> None:
                     help="coverage of the automatic path over this many simulated seeds")
     ap.add_argument("--cache", default="/tmp/sonoptic-bench-calibration",
                     help="folder for the --auto-seeds datasets and their cached detections")
+    ap.add_argument("--poses", default="article", metavar="article|spread|FILE",
+                    help="--auto-seeds: the pose plan simulated (sonoptic simulate --poses)")
     args = ap.parse_args()
     if args.auto_seeds:
         auto_coverage(args.auto_seeds, Path(args.cache), footprint=not args.no_footprint,
-                      footprint_yaw=args.footprint_yaw, sonar_recover=args.sonar_recover)
+                      footprint_yaw=args.footprint_yaw, sonar_recover=args.sonar_recover,
+                      poses=args.poses)
         return
     tmp = None
     if args.dataset:
