@@ -12,6 +12,12 @@ calibrating them from the views. Writes the
 rig calibration YAML and, beside it, ``<camera>.camera_info.yaml`` and
 ``<camera>.opencv.yaml`` per camera; prints a per-view table (or, with ``--json``, one
 JSON object).
+
+Planning the poses: spread the phantom across the sonar's fan (about -1, 0, +1 m to the
+side) and in height (about -0.4, 0, +0.4 m) over the 4.5-6 m distances, a turned plate
+offset to the side it faces; the article's straight-ahead poses at one depth leave the
+sonar's yaw and x translation nearly confounded (``sonoptic simulate --poses spread``
+is that plan; the numbers are in ``docs/calibration.md``, "Planning the poses").
 """
 
 from __future__ import annotations
