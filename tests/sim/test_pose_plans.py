@@ -78,3 +78,14 @@ def test_pose_coverage_sees_a_phantom_leaving_the_view() -> None:
 def test_pose_coverage_rejects_a_pose_outside_the_tank() -> None:
     with pytest.raises(SceneConfigError, match=r"poses\[0\]"):
         pose_coverage(Scene(), [PhantomPose(distance_m=50.0)])
+
+
+def test_simulate_cli_names_every_plan() -> None:
+    from sonoptic.cli import build_parser
+
+    args = build_parser().parse_args(["simulate", "--out", "x", "--poses", "spread"])
+    assert load_poses(args.poses) == list(SPREAD_POSES)
+    sub = next(a for a in build_parser()._actions if a.dest == "command" or a.choices)
+    helptext = sub.choices["simulate"].format_help()  # type: ignore[index]
+    for name in POSE_PLANS:
+        assert f"'{name}'" in helptext
