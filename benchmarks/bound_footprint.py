@@ -40,7 +40,11 @@ import numpy as np
 
 from sonoptic.calibration.pipeline import FOOTPRINT_RECENTRE
 from sonoptic.calibration.sonar_direct import INFLATION, fit_footprint_correction
-from sonoptic.calibration.truth import load_manifest, rig_calibration_from_truth
+from sonoptic.calibration.truth import (
+    load_manifest,
+    plate_pose_from_truth,
+    rig_calibration_from_truth,
+)
 from sonoptic.io.native import open_npz
 from sonoptic.sim.config import from_mapping
 from sonoptic.sim.scene import Phantom
@@ -51,19 +55,7 @@ FREE = (False, False, True, True, True, True)  # the pipeline's default ("refit"
 def true_plate_pose(frame: dict) -> tuple[np.ndarray, np.ndarray]:
     """A view's plate pose in the sonar frame (target -> sonar, the target plane z = 0
     centred at the origin) from its truth corners' sonar-frame positions."""
-    pts, rows = [], []
-    for c in frame["truth"]["corners"]:
-        sp = c.get("sonar_polar")
-        if not sp:
-            continue
-        r, b, e = sp["range_m"], sp["bearing_rad"], sp["elevation_rad"]
-        pts.append([r * math.cos(e) * math.sin(b), r * math.cos(e) * math.cos(b),
-                    r * math.sin(e)])
-        rows.append([1.0, *c["uv"]])
-    coef, *_ = np.linalg.lstsq(np.array(rows), np.array(pts), rcond=None)
-    a = coef[1] / np.linalg.norm(coef[1])
-    b = coef[2] / np.linalg.norm(coef[2])
-    return np.c_[a, b, np.cross(a, b)], coef[0]
+    return plate_pose_from_truth(frame["truth"])
 
 
 def p_exceed(cov: np.ndarray, thr: float, rng: np.random.Generator, n: int = 200_000) -> float:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from sonoptic.calibration.points import PickedPoint, write_points
+from sonoptic.calibration.truth import plate_pose_from_truth
 from sonoptic.sim import PhantomPose, Scene, write_dataset
 
 #: 10 poses spanning the article's distances and rotations (fewer than 28 to keep it short).
@@ -77,16 +78,4 @@ def other_rig_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def truth_plate_pose(fr) -> tuple[np.ndarray, np.ndarray]:
     """The plate's pose in the sonar frame from the simulator's corner truth."""
-    pts, rows = [], []
-    for c in fr.truth["corners"]:
-        sp = c.get("sonar_polar")
-        if not sp:
-            continue
-        r, b, e = sp["range_m"], sp["bearing_rad"], sp["elevation_rad"]
-        pts.append([r * math.cos(e) * math.sin(b), r * math.cos(e) * math.cos(b),
-                    r * math.sin(e)])
-        rows.append([1.0, *c["uv"]])
-    coef, *_ = np.linalg.lstsq(np.array(rows), np.array(pts), rcond=None)
-    a = coef[1] / np.linalg.norm(coef[1])
-    b = coef[2] / np.linalg.norm(coef[2])
-    return np.c_[a, b, np.cross(a, b)], coef[0]
+    return plate_pose_from_truth(fr.truth)

@@ -28,7 +28,8 @@ from sonoptic.calibration.model import (
     SonarCalibration,
 )
 
-__all__ = ["extrinsics_from_truth", "load_manifest", "rig_calibration_from_truth",
+__all__ = ["extrinsics_from_truth", "load_manifest", "plate_pose_from_truth",
+           "rig_calibration_from_truth",
            "rig_name_for"]
 
 
@@ -168,3 +169,43 @@ def rig_calibration_from_truth(
         raise CalibrationError("truth.sensors: no camera (no sensor with 'K')")
     return RigCalibration(cams, sonar, "truth", rig_name or "rig",
                           meta={"source": "simulator ground truth"})
+
+
+def plate_pose_from_truth(truth: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """The phantom plate's pose in the sonar frame from one view's simulator truth.
+
+    Parameters
+    ----------
+    truth : mapping
+        A frame's ``truth`` (``sonoptic.sim`` manifest schema ``sonoptic.sim/1``): its
+        ``corners``, each with the target-plane ``uv`` (m) and, where the sonar sees it,
+        ``sonar_polar`` {``range_m``, ``bearing_rad``, ``elevation_rad``}.
+
+    Returns
+    -------
+    rot : ndarray (3, 3)
+        Target -> sonar rotation (the target plane is ``z = 0``, centred at the origin).
+    t_m : ndarray (3,)
+        The target origin in the sonar frame (x right, y forward, z up), m.
+
+    Raises
+    ------
+    ValueError
+        Fewer than three corners carry ``sonar_polar``.
+    """
+    pts, rows = [], []
+    for c in truth.get("corners", []):
+        sp = c.get("sonar_polar")
+        if not sp:
+            continue
+        r, b, e = sp["range_m"], sp["bearing_rad"], sp["elevation_rad"]
+        pts.append([r * math.cos(e) * math.sin(b), r * math.cos(e) * math.cos(b),
+                    r * math.sin(e)])
+        rows.append([1.0, *c["uv"]])
+    if len(pts) < 3:
+        raise ValueError(f"truth corners: {len(pts)} carry 'sonar_polar', need at least 3 "
+                         "for the plate's pose")
+    coef, *_ = np.linalg.lstsq(np.array(rows), np.array(pts), rcond=None)
+    a = coef[1] / np.linalg.norm(coef[1])
+    b = coef[2] / np.linalg.norm(coef[2])
+    return np.c_[a, b, np.cross(a, b)], coef[0]
