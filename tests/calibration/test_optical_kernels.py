@@ -501,6 +501,26 @@ def test_plate_colours_batch_equals_one_homography_at_a_time():
     assert oc._plate_colours(model, img, [], pts).shape == (0, pts.shape[0], 3)
 
 
+@pytest.mark.parametrize("fused", [True, False])
+def test_sampler_simd_loop_equals_the_portable_loop(fused):
+    """Whatever OpenCV this is (the tests above need one whose remap the kernel
+    reproduces): the SIMD loop gives the portable loop's colours bit for bit in both
+    variants, with point counts that end in the scalar tail, positions far outside the
+    image and the last pixel's corner."""
+    rng = np.random.default_rng(29)
+    for h, w in [(57, 83), (1, 40), (30, 1), (200, 311)]:
+        img = (rng.uniform(size=(h, w, 3)) * 4.0 - 1.0).astype(np.float32)
+        for n in (5003, 7, 1):
+            pts = _sampler_points(rng, h, w, max(n, 8))[-n:]
+            pts[: n // 3] = rng.uniform(-1e5, 1e5, (n // 3, 2)).astype(np.float32)
+            a = np.empty((n, 3), np.float32)
+            b = np.empty((n, 3), np.float32)
+            assert _kernels.sample_points(img, pts, fused, a, True)
+            assert _kernels.sample_points(img, pts, fused, b, False)
+            np.testing.assert_array_equal(a.view(np.uint32), b.view(np.uint32))
+            assert np.all(np.isfinite(a))
+
+
 @pytest.mark.parametrize("per_profile", [False, True])
 def test_profile_sampling_kernels_equal_numpy_sampling(monkeypatch, per_profile):
     """The compiled profile points and line means give the NumPy path's colours bit for
@@ -785,7 +805,7 @@ def test_sampler_kernel_equals_cv2_remap(simd):
     rng = np.random.default_rng(13)
     for h, w in [(57, 83), (1, 40), (30, 1), (2, 2), (200, 311)]:
         img = (rng.uniform(size=(h, w, 3)) * 4.0 - 1.0).astype(np.float32)
-        pts = _sampler_points(rng, h, w, 5000)
+        pts = _sampler_points(rng, h, w, 5003)  # not a multiple of 8: the scalar tail
         got = np.empty((pts.shape[0], 3), np.float32)
         assert _kernels.sample_points(img, pts, fused, got, simd)
         np.testing.assert_array_equal(got.view(np.uint32), _remap(img, pts).view(np.uint32))

@@ -284,15 +284,19 @@ def _remap_mode() -> bool | None:
     """The variant of the compiled bilinear sampler that gives ``cv2.remap``'s colours
     on this machine (True: OpenCV interpolates by fused multiply-adds, its AVX2 loops;
     False: by products and sums), or None when neither does (then ``cv2.remap`` is
-    used). Decided once on random colours at random positions, inside, on and beyond
-    the image's edges and on whole and half pixels."""
+    used). Decided once per process (a later ``cv2.setUseOptimized`` is not seen) on
+    random colours at random positions, inside, on and beyond the image's edges, far
+    outside it (to 5e5 px, which the kernel still takes) and on whole and half pixels,
+    with a point count that is not a multiple of the SIMD width (its scalar tail)."""
     rng = np.random.default_rng(20261217)
     img = rng.random((37, 53, 3), dtype=np.float32) * np.float32(3.0) - np.float32(1.0)
-    n = 8 * 1024
+    n = 8 * 1024 - 3
     m = _sample_buffer(n)
     m[:, 0] = rng.uniform(-3.0, 56.0, m.shape[0])
     m[:, 1] = rng.uniform(-3.0, 40.0, m.shape[0])
     m[:512] = np.round(m[:512] * 2.0) / 2.0
+    m[512:576] = rng.uniform(-5e5, 5e5, (64, 2))
+    m[576:640] = rng.uniform(-1e3, 1e3, (64, 2))
     ref = _remap_at(img, m, n)
     for fused in (True, False):
         got = np.empty((n, 3), np.float32)
