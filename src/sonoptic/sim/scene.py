@@ -734,8 +734,9 @@ _SPREAD_PLAN: tuple[tuple[float, float, tuple[tuple[float, float, float], ...]],
 #: pitch. The camera-informed footprint refinement's own bound (its speckle-correlated
 #: sandwich at the true plate poses, ``benchmarks/bound_footprint.py``) is yaw 0.065 deg,
 #: tx 0.53, tz 0.87 cm at the article's poses, so P(|t| > 1.5 cm) ~ 0.12 per 28-pose
-#: set; with the offsets, yaw ~0.04 deg, tx ~0.34, tz ~0.55 cm and P ~ 0.01 (see
-#: docs/calibration.md, "Planning the poses", for the measurements of this plan).
+#: set; on this plan yaw 0.040 deg, tx 0.29, tz 0.49-0.51 cm and P 0.003-0.005 (22
+#: datasets), and 10 automatic calibrations gave all 20 translation errors <= 1.12 cm
+#: (docs/calibration.md, "Planning the poses").
 #:
 #: The lateral offset of a plate turned by 30-45 deg is on the side the plate faces
 #: (a negative rotation, right edge toward the rig, goes right; a positive one left), so
